@@ -1,0 +1,4 @@
+pub mod mdp;
+pub mod model;
+pub mod prior;
+pub mod store;

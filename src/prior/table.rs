@@ -1,0 +1,135 @@
+//! An in-memory prior over keys: what a learner reads, and the batch form
+//! of eqs. (3)-(4).
+
+use std::collections::HashMap;
+
+use super::{
+    Key, PriorError, Pseudocount, apply_update, mean, normalise_best_actions, validate_weight,
+};
+
+/// Dirichlet counts per key: alpha_s(a) = alpha0(a) + sum of policy weights
+/// for which a was tied-best at s.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PriorTable {
+    n_actions: usize,
+    pseudocount: Vec<f64>,
+    evidence: HashMap<Key, Vec<f64>>,
+    policies: u64,
+}
+
+impl PriorTable {
+    pub fn new(n_actions: usize, pseudocount: &Pseudocount) -> Result<Self, PriorError> {
+        pseudocount.validate(n_actions)?;
+        Ok(PriorTable {
+            n_actions,
+            pseudocount: pseudocount.to_vec(n_actions),
+            evidence: HashMap::new(),
+            policies: 0,
+        })
+    }
+
+    /// Builds a table from stored evidence (counts without the pseudocount).
+    pub fn from_evidence(
+        n_actions: usize,
+        pseudocount: &Pseudocount,
+        evidence: impl IntoIterator<Item = (Key, Vec<f64>)>,
+        policies: u64,
+    ) -> Result<Self, PriorError> {
+        let mut table = PriorTable::new(n_actions, pseudocount)?;
+        table.evidence = evidence.into_iter().collect();
+        table.policies = policies;
+        Ok(table)
+    }
+
+    /// The batch form, eqs. (3)-(4): every policy's tied-best actions, weighted.
+    pub fn from_policies<'a>(
+        n_actions: usize,
+        pseudocount: &Pseudocount,
+        policies: impl IntoIterator<Item = (f64, &'a [(Key, Vec<usize>)])>,
+    ) -> Result<Self, PriorError> {
+        let mut table = PriorTable::new(n_actions, pseudocount)?;
+        for (weight, entries) in policies {
+            table.add_policy(entries, weight)?;
+        }
+        Ok(table)
+    }
+
+    pub fn n_actions(&self) -> usize {
+        self.n_actions
+    }
+
+    pub fn policy_count(&self) -> u64 {
+        self.policies
+    }
+
+    pub fn key_count(&self) -> usize {
+        self.evidence.len()
+    }
+
+    pub fn pseudocount(&self) -> &[f64] {
+        &self.pseudocount
+    }
+
+    /// Eq. (5) for one entry: adds `weight` to each tied-best action at `key`.
+    pub fn update(&mut self, key: &Key, best: &[usize], weight: f64) -> Result<(), PriorError> {
+        let weight = validate_weight(weight)?;
+        let best = normalise_best_actions(best, self.n_actions)?;
+        self.apply(key, &best, weight);
+        Ok(())
+    }
+
+    /// Eq. (5) for a whole policy, applied wholly or not at all. Entries that
+    /// share a key (an observation pooling states) each count.
+    pub fn add_policy(
+        &mut self,
+        entries: &[(Key, Vec<usize>)],
+        weight: f64,
+    ) -> Result<(), PriorError> {
+        let weight = validate_weight(weight)?;
+        let checked = entries
+            .iter()
+            .map(|(key, best)| Ok((key, normalise_best_actions(best, self.n_actions)?)))
+            .collect::<Result<Vec<_>, PriorError>>()?;
+        for (key, best) in checked {
+            self.apply(key, &best, weight);
+        }
+        self.policies += 1;
+        Ok(())
+    }
+
+    fn apply(&mut self, key: &Key, best: &[usize], weight: f64) {
+        let n = self.n_actions;
+        let counts = self
+            .evidence
+            .entry(key.clone())
+            .or_insert_with(|| vec![0.0; n]);
+        apply_update(counts, best, weight);
+    }
+
+    /// Whether any policy has counted at this key.
+    pub fn observed(&self, key: &Key) -> bool {
+        self.evidence.contains_key(key)
+    }
+
+    /// alpha at `key`, pseudocount included; the hyperprior when unseen.
+    pub fn counts(&self, key: &Key) -> Vec<f64> {
+        match self.evidence.get(key) {
+            Some(evidence) => evidence
+                .iter()
+                .zip(&self.pseudocount)
+                .map(|(e, p)| e + p)
+                .collect(),
+            None => self.pseudocount.clone(),
+        }
+    }
+
+    /// The prior mean theta at `key`.
+    pub fn probabilities(&self, key: &Key) -> Vec<f64> {
+        mean(&self.counts(key))
+    }
+
+    /// The keys that hold evidence, with their evidence (no pseudocount).
+    pub fn evidence(&self) -> impl Iterator<Item = (&Key, &[f64])> {
+        self.evidence.iter().map(|(k, v)| (k, v.as_slice()))
+    }
+}
