@@ -1,0 +1,182 @@
+use std::ops::ControlFlow;
+
+use super::*;
+
+/// A corridor of `n` cells: action 0 moves right (-1), action 1 left (-1),
+/// action 2 stays (-5); reaching the last cell ends the episode.
+fn corridor(n: u32) -> DenseMdp {
+    let mut next = Vec::new();
+    let mut reward = Vec::new();
+    for s in 0..n {
+        next.extend([(s + 1).min(n - 1), s.saturating_sub(1), s]);
+        reward.extend([-1.0, -1.0, -5.0]);
+    }
+    let terminal = (0..n).map(|s| s == n - 1).collect();
+    DenseMdp::new(3, 0, next, reward, terminal)
+}
+
+fn run(mdp: &DenseMdp, prior: &ExplorationPrior, config: &LearnerConfig, seed: u64) -> Learned {
+    learn(mdp, prior, config, seed, |_, _| ControlFlow::Continue(())).unwrap()
+}
+
+#[test]
+fn the_same_seed_gives_the_same_curve_bit_for_bit() {
+    let mdp = corridor(30);
+    let prior = ExplorationPrior::uniform(mdp.n_states(), 3);
+    let config = LearnerConfig::paper(50);
+    let a = run(&mdp, &prior, &config, 11);
+    let b = run(&mdp, &prior, &config, 11);
+    assert_eq!(a, b);
+    assert_ne!(a.episodes, run(&mdp, &prior, &config, 12).episodes);
+}
+
+#[test]
+fn the_learner_finds_the_shortest_path_of_a_corridor() {
+    let mdp = corridor(20);
+    let prior = ExplorationPrior::uniform(mdp.n_states(), 3);
+    let learned = run(&mdp, &prior, &LearnerConfig::paper(400), 3);
+    let last = learned.episodes.last().unwrap();
+    assert_eq!(last.steps, 19);
+    assert_eq!(last.total_reward, -19.0);
+    for s in 0..19 {
+        assert_eq!(learned.q.greedy_actions(s), vec![0], "state {s}");
+    }
+}
+
+#[test]
+fn a_prior_that_points_the_way_costs_less_than_uniform_exploration() {
+    let mdp = corridor(40);
+    let uniform = ExplorationPrior::uniform(mdp.n_states(), 3);
+    let informed = ExplorationPrior::from_counts(mdp.n_states(), 3, |_| vec![20.0, 1.0, 1.0]);
+    let config = LearnerConfig {
+        epsilon: Schedule::Constant(1.0),
+        ..LearnerConfig::paper(20)
+    };
+    let cost = |prior: &ExplorationPrior| -> f64 {
+        (0..10u64)
+            .map(|seed| run(&mdp, prior, &config, seed).total_steps() as f64)
+            .sum()
+    };
+    // A pure random walk needs about n^2 steps, the informed one about n / (20/22 - 1/22).
+    assert!(cost(&informed) * 5.0 < cost(&uniform));
+}
+
+#[test]
+fn the_step_cap_ends_an_episode_and_says_so() {
+    let mdp = corridor(1000);
+    let prior = ExplorationPrior::uniform(mdp.n_states(), 3);
+    let config = LearnerConfig {
+        step_cap: 10,
+        ..LearnerConfig::paper(2)
+    };
+    let learned = run(&mdp, &prior, &config, 1);
+    assert!(learned.episodes.iter().all(|e| e.capped && e.steps == 10));
+}
+
+#[test]
+fn breaking_from_the_observer_stops_the_run() {
+    let mdp = corridor(5);
+    let prior = ExplorationPrior::uniform(mdp.n_states(), 3);
+    let learned = learn(&mdp, &prior, &LearnerConfig::paper(100), 1, |episode, _| {
+        if episode == 9 {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    })
+    .unwrap();
+    assert_eq!(learned.episodes.len(), 10);
+}
+
+#[test]
+fn greedy_ties_are_broken_uniformly_or_by_the_prior() {
+    let q = QTable::new(1, 3, 0.0);
+    let prior = ExplorationPrior::from_counts(1, 3, |_| vec![8.0, 1.0, 1.0]);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+    let draws = 30_000;
+    let mut uniform = [0u32; 3];
+    let mut by_prior = [0u32; 3];
+    for _ in 0..draws {
+        let pick = |tie_break, rng: &mut Xoshiro256PlusPlus| {
+            select_action(&q, &prior, 0, 0.0, tie_break, ExplorationDraw::Mean, rng)
+        };
+        uniform[pick(TieBreak::Uniform, &mut rng)] += 1;
+        by_prior[pick(TieBreak::Prior, &mut rng)] += 1;
+    }
+    // Binomial standard deviation for n = 30,000: at most 87 counts; allow 5.
+    let close = |count: u32, p: f64| (f64::from(count) - p * f64::from(draws)).abs() < 5.0 * 87.0;
+    assert!(uniform.iter().all(|&c| close(c, 1.0 / 3.0)), "{uniform:?}");
+    assert!(
+        close(by_prior[0], 0.8) && close(by_prior[1], 0.1),
+        "{by_prior:?}"
+    );
+}
+
+#[test]
+fn the_greedy_step_takes_the_best_action() {
+    let mut q = QTable::new(1, 3, 0.0);
+    q.update(0, 2, 5.0, None, 0.9, 1.0);
+    let prior = ExplorationPrior::uniform(1, 3);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
+    for _ in 0..100 {
+        assert_eq!(
+            select_action(
+                &q,
+                &prior,
+                0,
+                0.0,
+                TieBreak::Uniform,
+                ExplorationDraw::Mean,
+                &mut rng
+            ),
+            2
+        );
+    }
+}
+
+#[test]
+fn schedules_parse_and_anneal() {
+    assert_eq!("0.1".parse::<Schedule>().unwrap(), Schedule::Constant(0.1));
+    let exp: Schedule = "exp:0.9,0.5,0.2".parse().unwrap();
+    assert_eq!([exp.at(0), exp.at(1), exp.at(3)], [0.9, 0.45, 0.2]);
+    let linear: Schedule = "linear:1,0,4".parse().unwrap();
+    assert_eq!([linear.at(0), linear.at(2), linear.at(9)], [1.0, 0.5, 0.0]);
+    assert!("exp:0.9".parse::<Schedule>().is_err());
+    assert!(Schedule::Constant(1.5).validate("epsilon").is_err());
+    let reaching = Schedule::exponential_reaching(0.9, 0.01, 100);
+    assert!((reaching.at(100) - 0.009).abs() < 1e-12);
+}
+
+#[test]
+fn invalid_hyperparameters_are_rejected_before_learning() {
+    let mdp = corridor(3);
+    let prior = ExplorationPrior::uniform(mdp.n_states(), 3);
+    let bad = [
+        LearnerConfig {
+            gamma: 1.0,
+            ..LearnerConfig::paper(1)
+        },
+        LearnerConfig {
+            step_cap: 0,
+            ..LearnerConfig::paper(1)
+        },
+        LearnerConfig {
+            initial_q: f64::NAN,
+            ..LearnerConfig::paper(1)
+        },
+        LearnerConfig {
+            epsilon: Schedule::Constant(-0.1),
+            ..LearnerConfig::paper(1)
+        },
+    ];
+    for config in bad {
+        assert!(learn(&mdp, &prior, &config, 0, |_, _| ControlFlow::Continue(())).is_err());
+    }
+    let wrong_shape = ExplorationPrior::uniform(2, 3);
+    assert!(matches!(
+        learn(&mdp, &wrong_shape, &LearnerConfig::paper(1), 0, |_, _| {
+            ControlFlow::Continue(())
+        }),
+        Err(LearnerError::PriorShape { .. })
+    ));
+}
