@@ -6,6 +6,9 @@ use super::*;
 
 const N_ACTIONS: usize = 6;
 
+/// A weighted policy: its weight and its (key, tied-best actions) entries.
+type WeightedPolicy = (f64, Vec<(Key, Vec<usize>)>);
+
 /// A policy entry on a small key space, with a non-empty set of best actions.
 fn entry() -> impl Strategy<Value = (Key, Vec<usize>)> {
     (
@@ -21,11 +24,11 @@ fn dyadic_weight() -> impl Strategy<Value = f64> {
     (1u32..=128).prop_map(|n| f64::from(n) / 8.0)
 }
 
-fn policy() -> impl Strategy<Value = (f64, Vec<(Key, Vec<usize>)>)> {
+fn policy() -> impl Strategy<Value = WeightedPolicy> {
     (dyadic_weight(), prop::collection::vec(entry(), 1..8))
 }
 
-fn table_of(policies: &[(f64, Vec<(Key, Vec<usize>)>)], pseudocount: f64) -> PriorTable {
+fn table_of(policies: &[WeightedPolicy], pseudocount: f64) -> PriorTable {
     PriorTable::from_policies(
         N_ACTIONS,
         &Pseudocount::Uniform(pseudocount),
