@@ -1,5 +1,9 @@
+pub mod cli;
+pub mod domain;
+pub mod experiment;
 pub mod learner;
 pub mod mdp;
 pub mod model;
 pub mod prior;
+pub mod solver;
 pub mod store;
