@@ -124,7 +124,9 @@ pub fn run(args: ExperimentArgs) -> Result<(), ExperimentCommandError> {
     use ExperimentCommandError::{Failed, Usage};
     let figures = args.figures().map_err(Usage)?;
     let settings = args.settings();
-    settings.validate(&figures).map_err(|e| Usage(e.to_string()))?;
+    settings
+        .validate(&figures)
+        .map_err(|e| Usage(e.to_string()))?;
     if args.threads == Some(0) {
         return Err(Usage("--threads must be at least 1".into()));
     }
@@ -144,8 +146,10 @@ pub fn run(args: ExperimentArgs) -> Result<(), ExperimentCommandError> {
         .sum();
     let bar = ProgressBar::new(total);
     bar.set_style(
-        ProgressStyle::with_template("{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} learning runs (eta {eta})")
-            .expect("the template is valid"),
+        ProgressStyle::with_template(
+            "{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} learning runs (eta {eta})",
+        )
+        .expect("the template is valid"),
     );
     let started = Instant::now();
     let mut steps = 0;
@@ -153,11 +157,15 @@ pub fn run(args: ExperimentArgs) -> Result<(), ExperimentCommandError> {
         bar.set_prefix(figure.name());
         let data = experiment::run_figure(figure, &settings, &pool, &|| bar.inc(1))
             .map_err(|e| Failed(e.to_string()))?;
-        data.write_all(&args.out).map_err(|e| Failed(format!("{}: {e}", figure.name())))?;
+        data.write_all(&args.out)
+            .map_err(|e| Failed(format!("{}: {e}", figure.name())))?;
         steps += data.steps;
     }
     bar.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
-    eprintln!("steps={steps} seconds={seconds:.3} steps_per_s={:.0}", steps as f64 / seconds);
+    eprintln!(
+        "steps={steps} seconds={seconds:.3} steps_per_s={:.0}",
+        steps as f64 / seconds
+    );
     Ok(())
 }

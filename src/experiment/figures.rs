@@ -32,7 +32,10 @@ enum Purpose {
 
 impl Context<'_> {
     fn seed(&self, purpose: Purpose, index: u64) -> u64 {
-        derive_seed(self.settings.seed, &[self.figure as u64, purpose as u64, index])
+        derive_seed(
+            self.settings.seed,
+            &[self.figure as u64, purpose as u64, index],
+        )
     }
 
     fn rng(&self, purpose: Purpose, index: u64) -> Xoshiro256PlusPlus {
@@ -46,8 +49,10 @@ impl Context<'_> {
 
     /// Learns `task` with `prior`; returns the reward of every episode and the steps.
     fn learn(&self, task: &FactoryTask, prior: &ExplorationPrior, seed: u64) -> (Vec<f64>, u64) {
-        let learned = learn(task.mdp(), prior, &self.learner, seed, |_, _| ControlFlow::Continue(()))
-            .expect("learner configuration validated with the settings");
+        let learned = learn(task.mdp(), prior, &self.learner, seed, |_, _| {
+            ControlFlow::Continue(())
+        })
+        .expect("learner configuration validated with the settings");
         (self.on_learning_run)();
         let rewards = learned.episodes.iter().map(|e| e.total_reward).collect();
         (rewards, learned.total_steps())
@@ -56,7 +61,10 @@ impl Context<'_> {
     /// The optimal policy of `task` read under each of `schemes`, and its return.
     fn solve(&self, task: &FactoryTask, schemes: &[KeyScheme]) -> (Vec<PolicyEntries>, f64) {
         let solution = value_iteration(task.mdp(), self.learner.gamma);
-        let entries = schemes.iter().map(|&s| task.policy_entries(&solution, s)).collect();
+        let entries = schemes
+            .iter()
+            .map(|&s| task.policy_entries(&solution, s))
+            .collect();
         (entries, solution.optimal_return())
     }
 
@@ -68,7 +76,9 @@ impl Context<'_> {
             let solved: Vec<_> = chunk.par_iter().map(|t| self.solve(t, schemes).0).collect();
             for entries in solved {
                 for (table, entries) in tables.iter_mut().zip(entries) {
-                    table.add_policy(&entries, 1.0).expect("solved policies are valid");
+                    table
+                        .add_policy(&entries, 1.0)
+                        .expect("solved policies are valid");
                 }
             }
         }
@@ -84,8 +94,9 @@ fn curves_by_method(
     job: impl Fn(usize, usize) -> (Vec<f64>, u64) + Sync,
 ) -> FigureData {
     let methods = cx.figure.methods();
-    let jobs: Vec<(usize, usize)> =
-        (0..cx.protocol.runs).flat_map(|run| (0..methods.len()).map(move |m| (run, m))).collect();
+    let jobs: Vec<(usize, usize)> = (0..cx.protocol.runs)
+        .flat_map(|run| (0..methods.len()).map(move |m| (run, m)))
+        .collect();
     let results: Vec<(Vec<f64>, u64)> = jobs.par_iter().map(|&(run, m)| job(run, m)).collect();
     let series = (0..methods.len())
         .map(|m| {
@@ -126,14 +137,21 @@ pub(super) fn fig2(cx: &Context) -> FigureData {
     };
     let sources = [
         PriorSource::Uniform,
-        PriorSource::Learned { table: &learned, scheme },
+        PriorSource::Learned {
+            table: &learned,
+            scheme,
+        },
         hand(HandPrior::Expert),
         hand(HandPrior::Incorrect),
     ];
     curves_by_method(cx, |run, method| {
         let task_of_run = Task::random(p.task_size, &mut cx.rng(Purpose::TestTask, run as u64));
         let task = FactoryTask::new(layout.clone(), task_of_run);
-        cx.learn(&task, &sources[method].compile(&task), cx.seed(Purpose::Learning, run as u64))
+        cx.learn(
+            &task,
+            &sources[method].compile(&task),
+            cx.seed(Purpose::Learning, run as u64),
+        )
     })
 }
 
@@ -157,9 +175,17 @@ pub(super) fn lifelong(cx: &Context) -> FigureData {
             let mut priors = Vec::with_capacity(tasks.len());
             let mut optimal = Vec::with_capacity(tasks.len());
             for task in &tasks {
-                priors.push(PriorSource::Learned { table: &accumulated, scheme }.compile(task));
+                priors.push(
+                    PriorSource::Learned {
+                        table: &accumulated,
+                        scheme,
+                    }
+                    .compile(task),
+                );
                 let (mut entries, optimal_return) = cx.solve(task, &[scheme]);
-                accumulated.add_policy(&entries.remove(0), 1.0).expect("solved policies are valid");
+                accumulated
+                    .add_policy(&entries.remove(0), 1.0)
+                    .expect("solved policies are valid");
                 optimal.push(optimal_return);
             }
             let learned: Vec<(f64, f64, u64)> = (0..tasks.len())
@@ -170,7 +196,11 @@ pub(super) fn lifelong(cx: &Context) -> FigureData {
                     let mean = |curve: &[f64]| curve.iter().sum::<f64>() / curve.len() as f64;
                     let (from_scratch, scratch_steps) = cx.learn(&tasks[n], &uniform, seed);
                     let (with_prior, prior_steps) = cx.learn(&tasks[n], &priors[n], seed);
-                    (mean(&from_scratch), mean(&with_prior), scratch_steps + prior_steps)
+                    (
+                        mean(&from_scratch),
+                        mean(&with_prior),
+                        scratch_steps + prior_steps,
+                    )
                 })
                 .collect();
             let uniform = learned.iter().map(|l| l.0).collect();
@@ -189,7 +219,12 @@ pub(super) fn lifelong(cx: &Context) -> FigureData {
         })
         .collect();
     let steps = per_run.iter().map(|(_, steps)| steps).sum();
-    FigureData { figure: cx.figure, protocol: p, series, steps }
+    FigureData {
+        figure: cx.figure,
+        protocol: p,
+        series,
+        steps,
+    }
 }
 
 /// Figure 6: the modified factory, a new layout per task. Priors under the
@@ -198,9 +233,17 @@ pub(super) fn lifelong(cx: &Context) -> FigureData {
 /// task on a fresh layout with each of them.
 pub(super) fn fig6(cx: &Context) -> FigureData {
     let p = cx.protocol;
-    let schemes = [KeyScheme::State, KeyScheme::Phi1, KeyScheme::Phi2, KeyScheme::Phi3, KeyScheme::Phi4];
+    let schemes = [
+        KeyScheme::State,
+        KeyScheme::Phi1,
+        KeyScheme::Phi2,
+        KeyScheme::Phi3,
+        KeyScheme::Phi4,
+    ];
     let task_on_new_layout = |purpose, index: u64| {
-        let layout = Arc::new(Layout::modified(cx.seed(Purpose::Layout, index * 2 + purpose as u64)));
+        let layout = Arc::new(Layout::modified(
+            cx.seed(Purpose::Layout, index * 2 + purpose as u64),
+        ));
         let task = Task::random(p.task_size, &mut cx.rng(purpose, index));
         FactoryTask::new(layout, task)
     };
@@ -213,8 +256,15 @@ pub(super) fn fig6(cx: &Context) -> FigureData {
         let task = task_on_new_layout(Purpose::TestTask, run as u64);
         let source = match method {
             0 => PriorSource::Uniform,
-            m => PriorSource::Learned { table: &tables[m - 1], scheme: schemes[m - 1] },
+            m => PriorSource::Learned {
+                table: &tables[m - 1],
+                scheme: schemes[m - 1],
+            },
         };
-        cx.learn(&task, &source.compile(&task), cx.seed(Purpose::Learning, run as u64))
+        cx.learn(
+            &task,
+            &source.compile(&task),
+            cx.seed(Purpose::Learning, run as u64),
+        )
     })
 }

@@ -67,7 +67,12 @@ impl Figure {
             (Figure::Fig4, true) => (3, 100, 8, 4),
             (Figure::Fig6, true) => (3, 300, 20, 4),
         };
-        Protocol { runs, episodes, prior_tasks, task_size }
+        Protocol {
+            runs,
+            episodes,
+            prior_tasks,
+            task_size,
+        }
     }
 }
 
@@ -108,7 +113,9 @@ pub enum ExperimentError {
     TaskSize(usize),
     #[error("--pseudocount must be finite and positive, got {0}")]
     Pseudocount(f64),
-    #[error("--key-scheme must be state or cell_flag for the fixed factory's state priors, got {0}")]
+    #[error(
+        "--key-scheme must be state or cell_flag for the fixed factory's state priors, got {0}"
+    )]
     KeyScheme(&'static str),
     #[error("{0}")]
     Learner(#[from] crate::learner::LearnerError),
@@ -236,7 +243,11 @@ impl FigureData {
         writeln!(out, "method,x,mean,std,runs")?;
         for series in &self.series {
             for p in &series.points {
-                writeln!(out, "{},{},{},{},{}", series.method, p.x, p.mean, p.std, p.runs)?;
+                writeln!(
+                    out,
+                    "{},{},{},{},{}",
+                    series.method, p.x, p.mean, p.std, p.runs
+                )?;
             }
         }
         Ok(())
@@ -245,7 +256,8 @@ impl FigureData {
     /// Writes `figN.csv`, `figN.svg` and `figN.png` into `dir`.
     pub fn write_all(&self, dir: &Path) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         let name = self.figure.name();
-        let mut csv = std::io::BufWriter::new(std::fs::File::create(dir.join(format!("{name}.csv")))?);
+        let mut csv =
+            std::io::BufWriter::new(std::fs::File::create(dir.join(format!("{name}.csv")))?);
         self.write_csv(&mut csv)?;
         csv.flush()?;
         plot::draw(self, &dir.join(format!("{name}.svg")))?;
@@ -264,7 +276,13 @@ pub fn run_figure(
     settings.validate(&[figure])?;
     let protocol = settings.protocol(figure)?;
     let learner = settings.learner(protocol.episodes)?;
-    let context = figures::Context { figure, protocol, learner, settings, on_learning_run };
+    let context = figures::Context {
+        figure,
+        protocol,
+        learner,
+        settings,
+        on_learning_run,
+    };
     Ok(pool.install(|| match figure {
         Figure::Fig2 => figures::fig2(&context),
         Figure::Fig3 | Figure::Fig4 => figures::lifelong(&context),
@@ -287,7 +305,9 @@ pub fn learning_runs(figure: Figure, protocol: &Protocol) -> u64 {
 /// A seed for one purpose of one run, mixed from the experiment seed with
 /// SplitMix64 so that neighbouring inputs give unrelated streams.
 pub fn derive_seed(seed: u64, parts: &[u64]) -> u64 {
-    parts.iter().fold(splitmix(seed), |acc, &part| splitmix(acc ^ splitmix(part)))
+    parts
+        .iter()
+        .fold(splitmix(seed), |acc, &part| splitmix(acc ^ splitmix(part)))
 }
 
 fn splitmix(x: u64) -> u64 {

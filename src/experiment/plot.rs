@@ -6,6 +6,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use plotters::coord::Shift;
+use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::prelude::*;
 
 use super::{Figure, FigureData, Point, Series};
@@ -23,7 +24,11 @@ fn register_font() -> Result<(), DrawError> {
         let bytes = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
         plotters::style::register_font(FONT, FontStyle::Normal, bytes).is_ok()
     });
-    if ok { Ok(()) } else { Err("the shipped font could not be loaded".into()) }
+    if ok {
+        Ok(())
+    } else {
+        Err("the shipped font could not be loaded".into())
+    }
 }
 
 /// Draws a figure to `path`: SVG or PNG by the file's extension.
@@ -45,19 +50,35 @@ pub fn draw(data: &FigureData, path: &Path) -> Result<(), DrawError> {
             p.task_size, p.runs, p.prior_tasks
         ),
     };
-    let x_label = if data.figure.x_is_episode() { "episode" } else { "prior tasks" };
-    draw_curves(&title, x_label, &data.series, path)
+    let x_label = if data.figure.x_is_episode() {
+        "episode"
+    } else {
+        "prior tasks"
+    };
+    draw_curves(
+        &title,
+        x_label,
+        data.figure.x_is_episode(),
+        &data.series,
+        path,
+    )
 }
 
 /// Draws curves (a figure's, or one run's) to `path`: SVG or PNG by extension.
 pub fn draw_curves(
     title: &str,
     x_label: &str,
+    log_x: bool,
     series: &[Series],
     path: &Path,
 ) -> Result<(), DrawError> {
     register_font()?;
-    let curves = Curves { title, x_label, series };
+    let curves = Curves {
+        title,
+        x_label,
+        series,
+        log_x,
+    };
     match path.extension().and_then(|e| e.to_str()) {
         Some("svg") => curves.draw(SVGBackend::new(path, SIZE).into_drawing_area()),
         Some("png") => curves.draw(BitMapBackend::new(path, SIZE).into_drawing_area()),
@@ -69,6 +90,7 @@ struct Curves<'a> {
     title: &'a str,
     x_label: &'a str,
     series: &'a [Series],
+    log_x: bool,
 }
 
 impl Curves<'_> {
@@ -77,42 +99,79 @@ impl Curves<'_> {
         DB::ErrorType: 'static,
     {
         area.fill(&WHITE)?;
-        let plotted: Vec<(String, Vec<Point>)> =
-            self.series.iter().map(|s| (s.method.clone(), thin(&s.points))).collect();
-        let all = plotted.iter().flat_map(|(_, points)| points.iter());
-        let (x_min, x_max) = all.clone().fold((usize::MAX, 0), |(lo, hi), p| (lo.min(p.x), hi.max(p.x)));
-        let (y_min, y_max) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-            (lo.min(p.mean - p.std), hi.max(p.mean + p.std))
-        });
+        let (x_min, x_max) = self
+            .series
+            .iter()
+            .flat_map(|s| &s.points)
+            .fold((usize::MAX, 0), |(lo, hi), p| (lo.min(p.x), hi.max(p.x)));
         if x_min > x_max {
             return Err("nothing to plot".into());
         }
+        let x_range = x_min as f64..x_max.max(x_min + 1) as f64;
+        // Episode curves change fastest early on: a log axis shows that phase.
+        if self.log_x && x_min >= 1 {
+            self.draw_with_x(&area, x_range.log_scale())
+        } else {
+            self.draw_with_x(&area, x_range)
+        }
+    }
+
+    fn draw_with_x<DB, X>(&self, area: &DrawingArea<DB, Shift>, x_range: X) -> Result<(), DrawError>
+    where
+        DB: DrawingBackend,
+        DB::ErrorType: 'static,
+        X: AsRangedCoord<Value = f64>,
+        X::CoordDescType: ValueFormatter<f64>,
+    {
+        let plotted: Vec<(&str, Vec<Point>)> = self
+            .series
+            .iter()
+            .map(|s| (s.method.as_str(), thin(&s.points, self.log_x)))
+            .collect();
+        let (y_min, y_max) = plotted
+            .iter()
+            .flat_map(|(_, points)| points)
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p.mean - p.std), hi.max(p.mean + p.std))
+            });
         let margin = ((y_max - y_min) * 0.05).max(1.0);
-        let mut chart = ChartBuilder::on(&area)
+        let mut chart = ChartBuilder::on(area)
             .caption(self.title, (FONT, 20))
             .margin(15)
             .x_label_area_size(45)
-            .y_label_area_size(80)
-            .build_cartesian_2d(x_min as f64..x_max.max(x_min + 1) as f64, (y_min - margin)..(y_max + margin))?;
+            .y_label_area_size(90)
+            .build_cartesian_2d(x_range, (y_min - margin)..(y_max + margin))?;
         chart
             .configure_mesh()
             .x_desc(self.x_label)
             .y_desc("reward per episode")
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| format!("{y:.0}"))
             .label_style((FONT, 14))
             .axis_desc_style((FONT, 16))
             .draw()?;
         for (i, (method, points)) in plotted.iter().enumerate() {
-            let color = if method == "optimal" { BLACK } else { Palette99::pick(i).to_rgba() };
+            let color = if *method == "optimal" {
+                BLACK.to_rgba()
+            } else {
+                Palette99::pick(i).to_rgba()
+            };
             let band: Vec<(f64, f64)> = points
                 .iter()
                 .map(|p| (p.x as f64, p.mean + p.std))
                 .chain(points.iter().rev().map(|p| (p.x as f64, p.mean - p.std)))
                 .collect();
-            chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.15).filled())))?;
+            chart.draw_series(std::iter::once(Polygon::new(
+                band,
+                color.mix(0.15).filled(),
+            )))?;
+            let line = points.iter().map(|p| (p.x as f64, p.mean));
             chart
-                .draw_series(LineSeries::new(points.iter().map(|p| (p.x as f64, p.mean)), color.stroke_width(2)))?
-                .label(method.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
+                .draw_series(LineSeries::new(line, color.stroke_width(2)))?
+                .label(*method)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3))
+                });
         }
         chart
             .configure_series_labels()
@@ -126,12 +185,20 @@ impl Curves<'_> {
     }
 }
 
-/// Averages consecutive points in equal windows down to at most
-/// [`MAX_PLOTTED_POINTS`]; each window is drawn at its last x.
-fn thin(points: &[Point]) -> Vec<Point> {
-    let window = points.len().div_ceil(MAX_PLOTTED_POINTS).max(1);
+/// Averages neighbouring points down to about [`MAX_PLOTTED_POINTS`] bins,
+/// equal in x or in log x; each bin is drawn at its last x.
+fn thin(points: &[Point], log_x: bool) -> Vec<Point> {
+    let x_max = points.iter().map(|p| p.x).max().unwrap_or(1).max(2) as f64;
+    let bin = |p: &Point| -> usize {
+        let fraction = if log_x {
+            (p.x.max(1) as f64).ln() / x_max.ln()
+        } else {
+            p.x as f64 / x_max
+        };
+        (fraction * MAX_PLOTTED_POINTS as f64) as usize
+    };
     points
-        .chunks(window)
+        .chunk_by(|a, b| bin(a) == bin(b))
         .map(|chunk| {
             let n = chunk.len() as f64;
             Point {

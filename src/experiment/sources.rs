@@ -10,10 +10,17 @@ pub enum PriorSource<'a> {
     /// Standard epsilon-greedy Q-learning.
     Uniform,
     /// A learned prior, read at each state's key under `scheme`.
-    Learned { table: &'a PriorTable, scheme: KeyScheme },
+    Learned {
+        table: &'a PriorTable,
+        scheme: KeyScheme,
+    },
     /// The expert or incorrect prior of Figure 2: `weight` policies' worth of
     /// counts on the chosen actions, on top of `pseudocount`.
-    Hand { kind: HandPrior, weight: f64, pseudocount: f64 },
+    Hand {
+        kind: HandPrior,
+        weight: f64,
+        pseudocount: f64,
+    },
 }
 
 impl PriorSource<'_> {
@@ -27,12 +34,14 @@ impl PriorSource<'_> {
                     table.counts(&task.key(state, scheme))
                 })
             }
-            PriorSource::Hand { kind, weight, pseudocount } => {
-                ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state| {
-                    let key = task.key(state, KeyScheme::State);
-                    hand_prior_counts(task.layout(), kind, &key, weight, pseudocount)
-                })
-            }
+            PriorSource::Hand {
+                kind,
+                weight,
+                pseudocount,
+            } => ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state| {
+                let key = task.key(state, KeyScheme::State);
+                hand_prior_counts(task.layout(), kind, &key, weight, pseudocount)
+            }),
         }
     }
 }

@@ -27,10 +27,18 @@ impl Series {
             .map(|i| {
                 let values: Vec<f64> = runs.iter().map(|run| run[i]).collect();
                 let (mean, std) = mean_and_std(&values);
-                Point { x: first_x + i, mean, std, runs: values.len() }
+                Point {
+                    x: first_x + i,
+                    mean,
+                    std,
+                    runs: values.len(),
+                }
             })
             .collect();
-        Series { method: method.to_owned(), points }
+        Series {
+            method: method.to_owned(),
+            points,
+        }
     }
 
     /// The mean of the point means over the first `count` points.

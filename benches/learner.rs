@@ -1,0 +1,125 @@
+//! Environment steps per second of epsilon-QSAP on the fixed factory with a
+//! 4-component task, one thread, for the uniform, state and phi3 priors, next
+//! to a plain epsilon-greedy Q-learner with no prior measured in the same run.
+
+use std::ops::ControlFlow;
+
+use action_priors::domain::{FactoryTask, KeyScheme, Layout, Task};
+use action_priors::experiment::PriorSource;
+use action_priors::learner::{ExplorationPrior, LearnerConfig, QTable, learn};
+use action_priors::mdp::DenseMdp;
+use action_priors::prior::{PriorTable, Pseudocount};
+use action_priors::solver::value_iteration;
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+const EPISODES: usize = 300;
+const SEED: u64 = 42;
+
+fn config() -> LearnerConfig {
+    LearnerConfig::paper(EPISODES)
+}
+
+/// Textbook epsilon-greedy Q-learning: uniform exploration, first-index argmax,
+/// no prior table. The baseline the prior-guided learner is compared with.
+fn plain_q_learning(mdp: &DenseMdp, config: &LearnerConfig, seed: u64) -> u64 {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+    let mut q = QTable::new(mdp.n_states(), mdp.n_actions(), config.initial_q);
+    let mut steps = 0;
+    for episode in 0..config.episodes {
+        let (epsilon, lr) = (config.epsilon.at(episode), config.learning_rate.at(episode));
+        let mut state = mdp.start();
+        for _ in 0..config.step_cap {
+            let action = if rng.random::<f64>() < epsilon {
+                rng.random_range(0..mdp.n_actions())
+            } else {
+                let row = q.row(state);
+                (1..row.len()).fold(0, |best, a| if row[a] > row[best] { a } else { best })
+            };
+            let (next, reward) = mdp.step(state, action);
+            let terminal = mdp.is_terminal(next);
+            q.update(
+                state,
+                action,
+                reward,
+                (!terminal).then_some(next),
+                config.gamma,
+                lr,
+            );
+            steps += 1;
+            state = next;
+            if terminal {
+                break;
+            }
+        }
+    }
+    steps
+}
+
+fn learner_steps(c: &mut Criterion) {
+    let layout = Layout::fixed();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(SEED);
+    let task = FactoryTask::new(layout.clone(), Task::random(4, &mut rng));
+    let (state_table, phi3_table) = priors_from_training_tasks(&layout, &mut rng);
+    let config = config();
+
+    let mut group = c.benchmark_group("env_steps_fixed_factory_4_components");
+    group.sample_size(10);
+    let baseline_steps = plain_q_learning(task.mdp(), &config, SEED);
+    group.throughput(Throughput::Elements(baseline_steps));
+    group.bench_function("plain_q_learning", |b| {
+        b.iter(|| plain_q_learning(task.mdp(), &config, SEED))
+    });
+
+    let sources = [
+        ("qsap_uniform", PriorSource::Uniform),
+        (
+            "qsap_state",
+            PriorSource::Learned {
+                table: &state_table,
+                scheme: KeyScheme::State,
+            },
+        ),
+        (
+            "qsap_phi3",
+            PriorSource::Learned {
+                table: &phi3_table,
+                scheme: KeyScheme::Phi3,
+            },
+        ),
+    ];
+    for (name, source) in sources {
+        let prior: ExplorationPrior = source.compile(&task);
+        let run = || {
+            learn(task.mdp(), &prior, &config, SEED, |_, _| {
+                ControlFlow::Continue(())
+            })
+            .unwrap()
+        };
+        group.throughput(Throughput::Elements(run().total_steps()));
+        group.bench_function(name, |b| b.iter(run));
+    }
+    group.finish();
+}
+
+fn priors_from_training_tasks(
+    layout: &std::sync::Arc<Layout>,
+    rng: &mut Xoshiro256PlusPlus,
+) -> (PriorTable, PriorTable) {
+    let mut state = PriorTable::new(6, &Pseudocount::Uniform(1.0)).unwrap();
+    let mut phi3 = state.clone();
+    for _ in 0..35 {
+        let task = FactoryTask::new(layout.clone(), Task::random(4, rng));
+        let solution = value_iteration(task.mdp(), 0.99);
+        state
+            .add_policy(&task.policy_entries(&solution, KeyScheme::State), 1.0)
+            .unwrap();
+        phi3.add_policy(&task.policy_entries(&solution, KeyScheme::Phi3), 1.0)
+            .unwrap();
+    }
+    (state, phi3)
+}
+
+criterion_group!(benches, learner_steps);
+criterion_main!(benches);

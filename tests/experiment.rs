@@ -1,0 +1,129 @@
+//! The experiments through the library on the reduced `--quick` protocol, and
+//! the `experiment` command through the binary.
+
+use std::process::Command;
+
+use action_priors::experiment::{self, Figure, FigureData, Settings};
+
+fn quick(figure: Figure, threads: usize) -> FigureData {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    let settings = Settings {
+        quick: true,
+        ..Settings::default()
+    };
+    experiment::run_figure(figure, &settings, &pool, &|| ()).unwrap()
+}
+
+#[test]
+fn the_same_seed_gives_identical_curves_whatever_the_threads() {
+    let one = quick(Figure::Fig3, 1);
+    let two = quick(Figure::Fig3, 2);
+    assert_eq!(one, two);
+}
+
+#[test]
+fn a_learned_prior_beats_uniform_exploration_early_in_fig2() {
+    let data = quick(Figure::Fig2, 2);
+    let early = data.protocol.episodes / 10;
+    let uniform = data.series("uniform").unwrap();
+    let learned = data.series("learned").unwrap();
+    // The margin is two standard errors of the difference of the early means,
+    // from the runs' own spread (the mean per-episode standard deviation).
+    let spread = |s: &experiment::Series| {
+        s.points[..early].iter().map(|p| p.std).sum::<f64>() / early as f64
+    };
+    let runs = data.protocol.runs as f64;
+    let margin = 2.0 * ((spread(uniform).powi(2) + spread(learned).powi(2)) / runs).sqrt();
+    let gain = learned.mean_of_first(early) - uniform.mean_of_first(early);
+    assert!(
+        gain > margin,
+        "learned - uniform = {gain:.0}, margin {margin:.0}"
+    );
+}
+
+#[test]
+fn the_lifelong_figures_have_a_point_per_prior_task_and_an_optimal_line() {
+    let data = quick(Figure::Fig4, 2);
+    let tasks = data.protocol.prior_tasks;
+    for method in ["uniform", "prior", "optimal"] {
+        let series = data.series(method).unwrap();
+        let xs: Vec<usize> = series.points.iter().map(|p| p.x).collect();
+        assert_eq!(xs, (0..=tasks).collect::<Vec<_>>(), "{method}");
+    }
+    let optimal = data.series("optimal").unwrap();
+    let uniform = data.series("uniform").unwrap();
+    assert!(
+        optimal
+            .points
+            .iter()
+            .zip(&uniform.points)
+            .all(|(o, u)| o.mean > u.mean)
+    );
+}
+
+fn binary() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_action-priors"))
+}
+
+#[test]
+fn the_command_writes_csv_svg_and_png_and_reports_its_speed() {
+    let out = tempfile::tempdir().unwrap();
+    let output = binary()
+        .args(["experiment", "fig3", "--quick", "--threads", "2", "--out"])
+        .arg(out.path())
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let csv = std::fs::read_to_string(out.path().join("fig3.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some("method,x,mean,std,runs"));
+    let methods: std::collections::BTreeSet<&str> =
+        lines.map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(
+        methods,
+        ["optimal", "prior", "uniform"].into_iter().collect()
+    );
+    let svg = std::fs::read_to_string(out.path().join("fig3.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("prior tasks"));
+    let png = std::fs::read(out.path().join("fig3.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let stderr = String::from_utf8(output.stderr).unwrap();
+    let last = stderr.lines().last().unwrap();
+    let fields: Vec<&str> = last
+        .split(' ')
+        .map(|f| f.split('=').next().unwrap())
+        .collect();
+    assert_eq!(fields, ["steps", "seconds", "steps_per_s"], "{last}");
+}
+
+#[test]
+fn bad_arguments_get_a_one_line_error_exit_code_2_and_write_nothing() {
+    let cases: [&[&str]; 4] = [
+        &["fig5"],
+        &["fig2", "--runs", "0"],
+        &["fig2", "--task-size", "10"],
+        &["fig3", "--task-size", "0"],
+    ];
+    for args in cases {
+        let parent = tempfile::tempdir().unwrap();
+        let out = parent.path().join("out");
+        let output = binary()
+            .arg("experiment")
+            .args(args)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8(output.stderr).unwrap();
+        assert_eq!(output.status.code(), Some(2), "{args:?}: {stderr}");
+        assert_eq!(stderr.lines().count(), 1, "{args:?}: {stderr}");
+        assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    }
+}
