@@ -85,7 +85,13 @@ pub fn value_iteration(mdp: &DenseMdp, gamma: f64) -> Solution {
     }
     let q = (0..mdp.n_states() as StateId)
         .flat_map(|s| (0..n_actions).map(move |a| (s, a)))
-        .map(|(s, a)| if mdp.is_terminal(s) { 0.0 } else { backup(&v, s, a) })
+        .map(|(s, a)| {
+            if mdp.is_terminal(s) {
+                0.0
+            } else {
+                backup(&v, s, a)
+            }
+        })
         .collect();
     let mut solution = Solution {
         q,

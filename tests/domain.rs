@@ -63,8 +63,7 @@ fn bfs(layout: &Layout, sources: &[(i64, i64)]) -> HashMap<(i64, i64), u32> {
 }
 
 fn cells(layout: &Layout) -> impl Iterator<Item = (i64, i64)> + '_ {
-    (0..layout.height() as i64)
-        .flat_map(move |y| (0..layout.width() as i64).map(move |x| (x, y)))
+    (0..layout.height() as i64).flat_map(move |y| (0..layout.width() as i64).map(move |x| (x, y)))
 }
 
 fn assert_all_open_cells_connected(layout: &Layout) {
@@ -138,10 +137,10 @@ fn procuring_at_the_point_of_an_unprocured_task_component_earns_10_and_holds_it(
 fn procuring_anywhere_else_costs_10_and_changes_nothing() {
     let task = two_component_task();
     for (cell, status) in [
-        (PROCURE_1, [Unprocured, Unprocured]),  // component 1 is not in the task
-        (PROCURE_2, [Procured, Unprocured]),    // already procured
-        (PROCURE_2, [Assembled, Unprocured]),   // already assembled
-        (START, [Unprocured, Unprocured]),      // not at a point
+        (PROCURE_1, [Unprocured, Unprocured]), // component 1 is not in the task
+        (PROCURE_2, [Procured, Unprocured]),   // already procured
+        (PROCURE_2, [Assembled, Unprocured]),  // already assembled
+        (START, [Unprocured, Unprocured]),     // not at a point
         (ASSEMBLE_2, [Unprocured, Unprocured]), // an assembly point
     ] {
         assert_eq!(
@@ -287,7 +286,10 @@ fn check_modified(layout: &Layout) {
 
     let doors = walls
         .iter()
-        .filter(|wall| wall.iter().any(|&(x, y)| layout.terrain(x, y) != Terrain::Wall))
+        .filter(|wall| {
+            wall.iter()
+                .any(|&(x, y)| layout.terrain(x, y) != Terrain::Wall)
+        })
         .count();
     assert!((8..12).contains(&doors), "{doors} of 12 walls have doors");
 
@@ -455,7 +457,8 @@ fn each_key_scheme_gives_the_documented_values_at_a_hand_checked_state() {
 #[test]
 fn the_flag_counts_what_is_left_to_procure_and_to_assemble() {
     let task = two_component_task();
-    let key = |cell, status: &[Status], scheme| task.key(task.state_id(cell, status).unwrap(), scheme);
+    let key =
+        |cell, status: &[Status], scheme| task.key(task.state_id(cell, status).unwrap(), scheme);
     assert_eq!(
         key(PROCURE_2, &[Assembled, Procured], KeyScheme::Phi1),
         Key::new([2, 1])
@@ -505,7 +508,10 @@ fn policy_entries_cover_every_non_terminal_state_with_its_best_actions() {
     let entries = task.policy_entries(&solution, KeyScheme::State);
     assert_eq!(entries.len(), 294 * 2);
     let at_p2 = Key::new([12, 16, 0, 1, 0, 0, 0, 0, 0, 0, 0]);
-    let best = entries.iter().find(|(key, _)| *key == at_p2).map(|(_, best)| best);
+    let best = entries
+        .iter()
+        .find(|(key, _)| *key == at_p2)
+        .map(|(_, best)| best);
     assert_eq!(best, Some(&vec![Action::Procure.index()]));
 }
 
@@ -591,5 +597,8 @@ fn value_iteration_solves_a_tiny_mdp_and_reports_ties_as_ties() {
 #[test]
 fn the_optimal_return_is_negative_infinity_when_no_terminal_state_is_reachable() {
     let mdp = DenseMdp::new(1, 0, vec![0, 1], vec![-1.0, 0.0], vec![false, true]);
-    assert_eq!(value_iteration(&mdp, 0.5).optimal_return(), f64::NEG_INFINITY);
+    assert_eq!(
+        value_iteration(&mdp, 0.5).optimal_return(),
+        f64::NEG_INFINITY
+    );
 }

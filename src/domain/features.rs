@@ -61,7 +61,9 @@ impl KeyScheme {
     /// The name of each value of a key, in order; their number is the key's length.
     pub fn feature_names(&self) -> &'static [&'static str] {
         match self {
-            KeyScheme::State => &["x", "y", "o1", "o2", "o3", "o4", "o5", "o6", "o7", "o8", "o9"],
+            KeyScheme::State => &[
+                "x", "y", "o1", "o2", "o3", "o4", "o5", "o6", "o7", "o8", "o9",
+            ],
             KeyScheme::CellFlag => &["x", "y", "flag"],
             KeyScheme::Phi1 => &["terrain", "flag"],
             KeyScheme::Phi2 => &["terrain_n", "terrain_s", "terrain_e", "terrain_w"],

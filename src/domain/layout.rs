@@ -238,12 +238,18 @@ impl Layout {
 
     /// The component whose procurement point is at `cell`, if any.
     pub fn procure_at(&self, cell: (i64, i64)) -> Option<u8> {
-        self.procure.iter().position(|&p| p == cell).map(|c| c as u8)
+        self.procure
+            .iter()
+            .position(|&p| p == cell)
+            .map(|c| c as u8)
     }
 
     /// The component whose assembly point is at `cell`, if any.
     pub fn assembly_at(&self, cell: (i64, i64)) -> Option<u8> {
-        self.assemble.iter().position(|&p| p == cell).map(|c| c as u8)
+        self.assemble
+            .iter()
+            .position(|&p| p == cell)
+            .map(|c| c as u8)
     }
 
     /// The open cell that `action` moves to from open cell `cell`; None if it

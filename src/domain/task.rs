@@ -254,11 +254,5 @@ fn compile(layout: &Layout, task: &Task, combinations: u32) -> DenseMdp {
     let start_cell = layout
         .open_index(start.0, start.1)
         .expect("a layout's start is an open cell");
-    DenseMdp::new(
-        Action::ALL.len(),
-        id(start_cell, 0),
-        next,
-        reward,
-        terminal,
-    )
+    DenseMdp::new(Action::ALL.len(), id(start_cell, 0), next, reward, terminal)
 }
