@@ -1,6 +1,7 @@
 //! The factory domains and the solver against the rules of `factory-domain.md`.
 
-use std::collections::{HashMap, VecDeque};
+use std::cmp::Reverse;
+use std::collections::{BinaryHeap, HashMap, VecDeque};
 use std::sync::Arc;
 
 use action_priors::domain::{
@@ -246,6 +247,73 @@ fn the_optimal_return_of_component_2_matches_the_route_worked_out_by_hand() {
     let task = FactoryTask::new(Layout::fixed(), Task::new(&[1]).unwrap());
     let solution = value_iteration(task.mdp(), 0.99);
     assert_eq!(solution.optimal_return(), 75.0);
+}
+
+/// The cheapest movement cost from `from` to every cell: entering an express
+/// cell costs 1, any other open cell 2.
+fn travel_costs(layout: &Layout, from: (i64, i64)) -> HashMap<(i64, i64), u32> {
+    let mut cost = HashMap::from([(from, 0)]);
+    let mut queue = BinaryHeap::from([Reverse((0, from))]);
+    while let Some(Reverse((c, (x, y)))) = queue.pop() {
+        if c > cost[&(x, y)] {
+            continue;
+        }
+        for next in [(x, y + 1), (x, y - 1), (x + 1, y), (x - 1, y)] {
+            let step = match layout.terrain(next.0, next.1) {
+                Terrain::Wall => continue,
+                Terrain::Express => 1,
+                _ => 2,
+            };
+            if cost.get(&next).is_none_or(|&old| c + step < old) {
+                cost.insert(next, c + step);
+                queue.push(Reverse((c + step, next)));
+            }
+        }
+    }
+    cost
+}
+
+/// The cheapest way from `at` through every component's remaining stations
+/// (`legs`: procurement point, then assembly point), in any order.
+fn cheapest_route(
+    costs: &HashMap<(i64, i64), HashMap<(i64, i64), u32>>,
+    at: (i64, i64),
+    legs: &[&[(i64, i64)]],
+) -> u32 {
+    (0..legs.len())
+        .filter(|&i| !legs[i].is_empty())
+        .map(|i| {
+            let mut rest = legs.to_vec();
+            rest[i] = &legs[i][1..];
+            costs[&at][&legs[i][0]] + cheapest_route(costs, legs[i][0], &rest)
+        })
+        .min()
+        .unwrap_or(0)
+}
+
+#[test]
+fn the_optimal_return_of_four_component_tasks_is_that_of_the_cheapest_order_of_visits() {
+    let layout = Layout::fixed();
+    let stations: Vec<(i64, i64)> = (0..N_COMPONENTS as u8)
+        .flat_map(|c| [layout.procure_point(c), layout.assembly_point(c)])
+        .chain([START])
+        .collect();
+    let costs = stations
+        .iter()
+        .map(|&s| (s, travel_costs(&layout, s)))
+        .collect();
+    for components in [[0, 3, 5, 8], [1, 2, 4, 7], [0, 1, 2, 3]] {
+        let legs: Vec<[(i64, i64); 2]> = components
+            .iter()
+            .map(|&c| [layout.procure_point(c), layout.assembly_point(c)])
+            .collect();
+        let legs: Vec<&[(i64, i64)]> = legs.iter().map(|leg| leg.as_slice()).collect();
+        // 4 x (10 procure + 10 assemble) + 100 for completing, less the moves.
+        let expected = 180.0 - f64::from(cheapest_route(&costs, START, &legs));
+        let task = FactoryTask::new(layout.clone(), Task::new(&components).unwrap());
+        let solution = value_iteration(task.mdp(), 0.99);
+        assert_eq!(solution.optimal_return(), expected, "{components:?}");
+    }
 }
 
 // --- The modified factory ---
@@ -545,15 +613,7 @@ fn a_random_task_of_ten_components_panics() {
 }
 
 #[test]
-fn a_map_with_a_missing_station_is_rejected() {
-    let map = "#####\n#S1A#\n#####\n";
-    assert_eq!(
-        Layout::parse(map),
-        Err(DomainError::MapSymbolCount {
-            symbol: '2',
-            count: 0
-        })
-    );
+fn maps_with_unknown_symbols_missing_stations_or_unreachable_cells_are_rejected() {
     assert_eq!(
         Layout::parse("#?#"),
         Err(DomainError::MapSymbol {
@@ -562,6 +622,27 @@ fn a_map_with_a_missing_station_is_rejected() {
             y: 0
         })
     );
+    assert_eq!(
+        Layout::parse("#####\n#S1A#\n#####\n"),
+        Err(DomainError::MapSymbolCount {
+            symbol: '2',
+            count: 0
+        })
+    );
+    assert_eq!(Layout::parse("##\n#"), Err(DomainError::MapShape));
+    let island = "\
+######################
+#S123456789ABCDEFGHI##
+####################.#
+######################";
+    assert_eq!(
+        Layout::parse(island),
+        Err(DomainError::Disconnected {
+            reachable: 19,
+            open: 20
+        })
+    );
+    assert!(Layout::parse(&island.replace(".#\n", "##\n")).is_ok());
 }
 
 // --- Solver ---

@@ -182,7 +182,9 @@ impl Layout {
                 open: layout.open.len(),
             });
         }
-        layout.distance = (layout.procure.iter())
+        layout.distance = layout
+            .procure
+            .iter()
             .chain(&layout.assemble)
             .flat_map(|&station| layout.bfs(station))
             .collect();
