@@ -249,9 +249,12 @@ fn the_optimal_return_of_component_2_matches_the_route_worked_out_by_hand() {
     assert_eq!(solution.optimal_return(), 75.0);
 }
 
+/// The cheapest movement cost to each cell.
+type TravelCosts = HashMap<(i64, i64), u32>;
+
 /// The cheapest movement cost from `from` to every cell: entering an express
 /// cell costs 1, any other open cell 2.
-fn travel_costs(layout: &Layout, from: (i64, i64)) -> HashMap<(i64, i64), u32> {
+fn travel_costs(layout: &Layout, from: (i64, i64)) -> TravelCosts {
     let mut cost = HashMap::from([(from, 0)]);
     let mut queue = BinaryHeap::from([Reverse((0, from))]);
     while let Some(Reverse((c, (x, y)))) = queue.pop() {
@@ -276,7 +279,7 @@ fn travel_costs(layout: &Layout, from: (i64, i64)) -> HashMap<(i64, i64), u32> {
 /// The cheapest way from `at` through every component's remaining stations
 /// (`legs`: procurement point, then assembly point), in any order.
 fn cheapest_route(
-    costs: &HashMap<(i64, i64), HashMap<(i64, i64), u32>>,
+    costs: &HashMap<(i64, i64), TravelCosts>,
     at: (i64, i64),
     legs: &[&[(i64, i64)]],
 ) -> u32 {
