@@ -47,9 +47,8 @@ impl Solution {
 /// Solves `mdp` for discount `gamma` in (0, 1).
 ///
 /// Gauss-Seidel sweeps (values updated in place) until the largest change
-/// guarantees values within 1e-10 of the optimum; in the deterministic factory
-/// the sweeps reach the exact fixed point after about as many sweeps as the
-/// longest optimal path has steps.
+/// guarantees values within 1e-10 of the optimum. A four-component task of
+/// the fixed factory (23,814 states) takes about 20 ms in release.
 ///
 /// # Panics
 ///

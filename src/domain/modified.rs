@@ -28,8 +28,9 @@ impl Layout {
     /// lattice plus 0 to 3 of its 4 remaining walls, so the zones are
     /// connected and at least one inter-zone wall stays closed. Each zone
     /// then gets 1 to 3 straight wall segments of 1 to 4 cells, laid cell by
-    /// cell; a cell that would disconnect the floor, or that is a doorway or
-    /// next to one, ends its segment. Two random zones hold the procurement
+    /// cell; the segment ends at a cell outside the zone, already a wall, next
+    /// to a doorway (so every doorway stays usable), or whose wall would
+    /// disconnect the floor. Two random zones hold the procurement
     /// points and two others the assembly points, 4 in one zone of each pair
     /// and 5 in the other, on random free cells and bound to the components
     /// at random. The start is a random free cell that is not a station.
