@@ -5,9 +5,11 @@
 //! and seed give the same curve bit for bit.
 
 mod exploration;
+mod online;
 mod schedule;
 
 pub use exploration::ExplorationPrior;
+pub use online::{Decision, Observation, OnlineConfig, OnlineError, OnlineQsap};
 pub use schedule::Schedule;
 
 use std::ops::ControlFlow;
@@ -261,30 +263,66 @@ impl Learned {
     }
 }
 
-/// Runs epsilon-QSAP for `config.episodes` episodes, or until `after_episode`
-/// breaks (to cancel, or to stream progress).
-pub fn learn(
-    mdp: &DenseMdp,
-    prior: &ExplorationPrior,
-    config: &LearnerConfig,
-    seed: u64,
-    mut after_episode: impl FnMut(usize, &EpisodeStats) -> ControlFlow<()>,
-) -> Result<Learned, LearnerError> {
-    config.validate()?;
-    if prior.n_states() != mdp.n_states() || prior.n_actions() != mdp.n_actions() {
-        return Err(LearnerError::PriorShape {
-            prior: prior.n_states(),
-            prior_actions: prior.n_actions(),
-            mdp: mdp.n_states(),
-            mdp_actions: mdp.n_actions(),
-        });
+/// epsilon-QSAP on one MDP, an episode at a time: what [`learn`] loops over,
+/// and what a caller advancing several repeats in lockstep drives itself.
+pub struct Qsap<'a> {
+    mdp: &'a DenseMdp,
+    prior: &'a ExplorationPrior,
+    config: &'a LearnerConfig,
+    rng: Xoshiro256PlusPlus,
+    q: QTable,
+    episode: usize,
+}
+
+impl<'a> Qsap<'a> {
+    pub fn new(
+        mdp: &'a DenseMdp,
+        prior: &'a ExplorationPrior,
+        config: &'a LearnerConfig,
+        seed: u64,
+    ) -> Result<Self, LearnerError> {
+        config.validate()?;
+        if prior.n_states() != mdp.n_states() || prior.n_actions() != mdp.n_actions() {
+            return Err(LearnerError::PriorShape {
+                prior: prior.n_states(),
+                prior_actions: prior.n_actions(),
+                mdp: mdp.n_states(),
+                mdp_actions: mdp.n_actions(),
+            });
+        }
+        Ok(Qsap {
+            mdp,
+            prior,
+            config,
+            rng: Xoshiro256PlusPlus::seed_from_u64(seed),
+            q: QTable::new(mdp.n_states(), mdp.n_actions(), config.initial_q),
+            episode: 0,
+        })
     }
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
-    let mut q = QTable::new(mdp.n_states(), mdp.n_actions(), config.initial_q);
-    let mut episodes = Vec::with_capacity(config.episodes);
-    for episode in 0..config.episodes {
-        let epsilon = config.epsilon.at(episode);
-        let learning_rate = config.learning_rate.at(episode);
+
+    /// Episodes run so far.
+    pub fn episodes_done(&self) -> usize {
+        self.episode
+    }
+
+    pub fn q(&self) -> &QTable {
+        &self.q
+    }
+
+    /// One episode of Algorithm 1 (lines 3-9), with this episode's epsilon
+    /// and learning rate.
+    pub fn run_episode(&mut self) -> EpisodeStats {
+        let Qsap {
+            mdp,
+            prior,
+            config,
+            rng,
+            q,
+            episode,
+        } = self;
+        let epsilon = config.epsilon.at(*episode);
+        let learning_rate = config.learning_rate.at(*episode);
+        *episode += 1;
         let mut state = mdp.start();
         let mut stats = EpisodeStats {
             total_reward: 0.0,
@@ -294,40 +332,50 @@ pub fn learn(
         loop {
             if stats.steps == config.step_cap {
                 stats.capped = true;
-                break;
+                return stats;
             }
-            let action = select_action(
-                &q,
-                prior,
-                state,
-                epsilon,
-                config.tie_break,
-                config.draw,
-                &mut rng,
-            );
+            let action =
+                select_action(q, prior, state, epsilon, config.tie_break, config.draw, rng);
             let (next, reward) = mdp.step(state, action);
             let terminal = mdp.is_terminal(next);
-            q.update(
-                state,
-                action,
-                reward,
-                (!terminal).then_some(next),
-                config.gamma,
-                learning_rate,
-            );
+            let future = (!terminal).then_some(next);
+            q.update(state, action, reward, future, config.gamma, learning_rate);
             stats.total_reward += reward;
             stats.steps += 1;
             state = next;
             if terminal {
-                break;
+                return stats;
             }
         }
+    }
+
+    pub fn into_q(self) -> QTable {
+        self.q
+    }
+}
+
+/// Runs epsilon-QSAP for `config.episodes` episodes, or until `after_episode`
+/// breaks (to cancel, or to stream progress).
+pub fn learn(
+    mdp: &DenseMdp,
+    prior: &ExplorationPrior,
+    config: &LearnerConfig,
+    seed: u64,
+    mut after_episode: impl FnMut(usize, &EpisodeStats) -> ControlFlow<()>,
+) -> Result<Learned, LearnerError> {
+    let mut learner = Qsap::new(mdp, prior, config, seed)?;
+    let mut episodes = Vec::with_capacity(config.episodes);
+    for episode in 0..config.episodes {
+        let stats = learner.run_episode();
         episodes.push(stats);
         if after_episode(episode, &stats).is_break() {
             break;
         }
     }
-    Ok(Learned { episodes, q })
+    Ok(Learned {
+        episodes,
+        q: learner.into_q(),
+    })
 }
 
 #[cfg(test)]
