@@ -5,5 +5,6 @@ pub mod learner;
 pub mod mdp;
 pub mod model;
 pub mod prior;
+pub mod run;
 pub mod solver;
 pub mod store;

@@ -12,7 +12,11 @@ use action_priors::solver::value_iteration;
 
 fn config() -> OnlineConfig {
     OnlineConfig {
-        epsilon: Schedule::Exponential { start: 0.9, decay: 0.995, floor: 0.1 },
+        epsilon: Schedule::Exponential {
+            start: 0.9,
+            decay: 0.995,
+            floor: 0.1,
+        },
         learning_rate: Schedule::Constant(0.5),
         gamma: 0.99,
         initial_q: 0.0,
@@ -27,7 +31,13 @@ fn uniform_prior(n_actions: usize) -> Arc<PriorTable> {
 }
 
 fn step(state: Key, reward: f64, terminal: bool) -> Observation {
-    Observation { state, observation: None, reward, terminal, allowed: None }
+    Observation {
+        state,
+        observation: None,
+        reward,
+        terminal,
+        allowed: None,
+    }
 }
 
 /// The return of following the first greedy action from the start.
@@ -68,7 +78,9 @@ fn a_client_stepped_learner_reaches_the_optimal_return_of_a_single_component_tas
             let (next, r) = mdp.step(state, decision.action.unwrap());
             (state, reward) = (next, r);
             if mdp.is_terminal(state) {
-                let end = learner.step(step(task.key(state, KeyScheme::State), reward, true)).unwrap();
+                let end = learner
+                    .step(step(task.key(state, KeyScheme::State), reward, true))
+                    .unwrap();
                 assert!(end.action.is_none() && end.finished_episode.is_some());
                 break;
             }
@@ -77,20 +89,33 @@ fn a_client_stepped_learner_reaches_the_optimal_return_of_a_single_component_tas
             return;
         }
     }
-    panic!("greedy return {} never reached the optimal {optimal}", greedy_return(&learner, &task));
+    panic!(
+        "greedy return {} never reached the optimal {optimal}",
+        greedy_return(&learner, &task)
+    );
 }
 
 #[test]
 fn the_pmf_puts_one_minus_epsilon_on_the_greedy_actions_and_epsilon_on_theta() {
     let mut prior = PriorTable::new(3, &Pseudocount::Uniform(1.0)).unwrap();
     prior.update(&Key::new(vec![9]), &[2], 2.0).unwrap();
-    let config = OnlineConfig { epsilon: Schedule::Constant(0.4), ..config() };
+    let config = OnlineConfig {
+        epsilon: Schedule::Constant(0.4),
+        ..config()
+    };
     let mut learner = OnlineQsap::new(config, Arc::new(prior), 1).unwrap();
     let first = learner
-        .step(Observation { observation: Some(Key::new(vec![9])), ..step(Key::new(vec![0]), 0.0, false) })
+        .step(Observation {
+            observation: Some(Key::new(vec![9])),
+            ..step(Key::new(vec![0]), 0.0, false)
+        })
         .unwrap();
     // Q is all zero: every action is greedy; theta = (1, 1, 3) / 5.
-    let expected = [0.6 / 3.0 + 0.4 * 0.2, 0.6 / 3.0 + 0.4 * 0.2, 0.6 / 3.0 + 0.4 * 0.6];
+    let expected = [
+        0.6 / 3.0 + 0.4 * 0.2,
+        0.6 / 3.0 + 0.4 * 0.2,
+        0.6 / 3.0 + 0.4 * 0.6,
+    ];
     for (p, e) in first.pmf.iter().zip(expected) {
         assert!((p - e).abs() < 1e-12, "{:?}", first.pmf);
     }
@@ -115,14 +140,29 @@ fn a_mask_removes_actions_from_the_pmf() {
 
 #[test]
 fn bad_steps_are_rejected_and_change_nothing() {
-    let config = OnlineConfig { max_states: 1, ..config() };
+    let config = OnlineConfig {
+        max_states: 1,
+        ..config()
+    };
     let mut learner = OnlineQsap::new(config, uniform_prior(3), 3).unwrap();
     learner.step(step(Key::new(vec![0]), 0.0, false)).unwrap();
     let bad = [
         (step(Key::new(vec![]), 0.0, false), "empty key"),
         (step(Key::new(vec![0]), f64::NAN, false), "nan reward"),
-        (Observation { allowed: Some(vec![true]), ..step(Key::new(vec![0]), 0.0, false) }, "mask"),
-        (Observation { allowed: Some(vec![false; 3]), ..step(Key::new(vec![0]), 0.0, false) }, "empty mask"),
+        (
+            Observation {
+                allowed: Some(vec![true]),
+                ..step(Key::new(vec![0]), 0.0, false)
+            },
+            "mask",
+        ),
+        (
+            Observation {
+                allowed: Some(vec![false; 3]),
+                ..step(Key::new(vec![0]), 0.0, false)
+            },
+            "empty mask",
+        ),
         (step(Key::new(vec![1]), 0.0, false), "over the state limit"),
     ];
     for (observation, case) in bad {
@@ -146,5 +186,9 @@ fn the_committed_policy_is_keyed_by_observation() {
     learner.step(observed(1)).unwrap();
     let policy = learner.greedy_policy();
     assert_eq!(policy.len(), 2);
-    assert!(policy.iter().all(|(key, best)| *key == Key::new(vec![100]) && !best.is_empty()));
+    assert!(
+        policy
+            .iter()
+            .all(|(key, best)| *key == Key::new(vec![100]) && !best.is_empty())
+    );
 }

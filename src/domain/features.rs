@@ -26,7 +26,7 @@ pub(super) fn flag(owed: &Owed) -> i64 {
 }
 
 /// How a state is turned into a prior key.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum KeyScheme {
     State,
     CellFlag,

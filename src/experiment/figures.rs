@@ -1,16 +1,20 @@
-//! The protocol of each figure.
+//! The protocol of each figure, as orchestrations of [`run::execute`]: the
+//! same code that runs a learning run on the service.
 
 use std::ops::ControlFlow;
-use std::sync::Arc;
 
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
 
-use super::{Figure, FigureData, PriorSource, Protocol, Series, Settings, derive_seed};
-use crate::domain::{FactoryTask, HandPrior, KeyScheme, Layout, N_ACTIONS, Task};
-use crate::learner::{ExplorationPrior, LearnerConfig, learn};
-use crate::prior::{Key, PriorTable, Pseudocount};
+use super::{Figure, FigureData, Protocol, Series, Settings, derive_seed};
+use crate::domain::{FactoryTask, KeyScheme, Layout, N_ACTIONS, Task};
+use crate::learner::LearnerConfig;
+use crate::prior::{PriorTable, Pseudocount};
+use crate::run::{
+    Accumulate, Environment, PriorChoice, RunEvent, RunOutcome, RunSpec, TaskChoice, TaskResult,
+    execute,
+};
 use crate::solver::value_iteration;
 
 pub(super) struct Context<'a> {
@@ -42,38 +46,57 @@ impl Context<'_> {
         Xoshiro256PlusPlus::seed_from_u64(self.seed(purpose, index))
     }
 
-    fn empty_prior(&self) -> PriorTable {
-        PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(self.settings.pseudocount))
-            .expect("pseudocount validated with the settings")
+    /// A single-repeat run of run `run` of the figure.
+    fn spec(
+        &self,
+        environment: Environment,
+        task: TaskChoice,
+        prior: PriorChoice,
+        run: usize,
+    ) -> RunSpec {
+        RunSpec {
+            environment,
+            task,
+            prior,
+            accumulate_scheme: self.settings.key_scheme,
+            hand_weight: self.protocol.prior_tasks as f64,
+            pseudocount: self.settings.pseudocount,
+            repeats: 1,
+            tasks: 1,
+            lifelong: false,
+            accumulate: Accumulate::Solved,
+            learner: self.learner.clone(),
+            seed: self.seed(Purpose::Learning, run as u64),
+        }
     }
 
-    /// Learns `task` with `prior`; returns the reward of every episode and the steps.
-    fn learn(&self, task: &FactoryTask, prior: &ExplorationPrior, seed: u64) -> (Vec<f64>, u64) {
-        let learned = learn(task.mdp(), prior, &self.learner, seed, |_, _| {
+    fn execute(&self, spec: &RunSpec, stored: Option<&PriorTable>) -> RunOutcome {
+        let observer = |event: RunEvent| {
+            if let RunEvent::TaskFinished { .. } = event {
+                (self.on_learning_run)();
+            }
             ControlFlow::Continue(())
-        })
-        .expect("learner configuration validated with the settings");
-        (self.on_learning_run)();
-        let rewards = learned.episodes.iter().map(|e| e.total_reward).collect();
-        (rewards, learned.total_steps())
-    }
-
-    /// The optimal policy of `task` read under each of `schemes`, and its return.
-    fn solve(&self, task: &FactoryTask, schemes: &[KeyScheme]) -> (Vec<PolicyEntries>, f64) {
-        let solution = value_iteration(task.mdp(), self.learner.gamma);
-        let entries = schemes
-            .iter()
-            .map(|&s| task.policy_entries(&solution, s))
-            .collect();
-        (entries, solution.optimal_return())
+        };
+        execute(spec, stored, observer).expect("run specs are built from validated settings")
     }
 
     /// One prior per scheme from the solved policies of `tasks`, each weighted 1.
     fn learned_priors(&self, tasks: &[FactoryTask], schemes: &[KeyScheme]) -> Vec<PriorTable> {
-        let mut tables = vec![self.empty_prior(); schemes.len()];
+        let empty = PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(self.settings.pseudocount))
+            .expect("pseudocount validated with the settings");
+        let mut tables = vec![empty; schemes.len()];
         // Solved in parallel, a few at a time, so that entries never pile up.
         for chunk in tasks.chunks(2 * rayon::current_num_threads()) {
-            let solved: Vec<_> = chunk.par_iter().map(|t| self.solve(t, schemes).0).collect();
+            let solved: Vec<Vec<_>> = chunk
+                .par_iter()
+                .map(|task| {
+                    let solution = value_iteration(task.mdp(), self.learner.gamma);
+                    schemes
+                        .iter()
+                        .map(|&s| task.policy_entries(&solution, s))
+                        .collect()
+                })
+                .collect();
             for entries in solved {
                 for (table, entries) in tables.iter_mut().zip(entries) {
                     table
@@ -86,25 +109,20 @@ impl Context<'_> {
     }
 }
 
-type PolicyEntries = Vec<(Key, Vec<usize>)>;
-
-/// Learning curves per method from `(run, method) -> (curve, steps)`.
-fn curves_by_method(
-    cx: &Context,
-    job: impl Fn(usize, usize) -> (Vec<f64>, u64) + Sync,
-) -> FigureData {
+/// Learning curves per method from `(run, method) -> outcome` of one task.
+fn curves_by_method(cx: &Context, job: impl Fn(usize, usize) -> RunOutcome + Sync) -> FigureData {
     let methods = cx.figure.methods();
     let jobs: Vec<(usize, usize)> = (0..cx.protocol.runs)
         .flat_map(|run| (0..methods.len()).map(move |m| (run, m)))
         .collect();
-    let results: Vec<(Vec<f64>, u64)> = jobs.par_iter().map(|&(run, m)| job(run, m)).collect();
+    let outcomes: Vec<RunOutcome> = jobs.par_iter().map(|&(run, m)| job(run, m)).collect();
     let series = (0..methods.len())
         .map(|m| {
             let runs: Vec<Vec<f64>> = jobs
                 .iter()
-                .zip(&results)
+                .zip(&outcomes)
                 .filter(|((_, method), _)| *method == m)
-                .map(|(_, (curve, _))| curve.clone())
+                .map(|(_, outcome)| outcome.tasks[0].curve.iter().map(|p| p.mean).collect())
                 .collect();
             Series::from_runs(methods[m], 1, &runs)
         })
@@ -113,7 +131,7 @@ fn curves_by_method(
         figure: cx.figure,
         protocol: cx.protocol,
         series,
-        steps: results.iter().map(|(_, steps)| steps).sum(),
+        steps: outcomes.iter().map(|o| o.steps).sum(),
     }
 }
 
@@ -130,27 +148,18 @@ pub(super) fn fig2(cx: &Context) -> FigureData {
         .collect();
     let scheme = cx.settings.key_scheme;
     let learned = cx.learned_priors(&training, &[scheme]).remove(0);
-    let hand = |kind| PriorSource::Hand {
-        kind,
-        weight: p.prior_tasks as f64,
-        pseudocount: cx.settings.pseudocount,
-    };
-    let sources = [
-        PriorSource::Uniform,
-        PriorSource::Learned {
-            table: &learned,
-            scheme,
-        },
-        hand(HandPrior::Expert),
-        hand(HandPrior::Incorrect),
+    let priors = [
+        PriorChoice::Uniform,
+        PriorChoice::Stored { scheme },
+        PriorChoice::Expert,
+        PriorChoice::Incorrect,
     ];
     curves_by_method(cx, |run, method| {
-        let task_of_run = Task::random(p.task_size, &mut cx.rng(Purpose::TestTask, run as u64));
-        let task = FactoryTask::new(layout.clone(), task_of_run);
-        cx.learn(
-            &task,
-            &sources[method].compile(&task),
-            cx.seed(Purpose::Learning, run as u64),
+        let test_task = Task::random(p.task_size, &mut cx.rng(Purpose::TestTask, run as u64));
+        let task = TaskChoice::Components(test_task.components().to_vec());
+        cx.execute(
+            &cx.spec(Environment::Fixed, task, priors[method], run),
+            Some(&learned),
         )
     })
 }
@@ -161,64 +170,41 @@ pub(super) fn fig2(cx: &Context) -> FigureData {
 /// of learning task n; "optimal" is the return of task n's optimal policy.
 pub(super) fn lifelong(cx: &Context) -> FigureData {
     let p = cx.protocol;
-    let layout = Layout::fixed();
-    let scheme = cx.settings.key_scheme;
-    let per_run: Vec<([Vec<f64>; 3], u64)> = (0..p.runs)
+    let per_run: Vec<[RunOutcome; 2]> = (0..p.runs)
         .into_par_iter()
         .map(|run| {
-            let mut rng = cx.rng(Purpose::TrainingTasks, run as u64);
-            let tasks: Vec<FactoryTask> = (0..=p.prior_tasks)
-                .map(|_| FactoryTask::new(layout.clone(), Task::random(p.task_size, &mut rng)))
-                .collect();
-            // The priors depend on each other in sequence; the learning does not.
-            let mut accumulated = cx.empty_prior();
-            let mut priors = Vec::with_capacity(tasks.len());
-            let mut optimal = Vec::with_capacity(tasks.len());
-            for task in &tasks {
-                priors.push(
-                    PriorSource::Learned {
-                        table: &accumulated,
-                        scheme,
-                    }
-                    .compile(task),
-                );
-                let (mut entries, optimal_return) = cx.solve(task, &[scheme]);
-                accumulated
-                    .add_policy(&entries.remove(0), 1.0)
-                    .expect("solved policies are valid");
-                optimal.push(optimal_return);
-            }
-            let learned: Vec<(f64, f64, u64)> = (0..tasks.len())
-                .into_par_iter()
-                .map(|n| {
-                    let seed = derive_seed(cx.seed(Purpose::Learning, run as u64), &[n as u64]);
-                    let uniform = PriorSource::Uniform.compile(&tasks[n]);
-                    let mean = |curve: &[f64]| curve.iter().sum::<f64>() / curve.len() as f64;
-                    let (from_scratch, scratch_steps) = cx.learn(&tasks[n], &uniform, seed);
-                    let (with_prior, prior_steps) = cx.learn(&tasks[n], &priors[n], seed);
-                    (
-                        mean(&from_scratch),
-                        mean(&with_prior),
-                        scratch_steps + prior_steps,
-                    )
-                })
-                .collect();
-            let uniform = learned.iter().map(|l| l.0).collect();
-            let prior = learned.iter().map(|l| l.1).collect();
-            ([uniform, prior, optimal], learned.iter().map(|l| l.2).sum())
+            let from_scratch = RunSpec {
+                tasks: p.prior_tasks + 1,
+                ..cx.spec(
+                    Environment::Fixed,
+                    TaskChoice::Random { size: p.task_size },
+                    PriorChoice::Uniform,
+                    run,
+                )
+            };
+            let accumulating = RunSpec {
+                lifelong: true,
+                ..from_scratch.clone()
+            };
+            [
+                cx.execute(&from_scratch, None),
+                cx.execute(&accumulating, None),
+            ]
         })
         .collect();
-    let series = cx
-        .figure
-        .methods()
-        .iter()
-        .enumerate()
-        .map(|(m, method)| {
-            let runs: Vec<Vec<f64>> = per_run.iter().map(|(r, _)| r[m].clone()).collect();
-            Series::from_runs(method, 0, &runs)
-        })
-        .collect();
-    let steps = per_run.iter().map(|(_, steps)| steps).sum();
+    let per_task = |value: &dyn Fn(&[RunOutcome; 2]) -> Vec<f64>| -> Vec<Vec<f64>> {
+        per_run.iter().map(value).collect()
+    };
+    let uniform =
+        per_task(&|[scratch, _]| scratch.tasks.iter().map(TaskResult::mean_reward).collect());
+    let prior = per_task(&|[_, acc]| acc.tasks.iter().map(TaskResult::mean_reward).collect());
+    let optimal = per_task(&|[_, acc]| acc.tasks.iter().map(|t| t.optimal_return).collect());
+    let series = vec![
+        Series::from_runs("uniform", 0, &uniform),
+        Series::from_runs("prior", 0, &prior),
+        Series::from_runs("optimal", 0, &optimal),
+    ];
+    let steps = per_run.iter().flatten().map(|o| o.steps).sum();
     FigureData {
         figure: cx.figure,
         protocol: p,
@@ -240,31 +226,26 @@ pub(super) fn fig6(cx: &Context) -> FigureData {
         KeyScheme::Phi3,
         KeyScheme::Phi4,
     ];
-    let task_on_new_layout = |purpose, index: u64| {
-        let layout = Arc::new(Layout::modified(
-            cx.seed(Purpose::Layout, index * 2 + purpose as u64),
-        ));
-        let task = Task::random(p.task_size, &mut cx.rng(purpose, index));
-        FactoryTask::new(layout, task)
-    };
     let training: Vec<FactoryTask> = (0..p.prior_tasks as u64)
-        .map(|i| task_on_new_layout(Purpose::TrainingTasks, i))
+        .map(|i| {
+            let layout = Layout::modified(cx.seed(Purpose::Layout, i));
+            let task = Task::random(p.task_size, &mut cx.rng(Purpose::TrainingTasks, i));
+            FactoryTask::new(layout.into(), task)
+        })
         .collect();
     let tables = cx.learned_priors(&training, &schemes);
     drop(training);
     curves_by_method(cx, |run, method| {
-        let task = task_on_new_layout(Purpose::TestTask, run as u64);
-        let source = match method {
-            0 => PriorSource::Uniform,
-            m => PriorSource::Learned {
-                table: &tables[m - 1],
-                scheme: schemes[m - 1],
-            },
+        let (prior, stored) = match method {
+            0 => (PriorChoice::Uniform, None),
+            m => (
+                PriorChoice::Stored {
+                    scheme: schemes[m - 1],
+                },
+                Some(&tables[m - 1]),
+            ),
         };
-        cx.learn(
-            &task,
-            &source.compile(&task),
-            cx.seed(Purpose::Learning, run as u64),
-        )
+        let task = TaskChoice::Random { size: p.task_size };
+        cx.execute(&cx.spec(Environment::Modified, task, prior, run), stored)
     })
 }

@@ -1,9 +1,9 @@
 //! Means and spreads over independent runs.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// One point of a figure: the mean and sample standard deviation over runs.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Point {
     pub x: usize,
     pub mean: f64,
@@ -12,7 +12,7 @@ pub struct Point {
 }
 
 /// One line of a figure.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Series {
     pub method: String,
     pub points: Vec<Point>,

@@ -1,0 +1,141 @@
+//! Learning runs through the library, as the service executes them.
+
+use std::ops::ControlFlow;
+
+use action_priors::domain::KeyScheme;
+use action_priors::learner::LearnerConfig;
+use action_priors::run::{
+    Accumulate, Environment, PriorChoice, RunError, RunEvent, RunSpec, TaskChoice, execute,
+};
+
+fn spec() -> RunSpec {
+    RunSpec {
+        environment: Environment::Fixed,
+        task: TaskChoice::Random { size: 1 },
+        prior: PriorChoice::Uniform,
+        accumulate_scheme: KeyScheme::State,
+        hand_weight: 35.0,
+        pseudocount: 1.0,
+        repeats: 3,
+        tasks: 1,
+        lifelong: false,
+        accumulate: Accumulate::Solved,
+        learner: LearnerConfig::paper(40),
+        seed: 5,
+    }
+}
+
+fn run_to_end(spec: &RunSpec) -> action_priors::run::RunOutcome {
+    execute(spec, None, |_| ControlFlow::Continue(())).unwrap()
+}
+
+#[test]
+fn the_same_spec_gives_the_same_outcome() {
+    assert_eq!(run_to_end(&spec()), run_to_end(&spec()));
+}
+
+#[test]
+fn repeats_advance_in_lockstep_and_report_every_episode() {
+    let mut episodes = Vec::new();
+    let outcome = execute(&spec(), None, |event| {
+        if let RunEvent::Episode { episode, .. } = event {
+            episodes.push(episode);
+        }
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert_eq!(episodes, (1..=40).collect::<Vec<_>>());
+    let curve = &outcome.tasks[0].curve;
+    assert_eq!(curve.len(), 40);
+    assert!(curve.iter().all(|p| p.runs == 3));
+}
+
+#[test]
+fn breaking_from_the_observer_cancels_the_run() {
+    let outcome = execute(&spec(), None, |event| match event {
+        RunEvent::Episode { episode: 7, .. } => ControlFlow::Break(()),
+        _ => ControlFlow::Continue(()),
+    })
+    .unwrap();
+    assert!(outcome.cancelled);
+    assert_eq!(outcome.tasks[0].curve.len(), 7);
+}
+
+#[test]
+fn a_lifelong_run_finishes_every_task_and_learns_cheaper_with_its_prior() {
+    let from_scratch = RunSpec {
+        tasks: 8,
+        repeats: 2,
+        ..spec()
+    };
+    let accumulating = RunSpec {
+        lifelong: true,
+        ..from_scratch.clone()
+    };
+    let mut finished = Vec::new();
+    let lifelong = execute(&accumulating, None, |event| {
+        if let RunEvent::TaskFinished { task, policies } = event {
+            assert_eq!(policies.len(), 2);
+            assert!(policies.iter().all(|p| !p.is_empty()));
+            finished.push(task);
+        }
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert_eq!(finished, (0..8).collect::<Vec<_>>());
+    let scratch = run_to_end(&from_scratch);
+    // Same seed: the same tasks in the same order.
+    let components = |o: &action_priors::run::RunOutcome| -> Vec<_> {
+        o.tasks.iter().map(|t| t.components.clone()).collect()
+    };
+    assert_eq!(components(&scratch), components(&lifelong));
+    let late = |o: &action_priors::run::RunOutcome| {
+        o.tasks[4..].iter().map(|t| t.mean_reward()).sum::<f64>()
+    };
+    assert!(late(&lifelong) > late(&scratch));
+}
+
+#[test]
+fn invalid_specs_name_the_field() {
+    let field_of = |spec: RunSpec| match execute(&spec, None, |_| ControlFlow::Continue(())) {
+        Err(RunError::Invalid { field, .. }) => field,
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(
+        field_of(RunSpec {
+            repeats: 0,
+            ..spec()
+        }),
+        "repeats"
+    );
+    assert_eq!(
+        field_of(RunSpec {
+            task: TaskChoice::Random { size: 10 },
+            ..spec()
+        }),
+        "task.random_size"
+    );
+    assert_eq!(
+        field_of(RunSpec {
+            task: TaskChoice::Components(vec![9]),
+            ..spec()
+        }),
+        "task.components"
+    );
+    assert_eq!(
+        field_of(RunSpec {
+            prior: PriorChoice::Stored {
+                scheme: KeyScheme::Phi3
+            },
+            ..spec()
+        }),
+        "prior"
+    );
+    assert_eq!(
+        field_of(RunSpec {
+            hand_weight: f64::NAN,
+            ..spec()
+        }),
+        "hand_weight"
+    );
+}
