@@ -9,6 +9,10 @@ use crate::model::{
 };
 use crate::prior::{Key, PriorTable};
 
+pub mod sled_store;
+
+pub use sled_store::SledStore;
+
 /// Figures about the whole store, for logs and metrics.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct StoreStats {
@@ -34,6 +38,11 @@ pub enum StoreError {
         "store layout version {found} is newer than this build supports ({supported}); upgrade action-priors"
     )]
     UnsupportedLayout { found: u32, supported: u32 },
+    /// A submission that does not fit its domain as stored now (e.g. the
+    /// domain was recreated with fewer actions after the request was
+    /// validated); nothing was counted.
+    #[error("invalid submission: {0}")]
+    InvalidSubmission(String),
     #[error("store data is corrupt: {0}")]
     Corrupt(String),
     #[error("store i/o failed: {0}")]

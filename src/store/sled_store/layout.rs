@@ -1,0 +1,146 @@
+//! The layout version and the forward migrations (`migrations/`).
+//!
+//! A store records its layout version under [`META_LAYOUT`]. Opening runs
+//! [`STEPS`] from the stored version up to [`LAYOUT_VERSION`]; each step
+//! returns its rewrites as one batch, applied together with the version bump
+//! so that a crash leaves either the old or the new layout, never a mixture.
+
+use serde::Deserialize;
+use sled::{Batch, Db};
+
+use super::codec::{self, DOMAIN, EVIDENCE, META_LAYOUT, POLICY, PolicyRecord, corrupt};
+use crate::model::{DomainName, DomainRecord, DomainSpec, KeyKind};
+use crate::store::StoreError;
+
+/// The layout this build writes.
+pub const LAYOUT_VERSION: u32 = 2;
+
+type Step = fn(&Db) -> Result<Batch, StoreError>;
+
+/// `STEPS[v - 1]` turns layout `v` into layout `v + 1`.
+const STEPS: [Step; LAYOUT_VERSION as usize - 1] = [v1_to_v2];
+
+/// Brings the store to [`LAYOUT_VERSION`]: stamps an empty store, migrates an
+/// older one, refuses a newer one.
+pub(super) fn prepare(db: &Db) -> Result<(), StoreError> {
+    let Some(stored) = db.get(META_LAYOUT)? else {
+        if !db.is_empty() {
+            return Err(StoreError::Corrupt(
+                "the store holds data but no layout version".into(),
+            ));
+        }
+        db.insert(META_LAYOUT, &LAYOUT_VERSION.to_le_bytes())?;
+        db.flush()?;
+        return Ok(());
+    };
+    let mut version = stored
+        .as_ref()
+        .try_into()
+        .map(u32::from_le_bytes)
+        .map_err(|_| corrupt("layout version", format!("{} bytes", stored.len())))?;
+    if version > LAYOUT_VERSION {
+        return Err(StoreError::UnsupportedLayout {
+            found: version,
+            supported: LAYOUT_VERSION,
+        });
+    }
+    if version == 0 {
+        return Err(corrupt("layout version", "0"));
+    }
+    while version < LAYOUT_VERSION {
+        let mut batch = STEPS[version as usize - 1](db)?;
+        version += 1;
+        batch.insert(META_LAYOUT, &version.to_le_bytes());
+        db.apply_batch(batch)?;
+        db.flush()?;
+        tracing::info!(layout_version = version, "migrated the store layout");
+    }
+    Ok(())
+}
+
+/// A v1 domain record (`migrations/0001-initial-layout.md`): JSON of the
+/// definition and the version. Frozen here, apart from `DomainSpec`, so that
+/// changes to the model's serde form cannot change how old stores read.
+#[derive(Deserialize)]
+struct V1Domain {
+    spec: V1Spec,
+    version: u64,
+}
+
+#[derive(Deserialize)]
+struct V1Spec {
+    name: String,
+    actions: Vec<String>,
+    key_kind: V1KeyKind,
+    feature_names: Vec<String>,
+    pseudocount: f64,
+    key_scheme: String,
+    description: String,
+}
+
+#[derive(Deserialize)]
+enum V1KeyKind {
+    State,
+    Observation,
+}
+
+/// `migrations/0002-binary-domain-records.md`: rewrites each domain record
+/// in the binary encoding, with the policy and key counts v1 did not keep
+/// (counted from the policy records and the evidence keys).
+fn v1_to_v2(db: &Db) -> Result<Batch, StoreError> {
+    const WHAT: &str = "v1 domain record";
+    let mut batch = Batch::default();
+    for item in db.scan_prefix([DOMAIN]) {
+        let (key, value) = item?;
+        let v1: V1Domain = serde_json::from_slice(&value).map_err(|e| corrupt(WHAT, e))?;
+        let name = codec::domain_name_of(&key)?;
+        if v1.spec.name != name.as_str() {
+            return Err(corrupt(
+                WHAT,
+                format!("names {name} but holds {}", v1.spec.name),
+            ));
+        }
+        let spec = DomainSpec {
+            name: DomainName::parse("domain.name", &v1.spec.name).map_err(|e| corrupt(WHAT, e))?,
+            actions: v1.spec.actions,
+            key_kind: match v1.spec.key_kind {
+                V1KeyKind::State => KeyKind::State,
+                V1KeyKind::Observation => KeyKind::Observation,
+            },
+            feature_names: v1.spec.feature_names,
+            pseudocount: v1.spec.pseudocount,
+            key_scheme: v1.spec.key_scheme,
+            description: v1.spec.description,
+        };
+        codec::check_spec(&spec, WHAT)?;
+        let key_count = count(
+            db.scan_prefix(codec::domain_prefix(EVIDENCE, &name)),
+            |_| Ok(true),
+        )?;
+        let policy_count = count(
+            db.scan_prefix(codec::domain_prefix(POLICY, &name)),
+            |(k, v)| Ok(!PolicyRecord::decode(codec::seq_suffix(k)?, v)?.retracted),
+        )?;
+        let record = DomainRecord {
+            spec,
+            version: v1.version,
+            policy_count,
+            key_count,
+        };
+        batch.insert(key, codec::encode_domain(&record));
+    }
+    Ok(batch)
+}
+
+/// How many records of a scan satisfy `keep`.
+fn count(
+    scan: sled::Iter,
+    keep: impl Fn((&[u8], &[u8])) -> Result<bool, StoreError>,
+) -> Result<u64, StoreError> {
+    let mut n = 0;
+    for item in scan {
+        let (key, value) = item?;
+        n += u64::from(keep((&key, &value))?);
+    }
+    Ok(n)
+}
