@@ -1,0 +1,628 @@
+//! `SledStore` against the `PriorStore` contract; each test on a fresh store.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use action_priors::model::{DomainName, DomainSpec, KeyKind, PolicyEntry, PolicySubmission};
+use action_priors::prior::{Key, PriorTable, Pseudocount};
+use action_priors::store::{PriorStore, SledStore, StoreError, sled_store::LAYOUT_VERSION};
+use proptest::prelude::*;
+
+/// A key, its tied-best actions.
+type Entry = (Vec<i64>, Vec<usize>);
+
+fn name(s: &str) -> DomainName {
+    DomainName::parse("name", s).unwrap()
+}
+
+fn spec(domain: &str, n_actions: usize, pseudocount: f64) -> DomainSpec {
+    let actions = (0..n_actions).map(|a| format!("a{a}")).collect();
+    DomainSpec::new(
+        domain,
+        actions,
+        KeyKind::State,
+        vec![],
+        Some(pseudocount),
+        "",
+        String::new(),
+    )
+    .unwrap()
+}
+
+fn entries(list: &[(&[i64], &[usize])]) -> Vec<Entry> {
+    list.iter().map(|(k, b)| (k.to_vec(), b.to_vec())).collect()
+}
+
+/// A submission whose fingerprint is derived from its content, as the
+/// service derives it from the request.
+fn policy(domain: &str, id: &str, weight: f64, entries: &[Entry]) -> PolicySubmission {
+    use sha2::{Digest, Sha256};
+    let fingerprint = Sha256::digest(format!("{weight:?}{entries:?}")).into();
+    PolicySubmission {
+        domain: name(domain),
+        policy_id: id.to_owned(),
+        weight,
+        label: format!("label of {id}"),
+        entries: entries
+            .iter()
+            .map(|(key, best)| PolicyEntry {
+                key: Key::new(key.clone()),
+                best_actions: best.clone(),
+            })
+            .collect(),
+        fingerprint,
+    }
+}
+
+/// What the batch form of eqs. (3)-(4) gives for these policies, in order.
+fn expected_table(
+    n_actions: usize,
+    pseudocount: f64,
+    policies: &[(f64, Vec<Entry>)],
+) -> PriorTable {
+    let converted: Vec<(f64, Vec<(Key, Vec<usize>)>)> = policies
+        .iter()
+        .map(|(w, es)| {
+            let es = es.iter().map(|(k, b)| (Key::new(k.clone()), b.clone()));
+            (*w, es.collect())
+        })
+        .collect();
+    PriorTable::from_policies(
+        n_actions,
+        &Pseudocount::Uniform(pseudocount),
+        converted.iter().map(|(w, es)| (*w, es.as_slice())),
+    )
+    .unwrap()
+}
+
+fn store_with(domain: &str, n_actions: usize, pseudocount: f64) -> SledStore {
+    let store = SledStore::temporary().unwrap();
+    store
+        .create_domain(spec(domain, n_actions, pseudocount))
+        .unwrap();
+    store
+}
+
+fn counts_at(store: &SledStore, domain: &str, key: &[i64]) -> (Vec<f64>, bool) {
+    let (_, mut counts) = store.get_counts(&name(domain), &[Key::new(key)]).unwrap();
+    let counts = counts.pop().unwrap();
+    (counts.counts, counts.observed)
+}
+
+#[test]
+fn counts_equal_the_pseudocount_plus_the_summed_weights_of_tied_best_entries() {
+    let store = store_with("d", 3, 0.5);
+    let a = entries(&[(&[1], &[0]), (&[1], &[0, 2]), (&[2], &[1])]);
+    let b = entries(&[(&[1], &[2])]);
+    store.submit_policy(policy("d", "a", 2.0, &a)).unwrap();
+    let outcome = store.submit_policy(policy("d", "b", 0.25, &b)).unwrap();
+    assert_eq!((outcome.domain_version, outcome.entries_applied), (2, 1));
+
+    assert_eq!(counts_at(&store, "d", &[1]), (vec![4.5, 0.5, 2.75], true));
+    assert_eq!(counts_at(&store, "d", &[2]), (vec![0.5, 2.5, 0.5], true));
+    assert_eq!(counts_at(&store, "d", &[3]), (vec![0.5; 3], false));
+
+    let (record, table) = store.snapshot(&name("d")).unwrap();
+    assert_eq!(
+        (record.version, record.policy_count, record.key_count),
+        (2, 2, 2)
+    );
+    assert_eq!(table, expected_table(3, 0.5, &[(2.0, a), (0.25, b)]));
+}
+
+#[test]
+fn get_counts_reads_each_key_in_order_at_one_version() {
+    let store = store_with("d", 2, 1.0);
+    store
+        .submit_policy(policy("d", "a", 1.0, &entries(&[(&[-5, 7], &[1])])))
+        .unwrap();
+    let keys = [Key::new([9]), Key::new([-5, 7]), Key::new([-5])];
+    let (version, counts) = store.get_counts(&name("d"), &keys).unwrap();
+    assert_eq!(version, 1);
+    let observed: Vec<_> = counts.iter().map(|c| (c.key.clone(), c.observed)).collect();
+    assert_eq!(
+        observed,
+        vec![
+            (keys[0].clone(), false),
+            (keys[1].clone(), true),
+            (keys[2].clone(), false)
+        ]
+    );
+    assert_eq!(counts[1].counts, vec![1.0, 2.0]);
+}
+
+#[test]
+fn a_duplicate_submit_counts_nothing_and_returns_the_first_outcome() {
+    let store = store_with("d", 2, 1.0);
+    let a = entries(&[(&[1], &[0])]);
+    let first = store.submit_policy(policy("d", "a", 1.0, &a)).unwrap();
+    store
+        .submit_policy(policy("d", "b", 1.0, &entries(&[(&[2], &[1])])))
+        .unwrap();
+    let again = store.submit_policy(policy("d", "a", 1.0, &a)).unwrap();
+    assert!(!first.duplicate && again.duplicate);
+    assert_eq!((again.domain_version, again.entries_applied), (1, 1));
+    assert_eq!(counts_at(&store, "d", &[1]).0, vec![2.0, 1.0]);
+    assert_eq!(store.get_domain(&name("d")).unwrap().version, 2);
+}
+
+#[test]
+fn the_same_id_with_other_content_conflicts() {
+    let store = store_with("d", 2, 1.0);
+    store
+        .submit_policy(policy("d", "a", 1.0, &entries(&[(&[1], &[0])])))
+        .unwrap();
+    let other = store.submit_policy(policy("d", "a", 1.0, &entries(&[(&[1], &[1])])));
+    assert!(matches!(other, Err(StoreError::PolicyConflict { .. })));
+    assert_eq!(counts_at(&store, "d", &[1]).0, vec![2.0, 1.0]);
+}
+
+#[test]
+fn retract_restores_the_counts_exactly() {
+    let awkward = [
+        (0.1, entries(&[(&[1], &[0]), (&[1], &[0, 1]), (&[2], &[2])])),
+        (0.7, entries(&[(&[1], &[0]), (&[3], &[1]), (&[1], &[0])])),
+        (
+            1e-3,
+            entries(&[(&[1], &[0, 2]), (&[2], &[2]), (&[4], &[0])]),
+        ),
+        (0.3, entries(&[(&[2], &[2]), (&[1], &[0])])),
+    ];
+    let store = store_with("d", 3, 1.0);
+    for (i, (w, es)) in awkward.iter().enumerate() {
+        store
+            .submit_policy(policy("d", &format!("p{i}"), *w, es))
+            .unwrap();
+    }
+    store.retract_policy(&name("d"), "p1").unwrap();
+    store.retract_policy(&name("d"), "p2").unwrap();
+
+    let remaining = [awkward[0].clone(), awkward[3].clone()];
+    let (record, table) = store.snapshot(&name("d")).unwrap();
+    assert_eq!(table, expected_table(3, 1.0, &remaining));
+    assert_eq!((record.policy_count, record.key_count), (2, 2));
+    assert_eq!(counts_at(&store, "d", &[3]), (vec![1.0; 3], false));
+
+    let fresh = store_with("d", 3, 1.0);
+    for (i, (w, es)) in remaining.iter().enumerate() {
+        fresh
+            .submit_policy(policy("d", &format!("p{i}"), *w, es))
+            .unwrap();
+    }
+    for key in [[1], [2], [3], [4]] {
+        assert_eq!(counts_at(&store, "d", &key), counts_at(&fresh, "d", &key));
+    }
+}
+
+#[test]
+fn retracting_twice_is_harmless() {
+    let store = store_with("d", 2, 1.0);
+    store
+        .submit_policy(policy("d", "a", 1.0, &entries(&[(&[1], &[0])])))
+        .unwrap();
+    assert_eq!(store.retract_policy(&name("d"), "a").unwrap(), 2);
+    assert_eq!(store.retract_policy(&name("d"), "a").unwrap(), 2);
+    assert_eq!(counts_at(&store, "d", &[1]), (vec![1.0, 1.0], false));
+    let policies = store.list_policies(&name("d")).unwrap();
+    assert_eq!(policies.len(), 1);
+    assert!(policies[0].retracted);
+}
+
+#[test]
+fn a_retracted_id_stays_reserved() {
+    let store = store_with("d", 2, 1.0);
+    let a = policy("d", "a", 1.0, &entries(&[(&[1], &[0])]));
+    store.submit_policy(a.clone()).unwrap();
+    store.retract_policy(&name("d"), "a").unwrap();
+    let again = store.submit_policy(a);
+    assert!(matches!(again, Err(StoreError::PolicyRetracted { .. })));
+    assert_eq!(store.get_domain(&name("d")).unwrap().version, 2);
+}
+
+#[test]
+fn retracting_an_unknown_policy_is_not_found() {
+    let store = store_with("d", 2, 1.0);
+    let missing = store.retract_policy(&name("d"), "nobody");
+    assert!(matches!(missing, Err(StoreError::PolicyNotFound { .. })));
+    let no_domain = store.retract_policy(&name("e"), "nobody");
+    assert!(matches!(no_domain, Err(StoreError::DomainNotFound(_))));
+}
+
+#[test]
+fn a_submission_that_does_not_fit_the_domain_counts_nothing() {
+    let store = store_with("d", 2, 1.0);
+    let out_of_range = policy("d", "a", 1.0, &entries(&[(&[1], &[0]), (&[2], &[2])]));
+    let refused = store.submit_policy(out_of_range);
+    assert!(matches!(refused, Err(StoreError::InvalidSubmission(_))));
+    let record = store.get_domain(&name("d")).unwrap();
+    assert_eq!((record.version, record.key_count), (0, 0));
+    assert!(store.list_policies(&name("d")).unwrap().is_empty());
+    let unknown = store.submit_policy(policy("e", "a", 1.0, &entries(&[(&[1], &[0])])));
+    assert!(matches!(unknown, Err(StoreError::DomainNotFound(_))));
+}
+
+#[test]
+fn creating_a_domain_again_returns_it_unless_the_definition_differs() {
+    let store = SledStore::temporary().unwrap();
+    let (record, created) = store.create_domain(spec("d", 2, 1.0)).unwrap();
+    assert!(created);
+    let mut described = spec("d", 2, 1.0);
+    described.description = "other words".into();
+    assert_eq!(store.create_domain(described).unwrap(), (record, false));
+    let conflict = store.create_domain(spec("d", 3, 1.0));
+    assert!(matches!(conflict, Err(StoreError::DomainConflict(_))));
+    store.create_domain(spec("a", 4, 2.0)).unwrap();
+    let names: Vec<_> = store
+        .list_domains()
+        .unwrap()
+        .into_iter()
+        .map(|d| d.spec.name.to_string())
+        .collect();
+    assert_eq!(names, ["a", "d"]);
+}
+
+#[test]
+fn everything_survives_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let before = {
+        let store = SledStore::open(dir.path()).unwrap();
+        store.create_domain(spec("d", 3, 0.5)).unwrap();
+        for i in 0..3 {
+            let es = entries(&[(&[i], &[0]), (&[7], &[1, 2])]);
+            store
+                .submit_policy(policy("d", &format!("p{i}"), 0.1, &es))
+                .unwrap();
+        }
+        store.retract_policy(&name("d"), "p1").unwrap();
+        (
+            store.snapshot(&name("d")).unwrap(),
+            store.list_policies(&name("d")).unwrap(),
+        )
+    };
+    let store = SledStore::open(dir.path()).unwrap();
+    assert_eq!(store.snapshot(&name("d")).unwrap(), before.0);
+    assert_eq!(store.list_policies(&name("d")).unwrap(), before.1);
+    let next = store
+        .submit_policy(policy("d", "p9", 1.0, &entries(&[(&[7], &[0])])))
+        .unwrap();
+    assert_eq!(next.domain_version, 5);
+}
+
+#[test]
+fn concurrent_writers_lose_no_updates() {
+    const THREADS: usize = 32;
+    const PER_THREAD: usize = 50;
+    let store = Arc::new(store_with("d", 4, 1.0));
+    let policy_of = |t: usize, i: usize| {
+        let es = entries(&[
+            (&[0], &[t % 4]),
+            (&[1 + (i % 5) as i64], &[0, 3]),
+            (&[0], &[1]),
+        ]);
+        (0.5, es)
+    };
+    std::thread::scope(|scope| {
+        for t in 0..THREADS {
+            let store = Arc::clone(&store);
+            scope.spawn(move || {
+                for i in 0..PER_THREAD {
+                    let (w, es) = policy_of(t, i);
+                    store
+                        .submit_policy(policy("d", &format!("{t}-{i}"), w, &es))
+                        .unwrap();
+                    let (_, counts) = store.get_counts(&name("d"), &[Key::new([0])]).unwrap();
+                    assert!(counts[0].observed);
+                }
+            });
+        }
+    });
+    let all: Vec<_> = (0..THREADS)
+        .flat_map(|t| (0..PER_THREAD).map(move |i| policy_of(t, i)))
+        .collect();
+    let (record, table) = store.snapshot(&name("d")).unwrap();
+    let n = (THREADS * PER_THREAD) as u64;
+    assert_eq!((record.version, record.policy_count), (n, n));
+    // Halves sum exactly in any order, so the interleaving does not matter.
+    assert_eq!(table, expected_table(4, 1.0, &all));
+}
+
+#[test]
+fn a_newer_layout_refuses_to_open() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let db = sled::open(dir.path()).unwrap();
+        db.insert(b"\x00layout_version", &(LAYOUT_VERSION + 1).to_le_bytes())
+            .unwrap();
+        db.flush().unwrap();
+    }
+    match SledStore::open(dir.path()) {
+        Err(error @ StoreError::UnsupportedLayout { found, supported }) => {
+            assert_eq!((found, supported), (LAYOUT_VERSION + 1, LAYOUT_VERSION));
+            assert!(error.to_string().contains("upgrade action-priors"));
+        }
+        other => panic!("expected UnsupportedLayout, got {:?}", other.map(|_| ())),
+    }
+}
+
+#[test]
+fn an_empty_directory_gets_the_current_layout() {
+    let dir = tempfile::tempdir().unwrap();
+    drop(SledStore::open(dir.path()).unwrap());
+    let db = sled::open(dir.path()).unwrap();
+    let version = db.get(b"\x00layout_version").unwrap().unwrap();
+    assert_eq!(version.as_ref(), LAYOUT_VERSION.to_le_bytes());
+}
+
+/// Writes layout v1 byte for byte as `migrations/0001-initial-layout.md`
+/// documents it, independently of the store's own encoders.
+mod v1 {
+    use super::*;
+
+    pub struct Policy<'a> {
+        pub seq: u64,
+        pub id: &'a str,
+        pub weight: f64,
+        pub retracted: bool,
+        pub entries: Vec<Entry>,
+    }
+
+    fn domain_prefix(tag: u8, domain: &str) -> Vec<u8> {
+        let mut out = vec![tag, domain.len() as u8];
+        out.extend_from_slice(domain.as_bytes());
+        out
+    }
+
+    fn key(values: &[i64]) -> Vec<u8> {
+        let mut out = vec![values.len() as u8];
+        for v in values {
+            out.extend_from_slice(&((*v as u64) ^ (1 << 63)).to_be_bytes());
+        }
+        out
+    }
+
+    fn put(db: &sled::Db, parts: &[&[u8]], value: impl AsRef<[u8]>) {
+        db.insert(parts.concat(), value.as_ref()).unwrap();
+    }
+
+    /// One domain with policies already applied: evidence folded in seq
+    /// order from the contributions of the policies not retracted.
+    pub fn write(path: &Path, domain: &str, n_actions: usize, version: u64, policies: &[Policy]) {
+        let db = sled::open(path).unwrap();
+        put(&db, &[b"\x00layout_version"], 1u32.to_le_bytes());
+        let actions: Vec<_> = (0..n_actions).map(|a| format!("a{a}")).collect();
+        let record = serde_json::json!({
+            "spec": {
+                "name": domain, "actions": actions, "key_kind": "State",
+                "feature_names": [], "pseudocount": 1.0, "key_scheme": "custom",
+                "description": "written as layout v1",
+            },
+            "version": version,
+        });
+        put(&db, &[b"D", domain.as_bytes()], record.to_string());
+
+        let mut evidence = std::collections::BTreeMap::<Vec<u8>, Vec<f64>>::new();
+        for p in policies {
+            let seq = p.seq.to_be_bytes();
+            let mut record = [0u8; 32].to_vec();
+            record.extend_from_slice(&p.weight.to_le_bytes());
+            record.extend_from_slice(&(p.entries.len() as u64).to_le_bytes());
+            record.extend_from_slice(&1_700_000_000_000u64.to_le_bytes());
+            record.push(u8::from(p.retracted));
+            record.extend_from_slice(&(p.id.len() as u32).to_le_bytes());
+            record.extend_from_slice(p.id.as_bytes());
+            record.extend_from_slice(b"v1 label");
+            put(&db, &[&domain_prefix(b'P', domain), &seq], record);
+            put(
+                &db,
+                &[&domain_prefix(b'I', domain), p.id.as_bytes()],
+                p.seq.to_le_bytes(),
+            );
+            if p.retracted {
+                continue;
+            }
+            let mut per_key = std::collections::BTreeMap::<Vec<u8>, Vec<u32>>::new();
+            for (k, best) in &p.entries {
+                let hits = per_key.entry(key(k)).or_insert_with(|| vec![0; n_actions]);
+                best.iter().for_each(|&a| hits[a] += 1);
+            }
+            let mut keys = Vec::new();
+            for (k, hits) in per_key {
+                let mut contribution = p.weight.to_le_bytes().to_vec();
+                let e = evidence
+                    .entry(k.clone())
+                    .or_insert_with(|| vec![0.0; n_actions]);
+                for (a, &m) in hits.iter().enumerate().filter(|(_, m)| **m > 0) {
+                    contribution.push(a as u8);
+                    contribution.extend_from_slice(&m.to_le_bytes());
+                    (0..m).for_each(|_| e[a] += p.weight);
+                }
+                put(&db, &[&domain_prefix(b'C', domain), &k, &seq], contribution);
+                keys.extend_from_slice(&k);
+            }
+            put(&db, &[&domain_prefix(b'K', domain), &seq], keys);
+        }
+        for (k, e) in evidence {
+            let bytes: Vec<u8> = e.iter().flat_map(|x| x.to_le_bytes()).collect();
+            put(&db, &[&domain_prefix(b'E', domain), &k], bytes);
+        }
+        db.flush().unwrap();
+    }
+}
+
+#[test]
+fn a_v1_store_opens_migrated_with_every_domain_count_and_policy() {
+    let dir = tempfile::tempdir().unwrap();
+    let policies = [
+        v1::Policy {
+            seq: 1,
+            id: "first",
+            weight: 0.1,
+            retracted: false,
+            entries: entries(&[(&[1, -2], &[0]), (&[1, -2], &[0, 1]), (&[3, 4], &[2])]),
+        },
+        v1::Policy {
+            seq: 2,
+            id: "gone",
+            weight: 5.0,
+            retracted: true,
+            entries: entries(&[(&[9, 9], &[1])]),
+        },
+        v1::Policy {
+            seq: 4,
+            id: "third",
+            weight: 0.7,
+            retracted: false,
+            entries: entries(&[(&[3, 4], &[2]), (&[-8, 0], &[1])]),
+        },
+    ];
+    v1::write(dir.path(), "old", 3, 4, &policies);
+
+    let store = SledStore::open(dir.path()).unwrap();
+    let d = name("old");
+    let record = store.get_domain(&d).unwrap();
+    assert_eq!(record.spec.description, "written as layout v1");
+    assert_eq!(
+        (record.version, record.policy_count, record.key_count),
+        (4, 2, 3)
+    );
+    let counted: Vec<_> = policies
+        .iter()
+        .filter(|p| !p.retracted)
+        .map(|p| (p.weight, p.entries.clone()))
+        .collect();
+    assert_eq!(
+        store.snapshot(&d).unwrap().1,
+        expected_table(3, 1.0, &counted)
+    );
+    let listed: Vec<_> = store
+        .list_policies(&d)
+        .unwrap()
+        .into_iter()
+        .map(|p| (p.policy_id, p.retracted, p.entry_count, p.label))
+        .collect();
+    assert_eq!(
+        listed,
+        [
+            ("first".into(), false, 3, "v1 label".into()),
+            ("gone".into(), true, 1, "v1 label".into()),
+            ("third".into(), false, 2, "v1 label".into()),
+        ]
+    );
+
+    // The migrated store works as a current one: retract, resubmit, reopen.
+    assert_eq!(store.retract_policy(&d, "first").unwrap(), 5);
+    assert!(matches!(
+        store.submit_policy(policy("old", "gone", 5.0, &policies[1].entries)),
+        Err(StoreError::PolicyRetracted { .. })
+    ));
+    assert_eq!(
+        store.snapshot(&d).unwrap().1,
+        expected_table(3, 1.0, &counted[1..])
+    );
+    drop(store);
+    let reopened = SledStore::open(dir.path()).unwrap();
+    assert_eq!(reopened.get_domain(&d).unwrap().policy_count, 1);
+}
+
+#[test]
+fn delete_domain_removes_all_its_data() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = SledStore::open(dir.path()).unwrap();
+    for domain in ["d", "dd"] {
+        store.create_domain(spec(domain, 2, 1.0)).unwrap();
+        let es = entries(&[(&[1], &[0])]);
+        store.submit_policy(policy(domain, "a", 1.0, &es)).unwrap();
+    }
+    store
+        .submit_policy(policy("d", "b", 1.0, &entries(&[(&[2], &[1])])))
+        .unwrap();
+    store.retract_policy(&name("d"), "b").unwrap();
+    store.delete_domain(&name("d")).unwrap();
+
+    assert!(matches!(
+        store.get_domain(&name("d")),
+        Err(StoreError::DomainNotFound(_))
+    ));
+    assert!(matches!(
+        store.delete_domain(&name("d")),
+        Err(StoreError::DomainNotFound(_))
+    ));
+    store.create_domain(spec("d", 2, 1.0)).unwrap();
+    assert_eq!(counts_at(&store, "d", &[1]), (vec![1.0, 1.0], false));
+    assert!(store.list_policies(&name("d")).unwrap().is_empty());
+    // Ids of the deleted domain are free again; the neighbour is untouched.
+    store
+        .submit_policy(policy("d", "b", 1.0, &entries(&[(&[1], &[1])])))
+        .unwrap();
+    assert_eq!(counts_at(&store, "dd", &[1]), (vec![2.0, 1.0], true));
+    drop(store);
+
+    let db = sled::open(dir.path()).unwrap();
+    let d_records = db
+        .iter()
+        .keys()
+        .map(Result::unwrap)
+        .filter(|k| k.get(1..3) == Some(&[1, b'd'][..]) || k.as_ref() == b"Dd")
+        .count();
+    // The recreated domain's record, one policy's P, I, K, C and E records.
+    assert_eq!(d_records, 6);
+}
+
+#[test]
+fn stats_count_domains_keys_and_policies() {
+    let store = SledStore::temporary().unwrap();
+    assert_eq!(store.stats().unwrap().domains, 0);
+    store.create_domain(spec("d", 2, 1.0)).unwrap();
+    store.create_domain(spec("e", 2, 1.0)).unwrap();
+    let es = entries(&[(&[1], &[0]), (&[2], &[0]), (&[2], &[1])]);
+    store.submit_policy(policy("d", "a", 1.0, &es)).unwrap();
+    store
+        .submit_policy(policy("d", "b", 1.0, &es[..1]))
+        .unwrap();
+    store
+        .submit_policy(policy("e", "a", 1.0, &es[2..]))
+        .unwrap();
+    store.retract_policy(&name("d"), "b").unwrap();
+    let stats = store.stats().unwrap();
+    assert_eq!((stats.domains, stats.keys, stats.policies), (2, 3, 2));
+    assert!(stats.bytes_on_disk > 0);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(12))]
+
+    /// Any run of submits and retracts leaves exactly the batch form of the
+    /// policies still counted.
+    #[test]
+    fn the_store_always_equals_the_batch_form_of_its_counted_policies(
+        policies in prop::collection::vec(
+            (
+                prop::sample::select(vec![0.1, 0.7, 1e-3, 1.0, 2.5]),
+                prop::collection::vec(
+                    (prop::collection::vec(-2i64..2, 1..3), prop::collection::btree_set(0usize..3, 1..3)),
+                    1..8,
+                ),
+                any::<bool>(),
+            ),
+            1..8,
+        )
+    ) {
+        let store = store_with("d", 3, 0.5);
+        let mut counted = Vec::new();
+        for (i, (weight, es, _)) in policies.iter().enumerate() {
+            let es: Vec<Entry> = es.iter().map(|(k, b)| (k.clone(), b.iter().copied().collect())).collect();
+            store.submit_policy(policy("d", &i.to_string(), *weight, &es)).unwrap();
+            counted.push((i, *weight, es));
+        }
+        for (i, (_, _, retract)) in policies.iter().enumerate() {
+            if *retract {
+                store.retract_policy(&name("d"), &i.to_string()).unwrap();
+                counted.retain(|(j, _, _)| *j != i);
+            }
+        }
+        let remaining: Vec<_> = counted.into_iter().map(|(_, w, es)| (w, es)).collect();
+        let (record, table) = store.snapshot(&name("d")).unwrap();
+        prop_assert_eq!(record.key_count as usize, table.key_count());
+        prop_assert_eq!(table, expected_table(3, 0.5, &remaining));
+    }
+}
