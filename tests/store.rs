@@ -60,11 +60,11 @@ fn expected_table(
     pseudocount: f64,
     policies: &[(f64, Vec<Entry>)],
 ) -> PriorTable {
-    let converted: Vec<(f64, Vec<(Key, Vec<usize>)>)> = policies
+    let converted: Vec<_> = policies
         .iter()
         .map(|(w, es)| {
             let es = es.iter().map(|(k, b)| (Key::new(k.clone()), b.clone()));
-            (*w, es.collect())
+            (*w, es.collect::<Vec<_>>())
         })
         .collect();
     PriorTable::from_policies(

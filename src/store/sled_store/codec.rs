@@ -55,7 +55,8 @@ pub(crate) fn domain_name_of(key: &[u8]) -> Result<DomainName, StoreError> {
 /// another's range. Names are at most 64 bytes (validated by `DomainName`).
 pub(crate) fn domain_prefix(tag: u8, name: &DomainName) -> Vec<u8> {
     let name = name.as_str().as_bytes();
-    let mut prefix = Vec::with_capacity(2 + name.len() + 8 * 8);
+    // Room for a short key and a seq, which callers usually append.
+    let mut prefix = Vec::with_capacity(2 + name.len() + 48);
     prefix.push(tag);
     prefix.push(name.len() as u8);
     prefix.extend_from_slice(name);
@@ -257,7 +258,7 @@ pub(crate) fn decode_domain(bytes: &[u8]) -> Result<DomainRecord, StoreError> {
 /// What the store relies on to index safely: an action count that fits the
 /// one-byte action numbers of contributions, and a usable pseudocount.
 pub(crate) fn check_spec(spec: &DomainSpec, what: &str) -> Result<(), StoreError> {
-    if spec.actions.is_empty() || spec.actions.len() > 256 {
+    if spec.actions.is_empty() || spec.actions.len() > crate::model::MAX_ACTIONS {
         return Err(corrupt(what, format!("{} actions", spec.actions.len())));
     }
     if !(spec.pseudocount.is_finite() && spec.pseudocount > 0.0) {

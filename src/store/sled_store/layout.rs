@@ -59,8 +59,9 @@ pub(super) fn prepare(db: &Db) -> Result<(), StoreError> {
 }
 
 /// A v1 domain record (`migrations/0001-initial-layout.md`): JSON of the
-/// definition and the version. Frozen here, apart from `DomainSpec`, so that
-/// changes to the model's serde form cannot change how old stores read.
+/// definition and the version. Spelled out here rather than reusing
+/// `DomainSpec`'s serde form, so that model changes cannot change how old
+/// stores read.
 #[derive(Deserialize)]
 struct V1Domain {
     spec: V1Spec,
