@@ -353,9 +353,10 @@ fn an_empty_directory_gets_the_current_layout() {
     assert_eq!(version.as_ref(), LAYOUT_VERSION.to_le_bytes());
 }
 
-/// Writes layout v1 byte for byte as `migrations/0001-initial-layout.md`
-/// documents it, independently of the store's own encoders.
-mod v1 {
+/// Writes layout v1 or v2 byte for byte as `migrations/0001-initial-layout.md`
+/// and `0002-binary-domain-records.md` document them, independently of the
+/// store's own encoders.
+mod old {
     use super::*;
 
     pub struct Policy<'a> {
@@ -384,21 +385,53 @@ mod v1 {
         db.insert(parts.concat(), value.as_ref()).unwrap();
     }
 
+    fn str(s: &str) -> Vec<u8> {
+        [&(s.len() as u32).to_le_bytes(), s.as_bytes()].concat()
+    }
+
+    fn domain_record(
+        layout: u32,
+        domain: &str,
+        n_actions: usize,
+        figures: [u64; 3],
+        description: &str,
+    ) -> Vec<u8> {
+        let actions: Vec<_> = (0..n_actions).map(|a| format!("a{a}")).collect();
+        if layout == 1 {
+            let record = serde_json::json!({
+                "spec": {
+                    "name": domain, "actions": actions, "key_kind": "State",
+                    "feature_names": [], "pseudocount": 1.0, "key_scheme": "custom",
+                    "description": description,
+                },
+                "version": figures[0],
+            });
+            return record.to_string().into_bytes();
+        }
+        let mut out: Vec<u8> = figures.iter().flat_map(|f| f.to_le_bytes()).collect();
+        out.extend_from_slice(&1.0f64.to_le_bytes());
+        out.push(0);
+        out.extend(str(domain));
+        out.extend_from_slice(&(n_actions as u32).to_le_bytes());
+        actions.iter().for_each(|a| out.extend(str(a)));
+        out.extend_from_slice(&0u32.to_le_bytes());
+        out.extend(str("custom"));
+        out.extend(str(description));
+        out
+    }
+
     /// One domain with policies already applied: evidence folded in seq
     /// order from the contributions of the policies not retracted.
-    pub fn write(path: &Path, domain: &str, n_actions: usize, version: u64, policies: &[Policy]) {
+    pub fn write(
+        path: &Path,
+        layout: u32,
+        domain: &str,
+        n_actions: usize,
+        version: u64,
+        policies: &[Policy],
+    ) {
         let db = sled::open(path).unwrap();
-        put(&db, &[b"\x00layout_version"], 1u32.to_le_bytes());
-        let actions: Vec<_> = (0..n_actions).map(|a| format!("a{a}")).collect();
-        let record = serde_json::json!({
-            "spec": {
-                "name": domain, "actions": actions, "key_kind": "State",
-                "feature_names": [], "pseudocount": 1.0, "key_scheme": "custom",
-                "description": "written as layout v1",
-            },
-            "version": version,
-        });
-        put(&db, &[b"D", domain.as_bytes()], record.to_string());
+        put(&db, &[b"\x00layout_version"], layout.to_le_bytes());
 
         let mut evidence = std::collections::BTreeMap::<Vec<u8>, Vec<f64>>::new();
         for p in policies {
@@ -441,6 +474,11 @@ mod v1 {
             }
             put(&db, &[&domain_prefix(b'K', domain), &seq], keys);
         }
+        let counted = policies.iter().filter(|p| !p.retracted).count() as u64;
+        let figures = [version, counted, evidence.len() as u64];
+        let description = format!("written as layout v{layout}");
+        let record = domain_record(layout, domain, n_actions, figures, &description);
+        put(&db, &[b"D", domain.as_bytes()], record);
         for (k, e) in evidence {
             let bytes: Vec<u8> = e.iter().flat_map(|x| x.to_le_bytes()).collect();
             put(&db, &[&domain_prefix(b'E', domain), &k], bytes);
@@ -449,25 +487,26 @@ mod v1 {
     }
 }
 
-#[test]
-fn a_v1_store_opens_migrated_with_every_domain_count_and_policy() {
+/// Opens a store written in an older layout and checks it reads and works as
+/// a current one.
+fn an_old_store_opens_migrated_with_every_domain_count_and_policy(layout: u32) {
     let dir = tempfile::tempdir().unwrap();
     let policies = [
-        v1::Policy {
+        old::Policy {
             seq: 1,
             id: "first",
             weight: 0.1,
             retracted: false,
             entries: entries(&[(&[1, -2], &[0]), (&[1, -2], &[0, 1]), (&[3, 4], &[2])]),
         },
-        v1::Policy {
+        old::Policy {
             seq: 2,
             id: "gone",
             weight: 5.0,
             retracted: true,
             entries: entries(&[(&[9, 9], &[1])]),
         },
-        v1::Policy {
+        old::Policy {
             seq: 4,
             id: "third",
             weight: 0.7,
@@ -475,12 +514,15 @@ fn a_v1_store_opens_migrated_with_every_domain_count_and_policy() {
             entries: entries(&[(&[3, 4], &[2]), (&[-8, 0], &[1])]),
         },
     ];
-    v1::write(dir.path(), "old", 3, 4, &policies);
+    old::write(dir.path(), layout, "old", 3, 4, &policies);
 
     let store = SledStore::open(dir.path()).unwrap();
     let d = name("old");
     let record = store.get_domain(&d).unwrap();
-    assert_eq!(record.spec.description, "written as layout v1");
+    assert_eq!(
+        record.spec.description,
+        format!("written as layout v{layout}")
+    );
     assert_eq!(
         (record.version, record.policy_count, record.key_count),
         (4, 2, 3)
@@ -522,6 +564,29 @@ fn a_v1_store_opens_migrated_with_every_domain_count_and_policy() {
     drop(store);
     let reopened = SledStore::open(dir.path()).unwrap();
     assert_eq!(reopened.get_domain(&d).unwrap().policy_count, 1);
+    assert_eq!(
+        reopened.snapshot(&d).unwrap().1,
+        expected_table(3, 1.0, &counted[1..])
+    );
+    drop(reopened);
+
+    // Nothing of the per-key records of layouts 1 and 2 is left.
+    let db = sled::open(dir.path()).unwrap();
+    let version = db.get(b"\x00layout_version").unwrap().unwrap();
+    assert_eq!(version.as_ref(), LAYOUT_VERSION.to_le_bytes());
+    for tag in [b"E", b"C", b"K"] {
+        assert_eq!(db.scan_prefix(tag).count(), 0);
+    }
+}
+
+#[test]
+fn a_v1_store_opens_migrated_with_every_domain_count_and_policy() {
+    an_old_store_opens_migrated_with_every_domain_count_and_policy(1);
+}
+
+#[test]
+fn a_v2_store_opens_migrated_with_every_domain_count_and_policy() {
+    an_old_store_opens_migrated_with_every_domain_count_and_policy(2);
 }
 
 #[test]
@@ -564,8 +629,8 @@ fn delete_domain_removes_all_its_data() {
         .map(Result::unwrap)
         .filter(|k| k.get(1..3) == Some(&[1, b'd'][..]) || k.as_ref() == b"Dd")
         .count();
-    // The recreated domain's record, one policy's P, I, K, C and E records.
-    assert_eq!(d_records, 6);
+    // The recreated domain's record, one policy's P, I and B records.
+    assert_eq!(d_records, 4);
 }
 
 #[test]

@@ -1,28 +1,33 @@
 //! [`PriorStore`] on an embedded sled database: one tree, prefixed keys
 //! (see `codec` and `migrations/`).
 //!
-//! Evidence per key is kept ready to read, and next to it every policy's
-//! contribution at that key, so that a retraction recomputes the touched keys
-//! exactly from what remains instead of subtracting floats.
+//! On disk, each counted policy keeps its contributions (per key, the
+//! actions its entries named) in one record. In memory, each domain keeps
+//! its evidence per key, folded from those records in seq order when the
+//! store opens and updated by every write, so reads never touch the disk. A
+//! retraction recomputes the touched keys exactly from what remains instead
+//! of subtracting floats.
 //!
 //! Concurrency: per domain, a writer mutex serialises read-modify-write, and
-//! a view lock lets a reader see one domain version across many keys; the
-//! writer holds the view lock exclusively only while its batch is applied.
-//! Durability: every change is one sled batch (atomic on recovery), flushed
-//! (fsync) before the call returns.
+//! the state lock lets a reader see one domain version across many keys; a
+//! writer computes its changes under the writer mutex alone and holds the
+//! state lock exclusively only to install them. Durability: every change is
+//! one sled batch (atomic on recovery), flushed (fsync) before it becomes
+//! visible and before the call returns.
 
 mod codec;
 mod layout;
 
 use std::collections::HashMap;
+use std::collections::hash_map::Entry;
 use std::path::Path;
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError, RwLock, RwLockReadGuard};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use sled::{Batch, Db, IVec};
+use sled::{Batch, Db};
 
 use codec::{
-    CONTRIBUTION, Contribution, DOMAIN, DOMAIN_DATA_TAGS, EVIDENCE, POLICY, POLICY_ID, POLICY_KEYS,
+    CONTRIBUTIONS, Contributions, ContributionsWriter, DOMAIN, DOMAIN_DATA_TAGS, POLICY, POLICY_ID,
     PolicyRecord,
 };
 pub use layout::LAYOUT_VERSION;
@@ -43,32 +48,61 @@ impl From<sled::Error> for StoreError {
     }
 }
 
-/// The locks of one domain name. Entries are never removed from the map, so
-/// a domain deleted and created again keeps one set of locks.
+/// Evidence per key (counts without the pseudocount), keyed by the key's
+/// values so that a `&Key` looks up without cloning.
+type Evidence = HashMap<Box<[i64]>, Box<[f64]>>;
+
+/// What readers of an existing domain see.
+struct DomainState {
+    record: DomainRecord,
+    evidence: Evidence,
+}
+
+/// One domain name. Entries are never removed from the store's map, so a
+/// domain deleted and created again keeps one writer mutex.
 #[derive(Default)]
-struct DomainLocks {
+struct Domain {
     writer: Mutex<()>,
-    view: RwLock<()>,
+    /// `None` while no domain of this name exists.
+    state: RwLock<Option<DomainState>>,
+}
+
+impl Domain {
+    fn read(&self) -> RwLockReadGuard<'_, Option<DomainState>> {
+        self.state.read().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    fn install(&self, change: impl FnOnce(&mut Option<DomainState>)) {
+        change(&mut self.state.write().unwrap_or_else(PoisonError::into_inner));
+    }
+
+    /// The record, for a writer (whose mutex keeps it current).
+    fn record(&self, name: &DomainName) -> Result<DomainRecord, StoreError> {
+        self.read()
+            .as_ref()
+            .map(|state| state.record.clone())
+            .ok_or_else(|| not_found(name))
+    }
 }
 
 pub struct SledStore {
     db: Db,
-    locks: Mutex<HashMap<DomainName, Arc<DomainLocks>>>,
+    domains: RwLock<HashMap<DomainName, Arc<Domain>>>,
 }
 
-// The locks guard no data, so a panic elsewhere cannot leave anything
-// half-updated behind them: poisoning is ignored.
+// Writers change the state only by whole assignments in `install`, so a
+// panic elsewhere cannot leave it half-updated: poisoning is ignored.
 fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
     mutex.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
-fn read_view(locks: &DomainLocks) -> RwLockReadGuard<'_, ()> {
-    locks.view.read().unwrap_or_else(PoisonError::into_inner)
+fn not_found(name: &DomainName) -> StoreError {
+    StoreError::DomainNotFound(name.to_string())
 }
 
 impl SledStore {
     /// Opens (creating if need be) the store in directory `path`, migrating
-    /// an older layout forward.
+    /// an older layout forward and folding every domain's evidence.
     pub fn open(path: &Path) -> Result<SledStore, StoreError> {
         Self::with_config(sled::Config::new().path(path))
     }
@@ -81,34 +115,32 @@ impl SledStore {
     fn with_config(config: sled::Config) -> Result<SledStore, StoreError> {
         let db = config.open()?;
         layout::prepare(&db)?;
+        let mut domains = HashMap::new();
+        for item in db.scan_prefix([DOMAIN]) {
+            let record = codec::decode_domain(&item?.1)?;
+            let name = record.spec.name.clone();
+            let domain = Domain {
+                state: RwLock::new(Some(load(&db, record)?)),
+                ..Domain::default()
+            };
+            domains.insert(name, Arc::new(domain));
+        }
         Ok(SledStore {
             db,
-            locks: Mutex::default(),
+            domains: RwLock::new(domains),
         })
     }
 
-    fn locks(&self, name: &DomainName) -> Arc<DomainLocks> {
-        Arc::clone(lock(&self.locks).entry(name.clone()).or_default())
-    }
-
-    fn find_domain(&self, name: &DomainName) -> Result<Option<DomainRecord>, StoreError> {
-        self.db
-            .get(codec::domain_key(name))?
-            .map(|bytes| codec::decode_domain(&bytes))
-            .transpose()
-    }
-
-    fn domain(&self, name: &DomainName) -> Result<DomainRecord, StoreError> {
-        self.find_domain(name)?
-            .ok_or_else(|| StoreError::DomainNotFound(name.to_string()))
+    /// The domain of this name, if it was ever known to this process.
+    fn domain(&self, name: &DomainName) -> Result<Arc<Domain>, StoreError> {
+        let domains = self.domains.read().unwrap_or_else(PoisonError::into_inner);
+        domains.get(name).cloned().ok_or_else(|| not_found(name))
     }
 
     fn policy(&self, name: &DomainName, seq: u64) -> Result<PolicyRecord, StoreError> {
-        let mut key = codec::domain_prefix(POLICY, name);
-        key.extend_from_slice(&codec::seq_bytes(seq));
         let bytes = self
             .db
-            .get(&key)?
+            .get(codec::seq_key(POLICY, name, seq))?
             .ok_or_else(|| codec::corrupt("policy index", format!("seq {seq} has no record")))?;
         PolicyRecord::decode(seq, &bytes)
     }
@@ -123,21 +155,60 @@ impl SledStore {
             .transpose()
     }
 
-    /// Publishes a writer's batch: readers of the domain wait while it is
-    /// applied, so they never see part of it. Durable once this returns.
-    fn commit(&self, locks: &DomainLocks, batch: Batch) -> Result<(), StoreError> {
-        {
-            let _view = locks.view.write().unwrap_or_else(PoisonError::into_inner);
-            self.db.apply_batch(batch)?;
-        }
-        self.flush()
+    /// Applies a writer's batch and makes it durable, then lets readers see
+    /// it. Once sled has applied the batch the memory must mirror it even if
+    /// the flush fails (a retry would find the policy already stored).
+    fn commit(
+        &self,
+        domain: &Domain,
+        batch: Batch,
+        change: impl FnOnce(&mut Option<DomainState>),
+    ) -> Result<(), StoreError> {
+        self.db.apply_batch(batch)?;
+        let flushed = self.flush();
+        domain.install(change);
+        flushed
     }
+}
 
-    fn put_policy(batch: &mut Batch, name: &DomainName, policy: &PolicyRecord) {
-        let mut key = codec::domain_prefix(POLICY, name);
-        key.extend_from_slice(&codec::seq_bytes(policy.seq));
-        batch.insert(key, policy.encode());
+/// Folds a domain's `B` records in seq order into its evidence, checking the
+/// record's figures against the result.
+fn load(db: &Db, record: DomainRecord) -> Result<DomainState, StoreError> {
+    let n_actions = record.spec.n_actions();
+    let mut evidence = Evidence::new();
+    let mut policies = 0;
+    let mut values = Vec::new();
+    for item in db.scan_prefix(codec::domain_prefix(CONTRIBUTIONS, &record.spec.name)) {
+        let bytes = item?.1;
+        let contributions = Contributions::parse(&bytes)?;
+        let weight = contributions.weight;
+        for entry in contributions {
+            let (key, hits) = entry?;
+            codec::decode_key_into(key, &mut values)?;
+            // Decoded into a reused buffer: most keys are already present.
+            let slot = match evidence.get_mut(values.as_slice()) {
+                Some(slot) => slot,
+                None => evidence
+                    .entry(values.as_slice().into())
+                    .or_insert_with(|| vec![0.0; n_actions].into()),
+            };
+            codec::add_hits(slot, weight, hits.iter())?;
+        }
+        policies += 1;
     }
+    if (policies, evidence.len() as u64) != (record.policy_count, record.key_count) {
+        return Err(codec::corrupt(
+            "domain record",
+            format!(
+                "{} counts {} policies and {} keys, its contributions {policies} and {}",
+                record.spec.name,
+                record.policy_count,
+                record.key_count,
+                evidence.len()
+            ),
+        ));
+    }
+    Ok(DomainState { record, evidence })
 }
 
 /// A policy's entries grouped by key: for each distinct key (in first-seen
@@ -176,15 +247,22 @@ impl<'a> Aggregate<'a> {
         Ok(Aggregate { keys, hits })
     }
 
-    /// Each touched key with its (action, multiplicity) runs.
-    fn per_key(&self) -> impl Iterator<Item = (&'a Key, impl Iterator<Item = (u8, u32)>)> {
-        self.hits.chunk_by(|a, b| a.0 == b.0).map(|run| {
-            let key = self.keys[run[0].0 as usize];
-            let actions = run
-                .chunk_by(|a, b| a.1 == b.1)
-                .map(|same| (same[0].1, same.len() as u32));
-            (key, actions)
-        })
+    /// Each touched key with its (action, multiplicity) runs, written into
+    /// `buf` (reused across keys).
+    fn for_each_key(
+        &self,
+        buf: &mut Vec<(u8, u32)>,
+        mut visit: impl FnMut(&'a Key, &[(u8, u32)]) -> Result<(), StoreError>,
+    ) -> Result<(), StoreError> {
+        for run in self.hits.chunk_by(|a, b| a.0 == b.0) {
+            buf.clear();
+            buf.extend(
+                run.chunk_by(|a, b| a.1 == b.1)
+                    .map(|same| (same[0].1, same.len() as u32)),
+            );
+            visit(self.keys[run[0].0 as usize], buf)?;
+        }
+        Ok(())
     }
 }
 
@@ -200,11 +278,17 @@ fn now_ms() -> u64 {
 
 impl PriorStore for SledStore {
     fn create_domain(&self, spec: DomainSpec) -> Result<(DomainRecord, bool), StoreError> {
-        let locks = self.locks(&spec.name);
-        let _writer = lock(&locks.writer);
-        if let Some(existing) = self.find_domain(&spec.name)? {
+        let domain = Arc::clone(
+            self.domains
+                .write()
+                .unwrap_or_else(PoisonError::into_inner)
+                .entry(spec.name.clone())
+                .or_default(),
+        );
+        let _writer = lock(&domain.writer);
+        if let Some(existing) = domain.read().as_ref().map(|state| &state.record) {
             return if existing.spec.same_definition(&spec) {
-                Ok((existing, false))
+                Ok((existing.clone(), false))
             } else {
                 Err(StoreError::DomainConflict(spec.name.to_string()))
             };
@@ -215,29 +299,37 @@ impl PriorStore for SledStore {
             policy_count: 0,
             key_count: 0,
         };
-        self.db.insert(
+        let mut batch = Batch::default();
+        batch.insert(
             codec::domain_key(&record.spec.name),
             codec::encode_domain(&record),
-        )?;
-        self.flush()?;
+        );
+        let state = DomainState {
+            record: record.clone(),
+            evidence: Evidence::new(),
+        };
+        self.commit(&domain, batch, |slot| *slot = Some(state))?;
         Ok((record, true))
     }
 
     fn get_domain(&self, name: &DomainName) -> Result<DomainRecord, StoreError> {
-        self.domain(name)
+        self.domain(name)?.record(name)
     }
 
     fn list_domains(&self) -> Result<Vec<DomainRecord>, StoreError> {
-        self.db
-            .scan_prefix([DOMAIN])
-            .map(|item| codec::decode_domain(&item?.1))
-            .collect()
+        let domains = self.domains.read().unwrap_or_else(PoisonError::into_inner);
+        let mut records: Vec<_> = domains
+            .values()
+            .filter_map(|domain| domain.read().as_ref().map(|state| state.record.clone()))
+            .collect();
+        records.sort_unstable_by(|a, b| a.spec.name.cmp(&b.spec.name));
+        Ok(records)
     }
 
     fn delete_domain(&self, name: &DomainName) -> Result<(), StoreError> {
-        let locks = self.locks(name);
-        let _writer = lock(&locks.writer);
-        self.domain(name)?;
+        let domain = self.domain(name)?;
+        let _writer = lock(&domain.writer);
+        domain.record(name)?;
         let mut batch = Batch::default();
         batch.remove(codec::domain_key(name));
         for tag in DOMAIN_DATA_TAGS {
@@ -245,14 +337,14 @@ impl PriorStore for SledStore {
                 batch.remove(key?);
             }
         }
-        self.commit(&locks, batch)
+        self.commit(&domain, batch, |slot| *slot = None)
     }
 
     fn submit_policy(&self, policy: PolicySubmission) -> Result<SubmitOutcome, StoreError> {
         let name = &policy.domain;
-        let locks = self.locks(name);
-        let _writer = lock(&locks.writer);
-        let mut domain = self.domain(name)?;
+        let domain = self.domain(name)?;
+        let _writer = lock(&domain.writer);
+        let mut record = domain.record(name)?;
 
         if let Some(seq) = self.policy_seq(name, &policy.policy_id)? {
             let stored = self.policy(name, seq)?;
@@ -267,7 +359,7 @@ impl PriorStore for SledStore {
                     policy_id: policy.policy_id,
                 })
             } else {
-                // The first submission may still be flushing on its thread.
+                // The first submission's flush may have failed.
                 self.flush()?;
                 Ok(SubmitOutcome {
                     duplicate: true,
@@ -282,48 +374,41 @@ impl PriorStore for SledStore {
                 policy.weight
             )));
         }
-        let n_actions = domain.spec.n_actions();
+        let n_actions = record.spec.n_actions();
         let aggregate = Aggregate::new(&policy.entries, n_actions)?;
-        let seq = domain.version + 1;
+        let seq = record.version + 1;
 
-        let mut batch = Batch::default();
-        let mut evidence = vec![0.0; n_actions];
-        let mut touched_keys = Vec::new();
-        let evidence_prefix = codec::domain_prefix(EVIDENCE, name);
-        let contribution_prefix = codec::domain_prefix(CONTRIBUTION, name);
-        for (key, hits) in aggregate.per_key() {
-            let start = touched_keys.len();
-            codec::push_key(&mut touched_keys, key);
-            let key_bytes = &touched_keys[start..];
-
-            let mut evidence_key = evidence_prefix.clone();
-            evidence_key.extend_from_slice(key_bytes);
-            match self.db.get(&evidence_key)? {
-                Some(bytes) => codec::decode_evidence_into(&bytes, &mut evidence)?,
-                None => {
-                    evidence.fill(0.0);
-                    domain.key_count += 1;
-                }
-            }
-
-            let mut contribution = Vec::with_capacity(8 + 5 * n_actions.min(4));
-            Contribution::encode(&mut contribution, policy.weight, hits);
-            Contribution::parse(&contribution)?.add_to(&mut evidence)?;
-
-            let mut contribution_key = contribution_prefix.clone();
-            contribution_key.extend_from_slice(key_bytes);
-            contribution_key.extend_from_slice(&codec::seq_bytes(seq));
-            batch.insert(evidence_key, codec::encode_evidence(&evidence));
-            batch.insert(contribution_key, contribution);
+        // The new evidence at every touched key, computed aside: readers keep
+        // seeing the previous version until it is durable.
+        let mut contributions = ContributionsWriter::new(policy.weight, aggregate.keys.len());
+        let mut updates = Vec::with_capacity(aggregate.keys.len());
+        {
+            let state = domain.read();
+            let evidence = &state.as_ref().ok_or_else(|| not_found(name))?.evidence;
+            aggregate.for_each_key(&mut Vec::new(), |key, hits| {
+                contributions.push(key, hits);
+                let mut counts = match evidence.get(key.values()) {
+                    Some(counts) => counts.clone(),
+                    None => {
+                        record.key_count += 1;
+                        vec![0.0; n_actions].into()
+                    }
+                };
+                codec::add_hits(&mut counts, policy.weight, hits.iter().copied())?;
+                updates.push((key, counts));
+                Ok(())
+            })?;
         }
 
-        let mut keys_key = codec::domain_prefix(POLICY_KEYS, name);
-        keys_key.extend_from_slice(&codec::seq_bytes(seq));
-        batch.insert(keys_key, touched_keys);
+        let mut batch = Batch::default();
+        batch.insert(
+            codec::seq_key(CONTRIBUTIONS, name, seq),
+            contributions.finish(),
+        );
         let mut id_key = codec::domain_prefix(POLICY_ID, name);
         id_key.extend_from_slice(policy.policy_id.as_bytes());
         batch.insert(id_key, &seq.to_le_bytes());
-        let record = PolicyRecord {
+        let stored = PolicyRecord {
             seq,
             policy_id: policy.policy_id,
             weight: policy.weight,
@@ -333,19 +418,28 @@ impl PriorStore for SledStore {
             submitted_at_ms: now_ms(),
             retracted: false,
         };
-        Self::put_policy(&mut batch, name, &record);
-        domain.version = seq;
-        domain.policy_count += 1;
-        batch.insert(codec::domain_key(name), codec::encode_domain(&domain));
+        batch.insert(codec::seq_key(POLICY, name, seq), stored.encode());
+        record.version = seq;
+        record.policy_count += 1;
+        batch.insert(codec::domain_key(name), codec::encode_domain(&record));
 
-        self.commit(&locks, batch)?;
-        Ok(record.first_outcome())
+        self.commit(&domain, batch, |slot| {
+            let state = slot.as_mut().expect("the writer mutex keeps the domain");
+            for (key, counts) in updates {
+                match state.evidence.entry(key.values().into()) {
+                    Entry::Occupied(mut e) => *e.get_mut() = counts,
+                    Entry::Vacant(e) => drop(e.insert(counts)),
+                }
+            }
+            state.record = record;
+        })?;
+        Ok(stored.first_outcome())
     }
 
     fn retract_policy(&self, name: &DomainName, policy_id: &str) -> Result<u64, StoreError> {
-        let locks = self.locks(name);
-        let _writer = lock(&locks.writer);
-        let mut domain = self.domain(name)?;
+        let domain = self.domain(name)?;
+        let _writer = lock(&domain.writer);
+        let mut record = domain.record(name)?;
         let seq = self
             .policy_seq(name, policy_id)?
             .ok_or_else(|| StoreError::PolicyNotFound {
@@ -355,75 +449,91 @@ impl PriorStore for SledStore {
         let mut policy = self.policy(name, seq)?;
         if policy.retracted {
             self.flush()?;
-            return Ok(domain.version);
+            return Ok(record.version);
         }
 
-        let mut keys_key = codec::domain_prefix(POLICY_KEYS, name);
-        keys_key.extend_from_slice(&codec::seq_bytes(seq));
-        let touched: IVec = self
+        let own_key = codec::seq_key(CONTRIBUTIONS, name, seq);
+        let own = self
             .db
-            .get(&keys_key)?
-            .ok_or_else(|| codec::corrupt("policy keys", format!("seq {seq} has none")))?;
+            .get(&own_key)?
+            .ok_or_else(|| codec::corrupt("contributions", format!("seq {seq} has none")))?;
+        // Per touched key (encoded): the fold of what remains, and whether
+        // anything remains.
+        let n_actions = record.spec.n_actions();
+        let mut touched = HashMap::new();
+        for entry in Contributions::parse(&own)? {
+            touched.insert(entry?.0, (vec![0.0; n_actions].into_boxed_slice(), false));
+        }
+        // In seq order, as submit and open fold.
+        for item in self
+            .db
+            .scan_prefix(codec::domain_prefix(CONTRIBUTIONS, name))
+        {
+            let (key, bytes) = item?;
+            if key == own_key {
+                continue;
+            }
+            let contributions = Contributions::parse(&bytes)?;
+            let weight = contributions.weight;
+            for entry in contributions {
+                let (key, hits) = entry?;
+                if let Some((counts, remaining)) = touched.get_mut(key) {
+                    codec::add_hits(counts, weight, hits.iter())?;
+                    *remaining = true;
+                }
+            }
+        }
+        let updates = touched
+            .into_iter()
+            .map(|(key, (counts, remaining))| {
+                let key = codec::whole_key(key)?.0.into_boxed_slice();
+                if !remaining {
+                    record.key_count = record.key_count.saturating_sub(1);
+                }
+                Ok((key, remaining.then_some(counts)))
+            })
+            .collect::<Result<Vec<_>, StoreError>>()?;
 
         let mut batch = Batch::default();
-        batch.remove(keys_key);
-        let mut evidence = vec![0.0; domain.spec.n_actions()];
-        let evidence_prefix = codec::domain_prefix(EVIDENCE, name);
-        let contribution_prefix = codec::domain_prefix(CONTRIBUTION, name);
-        let mut rest: &[u8] = &touched;
-        while !rest.is_empty() {
-            let (_, tail) = codec::split_key(rest)?;
-            let key_bytes = &rest[..rest.len() - tail.len()];
-            rest = tail;
-
-            // Fold the remaining contributions in seq order, as submit did.
-            let mut prefix = contribution_prefix.clone();
-            prefix.extend_from_slice(key_bytes);
-            evidence.fill(0.0);
-            let mut remaining = false;
-            for item in self.db.scan_prefix(&prefix) {
-                let (key, value) = item?;
-                if key.len() != prefix.len() + 8 {
-                    return Err(codec::corrupt("contribution key", "bad length"));
-                }
-                if codec::seq_suffix(&key)? == seq {
-                    batch.remove(key);
-                } else {
-                    Contribution::parse(&value)?.add_to(&mut evidence)?;
-                    remaining = true;
-                }
-            }
-
-            let mut evidence_key = evidence_prefix.clone();
-            evidence_key.extend_from_slice(key_bytes);
-            if remaining {
-                batch.insert(evidence_key, codec::encode_evidence(&evidence));
-            } else {
-                batch.remove(evidence_key);
-                domain.key_count = domain.key_count.saturating_sub(1);
-            }
-        }
-
+        batch.remove(own_key);
         policy.retracted = true;
-        Self::put_policy(&mut batch, name, &policy);
-        domain.version += 1;
-        domain.policy_count = domain.policy_count.saturating_sub(1);
-        batch.insert(codec::domain_key(name), codec::encode_domain(&domain));
-        self.commit(&locks, batch)?;
-        Ok(domain.version)
+        batch.insert(codec::seq_key(POLICY, name, seq), policy.encode());
+        record.version += 1;
+        record.policy_count = record.policy_count.saturating_sub(1);
+        batch.insert(codec::domain_key(name), codec::encode_domain(&record));
+        let version = record.version;
+        self.commit(&domain, batch, |slot| {
+            let state = slot.as_mut().expect("the writer mutex keeps the domain");
+            for (key, counts) in updates {
+                match counts {
+                    Some(counts) => drop(state.evidence.insert(key, counts)),
+                    None => drop(state.evidence.remove(&key)),
+                }
+            }
+            state.record = record;
+        })?;
+        Ok(version)
     }
 
     fn list_policies(&self, name: &DomainName) -> Result<Vec<PolicyInfo>, StoreError> {
-        let locks = self.locks(name);
-        let _view = read_view(&locks);
-        self.domain(name)?;
-        self.db
-            .scan_prefix(codec::domain_prefix(POLICY, name))
-            .map(|item| {
-                let (key, value) = item?;
-                Ok(PolicyRecord::decode(codec::seq_suffix(&key)?, &value)?.info())
-            })
-            .collect()
+        let domain = self.domain(name)?;
+        let state = domain.read();
+        let version = state
+            .as_ref()
+            .ok_or_else(|| not_found(name))?
+            .record
+            .version;
+        let mut policies = Vec::new();
+        for item in self.db.scan_prefix(codec::domain_prefix(POLICY, name)) {
+            let (key, value) = item?;
+            let seq = codec::seq_suffix(&key)?;
+            // A submission applied but not yet visible (it is being flushed).
+            if seq > version {
+                break;
+            }
+            policies.push(PolicyRecord::decode(seq, &value)?.info());
+        }
+        Ok(policies)
     }
 
     fn get_counts(
@@ -431,63 +541,45 @@ impl PriorStore for SledStore {
         name: &DomainName,
         keys: &[Key],
     ) -> Result<(u64, Vec<KeyCounts>), StoreError> {
-        let locks = self.locks(name);
-        let _view = read_view(&locks);
         let domain = self.domain(name)?;
-        let alpha0 = domain.spec.pseudocount;
-        let n_actions = domain.spec.n_actions();
-        let mut evidence_key = codec::domain_prefix(EVIDENCE, name);
-        let prefix_len = evidence_key.len();
+        let state = domain.read();
+        let state = state.as_ref().ok_or_else(|| not_found(name))?;
+        let alpha0 = state.record.spec.pseudocount;
+        let n_actions = state.record.spec.n_actions();
         let counts = keys
             .iter()
             .map(|key| {
-                evidence_key.truncate(prefix_len);
-                let stored = if codec::push_key(&mut evidence_key, key) {
-                    self.db.get(&evidence_key)?
-                } else {
-                    None
-                };
-                let mut counts = vec![0.0; n_actions];
-                if let Some(bytes) = &stored {
-                    codec::decode_evidence_into(bytes, &mut counts)?;
-                }
-                for count in &mut counts {
-                    *count += alpha0;
-                }
-                Ok(KeyCounts {
+                let stored = state.evidence.get(key.values());
+                KeyCounts {
                     key: key.clone(),
-                    counts,
+                    counts: match stored {
+                        Some(evidence) => evidence.iter().map(|e| e + alpha0).collect(),
+                        None => vec![alpha0; n_actions],
+                    },
                     observed: stored.is_some(),
-                })
+                }
             })
-            .collect::<Result<_, StoreError>>()?;
-        Ok((domain.version, counts))
+            .collect();
+        Ok((state.record.version, counts))
     }
 
     fn snapshot(&self, name: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError> {
-        let locks = self.locks(name);
-        let _view = read_view(&locks);
         let domain = self.domain(name)?;
-        let n_actions = domain.spec.n_actions();
-        let prefix = codec::domain_prefix(EVIDENCE, name);
-        let evidence = self
-            .db
-            .scan_prefix(&prefix)
-            .map(|item| {
-                let (key, value) = item?;
-                let mut evidence = vec![0.0; n_actions];
-                codec::decode_evidence_into(&value, &mut evidence)?;
-                Ok((codec::whole_key(&key[prefix.len()..])?, evidence))
-            })
-            .collect::<Result<Vec<_>, StoreError>>()?;
+        let state = domain.read();
+        let state = state.as_ref().ok_or_else(|| not_found(name))?;
+        let record = &state.record;
+        let evidence = state
+            .evidence
+            .iter()
+            .map(|(key, evidence)| (Key(key.to_vec()), evidence.to_vec()));
         let table = PriorTable::from_evidence(
-            n_actions,
-            &Pseudocount::Uniform(domain.spec.pseudocount),
+            record.spec.n_actions(),
+            &Pseudocount::Uniform(record.spec.pseudocount),
             evidence,
-            domain.policy_count,
+            record.policy_count,
         )
         .map_err(|e| codec::corrupt("domain record", e))?;
-        Ok((domain, table))
+        Ok((record.clone(), table))
     }
 
     fn stats(&self) -> Result<StoreStats, StoreError> {

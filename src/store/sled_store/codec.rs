@@ -1,4 +1,4 @@
-//! Byte encodings of the current layout (`migrations/0002-binary-domain-records.md`).
+//! Byte encodings of the current layout (`migrations/0003-policy-contribution-records.md`).
 //!
 //! Keys start with a one-byte tag and sort so that one domain's records of a
 //! kind form a contiguous prefix range. Integers in keys are big-endian (i64
@@ -15,20 +15,15 @@ pub(crate) const META_LAYOUT: &[u8] = b"\x00layout_version";
 
 /// `D` name: the domain record.
 pub(crate) const DOMAIN: u8 = b'D';
-/// `E` domain key: the evidence at a key, n_actions f64, no pseudocount.
-pub(crate) const EVIDENCE: u8 = b'E';
-/// `C` domain key seq: one policy's contribution at a key.
-pub(crate) const CONTRIBUTION: u8 = b'C';
 /// `P` domain seq: a policy record.
 pub(crate) const POLICY: u8 = b'P';
 /// `I` domain policy-id: the policy's seq.
 pub(crate) const POLICY_ID: u8 = b'I';
-/// `K` domain seq: the keys a policy contributed to, concatenated.
-pub(crate) const POLICY_KEYS: u8 = b'K';
+/// `B` domain seq: a counted policy's contributions ([`Contributions`]).
+pub(crate) const CONTRIBUTIONS: u8 = b'B';
 
 /// Every tag holding per-domain data behind a [`domain_prefix`].
-pub(crate) const DOMAIN_DATA_TAGS: [u8; 5] =
-    [EVIDENCE, CONTRIBUTION, POLICY, POLICY_ID, POLICY_KEYS];
+pub(crate) const DOMAIN_DATA_TAGS: [u8; 3] = [POLICY, POLICY_ID, CONTRIBUTIONS];
 
 pub(crate) fn corrupt(what: &str, problem: impl std::fmt::Display) -> StoreError {
     StoreError::Corrupt(format!("{what}: {problem}"))
@@ -77,39 +72,49 @@ pub(crate) fn push_key(buf: &mut Vec<u8>, key: &Key) -> bool {
     true
 }
 
-/// Decodes one key from the front of `bytes`, returning it and the rest.
-pub(crate) fn split_key(bytes: &[u8]) -> Result<(Key, &[u8]), StoreError> {
-    let (&len, rest) = bytes
-        .split_first()
+/// Splits one encoded key from the front of `bytes`: the key, the rest.
+pub(crate) fn split_key(bytes: &[u8]) -> Result<(&[u8], &[u8]), StoreError> {
+    let len = *bytes
+        .first()
         .ok_or_else(|| corrupt("key", "missing length"))?;
-    let size = usize::from(len) * 8;
-    if rest.len() < size {
+    let size = 1 + usize::from(len) * 8;
+    if bytes.len() < size {
         return Err(corrupt("key", "truncated"));
     }
-    let (values, rest) = rest.split_at(size);
-    let values = values
-        .chunks_exact(8)
-        .map(|chunk| {
-            let bits = u64::from_be_bytes(chunk.try_into().expect("chunks of 8"));
-            (bits ^ (1 << 63)) as i64
-        })
-        .collect();
-    Ok((Key(values), rest))
+    Ok(bytes.split_at(size))
 }
 
-/// Decodes a key that must fill `bytes` exactly.
-pub(crate) fn whole_key(bytes: &[u8]) -> Result<Key, StoreError> {
+/// Decodes a key that must fill `bytes` exactly into `values` (cleared
+/// first), so that a caller can reuse one buffer for many keys.
+pub(crate) fn decode_key_into(bytes: &[u8], values: &mut Vec<i64>) -> Result<(), StoreError> {
     match split_key(bytes)? {
-        (key, []) => Ok(key),
+        (key, []) => {
+            values.clear();
+            values.extend(key[1..].chunks_exact(8).map(|chunk| {
+                let bits = u64::from_be_bytes(chunk.try_into().expect("chunks of 8"));
+                (bits ^ (1 << 63)) as i64
+            }));
+            Ok(())
+        }
         _ => Err(corrupt("key", "trailing bytes")),
     }
 }
 
-pub(crate) fn seq_bytes(seq: u64) -> [u8; 8] {
-    seq.to_be_bytes()
+/// Decodes a key that must fill `bytes` exactly.
+pub(crate) fn whole_key(bytes: &[u8]) -> Result<Key, StoreError> {
+    let mut values = Vec::new();
+    decode_key_into(bytes, &mut values)?;
+    Ok(Key(values))
 }
 
-/// The seq that ends a `C`, `P` or `K` key.
+/// The key of a domain's record `tag` for one seq (`P`, `B`).
+pub(crate) fn seq_key(tag: u8, name: &DomainName, seq: u64) -> Vec<u8> {
+    let mut key = domain_prefix(tag, name);
+    key.extend_from_slice(&seq.to_be_bytes());
+    key
+}
+
+/// The seq that ends a `P` or `B` key (and a v2 `C` key).
 pub(crate) fn seq_suffix(key: &[u8]) -> Result<u64, StoreError> {
     key.len()
         .checked_sub(8)
@@ -267,73 +272,119 @@ pub(crate) fn check_spec(spec: &DomainSpec, what: &str) -> Result<(), StoreError
     Ok(())
 }
 
-/// Evidence: `n_actions` f64 little-endian.
-pub(crate) fn encode_evidence(evidence: &[f64]) -> Vec<u8> {
-    evidence.iter().flat_map(|e| e.to_le_bytes()).collect()
-}
-
-/// Decodes evidence into `out`, which must have the domain's action count.
-pub(crate) fn decode_evidence_into(bytes: &[u8], out: &mut [f64]) -> Result<(), StoreError> {
-    if bytes.len() != out.len() * 8 {
-        return Err(corrupt(
-            "evidence",
-            format!("{} bytes for {} actions", bytes.len(), out.len()),
-        ));
-    }
-    for (slot, chunk) in out.iter_mut().zip(bytes.chunks_exact(8)) {
-        *slot = f64::from_le_bytes(chunk.try_into().expect("chunks of 8"));
-    }
-    Ok(())
-}
-
-/// One policy's contribution at one key: its weight (f64) and, per tied-best
-/// action, how many of the policy's entries at the key named it (u8 action,
-/// u32 multiplicity), ascending by action.
-pub(crate) struct Contribution<'a> {
-    weight: f64,
-    hits: &'a [u8],
+/// `B` record encoding: a counted policy's contributions, its weight (f64)
+/// once, then per key it counted at: the `key`, the number of hits (u16),
+/// and per hit an action (u8) and how many of the policy's entries at the key
+/// named it as tied-best (u32), ascending by action.
+pub(crate) struct ContributionsWriter {
+    buf: Vec<u8>,
 }
 
 const HIT_SIZE: usize = 5;
 
-impl<'a> Contribution<'a> {
-    pub(crate) fn parse(bytes: &'a [u8]) -> Result<Self, StoreError> {
-        let (weight, hits) = bytes
-            .split_first_chunk::<8>()
-            .ok_or_else(|| corrupt("contribution", "truncated"))?;
-        if hits.len() % HIT_SIZE != 0 {
-            return Err(corrupt("contribution", "truncated"));
+impl ContributionsWriter {
+    pub(crate) fn new(weight: f64, entries: usize) -> Self {
+        // One-value keys and one hit each: 9 + 2 + 5 bytes.
+        let mut buf = Vec::with_capacity(8 + entries * 16);
+        buf.extend_from_slice(&weight.to_le_bytes());
+        ContributionsWriter { buf }
+    }
+
+    /// Appends one key's hits. `key` passed `Key::validate` and `hits` has at
+    /// most 256 entries (one per action), so both fit their length fields.
+    pub(crate) fn push(&mut self, key: &Key, hits: &[(u8, u32)]) {
+        let stored = push_key(&mut self.buf, key);
+        debug_assert!(stored && hits.len() <= usize::from(u16::MAX));
+        self.buf
+            .extend_from_slice(&(hits.len() as u16).to_le_bytes());
+        for &(action, multiplicity) in hits {
+            self.buf.push(action);
+            self.buf.extend_from_slice(&multiplicity.to_le_bytes());
         }
-        Ok(Contribution {
+    }
+
+    pub(crate) fn finish(self) -> Vec<u8> {
+        self.buf
+    }
+}
+
+/// A parsed `B` record: the weight, and its keys' hits read on iteration.
+pub(crate) struct Contributions<'a> {
+    pub weight: f64,
+    rest: &'a [u8],
+}
+
+impl<'a> Contributions<'a> {
+    pub(crate) fn parse(bytes: &'a [u8]) -> Result<Self, StoreError> {
+        let (weight, rest) = bytes
+            .split_first_chunk::<8>()
+            .ok_or_else(|| corrupt("contributions", "truncated"))?;
+        Ok(Contributions {
             weight: f64::from_le_bytes(*weight),
-            hits,
+            rest,
         })
     }
+}
 
-    pub(crate) fn encode(buf: &mut Vec<u8>, weight: f64, hits: impl Iterator<Item = (u8, u32)>) {
-        buf.extend_from_slice(&weight.to_le_bytes());
-        for (action, multiplicity) in hits {
-            buf.push(action);
-            buf.extend_from_slice(&multiplicity.to_le_bytes());
+/// Yields each key (still encoded) with its hits; stops after an error.
+impl<'a> Iterator for Contributions<'a> {
+    type Item = Result<(&'a [u8], Hits<'a>), StoreError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.rest.is_empty() {
+            return None;
         }
-    }
-
-    /// Eq. (5) once per entry: the weight is added `multiplicity` times rather
-    /// than multiplied, so that evidence folded from contributions in seq
-    /// order is bit for bit what applying the entries one by one gives
-    /// (`PriorTable::from_policies`), at submit and at every recomputation.
-    pub(crate) fn add_to(&self, evidence: &mut [f64]) -> Result<(), StoreError> {
-        for hit in self.hits.chunks_exact(HIT_SIZE) {
-            let slot = evidence
-                .get_mut(usize::from(hit[0]))
-                .ok_or_else(|| corrupt("contribution", "action out of range"))?;
-            let multiplicity = u32::from_le_bytes(hit[1..].try_into().expect("4 bytes"));
-            for _ in 0..multiplicity {
-                *slot += self.weight;
+        let item = split_key(self.rest).and_then(|(key, rest)| {
+            let (count, rest) = rest
+                .split_first_chunk::<2>()
+                .ok_or_else(|| corrupt("contributions", "truncated"))?;
+            let size = usize::from(u16::from_le_bytes(*count)) * HIT_SIZE;
+            if rest.len() < size {
+                return Err(corrupt("contributions", "truncated"));
             }
+            let (hits, rest) = rest.split_at(size);
+            self.rest = rest;
+            Ok((key, Hits(hits)))
+        });
+        if item.is_err() {
+            self.rest = &[];
         }
-        Ok(())
+        Some(item)
     }
+}
+
+/// One key's hits in a `B` record, whole 5-byte chunks.
+#[derive(Clone, Copy)]
+pub(crate) struct Hits<'a>(&'a [u8]);
+
+impl Hits<'_> {
+    pub(crate) fn iter(self) -> impl Iterator<Item = (u8, u32)> {
+        self.0.chunks_exact(HIT_SIZE).map(|hit| {
+            let multiplicity = u32::from_le_bytes(hit[1..].try_into().expect("4 bytes"));
+            (hit[0], multiplicity)
+        })
+    }
+}
+
+/// Eq. (5) once per entry: the weight is added `multiplicity` times rather
+/// than multiplied, so that evidence folded from contributions in seq order
+/// is bit for bit what applying the entries one by one gives
+/// (`PriorTable::from_policies`), at submit, at open and at every
+/// recomputation after a retraction.
+pub(crate) fn add_hits(
+    evidence: &mut [f64],
+    weight: f64,
+    hits: impl IntoIterator<Item = (u8, u32)>,
+) -> Result<(), StoreError> {
+    for (action, multiplicity) in hits {
+        let slot = evidence
+            .get_mut(usize::from(action))
+            .ok_or_else(|| corrupt("contributions", "action out of range"))?;
+        for _ in 0..multiplicity {
+            *slot += weight;
+        }
+    }
+    Ok(())
 }
 
 /// A stored policy; its seq is the domain version its submission produced.
@@ -448,16 +499,49 @@ mod tests {
     }
 
     #[test]
+    fn contributions_round_trip() {
+        let mut writer = ContributionsWriter::new(0.25, 2);
+        writer.push(&Key::new([-3, 4]), &[(0, 2), (3, 1)]);
+        writer.push(&Key::new([9]), &[(1, 1)]);
+        let bytes = writer.finish();
+        let parsed = Contributions::parse(&bytes).unwrap();
+        assert_eq!(parsed.weight, 0.25);
+        let entries: Vec<_> = parsed
+            .map(|item| {
+                let (key, hits) = item.unwrap();
+                (whole_key(key).unwrap(), hits.iter().collect::<Vec<_>>())
+            })
+            .collect();
+        assert_eq!(
+            entries,
+            [
+                (Key::new([-3, 4]), vec![(0, 2), (3, 1)]),
+                (Key::new([9]), vec![(1, 1)])
+            ]
+        );
+    }
+
+    #[test]
     fn bad_bytes_are_corrupt_not_a_panic() {
         assert!(whole_key(&[3, 0, 0]).is_err());
         assert!(decode_domain(&[1, 2, 3]).is_err());
         assert!(PolicyRecord::decode(1, &[0; 40]).is_err());
-        assert!(Contribution::parse(&[0; 10]).is_err());
-        let mut evidence = [0.0; 2];
-        let mut buf = Vec::new();
-        Contribution::encode(&mut buf, 1.0, [(7, 1)].into_iter());
-        let contribution = Contribution::parse(&buf).unwrap();
-        assert!(contribution.add_to(&mut evidence).is_err());
-        assert!(decode_evidence_into(&[0; 9], &mut evidence).is_err());
+        assert!(Contributions::parse(&[0; 7]).is_err());
+
+        let mut writer = ContributionsWriter::new(1.0, 1);
+        writer.push(&Key::new([1]), &[(7, 1)]);
+        let bytes = writer.finish();
+        // Every truncation is an error, then the iteration ends.
+        for len in 9..bytes.len() {
+            let mut items = Contributions::parse(&bytes[..len]).unwrap();
+            assert!(items.next().unwrap().is_err());
+            assert!(items.next().is_none());
+        }
+        let (_, hits) = Contributions::parse(&bytes)
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap();
+        assert!(add_hits(&mut [0.0; 2], 1.0, hits.iter()).is_err());
     }
 }

@@ -5,20 +5,35 @@
 //! returns its rewrites as one batch, applied together with the version bump
 //! so that a crash leaves either the old or the new layout, never a mixture.
 
+use std::collections::BTreeMap;
+
 use serde::Deserialize;
 use sled::{Batch, Db};
 
-use super::codec::{self, DOMAIN, EVIDENCE, META_LAYOUT, POLICY, PolicyRecord, corrupt};
+use super::codec::{
+    self, CONTRIBUTIONS, ContributionsWriter, DOMAIN, META_LAYOUT, POLICY, PolicyRecord, corrupt,
+};
 use crate::model::{DomainName, DomainRecord, DomainSpec, KeyKind};
 use crate::store::StoreError;
 
 /// The layout this build writes.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 type Step = fn(&Db) -> Result<Batch, StoreError>;
 
 /// `STEPS[v - 1]` turns layout `v` into layout `v + 1`.
-const STEPS: [Step; LAYOUT_VERSION as usize - 1] = [v1_to_v2];
+const STEPS: [Step; LAYOUT_VERSION as usize - 1] = [v1_to_v2, v2_to_v3];
+
+/// Record tags of layouts 1 and 2 that layout 3 dropped
+/// (`migrations/0001-initial-layout.md`).
+mod v2 {
+    /// `E` dom key: the evidence at a key.
+    pub const EVIDENCE: u8 = b'E';
+    /// `C` dom key seq: one policy's contribution at a key.
+    pub const CONTRIBUTION: u8 = b'C';
+    /// `K` dom seq: the keys a policy contributed to.
+    pub const POLICY_KEYS: u8 = b'K';
+}
 
 /// Brings the store to [`LAYOUT_VERSION`]: stamps an empty store, migrates an
 /// older one, refuses a newer one.
@@ -115,7 +130,7 @@ fn v1_to_v2(db: &Db) -> Result<Batch, StoreError> {
         };
         codec::check_spec(&spec, WHAT)?;
         let key_count = count(
-            db.scan_prefix(codec::domain_prefix(EVIDENCE, &name)),
+            db.scan_prefix(codec::domain_prefix(v2::EVIDENCE, &name)),
             |_| Ok(true),
         )?;
         let policy_count = count(
@@ -144,4 +159,60 @@ fn count(
         n += u64::from(keep((&key, &value))?);
     }
     Ok(n)
+}
+
+/// `migrations/0003-policy-contribution-records.md`: gathers each counted
+/// policy's `C` records into one `B` record and drops every `E`, `C` and `K`
+/// record; evidence is folded from the `B` records when the store opens.
+fn v2_to_v3(db: &Db) -> Result<Batch, StoreError> {
+    const WHAT: &str = "v2 contribution";
+    let mut batch = Batch::default();
+    for item in db.scan_prefix([DOMAIN]) {
+        let name = codec::domain_name_of(&item?.0)?;
+        let mut counted = BTreeMap::new();
+        for item in db.scan_prefix(codec::domain_prefix(POLICY, &name)) {
+            let (key, value) = item?;
+            let policy = PolicyRecord::decode(codec::seq_suffix(&key)?, &value)?;
+            if !policy.retracted {
+                let writer = ContributionsWriter::new(policy.weight, 0);
+                counted.insert(policy.seq, (policy.weight, writer));
+            }
+        }
+        let prefix = codec::domain_prefix(v2::CONTRIBUTION, &name);
+        let mut hits = Vec::new();
+        for item in db.scan_prefix(&prefix) {
+            let (key, value) = item?;
+            let (key_bytes, seq) = codec::split_key(&key[prefix.len()..])?;
+            let seq = <[u8; 8]>::try_from(seq)
+                .map(u64::from_be_bytes)
+                .map_err(|_| corrupt(WHAT, "key has no seq"))?;
+            let (weight, writer) = counted
+                .get_mut(&seq)
+                .ok_or_else(|| corrupt(WHAT, format!("seq {seq} is not a counted policy")))?;
+            // The v2 value: weight (f64), then (u8 action, u32 multiplicity)s.
+            let (stored_weight, rest) = value
+                .split_first_chunk::<8>()
+                .filter(|(_, rest)| rest.len() % 5 == 0 && rest.len() / 5 <= 256)
+                .ok_or_else(|| corrupt(WHAT, "bad length"))?;
+            if f64::from_le_bytes(*stored_weight).to_bits() != weight.to_bits() {
+                return Err(corrupt(WHAT, format!("weight differs from policy {seq}'s")));
+            }
+            hits.clear();
+            hits.extend(rest.chunks_exact(5).map(|hit| {
+                let multiplicity = u32::from_le_bytes(hit[1..].try_into().expect("4 bytes"));
+                (hit[0], multiplicity)
+            }));
+            writer.push(&codec::whole_key(key_bytes)?, &hits);
+        }
+        for (seq, (_, writer)) in counted {
+            batch.insert(codec::seq_key(CONTRIBUTIONS, &name, seq), writer.finish());
+        }
+    }
+    // Store-wide rather than per domain, so that no v2 record survives.
+    for tag in [v2::EVIDENCE, v2::CONTRIBUTION, v2::POLICY_KEYS] {
+        for key in db.scan_prefix([tag]).keys() {
+            batch.remove(key?);
+        }
+    }
+    Ok(batch)
 }
