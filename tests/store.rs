@@ -83,6 +83,30 @@ fn store_with(domain: &str, n_actions: usize, pseudocount: f64) -> SledStore {
     store
 }
 
+/// sled 0.34 releases its file lock a moment after the last handle is
+/// dropped (spacejam/sled#1234), so an immediate reopen may find it held:
+/// retry for up to a second.
+fn retry_while_locked<T, E: std::fmt::Display>(open: impl Fn() -> Result<T, E>) -> Result<T, E> {
+    for _ in 0..100 {
+        match open() {
+            Err(e) if e.to_string().contains("could not acquire lock") => {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            done => return done,
+        }
+    }
+    open()
+}
+
+fn open_store(path: &Path) -> Result<SledStore, StoreError> {
+    retry_while_locked(|| SledStore::open(path))
+}
+
+/// The store's sled database itself, for writing fixtures and inspecting.
+fn open_raw(path: &Path) -> sled::Db {
+    retry_while_locked(|| sled::open(path)).unwrap()
+}
+
 fn counts_at(store: &SledStore, domain: &str, key: &[i64]) -> (Vec<f64>, bool) {
     let (_, mut counts) = store.get_counts(&name(domain), &[Key::new(key)]).unwrap();
     let counts = counts.pop().unwrap();
@@ -265,7 +289,7 @@ fn creating_a_domain_again_returns_it_unless_the_definition_differs() {
 fn everything_survives_a_restart() {
     let dir = tempfile::tempdir().unwrap();
     let before = {
-        let store = SledStore::open(dir.path()).unwrap();
+        let store = open_store(dir.path()).unwrap();
         store.create_domain(spec("d", 3, 0.5)).unwrap();
         for i in 0..3 {
             let es = entries(&[(&[i], &[0]), (&[7], &[1, 2])]);
@@ -279,7 +303,7 @@ fn everything_survives_a_restart() {
             store.list_policies(&name("d")).unwrap(),
         )
     };
-    let store = SledStore::open(dir.path()).unwrap();
+    let store = open_store(dir.path()).unwrap();
     assert_eq!(store.snapshot(&name("d")).unwrap(), before.0);
     assert_eq!(store.list_policies(&name("d")).unwrap(), before.1);
     let next = store
@@ -330,12 +354,12 @@ fn concurrent_writers_lose_no_updates() {
 fn a_newer_layout_refuses_to_open() {
     let dir = tempfile::tempdir().unwrap();
     {
-        let db = sled::open(dir.path()).unwrap();
+        let db = open_raw(dir.path());
         db.insert(b"\x00layout_version", &(LAYOUT_VERSION + 1).to_le_bytes())
             .unwrap();
         db.flush().unwrap();
     }
-    match SledStore::open(dir.path()) {
+    match open_store(dir.path()) {
         Err(error @ StoreError::UnsupportedLayout { found, supported }) => {
             assert_eq!((found, supported), (LAYOUT_VERSION + 1, LAYOUT_VERSION));
             assert!(error.to_string().contains("upgrade action-priors"));
@@ -347,8 +371,8 @@ fn a_newer_layout_refuses_to_open() {
 #[test]
 fn an_empty_directory_gets_the_current_layout() {
     let dir = tempfile::tempdir().unwrap();
-    drop(SledStore::open(dir.path()).unwrap());
-    let db = sled::open(dir.path()).unwrap();
+    drop(open_store(dir.path()).unwrap());
+    let db = open_raw(dir.path());
     let version = db.get(b"\x00layout_version").unwrap().unwrap();
     assert_eq!(version.as_ref(), LAYOUT_VERSION.to_le_bytes());
 }
@@ -430,7 +454,7 @@ mod old {
         version: u64,
         policies: &[Policy],
     ) {
-        let db = sled::open(path).unwrap();
+        let db = open_raw(path);
         put(&db, &[b"\x00layout_version"], layout.to_le_bytes());
 
         let mut evidence = std::collections::BTreeMap::<Vec<u8>, Vec<f64>>::new();
@@ -516,7 +540,7 @@ fn an_old_store_opens_migrated_with_every_domain_count_and_policy(layout: u32) {
     ];
     old::write(dir.path(), layout, "old", 3, 4, &policies);
 
-    let store = SledStore::open(dir.path()).unwrap();
+    let store = open_store(dir.path()).unwrap();
     let d = name("old");
     let record = store.get_domain(&d).unwrap();
     assert_eq!(
@@ -562,7 +586,7 @@ fn an_old_store_opens_migrated_with_every_domain_count_and_policy(layout: u32) {
         expected_table(3, 1.0, &counted[1..])
     );
     drop(store);
-    let reopened = SledStore::open(dir.path()).unwrap();
+    let reopened = open_store(dir.path()).unwrap();
     assert_eq!(reopened.get_domain(&d).unwrap().policy_count, 1);
     assert_eq!(
         reopened.snapshot(&d).unwrap().1,
@@ -571,7 +595,7 @@ fn an_old_store_opens_migrated_with_every_domain_count_and_policy(layout: u32) {
     drop(reopened);
 
     // Nothing of the per-key records of layouts 1 and 2 is left.
-    let db = sled::open(dir.path()).unwrap();
+    let db = open_raw(dir.path());
     let version = db.get(b"\x00layout_version").unwrap().unwrap();
     assert_eq!(version.as_ref(), LAYOUT_VERSION.to_le_bytes());
     for tag in [b"E", b"C", b"K"] {
@@ -590,9 +614,45 @@ fn a_v2_store_opens_migrated_with_every_domain_count_and_policy() {
 }
 
 #[test]
+fn damaged_contributions_are_corrupt_at_open_not_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let store = open_store(dir.path()).unwrap();
+        store.create_domain(spec("d", 2, 1.0)).unwrap();
+        let es = entries(&[(&[1, 2], &[0]), (&[3], &[0, 1])]);
+        store.submit_policy(policy("d", "a", 1.0, &es)).unwrap();
+    }
+    let contributions = {
+        let db = open_raw(dir.path());
+        let (key, value) = db.scan_prefix(b"B").next().unwrap().unwrap();
+        (key.to_vec(), value.to_vec())
+    };
+    let damages: [&dyn Fn(&sled::Db); 3] = [
+        &|db| drop(db.insert(&contributions.0, &contributions.1[..12]).unwrap()),
+        &|db| {
+            let mut value = contributions.1.clone();
+            // The first key's first hit's action: out of range for 2 actions.
+            value[8 + 17 + 2] = 9;
+            db.insert(&contributions.0, value).unwrap();
+        },
+        // The domain record then counts a policy that has no contributions.
+        &|db| drop(db.remove(&contributions.0).unwrap()),
+    ];
+    for damage in damages {
+        {
+            let db = open_raw(dir.path());
+            damage(&db);
+            db.flush().unwrap();
+        }
+        let opened = open_store(dir.path());
+        assert!(matches!(opened, Err(StoreError::Corrupt(_))));
+    }
+}
+
+#[test]
 fn delete_domain_removes_all_its_data() {
     let dir = tempfile::tempdir().unwrap();
-    let store = SledStore::open(dir.path()).unwrap();
+    let store = open_store(dir.path()).unwrap();
     for domain in ["d", "dd"] {
         store.create_domain(spec(domain, 2, 1.0)).unwrap();
         let es = entries(&[(&[1], &[0])]);
@@ -622,7 +682,7 @@ fn delete_domain_removes_all_its_data() {
     assert_eq!(counts_at(&store, "dd", &[1]), (vec![2.0, 1.0], true));
     drop(store);
 
-    let db = sled::open(dir.path()).unwrap();
+    let db = open_raw(dir.path());
     let d_records = db
         .iter()
         .keys()

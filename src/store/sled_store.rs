@@ -19,7 +19,6 @@ mod codec;
 mod layout;
 
 use std::collections::HashMap;
-use std::collections::hash_map::Entry;
 use std::path::Path;
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError, RwLock, RwLockReadGuard};
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -76,7 +75,7 @@ impl Domain {
         change(&mut self.state.write().unwrap_or_else(PoisonError::into_inner));
     }
 
-    /// The record, for a writer (whose mutex keeps it current).
+    /// A copy of the record, or `DomainNotFound`.
     fn record(&self, name: &DomainName) -> Result<DomainRecord, StoreError> {
         self.read()
             .as_ref()
@@ -426,9 +425,10 @@ impl PriorStore for SledStore {
         self.commit(&domain, batch, |slot| {
             let state = slot.as_mut().expect("the writer mutex keeps the domain");
             for (key, counts) in updates {
-                match state.evidence.entry(key.values().into()) {
-                    Entry::Occupied(mut e) => *e.get_mut() = counts,
-                    Entry::Vacant(e) => drop(e.insert(counts)),
+                // Boxes the key only when it is new.
+                match state.evidence.get_mut(key.values()) {
+                    Some(slot) => *slot = counts,
+                    None => drop(state.evidence.insert(key.values().into(), counts)),
                 }
             }
             state.record = record;
