@@ -428,7 +428,9 @@ impl PriorStore for SledStore {
                 // Boxes the key only when it is new.
                 match state.evidence.get_mut(key.values()) {
                     Some(slot) => *slot = counts,
-                    None => drop(state.evidence.insert(key.values().into(), counts)),
+                    None => {
+                        state.evidence.insert(key.values().into(), counts);
+                    }
                 }
             }
             state.record = record;
@@ -505,9 +507,10 @@ impl PriorStore for SledStore {
         self.commit(&domain, batch, |slot| {
             let state = slot.as_mut().expect("the writer mutex keeps the domain");
             for (key, counts) in updates {
-                match counts {
-                    Some(counts) => drop(state.evidence.insert(key, counts)),
-                    None => drop(state.evidence.remove(&key)),
+                if let Some(counts) = counts {
+                    state.evidence.insert(key, counts);
+                } else {
+                    state.evidence.remove(&key);
                 }
             }
             state.record = record;
