@@ -1,3 +1,4 @@
+pub mod grpc;
 pub mod mdp;
 pub mod model;
 pub mod prior;

@@ -1,0 +1,35 @@
+//! The gRPC API (`actionpriors.v1`): one file per service, conversions between
+//! the generated types and the model in [`convert`], the mapping of every
+//! error to a [`tonic::Status`] in [`status`].
+
+mod call_log;
+mod convert;
+pub mod domains;
+pub mod priors;
+mod status;
+
+use tonic::Status;
+
+pub use domains::DomainsService;
+pub use priors::PriorsService;
+
+/// The generated `actionpriors.v1` types, servers and clients.
+pub mod proto {
+    tonic::include_proto!("actionpriors.v1");
+
+    /// The encoded descriptors of the API (and its imports), for reflection.
+    pub const FILE_DESCRIPTOR_SET: &[u8] =
+        include_bytes!(concat!(env!("OUT_DIR"), "/actionpriors_descriptor.bin"));
+}
+
+/// Runs a store operation on the blocking pool: every store call may wait on
+/// the disk, which must not stall the runtime's workers.
+async fn blocking<T, F>(operation: F) -> Result<T, Status>
+where
+    T: Send + 'static,
+    F: FnOnce() -> Result<T, Status> + Send + 'static,
+{
+    tokio::task::spawn_blocking(operation)
+        .await
+        .map_err(|e| Status::internal(format!("store task failed: {e}")))?
+}
