@@ -1,5 +1,10 @@
+pub mod cli;
+pub mod config;
 pub mod grpc;
 pub mod mdp;
 pub mod model;
 pub mod prior;
+pub mod server;
 pub mod store;
+pub mod telemetry;
+pub mod transfer;

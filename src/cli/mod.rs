@@ -1,0 +1,115 @@
+//! The command line: `serve`, `export`, `import`. A new subcommand is a new
+//! [`Command`] variant with its arguments, and an arm in [`run`].
+
+use std::io::{BufWriter, Write};
+
+use clap::{Args, Parser, Subcommand};
+
+use crate::config::ServeSettings;
+use crate::server::{Application, ServerError};
+use crate::telemetry::{self, LogFormat};
+use crate::transfer::{self, TransferError};
+
+#[derive(Debug, Parser)]
+#[command(name = "action-priors", version, about)]
+pub struct Cli {
+    /// How to write logs (to stderr).
+    #[arg(long, global = true, value_enum, env = "ACTION_PRIORS_LOG_FORMAT", default_value_t)]
+    pub log_format: LogFormat,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Serve the gRPC API until SIGTERM or SIGINT.
+    Serve(ServeSettings),
+    /// Write a domain and its priors to stdout as JSON Lines.
+    Export(ExportArgs),
+    /// Read JSON Lines written by `export` from stdin and load them.
+    Import(ImportArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ServerArg {
+    /// The server's URL.
+    #[arg(long = "server", env = "ACTION_PRIORS_SERVER", default_value = "http://127.0.0.1:50051")]
+    pub url: String,
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The domain to export.
+    #[arg(long, env = "ACTION_PRIORS_DOMAIN")]
+    pub domain: String,
+    #[command(flatten)]
+    pub server: ServerArg,
+}
+
+#[derive(Debug, Args)]
+pub struct ImportArgs {
+    #[command(flatten)]
+    pub server: ServerArg,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error("cannot set up logging: {0}")]
+    Telemetry(#[from] tracing_subscriber::util::TryInitError),
+    #[error(transparent)]
+    Server(#[from] ServerError),
+    #[error(transparent)]
+    Transfer(#[from] TransferError),
+    #[error("cannot listen for shutdown signals: {0}")]
+    Signal(std::io::Error),
+}
+
+pub async fn run(cli: Cli) -> Result<(), CliError> {
+    telemetry::init(telemetry::subscriber(cli.log_format, std::io::stderr))?;
+    match cli.command {
+        Command::Serve(settings) => serve(settings).await,
+        Command::Export(args) => {
+            let channel = transfer::connect(&args.server.url).await?;
+            let mut out = BufWriter::new(std::io::stdout().lock());
+            let keys = transfer::export(channel, &args.domain, &mut out).await?;
+            out.flush().map_err(TransferError::from)?;
+            tracing::info!(domain = args.domain, keys, "exported");
+            Ok(())
+        }
+        Command::Import(args) => {
+            let channel = transfer::connect(&args.server.url).await?;
+            let summary = transfer::import(channel, std::io::stdin().lock()).await?;
+            tracing::info!(
+                domain = summary.domain,
+                keys = summary.keys,
+                policies = summary.policies,
+                duplicates = summary.duplicates,
+                "imported"
+            );
+            Ok(())
+        }
+    }
+}
+
+async fn serve(settings: ServeSettings) -> Result<(), CliError> {
+    let app = Application::build(settings).await?;
+    // A plain line on stdout, for scripts and tests that asked for port 0.
+    println!("listening on {}", app.local_addr());
+    let shutdown = shutdown_signal()?;
+    app.run_until(shutdown).await?;
+    Ok(())
+}
+
+/// Resolves at the first SIGTERM or SIGINT.
+fn shutdown_signal() -> Result<impl Future<Output = ()> + Send, CliError> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut terminate = signal(SignalKind::terminate()).map_err(CliError::Signal)?;
+    let mut interrupt = signal(SignalKind::interrupt()).map_err(CliError::Signal)?;
+    Ok(async move {
+        let name = tokio::select! {
+            _ = terminate.recv() => "SIGTERM",
+            _ = interrupt.recv() => "SIGINT",
+        };
+        tracing::info!(signal = name, "shutting down: finishing in-flight calls");
+    })
+}

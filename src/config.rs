@@ -1,0 +1,21 @@
+//! Typed settings of `action-priors serve`. Every flag can also come from an
+//! environment variable (documented in docs/operations.md).
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+/// 16 MiB: room for a policy of about 100 000 entries.
+pub const DEFAULT_MAX_MESSAGE_SIZE: usize = 16 * 1024 * 1024;
+
+#[derive(Clone, Debug, clap::Args)]
+pub struct ServeSettings {
+    /// Address to listen on; port 0 picks a free port (printed at start-up).
+    #[arg(long, env = "ACTION_PRIORS_LISTEN", default_value = "127.0.0.1:50051")]
+    pub listen: SocketAddr,
+    /// Directory of the persistent store, created when missing.
+    #[arg(long, env = "ACTION_PRIORS_DATA_DIR", default_value = "./data")]
+    pub data_dir: PathBuf,
+    /// Largest message, in bytes, each service decodes or encodes.
+    #[arg(long, env = "ACTION_PRIORS_MAX_MESSAGE_SIZE", default_value_t = DEFAULT_MAX_MESSAGE_SIZE)]
+    pub max_message_size: usize,
+}
