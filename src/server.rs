@@ -48,7 +48,8 @@ impl Application {
     pub async fn build(settings: ServeSettings) -> Result<Self, ServerError> {
         // Start-up and shut-down serve no calls, so blocking on the store's
         // disk there stalls nothing.
-        let store = SledStore::open(&settings.data_dir).map_err(|source| ServerError::OpenStore {
+        let store =
+            SledStore::open(&settings.data_dir).map_err(|source| ServerError::OpenStore {
                 path: settings.data_dir.clone(),
                 source,
             })?;
@@ -75,7 +76,10 @@ impl Application {
 
     /// Serves until `shutdown` resolves, lets in-flight calls finish, then
     /// flushes the store.
-    pub async fn run_until(self, shutdown: impl Future<Output = ()> + Send) -> Result<(), ServerError> {
+    pub async fn run_until(
+        self,
+        shutdown: impl Future<Output = ()> + Send,
+    ) -> Result<(), ServerError> {
         let limit = self.settings.max_message_size;
         let domains = DomainsServer::new(DomainsService::new(self.store.clone()))
             .max_decoding_message_size(limit)

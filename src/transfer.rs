@@ -116,9 +116,12 @@ pub async fn export(
         })
         .await?
         .into_inner();
-    write_line(out, &DomainLine {
-        domain: definition.into(),
-    })?;
+    write_line(
+        out,
+        &DomainLine {
+            domain: definition.into(),
+        },
+    )?;
     let mut priors = PriorsClient::new(channel)
         .export_priors(ExportPriorsRequest {
             domain: domain.to_owned(),
@@ -127,10 +130,13 @@ pub async fn export(
         .into_inner();
     let mut keys = 0;
     while let Some(prior) = priors.message().await? {
-        write_line(out, &KeyLine {
-            key: prior.key.unwrap_or_default().values,
-            evidence: prior.evidence,
-        })?;
+        write_line(
+            out,
+            &KeyLine {
+                key: prior.key.unwrap_or_default().values,
+                evidence: prior.evidence,
+            },
+        )?;
         keys += 1;
     }
     out.flush()?;
@@ -147,7 +153,11 @@ pub async fn import(channel: Channel, input: impl BufRead) -> Result<ImportSumma
     let DomainLine { domain: definition } = parse_line(line, &first?)?;
     let domain = DomainsClient::new(channel.clone())
         .create_domain(CreateDomainRequest {
-            domain: Some(definition.try_into().map_err(|message| TransferError::Line { line, message })?),
+            domain: Some(
+                definition
+                    .try_into()
+                    .map_err(|message| TransferError::Line { line, message })?,
+            ),
         })
         .await?
         .into_inner();
@@ -175,7 +185,10 @@ pub async fn import(channel: Channel, input: impl BufRead) -> Result<ImportSumma
                 });
             }
             if e > 0.0 {
-                groups.entry(e.to_bits()).or_default().push((key.clone(), action));
+                groups
+                    .entry(e.to_bits())
+                    .or_default()
+                    .push((key.clone(), action));
             }
         }
         keys += 1;
@@ -225,7 +238,9 @@ fn synthetic_policy(domain: &str, weight: f64, entries: &[(Vec<i64>, u32)]) -> S
         entries: entries
             .iter()
             .map(|(key, action)| proto::PolicyEntry {
-                key: Some(proto::Key { values: key.clone() }),
+                key: Some(proto::Key {
+                    values: key.clone(),
+                }),
                 best_actions: vec![*action],
                 q_values: Vec::new(),
             })

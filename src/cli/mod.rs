@@ -14,7 +14,13 @@ use crate::transfer::{self, TransferError};
 #[command(name = "action-priors", version, about)]
 pub struct Cli {
     /// How to write logs (to stderr).
-    #[arg(long, global = true, value_enum, env = "ACTION_PRIORS_LOG_FORMAT", default_value_t)]
+    #[arg(
+        long,
+        global = true,
+        value_enum,
+        env = "ACTION_PRIORS_LOG_FORMAT",
+        default_value_t
+    )]
     pub log_format: LogFormat,
     #[command(subcommand)]
     pub command: Command,
@@ -33,7 +39,11 @@ pub enum Command {
 #[derive(Debug, Args)]
 pub struct ServerArg {
     /// The server's URL.
-    #[arg(long = "server", env = "ACTION_PRIORS_SERVER", default_value = "http://127.0.0.1:50051")]
+    #[arg(
+        long = "server",
+        env = "ACTION_PRIORS_SERVER",
+        default_value = "http://127.0.0.1:50051"
+    )]
     pub url: String,
 }
 

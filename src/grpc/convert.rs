@@ -226,7 +226,7 @@ impl From<KeyCounts> for proto::Prior {
 /// Every key holding evidence, in key order, with its evidence as stored.
 pub fn exported_priors(table: &PriorTable) -> Vec<proto::Prior> {
     let mut evidence: Vec<_> = table.evidence().collect();
-    evidence.sort_unstable_by(|(a, _), (b, _)| a.cmp(b));
+    evidence.sort_unstable_by_key(|&(key, _)| key);
     evidence
         .into_iter()
         .map(|(key, evidence)| proto::Prior {
