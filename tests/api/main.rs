@@ -1,0 +1,11 @@
+mod bad_input;
+mod concurrency;
+mod domains;
+mod durability;
+mod explore;
+mod get_priors;
+mod helpers;
+mod operations;
+mod retract;
+mod submit;
+mod transfer;
