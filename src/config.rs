@@ -18,4 +18,8 @@ pub struct ServeSettings {
     /// Largest message, in bytes, each service decodes or encodes.
     #[arg(long, env = "ACTION_PRIORS_MAX_MESSAGE_SIZE", default_value_t = DEFAULT_MAX_MESSAGE_SIZE)]
     pub max_message_size: usize,
+    /// Seconds in-flight calls get to finish after SIGTERM or SIGINT; then
+    /// the remaining connections are dropped (acknowledged calls are durable).
+    #[arg(long, env = "ACTION_PRIORS_SHUTDOWN_GRACE_SECS", default_value_t = 30)]
+    pub shutdown_grace_secs: u64,
 }

@@ -5,8 +5,10 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::time::Duration;
 
 use tokio::net::TcpListener;
+use tokio::sync::oneshot;
 use tokio_stream::wrappers::TcpListenerStream;
 use tonic::transport::Server;
 use tonic_health::ServingStatus;
@@ -119,14 +121,32 @@ impl Application {
             "server started"
         );
 
-        Server::builder()
+        // The grace period starts when `shutdown` resolves: a client that never
+        // closes its connection must not hold the shutdown up for ever.
+        let (signalled, grace_started) = oneshot::channel();
+        let serve = Server::builder()
             .add_service(health)
             .add_service(reflection_v1)
             .add_service(reflection_v1alpha)
             .add_service(domains)
             .add_service(priors)
-            .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), shutdown)
-            .await?;
+            .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), async {
+                shutdown.await;
+                let _ = signalled.send(());
+            });
+        let grace = Duration::from_secs(self.settings.shutdown_grace_secs);
+        let grace_expired = async {
+            // An error means the server stopped by itself: the other arm wins.
+            let _ = grace_started.await;
+            tokio::time::sleep(grace).await;
+        };
+        tokio::select! {
+            served = serve => served?,
+            () = grace_expired => tracing::warn!(
+                shutdown_grace_secs = grace.as_secs(),
+                "calls still in flight after the grace period; dropping their connections"
+            ),
+        }
 
         self.store.flush()?;
         let stats = self.store.stats()?;

@@ -10,10 +10,11 @@ use action_priors::grpc::proto::{CreateDomainRequest, GetPriorsRequest};
 use crate::helpers::{GRID, best, connect, grid_domain, key, spawn_app_with_grid, weighted};
 
 /// `action-priors serve` on port 0, and the address it reports.
-fn spawn_binary(data_dir: &Path) -> (Child, SocketAddr) {
+fn spawn_binary(data_dir: &Path, extra_args: &[&str]) -> (Child, SocketAddr) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_action-priors"))
         .args(["serve", "--listen", "127.0.0.1:0", "--data-dir"])
         .arg(data_dir)
+        .args(extra_args)
         .stdout(Stdio::piped())
         .stderr(if std::env::var_os("TEST_LOG").is_some() {
             Stdio::inherit()
@@ -33,6 +34,14 @@ fn spawn_binary(data_dir: &Path) -> (Child, SocketAddr) {
         .parse()
         .unwrap();
     (child, addr)
+}
+
+fn terminate(server: &Child) {
+    let status = Command::new("kill")
+        .args(["-TERM", &server.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
 }
 
 async fn counts_at(addr: SocketAddr, values: &[i64]) -> Vec<f64> {
@@ -55,7 +64,7 @@ async fn counts_at(addr: SocketAddr, values: &[i64]) -> Vec<f64> {
 #[tokio::test]
 async fn a_server_killed_right_after_acknowledging_reopens_with_every_submission() {
     let data_dir = tempfile::tempdir().unwrap();
-    let (mut server, addr) = spawn_binary(data_dir.path());
+    let (mut server, addr) = spawn_binary(data_dir.path(), &[]);
     let channel = connect(addr).await;
     let request = CreateDomainRequest {
         domain: Some(grid_domain()),
@@ -72,15 +81,11 @@ async fn a_server_killed_right_after_acknowledging_reopens_with_every_submission
     server.kill().unwrap(); // SIGKILL: no shutdown, no flush
     server.wait().unwrap();
 
-    let (mut server, addr) = spawn_binary(data_dir.path());
+    let (mut server, addr) = spawn_binary(data_dir.path(), &[]);
     assert_eq!(counts_at(addr, &[0]).await, [3.5; 4]);
 
     // SIGTERM shuts down gracefully with exit code 0.
-    let status = Command::new("kill")
-        .args(["-TERM", &server.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
+    terminate(&server);
     // Waiting off the runtime lets the client answer the server's GOAWAY.
     let exit = tokio::task::spawn_blocking(move || server.wait())
         .await
@@ -111,4 +116,18 @@ async fn a_store_reopened_after_a_graceful_restart_keeps_everything() {
             .await
             .is_err()
     );
+}
+
+#[tokio::test]
+async fn a_client_that_never_closes_its_connection_holds_shutdown_only_for_the_grace_period() {
+    let data_dir = tempfile::tempdir().unwrap();
+    let (mut server, addr) = spawn_binary(data_dir.path(), &["--shutdown-grace-secs", "1"]);
+    let _connected = connect(addr).await;
+
+    terminate(&server);
+    // Blocking this single-threaded runtime keeps the client from ever
+    // answering the server's GOAWAY.
+    let started = std::time::Instant::now();
+    assert!(server.wait().unwrap().success());
+    assert!(started.elapsed() < std::time::Duration::from_secs(10));
 }

@@ -59,6 +59,7 @@ async fn start(data_dir: TempDir) -> TestApp {
         listen: "127.0.0.1:0".parse().unwrap(),
         data_dir: data_dir.path().to_owned(),
         max_message_size: DEFAULT_MAX_MESSAGE_SIZE,
+        shutdown_grace_secs: 5,
     };
     let app = Application::build(settings)
         .await
