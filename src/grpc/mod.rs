@@ -4,8 +4,8 @@
 
 mod call_log;
 mod convert;
-pub mod domains;
-pub mod priors;
+mod domains;
+mod priors;
 mod status;
 
 use tonic::Status;
