@@ -1,10 +1,15 @@
 pub mod cli;
+pub mod config;
 pub mod domain;
 pub mod experiment;
+pub mod grpc;
 pub mod learner;
 pub mod mdp;
 pub mod model;
 pub mod prior;
 pub mod run;
+pub mod server;
 pub mod solver;
 pub mod store;
+pub mod telemetry;
+pub mod transfer;

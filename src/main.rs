@@ -1,24 +1,34 @@
 use std::process::ExitCode;
 
-use action_priors::cli::experiment::{self, ExperimentArgs, ExperimentCommandError};
+use action_priors::cli::{self, Cli};
 use clap::Parser;
 
-#[derive(Parser)]
-enum Cli {
-    Experiment(ExperimentArgs),
-}
-
 fn main() -> ExitCode {
-    let Cli::Experiment(args) = Cli::parse();
-    match experiment::run(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e @ ExperimentCommandError::Usage(_)) => {
-            eprintln!("error: {e}");
-            ExitCode::from(2)
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(error) if !error.use_stderr() => {
+            // --help and --version.
+            print!("{error}");
+            return ExitCode::SUCCESS;
         }
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
+        Err(error) => {
+            // One line, as every other argument error: clap's first.
+            let rendered = error.to_string();
+            eprintln!(
+                "{}",
+                rendered
+                    .lines()
+                    .next()
+                    .unwrap_or("error: invalid arguments")
+            );
+            return ExitCode::from(2);
+        }
+    };
+    match cli::run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("error: {error}");
+            ExitCode::from(error.exit_code())
         }
     }
 }
