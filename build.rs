@@ -7,6 +7,7 @@ use protox::prost::Message;
 
 const PROTOS: &[&str] = &[
     "proto/actionpriors/v1/types.proto",
+    "proto/actionpriors/v1/learning.proto",
     "proto/actionpriors/v1/domains.proto",
     "proto/actionpriors/v1/priors.proto",
 ];
