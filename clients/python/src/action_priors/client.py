@@ -1,0 +1,247 @@
+"""The synchronous client of an action-priors server."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from types import TracebackType
+from typing import TypeVar
+
+import grpc
+import numpy as np
+import numpy.typing as npt
+
+from ._proto import domains_pb2, domains_pb2_grpc, priors_pb2, priors_pb2_grpc
+from .errors import translated
+from .models import (
+    Domain,
+    Exploration,
+    KeyKind,
+    KeyLike,
+    PolicyInfo,
+    Priors,
+    SubmitResult,
+    key_to_proto,
+)
+
+__all__ = ["Client"]
+
+Response = TypeVar("Response")
+
+
+class Client:
+    """A connection to an action-priors server.
+
+    >>> with Client("127.0.0.1:50051") as client:
+    ...     client.create_domain("grid", ["up", "down", "left", "right"])
+
+    Every method raises an ``ActionPriorsError`` subclass (``NotFound``,
+    ``InvalidArgument``, ``AlreadyExists``, ...) when the server refuses a call.
+    """
+
+    def __init__(
+        self,
+        target: str = "127.0.0.1:50051",
+        *,
+        token: str | None = None,
+        timeout: float | None = 30.0,
+    ) -> None:
+        """Connects (lazily) to ``target``, ``host:port`` or ``http://host:port``.
+
+        ``token`` is sent as ``authorization: Bearer <token>`` on every call;
+        ``timeout`` is the deadline in seconds of each unary call (None: none).
+        """
+        self._channel = grpc.insecure_channel(target.removeprefix("http://"))
+        self._metadata = (("authorization", f"Bearer {token}"),) if token is not None else ()
+        self._timeout = timeout
+        self._domains = domains_pb2_grpc.DomainsStub(self._channel)
+        self._priors = priors_pb2_grpc.PriorsStub(self._channel)
+
+    def close(self) -> None:
+        """Closes the connection; calls in flight are cancelled."""
+        self._channel.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def _call(self, method: Callable[..., Response], request: object) -> Response:
+        with translated():
+            return method(request, timeout=self._timeout, metadata=self._metadata)
+
+    # Domains
+
+    def create_domain(
+        self,
+        name: str,
+        actions: Sequence[str],
+        *,
+        key_kind: KeyKind = KeyKind.STATE,
+        feature_names: Sequence[str] = (),
+        pseudocount: float | None = None,
+        key_scheme: str = "",
+        description: str = "",
+    ) -> Domain:
+        """Creates a domain, or returns it when it exists with the same definition.
+
+        Raises ``AlreadyExists`` when a domain of that name has another
+        definition (anything but the description differs).
+        """
+        domain = Domain(
+            name=name,
+            actions=tuple(actions),
+            key_kind=key_kind,
+            feature_names=tuple(feature_names),
+            pseudocount=pseudocount,
+            key_scheme=key_scheme,
+            description=description,
+        )
+        request = domains_pb2.CreateDomainRequest(domain=domain.to_proto())
+        return Domain.from_proto(self._call(self._domains.CreateDomain, request))
+
+    def get_domain(self, name: str) -> Domain:
+        """The domain called ``name``, with its current version and figures."""
+        request = domains_pb2.GetDomainRequest(name=name)
+        return Domain.from_proto(self._call(self._domains.GetDomain, request))
+
+    def list_domains(self) -> list[Domain]:
+        """Every domain."""
+        response = self._call(self._domains.ListDomains, domains_pb2.ListDomainsRequest())
+        return [Domain.from_proto(d) for d in response.domains]
+
+    def delete_domain(self, name: str) -> None:
+        """Deletes a domain with all its policies and counts."""
+        self._call(self._domains.DeleteDomain, domains_pb2.DeleteDomainRequest(name=name))
+
+    # Priors
+
+    def submit_policy(
+        self,
+        domain: str,
+        policy_id: str,
+        *,
+        best_actions: Mapping[KeyLike, Iterable[int]] | None = None,
+        q_values: Mapping[KeyLike, Sequence[float]] | npt.ArrayLike | None = None,
+        keys: Sequence[KeyLike] | None = None,
+        weight: float | None = None,
+        label: str = "",
+        tie_tolerance: float | None = None,
+    ) -> SubmitResult:
+        """Counts a solved policy into the domain's priors, durably, wholly or not at all.
+
+        Give the policy either as ``best_actions`` (key -> indices of its
+        tied-best actions) or as ``q_values``: a mapping key -> one Q value per
+        action, or an array of shape (len(keys), n_actions) with ``keys``.
+        Actions within ``tie_tolerance`` (default 1e-9) of a key's maximum
+        count as tied-best.
+
+        ``policy_id`` makes the call idempotent: a retry with the same content
+        returns the first result with ``duplicate=True``; other content under
+        the same id raises ``AlreadyExists``.
+        """
+        if (best_actions is None) == (q_values is None):
+            raise ValueError("give exactly one of best_actions and q_values")
+        if best_actions is not None:
+            entries = [
+                priors_pb2.PolicyEntry(key=key_to_proto(k), best_actions=[int(a) for a in actions])
+                for k, actions in best_actions.items()
+            ]
+        else:
+            entries = [
+                priors_pb2.PolicyEntry(key=key_to_proto(k), q_values=row)
+                for k, row in _q_rows(q_values, keys)
+            ]
+        request = priors_pb2.SubmitPolicyRequest(
+            domain=domain,
+            policy_id=policy_id,
+            weight=weight,
+            label=label,
+            entries=entries,
+            tie_tolerance=tie_tolerance,
+        )
+        response = self._call(self._priors.SubmitPolicy, request)
+        return SubmitResult(response.domain_version, response.entries_applied, response.duplicate)
+
+    def retract_policy(self, domain: str, policy_id: str) -> int:
+        """Removes exactly one policy's contribution; returns the new domain version.
+
+        The id stays reserved: submitting it again raises ``AlreadyExists``.
+        """
+        request = priors_pb2.RetractPolicyRequest(domain=domain, policy_id=policy_id)
+        return self._call(self._priors.RetractPolicy, request).domain_version
+
+    def list_policies(self, domain: str) -> list[PolicyInfo]:
+        """Every policy submitted to the domain, retracted ones included."""
+        request = priors_pb2.ListPoliciesRequest(domain=domain)
+        response = self._call(self._priors.ListPolicies, request)
+        return [PolicyInfo.from_proto(p) for p in response.policies]
+
+    def get_priors(
+        self,
+        domain: str,
+        keys: Iterable[KeyLike],
+        *,
+        dirichlet_sample: bool = False,
+        seed: int | None = None,
+    ) -> Priors:
+        """The priors at ``keys`` (one row each, in order), read at one domain version.
+
+        With ``dirichlet_sample`` also draws theta ~ Dir(counts) per key,
+        reproducibly when ``seed`` is given.
+        """
+        request = priors_pb2.GetPriorsRequest(
+            domain=domain,
+            keys=[key_to_proto(k) for k in keys],
+            dirichlet_sample=dirichlet_sample,
+            seed=seed,
+        )
+        return Priors.from_proto(self._call(self._priors.GetPriors, request))
+
+    def explore(
+        self,
+        domain: str,
+        key: KeyLike,
+        epsilon: float,
+        q_values: npt.ArrayLike = (),
+        *,
+        dirichlet_sample: bool = False,
+        seed: int | None = None,
+    ) -> Exploration:
+        """The epsilon-QSAP exploration distribution at ``key``, and an action drawn from it.
+
+        pmf(a) = (1 - epsilon) [a in argmax Q] / |argmax Q| + epsilon theta(a),
+        with theta the prior mean (or a Dirichlet draw with ``dirichlet_sample``);
+        without ``q_values`` the pmf is theta itself.
+        """
+        request = priors_pb2.ExploreRequest(
+            domain=domain,
+            key=key_to_proto(key),
+            epsilon=epsilon,
+            q_values=np.asarray(q_values, dtype=np.float64).ravel().tolist(),
+            dirichlet_sample=dirichlet_sample,
+            seed=seed,
+        )
+        return Exploration.from_proto(self._call(self._priors.Explore, request))
+
+
+def _q_rows(
+    q_values: Mapping[KeyLike, Sequence[float]] | npt.ArrayLike,
+    keys: Sequence[KeyLike] | None,
+) -> Iterable[tuple[KeyLike, list[float]]]:
+    """(key, Q row) pairs from a mapping, or from an array with one row per key."""
+    if isinstance(q_values, Mapping):
+        if keys is not None:
+            raise ValueError("keys go with an array of Q values, not a mapping")
+        return [(k, [float(q) for q in row]) for k, row in q_values.items()]
+    if keys is None:
+        raise ValueError("an array of Q values needs keys, one per row")
+    array = np.asarray(q_values, dtype=np.float64)
+    if array.ndim != 2 or array.shape[0] != len(keys):
+        raise ValueError(f"Q values have shape {array.shape}, expected ({len(keys)}, n_actions)")
+    return zip(keys, array.tolist())

@@ -1,0 +1,268 @@
+"""The client's value types: plain dataclasses over the API's messages."""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime
+
+import numpy as np
+import numpy.typing as npt
+
+from ._proto import domains_pb2, learning_pb2, priors_pb2, types_pb2
+
+__all__ = [
+    "Constant",
+    "Domain",
+    "ExplorationDraw",
+    "Exploration",
+    "Exponential",
+    "KeyKind",
+    "KeyLike",
+    "LearnerSettings",
+    "Linear",
+    "PolicyInfo",
+    "Priors",
+    "Schedule",
+    "SubmitResult",
+    "TieBreak",
+]
+
+KeyLike = int | Sequence[int]
+"""A key: a sequence of 1 to 64 integers (a bare int is a key of one value)."""
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def key_to_proto(key: KeyLike) -> types_pb2.Key:
+    """The Key message of a key given as an int or a sequence of ints (numpy ints too)."""
+    values = [key] if isinstance(key, (int, np.integer)) else key
+    return types_pb2.Key(values=[int(v) for v in values])
+
+
+def key_from_proto(key: types_pb2.Key) -> tuple[int, ...]:
+    return tuple(key.values)
+
+
+class KeyKind(enum.IntEnum):
+    """Whether a domain's keys identify states or observations of states."""
+
+    STATE = types_pb2.KEY_KIND_STATE
+    OBSERVATION = types_pb2.KEY_KIND_OBSERVATION
+
+
+@dataclass(frozen=True)
+class Domain:
+    """A domain: its action names and key space, and (output only) its figures."""
+
+    name: str
+    actions: tuple[str, ...]
+    key_kind: KeyKind = KeyKind.STATE
+    feature_names: tuple[str, ...] = ()
+    pseudocount: float | None = None
+    """alpha0 added to every count; None lets the server apply its default (1)."""
+    key_scheme: str = ""
+    description: str = ""
+    version: int = 0
+    policy_count: int = 0
+    key_count: int = 0
+
+    def to_proto(self) -> domains_pb2.Domain:
+        """The definition as a message (the output-only figures are left out)."""
+        return domains_pb2.Domain(
+            name=self.name,
+            actions=self.actions,
+            key_kind=self.key_kind.value,
+            feature_names=self.feature_names,
+            pseudocount=self.pseudocount,
+            key_scheme=self.key_scheme,
+            description=self.description,
+        )
+
+    @classmethod
+    def from_proto(cls, message: domains_pb2.Domain) -> Domain:
+        return cls(
+            name=message.name,
+            actions=tuple(message.actions),
+            key_kind=KeyKind(message.key_kind),
+            feature_names=tuple(message.feature_names),
+            pseudocount=message.pseudocount if message.HasField("pseudocount") else None,
+            key_scheme=message.key_scheme,
+            description=message.description,
+            version=message.version,
+            policy_count=message.policy_count,
+            key_count=message.key_count,
+        )
+
+
+@dataclass(frozen=True)
+class SubmitResult:
+    """The outcome of ``submit_policy``."""
+
+    domain_version: int
+    entries_applied: int
+    duplicate: bool
+    """The policy id had been submitted with this content before: nothing was counted."""
+
+
+@dataclass(frozen=True)
+class PolicyInfo:
+    """A submitted policy as ``list_policies`` reports it."""
+
+    policy_id: str
+    weight: float
+    label: str
+    entry_count: int
+    submitted_at: datetime
+    retracted: bool
+
+    @classmethod
+    def from_proto(cls, message: priors_pb2.PolicyInfo) -> PolicyInfo:
+        return cls(
+            policy_id=message.policy_id,
+            weight=message.weight,
+            label=message.label,
+            entry_count=message.entry_count,
+            submitted_at=message.submitted_at.ToDatetime(),
+            retracted=message.retracted,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Priors:
+    """The Dirichlet priors at some keys, one row per key, read at one domain version."""
+
+    domain_version: int
+    keys: list[tuple[int, ...]]
+    counts: FloatArray
+    """alpha: shape (len(keys), n_actions)."""
+    probabilities: FloatArray
+    """The prior means, counts / counts.sum(axis=1): shape (len(keys), n_actions)."""
+    observed: npt.NDArray[np.bool_]
+    """Shape (len(keys),): False where no policy has counted (counts are the hyperprior)."""
+    samples: FloatArray | None = None
+    """Draws theta ~ Dir(counts), one row per key, when asked for."""
+
+    @classmethod
+    def from_proto(cls, message: priors_pb2.GetPriorsResponse) -> Priors:
+        rows = message.priors
+        n_actions = len(rows[0].counts) if rows else 0
+        return cls(
+            domain_version=message.domain_version,
+            keys=[key_from_proto(p.key) for p in rows],
+            counts=_matrix([p.counts for p in rows], n_actions),
+            probabilities=_matrix([p.probabilities for p in rows], n_actions),
+            observed=np.array([p.observed for p in rows], dtype=np.bool_),
+            samples=_matrix([p.sample for p in rows], n_actions) if rows and rows[0].sample else None,
+        )
+
+
+def _matrix(rows: Sequence[Sequence[float]], n_columns: int) -> FloatArray:
+    """The rows as a (len(rows), n_columns) array."""
+    return np.array([list(row) for row in rows], dtype=np.float64).reshape(len(rows), n_columns)
+
+
+@dataclass(frozen=True, eq=False)
+class Exploration:
+    """The epsilon-QSAP exploration distribution at a key, and an action drawn from it."""
+
+    pmf: FloatArray
+    action: int
+    probability: float
+    """pmf[action]."""
+    domain_version: int
+
+    @classmethod
+    def from_proto(cls, message: priors_pb2.ExploreResponse) -> Exploration:
+        return cls(
+            pmf=np.array(message.pmf, dtype=np.float64),
+            action=message.action,
+            probability=message.probability,
+            domain_version=message.domain_version,
+        )
+
+
+@dataclass(frozen=True)
+class Constant:
+    """The same value every episode."""
+
+    value: float
+
+
+@dataclass(frozen=True)
+class Exponential:
+    """start * decay**episode, never below floor."""
+
+    start: float
+    decay: float
+    floor: float = 0.0
+
+
+@dataclass(frozen=True)
+class Linear:
+    """From start to end over ``episodes`` episodes, then end."""
+
+    start: float
+    end: float
+    episodes: int
+
+
+Schedule = Constant | Exponential | Linear | float
+"""A value per episode; a bare float is a constant."""
+
+
+def _schedule_to_proto(schedule: Schedule) -> learning_pb2.Schedule:
+    match schedule:
+        case Exponential(start, decay, floor):
+            return learning_pb2.Schedule(
+                exponential=learning_pb2.ExponentialSchedule(start=start, decay=decay, floor=floor)
+            )
+        case Linear(start, end, episodes):
+            return learning_pb2.Schedule(
+                linear=learning_pb2.LinearSchedule(start=start, end=end, episodes=episodes)
+            )
+        case Constant(value):
+            return learning_pb2.Schedule(constant=value)
+        case _:
+            return learning_pb2.Schedule(constant=float(schedule))
+
+
+class TieBreak(enum.IntEnum):
+    """How the greedy step picks among actions tied for the highest Q value."""
+
+    UNIFORM = learning_pb2.TIE_BREAK_UNIFORM
+    PRIOR = learning_pb2.TIE_BREAK_PRIOR
+
+
+class ExplorationDraw(enum.IntEnum):
+    """How an exploratory action is drawn from the prior."""
+
+    MEAN = learning_pb2.EXPLORATION_DRAW_MEAN
+    DIRICHLET = learning_pb2.EXPLORATION_DRAW_DIRICHLET
+
+
+@dataclass(frozen=True)
+class LearnerSettings:
+    """epsilon-QSAP's hyperparameters; None leaves the server's documented default."""
+
+    epsilon: Schedule | None = None
+    learning_rate: Schedule | None = None
+    gamma: float | None = None
+    initial_q: float | None = None
+    tie_break: TieBreak | None = None
+    draw: ExplorationDraw | None = None
+
+    def to_proto(self) -> learning_pb2.LearnerSettings:
+        message = learning_pb2.LearnerSettings(gamma=self.gamma, initial_q=self.initial_q)
+        if self.epsilon is not None:
+            message.epsilon.CopyFrom(_schedule_to_proto(self.epsilon))
+        if self.learning_rate is not None:
+            message.learning_rate.CopyFrom(_schedule_to_proto(self.learning_rate))
+        if self.tie_break is not None:
+            message.tie_break = self.tie_break.value
+        if self.draw is not None:
+            message.draw = self.draw.value
+        return message
+
+

@@ -1,0 +1,200 @@
+"""Every Client method against the real server, and the errors it raises."""
+
+from __future__ import annotations
+
+import grpc
+import numpy as np
+import pytest
+
+from action_priors import (
+    ActionPriorsError,
+    AlreadyExists,
+    Client,
+    Domain,
+    InvalidArgument,
+    KeyKind,
+    NotFound,
+    Unavailable,
+)
+
+ACTIONS = ("up", "down", "left", "right")
+
+
+@pytest.fixture
+def grid(client: Client) -> str:
+    """A four-action state domain, pseudocount 1."""
+    client.create_domain("grid", ACTIONS)
+    return "grid"
+
+
+def counts(client: Client, domain: str, key: tuple[int, ...]) -> list[float]:
+    return client.get_priors(domain, [key]).counts[0].tolist()
+
+
+def test_a_created_domain_reads_back_with_its_definition(client: Client) -> None:
+    created = client.create_domain(
+        "obs",
+        ACTIONS,
+        key_kind=KeyKind.OBSERVATION,
+        feature_names=("wall", "goal"),
+        pseudocount=0.5,
+        description="an observation domain",
+    )
+
+    assert created == Domain(
+        name="obs",
+        actions=ACTIONS,
+        key_kind=KeyKind.OBSERVATION,
+        feature_names=("wall", "goal"),
+        pseudocount=0.5,
+        key_scheme="custom",
+        description="an observation domain",
+    )
+    assert client.get_domain("obs") == created
+    assert client.list_domains() == [created]
+
+
+def test_creating_again_is_idempotent_but_a_new_definition_already_exists(
+    client: Client, grid: str
+) -> None:
+    assert client.create_domain(grid, ACTIONS, description="new text").name == grid
+    with pytest.raises(AlreadyExists) as raised:
+        client.create_domain(grid, ACTIONS[:3])
+    assert raised.value.code == grpc.StatusCode.ALREADY_EXISTS
+    assert grid in raised.value.message
+
+
+def test_a_deleted_domain_is_not_found(client: Client, grid: str) -> None:
+    client.delete_domain(grid)
+    with pytest.raises(NotFound) as raised:
+        client.get_domain(grid)
+    assert raised.value.code == grpc.StatusCode.NOT_FOUND
+    assert client.list_domains() == []
+    with pytest.raises(NotFound):
+        client.delete_domain(grid)
+
+
+def test_invalid_input_names_the_field(client: Client) -> None:
+    with pytest.raises(InvalidArgument) as raised:
+        client.create_domain("Not A Name", ACTIONS)
+    assert raised.value.code == grpc.StatusCode.INVALID_ARGUMENT
+    assert "name" in raised.value.message
+    assert isinstance(raised.value, ActionPriorsError)
+
+
+def test_best_actions_count_their_weight(client: Client, grid: str) -> None:
+    result = client.submit_policy(
+        grid, "a", best_actions={(0, 0): [1], (0, 1): [1, 3]}, weight=2.0, label="task a"
+    )
+
+    assert (result.entries_applied, result.duplicate) == (2, False)
+    assert counts(client, grid, (0, 0)) == [1.0, 3.0, 1.0, 1.0]
+    assert counts(client, grid, (0, 1)) == [1.0, 3.0, 1.0, 3.0]
+    assert client.get_domain(grid).version == result.domain_version
+    [info] = client.list_policies(grid)
+    assert (info.policy_id, info.weight, info.label, info.entry_count) == ("a", 2.0, "task a", 2)
+    assert not info.retracted
+
+
+def test_q_values_from_a_mapping_or_an_array_count_their_ties(client: Client, grid: str) -> None:
+    client.submit_policy(grid, "mapping", q_values={7: [0.0, 2.0, 2.0, 1.0]})
+    q = np.array([[0.0, 2.0, 2.0, 1.0], [5.0, 0.0, 0.0, 4.95]])
+    client.submit_policy(grid, "array", q_values=q, keys=[7, (8,)], tie_tolerance=0.1)
+
+    assert counts(client, grid, (7,)) == [1.0, 3.0, 3.0, 1.0]
+    assert counts(client, grid, (8,)) == [2.0, 1.0, 1.0, 2.0]
+
+
+def test_a_retry_is_a_duplicate_and_other_content_under_the_id_already_exists(
+    client: Client, grid: str
+) -> None:
+    first = client.submit_policy(grid, "p", best_actions={(0,): [2]})
+    retry = client.submit_policy(grid, "p", best_actions={(0,): [2]})
+
+    assert retry.duplicate and retry.domain_version == first.domain_version
+    assert counts(client, grid, (0,)) == [1.0, 1.0, 2.0, 1.0]
+    with pytest.raises(AlreadyExists):
+        client.submit_policy(grid, "p", best_actions={(0,): [1]})
+
+
+def test_an_invalid_policy_is_rejected_whole(client: Client, grid: str) -> None:
+    with pytest.raises(InvalidArgument) as raised:
+        client.submit_policy(grid, "bad", best_actions={(0,): [1], (1,): [9]})
+    assert "entries[1]" in raised.value.message
+    assert client.get_domain(grid).version == 0
+    with pytest.raises(NotFound):
+        client.submit_policy("absent", "p", best_actions={(0,): [1]})
+
+
+@pytest.mark.parametrize(
+    "arguments",
+    [
+        {},
+        {"best_actions": {0: [1]}, "q_values": {0: [1.0, 0.0, 0.0, 0.0]}},
+        {"q_values": np.zeros((2, 4))},
+        {"q_values": np.zeros((2, 4)), "keys": [0]},
+        {"q_values": {0: [1.0, 0.0, 0.0, 0.0]}, "keys": [0]},
+    ],
+)
+def test_a_policy_in_no_or_an_ambiguous_form_is_refused_locally(
+    client: Client, arguments: dict[str, object]
+) -> None:
+    with pytest.raises(ValueError):
+        client.submit_policy("grid", "p", **arguments)  # type: ignore[arg-type]
+
+
+def test_retracting_removes_exactly_that_policy(client: Client, grid: str) -> None:
+    client.submit_policy(grid, "keep", best_actions={(0,): [0]})
+    client.submit_policy(grid, "drop", best_actions={(0,): [3]})
+    version = client.retract_policy(grid, "drop")
+
+    assert counts(client, grid, (0,)) == [2.0, 1.0, 1.0, 1.0]
+    assert client.get_domain(grid).version == version
+    assert {p.policy_id: p.retracted for p in client.list_policies(grid)} == {
+        "keep": False,
+        "drop": True,
+    }
+    with pytest.raises(AlreadyExists):
+        client.submit_policy(grid, "drop", best_actions={(0,): [3]})
+    with pytest.raises(NotFound):
+        client.retract_policy(grid, "never")
+
+
+def test_priors_are_arrays_with_a_row_per_key(client: Client, grid: str) -> None:
+    client.submit_policy(grid, "a", best_actions={(5,): [1]}, weight=2.0)
+    priors = client.get_priors(grid, [5, (6,)])
+
+    assert priors.keys == [(5,), (6,)]
+    np.testing.assert_allclose(priors.counts, [[1, 3, 1, 1], [1, 1, 1, 1]])
+    np.testing.assert_allclose(priors.probabilities, [[1 / 6, 1 / 2, 1 / 6, 1 / 6], [0.25] * 4])
+    assert priors.observed.tolist() == [True, False]
+    assert priors.samples is None
+    assert priors.domain_version == 1
+
+
+def test_seeded_dirichlet_samples_are_reproducible(client: Client, grid: str) -> None:
+    first = client.get_priors(grid, [1, 2], dirichlet_sample=True, seed=3)
+    again = client.get_priors(grid, [1, 2], dirichlet_sample=True, seed=3)
+
+    assert first.samples is not None and again.samples is not None
+    assert first.samples.shape == (2, 4)
+    np.testing.assert_array_equal(first.samples, again.samples)
+    np.testing.assert_allclose(first.samples.sum(axis=1), 1.0)
+
+
+def test_explore_mixes_the_greedy_actions_with_the_prior(client: Client, grid: str) -> None:
+    client.submit_policy(grid, "a", best_actions={(5,): [1]}, weight=2.0)
+    exploration = client.explore(grid, 5, 0.3, np.array([0.0, 5.0, 5.0, 1.0]), seed=1)
+
+    np.testing.assert_allclose(exploration.pmf, [0.05, 0.5, 0.4, 0.05])
+    assert exploration.probability == exploration.pmf[exploration.action]
+    assert exploration.domain_version == 1
+    np.testing.assert_allclose(client.explore(grid, 5, 1.0).pmf, [1 / 6, 1 / 2, 1 / 6, 1 / 6])
+    with pytest.raises(InvalidArgument):
+        client.explore(grid, 5, 1.5)
+
+
+def test_an_unreachable_server_is_unavailable() -> None:
+    with Client("127.0.0.1:1", timeout=5) as client, pytest.raises(Unavailable) as raised:
+        client.list_domains()
+    assert raised.value.code == grpc.StatusCode.UNAVAILABLE

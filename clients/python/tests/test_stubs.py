@@ -1,0 +1,40 @@
+"""The checked-in stubs are exactly what generate.py makes from proto/ today."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from types import ModuleType
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def load_generator() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("generate", ROOT / "generate.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def contents(directory: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in directory.iterdir() if p.is_file()}
+
+
+def test_the_checked_in_stubs_match_the_protos(tmp_path: Path) -> None:
+    generator = load_generator()
+    generator.generate(tmp_path)
+    fresh, checked_in = contents(tmp_path), contents(generator.OUTPUT)
+
+    assert sorted(checked_in) == sorted(fresh), "stub files differ: run generate.py"
+    stale = [name for name in fresh if fresh[name] != checked_in[name]]
+    assert not stale, f"stale stubs {stale}: run clients/python/generate.py"
+
+
+def test_every_api_proto_has_stubs() -> None:
+    generator = load_generator()
+    names = {p.stem for p in generator.protos()}
+    assert {"types", "learning", "domains", "priors"} <= names
+    stubs = contents(generator.OUTPUT)
+    for name in names:
+        assert {f"{name}_pb2.py", f"{name}_pb2.pyi", f"{name}_pb2_grpc.py"} <= stubs.keys()
