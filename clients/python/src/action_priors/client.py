@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from types import TracebackType
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
 import grpc
 import numpy as np
@@ -17,11 +17,16 @@ from .models import (
     Exploration,
     KeyKind,
     KeyLike,
+    LearnerSettings,
     PolicyInfo,
     Priors,
     SubmitResult,
     key_to_proto,
 )
+
+if TYPE_CHECKING:
+    from ._proto import runs_pb2, runs_pb2_grpc
+    from .session import Session
 
 __all__ = ["Client"]
 
@@ -228,6 +233,85 @@ class Client:
             seed=seed,
         )
         return Exploration.from_proto(self._call(self._priors.Explore, request))
+
+    # Runs (server-side learning on the factory domains). Runs are described
+    # and reported by the API's own messages: see runs_pb2 and runs.proto.
+
+    def _runs(self) -> runs_pb2_grpc.RunsStub:
+        from ._proto import runs_pb2_grpc
+
+        return runs_pb2_grpc.RunsStub(self._channel)
+
+    def start_run(self, spec: runs_pb2.RunSpec) -> runs_pb2.Run:
+        """Validates and queues a learning run; a retry with its request_id starts nothing."""
+        return self._call(self._runs().StartRun, spec)
+
+    def get_run(self, run_id: str) -> runs_pb2.Run:
+        """A run's record: state, spec, curves."""
+        from ._proto import runs_pb2
+
+        return self._call(self._runs().GetRun, runs_pb2.GetRunRequest(id=run_id))
+
+    def list_runs(self) -> list[runs_pb2.Run]:
+        """Every run the server holds, oldest first."""
+        from ._proto import runs_pb2
+
+        return list(self._call(self._runs().ListRuns, runs_pb2.ListRunsRequest()).runs)
+
+    def cancel_run(self, run_id: str) -> runs_pb2.Run:
+        """Stops a queued or running run; one that has ended comes back unchanged."""
+        from ._proto import runs_pb2
+
+        return self._call(self._runs().CancelRun, runs_pb2.CancelRunRequest(id=run_id))
+
+    def watch_run(self, run_id: str) -> Iterator[runs_pb2.RunEvent]:
+        """The run's progress events until it ends (the last is its final state).
+
+        No deadline applies; stop early by closing the iterator (or breaking
+        out of a for loop, which cancels the call when the generator is collected).
+        """
+        from ._proto import runs_pb2
+
+        events = self._runs().WatchRun(runs_pb2.WatchRunRequest(id=run_id), metadata=self._metadata)
+        try:
+            with translated():
+                yield from events
+        finally:
+            events.cancel()
+
+    # Sessions (client-stepped learning)
+
+    def session(
+        self,
+        domain: str,
+        *,
+        settings: LearnerSettings | None = None,
+        seed: int | None = None,
+        commit: bool = False,
+        policy_id: str = "",
+        weight: float | None = None,
+        label: str = "",
+    ) -> Session:
+        """Opens a learning session exploring with a snapshot of ``domain``'s prior.
+
+        With ``commit=True``, closing the session submits its greedy policy
+        (keyed by observation) to the domain as ``policy_id`` (default
+        ``session-<id>``) with ``weight`` and ``label``. ``seed`` makes it
+        reproducible. Use it as a context manager; see ``Session``.
+        """
+        from ._proto import sessions_pb2, sessions_pb2_grpc
+        from .session import Session
+
+        opening = sessions_pb2.SessionOpen(
+            domain=domain,
+            settings=None if settings is None else settings.to_proto(),
+            seed=seed,
+            commit=commit,
+            policy_id=policy_id,
+            weight=weight,
+            label=label,
+        )
+        return Session(sessions_pb2_grpc.SessionsStub(self._channel), opening, self._metadata)
 
 
 def _q_rows(

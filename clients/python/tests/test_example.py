@@ -1,0 +1,26 @@
+"""The FrozenLake transfer example runs end to end (its --quick version)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from conftest import REPO_ROOT, requires_sessions
+
+EXAMPLE = REPO_ROOT / "examples" / "frozenlake_transfer.py"
+
+
+@requires_sessions
+def test_the_frozenlake_example_compares_learning_with_and_without_the_prior(server: str) -> None:
+    result = subprocess.run(
+        [sys.executable, str(EXAMPLE), "--quick", "--server", server],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+
+    assert result.returncode == 0, result.stderr
+    assert "with the prior: mean return over the first 20 episodes" in result.stdout
+    assert "uniform prior: mean return over the first 20 episodes" in result.stdout
+    assert "difference in mean return:" in result.stdout

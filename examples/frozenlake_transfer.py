@@ -1,0 +1,180 @@
+"""Transfer across FrozenLake maps with action priors learnt through sessions.
+
+Each task is a new random FrozenLake map (Gymnasium, not slippery). The agent
+learns it with epsilon-QSAP in a session on the server; the prior is keyed by
+an observation of the agent's surroundings (the tiles left, down, right and
+up of it, and whether more rows than columns separate it from the goal), so
+what was learnt on one map applies to another. The greedy policy of every
+training task is committed into one domain. Fresh test maps are then learnt
+twice, exploring with that prior and with a domain holding no policies (a
+uniform prior), and the first episodes compared.
+
+    python examples/frozenlake_transfer.py --quick                 # starts a server
+    python examples/frozenlake_transfer.py --server 127.0.0.1:50051 --seeds 5
+
+Needs gymnasium (pip install -e 'clients/python[example]').
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+from collections.abc import Sequence
+from contextlib import ExitStack
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+from gymnasium.envs.toy_text.frozen_lake import generate_random_map
+
+from action_priors import Client, Exponential, KeyKind, LearnerSettings, TieBreak
+from action_priors.local import local_server
+
+ACTIONS = ("left", "down", "right", "up")  # FrozenLake's action order
+MOVES = ((0, -1), (1, 0), (0, 1), (-1, 0))
+FEATURES = ("left", "down", "right", "up", "rows_over_columns")
+TILES = {"S": 1, "F": 1, "H": 2, "G": 3}  # 0 is off the map
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def observe(desc: Sequence[str], state: int) -> tuple[int, ...]:
+    """The observation key of a state: its four neighbours' tiles and a flag."""
+    size = len(desc)
+    row, column = divmod(state, size)
+    neighbours = [
+        TILES[desc[row + dr][column + dc]] if 0 <= row + dr < size and 0 <= column + dc < size else 0
+        for dr, dc in MOVES
+    ]
+    return (*neighbours, int(size - 1 - row > size - 1 - column))
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How a test map went: its episode returns and the first success (1-based)."""
+
+    returns: list[float]
+
+    @property
+    def mean_return(self) -> float:
+        return statistics.fmean(self.returns)
+
+    @property
+    def first_success(self) -> int | None:
+        return next((i + 1 for i, r in enumerate(self.returns) if r > 0), None)
+
+
+def learn(
+    client: Client,
+    domain: str,
+    desc: list[str],
+    episodes: int,
+    settings: LearnerSettings,
+    seed: int,
+    commit: bool,
+) -> Outcome:
+    """Learns one map for ``episodes`` episodes in a session; commits if asked."""
+    env = gym.make("FrozenLake-v1", desc=desc, is_slippery=False)
+    with client.session(domain, settings=settings, seed=seed, commit=commit) as session:
+        for episode in range(episodes):
+            state, _ = env.reset(seed=seed + episode)
+            reward, terminal = 0.0, False
+            while (
+                action := session.act(state, reward, terminal, observation=observe(desc, state))
+            ) is not None:
+                state, reward, terminated, truncated, _ = env.step(action)
+                terminal = terminated or truncated
+    return Outcome(session.episode_returns)
+
+
+def create_domain(client: Client, name: str) -> str:
+    client.create_domain(
+        name, ACTIONS, key_kind=KeyKind.OBSERVATION, feature_names=FEATURES
+    )
+    return name
+
+
+def compare(client: Client, args: argparse.Namespace, seed: int) -> tuple[list[Outcome], list[Outcome]]:
+    """Trains a prior on ``train_tasks`` maps, then learns each test map with and without it."""
+    settings = LearnerSettings(
+        epsilon=Exponential(start=0.5, decay=0.97, floor=0.05),
+        learning_rate=0.5,
+        gamma=0.95,
+        tie_break=TieBreak.PRIOR,
+    )
+    prior = create_domain(client, f"frozenlake-prior-{seed}")
+    uniform = create_domain(client, f"frozenlake-uniform-{seed}")
+    base = 1_000 * seed
+    for task in range(args.train_tasks):
+        desc = generate_random_map(args.size, args.frozen, seed=base + task)
+        learn(client, prior, desc, args.train_episodes, settings, base + task, commit=True)
+    with_prior, without = [], []
+    for task in range(args.test_tasks):
+        desc = generate_random_map(args.size, args.frozen, seed=base + 500 + task)
+        session_seed = base + 500 + task
+        with_prior.append(learn(client, prior, desc, args.episodes, settings, session_seed, False))
+        without.append(learn(client, uniform, desc, args.episodes, settings, session_seed, False))
+    return with_prior, without
+
+
+def summarise(label: str, outcomes: list[Outcome], episodes: int) -> str:
+    means = [o.mean_return for o in outcomes]
+    # A map never solved counts as solved one episode after the last.
+    firsts = [o.first_success or episodes + 1 for o in outcomes]
+    solved = sum(o.first_success is not None for o in outcomes)
+    spread = statistics.stdev(means) if len(means) > 1 else 0.0
+    return (
+        f"{label:>14}: mean return over the first {episodes} episodes "
+        f"{statistics.fmean(means):.3f} (sd {spread:.3f} over maps), "
+        f"episodes to first success {statistics.fmean(firsts):.1f} "
+        f"(median {statistics.median(firsts):g}), solved {solved}/{len(outcomes)} maps"
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--train-tasks", type=int, default=8, help="maps the prior learns from")
+    parser.add_argument("--train-episodes", type=int, default=300, help="episodes per training map")
+    parser.add_argument("--test-tasks", type=int, default=5, help="fresh maps per seed")
+    parser.add_argument("--episodes", type=int, default=50, help="episodes per test map")
+    parser.add_argument("--seeds", type=int, default=3, help="independent repetitions")
+    parser.add_argument("--size", type=int, default=8, help="map side")
+    parser.add_argument("--frozen", type=float, default=0.8, help="probability of a frozen tile")
+    parser.add_argument("--quick", action="store_true", help="a small version, for tests")
+    parser.add_argument("--server", help="host:port of a running server (default: start one)")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.train_tasks, args.train_episodes, args.test_tasks = 2, 60, 2
+        args.episodes, args.seeds, args.size = 20, 1, 5
+
+    with ExitStack() as stack:
+        address = args.server or stack.enter_context(
+            local_server(os.environ.get("ACTION_PRIORS_BIN", REPO_ROOT / "target/release/action-priors"))
+        )
+        client = stack.enter_context(Client(address, timeout=None))
+        with_prior, without = [], []
+        for seed in range(args.seeds):
+            prior_outcomes, uniform_outcomes = compare(client, args, seed)
+            with_prior += prior_outcomes
+            without += uniform_outcomes
+            print(
+                f"seed {seed}: mean return {statistics.fmean(o.mean_return for o in prior_outcomes):.3f} "
+                f"with the prior, {statistics.fmean(o.mean_return for o in uniform_outcomes):.3f} without",
+                flush=True,
+            )
+
+    print(f"{len(with_prior)} test maps ({args.size}x{args.size}), "
+          f"prior from {args.train_tasks} maps x {args.train_episodes} episodes per seed:")
+    print(summarise("with the prior", with_prior, args.episodes))
+    print(summarise("uniform prior", without, args.episodes))
+    gain = statistics.fmean(o.mean_return for o in with_prior) - statistics.fmean(
+        o.mean_return for o in without
+    )
+    verdict = "a gain" if gain > 0 else "no gain"
+    print(f"difference in mean return: {gain:+.3f} ({verdict} from the prior)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
