@@ -1,0 +1,317 @@
+//! The prior service on loopback: GetPriors with 1 and 1,000 keys, Explore,
+//! and durable SubmitPolicy of 10,000-entry policies, each next to a bare
+//! tonic service answering the same messages without a store (the echo),
+//! measured in the same run. Calls are issued 16 at a time over one channel.
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use action_priors::config::ServeSettings;
+use action_priors::grpc::proto::domains_client::DomainsClient;
+use action_priors::grpc::proto::priors_client::PriorsClient;
+use action_priors::grpc::proto::priors_server::{Priors, PriorsServer};
+use action_priors::grpc::proto::{
+    CreateDomainRequest, Domain, ExploreRequest, ExploreResponse, ExportPriorsRequest,
+    GetPriorsRequest, GetPriorsResponse, Key, KeyKind, ListPoliciesRequest, ListPoliciesResponse,
+    PolicyEntry, Prior, RetractPolicyRequest, RetractPolicyResponse, SubmitPolicyRequest,
+    SubmitPolicyResponse,
+};
+use action_priors::server::Application;
+use clap::Parser;
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use tokio::runtime::Runtime;
+use tonic::transport::{Channel, Server};
+use tonic::{Request, Response, Status};
+
+const DOMAIN: &str = "bench";
+const ACTIONS: usize = 6;
+const IN_FLIGHT: usize = 16;
+
+/// The same messages, answered from the request alone: what tonic and the
+/// network cost without the store and the prior mathematics.
+struct Echo;
+
+fn echo_prior(key: Option<Key>) -> Prior {
+    Prior {
+        key,
+        counts: vec![1.0; ACTIONS],
+        probabilities: vec![1.0 / ACTIONS as f64; ACTIONS],
+        observed: false,
+        sample: Vec::new(),
+        evidence: Vec::new(),
+    }
+}
+
+#[tonic::async_trait]
+impl Priors for Echo {
+    async fn submit_policy(
+        &self,
+        request: Request<SubmitPolicyRequest>,
+    ) -> Result<Response<SubmitPolicyResponse>, Status> {
+        let entries = request.into_inner().entries.len() as u64;
+        Ok(Response::new(SubmitPolicyResponse {
+            domain_version: 1,
+            entries_applied: entries,
+            duplicate: false,
+        }))
+    }
+
+    async fn retract_policy(
+        &self,
+        _: Request<RetractPolicyRequest>,
+    ) -> Result<Response<RetractPolicyResponse>, Status> {
+        Err(Status::unimplemented("echo"))
+    }
+
+    async fn list_policies(
+        &self,
+        _: Request<ListPoliciesRequest>,
+    ) -> Result<Response<ListPoliciesResponse>, Status> {
+        Err(Status::unimplemented("echo"))
+    }
+
+    async fn get_priors(
+        &self,
+        request: Request<GetPriorsRequest>,
+    ) -> Result<Response<GetPriorsResponse>, Status> {
+        let priors = request
+            .into_inner()
+            .keys
+            .into_iter()
+            .map(|k| echo_prior(Some(k)))
+            .collect();
+        Ok(Response::new(GetPriorsResponse {
+            domain_version: 1,
+            priors,
+        }))
+    }
+
+    async fn explore(
+        &self,
+        _: Request<ExploreRequest>,
+    ) -> Result<Response<ExploreResponse>, Status> {
+        let pmf = vec![1.0 / ACTIONS as f64; ACTIONS];
+        Ok(Response::new(ExploreResponse {
+            pmf,
+            action: 0,
+            probability: 1.0 / ACTIONS as f64,
+            domain_version: 1,
+        }))
+    }
+
+    type ExportPriorsStream = tokio_stream::Iter<std::vec::IntoIter<Result<Prior, Status>>>;
+
+    async fn export_priors(
+        &self,
+        _: Request<ExportPriorsRequest>,
+    ) -> Result<Response<Self::ExportPriorsStream>, Status> {
+        Err(Status::unimplemented("echo"))
+    }
+}
+
+#[derive(Parser)]
+struct Serve {
+    #[command(flatten)]
+    settings: ServeSettings,
+}
+
+struct Servers {
+    service: PriorsClient<Channel>,
+    echo: PriorsClient<Channel>,
+    _data_dir: tempfile::TempDir,
+}
+
+async fn start() -> Servers {
+    let data_dir = tempfile::tempdir().unwrap();
+    let dir = data_dir.path().to_str().unwrap();
+    let Serve { settings } =
+        Serve::parse_from(["serve", "--listen", "127.0.0.1:0", "--data-dir", dir]);
+    let app = Application::build(settings).await.unwrap();
+    let service_addr = app.local_addr();
+    tokio::spawn(app.run_until(std::future::pending()));
+
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let echo_addr = listener.local_addr().unwrap();
+    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+    tokio::spawn(
+        Server::builder()
+            .add_service(PriorsServer::new(Echo))
+            .serve_with_incoming(incoming),
+    );
+
+    let channel = |addr: SocketAddr| async move {
+        Channel::from_shared(format!("http://{addr}"))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap()
+    };
+    let service_channel = channel(service_addr).await;
+    DomainsClient::new(service_channel.clone())
+        .create_domain(CreateDomainRequest {
+            domain: Some(Domain {
+                name: DOMAIN.into(),
+                actions: (0..ACTIONS).map(|a| format!("a{a}")).collect(),
+                key_kind: KeyKind::State as i32,
+                ..Default::default()
+            }),
+        })
+        .await
+        .unwrap();
+    let mut service = PriorsClient::new(service_channel);
+    service
+        .submit_policy(policy("warm-up", 10_000))
+        .await
+        .unwrap();
+    Servers {
+        service,
+        echo: PriorsClient::new(channel(echo_addr).await),
+        _data_dir: data_dir,
+    }
+}
+
+fn key(i: usize) -> Key {
+    Key {
+        values: vec![(i % 1000) as i64, (i / 1000) as i64],
+    }
+}
+
+fn policy(id: &str, entries: usize) -> SubmitPolicyRequest {
+    SubmitPolicyRequest {
+        domain: DOMAIN.into(),
+        policy_id: id.into(),
+        entries: (0..entries)
+            .map(|i| PolicyEntry {
+                key: Some(key(i)),
+                best_actions: vec![(i % ACTIONS) as u32],
+                q_values: Vec::new(),
+            })
+            .collect(),
+        ..Default::default()
+    }
+}
+
+/// Times `iters` calls made by `call`, `in_flight` at a time.
+fn time_calls<F, Fut>(rt: &Runtime, iters: u64, in_flight: usize, call: F) -> Duration
+where
+    F: Fn(u64) -> Fut,
+    Fut: Future<Output = ()> + Send + 'static,
+{
+    rt.block_on(async {
+        let start = Instant::now();
+        let mut calls = tokio::task::JoinSet::new();
+        for i in 0..iters {
+            if calls.len() == in_flight {
+                calls.join_next().await.unwrap().unwrap();
+            }
+            calls.spawn(call(i));
+        }
+        calls.join_all().await;
+        start.elapsed()
+    })
+}
+
+fn service_calls(c: &mut Criterion) {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let servers = rt.block_on(start());
+    let targets = [("service", &servers.service), ("echo", &servers.echo)];
+
+    let one_key = GetPriorsRequest {
+        domain: DOMAIN.into(),
+        keys: vec![key(7)],
+        ..Default::default()
+    };
+    let many_keys = GetPriorsRequest {
+        domain: DOMAIN.into(),
+        keys: (0..1000).map(key).collect(),
+        ..Default::default()
+    };
+    let explore = ExploreRequest {
+        domain: DOMAIN.into(),
+        key: Some(key(7)),
+        epsilon: 0.3,
+        q_values: vec![0.0, 1.0, 1.0, -2.0, 0.5, 0.0],
+        ..Default::default()
+    };
+
+    let mut group = c.benchmark_group("get_priors_1_key");
+    group.throughput(Throughput::Elements(1));
+    for (name, client) in targets {
+        group.bench_function(name, |b| {
+            b.iter_custom(|iters| {
+                time_calls(&rt, iters, IN_FLIGHT, |_| {
+                    let (mut client, request) = (client.clone(), one_key.clone());
+                    async move {
+                        client.get_priors(request).await.unwrap();
+                    }
+                })
+            })
+        });
+    }
+    group.finish();
+
+    let mut group = c.benchmark_group("get_priors_1000_keys");
+    group.throughput(Throughput::Elements(1000));
+    for (name, client) in targets {
+        group.bench_function(name, |b| {
+            b.iter_custom(|iters| {
+                time_calls(&rt, iters, IN_FLIGHT, |_| {
+                    let (mut client, request) = (client.clone(), many_keys.clone());
+                    async move {
+                        client.get_priors(request).await.unwrap();
+                    }
+                })
+            })
+        });
+    }
+    group.finish();
+
+    let mut group = c.benchmark_group("explore");
+    group.throughput(Throughput::Elements(1));
+    for (name, client) in targets {
+        group.bench_function(name, |b| {
+            b.iter_custom(|iters| {
+                time_calls(&rt, iters, IN_FLIGHT, |_| {
+                    let (mut client, request) = (client.clone(), explore.clone());
+                    async move {
+                        client.explore(request).await.unwrap();
+                    }
+                })
+            })
+        });
+    }
+    group.finish();
+
+    // Durable submits, one at a time: each is flushed to disk before it returns.
+    let mut group = c.benchmark_group("submit_policy_10000_entries");
+    group
+        .throughput(Throughput::Elements(10_000))
+        .sample_size(10);
+    let submitted = std::sync::atomic::AtomicU64::new(0);
+    let template = policy("template", 10_000);
+    for (name, client) in targets {
+        group.bench_function(name, |b| {
+            b.iter_custom(|iters| {
+                time_calls(&rt, iters, 1, |_| {
+                    let id = submitted.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let request = SubmitPolicyRequest {
+                        policy_id: format!("p{id}"),
+                        ..template.clone()
+                    };
+                    let mut client = client.clone();
+                    async move {
+                        client.submit_policy(request).await.unwrap();
+                    }
+                })
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, service_calls);
+criterion_main!(benches);
