@@ -238,79 +238,102 @@ fn service_calls(c: &mut Criterion) {
         ..Default::default()
     };
 
-    let mut group = c.benchmark_group("get_priors_1_key");
-    group.throughput(Throughput::Elements(1));
-    for (name, client) in targets {
-        group.bench_function(name, |b| {
-            b.iter_custom(|iters| {
-                time_calls(&rt, iters, IN_FLIGHT, |_| {
-                    let (mut client, request) = (client.clone(), one_key.clone());
-                    async move {
-                        client.get_priors(request).await.unwrap();
-                    }
-                })
-            })
-        });
-    }
-    group.finish();
-
-    let mut group = c.benchmark_group("get_priors_1000_keys");
-    group.throughput(Throughput::Elements(1000));
-    for (name, client) in targets {
-        group.bench_function(name, |b| {
-            b.iter_custom(|iters| {
-                time_calls(&rt, iters, IN_FLIGHT, |_| {
-                    let (mut client, request) = (client.clone(), many_keys.clone());
-                    async move {
-                        client.get_priors(request).await.unwrap();
-                    }
-                })
-            })
-        });
-    }
-    group.finish();
-
-    let mut group = c.benchmark_group("explore");
-    group.throughput(Throughput::Elements(1));
-    for (name, client) in targets {
-        group.bench_function(name, |b| {
-            b.iter_custom(|iters| {
-                time_calls(&rt, iters, IN_FLIGHT, |_| {
-                    let (mut client, request) = (client.clone(), explore.clone());
-                    async move {
-                        client.explore(request).await.unwrap();
-                    }
-                })
-            })
-        });
-    }
-    group.finish();
-
+    let get_priors = |request: &GetPriorsRequest| {
+        let request = request.clone();
+        move |mut client: PriorsClient<Channel>, _| {
+            let request = request.clone();
+            async move {
+                client.get_priors(request).await.unwrap();
+            }
+        }
+    };
+    compare(
+        c,
+        &rt,
+        &targets,
+        "get_priors_1_key",
+        1,
+        IN_FLIGHT,
+        get_priors(&one_key),
+    );
+    compare(
+        c,
+        &rt,
+        &targets,
+        "get_priors_1000_keys",
+        1000,
+        IN_FLIGHT,
+        get_priors(&many_keys),
+    );
+    compare(
+        c,
+        &rt,
+        &targets,
+        "explore",
+        1,
+        IN_FLIGHT,
+        move |mut client: PriorsClient<Channel>, _| {
+            let request = explore.clone();
+            async move {
+                client.explore(request).await.unwrap();
+            }
+        },
+    );
     // Durable submits, one at a time: each is flushed to disk before it returns.
-    let mut group = c.benchmark_group("submit_policy_10000_entries");
-    group
-        .throughput(Throughput::Elements(10_000))
-        .sample_size(10);
-    let submitted = std::sync::atomic::AtomicU64::new(0);
     let template = policy("template", 10_000);
+    compare(
+        c,
+        &rt,
+        &targets,
+        "submit_policy_10000_entries",
+        10_000,
+        1,
+        move |mut client: PriorsClient<Channel>, i| {
+            let request = SubmitPolicyRequest {
+                policy_id: unique_policy_id(),
+                ..template.clone()
+            };
+            async move {
+                client.submit_policy(request).await.unwrap();
+            }
+        },
+    );
+}
+
+/// The service and the echo side by side in one criterion group.
+fn compare<F, Fut>(
+    c: &mut Criterion,
+    rt: &Runtime,
+    targets: &[(&str, &PriorsClient<Channel>)],
+    group_name: &str,
+    elements_per_call: u64,
+    in_flight: usize,
+    call: F,
+) where
+    F: Fn(PriorsClient<Channel>, u64) -> Fut,
+    Fut: Future<Output = ()> + Send + 'static,
+{
+    let mut group = c.benchmark_group(group_name);
+    group.throughput(Throughput::Elements(elements_per_call));
+    if in_flight == 1 {
+        group.sample_size(10);
+    }
     for (name, client) in targets {
-        group.bench_function(name, |b| {
-            b.iter_custom(|iters| {
-                time_calls(&rt, iters, 1, |_| {
-                    let id = submitted.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let request = SubmitPolicyRequest {
-                        policy_id: format!("p{id}"),
-                        ..template.clone()
-                    };
-                    let mut client = client.clone();
-                    async move {
-                        client.submit_policy(request).await.unwrap();
-                    }
-                })
-            })
+        group.bench_function(*name, |b| {
+            b.iter_custom(|iters| time_calls(rt, iters, in_flight, |i| call((*client).clone(), i)))
         });
     }
     group.finish();
+}
+
+/// Policy ids unique across criterion's repeated iterations, so that every
+/// submit counts (a repeated id would be answered as a duplicate).
+fn unique_policy_id() -> String {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    format!(
+        "p{}",
+        NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    )
 }
 
 criterion_group!(benches, service_calls);
