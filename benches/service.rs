@@ -195,17 +195,17 @@ fn policy(id: &str, entries: usize) -> SubmitPolicyRequest {
 /// Times `iters` calls made by `call`, `in_flight` at a time.
 fn time_calls<F, Fut>(rt: &Runtime, iters: u64, in_flight: usize, call: F) -> Duration
 where
-    F: Fn(u64) -> Fut,
+    F: Fn() -> Fut,
     Fut: Future<Output = ()> + Send + 'static,
 {
     rt.block_on(async {
         let start = Instant::now();
         let mut calls = tokio::task::JoinSet::new();
-        for i in 0..iters {
+        for _ in 0..iters {
             if calls.len() == in_flight {
                 calls.join_next().await.unwrap().unwrap();
             }
-            calls.spawn(call(i));
+            calls.spawn(call());
         }
         calls.join_all().await;
         start.elapsed()
@@ -240,7 +240,7 @@ fn service_calls(c: &mut Criterion) {
 
     let get_priors = |request: &GetPriorsRequest| {
         let request = request.clone();
-        move |mut client: PriorsClient<Channel>, _| {
+        move |mut client: PriorsClient<Channel>| {
             let request = request.clone();
             async move {
                 client.get_priors(request).await.unwrap();
@@ -272,7 +272,7 @@ fn service_calls(c: &mut Criterion) {
         "explore",
         1,
         IN_FLIGHT,
-        move |mut client: PriorsClient<Channel>, _| {
+        move |mut client: PriorsClient<Channel>| {
             let request = explore.clone();
             async move {
                 client.explore(request).await.unwrap();
@@ -288,7 +288,7 @@ fn service_calls(c: &mut Criterion) {
         "submit_policy_10000_entries",
         10_000,
         1,
-        move |mut client: PriorsClient<Channel>, i| {
+        move |mut client: PriorsClient<Channel>| {
             let request = SubmitPolicyRequest {
                 policy_id: unique_policy_id(),
                 ..template.clone()
@@ -310,7 +310,7 @@ fn compare<F, Fut>(
     in_flight: usize,
     call: F,
 ) where
-    F: Fn(PriorsClient<Channel>, u64) -> Fut,
+    F: Fn(PriorsClient<Channel>) -> Fut,
     Fut: Future<Output = ()> + Send + 'static,
 {
     let mut group = c.benchmark_group(group_name);
@@ -320,7 +320,7 @@ fn compare<F, Fut>(
     }
     for (name, client) in targets {
         group.bench_function(*name, |b| {
-            b.iter_custom(|iters| time_calls(rt, iters, in_flight, |i| call((*client).clone(), i)))
+            b.iter_custom(|iters| time_calls(rt, iters, in_flight, || call((*client).clone())))
         });
     }
     group.finish();
