@@ -150,18 +150,18 @@ class Client:
         returns the first result with ``duplicate=True``; other content under
         the same id raises ``AlreadyExists``.
         """
-        if (best_actions is None) == (q_values is None):
-            raise ValueError("give exactly one of best_actions and q_values")
-        if best_actions is not None:
+        if best_actions is not None and q_values is None:
             entries = [
                 priors_pb2.PolicyEntry(key=key_to_proto(k), best_actions=[int(a) for a in actions])
                 for k, actions in best_actions.items()
             ]
-        else:
+        elif q_values is not None and best_actions is None:
             entries = [
                 priors_pb2.PolicyEntry(key=key_to_proto(k), q_values=row)
                 for k, row in _q_rows(q_values, keys)
             ]
+        else:
+            raise ValueError("give exactly one of best_actions and q_values")
         request = priors_pb2.SubmitPolicyRequest(
             domain=domain,
             policy_id=policy_id,
@@ -179,7 +179,7 @@ class Client:
         The id stays reserved: submitting it again raises ``AlreadyExists``.
         """
         request = priors_pb2.RetractPolicyRequest(domain=domain, policy_id=policy_id)
-        return self._call(self._priors.RetractPolicy, request).domain_version
+        return int(self._call(self._priors.RetractPolicy, request).domain_version)
 
     def list_policies(self, domain: str) -> list[PolicyInfo]:
         """Every policy submitted to the domain, retracted ones included."""

@@ -112,7 +112,7 @@ class Session:
             return None
         decision = self._exchange(sessions_pb2.SessionRequest(step=step), "action").action
         self.pmf = np.array(decision.pmf, dtype=np.float64)
-        return decision.action
+        return int(decision.action)
 
     def close(self) -> SessionSummary:
         """Ends the session (committing if so opened) and returns the server's summary."""
