@@ -236,6 +236,8 @@ class Client:
 
     # Runs (server-side learning on the factory domains). Runs are described
     # and reported by the API's own messages: see runs_pb2 and runs.proto.
+    # The runs and sessions stubs are imported on use while runs.proto and
+    # sessions.proto are not yet part of proto/ on every branch.
 
     def _runs(self) -> runs_pb2_grpc.RunsStub:
         from ._proto import runs_pb2_grpc
