@@ -89,9 +89,8 @@ def learn(
 
 
 def create_domain(client: Client, name: str) -> str:
-    client.create_domain(
-        name, ACTIONS, key_kind=KeyKind.OBSERVATION, feature_names=FEATURES
-    )
+    """Creates an observation-keyed FrozenLake domain holding no policies yet."""
+    client.create_domain(name, ACTIONS, key_kind=KeyKind.OBSERVATION, feature_names=FEATURES)
     return name
 
 
@@ -128,7 +127,8 @@ def summarise(label: str, outcomes: list[Outcome], episodes: int) -> str:
         f"{label:>14}: mean return over the first {episodes} episodes "
         f"{statistics.fmean(means):.3f} (sd {spread:.3f} over maps), "
         f"episodes to first success {statistics.fmean(firsts):.1f} "
-        f"(median {statistics.median(firsts):g}), solved {solved}/{len(outcomes)} maps"
+        f"(median {statistics.median(firsts):g}; {episodes + 1} if never), "
+        f"solved {solved}/{len(outcomes)} maps"
     )
 
 
