@@ -22,4 +22,17 @@ pub struct ServeSettings {
     /// the remaining connections are dropped (acknowledged calls are durable).
     #[arg(long, env = "ACTION_PRIORS_SHUTDOWN_GRACE_SECS", default_value_t = 30)]
     pub shutdown_grace_secs: u64,
+    /// Most learning sessions open at once; more are RESOURCE_EXHAUSTED.
+    #[arg(long, env = "ACTION_PRIORS_MAX_SESSIONS", default_value_t = 256,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_sessions: u64,
+    /// Most distinct state keys one session's Q table may hold.
+    #[arg(long, env = "ACTION_PRIORS_MAX_SESSION_KEYS", default_value_t = 1_000_000,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_session_keys: u64,
+    /// Seconds a session may wait for its client (a request, or room to send
+    /// a response) before it ends with DEADLINE_EXCEEDED.
+    #[arg(long, env = "ACTION_PRIORS_SESSION_IDLE_TIMEOUT_SECS", default_value_t = 300,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub session_idle_timeout_secs: u64,
 }

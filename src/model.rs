@@ -4,6 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::learner::OnlineConfig;
 use crate::prior::{Key, PriorError};
 
 /// Bad input, naming the request field at fault.
@@ -249,4 +250,23 @@ pub struct KeyCounts {
     pub counts: Vec<f64>,
     /// False when no policy has counted here: `counts` is then the hyperprior.
     pub observed: bool,
+}
+
+/// How a learning session opens, validated.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SessionOpening {
+    pub domain: DomainName,
+    pub config: OnlineConfig,
+    /// None: a random seed.
+    pub seed: Option<u64>,
+    /// What to submit at the close; None: nothing.
+    pub commit: Option<CommitPlan>,
+}
+
+/// The policy a session submits when it closes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CommitPlan {
+    pub policy_id: String,
+    pub weight: f64,
+    pub label: String,
 }

@@ -16,7 +16,8 @@ use tonic_health::ServingStatus;
 use crate::config::ServeSettings;
 use crate::grpc::proto::domains_server::DomainsServer;
 use crate::grpc::proto::priors_server::PriorsServer;
-use crate::grpc::{DomainsService, PriorsService, proto};
+use crate::grpc::proto::sessions_server::SessionsServer;
+use crate::grpc::{DomainsService, PriorsService, SessionLimits, SessionsService, proto};
 use crate::store::sled_store::SledStore;
 use crate::store::{PriorStore, StoreError};
 
@@ -89,6 +90,10 @@ impl Application {
         let priors = PriorsServer::new(PriorsService::new(self.store.clone()))
             .max_decoding_message_size(limit)
             .max_encoding_message_size(limit);
+        let limits = SessionLimits::from_settings(&self.settings);
+        let sessions = SessionsServer::new(SessionsService::new(self.store.clone(), limits))
+            .max_decoding_message_size(limit)
+            .max_encoding_message_size(limit);
 
         let (health_reporter, health) = tonic_health::server::health_reporter();
         health_reporter
@@ -96,6 +101,9 @@ impl Application {
             .await;
         health_reporter
             .set_serving::<PriorsServer<PriorsService>>()
+            .await;
+        health_reporter
+            .set_serving::<SessionsServer<SessionsService>>()
             .await;
         health_reporter
             .set_service_status("", ServingStatus::Serving)
@@ -114,6 +122,9 @@ impl Application {
             listen = %self.local_addr,
             data_dir = %self.settings.data_dir.display(),
             max_message_size = limit,
+            max_sessions = limits.max_sessions,
+            max_session_keys = limits.max_keys,
+            session_idle_timeout_secs = limits.idle_timeout.as_secs(),
             domains = stats.domains,
             keys = stats.keys,
             policies = stats.policies,
@@ -130,6 +141,7 @@ impl Application {
             .add_service(reflection_v1alpha)
             .add_service(domains)
             .add_service(priors)
+            .add_service(sessions)
             .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), async {
                 shutdown.await;
                 let _ = signalled.send(());

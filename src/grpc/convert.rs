@@ -2,6 +2,11 @@
 //! Everything a client sends is validated here, each error naming the
 //! request field at fault.
 
+mod learning;
+mod sessions;
+
+pub use sessions::{commit_submission, observation, session_opening, step_response};
+
 use sha2::{Digest, Sha256};
 
 use super::proto;

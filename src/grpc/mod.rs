@@ -6,12 +6,14 @@ mod call_log;
 mod convert;
 mod domains;
 mod priors;
+mod sessions;
 mod status;
 
 use tonic::Status;
 
 pub use domains::DomainsService;
 pub use priors::PriorsService;
+pub use sessions::{SessionLimits, SessionsService};
 
 /// The generated `actionpriors.v1` types, servers and clients.
 pub mod proto {

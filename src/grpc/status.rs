@@ -2,6 +2,8 @@
 
 use tonic::Status;
 
+use super::sessions::SessionError;
+use crate::learner::{LearnerError, OnlineError};
 use crate::model::ValidationError;
 use crate::store::StoreError;
 
@@ -25,6 +27,44 @@ impl From<StoreError> for Status {
             StoreError::InvalidSubmission(_) => Status::invalid_argument(message),
             StoreError::Corrupt(_) => Status::data_loss(message),
             StoreError::UnsupportedLayout { .. } | StoreError::Io(_) => Status::internal(message),
+        }
+    }
+}
+
+impl From<LearnerError> for Status {
+    fn from(error: LearnerError) -> Self {
+        Status::invalid_argument(format!("settings: {error}"))
+    }
+}
+
+/// A rejected session step, naming the field of `SessionStep` at fault.
+impl From<OnlineError> for Status {
+    fn from(error: OnlineError) -> Self {
+        match &error {
+            OnlineError::Key { .. } => Status::invalid_argument(format!("step.{error}")),
+            OnlineError::Reward(_) => Status::invalid_argument(format!("step.reward: {error}")),
+            OnlineError::MaskLength { .. } | OnlineError::EmptyMask => {
+                Status::invalid_argument(format!("step.allowed: {error}"))
+            }
+            OnlineError::TooManyStates(_) => {
+                Status::resource_exhausted(format!("step.state: {error} (--max-session-keys)"))
+            }
+        }
+    }
+}
+
+impl From<SessionError> for Status {
+    fn from(error: SessionError) -> Self {
+        let message = error.to_string();
+        match error {
+            SessionError::NotOpen | SessionError::AlreadyOpen | SessionError::NothingToCommit => {
+                Status::failed_precondition(message)
+            }
+            SessionError::EmptyRequest => Status::invalid_argument(message),
+            SessionError::TooManySessions(_) => Status::resource_exhausted(message),
+            SessionError::Idle(_) => Status::deadline_exceeded(message),
+            SessionError::ClientGone => Status::cancelled(message),
+            SessionError::NoDecision => Status::internal(message),
         }
     }
 }

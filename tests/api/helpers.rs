@@ -41,7 +41,16 @@ pub struct TestApp {
 
 /// The real server on 127.0.0.1:0 over a fresh store.
 pub async fn spawn_app() -> TestApp {
-    start(tempfile::tempdir().expect("a temporary directory")).await
+    spawn_app_with(|_| {}).await
+}
+
+/// [`spawn_app`] with some settings changed.
+pub async fn spawn_app_with(configure: impl FnOnce(&mut ServeSettings)) -> TestApp {
+    start(
+        tempfile::tempdir().expect("a temporary directory"),
+        configure,
+    )
+    .await
 }
 
 /// A server with the `grid` domain created.
@@ -53,14 +62,18 @@ pub async fn spawn_app_with_grid() -> TestApp {
     app
 }
 
-async fn start(data_dir: TempDir) -> TestApp {
+async fn start(data_dir: TempDir, configure: impl FnOnce(&mut ServeSettings)) -> TestApp {
     LazyLock::force(&TRACING);
-    let settings = ServeSettings {
+    let mut settings = ServeSettings {
         listen: "127.0.0.1:0".parse().unwrap(),
         data_dir: data_dir.path().to_owned(),
         max_message_size: DEFAULT_MAX_MESSAGE_SIZE,
         shutdown_grace_secs: 5,
+        max_sessions: 256,
+        max_session_keys: 1_000_000,
+        session_idle_timeout_secs: 300,
     };
+    configure(&mut settings);
     let app = Application::build(settings)
         .await
         .expect("the server starts");
@@ -104,7 +117,7 @@ impl TestApp {
         } = self;
         shutdown.send(()).expect("the server is running");
         server.await.unwrap().expect("the server stops cleanly");
-        start(data_dir).await
+        start(data_dir, |_| {}).await
     }
 
     pub async fn create_domain(&self, domain: Domain) -> Result<Domain, Status> {

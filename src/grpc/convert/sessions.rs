@@ -1,0 +1,107 @@
+//! `actionpriors.v1.Sessions` messages to and from the model and the learner.
+
+use super::{learning, submission};
+use crate::grpc::proto;
+use crate::learner::{Decision, Observation};
+use crate::model::{
+    CommitPlan, DomainName, DomainSpec, PolicySubmission, SessionOpening, ValidationError,
+};
+use crate::prior::{Key, validate_weight};
+
+/// An open message; a session without a policy id commits as
+/// `session-<session_id>`.
+pub fn session_opening(
+    open: proto::SessionOpen,
+    session_id: &str,
+    max_states: usize,
+) -> Result<SessionOpening, ValidationError> {
+    let domain = DomainName::parse("open.domain", &open.domain)?;
+    let config = learning::online_config("open.settings", open.settings, max_states)?;
+    let weight = validate_weight(open.weight.unwrap_or(1.0))
+        .map_err(|e| ValidationError::from_prior("open.weight", e))?;
+    let commit = open.commit.then(|| CommitPlan {
+        policy_id: if open.policy_id.is_empty() {
+            format!("session-{session_id}")
+        } else {
+            open.policy_id
+        },
+        weight,
+        label: open.label,
+    });
+    Ok(SessionOpening {
+        domain,
+        config,
+        seed: open.seed,
+        commit,
+    })
+}
+
+/// A step, its prior key (the observation, else the state) checked against
+/// the domain; the learner checks the rest.
+pub fn observation(
+    step: proto::SessionStep,
+    spec: &DomainSpec,
+) -> Result<Observation, ValidationError> {
+    let state = Key(step.state.unwrap_or_default().values);
+    let observation = step.observation.map(|key| Key(key.values));
+    match &observation {
+        Some(key) => spec.check_key("step.observation", key)?,
+        None => spec.check_key("step.state", &state)?,
+    }
+    Ok(Observation {
+        state,
+        observation,
+        reward: step.reward,
+        terminal: step.terminal,
+        allowed: (!step.allowed.is_empty()).then_some(step.allowed),
+    })
+}
+
+/// The reply to a step: its action, or the episode a terminal step ended.
+/// None if the learner gave neither.
+pub fn step_response(
+    decision: Decision,
+    episodes_done: usize,
+) -> Option<proto::session_response::Kind> {
+    use proto::session_response::Kind;
+    Some(match (decision.action, decision.finished_episode) {
+        (Some(action), _) => Kind::Action(proto::SessionAction {
+            action: u32::try_from(action).ok()?,
+            pmf: decision.pmf,
+        }),
+        (None, Some(episode)) => Kind::Episode(proto::SessionEpisode {
+            episode: episodes_done.checked_sub(1)? as u64,
+            total_reward: episode.total_reward,
+            steps: episode.steps,
+        }),
+        (None, None) => return None,
+    })
+}
+
+/// The greedy policy as the SubmitPolicy request that carries it, validated
+/// as one: committing a session and submitting its policy are the same
+/// policy for idempotency.
+pub fn commit_submission(
+    domain: DomainName,
+    plan: CommitPlan,
+    policy: Vec<(Key, Vec<usize>)>,
+    spec: &DomainSpec,
+) -> Result<PolicySubmission, ValidationError> {
+    let entries = policy
+        .into_iter()
+        .map(|(key, best)| proto::PolicyEntry {
+            key: Some(key.into()),
+            best_actions: best.into_iter().map(|a| a as u32).collect(),
+            q_values: Vec::new(),
+        })
+        .collect();
+    let request = proto::SubmitPolicyRequest {
+        domain: domain.to_string(),
+        policy_id: plan.policy_id,
+        weight: Some(plan.weight),
+        label: plan.label,
+        entries,
+        tie_tolerance: None,
+    };
+    submission(domain, request, spec)
+}
