@@ -163,7 +163,7 @@ struct Learning {
 impl Session {
     /// Serves the stream to its end, reports a failure on it, logs the end.
     /// The permit is held (the session counts as open) until then.
-    async fn run(mut self, mut requests: Streaming<SessionRequest>, _permit: OwnedSemaphorePermit) {
+    async fn run(mut self, mut requests: Streaming<SessionRequest>, permit: OwnedSemaphorePermit) {
         let result = self.serve(&mut requests).await;
         self.log(result.as_ref().err());
         if let Err(status) = result {
@@ -175,6 +175,9 @@ impl Session {
                     .await;
             }
         }
+        // Before the response stream ends (with `self`), so that a client that
+        // saw its session end can open another at once.
+        drop(permit);
     }
 
     async fn serve(&mut self, requests: &mut Streaming<SessionRequest>) -> Result<(), Status> {

@@ -7,5 +7,6 @@ mod get_priors;
 mod helpers;
 mod operations;
 mod retract;
+mod sessions;
 mod submit;
 mod transfer;
