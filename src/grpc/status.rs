@@ -108,4 +108,55 @@ mod tests {
             assert_eq!(Status::from(error).code(), code);
         }
     }
+
+    #[test]
+    fn a_rejected_step_names_the_step_field_and_a_full_session_its_flag() {
+        let cases = [
+            (
+                OnlineError::Reward(f64::NAN),
+                Code::InvalidArgument,
+                "step.reward: ",
+            ),
+            (
+                OnlineError::EmptyMask,
+                Code::InvalidArgument,
+                "step.allowed: ",
+            ),
+            (
+                OnlineError::Key {
+                    field: "observation",
+                    source: crate::prior::PriorError::EmptyKey,
+                },
+                Code::InvalidArgument,
+                "step.observation: ",
+            ),
+            (
+                OnlineError::TooManyStates(2),
+                Code::ResourceExhausted,
+                "step.state: ",
+            ),
+        ];
+        for (error, code, prefix) in cases {
+            let status = Status::from(error);
+            assert_eq!(status.code(), code);
+            assert!(status.message().starts_with(prefix), "{status:?}");
+        }
+    }
+
+    #[test]
+    fn session_errors_map_to_their_codes() {
+        let cases = [
+            (SessionError::NotOpen, Code::FailedPrecondition),
+            (SessionError::AlreadyOpen, Code::FailedPrecondition),
+            (SessionError::NothingToCommit, Code::FailedPrecondition),
+            (SessionError::EmptyRequest, Code::InvalidArgument),
+            (SessionError::TooManySessions(1), Code::ResourceExhausted),
+            (SessionError::Idle(1), Code::DeadlineExceeded),
+            (SessionError::ClientGone, Code::Cancelled),
+            (SessionError::NoDecision, Code::Internal),
+        ];
+        for (error, code) in cases {
+            assert_eq!(Status::from(error).code(), code);
+        }
+    }
 }

@@ -105,3 +105,86 @@ pub fn commit_submission(
     };
     submission(domain, request, spec)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learner::EpisodeStats;
+    use crate::model::KeyKind;
+
+    fn plane() -> DomainSpec {
+        DomainSpec::new(
+            "plane",
+            vec!["a".into(), "b".into()],
+            KeyKind::Observation,
+            vec!["x".into(), "y".into()],
+            None,
+            "",
+            String::new(),
+        )
+        .unwrap()
+    }
+
+    fn step(state: &[i64], observation: Option<&[i64]>) -> proto::SessionStep {
+        proto::SessionStep {
+            state: Some(proto::Key {
+                values: state.to_vec(),
+            }),
+            observation: observation.map(|values| proto::Key {
+                values: values.to_vec(),
+            }),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn the_prior_key_must_fit_the_domain_whichever_key_it_is() {
+        assert!(observation(step(&[1, 2, 3], Some(&[1, 2])), &plane()).is_ok());
+        let field = |step| observation(step, &plane()).unwrap_err().field;
+        assert_eq!(field(step(&[1, 2], Some(&[1]))), "step.observation");
+        assert_eq!(field(step(&[1, 2, 3], None)), "step.state");
+    }
+
+    #[test]
+    fn an_empty_mask_allows_every_action() {
+        let converted = observation(step(&[1, 2], None), &plane()).unwrap();
+        assert_eq!(converted.allowed, None);
+    }
+
+    #[test]
+    fn a_terminal_decision_reports_the_episode_it_ended() {
+        let decision = Decision {
+            action: None,
+            pmf: Vec::new(),
+            finished_episode: Some(EpisodeStats {
+                total_reward: -3.0,
+                steps: 2,
+                capped: false,
+            }),
+        };
+        assert_eq!(
+            step_response(decision, 5),
+            Some(proto::session_response::Kind::Episode(
+                proto::SessionEpisode {
+                    episode: 4,
+                    total_reward: -3.0,
+                    steps: 2,
+                }
+            ))
+        );
+    }
+
+    #[test]
+    fn the_weight_is_checked_at_the_open_and_the_policy_id_defaulted() {
+        let open = |weight| proto::SessionOpen {
+            domain: "plane".into(),
+            commit: true,
+            weight,
+            ..Default::default()
+        };
+        let opening = session_opening(open(None), "abc", 10).unwrap();
+        assert_eq!(opening.commit.unwrap().policy_id, "session-abc");
+        let error = session_opening(open(Some(-1.0)), "abc", 10).unwrap_err();
+        assert_eq!(error.field, "open.weight");
+    }
+}
