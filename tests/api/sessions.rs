@@ -318,6 +318,24 @@ async fn a_commit_without_a_policy_id_is_named_after_the_session() {
 }
 
 #[tokio::test]
+async fn closing_with_commit_before_any_step_is_failed_precondition() {
+    let app = spawn_plane().await;
+    let (mut client, _) = Client::open(
+        &app,
+        SessionOpen {
+            commit: true,
+            ..open(PLANE)
+        },
+    )
+    .await;
+    assert_status(
+        client.call(Kind::Close(SessionClose {})).await,
+        Code::FailedPrecondition,
+        "nothing to commit",
+    );
+}
+
+#[tokio::test]
 async fn every_pmf_is_a_distribution_that_gives_the_chosen_action_positive_probability() {
     let app = spawn_plane().await;
     app.submit(plane_policy(vec![
