@@ -2,6 +2,8 @@
 
 use tonic::Status;
 
+use super::sessions::SessionError;
+use crate::learner::{LearnerError, OnlineError};
 use crate::model::ValidationError;
 use crate::store::StoreError;
 
@@ -25,6 +27,44 @@ impl From<StoreError> for Status {
             StoreError::InvalidSubmission(_) => Status::invalid_argument(message),
             StoreError::Corrupt(_) => Status::data_loss(message),
             StoreError::UnsupportedLayout { .. } | StoreError::Io(_) => Status::internal(message),
+        }
+    }
+}
+
+impl From<LearnerError> for Status {
+    fn from(error: LearnerError) -> Self {
+        Status::invalid_argument(format!("settings: {error}"))
+    }
+}
+
+/// A rejected session step, naming the field of `SessionStep` at fault.
+impl From<OnlineError> for Status {
+    fn from(error: OnlineError) -> Self {
+        match &error {
+            OnlineError::Key { .. } => Status::invalid_argument(format!("step.{error}")),
+            OnlineError::Reward(_) => Status::invalid_argument(format!("step.reward: {error}")),
+            OnlineError::MaskLength { .. } | OnlineError::EmptyMask => {
+                Status::invalid_argument(format!("step.allowed: {error}"))
+            }
+            OnlineError::TooManyStates(_) => {
+                Status::resource_exhausted(format!("step.state: {error} (--max-session-keys)"))
+            }
+        }
+    }
+}
+
+impl From<SessionError> for Status {
+    fn from(error: SessionError) -> Self {
+        let message = error.to_string();
+        match error {
+            SessionError::NotOpen | SessionError::AlreadyOpen | SessionError::NothingToCommit => {
+                Status::failed_precondition(message)
+            }
+            SessionError::EmptyRequest => Status::invalid_argument(message),
+            SessionError::TooManySessions(_) => Status::resource_exhausted(message),
+            SessionError::Idle(_) => Status::deadline_exceeded(message),
+            SessionError::ClientGone => Status::cancelled(message),
+            SessionError::NoDecision => Status::internal(message),
         }
     }
 }
@@ -63,6 +103,57 @@ mod tests {
             ),
             (StoreError::Corrupt("bad".into()), Code::DataLoss),
             (StoreError::Io("disk".into()), Code::Internal),
+        ];
+        for (error, code) in cases {
+            assert_eq!(Status::from(error).code(), code);
+        }
+    }
+
+    #[test]
+    fn a_rejected_step_names_the_step_field_and_a_full_session_its_flag() {
+        let cases = [
+            (
+                OnlineError::Reward(f64::NAN),
+                Code::InvalidArgument,
+                "step.reward: ",
+            ),
+            (
+                OnlineError::EmptyMask,
+                Code::InvalidArgument,
+                "step.allowed: ",
+            ),
+            (
+                OnlineError::Key {
+                    field: "observation",
+                    source: crate::prior::PriorError::EmptyKey,
+                },
+                Code::InvalidArgument,
+                "step.observation: ",
+            ),
+            (
+                OnlineError::TooManyStates(2),
+                Code::ResourceExhausted,
+                "step.state: ",
+            ),
+        ];
+        for (error, code, prefix) in cases {
+            let status = Status::from(error);
+            assert_eq!(status.code(), code);
+            assert!(status.message().starts_with(prefix), "{status:?}");
+        }
+    }
+
+    #[test]
+    fn session_errors_map_to_their_codes() {
+        let cases = [
+            (SessionError::NotOpen, Code::FailedPrecondition),
+            (SessionError::AlreadyOpen, Code::FailedPrecondition),
+            (SessionError::NothingToCommit, Code::FailedPrecondition),
+            (SessionError::EmptyRequest, Code::InvalidArgument),
+            (SessionError::TooManySessions(1), Code::ResourceExhausted),
+            (SessionError::Idle(1), Code::DeadlineExceeded),
+            (SessionError::ClientGone, Code::Cancelled),
+            (SessionError::NoDecision, Code::Internal),
         ];
         for (error, code) in cases {
             assert_eq!(Status::from(error).code(), code);
