@@ -192,3 +192,13 @@ fn the_committed_policy_is_keyed_by_observation() {
             .all(|(key, best)| *key == Key::new(vec![100]) && !best.is_empty())
     );
 }
+
+#[test]
+fn terminal_states_are_left_out_of_the_committed_policy() {
+    let mut learner = OnlineQsap::new(config(), uniform_prior(2), 3).unwrap();
+    learner.step(step(Key::new(vec![0]), 0.0, false)).unwrap();
+    learner.step(step(Key::new(vec![1]), 1.0, true)).unwrap();
+    let policy = learner.greedy_policy();
+    assert_eq!(policy.len(), 1);
+    assert_eq!(policy[0].0, Key::new(vec![0]));
+}

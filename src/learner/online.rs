@@ -92,6 +92,9 @@ pub struct OnlineQsap {
     states: HashMap<Key, StateId>,
     /// The prior key each state was last seen with, for the committed policy.
     observations: Vec<Key>,
+    /// Whether an action was chosen at each state: terminal states never are,
+    /// and have no policy to commit.
+    acted: Vec<bool>,
     previous: Option<(StateId, usize)>,
     episode: usize,
     current: EpisodeStats,
@@ -112,6 +115,7 @@ impl OnlineQsap {
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
             states: HashMap::new(),
             observations: Vec::new(),
+            acted: Vec::new(),
             previous: None,
             episode: 0,
             current: EpisodeStats {
@@ -173,6 +177,7 @@ impl OnlineQsap {
             });
         }
         let pmf = self.pmf(state, step.allowed.as_deref());
+        self.acted[state as usize] = true;
         let action = draw(&pmf, &mut self.rng);
         self.previous = Some((state, action));
         Ok(Decision {
@@ -219,6 +224,7 @@ impl OnlineQsap {
         if id == next {
             self.q.grow(self.states.len(), self.config.initial_q);
             self.observations.push(observation.clone());
+            self.acted.push(false);
         } else {
             self.observations[id as usize] = observation.clone();
         }
@@ -260,10 +266,16 @@ impl OnlineQsap {
         self.states.get(state).map(|&id| self.q.greedy_actions(id))
     }
 
-    /// The greedy policy over every state seen, keyed as the prior is (by
-    /// observation where one was given): what a session commits.
+    /// The greedy policy over every state an action was chosen in, keyed as
+    /// the prior is (by observation where one was given): what a session
+    /// commits.
     pub fn greedy_policy(&self) -> Vec<(Key, Vec<usize>)> {
-        let mut ids: Vec<StateId> = self.states.values().copied().collect();
+        let mut ids: Vec<StateId> = self
+            .states
+            .values()
+            .copied()
+            .filter(|&id| self.acted[id as usize])
+            .collect();
         ids.sort_unstable();
         ids.into_iter()
             .map(|id| {

@@ -287,7 +287,8 @@ async fn closing_with_commit_submits_the_greedy_policy_by_observation_once() {
         Some(SessionCommit {
             policy_id: "learnt".into(),
             domain_version,
-            entries_applied: 3,
+            // The two states an action was chosen in; the terminal one has none.
+            entries_applied: 2,
             duplicate,
         })
     };
