@@ -1,10 +1,13 @@
+pub mod auth;
 pub mod cli;
 pub mod config;
 pub mod domain;
 pub mod experiment;
 pub mod grpc;
 pub mod learner;
+pub mod limits;
 pub mod mdp;
+pub mod metrics;
 pub mod model;
 pub mod prior;
 pub mod run;

@@ -1,27 +1,53 @@
-//! The gRPC server: binds first (so callers learn the port before serving),
-//! then serves every service until told to stop, then flushes the store.
+//! The gRPC server: checks its security settings and binds first (so callers
+//! learn the port, and mistakes show, before serving), then serves every
+//! service behind the access layer until told to stop, then flushes the store.
+//!
+//! Deadlines: tonic's server honours each call's `grpc-timeout` header,
+//! answering DEADLINE_EXCEEDED once it passes.
 
 use std::future::Future;
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
+use tokio::task::JoinSet;
 use tokio_stream::wrappers::TcpListenerStream;
-use tonic::transport::Server;
+use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 use tonic_health::ServingStatus;
 
+use crate::auth::{Tokens, TokensFileError};
 use crate::config::ServeSettings;
 use crate::grpc::proto::domains_server::DomainsServer;
 use crate::grpc::proto::priors_server::PriorsServer;
-use crate::grpc::{DomainsService, PriorsService, proto};
+use crate::grpc::{AccessLayer, DomainsService, Gate, PriorsService, proto};
+use crate::limits::RateLimiter;
+use crate::metrics::{self, Exporter};
 use crate::store::sled_store::SledStore;
 use crate::store::{PriorStore, StoreError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {
+    #[error(
+        "refusing to listen on {addr} without --tokens-file: anyone who can reach it could \
+         call every RPC; listen on a loopback address (e.g. 127.0.0.1) or give --tokens-file"
+    )]
+    OpenToNetwork { addr: SocketAddr },
+    #[error(transparent)]
+    Tokens(#[from] TokensFileError),
+    #[error("{0}")]
+    TlsSettings(&'static str),
+    #[error("cannot read {path}: {source}", path = .path.display())]
+    TlsFile {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("invalid TLS certificate or key: {0}")]
+    Tls(tonic::transport::Error),
+    #[error("cannot set up the metrics recorder: {0}")]
+    Metrics(#[from] metrics_exporter_prometheus::BuildError),
     #[error("cannot open the store in {path}: {source}", path = .path.display())]
     OpenStore { path: PathBuf, source: StoreError },
     #[error("cannot listen on {addr}: {source}")]
@@ -37,43 +63,80 @@ pub enum ServerError {
     Transport(#[from] tonic::transport::Error),
 }
 
-/// A store and a bound listener, ready to serve.
+/// A store and bound listeners, ready to serve.
 pub struct Application {
     settings: ServeSettings,
+    server: Server,
+    gate: Gate,
     listener: TcpListener,
     local_addr: SocketAddr,
+    metrics: Option<(Exporter, SocketAddr)>,
     store: Arc<dyn PriorStore>,
 }
 
 impl Application {
-    /// Opens the store, then binds the listen address.
+    /// Checks the security settings, loads the tokens and certificates,
+    /// opens the store, then binds the listen (and metrics) address.
     pub async fn build(settings: ServeSettings) -> Result<Self, ServerError> {
+        let tokens = match &settings.tokens_file {
+            Some(path) => Some(Tokens::load(path)?),
+            None if settings.listen.ip().is_loopback() => None,
+            None => {
+                return Err(ServerError::OpenToNetwork {
+                    addr: settings.listen,
+                });
+            }
+        };
+        let rate = settings.rate_limit_per_second.map(|per_second| {
+            RateLimiter::new(per_second, settings.rate_limit_burst.unwrap_or(per_second))
+        });
+        let server = match tls_config(&settings)? {
+            Some(tls) => Server::builder()
+                .tls_config(tls)
+                .map_err(ServerError::Tls)?,
+            None => Server::builder(),
+        };
         // Start-up and shut-down serve no calls, so blocking on the store's
         // disk there stalls nothing.
-        let store =
-            SledStore::open(&settings.data_dir).map_err(|source| ServerError::OpenStore {
-                path: settings.data_dir.clone(),
-                source,
-            })?;
-        let bind_error = |source| ServerError::Bind {
-            addr: settings.listen,
-            source,
+        let store: Arc<dyn PriorStore> =
+            Arc::new(SledStore::open(&settings.data_dir).map_err(|source| {
+                ServerError::OpenStore {
+                    path: settings.data_dir.clone(),
+                    source,
+                }
+            })?);
+        let (listener, local_addr) = bind(settings.listen).await?;
+        let metrics = match settings.metrics_listen {
+            Some(addr) => {
+                let (listener, local_addr) = bind(addr).await?;
+                let exporter = Exporter {
+                    listener,
+                    handle: metrics::install()?,
+                    store: store.clone(),
+                };
+                Some((exporter, local_addr))
+            }
+            None => None,
         };
-        let listener = TcpListener::bind(settings.listen)
-            .await
-            .map_err(bind_error)?;
-        let local_addr = listener.local_addr().map_err(bind_error)?;
         Ok(Application {
             settings,
+            server,
+            gate: Gate::new(tokens, rate),
             listener,
             local_addr,
-            store: Arc::new(store),
+            metrics,
+            store,
         })
     }
 
     /// The bound address (the actual port when 0 was asked for).
     pub fn local_addr(&self) -> SocketAddr {
         self.local_addr
+    }
+
+    /// The bound metrics address, when metrics are on.
+    pub fn metrics_addr(&self) -> Option<SocketAddr> {
+        self.metrics.as_ref().map(|(_, addr)| *addr)
     }
 
     /// Serves until `shutdown` resolves, lets in-flight calls finish, then
@@ -86,9 +149,12 @@ impl Application {
         let domains = DomainsServer::new(DomainsService::new(self.store.clone()))
             .max_decoding_message_size(limit)
             .max_encoding_message_size(limit);
-        let priors = PriorsServer::new(PriorsService::new(self.store.clone()))
-            .max_decoding_message_size(limit)
-            .max_encoding_message_size(limit);
+        let priors = PriorsServer::new(PriorsService::new(
+            self.store.clone(),
+            self.settings.request_limits(),
+        ))
+        .max_decoding_message_size(limit)
+        .max_encoding_message_size(limit);
 
         let (health_reporter, health) = tonic_health::server::health_reporter();
         health_reporter
@@ -109,11 +175,22 @@ impl Application {
         let reflection_v1 = reflection().build_v1()?;
         let reflection_v1alpha = reflection().build_v1alpha()?;
 
+        // Dropping the set (however this returns) stops the metrics endpoint.
+        let mut background = JoinSet::new();
+        let metrics_listen = self.metrics.map(|(exporter, addr)| {
+            background.spawn(exporter.serve());
+            addr
+        });
+
         let stats = self.store.stats()?;
         tracing::info!(
             listen = %self.local_addr,
             data_dir = %self.settings.data_dir.display(),
             max_message_size = limit,
+            tls = self.settings.tls_cert.is_some(),
+            mutual_tls = self.settings.tls_client_ca.is_some(),
+            tokens_file = self.settings.tokens_file.as_ref().map(|p| p.display().to_string()),
+            metrics_listen = metrics_listen.map(|addr| addr.to_string()),
             domains = stats.domains,
             keys = stats.keys,
             policies = stats.policies,
@@ -124,7 +201,9 @@ impl Application {
         // The grace period starts when `shutdown` resolves: a client that never
         // closes its connection must not hold the shutdown up for ever.
         let (signalled, grace_started) = oneshot::channel();
-        let serve = Server::builder()
+        let serve = self
+            .server
+            .layer(AccessLayer::new(self.gate))
             .add_service(health)
             .add_service(reflection_v1)
             .add_service(reflection_v1alpha)
@@ -159,4 +238,44 @@ impl Application {
         );
         Ok(())
     }
+}
+
+async fn bind(addr: SocketAddr) -> Result<(TcpListener, SocketAddr), ServerError> {
+    let bind_error = |source| ServerError::Bind { addr, source };
+    let listener = TcpListener::bind(addr).await.map_err(bind_error)?;
+    let local_addr = listener.local_addr().map_err(bind_error)?;
+    Ok((listener, local_addr))
+}
+
+/// The TLS configuration the settings ask for, `None` for plaintext.
+fn tls_config(settings: &ServeSettings) -> Result<Option<ServerTlsConfig>, ServerError> {
+    let read = |path: &Path| {
+        std::fs::read(path).map_err(|source| ServerError::TlsFile {
+            path: path.to_owned(),
+            source,
+        })
+    };
+    let (cert, key) = match (
+        &settings.tls_cert,
+        &settings.tls_key,
+        &settings.tls_client_ca,
+    ) {
+        (Some(cert), Some(key), _) => (cert, key),
+        (None, None, None) => return Ok(None),
+        (None, None, Some(_)) => {
+            return Err(ServerError::TlsSettings(
+                "--tls-client-ca needs --tls-cert and --tls-key",
+            ));
+        }
+        _ => {
+            return Err(ServerError::TlsSettings(
+                "--tls-cert and --tls-key go together",
+            ));
+        }
+    };
+    let mut config = ServerTlsConfig::new().identity(Identity::from_pem(read(cert)?, read(key)?));
+    if let Some(ca) = &settings.tls_client_ca {
+        config = config.client_ca_root(Certificate::from_pem(read(ca)?));
+    }
+    Ok(Some(config))
 }

@@ -1,4 +1,4 @@
-//! The command line: `serve`, `export`, `import`, `experiment`. A new
+//! The command line: `serve`, `export`, `import`, `experiment`, `token`. A new
 //! subcommand is a new [`Command`] variant with its arguments, and an arm in
 //! [`run`].
 
@@ -8,6 +8,7 @@ use std::io::{BufWriter, Write};
 
 use clap::{Args, Parser, Subcommand};
 
+use crate::auth::{self, Grant, NewTokenError};
 use crate::config::ServeSettings;
 use crate::server::{Application, ServerError};
 use crate::telemetry::{self, LogFormat};
@@ -39,6 +40,27 @@ pub enum Command {
     Import(ImportArgs),
     /// Reproduce the paper's figures (CSV, SVG and PNG).
     Experiment(experiment::ExperimentArgs),
+    /// Manage bearer tokens.
+    #[command(subcommand)]
+    Token(TokenCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TokenCommand {
+    /// Print a new random token (first line) and the tokens file line that
+    /// accepts it (second line).
+    New(NewTokenArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct NewTokenArgs {
+    /// Comma-separated SCOPE:DOMAIN grants; SCOPE is read, write, run or
+    /// admin, DOMAIN a domain name or * (every domain).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub scopes: Vec<Grant>,
+    /// The token's name in the file and in logs (default: from its digest).
+    #[arg(long)]
+    pub name: Option<String>,
 }
 
 #[derive(Debug, Args)]
@@ -84,6 +106,8 @@ pub enum CliError {
     Usage(String),
     #[error("{0}")]
     Experiment(String),
+    #[error("cannot make a token: {0}")]
+    Token(NewTokenError),
 }
 
 impl CliError {
@@ -102,6 +126,7 @@ impl CliError {
 pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Experiment(args) => run_experiment(args),
+        Command::Token(TokenCommand::New(args)) => new_token(args),
         command => tokio::runtime::Runtime::new()
             .map_err(CliError::Runtime)?
             .block_on(run_async(cli.log_format, command)),
@@ -133,7 +158,18 @@ async fn run_async(log_format: LogFormat, command: Command) -> Result<(), CliErr
             Ok(())
         }
         Command::Experiment(args) => run_experiment(args),
+        Command::Token(TokenCommand::New(args)) => new_token(args),
     }
+}
+
+fn new_token(args: NewTokenArgs) -> Result<(), CliError> {
+    let made = auth::new_token(args.name.as_deref(), &args.scopes).map_err(|e| match e {
+        NewTokenError::Name(_) => CliError::Usage(e.to_string()),
+        NewTokenError::Random(_) => CliError::Token(e),
+    })?;
+    println!("{}", made.token);
+    println!("{}", made.line);
+    Ok(())
 }
 
 fn run_experiment(args: experiment::ExperimentArgs) -> Result<(), CliError> {

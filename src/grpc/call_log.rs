@@ -1,23 +1,26 @@
-//! One structured event per call, for dashboards: the fields are documented in
-//! docs/operations.md, so rename none without updating it.
+//! One structured event per call, for dashboards, and the call metrics: the
+//! fields are documented in docs/operations.md, so rename none without
+//! updating it.
 
 use std::time::Instant;
 
 use tonic::{Code, Response, Status};
 
+use crate::metrics;
+
 /// A call being served: started when the request arrives, logged by
 /// [`CallLog::finish`] with the call's outcome.
-pub(crate) struct CallLog {
-    service: &'static str,
-    method: &'static str,
+pub(crate) struct CallLog<'a> {
+    service: &'a str,
+    method: &'a str,
     domain: String,
     entries: Option<usize>,
     keys: Option<usize>,
     started: Instant,
 }
 
-impl CallLog {
-    pub fn start(service: &'static str, method: &'static str, domain: &str) -> Self {
+impl<'a> CallLog<'a> {
+    pub fn start(service: &'a str, method: &'a str, domain: &str) -> Self {
         CallLog {
             service,
             method,
@@ -46,23 +49,40 @@ impl CallLog {
 
     /// Logs the call and wraps its result for tonic.
     pub fn finish<T>(self, result: Result<T, Status>) -> Result<Response<T>, Status> {
-        let (code, error) = match &result {
-            Ok(_) => (Code::Ok, None),
-            Err(status) => (status.code(), Some(status.message())),
-        };
-        tracing::info!(
-            target: "action_priors::call",
-            service = self.service,
-            method = self.method,
-            domain = self.domain,
-            code = ?code,
-            grpc_code = code as i32,
-            latency_ms = self.started.elapsed().as_secs_f64() * 1e3,
-            entries = self.entries,
-            keys = self.keys,
-            error,
-            "call"
-        );
+        record(&self, result.as_ref().err());
         result.map(Response::new)
     }
+}
+
+/// Logs a call to `path` (`/package.Service/Method`) refused before any
+/// handler saw it.
+pub fn refused(path: &str, status: &Status, started: Instant) {
+    let (service, method) = path
+        .trim_start_matches('/')
+        .split_once('/')
+        .unwrap_or((path, ""));
+    let call = CallLog {
+        started,
+        ..CallLog::start(service, method, "")
+    };
+    record(&call, Some(status));
+}
+
+fn record(call: &CallLog<'_>, error: Option<&Status>) {
+    let code = error.map_or(Code::Ok, Status::code);
+    let latency = call.started.elapsed();
+    metrics::call(call.service, call.method, code, latency);
+    tracing::info!(
+        target: "action_priors::call",
+        service = call.service,
+        method = call.method,
+        domain = call.domain,
+        code = ?code,
+        grpc_code = code as i32,
+        latency_ms = latency.as_secs_f64() * 1e3,
+        entries = call.entries,
+        keys = call.keys,
+        error = error.map(Status::message),
+        "call"
+    );
 }

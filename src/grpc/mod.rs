@@ -1,7 +1,9 @@
 //! The gRPC API (`actionpriors.v1`): one file per service, conversions between
 //! the generated types and the model in [`convert`], the mapping of every
-//! error to a [`tonic::Status`] in [`status`].
+//! error to a [`tonic::Status`] in [`status`], who may call what in
+//! [`access`].
 
+mod access;
 mod call_log;
 mod convert;
 mod domains;
@@ -10,6 +12,7 @@ mod status;
 
 use tonic::Status;
 
+pub use access::{Access, AccessLayer, Gate};
 pub use domains::DomainsService;
 pub use priors::PriorsService;
 

@@ -9,6 +9,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use tonic::server::NamedService;
 use tonic::{Request, Response, Status};
 
+use super::access::Access;
 use super::call_log::CallLog;
 use super::proto::priors_server::{Priors, PriorsServer};
 use super::proto::{
@@ -17,6 +18,7 @@ use super::proto::{
     SubmitPolicyRequest, SubmitPolicyResponse,
 };
 use super::{blocking, convert};
+use crate::limits::RequestLimits;
 use crate::model::{DomainName, ValidationError};
 use crate::prior::{PriorError, exploration_pmf, mean, sample_dirichlet};
 use crate::store::PriorStore;
@@ -28,11 +30,12 @@ const PMF_TOLERANCE: f64 = 1e-9;
 
 pub struct PriorsService {
     store: Arc<dyn PriorStore>,
+    limits: RequestLimits,
 }
 
 impl PriorsService {
-    pub fn new(store: Arc<dyn PriorStore>) -> Self {
-        PriorsService { store }
+    pub fn new(store: Arc<dyn PriorStore>, limits: RequestLimits) -> Self {
+        PriorsService { store, limits }
     }
 }
 
@@ -42,12 +45,16 @@ impl Priors for PriorsService {
         &self,
         request: Request<SubmitPolicyRequest>,
     ) -> Result<Response<SubmitPolicyResponse>, Status> {
+        let access = Access::of(&request);
         let request = request.into_inner();
         let log =
             CallLog::start(SERVICE, "SubmitPolicy", &request.domain).entries(request.entries.len());
         let store = self.store.clone();
+        let limits = self.limits;
         log.finish(
             blocking(move || {
+                access?.authorize(&request.domain)?;
+                limits.policy_entries(request.entries.len())?;
                 let name = DomainName::parse("domain", &request.domain)?;
                 let spec = store.get_domain(&name)?.spec;
                 let outcome = store.submit_policy(convert::submission(name, request, &spec)?)?;
@@ -65,11 +72,13 @@ impl Priors for PriorsService {
         &self,
         request: Request<RetractPolicyRequest>,
     ) -> Result<Response<RetractPolicyResponse>, Status> {
+        let access = Access::of(&request);
         let request = request.into_inner();
         let log = CallLog::start(SERVICE, "RetractPolicy", &request.domain);
         let store = self.store.clone();
         log.finish(
             blocking(move || {
+                access?.authorize(&request.domain)?;
                 let name = DomainName::parse("domain", &request.domain)?;
                 let domain_version = store.retract_policy(&name, &request.policy_id)?;
                 Ok(RetractPolicyResponse { domain_version })
@@ -82,11 +91,13 @@ impl Priors for PriorsService {
         &self,
         request: Request<ListPoliciesRequest>,
     ) -> Result<Response<ListPoliciesResponse>, Status> {
+        let access = Access::of(&request);
         let domain = request.into_inner().domain;
         let log = CallLog::start(SERVICE, "ListPolicies", &domain);
         let store = self.store.clone();
         log.finish(
             blocking(move || {
+                access?.authorize(&domain)?;
                 let name = DomainName::parse("domain", &domain)?;
                 let policies = store.list_policies(&name)?;
                 Ok(ListPoliciesResponse {
@@ -101,11 +112,15 @@ impl Priors for PriorsService {
         &self,
         request: Request<GetPriorsRequest>,
     ) -> Result<Response<GetPriorsResponse>, Status> {
+        let access = Access::of(&request);
         let request = request.into_inner();
         let log = CallLog::start(SERVICE, "GetPriors", &request.domain).keys(request.keys.len());
         let store = self.store.clone();
+        let limits = self.limits;
         log.finish(
             blocking(move || {
+                access?.authorize(&request.domain)?;
+                limits.keys(request.keys.len())?;
                 let name = DomainName::parse("domain", &request.domain)?;
                 let spec = store.get_domain(&name)?.spec;
                 let keys = request
@@ -143,11 +158,13 @@ impl Priors for PriorsService {
         &self,
         request: Request<ExploreRequest>,
     ) -> Result<Response<ExploreResponse>, Status> {
+        let access = Access::of(&request);
         let request = request.into_inner();
         let log = CallLog::start(SERVICE, "Explore", &request.domain).keys(1);
         let store = self.store.clone();
         log.finish(
             blocking(move || {
+                access?.authorize(&request.domain)?;
                 let name = DomainName::parse("domain", &request.domain)?;
                 let spec = store.get_domain(&name)?.spec;
                 let key = convert::key("key", request.key, &spec)?;
@@ -189,10 +206,12 @@ impl Priors for PriorsService {
         &self,
         request: Request<ExportPriorsRequest>,
     ) -> Result<Response<Self::ExportPriorsStream>, Status> {
+        let access = Access::of(&request);
         let domain = request.into_inner().domain;
         let log = CallLog::start(SERVICE, "ExportPriors", &domain);
         let store = self.store.clone();
         let priors = blocking(move || {
+            access?.authorize(&domain)?;
             let name = DomainName::parse("domain", &domain)?;
             let (_record, table) = store.snapshot(&name)?;
             Ok(convert::exported_priors(&table))

@@ -2,8 +2,26 @@
 
 use tonic::Status;
 
+use crate::auth::AuthError;
+use crate::limits::LimitError;
 use crate::model::ValidationError;
 use crate::store::StoreError;
+
+impl From<AuthError> for Status {
+    fn from(error: AuthError) -> Self {
+        let message = error.to_string();
+        match error {
+            AuthError::MissingToken | AuthError::UnknownToken => Status::unauthenticated(message),
+            AuthError::Denied { .. } => Status::permission_denied(message),
+        }
+    }
+}
+
+impl From<LimitError> for Status {
+    fn from(error: LimitError) -> Self {
+        Status::resource_exhausted(error.to_string())
+    }
+}
 
 impl From<ValidationError> for Status {
     fn from(error: ValidationError) -> Self {
@@ -67,5 +85,26 @@ mod tests {
         for (error, code) in cases {
             assert_eq!(Status::from(error).code(), code);
         }
+    }
+
+    #[test]
+    fn auth_and_limit_errors_map_to_their_codes() {
+        assert_eq!(
+            Status::from(AuthError::MissingToken).code(),
+            Code::Unauthenticated
+        );
+        assert_eq!(
+            Status::from(AuthError::UnknownToken).code(),
+            Code::Unauthenticated
+        );
+        let denied = AuthError::Denied {
+            principal: "ci".into(),
+            scope: crate::auth::Scope::Write,
+            target: "domain \"a\"".into(),
+        };
+        assert_eq!(Status::from(denied).code(), Code::PermissionDenied);
+        let status = Status::from(LimitError::KeysPerRequest { count: 3, limit: 2 });
+        assert_eq!(status.code(), Code::ResourceExhausted);
+        assert!(status.message().contains("--max-keys-per-request"));
     }
 }
