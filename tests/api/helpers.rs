@@ -1,7 +1,10 @@
-use std::net::SocketAddr;
+use std::collections::HashMap;
+use std::net::{Ipv4Addr, SocketAddr};
+use std::path::Path;
 use std::sync::LazyLock;
 
-use action_priors::config::{DEFAULT_MAX_MESSAGE_SIZE, ServeSettings};
+use action_priors::auth::{self, Grant};
+use action_priors::config::ServeSettings;
 use action_priors::grpc::proto::domains_client::DomainsClient;
 use action_priors::grpc::proto::priors_client::PriorsClient;
 use action_priors::grpc::proto::{
@@ -13,8 +16,11 @@ use action_priors::telemetry::{self, LogFormat};
 use tempfile::TempDir;
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
-use tonic::Status;
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::service::Interceptor;
+use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
+use tonic::{Request, Status};
 
 /// Logs are discarded unless TEST_LOG is set.
 static TRACING: LazyLock<()> = LazyLock::new(|| {
@@ -30,19 +36,92 @@ static TRACING: LazyLock<()> = LazyLock::new(|| {
 pub const GRID: &str = "grid";
 
 pub struct TestApp {
+    /// Where clients connect (loopback, also when listening on 0.0.0.0).
     pub addr: SocketAddr,
+    pub metrics_addr: Option<SocketAddr>,
+    /// Plaintext, connected on first use.
     pub channel: Channel,
     pub domains: DomainsClient<Channel>,
     pub priors: PriorsClient<Channel>,
+    /// Tokens by name, for a server started by [`spawn_app_with_tokens`].
+    pub tokens: HashMap<String, String>,
+    settings: ServeSettings,
     data_dir: TempDir,
+    /// Configuration files (tokens, certificates), kept for restarts.
+    _files: TempDir,
     shutdown: oneshot::Sender<()>,
     server: JoinHandle<Result<(), ServerError>>,
 }
 
 /// The real server on 127.0.0.1:0 over a fresh store.
 pub async fn spawn_app() -> TestApp {
-    start(tempfile::tempdir().expect("a temporary directory")).await
+    spawn_app_with(|_, _| {}).await
 }
+
+/// Like [`spawn_app`], with settings changed by `configure`, which may write
+/// files into the directory it is given.
+pub async fn spawn_app_with(configure: impl FnOnce(&mut ServeSettings, &Path)) -> TestApp {
+    let data_dir = tempfile::tempdir().expect("a temporary directory");
+    let files = tempfile::tempdir().expect("a temporary directory");
+    let mut settings =
+        ServeSettings::new("127.0.0.1:0".parse().unwrap(), data_dir.path().to_owned());
+    settings.shutdown_grace_secs = 5;
+    configure(&mut settings, files.path());
+    start(data_dir, files, settings).await
+}
+
+/// A server accepting one token per `(name, scopes)`, e.g.
+/// `("reader", "read:*")`; the tokens are in [`TestApp::tokens`].
+pub async fn spawn_app_with_tokens(tokens: &[(&str, &str)]) -> TestApp {
+    spawn_app_with_tokens_and(tokens, |_, _| {}).await
+}
+
+pub async fn spawn_app_with_tokens_and(
+    tokens: &[(&str, &str)],
+    configure: impl FnOnce(&mut ServeSettings, &Path),
+) -> TestApp {
+    let made: Vec<_> = tokens
+        .iter()
+        .map(|(name, scopes)| {
+            let grants: Vec<Grant> = scopes.split(',').map(|g| g.parse().unwrap()).collect();
+            (*name, auth::new_token(Some(name), &grants).unwrap())
+        })
+        .collect();
+    let mut app = spawn_app_with(|settings, dir| {
+        let path = dir.join("tokens.toml");
+        let lines: Vec<&str> = made.iter().map(|(_, t)| t.line.as_str()).collect();
+        std::fs::write(&path, lines.join("\n")).unwrap();
+        settings.tokens_file = Some(path);
+        configure(settings, dir);
+    })
+    .await;
+    app.tokens = made
+        .into_iter()
+        .map(|(name, t)| (name.to_owned(), t.token))
+        .collect();
+    app
+}
+
+/// Sends `authorization: Bearer TOKEN` with every call.
+#[derive(Clone)]
+pub struct Bearer(MetadataValue<Ascii>);
+
+impl Bearer {
+    pub fn new(token: &str) -> Self {
+        Bearer(format!("Bearer {token}").parse().expect("a token is ASCII"))
+    }
+}
+
+impl Interceptor for Bearer {
+    fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
+        request
+            .metadata_mut()
+            .insert("authorization", self.0.clone());
+        Ok(request)
+    }
+}
+
+pub type Authed = InterceptedService<Channel, Bearer>;
 
 /// A server with the `grid` domain created.
 pub async fn spawn_app_with_grid() -> TestApp {
@@ -53,29 +132,34 @@ pub async fn spawn_app_with_grid() -> TestApp {
     app
 }
 
-async fn start(data_dir: TempDir) -> TestApp {
+async fn start(data_dir: TempDir, files: TempDir, settings: ServeSettings) -> TestApp {
     LazyLock::force(&TRACING);
-    let settings = ServeSettings {
-        listen: "127.0.0.1:0".parse().unwrap(),
-        data_dir: data_dir.path().to_owned(),
-        max_message_size: DEFAULT_MAX_MESSAGE_SIZE,
-        shutdown_grace_secs: 5,
-    };
-    let app = Application::build(settings)
+    let app = Application::build(settings.clone())
         .await
         .expect("the server starts");
-    let addr = app.local_addr();
+    let mut addr = app.local_addr();
+    if addr.ip().is_unspecified() {
+        addr.set_ip(Ipv4Addr::LOCALHOST.into());
+    }
+    let metrics_addr = app.metrics_addr();
     let (shutdown, stopped) = oneshot::channel();
     let server = tokio::spawn(app.run_until(async {
         let _ = stopped.await;
     }));
-    let channel = connect(addr).await;
+    // Lazy: a TLS server would refuse an eager plaintext connection.
+    let channel = Channel::from_shared(format!("http://{addr}"))
+        .unwrap()
+        .connect_lazy();
     TestApp {
         addr,
+        metrics_addr,
         domains: DomainsClient::new(channel.clone()),
         priors: PriorsClient::new(channel.clone()),
         channel,
+        tokens: HashMap::new(),
+        settings,
         data_dir,
+        _files: files,
         shutdown,
         server,
     }
@@ -94,17 +178,37 @@ impl TestApp {
         format!("http://{}", self.addr)
     }
 
-    /// Shuts the server down gracefully and starts a new one on the same store.
+    /// Shuts the server down gracefully and starts a new one on the same store
+    /// with the same settings.
     pub async fn restart(self) -> TestApp {
         let TestApp {
+            settings,
             data_dir,
+            _files: files,
+            tokens,
             shutdown,
             server,
             ..
         } = self;
         shutdown.send(()).expect("the server is running");
         server.await.unwrap().expect("the server stops cleanly");
-        start(data_dir).await
+        TestApp {
+            tokens,
+            ..start(data_dir, files, settings).await
+        }
+    }
+
+    /// The token named `name` (see [`spawn_app_with_tokens`]).
+    pub fn token(&self, name: &str) -> Bearer {
+        Bearer::new(&self.tokens[name])
+    }
+
+    pub fn domains_as(&self, name: &str) -> DomainsClient<Authed> {
+        DomainsClient::with_interceptor(self.channel.clone(), self.token(name))
+    }
+
+    pub fn priors_as(&self, name: &str) -> PriorsClient<Authed> {
+        PriorsClient::with_interceptor(self.channel.clone(), self.token(name))
     }
 
     pub async fn create_domain(&self, domain: Domain) -> Result<Domain, Status> {

@@ -1,3 +1,4 @@
+mod auth;
 mod bad_input;
 mod concurrency;
 mod domains;
@@ -5,7 +6,10 @@ mod durability;
 mod explore;
 mod get_priors;
 mod helpers;
+mod limits;
+mod metrics;
 mod operations;
 mod retract;
 mod submit;
+mod tls;
 mod transfer;
