@@ -174,11 +174,11 @@ pub enum AuthError {
 }
 
 impl AuthError {
-    pub fn denied(principal: &Principal, scope: Scope, domain: Option<&str>) -> Self {
+    pub fn denied(principal: &Principal, scope: Scope, target: impl Into<String>) -> Self {
         AuthError::Denied {
             principal: principal.name.clone(),
             scope,
-            target: domain.map_or_else(|| "every domain (*)".into(), |d| format!("domain {d:?}")),
+            target: target.into(),
         }
     }
 }

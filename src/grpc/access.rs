@@ -133,7 +133,11 @@ impl Access {
         if self.may(domain) {
             Ok(())
         } else {
-            Err(AuthError::denied(&self.principal, self.scope, Some(domain)))
+            Err(AuthError::denied(
+                &self.principal,
+                self.scope,
+                format!("domain {domain:?}"),
+            ))
         }
     }
 
@@ -181,15 +185,11 @@ impl Gate {
             Target::Server => principal.may(scope, None),
         };
         if !allowed {
-            let denied = match target {
-                Target::Domain => AuthError::Denied {
-                    principal: principal.name().to_owned(),
-                    scope,
-                    target: "any domain".into(),
-                },
-                Target::Server => AuthError::denied(&principal, scope, None),
+            let on = match target {
+                Target::Domain => "any domain",
+                Target::Server => "every domain (*)",
             };
-            return Err(denied.into());
+            return Err(AuthError::denied(&principal, scope, on).into());
         }
         Ok(Some(Access { principal, scope }))
     }
