@@ -12,6 +12,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::server::NamedService;
 use tonic::{Code, Request, Response, Status, Streaming};
 
+use super::access::Access;
 use super::proto::session_request::Kind;
 use super::proto::session_response::Kind as Reply;
 use super::proto::sessions_server::{Sessions, SessionsServer};
@@ -22,6 +23,7 @@ use super::proto::{
 use super::{blocking, convert};
 use crate::config::ServeSettings;
 use crate::learner::OnlineQsap;
+use crate::metrics;
 use crate::model::{CommitPlan, DomainName, DomainSpec};
 use crate::store::PriorStore;
 
@@ -96,9 +98,11 @@ impl Sessions for SessionsService {
         &self,
         request: Request<Streaming<SessionRequest>>,
     ) -> Result<Response<Self::LearnStream>, Status> {
+        let access = Access::of(&request)?;
         let (responses, receiver) = mpsc::channel(RESPONSE_BUFFER);
         let session = Session {
             id: format!("{:016x}", rand::random::<u64>()),
+            access,
             store: self.store.clone(),
             limits: self.limits,
             responses,
@@ -141,6 +145,8 @@ impl End {
 
 struct Session {
     id: String,
+    /// Who called: the domain the open names must be theirs to run on.
+    access: Access,
     store: Arc<dyn PriorStore>,
     limits: SessionLimits,
     responses: mpsc::Sender<Result<SessionResponse, Status>>,
@@ -164,6 +170,7 @@ impl Session {
     /// Serves the stream to its end, reports a failure on it, logs the end.
     /// The permit is held (the session counts as open) until then.
     async fn run(mut self, mut requests: Streaming<SessionRequest>, permit: OwnedSemaphorePermit) {
+        let open_gauge = metrics::session_opened();
         let result = self.serve(&mut requests).await;
         self.log(result.as_ref().err());
         if let Err(status) = result {
@@ -178,6 +185,7 @@ impl Session {
         // Before the response stream ends (with `self`), so that a client that
         // saw its session end can open another at once.
         drop(permit);
+        drop(open_gauge);
     }
 
     async fn serve(&mut self, requests: &mut Streaming<SessionRequest>) -> Result<(), Status> {
@@ -248,6 +256,7 @@ impl Session {
 
     /// Snapshots the domain's prior and starts the learner.
     async fn open(&mut self, open: SessionOpen) -> Result<(), Status> {
+        self.access.authorize(&open.domain)?;
         let opening = convert::session_opening(open, &self.id, self.limits.max_keys)?;
         let store = self.store.clone();
         let domain = opening.domain.clone();

@@ -91,7 +91,7 @@ impl Client {
 const PLANE: &str = "plane";
 
 async fn spawn_app_with_plane(configure: impl FnOnce(&mut ServeSettings)) -> TestApp {
-    let app = spawn_app_with(configure).await;
+    let app = spawn_app_with(|settings, _| configure(settings)).await;
     app.create_domain(Domain {
         name: PLANE.into(),
         feature_names: vec!["x".into(), "y".into()],
@@ -162,7 +162,7 @@ async fn stepping_on_the_plane() -> (TestApp, Client) {
 #[tokio::test]
 async fn a_client_stepped_session_learns_the_optimal_return_of_a_fixed_factory_task() {
     let scheme = KeyScheme::Phi3;
-    let app = spawn_app_with(|_| {}).await;
+    let app = spawn_app_with(|_, _| {}).await;
     app.create_domain(Domain {
         name: "factory".into(),
         actions: Action::ALL.map(|a| a.name().to_owned()).to_vec(),
