@@ -8,6 +8,7 @@ pub mod mdp;
 pub mod model;
 pub mod prior;
 pub mod run;
+pub mod runner;
 pub mod server;
 pub mod solver;
 pub mod store;

@@ -2,7 +2,11 @@
 //! definition, a submitted policy. The gRPC layer converts its generated types
 //! into these; the store only ever sees values that passed validation.
 
+mod runs;
+
 use serde::{Deserialize, Serialize};
+
+pub use runs::{RunDefinition, RunProgress, RunRecord, RunState, TaskCurve};
 
 use crate::prior::{Key, PriorError};
 

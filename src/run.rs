@@ -163,7 +163,8 @@ impl RunSpec {
             * u128::from(self.learner.step_cap)
     }
 
-    fn scheme(&self) -> KeyScheme {
+    /// The key scheme the run reads a stored prior by and writes policies by.
+    pub fn scheme(&self) -> KeyScheme {
         match self.prior {
             PriorChoice::Stored { scheme } => scheme,
             _ => self.accumulate_scheme,

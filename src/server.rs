@@ -1,5 +1,6 @@
 //! The gRPC server: binds first (so callers learn the port before serving),
-//! then serves every service until told to stop, then flushes the store.
+//! then serves every service until told to stop, then stops the learning
+//! runs and flushes the store.
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -16,7 +17,9 @@ use tonic_health::ServingStatus;
 use crate::config::ServeSettings;
 use crate::grpc::proto::domains_server::DomainsServer;
 use crate::grpc::proto::priors_server::PriorsServer;
-use crate::grpc::{DomainsService, PriorsService, proto};
+use crate::grpc::proto::runs_server::RunsServer;
+use crate::grpc::{DomainsService, PriorsService, RunsService, proto};
+use crate::runner::{RunLimits, Runner};
 use crate::store::sled_store::SledStore;
 use crate::store::{PriorStore, StoreError};
 
@@ -37,24 +40,32 @@ pub enum ServerError {
     Transport(#[from] tonic::transport::Error),
 }
 
-/// A store and a bound listener, ready to serve.
+/// A store, its runs and a bound listener, ready to serve.
 pub struct Application {
     settings: ServeSettings,
     listener: TcpListener,
     local_addr: SocketAddr,
     store: Arc<dyn PriorStore>,
+    runner: Runner,
 }
 
 impl Application {
-    /// Opens the store, then binds the listen address.
+    /// Opens the store (marking runs a previous server left unfinished as
+    /// interrupted), then binds the listen address.
     pub async fn build(settings: ServeSettings) -> Result<Self, ServerError> {
         // Start-up and shut-down serve no calls, so blocking on the store's
         // disk there stalls nothing.
-        let store =
-            SledStore::open(&settings.data_dir).map_err(|source| ServerError::OpenStore {
+        let store = Arc::new(SledStore::open(&settings.data_dir).map_err(|source| {
+            ServerError::OpenStore {
                 path: settings.data_dir.clone(),
                 source,
-            })?;
+            }
+        })?);
+        let limits = RunLimits {
+            max_concurrent: settings.max_concurrent_runs.get(),
+            max_steps: settings.max_run_steps,
+        };
+        let runner = Runner::new(store.clone(), store.clone(), limits)?;
         let bind_error = |source| ServerError::Bind {
             addr: settings.listen,
             source,
@@ -67,7 +78,8 @@ impl Application {
             settings,
             listener,
             local_addr,
-            store: Arc::new(store),
+            store,
+            runner,
         })
     }
 
@@ -76,8 +88,9 @@ impl Application {
         self.local_addr
     }
 
-    /// Serves until `shutdown` resolves, lets in-flight calls finish, then
-    /// flushes the store.
+    /// Serves until `shutdown` resolves, interrupts the learning runs, lets
+    /// in-flight calls finish, waits for the runs to stop, then flushes the
+    /// store.
     pub async fn run_until(
         self,
         shutdown: impl Future<Output = ()> + Send,
@@ -89,6 +102,9 @@ impl Application {
         let priors = PriorsServer::new(PriorsService::new(self.store.clone()))
             .max_decoding_message_size(limit)
             .max_encoding_message_size(limit);
+        let runs = RunsServer::new(RunsService::new(self.runner.clone()))
+            .max_decoding_message_size(limit)
+            .max_encoding_message_size(limit);
 
         let (health_reporter, health) = tonic_health::server::health_reporter();
         health_reporter
@@ -96,6 +112,9 @@ impl Application {
             .await;
         health_reporter
             .set_serving::<PriorsServer<PriorsService>>()
+            .await;
+        health_reporter
+            .set_serving::<RunsServer<RunsService>>()
             .await;
         health_reporter
             .set_service_status("", ServingStatus::Serving)
@@ -114,6 +133,8 @@ impl Application {
             listen = %self.local_addr,
             data_dir = %self.settings.data_dir.display(),
             max_message_size = limit,
+            max_concurrent_runs = self.settings.max_concurrent_runs.get(),
+            max_run_steps = self.settings.max_run_steps,
             domains = stats.domains,
             keys = stats.keys,
             policies = stats.policies,
@@ -123,15 +144,19 @@ impl Application {
 
         // The grace period starts when `shutdown` resolves: a client that never
         // closes its connection must not hold the shutdown up for ever.
+        // Runs are interrupted first, so that their watchers' streams end.
         let (signalled, grace_started) = oneshot::channel();
+        let runner = self.runner.clone();
         let serve = Server::builder()
             .add_service(health)
             .add_service(reflection_v1)
             .add_service(reflection_v1alpha)
             .add_service(domains)
             .add_service(priors)
-            .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), async {
+            .add_service(runs)
+            .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), async move {
                 shutdown.await;
+                runner.interrupt_all();
                 let _ = signalled.send(());
             });
         let grace = Duration::from_secs(self.settings.shutdown_grace_secs);
@@ -147,6 +172,9 @@ impl Application {
                 "calls still in flight after the grace period; dropping their connections"
             ),
         }
+        // Also when the server stopped by itself.
+        self.runner.interrupt_all();
+        self.runner.stopped().await;
 
         self.store.flush()?;
         let stats = self.store.stats()?;

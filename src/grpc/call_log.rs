@@ -13,6 +13,7 @@ pub(crate) struct CallLog {
     domain: String,
     entries: Option<usize>,
     keys: Option<usize>,
+    run: Option<String>,
     started: Instant,
 }
 
@@ -24,6 +25,7 @@ impl CallLog {
             domain: domain.to_owned(),
             entries: None,
             keys: None,
+            run: None,
             started: Instant::now(),
         }
     }
@@ -44,6 +46,14 @@ impl CallLog {
         }
     }
 
+    /// The learning run the call is about.
+    pub fn run(self, id: &str) -> Self {
+        CallLog {
+            run: Some(id.to_owned()),
+            ..self
+        }
+    }
+
     /// Logs the call and wraps its result for tonic.
     pub fn finish<T>(self, result: Result<T, Status>) -> Result<Response<T>, Status> {
         let (code, error) = match &result {
@@ -60,6 +70,7 @@ impl CallLog {
             latency_ms = self.started.elapsed().as_secs_f64() * 1e3,
             entries = self.entries,
             keys = self.keys,
+            run = self.run,
             error,
             "call"
         );

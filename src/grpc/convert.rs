@@ -1,6 +1,8 @@
 //! Conversions between the generated `actionpriors.v1` types and the model.
 //! Everything a client sends is validated here, each error naming the
-//! request field at fault.
+//! request field at fault. Learning runs have their own module, [`runs`].
+
+pub mod runs;
 
 use sha2::{Digest, Sha256};
 
@@ -194,19 +196,30 @@ fn fingerprint(entries: &[proto::PolicyEntry], weight: f64, tolerance: f64) -> [
 
 impl From<PolicyInfo> for proto::PolicyInfo {
     fn from(info: PolicyInfo) -> Self {
-        let millis = i64::try_from(info.submitted_at_ms).unwrap_or(i64::MAX);
         proto::PolicyInfo {
             policy_id: info.policy_id,
             weight: info.weight,
             label: info.label,
             entry_count: info.entry_count,
-            submitted_at: Some(prost_types::Timestamp {
-                seconds: millis / 1000,
-                nanos: (millis % 1000) as i32 * 1_000_000,
-            }),
+            submitted_at: Some(timestamp(info.submitted_at_ms)),
             retracted: info.retracted,
         }
     }
+}
+
+/// Milliseconds since the Unix epoch as a Timestamp.
+fn timestamp(ms: u64) -> prost_types::Timestamp {
+    let millis = i64::try_from(ms).unwrap_or(i64::MAX);
+    prost_types::Timestamp {
+        seconds: millis / 1000,
+        nanos: (millis % 1000) as i32 * 1_000_000,
+    }
+}
+
+/// A Timestamp as milliseconds since the Unix epoch (0 before it).
+fn timestamp_ms(timestamp: prost_types::Timestamp) -> u64 {
+    let millis = i128::from(timestamp.seconds) * 1000 + i128::from(timestamp.nanos / 1_000_000);
+    u64::try_from(millis.max(0)).unwrap_or(u64::MAX)
 }
 
 /// The prior at a key, without a draw.

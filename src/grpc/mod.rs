@@ -6,12 +6,14 @@ mod call_log;
 mod convert;
 mod domains;
 mod priors;
+mod runs;
 mod status;
 
 use tonic::Status;
 
 pub use domains::DomainsService;
 pub use priors::PriorsService;
+pub use runs::RunsService;
 
 /// The generated `actionpriors.v1` types, servers and clients.
 pub mod proto {

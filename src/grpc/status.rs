@@ -3,6 +3,7 @@
 use tonic::Status;
 
 use crate::model::ValidationError;
+use crate::runner::RunsError;
 use crate::store::StoreError;
 
 impl From<ValidationError> for Status {
@@ -15,9 +16,9 @@ impl From<StoreError> for Status {
     fn from(error: StoreError) -> Self {
         let message = error.to_string();
         match error {
-            StoreError::DomainNotFound(_) | StoreError::PolicyNotFound { .. } => {
-                Status::not_found(message)
-            }
+            StoreError::DomainNotFound(_)
+            | StoreError::PolicyNotFound { .. }
+            | StoreError::RunNotFound(_) => Status::not_found(message),
             StoreError::DomainConflict(_)
             | StoreError::PolicyConflict { .. }
             | StoreError::PolicyRetracted { .. } => Status::already_exists(message),
@@ -25,6 +26,18 @@ impl From<StoreError> for Status {
             StoreError::InvalidSubmission(_) => Status::invalid_argument(message),
             StoreError::Corrupt(_) => Status::data_loss(message),
             StoreError::UnsupportedLayout { .. } | StoreError::Io(_) => Status::internal(message),
+        }
+    }
+}
+
+impl From<RunsError> for Status {
+    fn from(error: RunsError) -> Self {
+        match error {
+            RunsError::Invalid(error) => error.into(),
+            RunsError::Store(error) => error.into(),
+            RunsError::Precondition(_) => Status::failed_precondition(error.to_string()),
+            RunsError::RequestConflict(_) => Status::already_exists(error.to_string()),
+            RunsError::ShuttingDown => Status::unavailable(error.to_string()),
         }
     }
 }
@@ -53,6 +66,7 @@ mod tests {
                 },
                 Code::NotFound,
             ),
+            (StoreError::RunNotFound("r".into()), Code::NotFound),
             (StoreError::DomainConflict("d".into()), Code::AlreadyExists),
             (
                 StoreError::PolicyRetracted {

@@ -5,7 +5,8 @@
 //! trait.
 
 use crate::model::{
-    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
+    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, RunRecord,
+    SubmitOutcome,
 };
 use crate::prior::{Key, PriorTable};
 
@@ -34,6 +35,8 @@ pub enum StoreError {
     PolicyConflict { domain: String, policy_id: String },
     #[error("policy {policy_id} was retracted from domain {domain}; its id stays reserved")]
     PolicyRetracted { domain: String, policy_id: String },
+    #[error("run {0} not found")]
+    RunNotFound(String),
     #[error(
         "store layout version {found} is newer than this build supports ({supported}); upgrade action-priors"
     )]
@@ -81,4 +84,14 @@ pub trait PriorStore: Send + Sync + 'static {
     fn stats(&self) -> Result<StoreStats, StoreError>;
     /// Makes everything acknowledged durable (used at shutdown).
     fn flush(&self) -> Result<(), StoreError>;
+}
+
+/// The records of learning runs, kept apart from the priors. Synchronous
+/// like [`PriorStore`]; every write is durable before it returns.
+pub trait RunStore: Send + Sync + 'static {
+    /// Writes the run's record, replacing any earlier one of its id.
+    fn put_run(&self, record: &RunRecord) -> Result<(), StoreError>;
+    fn get_run(&self, id: &str) -> Result<RunRecord, StoreError>;
+    /// Every run's record, in no particular order.
+    fn list_runs(&self) -> Result<Vec<RunRecord>, StoreError>;
 }

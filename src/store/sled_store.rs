@@ -31,10 +31,10 @@ use codec::{
 };
 pub use layout::LAYOUT_VERSION;
 
-use super::{PriorStore, StoreError, StoreStats};
+use super::{PriorStore, RunStore, StoreError, StoreStats};
 use crate::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyEntry, PolicyInfo, PolicySubmission,
-    SubmitOutcome,
+    RunRecord, SubmitOutcome,
 };
 use crate::prior::{Key, PriorTable, Pseudocount};
 
@@ -601,5 +601,29 @@ impl PriorStore for SledStore {
     fn flush(&self) -> Result<(), StoreError> {
         self.db.flush()?;
         Ok(())
+    }
+}
+
+impl RunStore for SledStore {
+    fn put_run(&self, record: &RunRecord) -> Result<(), StoreError> {
+        self.db
+            .insert(codec::run_key(&record.id), codec::encode_run(record)?)?;
+        self.flush()
+    }
+
+    fn get_run(&self, id: &str) -> Result<RunRecord, StoreError> {
+        let bytes = self
+            .db
+            .get(codec::run_key(id))?
+            .ok_or_else(|| StoreError::RunNotFound(id.to_owned()))?;
+        codec::decode_run(&bytes)
+    }
+
+    fn list_runs(&self) -> Result<Vec<RunRecord>, StoreError> {
+        self.db
+            .scan_prefix([codec::RUN])
+            .values()
+            .map(|bytes| codec::decode_run(&bytes?))
+            .collect()
     }
 }

@@ -1,7 +1,8 @@
 use std::net::SocketAddr;
+use std::num::NonZeroUsize;
 use std::sync::LazyLock;
 
-use action_priors::config::{DEFAULT_MAX_MESSAGE_SIZE, ServeSettings};
+use action_priors::config::{DEFAULT_MAX_MESSAGE_SIZE, DEFAULT_MAX_RUN_STEPS, ServeSettings};
 use action_priors::grpc::proto::domains_client::DomainsClient;
 use action_priors::grpc::proto::priors_client::PriorsClient;
 use action_priors::grpc::proto::{
@@ -60,6 +61,8 @@ async fn start(data_dir: TempDir) -> TestApp {
         data_dir: data_dir.path().to_owned(),
         max_message_size: DEFAULT_MAX_MESSAGE_SIZE,
         shutdown_grace_secs: 5,
+        max_concurrent_runs: NonZeroUsize::MIN,
+        max_run_steps: DEFAULT_MAX_RUN_STEPS,
     };
     let app = Application::build(settings)
         .await

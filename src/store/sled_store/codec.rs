@@ -1,4 +1,5 @@
-//! Byte encodings of the current layout (`migrations/0003-policy-contribution-records.md`).
+//! Byte encodings of the current layout (`migrations/0003-policy-contribution-records.md`,
+//! with the run records of `migrations/0004-run-records.md`).
 //!
 //! Keys start with a one-byte tag and sort so that one domain's records of a
 //! kind form a contiguous prefix range. Integers in keys are big-endian (i64
@@ -6,7 +7,9 @@
 //! floats in values are little-endian. Every decoder returns
 //! [`StoreError::Corrupt`] instead of panicking on bad bytes.
 
-use crate::model::{DomainName, DomainRecord, DomainSpec, KeyKind, PolicyInfo, SubmitOutcome};
+use crate::model::{
+    DomainName, DomainRecord, DomainSpec, KeyKind, PolicyInfo, RunRecord, SubmitOutcome,
+};
 use crate::prior::Key;
 use crate::store::StoreError;
 
@@ -22,6 +25,9 @@ pub(crate) const POLICY_ID: u8 = b'I';
 /// `B` domain seq: a counted policy's contributions ([`Contributions`]).
 pub(crate) const CONTRIBUTIONS: u8 = b'B';
 
+/// `R` run-id: a learning run's record, JSON ([`encode_run`]).
+pub(crate) const RUN: u8 = b'R';
+
 /// Every tag holding per-domain data behind a [`domain_prefix`].
 pub(crate) const DOMAIN_DATA_TAGS: [u8; 3] = [POLICY, POLICY_ID, CONTRIBUTIONS];
 
@@ -35,6 +41,23 @@ pub(crate) fn domain_key(name: &DomainName) -> Vec<u8> {
     key.push(DOMAIN);
     key.extend_from_slice(name.as_str().as_bytes());
     key
+}
+
+/// `R` followed by the bare run id.
+pub(crate) fn run_key(id: &str) -> Vec<u8> {
+    let mut key = Vec::with_capacity(1 + id.len());
+    key.push(RUN);
+    key.extend_from_slice(id.as_bytes());
+    key
+}
+
+/// A run record as JSON (floats in shortest round-trip form).
+pub(crate) fn encode_run(record: &RunRecord) -> Result<Vec<u8>, StoreError> {
+    serde_json::to_vec(record).map_err(|e| corrupt("run record", e))
+}
+
+pub(crate) fn decode_run(bytes: &[u8]) -> Result<RunRecord, StoreError> {
+    serde_json::from_slice(bytes).map_err(|e| corrupt("run record", e))
 }
 
 /// The domain name from a `D` key.

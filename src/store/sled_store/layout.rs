@@ -17,12 +17,12 @@ use crate::model::{DomainName, DomainRecord, DomainSpec, KeyKind};
 use crate::store::StoreError;
 
 /// The layout this build writes.
-pub const LAYOUT_VERSION: u32 = 3;
+pub const LAYOUT_VERSION: u32 = 4;
 
 type Step = fn(&Db) -> Result<Batch, StoreError>;
 
 /// `STEPS[v - 1]` turns layout `v` into layout `v + 1`.
-const STEPS: [Step; LAYOUT_VERSION as usize - 1] = [v1_to_v2, v2_to_v3];
+const STEPS: [Step; LAYOUT_VERSION as usize - 1] = [v1_to_v2, v2_to_v3, v3_to_v4];
 
 /// Record tags of layouts 1 and 2 that layout 3 dropped
 /// (`migrations/0001-initial-layout.md`).
@@ -215,4 +215,10 @@ fn v2_to_v3(db: &Db) -> Result<Batch, StoreError> {
         }
     }
     Ok(batch)
+}
+
+/// `migrations/0004-run-records.md`: adds the `R` run records; a v3 store
+/// has none, so there is nothing to rewrite.
+fn v3_to_v4(_db: &Db) -> Result<Batch, StoreError> {
+    Ok(Batch::default())
 }
