@@ -1,8 +1,9 @@
-//! The command line: `serve`, `export`, `import`, `experiment`. A new
+//! The command line: `serve`, `export`, `import`, `experiment`, `run`. A new
 //! subcommand is a new [`Command`] variant with its arguments, and an arm in
 //! [`run`].
 
 pub mod experiment;
+pub mod runs;
 
 use std::io::{BufWriter, Write};
 
@@ -39,6 +40,9 @@ pub enum Command {
     Import(ImportArgs),
     /// Reproduce the paper's figures (CSV, SVG and PNG).
     Experiment(experiment::ExperimentArgs),
+    /// Learning runs on a server: start, watch, get, list, cancel.
+    #[command(subcommand)]
+    Run(runs::RunCommand),
 }
 
 #[derive(Debug, Args)]
@@ -84,6 +88,10 @@ pub enum CliError {
     Usage(String),
     #[error("{0}")]
     Experiment(String),
+    #[error("the server refused: {0}")]
+    Rpc(#[from] tonic::Status),
+    #[error("{0}")]
+    Run(String),
 }
 
 impl CliError {
@@ -133,6 +141,7 @@ async fn run_async(log_format: LogFormat, command: Command) -> Result<(), CliErr
             Ok(())
         }
         Command::Experiment(args) => run_experiment(args),
+        Command::Run(command) => runs::run(command).await,
     }
 }
 

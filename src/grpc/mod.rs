@@ -11,6 +11,7 @@ mod status;
 
 use tonic::Status;
 
+pub use convert::runs::{proto_schedule, run_record};
 pub use domains::DomainsService;
 pub use priors::PriorsService;
 pub use runs::RunsService;

@@ -7,5 +7,6 @@ mod get_priors;
 mod helpers;
 mod operations;
 mod retract;
+mod runs;
 mod submit;
 mod transfer;

@@ -301,7 +301,7 @@ fn run_spec(definition: &RunDefinition, request_id: &str) -> proto::RunSpec {
     }
 }
 
-fn proto_schedule(schedule: Schedule) -> proto::Schedule {
+pub fn proto_schedule(schedule: Schedule) -> proto::Schedule {
     use proto::schedule::Kind;
     proto::Schedule {
         kind: Some(match schedule {

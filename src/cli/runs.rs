@@ -1,0 +1,310 @@
+//! `action-priors run start|watch|get|list|cancel`: learning runs on a server.
+
+use std::path::PathBuf;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use tonic::transport::Channel;
+
+use super::{CliError, ServerArg};
+use crate::experiment::{Point, Series, plot};
+use crate::grpc::proto::runs_client::RunsClient;
+use crate::grpc::proto::{
+    self, CancelRunRequest, GetRunRequest, ListRunsRequest, Run, RunSpec, RunState,
+    WatchRunRequest, task_choice,
+};
+use crate::grpc::{proto_schedule, run_record};
+use crate::learner::Schedule;
+use crate::transfer;
+
+#[derive(Debug, clap::Subcommand)]
+pub enum RunCommand {
+    /// Start a run; prints its id.
+    Start(StartArgs),
+    /// Follow a run until it ends, with a progress bar on stderr; prints its
+    /// final state.
+    Watch(IdArgs),
+    /// Print a run as JSON, optionally drawing its curve.
+    Get(GetArgs),
+    /// One line per run: id, state, tasks, episodes done, steps.
+    List(ServerOnly),
+    /// Cancel a queued or running run; prints its state.
+    Cancel(IdArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct StartArgs {
+    /// fixed or modified.
+    #[arg(long, default_value = "fixed", value_parser = parse_environment)]
+    pub environment: proto::Environment,
+    /// The task's components, 1 to 9, e.g. 1,4.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        conflicts_with = "task_size",
+        required_unless_present = "task_size"
+    )]
+    pub components: Vec<u32>,
+    /// A random task of this many components, from the seed.
+    #[arg(long)]
+    pub task_size: Option<u32>,
+    /// uniform, expert, incorrect or domain:NAME:SCHEME (e.g. domain:factory:state).
+    #[arg(long, default_value = "uniform", value_parser = parse_prior)]
+    pub prior: proto::PriorChoice,
+    /// The key scheme a lifelong run accumulates and --contribute-to writes
+    /// by, when the prior is not a domain's [default: factory.state].
+    #[arg(long)]
+    pub key_scheme: Option<String>,
+    #[arg(long)]
+    pub episodes: u32,
+    #[arg(long, default_value_t = 1)]
+    pub repeats: u32,
+    /// Tasks learned in sequence.
+    #[arg(long, default_value_t = 1)]
+    pub tasks: u32,
+    /// Learn each task with the prior accumulated from the ones before.
+    #[arg(long)]
+    pub lifelong: bool,
+    /// Epsilon schedule: VALUE, exp:START,DECAY[,FLOOR] or linear:START,END,EPISODES
+    /// [default: from 0.9, reaching 1% of it halfway through].
+    #[arg(long)]
+    pub epsilon: Option<Schedule>,
+    /// Learning-rate schedule, as for --epsilon [default: from 0.5, reaching 10% at the end].
+    #[arg(long)]
+    pub learning_rate: Option<Schedule>,
+    /// [default: 0.99]
+    #[arg(long)]
+    pub gamma: Option<f64>,
+    /// Steps after which an episode is cut [default: 100000].
+    #[arg(long)]
+    pub step_cap: Option<u64>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// A domain into which each task's learned greedy policies are submitted.
+    #[arg(long)]
+    pub contribute_to: Option<String>,
+    /// Makes a retried start return the same run.
+    #[arg(long)]
+    pub request_id: Option<String>,
+    #[command(flatten)]
+    pub server: ServerArg,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct IdArgs {
+    pub id: String,
+    #[command(flatten)]
+    pub server: ServerArg,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct GetArgs {
+    pub id: String,
+    /// Draw the run's curve to this .svg or .png file.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    #[command(flatten)]
+    pub server: ServerArg,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ServerOnly {
+    #[command(flatten)]
+    pub server: ServerArg,
+}
+
+fn parse_environment(s: &str) -> Result<proto::Environment, String> {
+    match s {
+        "fixed" => Ok(proto::Environment::Fixed),
+        "modified" => Ok(proto::Environment::Modified),
+        _ => Err(format!("{s:?} is not fixed or modified")),
+    }
+}
+
+fn parse_prior(s: &str) -> Result<proto::PriorChoice, String> {
+    let (kind, domain, key_scheme) = match s.split(':').collect::<Vec<_>>().as_slice() {
+        ["uniform"] => (proto::PriorKind::Uniform, "", ""),
+        ["expert"] => (proto::PriorKind::Expert, "", ""),
+        ["incorrect"] => (proto::PriorKind::Incorrect, "", ""),
+        ["domain", name, scheme] => (proto::PriorKind::Stored, *name, *scheme),
+        _ => {
+            return Err(format!(
+                "{s:?} is not uniform, expert, incorrect or domain:NAME:SCHEME"
+            ));
+        }
+    };
+    Ok(proto::PriorChoice {
+        kind: kind.into(),
+        domain: domain.into(),
+        key_scheme: key_scheme.into(),
+    })
+}
+
+impl StartArgs {
+    fn spec(self) -> RunSpec {
+        let kind = match self.task_size {
+            Some(size) => task_choice::Kind::RandomSize(size),
+            None => task_choice::Kind::Components(proto::TaskComponents {
+                components: self.components,
+            }),
+        };
+        let mut prior = self.prior;
+        if let Some(scheme) = self.key_scheme {
+            prior.key_scheme = scheme;
+        }
+        RunSpec {
+            environment: self.environment.into(),
+            task: Some(proto::TaskChoice { kind: Some(kind) }),
+            prior: Some(prior),
+            episodes: self.episodes,
+            repeats: self.repeats,
+            tasks: self.tasks,
+            lifelong: self.lifelong,
+            learner: Some(proto::LearnerSettings {
+                epsilon: self.epsilon.map(proto_schedule),
+                learning_rate: self.learning_rate.map(proto_schedule),
+                gamma: self.gamma,
+                ..Default::default()
+            }),
+            step_cap: self.step_cap,
+            seed: self.seed,
+            contribute_to: self.contribute_to.unwrap_or_default(),
+            request_id: self.request_id.unwrap_or_default(),
+            ..Default::default()
+        }
+    }
+}
+
+async fn client(server: &ServerArg) -> Result<RunsClient<Channel>, CliError> {
+    Ok(RunsClient::new(transfer::connect(&server.url).await?))
+}
+
+pub async fn run(command: RunCommand) -> Result<(), CliError> {
+    match command {
+        RunCommand::Start(args) => {
+            let mut runs = client(&args.server).await?;
+            let run = runs.start_run(args.spec()).await?.into_inner();
+            println!("{}", run.id);
+        }
+        RunCommand::Watch(args) => {
+            let mut runs = client(&args.server).await?;
+            let state = watch(&mut runs, args.id).await?;
+            println!("{}", state.as_str_name());
+            if state == RunState::Failed {
+                return Err(CliError::Run("the run failed".into()));
+            }
+        }
+        RunCommand::Get(args) => {
+            let mut runs = client(&args.server).await?;
+            let request = GetRunRequest { id: args.id };
+            let run = runs.get_run(request).await?.into_inner();
+            if let Some(path) = &args.plot {
+                draw(&run, path)?;
+            }
+            let record = run_record(run).map_err(|e| CliError::Run(e.to_string()))?;
+            let json =
+                serde_json::to_string_pretty(&record).map_err(|e| CliError::Run(e.to_string()))?;
+            println!("{json}");
+        }
+        RunCommand::List(args) => {
+            let mut runs = client(&args.server).await?;
+            for run in runs.list_runs(ListRunsRequest {}).await?.into_inner().runs {
+                let episodes: usize = run.tasks.iter().map(|t| t.points.len()).sum();
+                println!(
+                    "{} {} tasks={} episodes={} steps={}",
+                    run.id,
+                    run.state().as_str_name(),
+                    run.tasks.len(),
+                    episodes,
+                    run.steps
+                );
+            }
+        }
+        RunCommand::Cancel(args) => {
+            let mut runs = client(&args.server).await?;
+            let run = runs
+                .cancel_run(CancelRunRequest { id: args.id })
+                .await?
+                .into_inner();
+            println!("{}", run.state().as_str_name());
+        }
+    }
+    Ok(())
+}
+
+/// Follows a run with a progress bar over all its episodes; returns its final state.
+async fn watch(runs: &mut RunsClient<Channel>, id: String) -> Result<RunState, CliError> {
+    let run = runs
+        .get_run(GetRunRequest { id: id.clone() })
+        .await?
+        .into_inner();
+    let mut state = run.state();
+    let spec = run.spec.unwrap_or_default();
+    let episodes = u64::from(spec.episodes);
+    let bar = ProgressBar::new(episodes * u64::from(spec.tasks.max(1)));
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} episodes {msg} (eta {eta})",
+        )
+        .expect("the template is valid"),
+    );
+    bar.set_prefix(id.clone());
+    let mut events = runs.watch_run(WatchRunRequest { id }).await?.into_inner();
+    while let Some(event) = events.message().await? {
+        state = event.state();
+        bar.set_position(u64::from(event.task) * episodes + u64::from(event.episode));
+        bar.set_message(match state {
+            RunState::Queued => format!("queued at {}", event.queue_position),
+            _ => format!(
+                "return {:.1} ± {:.1}, {:.0} steps/s",
+                event.mean_return, event.std_return, event.steps_per_second
+            ),
+        });
+    }
+    bar.finish_and_clear();
+    Ok(state)
+}
+
+/// The run's curves (one per task) and, for one task, its optimal return,
+/// drawn as the experiments draw theirs.
+fn draw(run: &Run, path: &std::path::Path) -> Result<(), CliError> {
+    let points = |task: &proto::TaskCurve| -> Vec<Point> {
+        task.points
+            .iter()
+            .map(|p| Point {
+                x: p.episode as usize,
+                mean: p.mean,
+                std: p.std,
+                runs: run.spec.as_ref().map_or(1, |s| s.repeats as usize),
+            })
+            .collect()
+    };
+    let mut series: Vec<Series> = run
+        .tasks
+        .iter()
+        .enumerate()
+        .map(|(n, task)| Series {
+            method: format!("task {}", n + 1),
+            points: points(task),
+        })
+        .collect();
+    if let [
+        task @ proto::TaskCurve {
+            optimal_return: Some(optimal),
+            ..
+        },
+    ] = run.tasks.as_slice()
+    {
+        let optimal = *optimal;
+        let mut line = points(task);
+        for point in &mut line {
+            (point.mean, point.std) = (optimal, 0.0);
+        }
+        series.push(Series {
+            method: "optimal".into(),
+            points: line,
+        });
+    }
+    let title = format!("Run {}: mean return over repeats", run.id);
+    plot::draw_curves(&title, "episode", true, &series, path)
+        .map_err(|e| CliError::Run(format!("{}: {e}", path.display())))
+}
