@@ -605,3 +605,75 @@ fn contribution(
         fingerprint: hasher.finalize().into(),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learner::LearnerConfig;
+    use crate::run::{Accumulate, Environment, PriorChoice, RunSpec, TaskChoice};
+    use crate::store::SledStore;
+
+    fn record(id: &str, state: RunState) -> RunRecord {
+        let spec = RunSpec {
+            environment: Environment::Fixed,
+            task: TaskChoice::Random { size: 1 },
+            prior: PriorChoice::Uniform,
+            accumulate_scheme: KeyScheme::State,
+            hand_weight: 1.0,
+            pseudocount: 1.0,
+            repeats: 1,
+            tasks: 1,
+            lifelong: false,
+            accumulate: Accumulate::Solved,
+            learner: LearnerConfig::paper(3),
+            seed: 0,
+        };
+        RunRecord {
+            id: id.into(),
+            request_id: format!("request-{id}"),
+            definition: RunDefinition {
+                spec,
+                prior_domain: None,
+                contribute_to: None,
+            },
+            state,
+            queue_position: 0,
+            tasks: Vec::new(),
+            domain_version: None,
+            created_ms: 1,
+            started_ms: None,
+            finished_ms: None,
+            steps: 0,
+            error: String::new(),
+        }
+    }
+
+    #[tokio::test]
+    async fn runs_a_crashed_server_left_queued_or_running_are_interrupted_at_start() {
+        let store = Arc::new(SledStore::temporary().unwrap());
+        for (id, state) in [
+            ("queued", RunState::Queued),
+            ("running", RunState::Running),
+            ("finished", RunState::Finished),
+        ] {
+            store.put_run(&record(id, state)).unwrap();
+        }
+        let limits = RunLimits {
+            max_concurrent: 1,
+            max_steps: u64::MAX,
+        };
+        let runner = Runner::new(store.clone(), store, limits).unwrap();
+
+        let state = |id: &str| runner.get(id).unwrap().state;
+        assert_eq!(state("queued"), RunState::Interrupted);
+        assert_eq!(state("running"), RunState::Interrupted);
+        assert_eq!(state("finished"), RunState::Finished);
+        let retried = runner
+            .start(
+                record("other", RunState::Queued).definition,
+                "request-running".into(),
+            )
+            .unwrap();
+        assert_eq!(retried.id, "running");
+    }
+}

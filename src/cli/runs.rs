@@ -19,7 +19,7 @@ use crate::transfer;
 #[derive(Debug, clap::Subcommand)]
 pub enum RunCommand {
     /// Start a run; prints its id.
-    Start(StartArgs),
+    Start(Box<StartArgs>),
     /// Follow a run until it ends, with a progress bar on stderr; prints its
     /// final state.
     Watch(IdArgs),
@@ -140,7 +140,7 @@ fn parse_prior(s: &str) -> Result<proto::PriorChoice, String> {
 }
 
 impl StartArgs {
-    fn spec(self) -> RunSpec {
+    fn spec(self: Box<Self>) -> RunSpec {
         let kind = match self.task_size {
             Some(size) => task_choice::Kind::RandomSize(size),
             None => task_choice::Kind::Components(proto::TaskComponents {

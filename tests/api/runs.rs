@@ -138,12 +138,13 @@ fn quick_library_spec(prior: run::PriorChoice) -> run::RunSpec {
     }
 }
 
-/// A run long enough to be caught running: about a second per thousand episodes.
+/// A run long enough to be caught running, yet bounded (at most 10^7
+/// steps) should a failing test leave it running.
 fn long_spec() -> RunSpec {
     RunSpec {
-        episodes: 1_000_000,
+        episodes: 50_000,
         repeats: 1,
-        step_cap: Some(500),
+        step_cap: Some(200),
         ..quick_spec(prior(PriorKind::Uniform, "", ""))
     }
 }
@@ -263,7 +264,7 @@ async fn cancelling_a_run_in_the_middle_keeps_its_partial_curve() {
 
     assert_eq!(cancelled.state(), RunState::Cancelled);
     let points = cancelled.tasks[0].points.len();
-    assert!((5..1_000_000).contains(&points), "{points} points");
+    assert!((5..50_000).contains(&points), "{points} points");
     assert!(cancelled.finished.is_some());
     // Cancelling a run that has ended changes nothing.
     assert_eq!(cancel(&app, &run.id).await, cancelled);
