@@ -154,9 +154,11 @@ fn run_experiment(args: experiment::ExperimentArgs) -> Result<(), CliError> {
 
 async fn serve(settings: ServeSettings) -> Result<(), CliError> {
     let app = Application::build(settings).await?;
+    // Before announcing the port: a SIGTERM sent as soon as the line is read
+    // must find the handler installed.
+    let shutdown = shutdown_signal()?;
     // A plain line on stdout, for scripts and tests that asked for port 0.
     println!("listening on {}", app.local_addr());
-    let shutdown = shutdown_signal()?;
     app.run_until(shutdown).await?;
     Ok(())
 }
