@@ -9,7 +9,12 @@ use crate::helpers::spawn_app;
 async fn health_reports_serving_for_the_server_and_each_service() {
     let app = spawn_app().await;
     let mut health = HealthClient::new(app.channel.clone());
-    for service in ["", "actionpriors.v1.Domains", "actionpriors.v1.Priors"] {
+    for service in [
+        "",
+        "actionpriors.v1.Domains",
+        "actionpriors.v1.Priors",
+        "actionpriors.v1.Runs",
+    ] {
         let request = HealthCheckRequest {
             service: service.into(),
         };
@@ -50,6 +55,7 @@ fn assert_lists_the_api(names: &[String]) {
     for service in [
         "actionpriors.v1.Domains",
         "actionpriors.v1.Priors",
+        "actionpriors.v1.Runs",
         "grpc.health.v1.Health",
     ] {
         assert!(

@@ -502,6 +502,48 @@ async fn every_bad_request_gets_a_clear_status() {
         ),
         (
             RunSpec {
+                repeats: 1001,
+                ..uniform()
+            },
+            Code::InvalidArgument,
+            "repeats",
+        ),
+        (
+            RunSpec {
+                tasks: 1001,
+                ..uniform()
+            },
+            Code::InvalidArgument,
+            "tasks",
+        ),
+        (
+            RunSpec {
+                episodes: 600_000,
+                tasks: 2,
+                step_cap: Some(1),
+                ..uniform()
+            },
+            Code::InvalidArgument,
+            "episodes x tasks",
+        ),
+        (
+            RunSpec {
+                accumulate: 7,
+                ..uniform()
+            },
+            Code::InvalidArgument,
+            "accumulate",
+        ),
+        (
+            RunSpec {
+                request_id: "x".repeat(129),
+                ..uniform()
+            },
+            Code::InvalidArgument,
+            "request_id",
+        ),
+        (
+            RunSpec {
                 step_cap: Some(0),
                 ..uniform()
             },

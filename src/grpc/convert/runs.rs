@@ -20,9 +20,15 @@ pub const DEFAULT_HAND_WEIGHT: f64 = 35.0;
 pub const DEFAULT_PSEUDOCOUNT: f64 = 1.0;
 /// Longest request_id accepted.
 pub const MAX_REQUEST_ID_LEN: usize = 128;
+/// Bounds on what a run holds in memory and in its record, whatever the
+/// step budget allows: repeats and tasks, and points on the curve.
+pub const MAX_REPEATS: u32 = 1000;
+pub const MAX_TASKS: u32 = 1000;
+pub const MAX_CURVE_POINTS: u64 = 1_000_000;
 
 /// A StartRun request, validated: the run's definition and its request id.
 pub fn run_definition(spec: proto::RunSpec) -> Result<(RunDefinition, String), ValidationError> {
+    check_size(&spec)?;
     let environment = match proto::Environment::try_from(spec.environment) {
         Ok(proto::Environment::Fixed) => Environment::Fixed,
         Ok(proto::Environment::Modified) => Environment::Modified,
@@ -131,6 +137,24 @@ pub fn run_definition(spec: proto::RunSpec) -> Result<(RunDefinition, String), V
         contribute_to,
     };
     Ok((definition, spec.request_id))
+}
+
+fn check_size(spec: &proto::RunSpec) -> Result<(), ValidationError> {
+    let too_many =
+        |field, limit: u64| ValidationError::new(field, format!("must be at most {limit}"));
+    if spec.repeats > MAX_REPEATS {
+        return Err(too_many("repeats", MAX_REPEATS.into()));
+    }
+    if spec.tasks > MAX_TASKS {
+        return Err(too_many("tasks", MAX_TASKS.into()));
+    }
+    if u64::from(spec.episodes) * u64::from(spec.tasks.max(1)) > MAX_CURVE_POINTS {
+        return Err(ValidationError::new(
+            "episodes",
+            format!("episodes x tasks must be at most {MAX_CURVE_POINTS} (points of the curve)"),
+        ));
+    }
+    Ok(())
 }
 
 fn task_choice(task: Option<proto::TaskChoice>) -> Result<TaskChoice, ValidationError> {
