@@ -117,26 +117,30 @@ impl LiveRun {
         lock(&self.record).clone()
     }
 
-    /// Applies `change`, publishes the progress and, when `durable`, writes
-    /// the record, all under the record's lock.
-    fn change(
+    /// Applies `change` and publishes the progress.
+    fn update(&self, change: impl FnOnce(&mut RunRecord)) {
+        drop(self.apply(change));
+    }
+
+    /// Updates, then writes the record under the same lock.
+    fn persist(
         &self,
         store: &dyn RunStore,
-        durable: bool,
         change: impl FnOnce(&mut RunRecord),
     ) -> Result<(), StoreError> {
+        store.put_run(&self.apply(change))
+    }
+
+    fn apply(&self, change: impl FnOnce(&mut RunRecord)) -> MutexGuard<'_, RunRecord> {
         let mut record = lock(&self.record);
         change(&mut record);
         self.events.send_replace(record.progress(now_ms()));
-        if durable {
-            store.put_run(&record)?;
-        }
-        Ok(())
+        record
     }
 
     /// Ends a run that never started.
     fn end_unstarted(&self, store: &dyn RunStore, state: RunState) -> Result<(), StoreError> {
-        self.change(store, true, |record| {
+        self.persist(store, |record| {
             record.state = state;
             record.queue_position = 0;
             record.finished_ms = Some(now_ms());
@@ -347,8 +351,8 @@ impl Runner {
 
     /// Starts a run on a blocking thread of the pool (which records it).
     fn launch(&self, registry: &mut Registry, run: Arc<LiveRun>) {
-        // Not yet durable: nothing can fail.
-        let _ = run.change(&*self.inner.records, false, |record| {
+        // Made durable by the run's thread.
+        run.update(|record| {
             record.state = RunState::Running;
             record.queue_position = 0;
             record.started_ms = Some(now_ms());
@@ -367,8 +371,8 @@ impl Runner {
     /// Tells every queued run its new place.
     fn renumber(&self, registry: &Registry) {
         for (place, run) in registry.queue.iter().enumerate() {
-            // Positions are not persisted: nothing can fail.
-            let _ = run.change(&*self.inner.records, false, |record| {
+            // Positions are not persisted.
+            run.update(|record| {
                 record.queue_position = place as u32 + 1;
             });
         }
@@ -379,7 +383,7 @@ impl Runner {
         let store = &*self.inner.records;
         let RunRecord { id, definition, .. } = run.record();
         let mut failure = None;
-        let outcome = match run.change(store, true, |_| {}) {
+        let outcome = match run.persist(store, |_| {}) {
             Err(error) => Err(error.to_string()),
             Ok(()) => {
                 let mut observer = Observer {
@@ -406,7 +410,7 @@ impl Runner {
             Ok(o) if o.cancelled => RunState::Cancelled,
             _ => RunState::Finished,
         };
-        let ended = run.change(store, true, |record| {
+        let ended = run.persist(store, |record| {
             record.state = state;
             record.finished_ms = Some(now_ms());
             record.error = error.unwrap_or_default();
@@ -510,18 +514,17 @@ impl Observer<'_> {
                     record.tasks[task].points.push(point);
                     record.steps = steps;
                 };
-                if publish || durable {
+                if durable {
+                    (self.last_event, self.last_checkpoint) = (now, now);
+                    return self.run.persist(store, change).map_err(|e| e.to_string());
+                }
+                if publish {
                     self.last_event = now;
-                    if durable {
-                        self.last_checkpoint = now;
-                    }
-                    self.run
-                        .change(store, durable, change)
-                        .map_err(|e| e.to_string())
+                    self.run.update(change);
                 } else {
                     change(&mut lock(&self.run.record));
-                    Ok(())
                 }
+                Ok(())
             }
             RunEvent::TaskFinished { task, policies } => {
                 if let Some(domain) = self.contribute_to {
@@ -535,9 +538,7 @@ impl Observer<'_> {
                     }
                 }
                 self.last_checkpoint = Instant::now();
-                self.run
-                    .change(store, true, |_| {})
-                    .map_err(|e| e.to_string())
+                self.run.persist(store, |_| {}).map_err(|e| e.to_string())
             }
         }
     }

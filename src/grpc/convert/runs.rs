@@ -40,49 +40,7 @@ pub fn run_definition(spec: proto::RunSpec) -> Result<(RunDefinition, String), V
         }
     };
     let task = task_choice(spec.task)?;
-    let prior = spec
-        .prior
-        .ok_or_else(|| ValidationError::new("prior", "is required"))?;
-    let scheme = match prior.key_scheme.as_str() {
-        "" if prior.kind == proto::PriorKind::Stored as i32 => {
-            return Err(ValidationError::new(
-                "prior.key_scheme",
-                "is required for a stored prior",
-            ));
-        }
-        "" => KeyScheme::State,
-        name => name
-            .parse()
-            .map_err(|e| ValidationError::new("prior.key_scheme", e))?,
-    };
-    let stored = |domain: &str| DomainName::parse("prior.domain", domain).map(Some);
-    let (prior_choice, prior_domain) = match proto::PriorKind::try_from(prior.kind) {
-        Ok(proto::PriorKind::Stored) => (PriorChoice::Stored { scheme }, stored(&prior.domain)?),
-        Ok(
-            kind @ (proto::PriorKind::Uniform
-            | proto::PriorKind::Expert
-            | proto::PriorKind::Incorrect),
-        ) if prior.domain.is_empty() => {
-            let choice = match kind {
-                proto::PriorKind::Expert => PriorChoice::Expert,
-                proto::PriorKind::Incorrect => PriorChoice::Incorrect,
-                _ => PriorChoice::Uniform,
-            };
-            (choice, None)
-        }
-        Ok(proto::PriorKind::Uniform | proto::PriorKind::Expert | proto::PriorKind::Incorrect) => {
-            return Err(ValidationError::new(
-                "prior.domain",
-                "only a stored prior reads a domain",
-            ));
-        }
-        _ => {
-            return Err(ValidationError::new(
-                "prior.kind",
-                "must be PRIOR_KIND_UNIFORM, PRIOR_KIND_STORED, PRIOR_KIND_EXPERT or PRIOR_KIND_INCORRECT",
-            ));
-        }
-    };
+    let (prior, scheme, prior_domain) = prior_choice(spec.prior)?;
     let accumulate = match proto::Accumulate::try_from(spec.accumulate) {
         Ok(proto::Accumulate::Unspecified | proto::Accumulate::Solved) => Accumulate::Solved,
         Ok(proto::Accumulate::Learned) => Accumulate::Learned,
@@ -97,7 +55,7 @@ pub fn run_definition(spec: proto::RunSpec) -> Result<(RunDefinition, String), V
     let library = run::RunSpec {
         environment,
         task,
-        prior: prior_choice,
+        prior,
         accumulate_scheme: scheme,
         hand_weight: spec.hand_weight.unwrap_or(DEFAULT_HAND_WEIGHT),
         pseudocount: spec.pseudocount.unwrap_or(DEFAULT_PSEUDOCOUNT),
@@ -137,6 +95,48 @@ pub fn run_definition(spec: proto::RunSpec) -> Result<(RunDefinition, String), V
         contribute_to,
     };
     Ok((definition, spec.request_id))
+}
+
+/// The prior, the run's key scheme and the domain a stored prior is read from.
+fn prior_choice(
+    prior: Option<proto::PriorChoice>,
+) -> Result<(PriorChoice, KeyScheme, Option<DomainName>), ValidationError> {
+    let prior = prior.ok_or_else(|| ValidationError::new("prior", "is required"))?;
+    let kind = proto::PriorKind::try_from(prior.kind).unwrap_or(proto::PriorKind::Unspecified);
+    let scheme = match prior.key_scheme.as_str() {
+        "" if kind == proto::PriorKind::Stored => {
+            return Err(ValidationError::new(
+                "prior.key_scheme",
+                "is required for a stored prior",
+            ));
+        }
+        "" => KeyScheme::State,
+        name => name
+            .parse()
+            .map_err(|e| ValidationError::new("prior.key_scheme", e))?,
+    };
+    let choice = match kind {
+        proto::PriorKind::Stored => {
+            let domain = DomainName::parse("prior.domain", &prior.domain)?;
+            return Ok((PriorChoice::Stored { scheme }, scheme, Some(domain)));
+        }
+        proto::PriorKind::Uniform => PriorChoice::Uniform,
+        proto::PriorKind::Expert => PriorChoice::Expert,
+        proto::PriorKind::Incorrect => PriorChoice::Incorrect,
+        proto::PriorKind::Unspecified => {
+            return Err(ValidationError::new(
+                "prior.kind",
+                "must be PRIOR_KIND_UNIFORM, PRIOR_KIND_STORED, PRIOR_KIND_EXPERT or PRIOR_KIND_INCORRECT",
+            ));
+        }
+    };
+    if !prior.domain.is_empty() {
+        return Err(ValidationError::new(
+            "prior.domain",
+            "only a stored prior reads a domain",
+        ));
+    }
+    Ok((choice, scheme, None))
 }
 
 fn check_size(spec: &proto::RunSpec) -> Result<(), ValidationError> {
