@@ -11,6 +11,7 @@ const PROTOS: &[&str] = &[
     "proto/actionpriors/v1/domains.proto",
     "proto/actionpriors/v1/priors.proto",
     "proto/actionpriors/v1/sessions.proto",
+    "proto/actionpriors/v1/runs.proto",
 ];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

@@ -2,7 +2,7 @@
 //! environment variable (documented in docs/operations.md).
 
 use std::net::SocketAddr;
-use std::num::NonZeroU32;
+use std::num::{NonZeroU32, NonZeroUsize};
 use std::path::PathBuf;
 
 use crate::limits::RequestLimits;
@@ -16,6 +16,9 @@ pub const DEFAULT_MAX_POLICY_ENTRIES: usize = 1_000_000;
 pub const DEFAULT_MAX_SESSIONS: u64 = 256;
 pub const DEFAULT_MAX_SESSION_KEYS: u64 = 1_000_000;
 pub const DEFAULT_SESSION_IDLE_TIMEOUT_SECS: u64 = 300;
+
+/// 10^11 environment steps: hours of one core, at most.
+pub const DEFAULT_MAX_RUN_STEPS: u64 = 100_000_000_000;
 
 #[derive(Clone, Debug, clap::Args)]
 pub struct ServeSettings {
@@ -79,6 +82,14 @@ pub struct ServeSettings {
         requires = "rate_limit_per_second"
     )]
     pub rate_limit_burst: Option<NonZeroU32>,
+    /// Learning runs executed at once (each on its own thread); more wait
+    /// in a FIFO queue.
+    #[arg(long, env = "ACTION_PRIORS_MAX_CONCURRENT_RUNS", default_value = "1")]
+    pub max_concurrent_runs: NonZeroUsize,
+    /// Largest run StartRun accepts, in environment steps at most
+    /// (episodes x repeats x tasks x step cap).
+    #[arg(long, env = "ACTION_PRIORS_MAX_RUN_STEPS", default_value_t = DEFAULT_MAX_RUN_STEPS)]
+    pub max_run_steps: u64,
 }
 
 impl ServeSettings {
@@ -101,6 +112,8 @@ impl ServeSettings {
             max_sessions: DEFAULT_MAX_SESSIONS,
             max_session_keys: DEFAULT_MAX_SESSION_KEYS,
             session_idle_timeout_secs: DEFAULT_SESSION_IDLE_TIMEOUT_SECS,
+            max_concurrent_runs: NonZeroUsize::MIN,
+            max_run_steps: DEFAULT_MAX_RUN_STEPS,
         }
     }
 

@@ -11,6 +11,7 @@ pub mod metrics;
 pub mod model;
 pub mod prior;
 pub mod run;
+pub mod runner;
 pub mod server;
 pub mod solver;
 pub mod store;

@@ -2,9 +2,13 @@
 //! definition, a submitted policy. The gRPC layer converts its generated types
 //! into these; the store only ever sees values that passed validation.
 
+mod runs;
+
 use serde::{Deserialize, Serialize};
 
 use crate::learner::OnlineConfig;
+pub use runs::{RunDefinition, RunProgress, RunRecord, RunState, TaskCurve};
+
 use crate::prior::{Key, PriorError};
 
 /// Bad input, naming the request field at fault.

@@ -1,9 +1,9 @@
 //! The gRPC server: checks its security settings and binds first (so callers
 //! learn the port, and mistakes show, before serving), then serves every
-//! service behind the access layer until told to stop, then flushes the store.
+//! service behind the access layer until told to stop, then stops the
+//! learning runs and flushes the store.
 //!
-//! Deadlines: tonic's server honours each call's `grpc-timeout` header,
-//! answering DEADLINE_EXCEEDED once it passes.
+//! Deadlines: tonic's server honours each call's `grpc-timeout` header.
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -20,14 +20,17 @@ use tonic_health::ServingStatus;
 
 use crate::auth::{Tokens, TokensFileError};
 use crate::config::ServeSettings;
+use crate::grpc::RunsService;
 use crate::grpc::proto::domains_server::DomainsServer;
 use crate::grpc::proto::priors_server::PriorsServer;
+use crate::grpc::proto::runs_server::RunsServer;
 use crate::grpc::proto::sessions_server::SessionsServer;
 use crate::grpc::{
     AccessLayer, DomainsService, Gate, PriorsService, SessionLimits, SessionsService, proto,
 };
 use crate::limits::RateLimiter;
 use crate::metrics::{self, Exporter};
+use crate::runner::{RunLimits, Runner};
 use crate::store::sled_store::SledStore;
 use crate::store::{PriorStore, StoreError};
 
@@ -66,7 +69,7 @@ pub enum ServerError {
     Transport(#[from] tonic::transport::Error),
 }
 
-/// A store and bound listeners, ready to serve.
+/// A store, its runs and bound listeners, ready to serve.
 pub struct Application {
     settings: ServeSettings,
     server: Server,
@@ -75,11 +78,13 @@ pub struct Application {
     local_addr: SocketAddr,
     metrics: Option<(Exporter, SocketAddr)>,
     store: Arc<dyn PriorStore>,
+    runner: Runner,
 }
 
 impl Application {
     /// Checks the security settings, loads the tokens and certificates,
-    /// opens the store, then binds the listen (and metrics) address.
+    /// opens the store (marking runs a previous server left unfinished as
+    /// interrupted), then binds the listen (and metrics) address.
     pub async fn build(settings: ServeSettings) -> Result<Self, ServerError> {
         let tokens = match &settings.tokens_file {
             Some(path) => Some(Tokens::load(path)?),
@@ -101,13 +106,18 @@ impl Application {
         };
         // Start-up and shut-down serve no calls, so blocking on the store's
         // disk there stalls nothing.
-        let store: Arc<dyn PriorStore> =
-            Arc::new(SledStore::open(&settings.data_dir).map_err(|source| {
-                ServerError::OpenStore {
-                    path: settings.data_dir.clone(),
-                    source,
-                }
-            })?);
+        let sled = Arc::new(SledStore::open(&settings.data_dir).map_err(|source| {
+            ServerError::OpenStore {
+                path: settings.data_dir.clone(),
+                source,
+            }
+        })?);
+        let store: Arc<dyn PriorStore> = sled.clone();
+        let limits = RunLimits {
+            max_concurrent: settings.max_concurrent_runs.get(),
+            max_steps: settings.max_run_steps,
+        };
+        let runner = Runner::new(store.clone(), sled, limits)?;
         let (listener, local_addr) = bind(settings.listen).await?;
         let metrics = match settings.metrics_listen {
             Some(addr) => {
@@ -129,6 +139,7 @@ impl Application {
             local_addr,
             metrics,
             store,
+            runner,
         })
     }
 
@@ -142,8 +153,9 @@ impl Application {
         self.metrics.as_ref().map(|(_, addr)| *addr)
     }
 
-    /// Serves until `shutdown` resolves, lets in-flight calls finish, then
-    /// flushes the store.
+    /// Serves until `shutdown` resolves, interrupts the learning runs, lets
+    /// in-flight calls finish, waits for the runs to stop, then flushes the
+    /// store.
     pub async fn run_until(
         self,
         shutdown: impl Future<Output = ()> + Send,
@@ -162,6 +174,9 @@ impl Application {
         let sessions = SessionsServer::new(SessionsService::new(self.store.clone(), limits))
             .max_decoding_message_size(limit)
             .max_encoding_message_size(limit);
+        let runs = RunsServer::new(RunsService::new(self.runner.clone()))
+            .max_decoding_message_size(limit)
+            .max_encoding_message_size(limit);
 
         let (health_reporter, health) = tonic_health::server::health_reporter();
         health_reporter
@@ -172,6 +187,9 @@ impl Application {
             .await;
         health_reporter
             .set_serving::<SessionsServer<SessionsService>>()
+            .await;
+        health_reporter
+            .set_serving::<RunsServer<RunsService>>()
             .await;
         health_reporter
             .set_service_status("", ServingStatus::Serving)
@@ -204,6 +222,8 @@ impl Application {
             mutual_tls = self.settings.tls_client_ca.is_some(),
             tokens_file = self.settings.tokens_file.as_ref().map(|p| p.display().to_string()),
             metrics_listen = metrics_listen.map(|addr| addr.to_string()),
+            max_concurrent_runs = self.settings.max_concurrent_runs.get(),
+            max_run_steps = self.settings.max_run_steps,
             domains = stats.domains,
             keys = stats.keys,
             policies = stats.policies,
@@ -213,7 +233,9 @@ impl Application {
 
         // The grace period starts when `shutdown` resolves: a client that never
         // closes its connection must not hold the shutdown up for ever.
+        // Runs are interrupted first, so that their watchers' streams end.
         let (signalled, grace_started) = oneshot::channel();
+        let runner = self.runner.clone();
         let serve = self
             .server
             .layer(AccessLayer::new(self.gate))
@@ -223,8 +245,10 @@ impl Application {
             .add_service(domains)
             .add_service(priors)
             .add_service(sessions)
-            .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), async {
+            .add_service(runs)
+            .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), async move {
                 shutdown.await;
+                runner.interrupt_all();
                 let _ = signalled.send(());
             });
         let grace = Duration::from_secs(self.settings.shutdown_grace_secs);
@@ -240,6 +264,9 @@ impl Application {
                 "calls still in flight after the grace period; dropping their connections"
             ),
         }
+        // Also when the server stopped by itself.
+        self.runner.interrupt_all();
+        self.runner.stopped().await;
 
         self.store.flush()?;
         let stats = self.store.stats()?;

@@ -1,8 +1,9 @@
-//! The command line: `serve`, `export`, `import`, `experiment`, `token`. A new
+//! The command line: `serve`, `export`, `import`, `experiment`, `run`, `token`. A new
 //! subcommand is a new [`Command`] variant with its arguments, and an arm in
 //! [`run`].
 
 pub mod experiment;
+pub mod runs;
 
 use std::io::{BufWriter, Write};
 
@@ -40,6 +41,9 @@ pub enum Command {
     Import(ImportArgs),
     /// Reproduce the paper's figures (CSV, SVG and PNG).
     Experiment(experiment::ExperimentArgs),
+    /// Learning runs on a server: start, watch, get, list, cancel.
+    #[command(subcommand)]
+    Run(runs::RunCommand),
     /// Manage bearer tokens.
     #[command(subcommand)]
     Token(TokenCommand),
@@ -108,6 +112,10 @@ pub enum CliError {
     Experiment(String),
     #[error("cannot make a token: {0}")]
     Token(NewTokenError),
+    #[error("the server refused: {0}")]
+    Rpc(#[from] tonic::Status),
+    #[error("{0}")]
+    Run(String),
 }
 
 impl CliError {
@@ -159,6 +167,7 @@ async fn run_async(log_format: LogFormat, command: Command) -> Result<(), CliErr
         }
         Command::Experiment(args) => run_experiment(args),
         Command::Token(TokenCommand::New(args)) => new_token(args),
+        Command::Run(command) => runs::run(command).await,
     }
 }
 
@@ -181,9 +190,11 @@ fn run_experiment(args: experiment::ExperimentArgs) -> Result<(), CliError> {
 
 async fn serve(settings: ServeSettings) -> Result<(), CliError> {
     let app = Application::build(settings).await?;
+    // Before announcing the port: a SIGTERM sent as soon as the line is read
+    // must find the handler installed.
+    let shutdown = shutdown_signal()?;
     // A plain line on stdout, for scripts and tests that asked for port 0.
     println!("listening on {}", app.local_addr());
-    let shutdown = shutdown_signal()?;
     app.run_until(shutdown).await?;
     Ok(())
 }

@@ -16,6 +16,7 @@ pub(crate) struct CallLog<'a> {
     domain: String,
     entries: Option<usize>,
     keys: Option<usize>,
+    run: Option<String>,
     started: Instant,
 }
 
@@ -27,6 +28,7 @@ impl<'a> CallLog<'a> {
             domain: domain.to_owned(),
             entries: None,
             keys: None,
+            run: None,
             started: Instant::now(),
         }
     }
@@ -43,6 +45,14 @@ impl<'a> CallLog<'a> {
     pub fn keys(self, keys: usize) -> Self {
         CallLog {
             keys: Some(keys),
+            ..self
+        }
+    }
+
+    /// The learning run the call is about.
+    pub fn run(self, id: &str) -> Self {
+        CallLog {
+            run: Some(id.to_owned()),
             ..self
         }
     }
@@ -82,6 +92,7 @@ fn record(call: &CallLog<'_>, error: Option<&Status>) {
         latency_ms = latency.as_secs_f64() * 1e3,
         entries = call.entries,
         keys = call.keys,
+        run = call.run,
         error = error.map(Status::message),
         "call"
     );

@@ -8,14 +8,17 @@ mod call_log;
 mod convert;
 mod domains;
 mod priors;
+mod runs;
 mod sessions;
 mod status;
 
 use tonic::Status;
 
 pub use access::{Access, AccessLayer, Gate};
+pub use convert::runs::{proto_schedule, run_record};
 pub use domains::DomainsService;
 pub use priors::PriorsService;
+pub use runs::RunsService;
 pub use sessions::{SessionLimits, SessionsService};
 
 /// The generated `actionpriors.v1` types, servers and clients.

@@ -7,6 +7,7 @@ use crate::auth::AuthError;
 use crate::learner::{LearnerError, OnlineError};
 use crate::limits::LimitError;
 use crate::model::ValidationError;
+use crate::runner::RunsError;
 use crate::store::StoreError;
 
 impl From<AuthError> for Status {
@@ -35,9 +36,9 @@ impl From<StoreError> for Status {
     fn from(error: StoreError) -> Self {
         let message = error.to_string();
         match error {
-            StoreError::DomainNotFound(_) | StoreError::PolicyNotFound { .. } => {
-                Status::not_found(message)
-            }
+            StoreError::DomainNotFound(_)
+            | StoreError::PolicyNotFound { .. }
+            | StoreError::RunNotFound(_) => Status::not_found(message),
             StoreError::DomainConflict(_)
             | StoreError::PolicyConflict { .. }
             | StoreError::PolicyRetracted { .. } => Status::already_exists(message),
@@ -87,6 +88,18 @@ impl From<SessionError> for Status {
     }
 }
 
+impl From<RunsError> for Status {
+    fn from(error: RunsError) -> Self {
+        match error {
+            RunsError::Invalid(error) => error.into(),
+            RunsError::Store(error) => error.into(),
+            RunsError::Precondition(_) => Status::failed_precondition(error.to_string()),
+            RunsError::RequestConflict(_) => Status::already_exists(error.to_string()),
+            RunsError::ShuttingDown => Status::unavailable(error.to_string()),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use tonic::Code;
@@ -111,6 +124,7 @@ mod tests {
                 },
                 Code::NotFound,
             ),
+            (StoreError::RunNotFound("r".into()), Code::NotFound),
             (StoreError::DomainConflict("d".into()), Code::AlreadyExists),
             (
                 StoreError::PolicyRetracted {

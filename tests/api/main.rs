@@ -10,6 +10,7 @@ mod limits;
 mod metrics;
 mod operations;
 mod retract;
+mod runs;
 mod sessions;
 mod submit;
 mod tls;
