@@ -94,8 +94,8 @@ pub fn runs_running(count: usize) {
     ::metrics::gauge!(RUNS_RUNNING).set(count as f64);
 }
 
-/// A run ended; `outcome` is a small fixed set, e.g. `completed`, `failed`,
-/// `cancelled` (each value is a label, so never put ids in it).
+/// A run ended; `outcome` is its final state (`finished`, `failed`, ...:
+/// each value is a label, so never put ids in it).
 pub fn run_finished(outcome: &'static str) {
     ::metrics::counter!(RUNS_FINISHED, "outcome" => outcome).increment(1);
 }

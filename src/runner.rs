@@ -19,6 +19,7 @@ use tokio::sync::watch;
 
 use crate::domain::{KeyScheme, N_ACTIONS};
 use crate::experiment::Point;
+use crate::metrics;
 use crate::model::{
     DomainName, DomainRecord, PolicyEntry, PolicySubmission, RunDefinition, RunProgress, RunRecord,
     RunState, TaskCurve, ValidationError,
@@ -264,6 +265,7 @@ impl Runner {
         } else {
             registry.queue.push_back(run.clone());
         }
+        self.queue_changed(&registry);
         Ok(run.record())
     }
 
@@ -318,7 +320,7 @@ impl Runner {
         if let Some(place) = registry.queue.iter().position(|r| Arc::ptr_eq(r, &run)) {
             registry.queue.remove(place);
             registry.live.remove(id);
-            self.renumber(&registry);
+            self.queue_changed(&registry);
             run.end_unstarted(&*self.inner.records, RunState::Cancelled)?;
             return Ok(None);
         }
@@ -341,6 +343,7 @@ impl Runner {
         for run in registry.live.values() {
             run.interrupt.store(true, Ordering::Relaxed);
         }
+        self.queue_changed(&registry);
     }
 
     /// Resolves when no run is executing any more (after [`interrupt_all`](Self::interrupt_all)).
@@ -368,14 +371,16 @@ impl Runner {
         });
     }
 
-    /// Tells every queued run its new place.
-    fn renumber(&self, registry: &Registry) {
+    /// Tells every queued run its new place, and the metrics the pool's size.
+    fn queue_changed(&self, registry: &Registry) {
         for (place, run) in registry.queue.iter().enumerate() {
             // Positions are not persisted.
             run.update(|record| {
                 record.queue_position = place as u32 + 1;
             });
         }
+        metrics::runs_queued(registry.queue.len());
+        metrics::runs_running(registry.running);
     }
 
     fn execute(&self, run: &LiveRun) {
@@ -420,11 +425,12 @@ impl Runner {
             }
         });
         let record = run.record();
+        metrics::run_finished(record.state.as_str());
         let seconds = started.elapsed().as_secs_f64();
         tracing::info!(
             target: "action_priors::runs",
             id,
-            state = ?record.state,
+            state = record.state.as_str(),
             tasks = record.tasks.len(),
             episodes = record.tasks.iter().map(|t| t.points.len()).sum::<usize>(),
             steps = record.steps,
@@ -444,13 +450,12 @@ impl Runner {
         let mut registry = lock(&self.inner.registry);
         registry.live.remove(id);
         registry.running -= 1;
-        if registry.stopping {
-            return;
+        if !registry.stopping {
+            if let Some(next) = registry.queue.pop_front() {
+                self.launch(&mut registry, next);
+            }
         }
-        if let Some(next) = registry.queue.pop_front() {
-            self.launch(&mut registry, next);
-            self.renumber(&registry);
-        }
+        self.queue_changed(&registry);
     }
 }
 

@@ -28,6 +28,18 @@ pub enum RunState {
 }
 
 impl RunState {
+    /// The state's name in logs and metric labels.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RunState::Queued => "queued",
+            RunState::Running => "running",
+            RunState::Finished => "finished",
+            RunState::Cancelled => "cancelled",
+            RunState::Failed => "failed",
+            RunState::Interrupted => "interrupted",
+        }
+    }
+
     /// Whether the run has ended: nothing about it changes any more.
     pub fn is_final(self) -> bool {
         !matches!(self, RunState::Queued | RunState::Running)
