@@ -103,6 +103,16 @@ fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
     mutex.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
+/// A run id that sorts in creation order (milliseconds, then a counter for
+/// runs created in the same one), unique across restarts.
+fn run_id(created_ms: u64) -> String {
+    static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    format!(
+        "{created_ms:012x}{:08x}",
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
 fn now_ms() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -232,15 +242,16 @@ impl Runner {
                 Err(RunsError::RequestConflict(request_id))
             };
         }
+        let created_ms = now_ms();
         let record = RunRecord {
-            id: format!("{:016x}", rand::random::<u64>()),
+            id: run_id(created_ms),
             request_id,
             definition,
             state: RunState::Queued,
             queue_position: registry.queue.len() as u32 + 1,
             tasks: Vec::new(),
             domain_version,
-            created_ms: now_ms(),
+            created_ms,
             started_ms: None,
             finished_ms: None,
             steps: 0,

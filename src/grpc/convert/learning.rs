@@ -1,7 +1,10 @@
 //! `LearnerSettings` (learning.proto), shared by runs and sessions.
 
 use crate::grpc::proto;
-use crate::learner::{ExplorationDraw, LearnerError, OnlineConfig, Schedule, TieBreak};
+use crate::learner::{
+    DEFAULT_STEP_CAP, ExplorationDraw, LearnerConfig, LearnerError, OnlineConfig, Schedule,
+    TieBreak,
+};
 use crate::model::ValidationError;
 
 /// The session defaults that learning.proto documents.
@@ -14,6 +17,33 @@ const SESSION_LEARNING_RATE: Schedule = Schedule::Constant(0.5);
 const DEFAULT_GAMMA: f64 = 0.99;
 const DEFAULT_INITIAL_Q: f64 = 0.0;
 
+/// The settings as given, checked field by field; None where absent.
+struct Given {
+    epsilon: Option<Schedule>,
+    learning_rate: Option<Schedule>,
+    gamma: Option<f64>,
+    initial_q: Option<f64>,
+    tie_break: TieBreak,
+    draw: ExplorationDraw,
+}
+
+impl Given {
+    fn parse(
+        field: &str,
+        settings: Option<proto::LearnerSettings>,
+    ) -> Result<Self, ValidationError> {
+        let settings = settings.unwrap_or_default();
+        Ok(Given {
+            epsilon: schedule(&format!("{field}.epsilon"), settings.epsilon)?,
+            learning_rate: schedule(&format!("{field}.learning_rate"), settings.learning_rate)?,
+            gamma: settings.gamma,
+            initial_q: settings.initial_q,
+            tie_break: tie_break(field, settings.tie_break)?,
+            draw: draw(field, settings.draw)?,
+        })
+    }
+}
+
 /// A session's learner settings (`field` names the message), defaulted and
 /// checked.
 pub fn online_config(
@@ -21,36 +51,70 @@ pub fn online_config(
     settings: Option<proto::LearnerSettings>,
     max_states: usize,
 ) -> Result<OnlineConfig, ValidationError> {
-    let settings = settings.unwrap_or_default();
+    let given = Given::parse(field, settings)?;
     let config = OnlineConfig {
-        epsilon: schedule(settings.epsilon).unwrap_or(SESSION_EPSILON),
-        learning_rate: schedule(settings.learning_rate).unwrap_or(SESSION_LEARNING_RATE),
-        gamma: settings.gamma.unwrap_or(DEFAULT_GAMMA),
-        initial_q: settings.initial_q.unwrap_or(DEFAULT_INITIAL_Q),
-        tie_break: tie_break(field, settings.tie_break)?,
-        draw: draw(field, settings.draw)?,
+        epsilon: given.epsilon.unwrap_or(SESSION_EPSILON),
+        learning_rate: given.learning_rate.unwrap_or(SESSION_LEARNING_RATE),
+        gamma: given.gamma.unwrap_or(DEFAULT_GAMMA),
+        initial_q: given.initial_q.unwrap_or(DEFAULT_INITIAL_Q),
+        tie_break: given.tie_break,
+        draw: given.draw,
         max_states,
     };
     config.validate().map_err(|e| learner_error(field, e))?;
     Ok(config)
 }
 
-/// None when the schedule (or its kind) is absent.
-fn schedule(schedule: Option<proto::Schedule>) -> Option<Schedule> {
+/// The learner of a run of `episodes` episodes: a run's defaults
+/// ([`LearnerConfig::paper`]) with the settings given. Checked by the run.
+pub fn learner_config(
+    field: &str,
+    settings: Option<proto::LearnerSettings>,
+    episodes: usize,
+    step_cap: Option<u64>,
+) -> Result<LearnerConfig, ValidationError> {
+    let given = Given::parse(field, settings)?;
+    let defaults = LearnerConfig::paper(episodes);
+    Ok(LearnerConfig {
+        episodes,
+        epsilon: given.epsilon.unwrap_or(defaults.epsilon),
+        learning_rate: given.learning_rate.unwrap_or(defaults.learning_rate),
+        gamma: given.gamma.unwrap_or(defaults.gamma),
+        step_cap: step_cap.unwrap_or(DEFAULT_STEP_CAP),
+        initial_q: given.initial_q.unwrap_or(defaults.initial_q),
+        tie_break: given.tie_break,
+        draw: given.draw,
+    })
+}
+
+/// None when the schedule is absent; a schedule without a kind is an error.
+fn schedule(
+    field: &str,
+    schedule: Option<proto::Schedule>,
+) -> Result<Option<Schedule>, ValidationError> {
     use proto::schedule::Kind;
-    Some(match schedule?.kind? {
-        Kind::Constant(value) => Schedule::Constant(value),
-        Kind::Exponential(e) => Schedule::Exponential {
+    let Some(schedule) = schedule else {
+        return Ok(None);
+    };
+    Ok(Some(match schedule.kind {
+        Some(Kind::Constant(value)) => Schedule::Constant(value),
+        Some(Kind::Exponential(e)) => Schedule::Exponential {
             start: e.start,
             decay: e.decay,
             floor: e.floor,
         },
-        Kind::Linear(l) => Schedule::Linear {
+        Some(Kind::Linear(l)) => Schedule::Linear {
             start: l.start,
             end: l.end,
             episodes: l.episodes,
         },
-    })
+        None => {
+            return Err(ValidationError::new(
+                field,
+                "give constant, exponential or linear",
+            ));
+        }
+    }))
 }
 
 fn tie_break(field: &str, value: i32) -> Result<TieBreak, ValidationError> {
@@ -77,8 +141,9 @@ fn draw(field: &str, value: i32) -> Result<ExplorationDraw, ValidationError> {
     }
 }
 
-/// A settings error, naming the member of `field` at fault.
-fn learner_error(field: &str, error: LearnerError) -> ValidationError {
+/// A settings error, naming the member of `field` at fault (the step cap and
+/// the prior sit beside the settings, at the top of a run's spec).
+pub fn learner_error(field: &str, error: LearnerError) -> ValidationError {
     let member = match &error {
         LearnerError::InvalidSchedule {
             name: "epsilon", ..
@@ -86,7 +151,8 @@ fn learner_error(field: &str, error: LearnerError) -> ValidationError {
         LearnerError::InvalidSchedule { .. } => "learning_rate",
         LearnerError::InvalidGamma(_) => "gamma",
         LearnerError::InvalidInitialQ(_) => "initial_q",
-        _ => return ValidationError::new(field, error),
+        LearnerError::ZeroStepCap => return ValidationError::new("step_cap", error),
+        LearnerError::PriorShape { .. } => return ValidationError::new("prior", error),
     };
     ValidationError::new(format!("{field}.{member}"), error)
 }

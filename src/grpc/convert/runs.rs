@@ -4,15 +4,13 @@
 
 use crate::domain::{KeyScheme, N_COMPONENTS};
 use crate::experiment::Point;
-use crate::learner::{
-    DEFAULT_STEP_CAP, ExplorationDraw, LearnerConfig, LearnerError, Schedule, TieBreak,
-};
+use crate::learner::{ExplorationDraw, Schedule, TieBreak};
 use crate::model::{
     DomainName, RunDefinition, RunProgress, RunRecord, RunState, TaskCurve, ValidationError,
 };
 use crate::run::{self, Accumulate, Environment, PriorChoice, RunError, TaskChoice};
 
-use super::{proto, timestamp, timestamp_ms};
+use super::{learning, proto, timestamp, timestamp_ms};
 
 /// The expert and incorrect priors weigh as many policies as Figure 2's
 /// learned prior has.
@@ -63,7 +61,7 @@ pub fn run_definition(spec: proto::RunSpec) -> Result<(RunDefinition, String), V
         tasks: spec.tasks.max(1) as usize,
         lifelong: spec.lifelong,
         accumulate,
-        learner: learner_config(spec.learner, episodes, spec.step_cap)?,
+        learner: learning::learner_config("learner", spec.learner, episodes, spec.step_cap)?,
         seed: spec.seed,
     };
     // The stored prior is checked against its domain when the run starts.
@@ -74,7 +72,7 @@ pub fn run_definition(spec: proto::RunSpec) -> Result<(RunDefinition, String), V
     .validate(None)
     .map_err(|e| match e {
         RunError::Invalid { field, message } => ValidationError::new(field, message),
-        RunError::Learner(e) => learner_error(e),
+        RunError::Learner(e) => learning::learner_error("learner", e),
     })?;
     let contribute_to = match spec.contribute_to.as_str() {
         "" => None,
@@ -183,81 +181,6 @@ fn task_choice(task: Option<proto::TaskChoice>) -> Result<TaskChoice, Validation
             "give components or random_size",
         )),
     }
-}
-
-/// The learner of a run of `episodes` episodes: a run's defaults
-/// ([`LearnerConfig::paper`]) with the settings given.
-fn learner_config(
-    settings: Option<proto::LearnerSettings>,
-    episodes: usize,
-    step_cap: Option<u64>,
-) -> Result<LearnerConfig, ValidationError> {
-    let settings = settings.unwrap_or_default();
-    let defaults = LearnerConfig::paper(episodes);
-    let tie_break = match proto::TieBreak::try_from(settings.tie_break) {
-        Ok(proto::TieBreak::Unspecified | proto::TieBreak::Uniform) => TieBreak::Uniform,
-        Ok(proto::TieBreak::Prior) => TieBreak::Prior,
-        Err(_) => return Err(ValidationError::new("learner.tie_break", "unknown value")),
-    };
-    let draw = match proto::ExplorationDraw::try_from(settings.draw) {
-        Ok(proto::ExplorationDraw::Unspecified | proto::ExplorationDraw::Mean) => {
-            ExplorationDraw::Mean
-        }
-        Ok(proto::ExplorationDraw::Dirichlet) => ExplorationDraw::Dirichlet,
-        Err(_) => return Err(ValidationError::new("learner.draw", "unknown value")),
-    };
-    Ok(LearnerConfig {
-        episodes,
-        epsilon: match settings.epsilon {
-            Some(s) => schedule("learner.epsilon", s)?,
-            None => defaults.epsilon,
-        },
-        learning_rate: match settings.learning_rate {
-            Some(s) => schedule("learner.learning_rate", s)?,
-            None => defaults.learning_rate,
-        },
-        gamma: settings.gamma.unwrap_or(defaults.gamma),
-        step_cap: step_cap.unwrap_or(DEFAULT_STEP_CAP),
-        initial_q: settings.initial_q.unwrap_or(defaults.initial_q),
-        tie_break,
-        draw,
-    })
-}
-
-fn schedule(field: &str, schedule: proto::Schedule) -> Result<Schedule, ValidationError> {
-    use proto::schedule::Kind;
-    match schedule.kind {
-        Some(Kind::Constant(value)) => Ok(Schedule::Constant(value)),
-        Some(Kind::Exponential(e)) => Ok(Schedule::Exponential {
-            start: e.start,
-            decay: e.decay,
-            floor: e.floor,
-        }),
-        Some(Kind::Linear(l)) => Ok(Schedule::Linear {
-            start: l.start,
-            end: l.end,
-            episodes: l.episodes,
-        }),
-        None => Err(ValidationError::new(
-            field,
-            "give constant, exponential or linear",
-        )),
-    }
-}
-
-/// The request field a learner setting came from.
-fn learner_error(error: LearnerError) -> ValidationError {
-    let field = match &error {
-        LearnerError::InvalidSchedule {
-            name: "epsilon", ..
-        } => "learner.epsilon",
-        LearnerError::InvalidSchedule { .. } => "learner.learning_rate",
-        LearnerError::InvalidGamma(_) => "learner.gamma",
-        LearnerError::ZeroStepCap => "step_cap",
-        LearnerError::InvalidInitialQ(_) => "learner.initial_q",
-        LearnerError::PriorShape { .. } => "prior",
-    };
-    ValidationError::new(field, error)
 }
 
 /// The spec as the run executes it: every default filled in.
