@@ -10,6 +10,7 @@ const PROTOS: &[&str] = &[
     "proto/actionpriors/v1/learning.proto",
     "proto/actionpriors/v1/domains.proto",
     "proto/actionpriors/v1/priors.proto",
+    "proto/actionpriors/v1/admin.proto",
 ];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

@@ -14,11 +14,12 @@ use tonic::transport::Server;
 use tonic_health::ServingStatus;
 
 use crate::config::ServeSettings;
+use crate::grpc::proto::admin_server::AdminServer;
 use crate::grpc::proto::domains_server::DomainsServer;
 use crate::grpc::proto::priors_server::PriorsServer;
-use crate::grpc::{DomainsService, PriorsService, proto};
+use crate::grpc::{AdminService, DomainsService, PriorsService, proto};
 use crate::store::sled_store::SledStore;
-use crate::store::{PriorStore, StoreError};
+use crate::store::{Backup, PriorStore, StoreError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {
@@ -43,6 +44,8 @@ pub struct Application {
     listener: TcpListener,
     local_addr: SocketAddr,
     store: Arc<dyn PriorStore>,
+    /// The same store, seen by the Admin service.
+    backup: Arc<dyn Backup>,
 }
 
 impl Application {
@@ -63,11 +66,13 @@ impl Application {
             .await
             .map_err(bind_error)?;
         let local_addr = listener.local_addr().map_err(bind_error)?;
+        let store = Arc::new(store);
         Ok(Application {
             settings,
             listener,
             local_addr,
-            store: Arc::new(store),
+            store: store.clone(),
+            backup: store,
         })
     }
 
@@ -89,6 +94,9 @@ impl Application {
         let priors = PriorsServer::new(PriorsService::new(self.store.clone()))
             .max_decoding_message_size(limit)
             .max_encoding_message_size(limit);
+        let admin = AdminServer::new(AdminService::new(self.backup))
+            .max_decoding_message_size(limit)
+            .max_encoding_message_size(limit);
 
         let (health_reporter, health) = tonic_health::server::health_reporter();
         health_reporter
@@ -96,6 +104,9 @@ impl Application {
             .await;
         health_reporter
             .set_serving::<PriorsServer<PriorsService>>()
+            .await;
+        health_reporter
+            .set_serving::<AdminServer<AdminService>>()
             .await;
         health_reporter
             .set_service_status("", ServingStatus::Serving)
@@ -130,6 +141,7 @@ impl Application {
             .add_service(reflection_v1alpha)
             .add_service(domains)
             .add_service(priors)
+            .add_service(admin)
             .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), async {
                 shutdown.await;
                 let _ = signalled.send(());

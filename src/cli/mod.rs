@@ -1,7 +1,9 @@
-//! The command line: `serve`, `export`, `import`, `experiment`. A new
+//! The command line: `serve`, `export`, `import`, `backup`, `restore`,
+//! `experiment`. A new
 //! subcommand is a new [`Command`] variant with its arguments, and an arm in
 //! [`run`].
 
+pub mod backup;
 pub mod experiment;
 
 use std::io::{BufWriter, Write};
@@ -10,6 +12,7 @@ use clap::{Args, Parser, Subcommand};
 
 use crate::config::ServeSettings;
 use crate::server::{Application, ServerError};
+use crate::store::BackupFileError;
 use crate::telemetry::{self, LogFormat};
 use crate::transfer::{self, TransferError};
 
@@ -37,6 +40,10 @@ pub enum Command {
     Export(ExportArgs),
     /// Read JSON Lines written by `export` from stdin and load them.
     Import(ImportArgs),
+    /// Write a consistent snapshot of a running server's whole store to a file.
+    Backup(backup::BackupArgs),
+    /// Restore a backup file into a data directory (no server running on it).
+    Restore(backup::RestoreArgs),
     /// Reproduce the paper's figures (CSV, SVG and PNG).
     Experiment(experiment::ExperimentArgs),
 }
@@ -75,6 +82,8 @@ pub enum CliError {
     Server(#[from] ServerError),
     #[error(transparent)]
     Transfer(#[from] TransferError),
+    #[error(transparent)]
+    Backup(#[from] BackupFileError),
     #[error("cannot listen for shutdown signals: {0}")]
     Signal(std::io::Error),
     #[error("cannot start the async runtime: {0}")]
@@ -129,6 +138,29 @@ async fn run_async(log_format: LogFormat, command: Command) -> Result<(), CliErr
                 policies = summary.policies,
                 duplicates = summary.duplicates,
                 "imported"
+            );
+            Ok(())
+        }
+        Command::Backup(args) => {
+            let channel = transfer::connect(&args.server.url).await?;
+            let summary = backup::download(channel, &args.out).await?;
+            tracing::info!(
+                out = %args.out.display(),
+                records = summary.records,
+                bytes = summary.bytes,
+                layout_version = summary.layout_version,
+                "backed up"
+            );
+            Ok(())
+        }
+        Command::Restore(args) => {
+            // Offline and short: blocking the runtime's thread stalls nothing.
+            let summary = backup::restore(&args)?;
+            tracing::info!(
+                data_dir = %args.data_dir.display(),
+                records = summary.records,
+                layout_version = summary.layout_version,
+                "restored"
             );
             Ok(())
         }

@@ -2,6 +2,7 @@
 //! the generated types and the model in [`convert`], the mapping of every
 //! error to a [`tonic::Status`] in [`status`].
 
+mod admin;
 mod call_log;
 mod convert;
 mod domains;
@@ -10,6 +11,7 @@ mod status;
 
 use tonic::Status;
 
+pub use admin::AdminService;
 pub use domains::DomainsService;
 pub use priors::PriorsService;
 

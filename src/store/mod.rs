@@ -9,8 +9,10 @@ use crate::model::{
 };
 use crate::prior::{Key, PriorTable};
 
+pub mod backup;
 pub mod sled_store;
 
+pub use backup::{Backup, BackupFileError, BackupSummary};
 pub use sled_store::SledStore;
 
 /// Figures about the whole store, for logs and metrics.

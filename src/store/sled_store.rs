@@ -11,10 +11,13 @@
 //! Concurrency: per domain, a writer mutex serialises read-modify-write, and
 //! the state lock lets a reader see one domain version across many keys; a
 //! writer computes its changes under the writer mutex alone and holds the
-//! state lock exclusively only to install them. Durability: every change is
+//! state lock exclusively only to install them. Store-wide, every writer
+//! holds the write gate shared, so that a backup holding it exclusively
+//! sees one point in time across all records. Durability: every change is
 //! one sled batch (atomic on recovery), flushed (fsync) before it becomes
 //! visible and before the call returns.
 
+mod backup;
 mod codec;
 mod layout;
 
@@ -87,6 +90,10 @@ impl Domain {
 pub struct SledStore {
     db: Db,
     domains: RwLock<HashMap<DomainName, Arc<Domain>>>,
+    /// Held shared by every writer for its whole call (taken before any
+    /// other lock), exclusively by a backup while it gathers the records.
+    /// Every new write path must take it, or backups may tear.
+    write_gate: RwLock<()>,
 }
 
 // Writers change the state only by whole assignments in `install`, so a
@@ -112,7 +119,10 @@ impl SledStore {
     }
 
     fn with_config(config: sled::Config) -> Result<SledStore, StoreError> {
-        let db = config.open()?;
+        Self::from_db(config.open()?)
+    }
+
+    fn from_db(db: Db) -> Result<SledStore, StoreError> {
         layout::prepare(&db)?;
         let mut domains = HashMap::new();
         for item in db.scan_prefix([DOMAIN]) {
@@ -127,7 +137,15 @@ impl SledStore {
         Ok(SledStore {
             db,
             domains: RwLock::new(domains),
+            write_gate: RwLock::default(),
         })
+    }
+
+    /// Lets a writer in unless a backup is gathering the records.
+    fn writing(&self) -> RwLockReadGuard<'_, ()> {
+        self.write_gate
+            .read()
+            .unwrap_or_else(PoisonError::into_inner)
     }
 
     /// The domain of this name, if it was ever known to this process.
@@ -277,6 +295,7 @@ fn now_ms() -> u64 {
 
 impl PriorStore for SledStore {
     fn create_domain(&self, spec: DomainSpec) -> Result<(DomainRecord, bool), StoreError> {
+        let _writing = self.writing();
         let domain = Arc::clone(
             self.domains
                 .write()
@@ -326,6 +345,7 @@ impl PriorStore for SledStore {
     }
 
     fn delete_domain(&self, name: &DomainName) -> Result<(), StoreError> {
+        let _writing = self.writing();
         let domain = self.domain(name)?;
         let _writer = lock(&domain.writer);
         domain.record(name)?;
@@ -340,6 +360,7 @@ impl PriorStore for SledStore {
     }
 
     fn submit_policy(&self, policy: PolicySubmission) -> Result<SubmitOutcome, StoreError> {
+        let _writing = self.writing();
         let name = &policy.domain;
         let domain = self.domain(name)?;
         let _writer = lock(&domain.writer);
@@ -439,6 +460,7 @@ impl PriorStore for SledStore {
     }
 
     fn retract_policy(&self, name: &DomainName, policy_id: &str) -> Result<u64, StoreError> {
+        let _writing = self.writing();
         let domain = self.domain(name)?;
         let _writer = lock(&domain.writer);
         let mut record = domain.record(name)?;

@@ -38,7 +38,7 @@ mod v2 {
 /// Brings the store to [`LAYOUT_VERSION`]: stamps an empty store, migrates an
 /// older one, refuses a newer one.
 pub(super) fn prepare(db: &Db) -> Result<(), StoreError> {
-    let Some(stored) = db.get(META_LAYOUT)? else {
+    let Some(mut version) = stored_version(db)? else {
         if !db.is_empty() {
             return Err(StoreError::Corrupt(
                 "the store holds data but no layout version".into(),
@@ -48,11 +48,6 @@ pub(super) fn prepare(db: &Db) -> Result<(), StoreError> {
         db.flush()?;
         return Ok(());
     };
-    let mut version = stored
-        .as_ref()
-        .try_into()
-        .map(u32::from_le_bytes)
-        .map_err(|_| corrupt("layout version", format!("{} bytes", stored.len())))?;
     if version > LAYOUT_VERSION {
         return Err(StoreError::UnsupportedLayout {
             found: version,
@@ -71,6 +66,19 @@ pub(super) fn prepare(db: &Db) -> Result<(), StoreError> {
         tracing::info!(layout_version = version, "migrated the store layout");
     }
     Ok(())
+}
+
+/// The layout version the store records, if any.
+pub(super) fn stored_version(db: &Db) -> Result<Option<u32>, StoreError> {
+    db.get(META_LAYOUT)?
+        .map(|stored| {
+            stored
+                .as_ref()
+                .try_into()
+                .map(u32::from_le_bytes)
+                .map_err(|_| corrupt("layout version", format!("{} bytes", stored.len())))
+        })
+        .transpose()
 }
 
 /// A v1 domain record (`migrations/0001-initial-layout.md`): JSON of the

@@ -1,0 +1,80 @@
+//! `action-priors backup` (online, through the Admin service) and `restore`
+//! (offline, into a data directory no server is using).
+
+use std::ffi::OsString;
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use clap::Args;
+use tonic::transport::Channel;
+
+use super::{CliError, ServerArg};
+use crate::grpc::proto::BackupRequest;
+use crate::grpc::proto::admin_client::AdminClient;
+use crate::store::{BackupSummary, SledStore, backup};
+use crate::transfer::TransferError;
+
+#[derive(Debug, Args)]
+pub struct BackupArgs {
+    #[command(flatten)]
+    pub server: ServerArg,
+    /// The backup file to write (replaced only once the new one is whole).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct RestoreArgs {
+    /// The store directory to restore into: empty or missing, and not in use
+    /// by a server.
+    #[arg(long, env = "ACTION_PRIORS_DATA_DIR")]
+    pub data_dir: PathBuf,
+    /// Replace the store already in --data-dir.
+    #[arg(long)]
+    pub force: bool,
+    /// A file written by `action-priors backup`.
+    pub file: PathBuf,
+}
+
+/// Downloads a backup beside `out`, checks it end to end, then renames it
+/// into place: `out` is never left holding a partial backup.
+pub async fn download(channel: Channel, out: &Path) -> Result<BackupSummary, CliError> {
+    let mut partial = OsString::from(out);
+    partial.push(".partial");
+    let partial = PathBuf::from(partial);
+    let result = download_to(channel, &partial).await.and_then(|()| {
+        let summary = backup::verify(&mut BufReader::new(File::open(&partial).map_err(io)?))?;
+        std::fs::rename(&partial, out).map_err(io)?;
+        Ok(summary)
+    });
+    if result.is_err() {
+        // Best effort: the error at hand matters more than this one.
+        let _ = std::fs::remove_file(&partial);
+    }
+    result
+}
+
+async fn download_to(channel: Channel, path: &Path) -> Result<(), CliError> {
+    let mut stream = AdminClient::new(channel)
+        .backup(BackupRequest {})
+        .await
+        .map_err(TransferError::from)?
+        .into_inner();
+    let mut file = BufWriter::new(File::create(path).map_err(io)?);
+    while let Some(chunk) = stream.message().await.map_err(TransferError::from)? {
+        file.write_all(&chunk.data).map_err(io)?;
+    }
+    let file = file.into_inner().map_err(|e| io(e.into_error()))?;
+    file.sync_all().map_err(io)?;
+    Ok(())
+}
+
+pub fn restore(args: &RestoreArgs) -> Result<BackupSummary, CliError> {
+    let mut input = BufReader::new(File::open(&args.file).map_err(io)?);
+    Ok(SledStore::restore(&args.data_dir, &mut input, args.force)?)
+}
+
+fn io(error: std::io::Error) -> CliError {
+    CliError::Backup(error.into())
+}
