@@ -72,7 +72,8 @@ async fn download_to(channel: Channel, path: &Path) -> Result<(), CliError> {
 
 pub fn restore(args: &RestoreArgs) -> Result<BackupSummary, CliError> {
     let mut input = BufReader::new(File::open(&args.file).map_err(io)?);
-    Ok(SledStore::restore(&args.data_dir, &mut input, args.force)?)
+    let (_store, summary) = SledStore::restore(&args.data_dir, &mut input, args.force)?;
+    Ok(summary)
 }
 
 fn io(error: std::io::Error) -> CliError {

@@ -41,7 +41,7 @@ pub struct TestApp {
 
 /// The real server on 127.0.0.1:0 over a fresh store.
 pub async fn spawn_app() -> TestApp {
-    start(tempfile::tempdir().expect("a temporary directory")).await
+    spawn_app_in(tempfile::tempdir().expect("a temporary directory")).await
 }
 
 /// A server with the `grid` domain created.
@@ -53,7 +53,8 @@ pub async fn spawn_app_with_grid() -> TestApp {
     app
 }
 
-async fn start(data_dir: TempDir) -> TestApp {
+/// The real server over the store in `data_dir` (which it keeps).
+pub async fn spawn_app_in(data_dir: TempDir) -> TestApp {
     LazyLock::force(&TRACING);
     let settings = ServeSettings {
         listen: "127.0.0.1:0".parse().unwrap(),
@@ -104,7 +105,7 @@ impl TestApp {
         } = self;
         shutdown.send(()).expect("the server is running");
         server.await.unwrap().expect("the server stops cleanly");
-        start(data_dir).await
+        spawn_app_in(data_dir).await
     }
 
     pub async fn create_domain(&self, domain: Domain) -> Result<Domain, Status> {

@@ -47,15 +47,16 @@ fn gather(db: &Db) -> Result<Snapshot<IVec>, StoreError> {
 
 impl SledStore {
     /// Restores a backup into the store directory `dir`, which must be empty
-    /// (or missing) unless `force`, when the store there is replaced. The
-    /// whole backup is checked before anything is written; the restored
-    /// store is then opened as usual, which migrates an older layout forward
-    /// and checks every domain's figures against its records.
+    /// (or missing) unless `force`, when the store there is replaced, and
+    /// returns the restored store, flushed. The whole backup is checked before
+    /// anything is written; the restored store is then opened as usual, which
+    /// migrates an older layout forward and checks every domain's figures
+    /// against its records.
     pub fn restore(
         dir: &Path,
         input: &mut dyn Read,
         force: bool,
-    ) -> Result<BackupSummary, BackupFileError> {
+    ) -> Result<(SledStore, BackupSummary), BackupFileError> {
         if !force && !is_empty_dir(dir)? {
             return Err(BackupFileError::NotEmpty(dir.to_owned()));
         }
@@ -73,7 +74,7 @@ impl SledStore {
         install(&db, snapshot)?;
         let store = SledStore::from_db(db)?;
         store.flush()?;
-        Ok(summary)
+        Ok((store, summary))
     }
 }
 
