@@ -10,8 +10,8 @@ use crate::model::{
     PolicySubmission, ValidationError,
 };
 use crate::prior::{
-    DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, best_actions_from_q, mean,
-    normalise_best_actions, validate_weight,
+    DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, best_actions_from_q, exploration_pmf,
+    mean, normalise_best_actions, validate_weight,
 };
 
 /// A domain definition from CreateDomain; output-only fields are ignored.
@@ -69,6 +69,31 @@ pub fn key(
     let key = Key(key.unwrap_or_default().values);
     spec.check_key(field, &key)?;
     Ok(key)
+}
+
+/// GetPriors' keys, each checked against the domain.
+pub fn keys(keys: Vec<proto::Key>, spec: &DomainSpec) -> Result<Vec<Key>, ValidationError> {
+    keys.into_iter()
+        .enumerate()
+        .map(|(i, k)| key(&format!("keys[{i}]"), Some(k), spec))
+        .collect()
+}
+
+/// Explore's distribution at a key whose prior draw is `theta`: checks the
+/// request's epsilon and Q values (none given means none).
+pub fn exploration(
+    theta: &[f64],
+    epsilon: f64,
+    q_values: &[f64],
+) -> Result<Vec<f64>, ValidationError> {
+    let q_values = (!q_values.is_empty()).then_some(q_values);
+    exploration_pmf(theta, epsilon, q_values).map_err(|e| {
+        let field = match e {
+            PriorError::InvalidEpsilon(_) => "epsilon",
+            _ => "q_values",
+        };
+        ValidationError::from_prior(field, e)
+    })
 }
 
 impl From<Key> for proto::Key {

@@ -15,6 +15,13 @@ pub use admin::AdminService;
 pub use domains::DomainsService;
 pub use priors::PriorsService;
 
+/// The validation every service runs on what clients send, public for the
+/// fuzz target (`fuzz/`): each function returns a `ValidationError` naming
+/// the field at fault, and must never panic.
+pub mod validation {
+    pub use super::convert::{domain_spec, exploration, key, keys, submission};
+}
+
 /// The generated `actionpriors.v1` types, servers and clients.
 pub mod proto {
     tonic::include_proto!("actionpriors.v1");

@@ -17,8 +17,8 @@ use super::proto::{
     SubmitPolicyRequest, SubmitPolicyResponse,
 };
 use super::{blocking, convert};
-use crate::model::{DomainName, ValidationError};
-use crate::prior::{PriorError, exploration_pmf, mean, sample_dirichlet};
+use crate::model::DomainName;
+use crate::prior::{mean, sample_dirichlet};
 use crate::store::PriorStore;
 
 const SERVICE: &str = <PriorsServer<PriorsService> as NamedService>::NAME;
@@ -108,12 +108,7 @@ impl Priors for PriorsService {
             blocking(move || {
                 let name = DomainName::parse("domain", &request.domain)?;
                 let spec = store.get_domain(&name)?.spec;
-                let keys = request
-                    .keys
-                    .into_iter()
-                    .enumerate()
-                    .map(|(i, key)| convert::key(&format!("keys[{i}]"), Some(key), &spec))
-                    .collect::<Result<Vec<_>, _>>()?;
+                let keys = convert::keys(request.keys, &spec)?;
                 let (domain_version, counts) = store.get_counts(&name, &keys)?;
                 // One generator for the whole call, drawing keys in order.
                 let mut rng = request.dirichlet_sample.then(|| rng(request.seed));
@@ -163,14 +158,7 @@ impl Priors for PriorsService {
                 } else {
                     mean(&counts)
                 };
-                let q_values = (!request.q_values.is_empty()).then_some(&request.q_values[..]);
-                let pmf = exploration_pmf(&theta, request.epsilon, q_values).map_err(|e| {
-                    let field = match e {
-                        PriorError::InvalidEpsilon(_) => "epsilon",
-                        _ => "q_values",
-                    };
-                    ValidationError::from_prior(field, e)
-                })?;
+                let pmf = convert::exploration(&theta, request.epsilon, &request.q_values)?;
                 let action = draw_action(&pmf, &mut rng)?;
                 Ok(ExploreResponse {
                     probability: pmf[action],

@@ -1,0 +1,58 @@
+//! Arbitrary bytes as the requests clients send, through the validation the
+//! services run: decoding may fail, validation may refuse, nothing may panic.
+
+#![no_main]
+
+use std::sync::LazyLock;
+
+use action_priors::grpc::proto::{
+    CreateDomainRequest, ExploreRequest, GetPriorsRequest, SubmitPolicyRequest,
+};
+use action_priors::grpc::validation;
+use action_priors::model::{DomainName, DomainSpec, KeyKind};
+use libfuzzer_sys::fuzz_target;
+use prost::Message;
+
+/// The domain requests are checked against: four actions, keys of 2 values.
+static SPEC: LazyLock<DomainSpec> = LazyLock::new(|| {
+    let actions = ["up", "down", "left", "right"].map(String::from).to_vec();
+    let features = vec!["x".into(), "y".into()];
+    DomainSpec::new("grid", actions, KeyKind::State, features, None, "", String::new())
+        .expect("a valid domain")
+});
+
+fuzz_target!(|data: &[u8]| {
+    // The first byte picks the request type, the rest is its encoding.
+    let Some((&kind, bytes)) = data.split_first() else {
+        return;
+    };
+    let spec = &*SPEC;
+    match kind % 4 {
+        0 => {
+            if let Ok(request) = CreateDomainRequest::decode(bytes) {
+                let _ = validation::domain_spec(request.domain);
+            }
+        }
+        1 => {
+            if let Ok(request) = SubmitPolicyRequest::decode(bytes) {
+                let _ = DomainName::parse("domain", &request.domain);
+                let _ = validation::submission(spec.name.clone(), request, spec);
+            }
+        }
+        2 => {
+            if let Ok(request) = GetPriorsRequest::decode(bytes) {
+                let _ = DomainName::parse("domain", &request.domain);
+                let _ = validation::keys(request.keys, spec);
+            }
+        }
+        _ => {
+            if let Ok(request) = ExploreRequest::decode(bytes) {
+                let _ = DomainName::parse("domain", &request.domain);
+                if validation::key("key", request.key, spec).is_ok() {
+                    let uniform = [0.25; 4];
+                    let _ = validation::exploration(&uniform, request.epsilon, &request.q_values);
+                }
+            }
+        }
+    }
+});
