@@ -10,8 +10,8 @@ use crate::model::{
     PolicySubmission, ValidationError,
 };
 use crate::prior::{
-    DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, best_actions_from_q, exploration_pmf,
-    mean, normalise_best_actions, validate_weight,
+    DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, best_actions_from_q, exploration_pmf, mean,
+    normalise_best_actions, validate_weight,
 };
 
 /// A domain definition from CreateDomain; output-only fields are ignored.

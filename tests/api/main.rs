@@ -8,5 +8,6 @@ mod get_priors;
 mod helpers;
 mod operations;
 mod retract;
+mod robustness;
 mod submit;
 mod transfer;
