@@ -62,6 +62,22 @@ enum Call {
     },
 }
 
+impl Call {
+    /// A short description for failure messages (requests may be huge).
+    fn describe(&self) -> String {
+        let text = match self {
+            Call::Submit(r) => format!("{r:?}"),
+            Call::GetPriors(r) => format!("{r:?}"),
+            Call::Explore(r) => format!("{r:?}"),
+            Call::Create(r) => format!("{r:?}"),
+            Call::Retract(r) => format!("{r:?}"),
+            Call::Delete(name) => format!("delete {name:?}"),
+            Call::Raw { path, reset, .. } => format!("raw {path} reset={reset}"),
+        };
+        text.chars().take(300).collect()
+    }
+}
+
 /// A valid, unknown or malformed domain name.
 fn bad_name(rng: &mut Rand) -> String {
     match rng.random_range(0..5) {
@@ -95,7 +111,7 @@ fn valid_key(rng: &mut Rand) -> Key {
     }
 }
 
-/// A float that no positive-and-finite (or probability) check accepts.
+/// A float that no positive-and-finite check accepts.
 fn bad_float(rng: &mut Rand) -> f64 {
     *[
         f64::NAN,
@@ -148,7 +164,10 @@ fn bad_submission(rng: &mut Rand) -> SubmitPolicyRequest {
     match rng.random_range(0..11) {
         0 => request.policy_id.clear(),
         1 => request.weight = Some(bad_float(rng)),
-        2 => request.tie_tolerance = Some(bad_float(rng)),
+        2 => {
+            let tolerance = [f64::NAN, f64::INFINITY, -1.0, -1e-300].choose(rng);
+            request.tie_tolerance = tolerance.copied();
+        }
         3 => request.entries.clear(),
         4 => {
             entry.best_actions = vec![0];
@@ -194,7 +213,7 @@ fn bad_get_priors(rng: &mut Rand) -> GetPriorsRequest {
         domain,
         keys,
         dirichlet_sample: rng.random(),
-        seed: rng.random(),
+        seed: rng.random_bool(0.5).then(|| rng.random()),
     }
 }
 
@@ -205,7 +224,7 @@ fn bad_explore(rng: &mut Rand) -> ExploreRequest {
         epsilon: rng.random(),
         q_values: vec![],
         dirichlet_sample: rng.random(),
-        seed: rng.random(),
+        seed: rng.random_bool(0.5).then(|| rng.random()),
     };
     match rng.random_range(0..5) {
         0 => {
@@ -239,10 +258,10 @@ fn bad_domain(rng: &mut Rand) -> Domain {
         5 => domain.pseudocount = Some(bad_float(rng)),
         // grid itself with another definition.
         _ => {
-            domain = Domain {
+            return Domain {
                 actions: vec!["only".into(), "two".into()],
                 ..grid_domain()
-            }
+            };
         }
     }
     if rng.random_bool(0.1) {
@@ -308,9 +327,10 @@ fn random_call(rng: &mut Rand) -> Call {
 
 /// Sends one call; returns what went wrong with the reply, if anything.
 async fn send(app: &Clients, call: Call) -> Result<(), String> {
+    let description = call.describe();
     let refused = |result: Result<(), Status>| match result {
         Err(status) if REFUSALS.contains(&status.code()) => Ok(()),
-        other => Err(format!("{other:?}")),
+        other => Err(format!("{description}: {other:?}")),
     };
     let mut domains = app.domains.clone();
     let mut priors = app.priors.clone();
