@@ -12,6 +12,7 @@ const PROTOS: &[&str] = &[
     "proto/actionpriors/v1/priors.proto",
     "proto/actionpriors/v1/sessions.proto",
     "proto/actionpriors/v1/runs.proto",
+    "proto/actionpriors/v1/admin.proto",
 ];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

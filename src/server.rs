@@ -21,18 +21,20 @@ use tonic_health::ServingStatus;
 use crate::auth::{Tokens, TokensFileError};
 use crate::config::ServeSettings;
 use crate::grpc::RunsService;
+use crate::grpc::proto::admin_server::AdminServer;
 use crate::grpc::proto::domains_server::DomainsServer;
 use crate::grpc::proto::priors_server::PriorsServer;
 use crate::grpc::proto::runs_server::RunsServer;
 use crate::grpc::proto::sessions_server::SessionsServer;
 use crate::grpc::{
-    AccessLayer, DomainsService, Gate, PriorsService, SessionLimits, SessionsService, proto,
+    AccessLayer, AdminService, DomainsService, Gate, PriorsService, SessionLimits, SessionsService,
+    proto,
 };
 use crate::limits::RateLimiter;
 use crate::metrics::{self, Exporter};
 use crate::runner::{RunLimits, Runner};
 use crate::store::sled_store::SledStore;
-use crate::store::{PriorStore, StoreError};
+use crate::store::{Backup, PriorStore, StoreError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {
@@ -79,6 +81,8 @@ pub struct Application {
     metrics: Option<(Exporter, SocketAddr)>,
     store: Arc<dyn PriorStore>,
     runner: Runner,
+    /// The same store, seen by the Admin service.
+    backup: Arc<dyn Backup>,
 }
 
 impl Application {
@@ -117,7 +121,7 @@ impl Application {
             max_concurrent: settings.max_concurrent_runs.get(),
             max_steps: settings.max_run_steps,
         };
-        let runner = Runner::new(store.clone(), sled, limits)?;
+        let runner = Runner::new(store.clone(), sled.clone(), limits)?;
         let (listener, local_addr) = bind(settings.listen).await?;
         let metrics = match settings.metrics_listen {
             Some(addr) => {
@@ -139,6 +143,7 @@ impl Application {
             local_addr,
             metrics,
             store,
+            backup: sled,
             runner,
         })
     }
@@ -177,6 +182,9 @@ impl Application {
         let runs = RunsServer::new(RunsService::new(self.runner.clone()))
             .max_decoding_message_size(limit)
             .max_encoding_message_size(limit);
+        let admin = AdminServer::new(AdminService::new(self.backup))
+            .max_decoding_message_size(limit)
+            .max_encoding_message_size(limit);
 
         let (health_reporter, health) = tonic_health::server::health_reporter();
         health_reporter
@@ -190,6 +198,9 @@ impl Application {
             .await;
         health_reporter
             .set_serving::<RunsServer<RunsService>>()
+            .await;
+        health_reporter
+            .set_serving::<AdminServer<AdminService>>()
             .await;
         health_reporter
             .set_service_status("", ServingStatus::Serving)
@@ -246,6 +257,7 @@ impl Application {
             .add_service(priors)
             .add_service(sessions)
             .add_service(runs)
+            .add_service(admin)
             .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), async move {
                 shutdown.await;
                 runner.interrupt_all();

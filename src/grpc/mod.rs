@@ -4,6 +4,7 @@
 //! [`access`].
 
 mod access;
+mod admin;
 mod call_log;
 mod convert;
 mod domains;
@@ -15,11 +16,19 @@ mod status;
 use tonic::Status;
 
 pub use access::{Access, AccessLayer, Gate};
+pub use admin::AdminService;
 pub use convert::runs::{proto_schedule, run_record};
 pub use domains::DomainsService;
 pub use priors::PriorsService;
 pub use runs::RunsService;
 pub use sessions::{SessionLimits, SessionsService};
+
+/// The validation every service runs on what clients send, public for the
+/// fuzz target (`fuzz/`): each function returns a `ValidationError` naming
+/// the field at fault, and must never panic.
+pub mod validation {
+    pub use super::convert::{domain_spec, exploration, key, keys, submission};
+}
 
 /// The generated `actionpriors.v1` types, servers and clients.
 pub mod proto {

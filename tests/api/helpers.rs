@@ -61,7 +61,22 @@ pub async fn spawn_app() -> TestApp {
 /// Like [`spawn_app`], with settings changed by `configure`, which may write
 /// files into the directory it is given.
 pub async fn spawn_app_with(configure: impl FnOnce(&mut ServeSettings, &Path)) -> TestApp {
-    let data_dir = tempfile::tempdir().expect("a temporary directory");
+    spawn_app_in_with(
+        tempfile::tempdir().expect("a temporary directory"),
+        configure,
+    )
+    .await
+}
+
+/// The real server over the store in `data_dir` (which it keeps).
+pub async fn spawn_app_in(data_dir: TempDir) -> TestApp {
+    spawn_app_in_with(data_dir, |_, _| {}).await
+}
+
+async fn spawn_app_in_with(
+    data_dir: TempDir,
+    configure: impl FnOnce(&mut ServeSettings, &Path),
+) -> TestApp {
     let files = tempfile::tempdir().expect("a temporary directory");
     let mut settings =
         ServeSettings::new("127.0.0.1:0".parse().unwrap(), data_dir.path().to_owned());

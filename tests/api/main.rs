@@ -1,4 +1,5 @@
 mod auth;
+mod backup;
 mod bad_input;
 mod concurrency;
 mod domains;
@@ -10,6 +11,7 @@ mod limits;
 mod metrics;
 mod operations;
 mod retract;
+mod robustness;
 mod runs;
 mod sessions;
 mod submit;
