@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -37,16 +36,3 @@ def server(tmp_path: Path) -> Iterator[str]:
 def client(server: str) -> Iterator[Client]:
     with Client(server) as client:
         yield client
-
-
-def has_service(proto: str) -> bool:
-    """Whether the stubs of ``proto``.proto were generated (its service is in the API)."""
-    return importlib.util.find_spec(f"action_priors._proto.{proto}_pb2_grpc") is not None
-
-
-requires_sessions = pytest.mark.skipif(
-    not has_service("sessions"), reason="the Sessions service is not in proto/ yet (no sessions.proto)"
-)
-requires_runs = pytest.mark.skipif(
-    not has_service("runs"), reason="the Runs service is not in proto/ yet (no runs.proto)"
-)

@@ -5,12 +5,11 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from conftest import REPO_ROOT, requires_sessions
+from conftest import REPO_ROOT
 
 EXAMPLE = REPO_ROOT / "examples" / "frozenlake_transfer.py"
 
 
-@requires_sessions
 def test_the_frozenlake_example_compares_learning_with_and_without_the_prior(server: str) -> None:
     result = subprocess.run(
         [sys.executable, str(EXAMPLE), "--quick", "--server", server],

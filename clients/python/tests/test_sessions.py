@@ -5,10 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from action_priors import Client, Constant, InvalidArgument, LearnerSettings, NotFound
-from conftest import requires_sessions
-
-pytestmark = requires_sessions
+from action_priors import (
+    Client,
+    Constant,
+    FailedPrecondition,
+    InvalidArgument,
+    KeyKind,
+    LearnerSettings,
+    NotFound,
+    Session,
+)
 
 LENGTH = 4
 SETTINGS = LearnerSettings(epsilon=Constant(0.2), learning_rate=Constant(0.5), gamma=0.9)
@@ -92,3 +98,65 @@ def test_bad_steps_and_unknown_domains_raise_their_codes(client: Client, corrido
     assert "allowed" in raised.value.message
     with pytest.raises(NotFound):
         client.session("absent", seed=1)
+
+
+def test_the_commit_carries_its_id_weight_and_label_and_a_replay_is_a_duplicate(
+    client: Client, corridor: str
+) -> None:
+    summaries = []
+    for _ in range(2):
+        with client.session(
+            corridor, settings=SETTINGS, seed=5, commit=True, policy_id="walker", weight=2.5,
+            label="replayed",
+        ) as session:
+            walk(session, 10)
+        summaries.append(session.summary)
+
+    first, second = (s.commit for s in summaries if s is not None)
+    assert first is not None and second is not None
+    assert first.policy_id == second.policy_id == "walker"
+    assert first.entries_applied > 0 and not first.duplicate
+    assert second.duplicate and second.domain_version == first.domain_version
+    (policy,) = client.list_policies(corridor)
+    assert (policy.policy_id, policy.weight, policy.label) == ("walker", 2.5, "replayed")
+
+
+def test_a_session_reports_its_identity_and_counts(client: Client, corridor: str) -> None:
+    with client.session(corridor, settings=SETTINGS, seed=11) as session:
+        assert isinstance(session, Session)
+        assert session.session_id and session.seed == 11 and session.domain_version == 0
+        taken = walk(session, 2)
+    summary = session.summary
+    assert summary is not None and summary.session_id == session.session_id
+    assert summary.episodes == 2
+    # Every action taken was a step, and so was each episode's terminal report.
+    assert summary.steps == len(taken) + 2
+
+
+def test_the_prior_guides_exploration_by_observation(client: Client) -> None:
+    client.create_domain(
+        "seen", ["left", "right"], key_kind=KeyKind.OBSERVATION, feature_names=["wall_left"]
+    )
+    client.submit_policy("seen", "go-right", best_actions={(1,): [1]}, weight=100.0)
+    explore_only = LearnerSettings(epsilon=Constant(1.0))
+    with pytest.raises(InvalidArgument) as raised:
+        with client.session("seen", settings=explore_only, seed=2) as session:
+            session.act((17, 4), observation=(1,))
+            assert session.pmf is not None and session.pmf[1] > 0.95
+            session.act((17, 5), observation=(1, 0))
+    assert "observation" in raised.value.message
+
+
+def test_committing_a_session_that_saw_nothing_is_refused(client: Client, corridor: str) -> None:
+    with pytest.raises(FailedPrecondition):
+        with client.session(corridor, seed=1, commit=True):
+            pass
+    assert client.get_domain(corridor).policy_count == 0
+
+
+def test_bad_settings_are_refused_at_the_open(client: Client, corridor: str) -> None:
+    with pytest.raises(InvalidArgument) as raised:
+        client.session(corridor, settings=LearnerSettings(epsilon=Constant(1.5)))
+    assert "epsilon" in raised.value.message
+    with pytest.raises(InvalidArgument):
+        client.session(corridor, commit=True, weight=-1.0)

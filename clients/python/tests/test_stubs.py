@@ -34,7 +34,7 @@ def test_the_checked_in_stubs_match_the_protos(tmp_path: Path) -> None:
 def test_every_api_proto_has_stubs() -> None:
     generator = load_generator()
     names = {p.stem for p in generator.protos()}
-    assert {"types", "learning", "domains", "priors"} <= names
+    assert {"types", "learning", "domains", "priors", "runs", "sessions"} <= names
     stubs = contents(generator.OUTPUT)
     for name in names:
         assert {f"{name}_pb2.py", f"{name}_pb2.pyi", f"{name}_pb2_grpc.py"} <= stubs.keys()

@@ -5,6 +5,10 @@
 ...     client.create_domain("grid", ["up", "down", "left", "right"])
 ...     client.submit_policy("grid", "task-1", best_actions={(0, 0): [1], (0, 1): [1, 3]})
 ...     client.get_priors("grid", [(0, 0)]).probabilities
+
+Sessions (``Client.session``) learn against an environment stepped here;
+runs (``Client.start_run``, ``watch_run``, ...) learn the factory domains on
+the server.
 """
 
 from .client import Client
@@ -38,12 +42,14 @@ from .models import (
     SubmitResult,
     TieBreak,
 )
+from .session import Commit, Session, SessionSummary
 
 __all__ = [
     "ActionPriorsError",
     "AlreadyExists",
     "Cancelled",
     "Client",
+    "Commit",
     "Constant",
     "DataLoss",
     "Domain",
@@ -63,6 +69,8 @@ __all__ = [
     "Priors",
     "ResourceExhausted",
     "Schedule",
+    "Session",
+    "SessionSummary",
     "SubmitResult",
     "TieBreak",
     "Unauthenticated",

@@ -4,13 +4,22 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from types import TracebackType
-from typing import TYPE_CHECKING, TypeVar
+from typing import TypeVar
 
 import grpc
 import numpy as np
 import numpy.typing as npt
 
-from ._proto import domains_pb2, domains_pb2_grpc, priors_pb2, priors_pb2_grpc
+from ._proto import (
+    domains_pb2,
+    domains_pb2_grpc,
+    priors_pb2,
+    priors_pb2_grpc,
+    runs_pb2,
+    runs_pb2_grpc,
+    sessions_pb2,
+    sessions_pb2_grpc,
+)
 from .errors import translated
 from .models import (
     Domain,
@@ -23,10 +32,7 @@ from .models import (
     SubmitResult,
     key_to_proto,
 )
-
-if TYPE_CHECKING:
-    from ._proto import runs_pb2, runs_pb2_grpc
-    from .session import Session
+from .session import Session
 
 __all__ = ["Client"]
 
@@ -60,6 +66,8 @@ class Client:
         self._timeout = timeout
         self._domains = domains_pb2_grpc.DomainsStub(self._channel)
         self._priors = priors_pb2_grpc.PriorsStub(self._channel)
+        self._runs = runs_pb2_grpc.RunsStub(self._channel)
+        self._sessions = sessions_pb2_grpc.SessionsStub(self._channel)
 
     def close(self) -> None:
         """Closes the connection; calls in flight are cancelled."""
@@ -236,35 +244,22 @@ class Client:
 
     # Runs (server-side learning on the factory domains). Runs are described
     # and reported by the API's own messages: see runs_pb2 and runs.proto.
-    # The runs and sessions stubs are imported on use while runs.proto and
-    # sessions.proto are not yet part of proto/ on every branch.
-
-    def _runs(self) -> runs_pb2_grpc.RunsStub:
-        from ._proto import runs_pb2_grpc
-
-        return runs_pb2_grpc.RunsStub(self._channel)
 
     def start_run(self, spec: runs_pb2.RunSpec) -> runs_pb2.Run:
         """Validates and queues a learning run; a retry with its request_id starts nothing."""
-        return self._call(self._runs().StartRun, spec)
+        return self._call(self._runs.StartRun, spec)
 
     def get_run(self, run_id: str) -> runs_pb2.Run:
         """A run's record: state, spec, curves."""
-        from ._proto import runs_pb2
-
-        return self._call(self._runs().GetRun, runs_pb2.GetRunRequest(id=run_id))
+        return self._call(self._runs.GetRun, runs_pb2.GetRunRequest(id=run_id))
 
     def list_runs(self) -> list[runs_pb2.Run]:
         """Every run the server holds, oldest first."""
-        from ._proto import runs_pb2
-
-        return list(self._call(self._runs().ListRuns, runs_pb2.ListRunsRequest()).runs)
+        return list(self._call(self._runs.ListRuns, runs_pb2.ListRunsRequest()).runs)
 
     def cancel_run(self, run_id: str) -> runs_pb2.Run:
         """Stops a queued or running run; one that has ended comes back unchanged."""
-        from ._proto import runs_pb2
-
-        return self._call(self._runs().CancelRun, runs_pb2.CancelRunRequest(id=run_id))
+        return self._call(self._runs.CancelRun, runs_pb2.CancelRunRequest(id=run_id))
 
     def watch_run(self, run_id: str) -> Iterator[runs_pb2.RunEvent]:
         """The run's progress events until it ends (the last is its final state).
@@ -272,9 +267,7 @@ class Client:
         No deadline applies; stop early by closing the iterator (or breaking
         out of a for loop, which cancels the call when the generator is collected).
         """
-        from ._proto import runs_pb2
-
-        events = self._runs().WatchRun(runs_pb2.WatchRunRequest(id=run_id), metadata=self._metadata)
+        events = self._runs.WatchRun(runs_pb2.WatchRunRequest(id=run_id), metadata=self._metadata)
         try:
             with translated():
                 yield from events
@@ -301,9 +294,6 @@ class Client:
         ``session-<id>``) with ``weight`` and ``label``. ``seed`` makes it
         reproducible. Use it as a context manager; see ``Session``.
         """
-        from ._proto import sessions_pb2, sessions_pb2_grpc
-        from .session import Session
-
         opening = sessions_pb2.SessionOpen(
             domain=domain,
             settings=None if settings is None else settings.to_proto(),
@@ -313,7 +303,7 @@ class Client:
             weight=weight,
             label=label,
         )
-        return Session(sessions_pb2_grpc.SessionsStub(self._channel), opening, self._metadata)
+        return Session(self._sessions, opening, self._metadata)
 
 
 def _q_rows(

@@ -162,9 +162,18 @@ class Session:
     ) -> sessions_pb2.SessionResponse:
         """Sends one request and returns its reply, which must be of kind ``expected``."""
         self._requests.put(request)
-        with translated():
-            response = next(self._responses)
+        try:
+            with translated():
+                response = next(self._responses, None)
+            if response is None:
+                raise RuntimeError(f"the server ended the session before its `{expected}` reply")
+        except BaseException:
+            # The call has ended (a bad request, or the server went away):
+            # end the request iterator too, so its thread does not wait on.
+            self._requests.put(None)
+            raise
         kind = response.WhichOneof("kind")
         if kind != expected:
+            self.cancel()
             raise RuntimeError(f"expected a `{expected}` reply, got `{kind}`")
         return response
