@@ -9,8 +9,17 @@ training task is committed into one domain. Fresh test maps are then learnt
 twice, exploring with that prior and with a domain holding no policies (a
 uniform prior), and the first episodes compared.
 
+The prior can only carry what the training sessions learnt. With the
+defaults (Q starts at 0, reward only at the goal) a learner random-walks
+until its first success, which on 8x8 maps rarely comes within 300
+episodes: the committed policies then tie every action, the prior stays
+uniform, and both arms take the very same actions. The summary says how
+many training maps were solved; ``--train-initial-q 1`` makes the training
+sessions (only) explore optimistically, so that they solve their maps.
+
     python examples/frozenlake_transfer.py --quick                 # starts a server
     python examples/frozenlake_transfer.py --server 127.0.0.1:50051 --seeds 5
+    python examples/frozenlake_transfer.py --train-initial-q 1
 
 Needs gymnasium (pip install -e 'clients/python[example]').
 """
@@ -18,6 +27,7 @@ Needs gymnasium (pip install -e 'clients/python[example]').
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import statistics
 import sys
@@ -94,8 +104,13 @@ def create_domain(client: Client, name: str) -> str:
     return name
 
 
-def compare(client: Client, args: argparse.Namespace, seed: int) -> tuple[list[Outcome], list[Outcome]]:
-    """Trains a prior on ``train_tasks`` maps, then learns each test map with and without it."""
+def compare(
+    client: Client, args: argparse.Namespace, seed: int
+) -> tuple[list[Outcome], list[Outcome], list[Outcome]]:
+    """Trains a prior on ``train_tasks`` maps, then learns each test map with and without it.
+
+    Returns the training maps' outcomes, then the test maps' with and without the prior.
+    """
     settings = LearnerSettings(
         epsilon=Exponential(start=0.5, decay=0.97, floor=0.05),
         learning_rate=0.5,
@@ -104,17 +119,23 @@ def compare(client: Client, args: argparse.Namespace, seed: int) -> tuple[list[O
     )
     prior = create_domain(client, f"frozenlake-prior-{seed}")
     uniform = create_domain(client, f"frozenlake-uniform-{seed}")
+    # A training map that is never solved commits a policy with every action
+    # tied (all Q values equal), which adds nothing but uniform counts.
+    training_settings = dataclasses.replace(settings, initial_q=args.train_initial_q)
     base = 1_000 * seed
+    training = []
     for task in range(args.train_tasks):
         desc = generate_random_map(args.size, args.frozen, seed=base + task)
-        learn(client, prior, desc, args.train_episodes, settings, base + task, commit=True)
+        training.append(
+            learn(client, prior, desc, args.train_episodes, training_settings, base + task, True)
+        )
     with_prior, without = [], []
     for task in range(args.test_tasks):
         desc = generate_random_map(args.size, args.frozen, seed=base + 500 + task)
         session_seed = base + 500 + task
         with_prior.append(learn(client, prior, desc, args.episodes, settings, session_seed, False))
         without.append(learn(client, uniform, desc, args.episodes, settings, session_seed, False))
-    return with_prior, without
+    return training, with_prior, without
 
 
 def summarise(label: str, outcomes: list[Outcome], episodes: int) -> str:
@@ -141,6 +162,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=3, help="independent repetitions")
     parser.add_argument("--size", type=int, default=8, help="map side")
     parser.add_argument("--frozen", type=float, default=0.8, help="probability of a frozen tile")
+    parser.add_argument(
+        "--train-initial-q",
+        type=float,
+        default=0.0,
+        help="initial Q of the training sessions only (1 explores optimistically); test maps use 0",
+    )
     parser.add_argument("--quick", action="store_true", help="a small version, for tests")
     parser.add_argument("--server", help="host:port of a running server (default: start one)")
     args = parser.parse_args(argv)
@@ -153,9 +180,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             local_server(os.environ.get("ACTION_PRIORS_BIN", REPO_ROOT / "target/release/action-priors"))
         )
         client = stack.enter_context(Client(address, timeout=None))
-        with_prior, without = [], []
+        training, with_prior, without = [], [], []
         for seed in range(args.seeds):
-            prior_outcomes, uniform_outcomes = compare(client, args, seed)
+            training_outcomes, prior_outcomes, uniform_outcomes = compare(client, args, seed)
+            training += training_outcomes
             with_prior += prior_outcomes
             without += uniform_outcomes
             print(
@@ -164,8 +192,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 flush=True,
             )
 
+    trained = sum(o.first_success is not None for o in training)
     print(f"{len(with_prior)} test maps ({args.size}x{args.size}), "
-          f"prior from {args.train_tasks} maps x {args.train_episodes} episodes per seed:")
+          f"prior from {args.train_tasks} maps x {args.train_episodes} episodes per seed "
+          f"(training maps solved at least once: {trained}/{len(training)}; "
+          f"mean training return {statistics.fmean(o.mean_return for o in training):.3f}):")
     print(summarise("with the prior", with_prior, args.episodes))
     print(summarise("uniform prior", without, args.episodes))
     gain = statistics.fmean(o.mean_return for o in with_prior) - statistics.fmean(

@@ -15,11 +15,12 @@ def test_the_frozenlake_example_compares_learning_with_and_without_the_prior(ser
         [sys.executable, str(EXAMPLE), "--quick", "--server", server],
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=60,
         check=False,
     )
 
     assert result.returncode == 0, result.stderr
     assert "with the prior: mean return over the first 20 episodes" in result.stdout
     assert "uniform prior: mean return over the first 20 episodes" in result.stdout
+    assert "training maps solved at least once:" in result.stdout
     assert "difference in mean return:" in result.stdout
