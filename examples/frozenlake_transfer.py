@@ -9,17 +9,19 @@ training task is committed into one domain. Fresh test maps are then learnt
 twice, exploring with that prior and with a domain holding no policies (a
 uniform prior), and the first episodes compared.
 
-The prior can only carry what the training sessions learnt. With the
-defaults (Q starts at 0, reward only at the goal) a learner random-walks
-until its first success, which on 8x8 maps rarely comes within 300
-episodes: the committed policies then tie every action, the prior stays
-uniform, and both arms take the very same actions. The summary says how
-many training maps were solved; ``--train-initial-q 1`` makes the training
-sessions (only) explore optimistically, so that they solve their maps.
+The prior can only carry what the training sessions learnt. With Q starting
+at 0 and reward only at the goal, a learner random-walks until its first
+success, which on 8x8 maps rarely comes within 300 episodes: the committed
+policies then tie every action and the prior stays uniform. The training
+sessions therefore start Q at 1 (optimistic exploration, so that they solve
+their maps); both test arms start it at 0, so the comparison is between the
+same learner with and without the prior. ``--train-initial-q 0`` shows what
+happens when the training tasks are not solved (no gain: measured 0.001
+against 0.001). The summary says how many maps each arm solved.
 
     python examples/frozenlake_transfer.py --quick                 # starts a server
     python examples/frozenlake_transfer.py --server 127.0.0.1:50051 --seeds 5
-    python examples/frozenlake_transfer.py --train-initial-q 1
+    python examples/frozenlake_transfer.py --train-initial-q 0
 
 Needs gymnasium (pip install -e 'clients/python[example]').
 """
@@ -165,7 +167,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--train-initial-q",
         type=float,
-        default=0.0,
+        default=1.0,
         help="initial Q of the training sessions only (1 explores optimistically); test maps use 0",
     )
     parser.add_argument("--quick", action="store_true", help="a small version, for tests")
