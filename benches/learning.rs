@@ -156,7 +156,9 @@ fn session_steps(c: &mut Criterion) {
     group.finish();
 }
 
-/// The fixed factory, a 4-component task, uniform exploration, one repeat.
+/// The fixed factory, a 4-component task, uniform exploration, 8 repeats:
+/// long enough (about half a second) that the fixed costs of a call are
+/// small beside the learning.
 fn run_spec() -> RunSpec {
     RunSpec {
         environment: proto::Environment::Fixed.into(),
@@ -169,8 +171,8 @@ fn run_spec() -> RunSpec {
             kind: PriorKind::Uniform.into(),
             ..Default::default()
         }),
-        episodes: 300,
-        repeats: 1,
+        episodes: 500,
+        repeats: 8,
         seed: 42,
         ..Default::default()
     }
