@@ -136,6 +136,7 @@ async fn start() -> Servers {
     let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
     tokio::spawn(
         Server::builder()
+            .tcp_nodelay(true)
             .add_service(PriorsServer::new(Echo))
             .serve_with_incoming(incoming),
     );

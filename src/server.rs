@@ -102,11 +102,12 @@ impl Application {
         let rate = settings.rate_limit_per_second.map(|per_second| {
             RateLimiter::new(per_second, settings.rate_limit_burst.unwrap_or(per_second))
         });
+        // Small unary calls and session steps must not wait on Nagle's
+        // algorithm for the client's delayed acknowledgement.
+        let server = Server::builder().tcp_nodelay(true);
         let server = match tls_config(&settings)? {
-            Some(tls) => Server::builder()
-                .tls_config(tls)
-                .map_err(ServerError::Tls)?,
-            None => Server::builder(),
+            Some(tls) => server.tls_config(tls).map_err(ServerError::Tls)?,
+            None => server,
         };
         // Start-up and shut-down serve no calls, so blocking on the store's
         // disk there stalls nothing.
