@@ -20,6 +20,9 @@ use std::io::{BufRead, Write};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use tonic::Status;
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::service::Interceptor;
+use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Channel, Endpoint};
 
 use crate::grpc::proto::domains_client::DomainsClient;
@@ -41,6 +44,8 @@ pub enum TransferError {
         url: String,
         source: tonic::transport::Error,
     },
+    #[error("the token is not a valid header value (printable ASCII)")]
+    Token,
     #[error("cannot connect to {url}: {source}")]
     Connect {
         url: String,
@@ -90,7 +95,44 @@ pub struct ImportSummary {
     pub duplicates: usize,
 }
 
-pub async fn connect(url: &str) -> Result<Channel, TransferError> {
+/// A connection to a server that sends the caller's bearer token, when one
+/// is given, with every call.
+pub type Connection = InterceptedService<Channel, Bearer>;
+
+/// Adds `authorization: Bearer TOKEN` to every request; nothing without a token.
+#[derive(Clone, Debug)]
+pub struct Bearer(Option<MetadataValue<Ascii>>);
+
+impl Interceptor for Bearer {
+    fn call(&mut self, mut request: tonic::Request<()>) -> Result<tonic::Request<()>, Status> {
+        if let Some(value) = &self.0 {
+            request
+                .metadata_mut()
+                .insert("authorization", value.clone());
+        }
+        Ok(request)
+    }
+}
+
+/// `channel`, authenticating with `token` when there is one.
+pub fn authenticated(channel: Channel, token: Option<&str>) -> Result<Connection, TransferError> {
+    let value = token
+        .map(|token| {
+            format!("Bearer {token}")
+                .parse()
+                .map_err(|_| TransferError::Token)
+        })
+        .transpose()?;
+    Ok(InterceptedService::new(channel, Bearer(value)))
+}
+
+/// Connects to the server at `url`, authenticating with `token` if given.
+pub async fn connect(url: &str, token: Option<&str>) -> Result<Connection, TransferError> {
+    let channel = connect_channel(url).await?;
+    authenticated(channel, token)
+}
+
+async fn connect_channel(url: &str) -> Result<Channel, TransferError> {
     let endpoint = Endpoint::from_shared(url.to_owned()).map_err(|source| TransferError::Url {
         url: url.to_owned(),
         source,
@@ -106,7 +148,7 @@ pub async fn connect(url: &str) -> Result<Channel, TransferError> {
 
 /// Writes `domain` and its priors to `out`; returns the number of keys.
 pub async fn export(
-    channel: Channel,
+    channel: Connection,
     domain: &str,
     out: &mut impl Write,
 ) -> Result<usize, TransferError> {
@@ -144,7 +186,10 @@ pub async fn export(
 }
 
 /// Recreates the domain written by [`export`] and loads its evidence.
-pub async fn import(channel: Channel, input: impl BufRead) -> Result<ImportSummary, TransferError> {
+pub async fn import(
+    channel: Connection,
+    input: impl BufRead,
+) -> Result<ImportSummary, TransferError> {
     let mut lines = input.lines().enumerate().map(|(i, line)| (i + 1, line));
     let (line, first) = lines.next().ok_or(TransferError::Line {
         line: 1,

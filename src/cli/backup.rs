@@ -7,13 +7,12 @@ use std::io::{BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use clap::Args;
-use tonic::transport::Channel;
 
 use super::{CliError, ServerArg};
 use crate::grpc::proto::BackupRequest;
 use crate::grpc::proto::admin_client::AdminClient;
 use crate::store::{BackupSummary, SledStore, backup};
-use crate::transfer::TransferError;
+use crate::transfer::{Connection, TransferError};
 
 #[derive(Debug, Args)]
 pub struct BackupArgs {
@@ -39,7 +38,7 @@ pub struct RestoreArgs {
 
 /// Downloads a backup beside `out`, checks it end to end, then renames it
 /// into place: `out` is never left holding a partial backup.
-pub async fn download(channel: Channel, out: &Path) -> Result<BackupSummary, CliError> {
+pub async fn download(channel: Connection, out: &Path) -> Result<BackupSummary, CliError> {
     let mut partial = OsString::from(out);
     partial.push(".partial");
     let partial = PathBuf::from(partial);
@@ -55,7 +54,7 @@ pub async fn download(channel: Channel, out: &Path) -> Result<BackupSummary, Cli
     result
 }
 
-async fn download_to(channel: Channel, path: &Path) -> Result<(), CliError> {
+async fn download_to(channel: Connection, path: &Path) -> Result<(), CliError> {
     let mut stream = AdminClient::new(channel)
         .backup(BackupRequest {})
         .await

@@ -83,6 +83,16 @@ pub struct ServerArg {
         default_value = "http://127.0.0.1:50051"
     )]
     pub url: String,
+    /// The bearer token to call with (needed when the server has a tokens
+    /// file); prefer the environment variable, which stays out of `ps`.
+    #[arg(long, env = "ACTION_PRIORS_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+}
+
+impl ServerArg {
+    pub async fn connect(&self) -> Result<transfer::Connection, TransferError> {
+        transfer::connect(&self.url, self.token.as_deref()).await
+    }
 }
 
 #[derive(Debug, Args)]
@@ -155,7 +165,7 @@ async fn run_async(log_format: LogFormat, command: Command) -> Result<(), CliErr
     match command {
         Command::Serve(settings) => serve(settings).await,
         Command::Export(args) => {
-            let channel = transfer::connect(&args.server.url).await?;
+            let channel = args.server.connect().await?;
             let mut out = BufWriter::new(std::io::stdout().lock());
             let keys = transfer::export(channel, &args.domain, &mut out).await?;
             out.flush().map_err(TransferError::from)?;
@@ -163,7 +173,7 @@ async fn run_async(log_format: LogFormat, command: Command) -> Result<(), CliErr
             Ok(())
         }
         Command::Import(args) => {
-            let channel = transfer::connect(&args.server.url).await?;
+            let channel = args.server.connect().await?;
             let summary = transfer::import(channel, std::io::stdin().lock()).await?;
             tracing::info!(
                 domain = summary.domain,
@@ -175,7 +185,7 @@ async fn run_async(log_format: LogFormat, command: Command) -> Result<(), CliErr
             Ok(())
         }
         Command::Backup(args) => {
-            let channel = transfer::connect(&args.server.url).await?;
+            let channel = args.server.connect().await?;
             let summary = backup::download(channel, &args.out).await?;
             tracing::info!(
                 out = %args.out.display(),

@@ -3,7 +3,6 @@
 use std::path::PathBuf;
 
 use indicatif::{ProgressBar, ProgressStyle};
-use tonic::transport::Channel;
 
 use super::{CliError, ServerArg};
 use crate::experiment::{Point, Series, plot};
@@ -14,7 +13,7 @@ use crate::grpc::proto::{
 };
 use crate::grpc::{proto_schedule, run_record};
 use crate::learner::Schedule;
-use crate::transfer;
+use crate::transfer::Connection;
 
 #[derive(Debug, clap::Subcommand)]
 pub enum RunCommand {
@@ -174,8 +173,8 @@ impl StartArgs {
     }
 }
 
-async fn client(server: &ServerArg) -> Result<RunsClient<Channel>, CliError> {
-    Ok(RunsClient::new(transfer::connect(&server.url).await?))
+async fn client(server: &ServerArg) -> Result<RunsClient<Connection>, CliError> {
+    Ok(RunsClient::new(server.connect().await?))
 }
 
 pub async fn run(command: RunCommand) -> Result<(), CliError> {
@@ -232,7 +231,7 @@ pub async fn run(command: RunCommand) -> Result<(), CliError> {
 }
 
 /// Follows a run with a progress bar over all its episodes; returns its final state.
-async fn watch(runs: &mut RunsClient<Channel>, id: String) -> Result<RunState, CliError> {
+async fn watch(runs: &mut RunsClient<Connection>, id: String) -> Result<RunState, CliError> {
     let run = runs
         .get_run(GetRunRequest { id: id.clone() })
         .await?

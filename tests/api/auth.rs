@@ -216,3 +216,35 @@ async fn the_line_printed_by_token_new_added_to_a_tokens_file_authenticates() {
     domains.create_domain(create(GRID)).await.unwrap();
     domains.get_domain(get(GRID)).await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_command_line_clients_call_with_the_token_they_are_given() {
+    let app = spawn_secured(&[("reader", "read:*")]).await;
+    let export = |token: Option<&str>| {
+        let mut command = Command::new(env!("CARGO_BIN_EXE_action-priors"));
+        command.args([
+            "export",
+            "--domain",
+            GRID,
+            "--server",
+            &format!("http://{}", app.addr),
+        ]);
+        command.env_remove("ACTION_PRIORS_TOKEN");
+        if let Some(token) = token {
+            command.env("ACTION_PRIORS_TOKEN", token);
+        }
+        command.output().unwrap()
+    };
+    let refused = tokio::task::block_in_place(|| export(None));
+    assert!(!refused.status.success());
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(stderr.contains("token"), "{stderr}");
+    let exported = tokio::task::block_in_place(|| export(Some(&app.tokens["reader"])));
+    assert!(
+        exported.status.success(),
+        "{}",
+        String::from_utf8_lossy(&exported.stderr)
+    );
+    let first_line = String::from_utf8(exported.stdout).unwrap();
+    assert!(first_line.contains(GRID), "{first_line}");
+}

@@ -47,22 +47,32 @@ fn without_figures(
 async fn export_then_import_into_a_fresh_server_reproduces_every_count_exactly() {
     let source = spawn_app_with_awkward_counts().await;
     let mut file = Vec::new();
-    let keys = transfer::export(source.channel.clone(), GRID, &mut file)
-        .await
-        .unwrap();
+    let keys = transfer::export(
+        transfer::authenticated(source.channel.clone(), None).unwrap(),
+        GRID,
+        &mut file,
+    )
+    .await
+    .unwrap();
     let target = spawn_app().await;
 
-    let summary = transfer::import(target.channel.clone(), &file[..])
-        .await
-        .unwrap();
+    let summary = transfer::import(
+        transfer::authenticated(target.channel.clone(), None).unwrap(),
+        &file[..],
+    )
+    .await
+    .unwrap();
 
     assert_eq!((summary.keys, summary.duplicates), (keys, 0));
     let expected = without_figures(source.state(GRID).await);
     assert_eq!(without_figures(target.state(GRID).await), expected);
 
-    let again = transfer::import(target.channel.clone(), &file[..])
-        .await
-        .unwrap();
+    let again = transfer::import(
+        transfer::authenticated(target.channel.clone(), None).unwrap(),
+        &file[..],
+    )
+    .await
+    .unwrap();
     assert_eq!(again.duplicates, again.policies);
     assert_eq!(without_figures(target.state(GRID).await), expected);
 }
