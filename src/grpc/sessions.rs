@@ -208,7 +208,9 @@ impl Session {
                 None => break End::HalfClosed,
             }
         };
-        self.close().await?;
+        // Only an explicit close commits: a stream that merely ends may be a
+        // client that gave up (a cancelled call can look like a half-close).
+        self.close(end == End::Closed).await?;
         self.end = end;
         Ok(())
     }
@@ -290,9 +292,9 @@ impl Session {
     }
 
     /// Commits the greedy policy if the open asked for it, then says goodbye.
-    async fn close(&mut self) -> Result<(), Status> {
+    async fn close(&mut self, commit_if_asked: bool) -> Result<(), Status> {
         let learning = self.learning.as_mut().ok_or(SessionError::NotOpen)?;
-        let commit = match learning.commit.clone() {
+        let commit = match learning.commit.clone().filter(|_| commit_if_asked) {
             None => None,
             Some(plan) => {
                 if learning.learner.state_count() == 0 {

@@ -276,12 +276,25 @@ async fn closing_with_commit_submits_the_greedy_policy_by_observation_once() {
         client.step(step).await.unwrap();
     }
     let first = client.close().await;
-    // The same steps with the same seed: the same policy, by half-close.
+    // The same steps with the same seed: the same policy.
     let (mut again, _) = Client::open(&app, committing()).await;
-    for step in episode {
+    for step in episode.clone() {
         again.step(step).await.unwrap();
     }
-    let second = again.half_close().await;
+    let second = again.close().await;
+    // A stream that only ends commits nothing: it may be a client giving up.
+    let (mut abandoned, _) = Client::open(
+        &app,
+        SessionOpen {
+            policy_id: "other".into(),
+            ..committing()
+        },
+    )
+    .await;
+    for step in episode {
+        abandoned.step(step).await.unwrap();
+    }
+    assert_eq!(abandoned.half_close().await.commit, None);
 
     let commit = |domain_version, duplicate| {
         Some(SessionCommit {

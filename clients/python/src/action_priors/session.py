@@ -27,6 +27,13 @@ class Commit:
     """The same policy had been committed before: nothing was counted this time."""
 
 
+class _Abandon(Exception):
+    """Raised by the request iterator to have gRPC cancel the stream."""
+
+
+_ABANDON = _Abandon()
+
+
 @dataclass(frozen=True)
 class SessionSummary:
     """What the server reports when a session closes."""
@@ -62,9 +69,11 @@ class Session:
     def __init__(self, stub: sessions_pb2_grpc.SessionsStub, open: sessions_pb2.SessionOpen,
                  metadata: Sequence[tuple[str, str]]) -> None:
         """Opens the stream; use ``Client.session`` rather than this."""
-        self._requests: queue.SimpleQueue[sessions_pb2.SessionRequest | None] = queue.SimpleQueue()
+        self._requests: queue.SimpleQueue[sessions_pb2.SessionRequest | None | _Abandon] = (
+            queue.SimpleQueue()
+        )
         self._responses: Iterator[sessions_pb2.SessionResponse] = stub.Learn(
-            iter(self._requests.get, None), metadata=metadata
+            self._outgoing(), metadata=metadata
         )
         opened = self._exchange(sessions_pb2.SessionRequest(open=open), "opened").opened
         self.session_id: str = opened.session_id
@@ -140,8 +149,21 @@ class Session:
 
     def cancel(self) -> None:
         """Abandons the session: the stream is cancelled and nothing is committed."""
-        self._requests.put(None)
+        # Never a plain end of the requests: that half-closes the stream, which
+        # the server takes as a close (and commits, if so opened). A request
+        # iterator that raises makes gRPC cancel the call instead.
+        self._requests.put(_ABANDON)
         self._responses.cancel()  # type: ignore[attr-defined]
+
+    def _outgoing(self) -> Iterator[sessions_pb2.SessionRequest]:
+        """The requests put on the queue, until None (a close) or an abandon."""
+        while True:
+            request = self._requests.get()
+            if request is None:
+                return
+            if isinstance(request, _Abandon):
+                raise _Abandon()
+            yield request
 
     def __enter__(self) -> Session:
         return self
