@@ -4,12 +4,12 @@
 
 use std::ops::ControlFlow;
 
-use action_priors::domain::{FactoryTask, KeyScheme, Layout, Task};
-use action_priors::experiment::PriorSource;
-use action_priors::learner::{ExplorationPrior, LearnerConfig, QTable, learn};
-use action_priors::mdp::DenseMdp;
-use action_priors::prior::{PriorTable, Pseudocount};
-use action_priors::solver::value_iteration;
+use action_priors::engine::domain::{FactoryTask, KeyScheme, Layout, Task};
+use action_priors::engine::learner::{ExplorationPrior, LearnerConfig, QTable, learn};
+use action_priors::engine::mdp::DenseMdp;
+use action_priors::engine::prior::{PriorTable, Pseudocount};
+use action_priors::engine::run::PriorSource;
+use action_priors::engine::solver::value_iteration;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;

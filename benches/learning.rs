@@ -7,19 +7,19 @@
 use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
-use action_priors::config::ServeSettings;
-use action_priors::grpc::proto::domains_client::DomainsClient;
-use action_priors::grpc::proto::runs_client::RunsClient;
-use action_priors::grpc::proto::session_request::Kind;
-use action_priors::grpc::proto::sessions_client::SessionsClient;
-use action_priors::grpc::proto::{
+use action_priors::engine::run;
+use action_priors::service::config::ServeSettings;
+use action_priors::service::grpc::proto::domains_client::DomainsClient;
+use action_priors::service::grpc::proto::runs_client::RunsClient;
+use action_priors::service::grpc::proto::session_request::Kind;
+use action_priors::service::grpc::proto::sessions_client::SessionsClient;
+use action_priors::service::grpc::proto::{
     self, CreateDomainRequest, Domain, GetRunRequest, Key, KeyKind, PriorChoice, PriorKind,
     RunSpec, SessionOpen, SessionRequest, SessionResponse, SessionStep, TaskChoice, TaskComponents,
     WatchRunRequest, task_choice,
 };
-use action_priors::grpc::run_record;
-use action_priors::run;
-use action_priors::server::Application;
+use action_priors::service::grpc::run_record;
+use action_priors::service::server::Application;
 use clap::Parser;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use tokio::runtime::Runtime;

@@ -7,17 +7,17 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
-use action_priors::config::ServeSettings;
-use action_priors::grpc::proto::domains_client::DomainsClient;
-use action_priors::grpc::proto::priors_client::PriorsClient;
-use action_priors::grpc::proto::priors_server::{Priors, PriorsServer};
-use action_priors::grpc::proto::{
+use action_priors::service::config::ServeSettings;
+use action_priors::service::grpc::proto::domains_client::DomainsClient;
+use action_priors::service::grpc::proto::priors_client::PriorsClient;
+use action_priors::service::grpc::proto::priors_server::{Priors, PriorsServer};
+use action_priors::service::grpc::proto::{
     CreateDomainRequest, Domain, ExploreRequest, ExploreResponse, ExportPriorsRequest,
     GetPriorsRequest, GetPriorsResponse, Key, KeyKind, ListPoliciesRequest, ListPoliciesResponse,
     PolicyEntry, Prior, RetractPolicyRequest, RetractPolicyResponse, SubmitPolicyRequest,
     SubmitPolicyResponse,
 };
-use action_priors::server::Application;
+use action_priors::service::server::Application;
 use clap::Parser;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use tokio::runtime::Runtime;

@@ -4,13 +4,13 @@ use std::cmp::Reverse;
 use std::collections::{BinaryHeap, HashMap, VecDeque};
 use std::sync::Arc;
 
-use action_priors::domain::{
+use action_priors::engine::domain::{
     Action, DomainError, FactoryState, FactoryTask, HandPrior, KeyScheme, Layout, N_ACTIONS,
     N_COMPONENTS, Status, Task, Terrain, hand_prior_counts,
 };
-use action_priors::mdp::DenseMdp;
-use action_priors::prior::Key;
-use action_priors::solver::value_iteration;
+use action_priors::engine::mdp::DenseMdp;
+use action_priors::engine::prior::Key;
+use action_priors::engine::solver::value_iteration;
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 

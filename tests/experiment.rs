@@ -3,7 +3,8 @@
 
 use std::process::Command;
 
-use action_priors::experiment::{self, Figure, FigureData, Settings};
+use action_priors::engine::experiment::{self, Figure, FigureData, Settings};
+use action_priors::engine::run;
 
 fn quick(figure: Figure, threads: usize) -> FigureData {
     let pool = rayon::ThreadPoolBuilder::new()
@@ -32,9 +33,8 @@ fn a_learned_prior_beats_uniform_exploration_early_in_fig2() {
     let learned = data.series("learned").unwrap();
     // The margin is two standard errors of the difference of the early means,
     // from the runs' own spread (the mean per-episode standard deviation).
-    let spread = |s: &experiment::Series| {
-        s.points[..early].iter().map(|p| p.std).sum::<f64>() / early as f64
-    };
+    let spread =
+        |s: &run::Series| s.points[..early].iter().map(|p| p.std).sum::<f64>() / early as f64;
     let runs = data.protocol.runs as f64;
     let margin = 2.0 * ((spread(uniform).powi(2) + spread(learned).powi(2)) / runs).sqrt();
     let gain = learned.mean_of_first(early) - uniform.mean_of_first(early);

@@ -2,13 +2,13 @@
 
 use std::sync::Arc;
 
-use action_priors::domain::{FactoryTask, KeyScheme, Layout, Task};
-use action_priors::learner::{
+use action_priors::engine::domain::{FactoryTask, KeyScheme, Layout, Task};
+use action_priors::engine::learner::{
     ExplorationDraw, Observation, OnlineConfig, OnlineError, OnlineQsap, Schedule, TieBreak,
 };
-use action_priors::mdp::StateId;
-use action_priors::prior::{Key, PriorTable, Pseudocount};
-use action_priors::solver::value_iteration;
+use action_priors::engine::mdp::StateId;
+use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
+use action_priors::engine::solver::value_iteration;
 
 fn config() -> OnlineConfig {
     OnlineConfig {

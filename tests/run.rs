@@ -2,9 +2,9 @@
 
 use std::ops::ControlFlow;
 
-use action_priors::domain::KeyScheme;
-use action_priors::learner::LearnerConfig;
-use action_priors::run::{
+use action_priors::engine::domain::KeyScheme;
+use action_priors::engine::learner::LearnerConfig;
+use action_priors::engine::run::{
     Accumulate, Environment, PriorChoice, RunError, RunEvent, RunSpec, TaskChoice, execute,
 };
 
@@ -25,7 +25,7 @@ fn spec() -> RunSpec {
     }
 }
 
-fn run_to_end(spec: &RunSpec) -> action_priors::run::RunOutcome {
+fn run_to_end(spec: &RunSpec) -> action_priors::engine::run::RunOutcome {
     execute(spec, None, |_| ControlFlow::Continue(())).unwrap()
 }
 
@@ -85,11 +85,11 @@ fn a_lifelong_run_finishes_every_task_and_learns_cheaper_with_its_prior() {
     assert_eq!(finished, (0..8).collect::<Vec<_>>());
     let scratch = run_to_end(&from_scratch);
     // Same seed: the same tasks in the same order.
-    let components = |o: &action_priors::run::RunOutcome| -> Vec<_> {
+    let components = |o: &action_priors::engine::run::RunOutcome| -> Vec<_> {
         o.tasks.iter().map(|t| t.components.clone()).collect()
     };
     assert_eq!(components(&scratch), components(&lifelong));
-    let late = |o: &action_priors::run::RunOutcome| {
+    let late = |o: &action_priors::engine::run::RunOutcome| {
         o.tasks[4..].iter().map(|t| t.mean_reward()).sum::<f64>()
     };
     assert!(late(&lifelong) > late(&scratch));

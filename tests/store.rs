@@ -3,9 +3,12 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use action_priors::model::{DomainName, DomainSpec, KeyKind, PolicyEntry, PolicySubmission};
-use action_priors::prior::{Key, PriorTable, Pseudocount};
-use action_priors::store::{PriorStore, SledStore, StoreError, sled_store::LAYOUT_VERSION};
+use action_priors::engine::prior::KeyKind;
+use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
+use action_priors::service::model::{DomainName, DomainSpec, PolicyEntry, PolicySubmission};
+use action_priors::service::store::{
+    PriorStore, SledStore, StoreError, sled_store::LAYOUT_VERSION,
+};
 use proptest::prelude::*;
 
 /// A key, its tied-best actions.

@@ -5,11 +5,12 @@
 
 use std::sync::LazyLock;
 
-use action_priors::grpc::proto::{
+use action_priors::service::grpc::proto::{
     CreateDomainRequest, ExploreRequest, GetPriorsRequest, SubmitPolicyRequest,
 };
-use action_priors::grpc::validation;
-use action_priors::model::{DomainName, DomainSpec, KeyKind};
+use action_priors::service::grpc::validation;
+use action_priors::engine::prior::KeyKind;
+use action_priors::service::model::{DomainName, DomainSpec};
 use libfuzzer_sys::fuzz_target;
 use prost::Message;
 

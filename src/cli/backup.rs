@@ -9,10 +9,11 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 
 use super::{CliError, ServerArg};
-use crate::grpc::proto::BackupRequest;
-use crate::grpc::proto::admin_client::AdminClient;
-use crate::store::{BackupSummary, SledStore, backup};
-use crate::transfer::{Connection, TransferError};
+use crate::client::Connection;
+use crate::client::transfer::TransferError;
+use crate::service::grpc::proto::BackupRequest;
+use crate::service::grpc::proto::admin_client::AdminClient;
+use crate::service::store::{BackupSummary, SledStore, backup};
 
 #[derive(Debug, Args)]
 pub struct BackupArgs {

@@ -5,9 +5,9 @@ use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::domain::KeyScheme;
-use crate::experiment::{self, Figure, Settings};
-use crate::learner::{ExplorationDraw, Schedule, TieBreak};
+use crate::engine::domain::KeyScheme;
+use crate::engine::experiment::{self, Figure, Settings};
+use crate::engine::learner::{ExplorationDraw, Schedule, TieBreak};
 
 #[derive(Debug, clap::Args)]
 pub struct ExperimentArgs {
@@ -46,7 +46,7 @@ pub struct ExperimentArgs {
     #[arg(long, default_value_t = 0.99)]
     pub gamma: f64,
     /// Steps after which an episode is cut.
-    #[arg(long, default_value_t = crate::learner::DEFAULT_STEP_CAP)]
+    #[arg(long, default_value_t = crate::engine::learner::DEFAULT_STEP_CAP)]
     pub step_cap: u64,
     /// Initial Q values.
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]

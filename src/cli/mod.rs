@@ -11,12 +11,13 @@ use std::io::{BufWriter, Write};
 
 use clap::{Args, Parser, Subcommand};
 
-use crate::auth::{self, Grant, NewTokenError};
-use crate::config::ServeSettings;
-use crate::server::{Application, ServerError};
-use crate::store::BackupFileError;
-use crate::telemetry::{self, LogFormat};
-use crate::transfer::{self, TransferError};
+use crate::client::transfer::{self, TransferError};
+use crate::client::{self, ConnectError, Connection};
+use crate::service::auth::{self, Grant, NewTokenError};
+use crate::service::config::ServeSettings;
+use crate::service::server::{Application, ServerError};
+use crate::service::store::BackupFileError;
+use crate::service::telemetry::{self, LogFormat};
 
 #[derive(Debug, Parser)]
 #[command(name = "action-priors", version, about)]
@@ -90,8 +91,8 @@ pub struct ServerArg {
 }
 
 impl ServerArg {
-    pub async fn connect(&self) -> Result<transfer::Connection, TransferError> {
-        transfer::connect(&self.url, self.token.as_deref()).await
+    pub async fn connect(&self) -> Result<Connection, ConnectError> {
+        client::connect(&self.url, self.token.as_deref()).await
     }
 }
 
@@ -116,6 +117,8 @@ pub enum CliError {
     Telemetry(#[from] tracing_subscriber::util::TryInitError),
     #[error(transparent)]
     Server(#[from] ServerError),
+    #[error(transparent)]
+    Connect(#[from] ConnectError),
     #[error(transparent)]
     Transfer(#[from] TransferError),
     #[error(transparent)]

@@ -5,15 +5,16 @@ use std::path::PathBuf;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::{CliError, ServerArg};
-use crate::experiment::{Point, Series, plot};
-use crate::grpc::proto::runs_client::RunsClient;
-use crate::grpc::proto::{
+use crate::client::Connection;
+use crate::engine::experiment::plot;
+use crate::engine::learner::Schedule;
+use crate::engine::run::{Point, Series};
+use crate::service::grpc::proto::runs_client::RunsClient;
+use crate::service::grpc::proto::{
     self, CancelRunRequest, GetRunRequest, ListRunsRequest, Run, RunSpec, RunState,
     WatchRunRequest, task_choice,
 };
-use crate::grpc::{proto_schedule, run_record};
-use crate::learner::Schedule;
-use crate::transfer::Connection;
+use crate::service::grpc::{proto_schedule, run_record};
 
 #[derive(Debug, clap::Subcommand)]
 pub enum RunCommand {

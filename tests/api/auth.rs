@@ -2,19 +2,19 @@
 
 use std::process::Command;
 
-use action_priors::config::ServeSettings;
-use action_priors::grpc::proto::domains_client::DomainsClient;
-use action_priors::grpc::proto::{
+use action_priors::service::config::ServeSettings;
+use action_priors::service::grpc::proto::domains_client::DomainsClient;
+use action_priors::service::grpc::proto::{
     CreateDomainRequest, DeleteDomainRequest, Domain, GetDomainRequest, GetPriorsRequest,
     ListDomainsRequest,
 };
-use action_priors::server::{Application, ServerError};
+use action_priors::service::server::{Application, ServerError};
 use tonic::Code;
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_client::HealthClient;
 
 use crate::helpers::{
-    Bearer, GRID, TestApp, best, grid_domain, key, policy, spawn_app_with, spawn_app_with_tokens,
+    GRID, TestApp, bearer, best, grid_domain, key, policy, spawn_app_with, spawn_app_with_tokens,
     spawn_app_with_tokens_and,
 };
 
@@ -52,7 +52,7 @@ async fn calls_without_a_token_or_with_an_unknown_one_are_unauthenticated() {
     let app = spawn_secured(&[]).await;
     let status = app.domains.clone().get_domain(get(GRID)).await.unwrap_err();
     assert_eq!(status.code(), Code::Unauthenticated, "{status:?}");
-    let mut stranger = DomainsClient::with_interceptor(app.channel.clone(), Bearer::new("guess"));
+    let mut stranger = DomainsClient::with_interceptor(app.channel.clone(), bearer("guess"));
     let status = stranger.get_domain(get(GRID)).await.unwrap_err();
     assert_eq!(status.code(), Code::Unauthenticated, "{status:?}");
 }
@@ -212,7 +212,7 @@ async fn the_line_printed_by_token_new_added_to_a_tokens_file_authenticates() {
         settings.tokens_file = Some(path);
     })
     .await;
-    let mut domains = DomainsClient::with_interceptor(app.channel.clone(), Bearer::new(&token));
+    let mut domains = DomainsClient::with_interceptor(app.channel.clone(), bearer(&token));
     domains.create_domain(create(GRID)).await.unwrap();
     domains.get_domain(get(GRID)).await.unwrap();
 }

@@ -5,15 +5,15 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
-use action_priors::grpc::proto::admin_client::AdminClient;
-use action_priors::grpc::proto::priors_client::PriorsClient;
-use action_priors::grpc::proto::{
+use action_priors::engine::prior::Key;
+use action_priors::service::grpc::proto::admin_client::AdminClient;
+use action_priors::service::grpc::proto::priors_client::PriorsClient;
+use action_priors::service::grpc::proto::{
     BackupRequest, Domain, ListDomainsRequest, ListPoliciesRequest, PolicyInfo, Prior,
     RetractPolicyRequest,
 };
-use action_priors::model::DomainName;
-use action_priors::prior::Key;
-use action_priors::store::{BackupFileError, PriorStore, SledStore};
+use action_priors::service::model::DomainName;
+use action_priors::service::store::{BackupFileError, PriorStore, SledStore};
 
 use crate::helpers::{
     GRID, TestApp, best, connect, grid_domain, policy, q, spawn_app_in, spawn_app_with_grid,

@@ -1,6 +1,6 @@
 //! Every kind of bad input gets a status naming the field and changes nothing.
 
-use action_priors::grpc::proto::{Domain, ExploreRequest, KeyKind, SubmitPolicyRequest};
+use action_priors::service::grpc::proto::{Domain, ExploreRequest, KeyKind, SubmitPolicyRequest};
 use tonic::{Code, Status};
 
 use crate::domains::domain_names;

@@ -1,5 +1,5 @@
 use crate::helpers::{best, connect, spawn_app_with_grid, weighted};
-use action_priors::grpc::proto::priors_client::PriorsClient;
+use action_priors::service::grpc::proto::priors_client::PriorsClient;
 
 const CLIENTS: usize = 32;
 const POLICIES_PER_CLIENT: usize = 50;

@@ -1,6 +1,6 @@
 use tonic::Code;
 
-use action_priors::grpc::proto::{DeleteDomainRequest, Domain, ListDomainsRequest};
+use action_priors::service::grpc::proto::{DeleteDomainRequest, Domain, ListDomainsRequest};
 
 use crate::helpers::{GRID, TestApp, best, grid_domain, policy, spawn_app, spawn_app_with_grid};
 

@@ -3,9 +3,9 @@ use std::net::SocketAddr;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 
-use action_priors::grpc::proto::domains_client::DomainsClient;
-use action_priors::grpc::proto::priors_client::PriorsClient;
-use action_priors::grpc::proto::{CreateDomainRequest, GetPriorsRequest};
+use action_priors::service::grpc::proto::domains_client::DomainsClient;
+use action_priors::service::grpc::proto::priors_client::PriorsClient;
+use action_priors::service::grpc::proto::{CreateDomainRequest, GetPriorsRequest};
 
 use crate::helpers::{GRID, best, connect, grid_domain, key, spawn_app_with_grid, weighted};
 

@@ -1,4 +1,4 @@
-use action_priors::grpc::proto::{ExploreRequest, ExploreResponse};
+use action_priors::service::grpc::proto::{ExploreRequest, ExploreResponse};
 
 use crate::helpers::{GRID, TestApp, assert_close, best, key, spawn_app_with_grid, weighted};
 

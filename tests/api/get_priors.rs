@@ -1,4 +1,4 @@
-use action_priors::grpc::proto::{Domain, GetPriorsRequest, GetPriorsResponse, Key};
+use action_priors::service::grpc::proto::{Domain, GetPriorsRequest, GetPriorsResponse, Key};
 use tonic::Code;
 
 use crate::helpers::{GRID, TestApp, assert_close, best, grid_domain, key, spawn_app, weighted};

@@ -3,24 +3,22 @@ use std::net::{Ipv4Addr, SocketAddr};
 use std::path::Path;
 use std::sync::LazyLock;
 
-use action_priors::auth::{self, Grant};
-use action_priors::config::ServeSettings;
-use action_priors::grpc::proto::domains_client::DomainsClient;
-use action_priors::grpc::proto::priors_client::PriorsClient;
-use action_priors::grpc::proto::{
+use action_priors::client::{Bearer, Connection};
+use action_priors::service::auth::{self, Grant};
+use action_priors::service::config::ServeSettings;
+use action_priors::service::grpc::proto::domains_client::DomainsClient;
+use action_priors::service::grpc::proto::priors_client::PriorsClient;
+use action_priors::service::grpc::proto::{
     CreateDomainRequest, Domain, ExportPriorsRequest, GetDomainRequest, GetPriorsRequest, Key,
     KeyKind, PolicyEntry, Prior, SubmitPolicyRequest, SubmitPolicyResponse,
 };
-use action_priors::server::{Application, ServerError};
-use action_priors::telemetry::{self, LogFormat};
+use action_priors::service::server::{Application, ServerError};
+use action_priors::service::telemetry::{self, LogFormat};
 use tempfile::TempDir;
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
-use tonic::metadata::{Ascii, MetadataValue};
-use tonic::service::Interceptor;
-use tonic::service::interceptor::InterceptedService;
+use tonic::Status;
 use tonic::transport::Channel;
-use tonic::{Request, Status};
 
 /// Logs are discarded unless TEST_LOG is set.
 static TRACING: LazyLock<()> = LazyLock::new(|| {
@@ -118,25 +116,11 @@ pub async fn spawn_app_with_tokens_and(
 }
 
 /// Sends `authorization: Bearer TOKEN` with every call.
-#[derive(Clone)]
-pub struct Bearer(MetadataValue<Ascii>);
-
-impl Bearer {
-    pub fn new(token: &str) -> Self {
-        Bearer(format!("Bearer {token}").parse().expect("a token is ASCII"))
-    }
+pub fn bearer(token: &str) -> Bearer {
+    Bearer::new(Some(token)).expect("a token is ASCII")
 }
 
-impl Interceptor for Bearer {
-    fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
-        request
-            .metadata_mut()
-            .insert("authorization", self.0.clone());
-        Ok(request)
-    }
-}
-
-pub type Authed = InterceptedService<Channel, Bearer>;
+pub type Authed = Connection;
 
 /// A server with the `grid` domain created.
 pub async fn spawn_app_with_grid() -> TestApp {
@@ -215,7 +199,7 @@ impl TestApp {
 
     /// The token named `name` (see [`spawn_app_with_tokens`]).
     pub fn token(&self, name: &str) -> Bearer {
-        Bearer::new(&self.tokens[name])
+        bearer(&self.tokens[name])
     }
 
     pub fn domains_as(&self, name: &str) -> DomainsClient<Authed> {

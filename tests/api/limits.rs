@@ -3,7 +3,7 @@
 use std::num::NonZeroU32;
 use std::time::Duration;
 
-use action_priors::grpc::proto::{GetDomainRequest, GetPriorsRequest};
+use action_priors::service::grpc::proto::{GetDomainRequest, GetPriorsRequest};
 use tonic::{Code, Request};
 
 use crate::helpers::{GRID, best, grid_domain, key, policy, spawn_app_with, spawn_app_with_grid};

@@ -3,7 +3,7 @@
 
 use std::net::SocketAddr;
 
-use action_priors::grpc::proto::GetDomainRequest;
+use action_priors::service::grpc::proto::GetDomainRequest;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 

@@ -1,6 +1,6 @@
 use tonic::Code;
 
-use action_priors::grpc::proto::{ListPoliciesRequest, RetractPolicyRequest};
+use action_priors::service::grpc::proto::{ListPoliciesRequest, RetractPolicyRequest};
 
 use crate::helpers::{GRID, TestApp, best, policy, spawn_app_with_grid, weighted};
 

@@ -4,7 +4,7 @@
 
 use std::net::SocketAddr;
 
-use action_priors::grpc::proto::{
+use action_priors::service::grpc::proto::{
     DeleteDomainRequest, Domain, ExploreRequest, GetPriorsRequest, Key, ListDomainsRequest,
     ListPoliciesRequest, PolicyEntry, RetractPolicyRequest, SubmitPolicyRequest,
 };
@@ -339,7 +339,7 @@ async fn send(app: &Clients, call: Call) -> Result<(), String> {
         Call::GetPriors(r) => refused(priors.get_priors(r).await.map(drop)),
         Call::Explore(r) => refused(priors.explore(r).await.map(drop)),
         Call::Create(domain) => {
-            let request = action_priors::grpc::proto::CreateDomainRequest {
+            let request = action_priors::service::grpc::proto::CreateDomainRequest {
                 domain: Some(domain),
             };
             refused(domains.create_domain(request).await.map(drop))
@@ -400,8 +400,11 @@ async fn raw(
 #[derive(Clone)]
 struct Clients {
     addr: SocketAddr,
-    domains: action_priors::grpc::proto::domains_client::DomainsClient<tonic::transport::Channel>,
-    priors: action_priors::grpc::proto::priors_client::PriorsClient<tonic::transport::Channel>,
+    domains: action_priors::service::grpc::proto::domains_client::DomainsClient<
+        tonic::transport::Channel,
+    >,
+    priors:
+        action_priors::service::grpc::proto::priors_client::PriorsClient<tonic::transport::Channel>,
     h2: h2::client::SendRequest<Bytes>,
 }
 

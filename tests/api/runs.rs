@@ -4,17 +4,17 @@
 use std::ops::ControlFlow;
 use std::process::Command;
 
-use action_priors::domain::{FactoryTask, KeyScheme, Layout, Task};
-use action_priors::grpc::proto::runs_client::RunsClient;
-use action_priors::grpc::proto::{
+use action_priors::engine::domain::{FactoryTask, KeyScheme, Layout, Task};
+use action_priors::engine::learner::LearnerConfig;
+use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
+use action_priors::engine::run::{self, Accumulate, Environment, TaskChoice as LibraryTask};
+use action_priors::engine::solver::value_iteration;
+use action_priors::service::grpc::proto::runs_client::RunsClient;
+use action_priors::service::grpc::proto::{
     self, CancelRunRequest, Domain, GetRunRequest, KeyKind, ListPoliciesRequest, ListRunsRequest,
     PriorChoice, PriorKind, Run, RunEvent, RunSpec, RunState, TaskChoice, TaskComponents,
     WatchRunRequest, task_choice,
 };
-use action_priors::learner::LearnerConfig;
-use action_priors::prior::{Key, PriorTable, Pseudocount};
-use action_priors::run::{self, Accumulate, Environment, TaskChoice as LibraryTask};
-use action_priors::solver::value_iteration;
 use tonic::Code;
 use tonic::transport::Channel;
 

@@ -3,17 +3,17 @@
 
 use std::time::Duration;
 
-use action_priors::config::ServeSettings;
-use action_priors::domain::{Action, FactoryTask, KeyScheme, Layout, Task};
-use action_priors::grpc::proto::session_request::Kind;
-use action_priors::grpc::proto::session_response::Kind as Reply;
-use action_priors::grpc::proto::sessions_client::SessionsClient;
-use action_priors::grpc::proto::{
+use action_priors::engine::domain::{Action, FactoryTask, KeyScheme, Layout, Task};
+use action_priors::engine::solver::value_iteration;
+use action_priors::service::config::ServeSettings;
+use action_priors::service::grpc::proto::session_request::Kind;
+use action_priors::service::grpc::proto::session_response::Kind as Reply;
+use action_priors::service::grpc::proto::sessions_client::SessionsClient;
+use action_priors::service::grpc::proto::{
     Domain, Key, KeyKind, LearnerSettings, LinearSchedule, PolicyEntry, Schedule, SessionClose,
     SessionClosed, SessionCommit, SessionOpen, SessionOpened, SessionRequest, SessionResponse,
     SessionStep, SubmitPolicyRequest, schedule,
 };
-use action_priors::solver::value_iteration;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Status, Streaming};

@@ -4,8 +4,8 @@
 use std::net::SocketAddr;
 use std::path::Path;
 
-use action_priors::grpc::proto::ListDomainsRequest;
-use action_priors::grpc::proto::domains_client::DomainsClient;
+use action_priors::service::grpc::proto::ListDomainsRequest;
+use action_priors::service::grpc::proto::domains_client::DomainsClient;
 use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, IsCa, KeyPair};
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Identity};
 
@@ -106,13 +106,13 @@ async fn with_a_client_ca_only_a_client_with_a_signed_certificate_gets_in() {
 #[tokio::test]
 async fn a_missing_certificate_file_stops_the_server_naming_it() {
     let dir = tempfile::tempdir().unwrap();
-    let mut settings = action_priors::config::ServeSettings::new(
+    let mut settings = action_priors::service::config::ServeSettings::new(
         "127.0.0.1:0".parse().unwrap(),
         dir.path().to_owned(),
     );
     settings.tls_cert = Some(Path::new("/nonexistent/cert.pem").to_owned());
     settings.tls_key = Some(Path::new("/nonexistent/key.pem").to_owned());
-    let error = action_priors::server::Application::build(settings)
+    let error = action_priors::service::server::Application::build(settings)
         .await
         .err()
         .map(|e| e.to_string())

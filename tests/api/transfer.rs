@@ -1,8 +1,8 @@
 use std::io::Write;
 use std::process::{Command, Output, Stdio};
 
-use action_priors::grpc::proto::Domain;
-use action_priors::transfer;
+use action_priors::client::{self, transfer};
+use action_priors::service::grpc::proto::Domain;
 
 use crate::helpers::{GRID, TestApp, best, grid_domain, q, spawn_app, weighted};
 
@@ -33,8 +33,8 @@ async fn spawn_app_with_awkward_counts() -> TestApp {
 }
 
 fn without_figures(
-    (domain, priors): (Domain, Vec<action_priors::grpc::proto::Prior>),
-) -> (Domain, Vec<action_priors::grpc::proto::Prior>) {
+    (domain, priors): (Domain, Vec<action_priors::service::grpc::proto::Prior>),
+) -> (Domain, Vec<action_priors::service::grpc::proto::Prior>) {
     let definition = Domain {
         version: 0,
         policy_count: 0,
@@ -48,7 +48,7 @@ async fn export_then_import_into_a_fresh_server_reproduces_every_count_exactly()
     let source = spawn_app_with_awkward_counts().await;
     let mut file = Vec::new();
     let keys = transfer::export(
-        transfer::authenticated(source.channel.clone(), None).unwrap(),
+        client::authenticated(source.channel.clone(), None).unwrap(),
         GRID,
         &mut file,
     )
@@ -57,7 +57,7 @@ async fn export_then_import_into_a_fresh_server_reproduces_every_count_exactly()
     let target = spawn_app().await;
 
     let summary = transfer::import(
-        transfer::authenticated(target.channel.clone(), None).unwrap(),
+        client::authenticated(target.channel.clone(), None).unwrap(),
         &file[..],
     )
     .await
@@ -68,7 +68,7 @@ async fn export_then_import_into_a_fresh_server_reproduces_every_count_exactly()
     assert_eq!(without_figures(target.state(GRID).await), expected);
 
     let again = transfer::import(
-        transfer::authenticated(target.channel.clone(), None).unwrap(),
+        client::authenticated(target.channel.clone(), None).unwrap(),
         &file[..],
     )
     .await

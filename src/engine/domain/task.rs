@@ -1,0 +1,258 @@
+//! Tasks, and one task on one layout compiled to a dense MDP.
+
+use std::sync::Arc;
+
+use rand::Rng;
+use rand::seq::index;
+
+use super::features::Owed;
+use super::{
+    Action, COLLISION_REWARD, COMPLETION_BONUS, DomainError, EXPRESS_REWARD, FAILURE_REWARD,
+    KeyScheme, Layout, MOVE_REWARD, N_COMPONENTS, SUCCESS_REWARD, Terrain,
+};
+use crate::engine::mdp::{DenseMdp, StateId};
+use crate::engine::prior::Key;
+use crate::engine::solver::Solution;
+
+/// The components to procure and assemble: non-empty, distinct, each in
+/// 0..9, kept sorted.
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub struct Task {
+    components: Vec<u8>,
+}
+
+impl Task {
+    /// The task of these components, in any order.
+    pub fn new(components: &[u8]) -> Result<Task, DomainError> {
+        if components.is_empty() {
+            return Err(DomainError::EmptyTask);
+        }
+        if let Some(&c) = components.iter().find(|&&c| c as usize >= N_COMPONENTS) {
+            return Err(DomainError::ComponentOutOfRange(c));
+        }
+        let mut components = components.to_vec();
+        components.sort_unstable();
+        if let Some(pair) = components.windows(2).find(|pair| pair[0] == pair[1]) {
+            return Err(DomainError::DuplicateComponent(pair[0]));
+        }
+        Ok(Task { components })
+    }
+
+    /// A task of `size` components, uniform among the tasks of that size.
+    ///
+    /// # Panics
+    ///
+    /// If `size` is not in 1..=9.
+    pub fn random<R: Rng + ?Sized>(size: usize, rng: &mut R) -> Task {
+        assert!(
+            (1..=N_COMPONENTS).contains(&size),
+            "a task has 1 to {N_COMPONENTS} components, not {size}"
+        );
+        let mut components: Vec<u8> = index::sample(rng, N_COMPONENTS, size)
+            .into_iter()
+            .map(|c| c as u8)
+            .collect();
+        components.sort_unstable();
+        Task { components }
+    }
+
+    /// The components, sorted.
+    pub fn components(&self) -> &[u8] {
+        &self.components
+    }
+
+    /// The component's position in [`Task::components`], if it is in the task.
+    fn position(&self, component: u8) -> Option<usize> {
+        self.components.binary_search(&component).ok()
+    }
+}
+
+/// Where a task component stands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Status {
+    Unprocured = 0,
+    Procured = 1,
+    Assembled = 2,
+}
+
+impl Status {
+    const ALL: [Status; 3] = [Status::Unprocured, Status::Procured, Status::Assembled];
+}
+
+/// A learner state spelled out: the agent's cell and the status of each task
+/// component, in the order of [`Task::components`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct FactoryState {
+    pub cell: (i64, i64),
+    pub status: Vec<Status>,
+}
+
+/// One task on one layout, compiled to a [`DenseMdp`].
+///
+/// State ids are `cell * 3^k + sum_j status_j * 3^j` for the open-cell index
+/// `cell` (see [`Layout`]) and the statuses of the `k` task components as
+/// base-3 digits (unprocured 0, procured 1, assembled 2), so a task of `k`
+/// components has `open_cells * 3^k` states. A state is terminal when every
+/// component is assembled; the start is the layout's start with nothing done.
+#[derive(Clone, Debug)]
+pub struct FactoryTask {
+    layout: Arc<Layout>,
+    task: Task,
+    /// 3^k: the number of status combinations, the stride of a cell in a state id.
+    combinations: u32,
+    mdp: DenseMdp,
+}
+
+impl FactoryTask {
+    pub fn new(layout: Arc<Layout>, task: Task) -> FactoryTask {
+        let combinations = 3u32.pow(task.components().len() as u32);
+        let mdp = compile(&layout, &task, combinations);
+        FactoryTask {
+            layout,
+            task,
+            combinations,
+            mdp,
+        }
+    }
+
+    pub fn mdp(&self) -> &DenseMdp {
+        &self.mdp
+    }
+
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+
+    pub fn task(&self) -> &Task {
+        &self.task
+    }
+
+    /// The id of the state with the agent at `cell` and the given statuses.
+    pub fn state_id(&self, cell: (i64, i64), status: &[Status]) -> Result<StateId, DomainError> {
+        let expected = self.task.components().len();
+        if status.len() != expected {
+            return Err(DomainError::StatusCount {
+                expected,
+                got: status.len(),
+            });
+        }
+        let index = self
+            .layout
+            .open_index(cell.0, cell.1)
+            .ok_or(DomainError::NotOpen {
+                x: cell.0,
+                y: cell.1,
+            })?;
+        let digits = status.iter().rev().fold(0, |acc, &s| acc * 3 + s as u32);
+        Ok(index as u32 * self.combinations + digits)
+    }
+
+    /// The state `state` spelled out.
+    pub fn state(&self, state: StateId) -> FactoryState {
+        let (cell, digits) = self.split(state);
+        FactoryState {
+            cell,
+            status: self.statuses(digits).collect(),
+        }
+    }
+
+    /// The prior key of a learner state under `scheme` (formats in the
+    /// [module docs](super)).
+    pub fn key(&self, state: StateId, scheme: KeyScheme) -> Key {
+        let (cell, digits) = self.split(state);
+        let mut owed: Owed = [0; N_COMPONENTS];
+        for (&component, status) in self.task.components().iter().zip(self.statuses(digits)) {
+            owed[component as usize] = match status {
+                Status::Unprocured => 1,
+                Status::Procured => 2,
+                Status::Assembled => 0,
+            };
+        }
+        scheme.key(&self.layout, cell, &owed)
+    }
+
+    /// Every non-terminal state's key under `scheme` with its tied-best
+    /// actions from `solution` (a solution of this task's MDP). Entries of
+    /// states that share a key each appear.
+    pub fn policy_entries(&self, solution: &Solution, scheme: KeyScheme) -> Vec<(Key, Vec<usize>)> {
+        (0..self.mdp.n_states() as StateId)
+            .filter(|&s| !self.mdp.is_terminal(s))
+            .map(|s| (self.key(s, scheme), solution.best_actions(s)))
+            .collect()
+    }
+
+    fn split(&self, state: StateId) -> ((i64, i64), u32) {
+        let cell = self.layout.open_cell((state / self.combinations) as usize);
+        (cell, state % self.combinations)
+    }
+
+    fn statuses(&self, digits: u32) -> impl Iterator<Item = Status> + use<> {
+        let k = self.task.components().len() as u32;
+        (0..k).map(move |j| Status::ALL[(digits / 3u32.pow(j) % 3) as usize])
+    }
+}
+
+/// The dynamics and rewards of `factory-domain.md` over every state.
+fn compile(layout: &Layout, task: &Task, combinations: u32) -> DenseMdp {
+    let all_assembled = combinations - 1;
+    let n_states = layout.open_cells() * combinations as usize;
+    let mut next = Vec::with_capacity(n_states * Action::ALL.len());
+    let mut reward = Vec::with_capacity(n_states * Action::ALL.len());
+    let mut terminal = Vec::with_capacity(n_states);
+    let id = |cell: usize, digits: u32| cell as u32 * combinations + digits;
+    for cell in 0..layout.open_cells() {
+        let here = layout.open_cell(cell);
+        // The place value of the status digit of the task component whose
+        // station this cell is, if any.
+        let digit_of = |component: Option<u8>| {
+            let position = task.position(component?)?;
+            Some(3u32.pow(position as u32))
+        };
+        let procure_digit = digit_of(layout.procure_at(here));
+        let assemble_digit = digit_of(layout.assembly_at(here));
+        for digits in 0..combinations {
+            terminal.push(digits == all_assembled);
+            for action in Action::ALL {
+                let (to, r) = match action {
+                    Action::Procure => match procure_digit {
+                        Some(d) if digits / d % 3 == Status::Unprocured as u32 => {
+                            (id(cell, digits + d), SUCCESS_REWARD)
+                        }
+                        _ => (id(cell, digits), FAILURE_REWARD),
+                    },
+                    Action::Assemble => match assemble_digit {
+                        Some(d) if digits / d % 3 == Status::Procured as u32 => {
+                            let after = digits + d;
+                            let bonus = if after == all_assembled {
+                                COMPLETION_BONUS
+                            } else {
+                                0.0
+                            };
+                            (id(cell, after), SUCCESS_REWARD + bonus)
+                        }
+                        _ => (id(cell, digits), FAILURE_REWARD),
+                    },
+                    _ => match layout.neighbour(cell, action) {
+                        Some(to) => {
+                            let (x, y) = layout.open_cell(to);
+                            let r = if layout.terrain(x, y) == Terrain::Express {
+                                EXPRESS_REWARD
+                            } else {
+                                MOVE_REWARD
+                            };
+                            (id(to, digits), r)
+                        }
+                        None => (id(cell, digits), COLLISION_REWARD),
+                    },
+                };
+                next.push(to);
+                reward.push(r);
+            }
+        }
+    }
+    let start = layout.start();
+    let start_cell = layout
+        .open_index(start.0, start.1)
+        .expect("a layout's start is an open cell");
+    DenseMdp::new(Action::ALL.len(), id(start_cell, 0), next, reward, terminal)
+}

@@ -1,0 +1,252 @@
+//! The protocol of each figure, as orchestrations of [`run::execute`]: the
+//! same code that runs a learning run on the service.
+
+use std::ops::ControlFlow;
+
+use rand::SeedableRng;
+use rand_xoshiro::Xoshiro256PlusPlus;
+use rayon::prelude::*;
+
+use super::{Figure, FigureData, Protocol, Settings};
+use crate::engine::domain::{FactoryTask, KeyScheme, Layout, N_ACTIONS, Task};
+use crate::engine::learner::LearnerConfig;
+use crate::engine::prior::{PriorTable, Pseudocount};
+use crate::engine::run::{
+    Accumulate, Environment, PriorChoice, RunEvent, RunOutcome, RunSpec, TaskChoice, TaskResult,
+    execute,
+};
+use crate::engine::run::{Series, derive_seed};
+use crate::engine::solver::value_iteration;
+
+pub(super) struct Context<'a> {
+    pub figure: Figure,
+    pub protocol: Protocol,
+    pub learner: LearnerConfig,
+    pub settings: &'a Settings,
+    pub on_learning_run: &'a (dyn Fn() + Sync),
+}
+
+/// What a seed is for, so that streams never overlap.
+#[derive(Clone, Copy)]
+enum Purpose {
+    TrainingTasks = 1,
+    TestTask = 2,
+    Learning = 3,
+    Layout = 4,
+}
+
+impl Context<'_> {
+    fn seed(&self, purpose: Purpose, index: u64) -> u64 {
+        derive_seed(
+            self.settings.seed,
+            &[self.figure as u64, purpose as u64, index],
+        )
+    }
+
+    fn rng(&self, purpose: Purpose, index: u64) -> Xoshiro256PlusPlus {
+        Xoshiro256PlusPlus::seed_from_u64(self.seed(purpose, index))
+    }
+
+    /// A single-repeat run of run `run` of the figure.
+    fn spec(
+        &self,
+        environment: Environment,
+        task: TaskChoice,
+        prior: PriorChoice,
+        run: usize,
+    ) -> RunSpec {
+        RunSpec {
+            environment,
+            task,
+            prior,
+            accumulate_scheme: self.settings.key_scheme,
+            hand_weight: self.protocol.prior_tasks as f64,
+            pseudocount: self.settings.pseudocount,
+            repeats: 1,
+            tasks: 1,
+            lifelong: false,
+            accumulate: Accumulate::Solved,
+            learner: self.learner.clone(),
+            seed: self.seed(Purpose::Learning, run as u64),
+        }
+    }
+
+    fn execute(&self, spec: &RunSpec, stored: Option<&PriorTable>) -> RunOutcome {
+        let observer = |event: RunEvent| {
+            if let RunEvent::TaskFinished { .. } = event {
+                (self.on_learning_run)();
+            }
+            ControlFlow::Continue(())
+        };
+        execute(spec, stored, observer).expect("run specs are built from validated settings")
+    }
+
+    /// One prior per scheme from the solved policies of `tasks`, each weighted 1.
+    fn learned_priors(&self, tasks: &[FactoryTask], schemes: &[KeyScheme]) -> Vec<PriorTable> {
+        let empty = PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(self.settings.pseudocount))
+            .expect("pseudocount validated with the settings");
+        let mut tables = vec![empty; schemes.len()];
+        // Solved in parallel, a few at a time, so that entries never pile up.
+        for chunk in tasks.chunks(2 * rayon::current_num_threads()) {
+            let solved: Vec<Vec<_>> = chunk
+                .par_iter()
+                .map(|task| {
+                    let solution = value_iteration(task.mdp(), self.learner.gamma);
+                    schemes
+                        .iter()
+                        .map(|&s| task.policy_entries(&solution, s))
+                        .collect()
+                })
+                .collect();
+            for entries in solved {
+                for (table, entries) in tables.iter_mut().zip(entries) {
+                    table
+                        .add_policy(&entries, 1.0)
+                        .expect("solved policies are valid");
+                }
+            }
+        }
+        tables
+    }
+}
+
+/// Learning curves per method from `(run, method) -> outcome` of one task.
+fn curves_by_method(cx: &Context, job: impl Fn(usize, usize) -> RunOutcome + Sync) -> FigureData {
+    let methods = cx.figure.methods();
+    let jobs: Vec<(usize, usize)> = (0..cx.protocol.runs)
+        .flat_map(|run| (0..methods.len()).map(move |m| (run, m)))
+        .collect();
+    let outcomes: Vec<RunOutcome> = jobs.par_iter().map(|&(run, m)| job(run, m)).collect();
+    let series = (0..methods.len())
+        .map(|m| {
+            let runs: Vec<Vec<f64>> = jobs
+                .iter()
+                .zip(&outcomes)
+                .filter(|((_, method), _)| *method == m)
+                .map(|(_, outcome)| outcome.tasks[0].curve.iter().map(|p| p.mean).collect())
+                .collect();
+            Series::from_runs(methods[m], 1, &runs)
+        })
+        .collect();
+    FigureData {
+        figure: cx.figure,
+        protocol: cx.protocol,
+        series,
+        steps: outcomes.iter().map(|o| o.steps).sum(),
+    }
+}
+
+/// Figure 2: the fixed factory; uniform, a state prior learned from the solved
+/// policies of `prior_tasks` random tasks, and the expert and incorrect priors
+/// weighted as that many policies. Each run draws a new test task; its methods
+/// share the test task and the learning seed.
+pub(super) fn fig2(cx: &Context) -> FigureData {
+    let layout = Layout::fixed();
+    let p = cx.protocol;
+    let mut rng = cx.rng(Purpose::TrainingTasks, 0);
+    let training: Vec<FactoryTask> = (0..p.prior_tasks)
+        .map(|_| FactoryTask::new(layout.clone(), Task::random(p.task_size, &mut rng)))
+        .collect();
+    let scheme = cx.settings.key_scheme;
+    let learned = cx.learned_priors(&training, &[scheme]).remove(0);
+    let priors = [
+        PriorChoice::Uniform,
+        PriorChoice::Stored { scheme },
+        PriorChoice::Expert,
+        PriorChoice::Incorrect,
+    ];
+    curves_by_method(cx, |run, method| {
+        let test_task = Task::random(p.task_size, &mut cx.rng(Purpose::TestTask, run as u64));
+        let task = TaskChoice::Components(test_task.components().to_vec());
+        cx.execute(
+            &cx.spec(Environment::Fixed, task, priors[method], run),
+            Some(&learned),
+        )
+    })
+}
+
+/// Figures 3 and 4: a sequence of `prior_tasks + 1` random tasks; task n is
+/// learned from scratch and with the prior accumulated from the solved
+/// policies of tasks 0..n. The point at x = n is the mean reward per episode
+/// of learning task n; "optimal" is the return of task n's optimal policy.
+pub(super) fn lifelong(cx: &Context) -> FigureData {
+    let p = cx.protocol;
+    let per_run: Vec<[RunOutcome; 2]> = (0..p.runs)
+        .into_par_iter()
+        .map(|run| {
+            let from_scratch = RunSpec {
+                tasks: p.prior_tasks + 1,
+                ..cx.spec(
+                    Environment::Fixed,
+                    TaskChoice::Random { size: p.task_size },
+                    PriorChoice::Uniform,
+                    run,
+                )
+            };
+            let accumulating = RunSpec {
+                lifelong: true,
+                ..from_scratch.clone()
+            };
+            [
+                cx.execute(&from_scratch, None),
+                cx.execute(&accumulating, None),
+            ]
+        })
+        .collect();
+    let per_task = |value: &dyn Fn(&[RunOutcome; 2]) -> Vec<f64>| -> Vec<Vec<f64>> {
+        per_run.iter().map(value).collect()
+    };
+    let uniform =
+        per_task(&|[scratch, _]| scratch.tasks.iter().map(TaskResult::mean_reward).collect());
+    let prior = per_task(&|[_, acc]| acc.tasks.iter().map(TaskResult::mean_reward).collect());
+    let optimal = per_task(&|[_, acc]| acc.tasks.iter().map(|t| t.optimal_return).collect());
+    let series = vec![
+        Series::from_runs("uniform", 0, &uniform),
+        Series::from_runs("prior", 0, &prior),
+        Series::from_runs("optimal", 0, &optimal),
+    ];
+    let steps = per_run.iter().flatten().map(|o| o.steps).sum();
+    FigureData {
+        figure: cx.figure,
+        protocol: p,
+        series,
+        steps,
+    }
+}
+
+/// Figure 6: the modified factory, a new layout per task. Priors under the
+/// state key and phi1..phi4 are learned from the solved policies of
+/// `prior_tasks` training tasks, each on its own layout; every run learns a
+/// task on a fresh layout with each of them.
+pub(super) fn fig6(cx: &Context) -> FigureData {
+    let p = cx.protocol;
+    let schemes = [
+        KeyScheme::State,
+        KeyScheme::Phi1,
+        KeyScheme::Phi2,
+        KeyScheme::Phi3,
+        KeyScheme::Phi4,
+    ];
+    let training: Vec<FactoryTask> = (0..p.prior_tasks as u64)
+        .map(|i| {
+            let layout = Layout::modified(cx.seed(Purpose::Layout, i));
+            let task = Task::random(p.task_size, &mut cx.rng(Purpose::TrainingTasks, i));
+            FactoryTask::new(layout.into(), task)
+        })
+        .collect();
+    let tables = cx.learned_priors(&training, &schemes);
+    drop(training);
+    curves_by_method(cx, |run, method| {
+        let (prior, stored) = match method {
+            0 => (PriorChoice::Uniform, None),
+            m => (
+                PriorChoice::Stored {
+                    scheme: schemes[m - 1],
+                },
+                Some(&tables[m - 1]),
+            ),
+        };
+        let task = TaskChoice::Random { size: p.task_size };
+        cx.execute(&cx.spec(Environment::Modified, task, prior, run), stored)
+    })
+}

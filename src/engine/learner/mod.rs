@@ -1,0 +1,382 @@
+//! epsilon-QSAP: epsilon-greedy Q-learning whose exploratory actions are drawn
+//! from an action prior (the paper's Algorithm 1).
+//!
+//! Pure and deterministic given the seed: the same MDP, prior, configuration
+//! and seed give the same curve bit for bit.
+
+mod exploration;
+mod online;
+mod schedule;
+
+pub use exploration::ExplorationPrior;
+pub use online::{Decision, Observation, OnlineConfig, OnlineError, OnlineQsap};
+pub use schedule::Schedule;
+
+use std::ops::ControlFlow;
+
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+use serde::{Deserialize, Serialize};
+
+use crate::engine::mdp::{DenseMdp, StateId};
+
+/// The default step cap of an episode (factory-domain.md).
+pub const DEFAULT_STEP_CAP: u64 = 100_000;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LearnerError {
+    #[error("{name} schedule {schedule:?} leaves [0, 1]")]
+    InvalidSchedule {
+        name: &'static str,
+        schedule: Schedule,
+    },
+    #[error("gamma must lie in [0, 1), got {0}")]
+    InvalidGamma(f64),
+    #[error("the step cap must be at least 1")]
+    ZeroStepCap,
+    #[error("initial q value must be finite, got {0}")]
+    InvalidInitialQ(f64),
+    #[error(
+        "the prior covers {prior} states and {prior_actions} actions, the MDP {mdp} and {mdp_actions}"
+    )]
+    PriorShape {
+        prior: usize,
+        prior_actions: usize,
+        mdp: usize,
+        mdp_actions: usize,
+    },
+}
+
+/// How the greedy step picks among actions tied for the highest Q value.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum TieBreak {
+    /// Uniformly at random: the paper's argmax.
+    #[default]
+    Uniform,
+    /// In proportion to the prior mean: an extension beyond the paper.
+    Prior,
+}
+
+/// How an exploratory action is drawn from the prior.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ExplorationDraw {
+    /// a ~ Cat(alpha / sum alpha): the same marginal as the explicit draw, faster.
+    #[default]
+    Mean,
+    /// theta ~ Dir(alpha), then a ~ Cat(theta), at every exploratory step.
+    Dirichlet,
+}
+
+/// Every hyperparameter of a learning run, named and defaulted in one place.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LearnerConfig {
+    pub episodes: usize,
+    pub epsilon: Schedule,
+    pub learning_rate: Schedule,
+    pub gamma: f64,
+    pub step_cap: u64,
+    /// Q(s, a) before learning. With rewards mostly negative, 0 is optimistic.
+    pub initial_q: f64,
+    pub tie_break: TieBreak,
+    pub draw: ExplorationDraw,
+}
+
+impl LearnerConfig {
+    /// The defaults of the authors' journal version: gamma 0.99, epsilon from
+    /// 0.9 and the learning rate from 0.5, both annealed after each episode.
+    /// The schedule is ours (the paper gives none): each decays by a constant
+    /// factor, epsilon to 1% of its start halfway through the run, the
+    /// learning rate to 10% of its start at the end.
+    pub fn paper(episodes: usize) -> Self {
+        LearnerConfig {
+            episodes,
+            epsilon: Schedule::exponential_reaching(0.9, 0.01, episodes / 2),
+            learning_rate: Schedule::exponential_reaching(0.5, 0.1, episodes),
+            gamma: 0.99,
+            step_cap: DEFAULT_STEP_CAP,
+            initial_q: 0.0,
+            tie_break: TieBreak::Uniform,
+            draw: ExplorationDraw::Mean,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), LearnerError> {
+        self.epsilon.validate("epsilon")?;
+        self.learning_rate.validate("learning rate")?;
+        if !(0.0..1.0).contains(&self.gamma) {
+            return Err(LearnerError::InvalidGamma(self.gamma));
+        }
+        if self.step_cap == 0 {
+            return Err(LearnerError::ZeroStepCap);
+        }
+        if !self.initial_q.is_finite() {
+            return Err(LearnerError::InvalidInitialQ(self.initial_q));
+        }
+        Ok(())
+    }
+}
+
+/// What one episode did.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeStats {
+    /// The undiscounted sum of rewards.
+    pub total_reward: f64,
+    pub steps: u64,
+    /// The step cap ended the episode before a terminal state.
+    pub capped: bool,
+}
+
+/// Q(s, a) in one flat array, a row per state.
+#[derive(Clone, Debug, PartialEq)]
+pub struct QTable {
+    n_actions: usize,
+    values: Vec<f64>,
+}
+
+impl QTable {
+    pub fn new(n_states: usize, n_actions: usize, initial: f64) -> Self {
+        QTable {
+            n_actions,
+            values: vec![initial; n_states * n_actions],
+        }
+    }
+
+    #[inline]
+    pub fn row(&self, state: StateId) -> &[f64] {
+        let start = state as usize * self.n_actions;
+        &self.values[start..start + self.n_actions]
+    }
+
+    #[inline]
+    fn max(&self, state: StateId) -> f64 {
+        self.row(state)
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    /// Line 7 of Algorithm 1: Q(s,a) += lr [r + gamma max Q(s',.) - Q(s,a)].
+    #[inline]
+    pub fn update(
+        &mut self,
+        state: StateId,
+        action: usize,
+        reward: f64,
+        next: Option<StateId>,
+        gamma: f64,
+        learning_rate: f64,
+    ) {
+        let future = next.map_or(0.0, |s| self.max(s));
+        let q = &mut self.values[state as usize * self.n_actions + action];
+        *q += learning_rate * (reward + gamma * future - *q);
+    }
+
+    /// Grows the table to hold `n_states` rows (for environments discovered
+    /// step by step).
+    pub fn grow(&mut self, n_states: usize, initial: f64) {
+        let len = n_states * self.n_actions;
+        if len > self.values.len() {
+            self.values.resize(len, initial);
+        }
+    }
+
+    pub fn n_states(&self) -> usize {
+        self.values.len() / self.n_actions
+    }
+
+    /// The greedy actions at `state`: every action with the highest Q value.
+    pub fn greedy_actions(&self, state: StateId) -> Vec<usize> {
+        let row = self.row(state);
+        let max = self.max(state);
+        (0..row.len()).filter(|&a| row[a] == max).collect()
+    }
+}
+
+/// Line 5 of Algorithm 1: with probability 1 - epsilon the greedy action,
+/// otherwise an action drawn from the prior.
+#[inline]
+pub fn select_action<R: Rng>(
+    q: &QTable,
+    prior: &ExplorationPrior,
+    state: StateId,
+    epsilon: f64,
+    tie_break: TieBreak,
+    draw: ExplorationDraw,
+    rng: &mut R,
+) -> usize {
+    if rng.random::<f64>() < epsilon {
+        return match draw {
+            ExplorationDraw::Mean => prior.sample_from_mean(state, rng),
+            ExplorationDraw::Dirichlet => prior.sample_through_dirichlet(state, rng),
+        };
+    }
+    let row = q.row(state);
+    let mut best = 0;
+    let mut ties = 1u32;
+    for a in 1..row.len() {
+        if row[a] > row[best] {
+            best = a;
+            ties = 1;
+        } else if row[a] == row[best] {
+            ties += 1;
+        }
+    }
+    if ties == 1 {
+        return best;
+    }
+    let max = row[best];
+    match tie_break {
+        TieBreak::Uniform => {
+            let pick = rng.random_range(0..ties);
+            (0..row.len())
+                .filter(|&a| row[a] == max)
+                .nth(pick as usize)
+                .unwrap_or(best)
+        }
+        TieBreak::Prior => {
+            let mass: f64 = (0..row.len())
+                .filter(|&a| row[a] == max)
+                .map(|a| prior.theta(state, a))
+                .sum();
+            let mut u = rng.random::<f64>() * mass;
+            for a in (0..row.len()).filter(|&a| row[a] == max) {
+                u -= prior.theta(state, a);
+                if u < 0.0 {
+                    return a;
+                }
+            }
+            best
+        }
+    }
+}
+
+/// The result of a learning run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Learned {
+    pub episodes: Vec<EpisodeStats>,
+    pub q: QTable,
+}
+
+impl Learned {
+    pub fn total_steps(&self) -> u64 {
+        self.episodes.iter().map(|e| e.steps).sum()
+    }
+}
+
+/// epsilon-QSAP on one MDP, an episode at a time: what [`learn`] loops over,
+/// and what a caller advancing several repeats in lockstep drives itself.
+pub struct Qsap<'a> {
+    mdp: &'a DenseMdp,
+    prior: &'a ExplorationPrior,
+    config: &'a LearnerConfig,
+    rng: Xoshiro256PlusPlus,
+    q: QTable,
+    episode: usize,
+}
+
+impl<'a> Qsap<'a> {
+    pub fn new(
+        mdp: &'a DenseMdp,
+        prior: &'a ExplorationPrior,
+        config: &'a LearnerConfig,
+        seed: u64,
+    ) -> Result<Self, LearnerError> {
+        config.validate()?;
+        if prior.n_states() != mdp.n_states() || prior.n_actions() != mdp.n_actions() {
+            return Err(LearnerError::PriorShape {
+                prior: prior.n_states(),
+                prior_actions: prior.n_actions(),
+                mdp: mdp.n_states(),
+                mdp_actions: mdp.n_actions(),
+            });
+        }
+        Ok(Qsap {
+            mdp,
+            prior,
+            config,
+            rng: Xoshiro256PlusPlus::seed_from_u64(seed),
+            q: QTable::new(mdp.n_states(), mdp.n_actions(), config.initial_q),
+            episode: 0,
+        })
+    }
+
+    /// Episodes run so far.
+    pub fn episodes_done(&self) -> usize {
+        self.episode
+    }
+
+    pub fn q(&self) -> &QTable {
+        &self.q
+    }
+
+    /// One episode of Algorithm 1 (lines 3-9), with this episode's epsilon
+    /// and learning rate.
+    pub fn run_episode(&mut self) -> EpisodeStats {
+        let Qsap {
+            mdp,
+            prior,
+            config,
+            rng,
+            q,
+            episode,
+        } = self;
+        let epsilon = config.epsilon.at(*episode);
+        let learning_rate = config.learning_rate.at(*episode);
+        *episode += 1;
+        let mut state = mdp.start();
+        let mut stats = EpisodeStats {
+            total_reward: 0.0,
+            steps: 0,
+            capped: false,
+        };
+        loop {
+            if stats.steps == config.step_cap {
+                stats.capped = true;
+                return stats;
+            }
+            let action =
+                select_action(q, prior, state, epsilon, config.tie_break, config.draw, rng);
+            let (next, reward) = mdp.step(state, action);
+            let terminal = mdp.is_terminal(next);
+            let future = (!terminal).then_some(next);
+            q.update(state, action, reward, future, config.gamma, learning_rate);
+            stats.total_reward += reward;
+            stats.steps += 1;
+            state = next;
+            if terminal {
+                return stats;
+            }
+        }
+    }
+
+    pub fn into_q(self) -> QTable {
+        self.q
+    }
+}
+
+/// Runs epsilon-QSAP for `config.episodes` episodes, or until `after_episode`
+/// breaks (to cancel, or to stream progress).
+pub fn learn(
+    mdp: &DenseMdp,
+    prior: &ExplorationPrior,
+    config: &LearnerConfig,
+    seed: u64,
+    mut after_episode: impl FnMut(usize, &EpisodeStats) -> ControlFlow<()>,
+) -> Result<Learned, LearnerError> {
+    let mut learner = Qsap::new(mdp, prior, config, seed)?;
+    let mut episodes = Vec::with_capacity(config.episodes);
+    for episode in 0..config.episodes {
+        let stats = learner.run_episode();
+        episodes.push(stats);
+        if after_episode(episode, &stats).is_break() {
+            break;
+        }
+    }
+    Ok(Learned {
+        episodes,
+        q: learner.into_q(),
+    })
+}
+
+#[cfg(test)]
+mod tests;

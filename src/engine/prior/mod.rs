@@ -1,0 +1,232 @@
+//! The prior mathematics of the paper: Dirichlet counts over actions per key,
+//! the utility of eq. (1), the online update of eq. (5) and the batch form of
+//! eqs. (3)-(4), mean probabilities, Dirichlet draws and entropy.
+//!
+//! Pure and deterministic: no I/O, no clocks; randomness only through the
+//! caller's RNG.
+
+mod dirichlet;
+mod table;
+
+pub use dirichlet::sample_dirichlet;
+pub use table::PriorTable;
+
+use serde::{Deserialize, Serialize};
+
+/// The default absolute tolerance within which Q values count as tied.
+pub const DEFAULT_TIE_TOLERANCE: f64 = 1e-9;
+
+/// The largest number of values a key may hold.
+pub const MAX_KEY_LEN: usize = 64;
+
+/// Whether a domain's keys identify states or observations of states.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum KeyKind {
+    State,
+    Observation,
+}
+
+/// A state or an observation: a tuple of integers.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct Key(pub Vec<i64>);
+
+impl Key {
+    pub fn new(values: impl Into<Vec<i64>>) -> Self {
+        Key(values.into())
+    }
+
+    pub fn values(&self) -> &[i64] {
+        &self.0
+    }
+
+    /// Checks the key's length against the service's bounds (1..=64 values).
+    pub fn validate(&self) -> Result<(), PriorError> {
+        match self.0.len() {
+            0 => Err(PriorError::EmptyKey),
+            n if n > MAX_KEY_LEN => Err(PriorError::KeyTooLong(n)),
+            _ => Ok(()),
+        }
+    }
+}
+
+impl From<&[i64]> for Key {
+    fn from(values: &[i64]) -> Self {
+        Key(values.to_vec())
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PriorError {
+    #[error("weight must be finite and positive, got {0}")]
+    InvalidWeight(f64),
+    #[error("pseudocount must be finite and positive, got {0}")]
+    InvalidPseudocount(f64),
+    #[error("pseudocount has {got} values but there are {expected} actions")]
+    PseudocountLength { expected: usize, got: usize },
+    #[error("action {action} is out of range for {n_actions} actions")]
+    ActionOutOfRange { action: usize, n_actions: usize },
+    #[error("{got} q values given but there are {expected} actions")]
+    QValueCount { expected: usize, got: usize },
+    #[error("q value {index} is not a finite number")]
+    QValueNotFinite { index: usize },
+    #[error("tie tolerance must be finite and non-negative, got {0}")]
+    InvalidTieTolerance(f64),
+    #[error("no best action given")]
+    NoBestAction,
+    #[error("key has no values")]
+    EmptyKey,
+    #[error("key has {0} values, at most {MAX_KEY_LEN} are allowed")]
+    KeyTooLong(usize),
+    #[error("epsilon must lie in [0, 1], got {0}")]
+    InvalidEpsilon(f64),
+}
+
+/// A policy's weight w(pi) in eqs. (2)-(5): finite and positive.
+pub fn validate_weight(weight: f64) -> Result<f64, PriorError> {
+    if weight.is_finite() && weight > 0.0 {
+        Ok(weight)
+    } else {
+        Err(PriorError::InvalidWeight(weight))
+    }
+}
+
+/// The hyperprior alpha0: the same for every action, or one value per action.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Pseudocount {
+    Uniform(f64),
+    PerAction(Vec<f64>),
+}
+
+impl Default for Pseudocount {
+    fn default() -> Self {
+        Pseudocount::Uniform(1.0)
+    }
+}
+
+impl Pseudocount {
+    pub fn validate(&self, n_actions: usize) -> Result<(), PriorError> {
+        let check = |v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(PriorError::InvalidPseudocount(v))
+            }
+        };
+        match self {
+            Pseudocount::Uniform(v) => check(*v),
+            Pseudocount::PerAction(values) => {
+                if values.len() != n_actions {
+                    return Err(PriorError::PseudocountLength {
+                        expected: n_actions,
+                        got: values.len(),
+                    });
+                }
+                values.iter().try_for_each(|v| check(*v))
+            }
+        }
+    }
+
+    /// alpha0 as a vector over `n_actions` actions.
+    pub fn to_vec(&self, n_actions: usize) -> Vec<f64> {
+        match self {
+            Pseudocount::Uniform(v) => vec![*v; n_actions],
+            Pseudocount::PerAction(values) => values.clone(),
+        }
+    }
+}
+
+/// Eq. (1) from Q values: every action within `tolerance` of the maximum is a
+/// tied-best action.
+pub fn best_actions_from_q(q_values: &[f64], tolerance: f64) -> Result<Vec<usize>, PriorError> {
+    if !(tolerance.is_finite() && tolerance >= 0.0) {
+        return Err(PriorError::InvalidTieTolerance(tolerance));
+    }
+    if let Some(index) = q_values.iter().position(|q| !q.is_finite()) {
+        return Err(PriorError::QValueNotFinite { index });
+    }
+    let max = q_values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let best: Vec<usize> = (0..q_values.len())
+        .filter(|&a| q_values[a] >= max - tolerance)
+        .collect();
+    if best.is_empty() {
+        return Err(PriorError::NoBestAction);
+    }
+    Ok(best)
+}
+
+/// Checks a set of tied-best actions and returns it sorted and deduplicated.
+pub fn normalise_best_actions(best: &[usize], n_actions: usize) -> Result<Vec<usize>, PriorError> {
+    if best.is_empty() {
+        return Err(PriorError::NoBestAction);
+    }
+    if let Some(&action) = best.iter().find(|&&a| a >= n_actions) {
+        return Err(PriorError::ActionOutOfRange { action, n_actions });
+    }
+    let mut best = best.to_vec();
+    best.sort_unstable();
+    best.dedup();
+    Ok(best)
+}
+
+/// The utility vector U(a) of eq. (1): 1 for each tied-best action, else 0.
+pub fn utility(best: &[usize], n_actions: usize) -> Vec<f64> {
+    let mut u = vec![0.0; n_actions];
+    for &a in best {
+        u[a] = 1.0;
+    }
+    u
+}
+
+/// Eq. (5): adds `weight` to the count of each tied-best action.
+pub fn apply_update(counts: &mut [f64], best: &[usize], weight: f64) {
+    for &a in best {
+        counts[a] += weight;
+    }
+}
+
+/// The mean of Dir(alpha): alpha / sum(alpha).
+pub fn mean(alpha: &[f64]) -> Vec<f64> {
+    let total: f64 = alpha.iter().sum();
+    alpha.iter().map(|a| a / total).collect()
+}
+
+/// Shannon entropy (nats) of a categorical distribution.
+pub fn entropy(probabilities: &[f64]) -> f64 {
+    probabilities
+        .iter()
+        .filter(|&&p| p > 0.0)
+        .map(|&p| -p * p.ln())
+        .sum()
+}
+
+/// The exploration distribution of epsilon-QSAP (Algorithm 1, line 5):
+/// (1 - epsilon) spread over the greedy actions, epsilon times theta.
+/// Without Q values it is theta itself.
+pub fn exploration_pmf(
+    theta: &[f64],
+    epsilon: f64,
+    q_values: Option<&[f64]>,
+) -> Result<Vec<f64>, PriorError> {
+    if !(0.0..=1.0).contains(&epsilon) {
+        return Err(PriorError::InvalidEpsilon(epsilon));
+    }
+    let Some(q) = q_values else {
+        return Ok(theta.to_vec());
+    };
+    if q.len() != theta.len() {
+        return Err(PriorError::QValueCount {
+            expected: theta.len(),
+            got: q.len(),
+        });
+    }
+    let greedy = best_actions_from_q(q, 0.0)?;
+    let share = (1.0 - epsilon) / greedy.len() as f64;
+    let mut pmf: Vec<f64> = theta.iter().map(|t| epsilon * t).collect();
+    for a in greedy {
+        pmf[a] += share;
+    }
+    Ok(pmf)
+}
+
+#[cfg(test)]
+mod tests;

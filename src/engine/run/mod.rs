@@ -1,0 +1,404 @@
+//! A learning run on the built-in factory domains: the unit of work that the
+//! `experiment` command orchestrates and that the service's Runs execute.
+//!
+//! A run learns one task, or a lifelong sequence of tasks (each with the
+//! prior accumulated from the ones before, as in Figures 3 and 4), in
+//! `repeats` independent copies advanced episode by episode in lockstep, so
+//! that progress can be reported as a mean and spread over repeats.
+//! Deterministic given the spec and the stored prior.
+
+mod seed;
+mod sources;
+mod stats;
+
+pub use seed::derive_seed;
+pub use sources::PriorSource;
+pub use stats::{Point, Series, mean_and_std};
+
+use std::ops::ControlFlow;
+use std::sync::Arc;
+
+use rand::SeedableRng;
+use rand_xoshiro::Xoshiro256PlusPlus;
+use serde::{Deserialize, Serialize};
+
+use crate::engine::domain::{
+    FactoryTask, HandPrior, KeyScheme, Layout, N_ACTIONS, N_COMPONENTS, Task,
+};
+use crate::engine::learner::{LearnerConfig, LearnerError, QTable, Qsap};
+use crate::engine::prior::{Key, PriorTable, Pseudocount};
+use crate::engine::solver::value_iteration;
+
+/// Which factory floor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Environment {
+    /// The fixed factory of the paper's Figure 1.
+    Fixed,
+    /// A new modified-factory layout for every task, from the run's seed.
+    Modified,
+}
+
+/// Which task, or tasks, to learn.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum TaskChoice {
+    /// The same task every time.
+    Components(Vec<u8>),
+    /// A random task of this many components per repeat and per task of a
+    /// lifelong sequence, drawn from the run's seed.
+    Random { size: usize },
+}
+
+/// Where exploration's prior comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum PriorChoice {
+    Uniform,
+    /// A stored domain's prior (a snapshot given to [`execute`]), read by `scheme`.
+    Stored {
+        scheme: KeyScheme,
+    },
+    Expert,
+    Incorrect,
+}
+
+/// Which policy of a finished task joins the accumulated prior of a lifelong run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Accumulate {
+    /// The task's optimal policy, solved exactly (the paper's definition).
+    #[default]
+    Solved,
+    /// The learner's greedy policy over the states it visited.
+    Learned,
+}
+
+/// Everything a run needs, validated by [`RunSpec::validate`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSpec {
+    pub environment: Environment,
+    pub task: TaskChoice,
+    pub prior: PriorChoice,
+    /// The scheme a lifelong run accumulates under when the prior is not stored.
+    pub accumulate_scheme: KeyScheme,
+    /// How many policies the expert or incorrect prior weighs as.
+    pub hand_weight: f64,
+    /// alpha0 of hand-made and accumulated priors (a stored prior has its own).
+    pub pseudocount: f64,
+    pub repeats: usize,
+    /// Tasks learned in sequence; 1 for a single task.
+    pub tasks: usize,
+    /// Whether task n of a lifelong run explores with the policies of tasks
+    /// 0..n added to its prior.
+    pub lifelong: bool,
+    pub accumulate: Accumulate,
+    pub learner: LearnerConfig,
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RunError {
+    #[error("{field}: {message}")]
+    Invalid {
+        field: &'static str,
+        message: String,
+    },
+    #[error(transparent)]
+    Learner(#[from] LearnerError),
+}
+
+fn invalid(field: &'static str, message: impl Into<String>) -> RunError {
+    RunError::Invalid {
+        field,
+        message: message.into(),
+    }
+}
+
+impl RunSpec {
+    pub fn validate(&self, stored: Option<&PriorTable>) -> Result<(), RunError> {
+        self.learner.validate()?;
+        match &self.task {
+            TaskChoice::Components(components) => {
+                Task::new(components).map_err(|e| invalid("task.components", e.to_string()))?;
+            }
+            TaskChoice::Random { size } if !(1..=N_COMPONENTS).contains(size) => {
+                return Err(invalid(
+                    "task.random_size",
+                    format!("must lie in 1..={N_COMPONENTS}, got {size}"),
+                ));
+            }
+            TaskChoice::Random { .. } => {}
+        }
+        if self.repeats == 0 {
+            return Err(invalid("repeats", "must be at least 1"));
+        }
+        if self.tasks == 0 {
+            return Err(invalid("tasks", "must be at least 1"));
+        }
+        if self.learner.episodes == 0 {
+            return Err(invalid("episodes", "must be at least 1"));
+        }
+        for (field, value) in [
+            ("hand_weight", self.hand_weight),
+            ("pseudocount", self.pseudocount),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(invalid(
+                    field,
+                    format!("must be finite and positive, got {value}"),
+                ));
+            }
+        }
+        if let PriorChoice::Stored { .. } = self.prior {
+            match stored {
+                None => return Err(invalid("prior", "a stored prior needs a domain snapshot")),
+                Some(table) if table.n_actions() != N_ACTIONS => {
+                    return Err(invalid(
+                        "prior.domain",
+                        format!(
+                            "has {} actions, the factory has {N_ACTIONS}",
+                            table.n_actions()
+                        ),
+                    ));
+                }
+                Some(_) => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// Environment steps at most: the figure a service bounds a run's size by.
+    pub fn step_budget(&self) -> u128 {
+        self.learner.episodes as u128
+            * self.repeats as u128
+            * self.tasks as u128
+            * u128::from(self.learner.step_cap)
+    }
+
+    /// The key scheme the run reads a stored prior by and writes policies by.
+    pub fn scheme(&self) -> KeyScheme {
+        match self.prior {
+            PriorChoice::Stored { scheme } => scheme,
+            _ => self.accumulate_scheme,
+        }
+    }
+}
+
+/// Progress reported while a run works.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RunEvent<'a> {
+    /// Every repeat finished `episode` (1-based) of task `task`.
+    Episode {
+        task: usize,
+        episode: usize,
+        mean: f64,
+        std: f64,
+        steps: u64,
+    },
+    /// Task `task` is learned; `policies` holds each repeat's greedy policy
+    /// over the states it visited.
+    TaskFinished {
+        task: usize,
+        policies: &'a [Vec<(Key, Vec<usize>)>],
+    },
+}
+
+/// What one task of a run gave.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TaskResult {
+    /// The components of each repeat's task.
+    pub components: Vec<Vec<u8>>,
+    /// Mean and spread over repeats of each episode's return.
+    pub curve: Vec<Point>,
+    /// The mean over repeats of the optimal policy's return.
+    pub optimal_return: f64,
+}
+
+impl TaskResult {
+    /// The mean reward per episode over the whole task (Figures 3 and 4).
+    pub fn mean_reward(&self) -> f64 {
+        self.curve.iter().map(|p| p.mean).sum::<f64>() / self.curve.len() as f64
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunOutcome {
+    pub tasks: Vec<TaskResult>,
+    pub steps: u64,
+    /// The observer stopped the run: the last task may be partial.
+    pub cancelled: bool,
+}
+
+/// What a seed is for; part of every derived seed.
+#[derive(Clone, Copy)]
+enum Stream {
+    Task = 1,
+    Layout = 2,
+    Learning = 3,
+}
+
+/// Runs `spec`; `stored` is the snapshot a stored prior is read from.
+pub fn execute(
+    spec: &RunSpec,
+    stored: Option<&PriorTable>,
+    mut observer: impl FnMut(RunEvent) -> ControlFlow<()>,
+) -> Result<RunOutcome, RunError> {
+    spec.validate(stored)?;
+    let pseudocount = Pseudocount::Uniform(spec.pseudocount);
+    let base = match stored {
+        Some(table) if matches!(spec.prior, PriorChoice::Stored { .. }) => table.clone(),
+        _ => PriorTable::new(N_ACTIONS, &pseudocount).expect("pseudocount validated"),
+    };
+    let mut accumulated: Vec<PriorTable> = vec![base; spec.repeats];
+    let fixed = Layout::fixed();
+    let mut outcome = RunOutcome {
+        tasks: Vec::new(),
+        steps: 0,
+        cancelled: false,
+    };
+    for task_index in 0..spec.tasks {
+        let seed = |stream: Stream, repeat: usize| {
+            derive_seed(
+                spec.seed,
+                &[stream as u64, repeat as u64, task_index as u64],
+            )
+        };
+        let tasks: Vec<FactoryTask> = (0..spec.repeats)
+            .map(|repeat| {
+                let layout = match spec.environment {
+                    Environment::Fixed => fixed.clone(),
+                    Environment::Modified => {
+                        Arc::new(Layout::modified(seed(Stream::Layout, repeat)))
+                    }
+                };
+                let task = match &spec.task {
+                    TaskChoice::Components(components) => Task::new(components).expect("validated"),
+                    TaskChoice::Random { size } => Task::random(
+                        *size,
+                        &mut Xoshiro256PlusPlus::seed_from_u64(seed(Stream::Task, repeat)),
+                    ),
+                };
+                FactoryTask::new(layout, task)
+            })
+            .collect();
+        let priors: Vec<_> = tasks
+            .iter()
+            .zip(&accumulated)
+            .map(|(task, table)| source(spec, table).compile(task))
+            .collect();
+        let mut learners = tasks
+            .iter()
+            .zip(&priors)
+            .enumerate()
+            .map(|(repeat, (task, prior))| {
+                Qsap::new(
+                    task.mdp(),
+                    prior,
+                    &spec.learner,
+                    seed(Stream::Learning, repeat),
+                )
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut curve = Vec::with_capacity(spec.learner.episodes);
+        for episode in 1..=spec.learner.episodes {
+            let returns: Vec<f64> = learners
+                .iter_mut()
+                .map(|learner| {
+                    let stats = learner.run_episode();
+                    outcome.steps += stats.steps;
+                    stats.total_reward
+                })
+                .collect();
+            let (mean, std) = mean_and_std(&returns);
+            curve.push(Point {
+                x: episode,
+                mean,
+                std,
+                runs: returns.len(),
+            });
+            let event = RunEvent::Episode {
+                task: task_index,
+                episode,
+                mean,
+                std,
+                steps: outcome.steps,
+            };
+            if observer(event).is_break() {
+                outcome.cancelled = true;
+                break;
+            }
+        }
+        let solutions: Vec<_> = tasks
+            .iter()
+            .map(|t| value_iteration(t.mdp(), spec.learner.gamma))
+            .collect();
+        outcome.tasks.push(TaskResult {
+            components: tasks
+                .iter()
+                .map(|t| t.task().components().to_vec())
+                .collect(),
+            curve,
+            optimal_return: solutions.iter().map(|s| s.optimal_return()).sum::<f64>()
+                / tasks.len() as f64,
+        });
+        if outcome.cancelled {
+            break;
+        }
+        let scheme = spec.scheme();
+        let policies: Vec<_> = tasks
+            .iter()
+            .zip(&learners)
+            .map(|(task, learner)| {
+                visited_greedy_policy(task, learner.q(), spec.learner.initial_q, scheme)
+            })
+            .collect();
+        if observer(RunEvent::TaskFinished {
+            task: task_index,
+            policies: &policies,
+        })
+        .is_break()
+        {
+            outcome.cancelled = true;
+            break;
+        }
+        if spec.lifelong {
+            for (repeat, table) in accumulated.iter_mut().enumerate() {
+                let entries = match spec.accumulate {
+                    Accumulate::Solved => tasks[repeat].policy_entries(&solutions[repeat], scheme),
+                    Accumulate::Learned => policies[repeat].clone(),
+                };
+                table
+                    .add_policy(&entries, 1.0)
+                    .expect("policies of the factory are valid");
+            }
+        }
+    }
+    Ok(outcome)
+}
+
+fn source<'a>(spec: &RunSpec, table: &'a PriorTable) -> PriorSource<'a> {
+    let hand = |kind| PriorSource::Hand {
+        kind,
+        weight: spec.hand_weight,
+        pseudocount: spec.pseudocount,
+    };
+    match spec.prior {
+        PriorChoice::Uniform if !spec.lifelong => PriorSource::Uniform,
+        PriorChoice::Uniform | PriorChoice::Stored { .. } => PriorSource::Learned {
+            table,
+            scheme: spec.scheme(),
+        },
+        PriorChoice::Expert => hand(HandPrior::Expert),
+        PriorChoice::Incorrect => hand(HandPrior::Incorrect),
+    }
+}
+
+/// The greedy actions at every state whose Q values moved from their start.
+fn visited_greedy_policy(
+    task: &FactoryTask,
+    q: &QTable,
+    initial_q: f64,
+    scheme: KeyScheme,
+) -> Vec<(Key, Vec<usize>)> {
+    (0..q.n_states() as u32)
+        .filter(|&s| q.row(s).iter().any(|&v| v != initial_q))
+        .map(|s| (task.key(s, scheme), q.greedy_actions(s)))
+        .collect()
+}

@@ -1,0 +1,47 @@
+//! Where a learner's exploration prior comes from, compiled for one task.
+
+use crate::engine::domain::{FactoryTask, HandPrior, KeyScheme, hand_prior_counts};
+use crate::engine::learner::ExplorationPrior;
+use crate::engine::prior::PriorTable;
+
+/// A prior to explore with, before it is compiled for a task.
+#[derive(Clone, Copy, Debug)]
+pub enum PriorSource<'a> {
+    /// Standard epsilon-greedy Q-learning.
+    Uniform,
+    /// A learned prior, read at each state's key under `scheme`.
+    Learned {
+        table: &'a PriorTable,
+        scheme: KeyScheme,
+    },
+    /// The expert or incorrect prior of Figure 2: `weight` policies' worth of
+    /// counts on the chosen actions, on top of `pseudocount`.
+    Hand {
+        kind: HandPrior,
+        weight: f64,
+        pseudocount: f64,
+    },
+}
+
+impl PriorSource<'_> {
+    /// A dense table over every state of `task`.
+    pub fn compile(&self, task: &FactoryTask) -> ExplorationPrior {
+        let mdp = task.mdp();
+        match *self {
+            PriorSource::Uniform => ExplorationPrior::uniform(mdp.n_states(), mdp.n_actions()),
+            PriorSource::Learned { table, scheme } => {
+                ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state| {
+                    table.counts(&task.key(state, scheme))
+                })
+            }
+            PriorSource::Hand {
+                kind,
+                weight,
+                pseudocount,
+            } => ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state| {
+                let key = task.key(state, KeyScheme::State);
+                hand_prior_counts(task.layout(), kind, &key, weight, pseudocount)
+            }),
+        }
+    }
+}

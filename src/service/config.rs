@@ -1,0 +1,126 @@
+//! Typed settings of `action-priors serve`. Every flag can also come from an
+//! environment variable (documented in docs/operations.md).
+
+use std::net::SocketAddr;
+use std::num::{NonZeroU32, NonZeroUsize};
+use std::path::PathBuf;
+
+use crate::service::limits::RequestLimits;
+
+/// 16 MiB: room for a policy of about 100 000 entries.
+pub const DEFAULT_MAX_MESSAGE_SIZE: usize = 16 * 1024 * 1024;
+pub const DEFAULT_LISTEN: &str = "127.0.0.1:50051";
+pub const DEFAULT_SHUTDOWN_GRACE_SECS: u64 = 30;
+pub const DEFAULT_MAX_KEYS_PER_REQUEST: usize = 10_000;
+pub const DEFAULT_MAX_POLICY_ENTRIES: usize = 1_000_000;
+pub const DEFAULT_MAX_SESSIONS: u64 = 256;
+pub const DEFAULT_MAX_SESSION_KEYS: u64 = 1_000_000;
+pub const DEFAULT_SESSION_IDLE_TIMEOUT_SECS: u64 = 300;
+
+/// 10^11 environment steps: hours of one core, at most.
+pub const DEFAULT_MAX_RUN_STEPS: u64 = 100_000_000_000;
+
+#[derive(Clone, Debug, clap::Args)]
+pub struct ServeSettings {
+    /// Address to listen on; port 0 picks a free port (printed at start-up).
+    /// Without --tokens-file only a loopback address is allowed.
+    #[arg(long, env = "ACTION_PRIORS_LISTEN", default_value = DEFAULT_LISTEN)]
+    pub listen: SocketAddr,
+    /// Directory of the persistent store, created when missing.
+    #[arg(long, env = "ACTION_PRIORS_DATA_DIR", default_value = "./data")]
+    pub data_dir: PathBuf,
+    /// Largest message, in bytes, each service decodes or encodes.
+    #[arg(long, env = "ACTION_PRIORS_MAX_MESSAGE_SIZE", default_value_t = DEFAULT_MAX_MESSAGE_SIZE)]
+    pub max_message_size: usize,
+    /// Seconds in-flight calls get to finish after SIGTERM or SIGINT; then
+    /// the remaining connections are dropped (acknowledged calls are durable).
+    #[arg(long, env = "ACTION_PRIORS_SHUTDOWN_GRACE_SECS", default_value_t = DEFAULT_SHUTDOWN_GRACE_SECS)]
+    pub shutdown_grace_secs: u64,
+    /// Most learning sessions open at once; more are RESOURCE_EXHAUSTED.
+    #[arg(long, env = "ACTION_PRIORS_MAX_SESSIONS", default_value_t = DEFAULT_MAX_SESSIONS,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_sessions: u64,
+    /// Most distinct state keys one session's Q table may hold.
+    #[arg(long, env = "ACTION_PRIORS_MAX_SESSION_KEYS", default_value_t = DEFAULT_MAX_SESSION_KEYS,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_session_keys: u64,
+    /// Seconds a session may wait for its client (a request, or room to send
+    /// a response) before it ends with DEADLINE_EXCEEDED.
+    #[arg(long, env = "ACTION_PRIORS_SESSION_IDLE_TIMEOUT_SECS", default_value_t = DEFAULT_SESSION_IDLE_TIMEOUT_SECS,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub session_idle_timeout_secs: u64,
+    /// TOML file of accepted bearer tokens (their SHA-256 digests) and their
+    /// scopes; without it every call is allowed, on loopback only.
+    #[arg(long, env = "ACTION_PRIORS_TOKENS_FILE")]
+    pub tokens_file: Option<PathBuf>,
+    /// PEM certificate chain of the server: serve TLS only.
+    #[arg(long, env = "ACTION_PRIORS_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, env = "ACTION_PRIORS_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// PEM CA certificate(s): require client certificates signed by them
+    /// (mutual TLS).
+    #[arg(long, env = "ACTION_PRIORS_TLS_CLIENT_CA", requires = "tls_cert")]
+    pub tls_client_ca: Option<PathBuf>,
+    /// Address of the Prometheus endpoint (`GET /metrics`); off when absent.
+    #[arg(long, env = "ACTION_PRIORS_METRICS_LISTEN")]
+    pub metrics_listen: Option<SocketAddr>,
+    /// Most keys one GetPriors call may ask for.
+    #[arg(long, env = "ACTION_PRIORS_MAX_KEYS_PER_REQUEST", default_value_t = DEFAULT_MAX_KEYS_PER_REQUEST)]
+    pub max_keys_per_request: usize,
+    /// Most entries one submitted policy may have.
+    #[arg(long, env = "ACTION_PRIORS_MAX_POLICY_ENTRIES", default_value_t = DEFAULT_MAX_POLICY_ENTRIES)]
+    pub max_policy_entries: usize,
+    /// Calls per second each token may make, on average; off when absent.
+    #[arg(long, env = "ACTION_PRIORS_RATE_LIMIT_PER_SECOND")]
+    pub rate_limit_per_second: Option<NonZeroU32>,
+    /// Calls a token may make at once above the rate (default: the rate).
+    #[arg(
+        long,
+        env = "ACTION_PRIORS_RATE_LIMIT_BURST",
+        requires = "rate_limit_per_second"
+    )]
+    pub rate_limit_burst: Option<NonZeroU32>,
+    /// Learning runs executed at once (each on its own thread); more wait
+    /// in a FIFO queue.
+    #[arg(long, env = "ACTION_PRIORS_MAX_CONCURRENT_RUNS", default_value = "1")]
+    pub max_concurrent_runs: NonZeroUsize,
+    /// Largest run StartRun accepts, in environment steps at most
+    /// (episodes x repeats x tasks x step cap).
+    #[arg(long, env = "ACTION_PRIORS_MAX_RUN_STEPS", default_value_t = DEFAULT_MAX_RUN_STEPS)]
+    pub max_run_steps: u64,
+}
+
+impl ServeSettings {
+    /// The defaults of every flag, listening on `listen` over `data_dir`.
+    pub fn new(listen: SocketAddr, data_dir: PathBuf) -> Self {
+        ServeSettings {
+            listen,
+            data_dir,
+            max_message_size: DEFAULT_MAX_MESSAGE_SIZE,
+            shutdown_grace_secs: DEFAULT_SHUTDOWN_GRACE_SECS,
+            tokens_file: None,
+            tls_cert: None,
+            tls_key: None,
+            tls_client_ca: None,
+            metrics_listen: None,
+            max_keys_per_request: DEFAULT_MAX_KEYS_PER_REQUEST,
+            max_policy_entries: DEFAULT_MAX_POLICY_ENTRIES,
+            rate_limit_per_second: None,
+            rate_limit_burst: None,
+            max_sessions: DEFAULT_MAX_SESSIONS,
+            max_session_keys: DEFAULT_MAX_SESSION_KEYS,
+            session_idle_timeout_secs: DEFAULT_SESSION_IDLE_TIMEOUT_SECS,
+            max_concurrent_runs: NonZeroUsize::MIN,
+            max_run_steps: DEFAULT_MAX_RUN_STEPS,
+        }
+    }
+
+    pub fn request_limits(&self) -> RequestLimits {
+        RequestLimits {
+            max_keys_per_request: self.max_keys_per_request,
+            max_policy_entries: self.max_policy_entries,
+        }
+    }
+}

@@ -1,0 +1,99 @@
+//! One structured event per call, for dashboards, and the call metrics: the
+//! fields are documented in docs/operations.md, so rename none without
+//! updating it.
+
+use std::time::Instant;
+
+use tonic::{Code, Response, Status};
+
+use crate::service::metrics;
+
+/// A call being served: started when the request arrives, logged by
+/// [`CallLog::finish`] with the call's outcome.
+pub(crate) struct CallLog<'a> {
+    service: &'a str,
+    method: &'a str,
+    domain: String,
+    entries: Option<usize>,
+    keys: Option<usize>,
+    run: Option<String>,
+    started: Instant,
+}
+
+impl<'a> CallLog<'a> {
+    pub fn start(service: &'a str, method: &'a str, domain: &str) -> Self {
+        CallLog {
+            service,
+            method,
+            domain: domain.to_owned(),
+            entries: None,
+            keys: None,
+            run: None,
+            started: Instant::now(),
+        }
+    }
+
+    /// The number of policy entries the call carries.
+    pub fn entries(self, entries: usize) -> Self {
+        CallLog {
+            entries: Some(entries),
+            ..self
+        }
+    }
+
+    /// The number of keys the call reads or returns.
+    pub fn keys(self, keys: usize) -> Self {
+        CallLog {
+            keys: Some(keys),
+            ..self
+        }
+    }
+
+    /// The learning run the call is about.
+    pub fn run(self, id: &str) -> Self {
+        CallLog {
+            run: Some(id.to_owned()),
+            ..self
+        }
+    }
+
+    /// Logs the call and wraps its result for tonic.
+    pub fn finish<T>(self, result: Result<T, Status>) -> Result<Response<T>, Status> {
+        record(&self, result.as_ref().err());
+        result.map(Response::new)
+    }
+}
+
+/// Logs a call to `path` (`/package.Service/Method`) refused before any
+/// handler saw it.
+pub fn refused(path: &str, status: &Status, started: Instant) {
+    let (service, method) = path
+        .trim_start_matches('/')
+        .split_once('/')
+        .unwrap_or((path, ""));
+    let call = CallLog {
+        started,
+        ..CallLog::start(service, method, "")
+    };
+    record(&call, Some(status));
+}
+
+fn record(call: &CallLog<'_>, error: Option<&Status>) {
+    let code = error.map_or(Code::Ok, Status::code);
+    let latency = call.started.elapsed();
+    metrics::call(call.service, call.method, code, latency);
+    tracing::info!(
+        target: "action_priors::call",
+        service = call.service,
+        method = call.method,
+        domain = call.domain,
+        code = ?code,
+        grpc_code = code as i32,
+        latency_ms = latency.as_secs_f64() * 1e3,
+        entries = call.entries,
+        keys = call.keys,
+        run = call.run,
+        error = error.map(Status::message),
+        "call"
+    );
+}

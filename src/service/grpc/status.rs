@@ -1,0 +1,215 @@
+//! The one place where errors become gRPC statuses, so handlers can use `?`.
+
+use tonic::Status;
+
+use super::sessions::SessionError;
+use crate::engine::learner::{LearnerError, OnlineError};
+use crate::service::auth::AuthError;
+use crate::service::limits::LimitError;
+use crate::service::model::ValidationError;
+use crate::service::runner::RunsError;
+use crate::service::store::StoreError;
+
+impl From<AuthError> for Status {
+    fn from(error: AuthError) -> Self {
+        let message = error.to_string();
+        match error {
+            AuthError::MissingToken | AuthError::UnknownToken => Status::unauthenticated(message),
+            AuthError::Denied { .. } => Status::permission_denied(message),
+        }
+    }
+}
+
+impl From<LimitError> for Status {
+    fn from(error: LimitError) -> Self {
+        Status::resource_exhausted(error.to_string())
+    }
+}
+
+impl From<ValidationError> for Status {
+    fn from(error: ValidationError) -> Self {
+        Status::invalid_argument(error.to_string())
+    }
+}
+
+impl From<StoreError> for Status {
+    fn from(error: StoreError) -> Self {
+        let message = error.to_string();
+        match error {
+            StoreError::DomainNotFound(_)
+            | StoreError::PolicyNotFound { .. }
+            | StoreError::RunNotFound(_) => Status::not_found(message),
+            StoreError::DomainConflict(_)
+            | StoreError::PolicyConflict { .. }
+            | StoreError::PolicyRetracted { .. } => Status::already_exists(message),
+            // The domain changed under a request validated against it.
+            StoreError::InvalidSubmission(_) => Status::invalid_argument(message),
+            StoreError::Corrupt(_) => Status::data_loss(message),
+            StoreError::UnsupportedLayout { .. } | StoreError::Io(_) => Status::internal(message),
+        }
+    }
+}
+
+impl From<LearnerError> for Status {
+    fn from(error: LearnerError) -> Self {
+        Status::invalid_argument(format!("settings: {error}"))
+    }
+}
+
+/// A rejected session step, naming the field of `SessionStep` at fault.
+impl From<OnlineError> for Status {
+    fn from(error: OnlineError) -> Self {
+        match &error {
+            OnlineError::Key { .. } => Status::invalid_argument(format!("step.{error}")),
+            OnlineError::Reward(_) => Status::invalid_argument(format!("step.reward: {error}")),
+            OnlineError::MaskLength { .. } | OnlineError::EmptyMask => {
+                Status::invalid_argument(format!("step.allowed: {error}"))
+            }
+            OnlineError::TooManyStates(_) => {
+                Status::resource_exhausted(format!("step.state: {error} (--max-session-keys)"))
+            }
+        }
+    }
+}
+
+impl From<SessionError> for Status {
+    fn from(error: SessionError) -> Self {
+        let message = error.to_string();
+        match error {
+            SessionError::NotOpen | SessionError::AlreadyOpen | SessionError::NothingToCommit => {
+                Status::failed_precondition(message)
+            }
+            SessionError::EmptyRequest => Status::invalid_argument(message),
+            SessionError::TooManySessions(_) => Status::resource_exhausted(message),
+            SessionError::Idle(_) => Status::deadline_exceeded(message),
+            SessionError::ClientGone => Status::cancelled(message),
+            SessionError::NoDecision => Status::internal(message),
+        }
+    }
+}
+
+impl From<RunsError> for Status {
+    fn from(error: RunsError) -> Self {
+        match error {
+            RunsError::Invalid(error) => error.into(),
+            RunsError::Store(error) => error.into(),
+            RunsError::Precondition(_) => Status::failed_precondition(error.to_string()),
+            RunsError::RequestConflict(_) => Status::already_exists(error.to_string()),
+            RunsError::ShuttingDown => Status::unavailable(error.to_string()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use tonic::Code;
+
+    use super::*;
+
+    #[test]
+    fn a_validation_error_is_invalid_argument_naming_the_field() {
+        let status = Status::from(ValidationError::new("entries[2].key", "key has no values"));
+        assert_eq!(status.code(), Code::InvalidArgument);
+        assert_eq!(status.message(), "entries[2].key: key has no values");
+    }
+
+    #[test]
+    fn store_errors_map_to_their_codes() {
+        let cases = [
+            (StoreError::DomainNotFound("d".into()), Code::NotFound),
+            (
+                StoreError::PolicyNotFound {
+                    domain: "d".into(),
+                    policy_id: "p".into(),
+                },
+                Code::NotFound,
+            ),
+            (StoreError::RunNotFound("r".into()), Code::NotFound),
+            (StoreError::DomainConflict("d".into()), Code::AlreadyExists),
+            (
+                StoreError::PolicyRetracted {
+                    domain: "d".into(),
+                    policy_id: "p".into(),
+                },
+                Code::AlreadyExists,
+            ),
+            (StoreError::Corrupt("bad".into()), Code::DataLoss),
+            (StoreError::Io("disk".into()), Code::Internal),
+        ];
+        for (error, code) in cases {
+            assert_eq!(Status::from(error).code(), code);
+        }
+    }
+
+    #[test]
+    fn a_rejected_step_names_the_step_field_and_a_full_session_its_flag() {
+        let cases = [
+            (
+                OnlineError::Reward(f64::NAN),
+                Code::InvalidArgument,
+                "step.reward: ",
+            ),
+            (
+                OnlineError::EmptyMask,
+                Code::InvalidArgument,
+                "step.allowed: ",
+            ),
+            (
+                OnlineError::Key {
+                    field: "observation",
+                    source: crate::engine::prior::PriorError::EmptyKey,
+                },
+                Code::InvalidArgument,
+                "step.observation: ",
+            ),
+            (
+                OnlineError::TooManyStates(2),
+                Code::ResourceExhausted,
+                "step.state: ",
+            ),
+        ];
+        for (error, code, prefix) in cases {
+            let status = Status::from(error);
+            assert_eq!(status.code(), code);
+            assert!(status.message().starts_with(prefix), "{status:?}");
+        }
+    }
+
+    #[test]
+    fn session_errors_map_to_their_codes() {
+        let cases = [
+            (SessionError::NotOpen, Code::FailedPrecondition),
+            (SessionError::AlreadyOpen, Code::FailedPrecondition),
+            (SessionError::NothingToCommit, Code::FailedPrecondition),
+            (SessionError::EmptyRequest, Code::InvalidArgument),
+            (SessionError::TooManySessions(1), Code::ResourceExhausted),
+            (SessionError::Idle(1), Code::DeadlineExceeded),
+            (SessionError::ClientGone, Code::Cancelled),
+            (SessionError::NoDecision, Code::Internal),
+        ];
+        for (error, code) in cases {
+            assert_eq!(Status::from(error).code(), code);
+        }
+    }
+
+    #[test]
+    fn auth_and_limit_errors_map_to_their_codes() {
+        assert_eq!(
+            Status::from(AuthError::MissingToken).code(),
+            Code::Unauthenticated
+        );
+        assert_eq!(
+            Status::from(AuthError::UnknownToken).code(),
+            Code::Unauthenticated
+        );
+        let denied = AuthError::Denied {
+            principal: "ci".into(),
+            scope: crate::service::auth::Scope::Write,
+            target: "domain \"a\"".into(),
+        };
+        assert_eq!(Status::from(denied).code(), Code::PermissionDenied);
+        let status = Status::from(LimitError::KeysPerRequest { count: 3, limit: 2 });
+        assert_eq!(status.code(), Code::ResourceExhausted);
+        assert!(status.message().contains("--max-keys-per-request"));
+    }
+}

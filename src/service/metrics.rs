@@ -1,0 +1,205 @@
+//! Prometheus metrics, served on `--metrics-listen` at `GET /metrics`. The
+//! names and labels are documented in docs/operations.md: rename none
+//! without updating it.
+//!
+//! Recording goes through the `metrics` facade, so it costs nothing when the
+//! endpoint is off (no recorder is installed). The Runs and Sessions services
+//! report through [`runs_queued`], [`runs_running`], [`run_finished`] and
+//! [`session_opened`].
+
+use std::convert::Infallible;
+use std::future::Future;
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::Duration;
+
+use hyper::server::conn::http1;
+use hyper::service::service_fn;
+use hyper::{Method, Request, Response, StatusCode};
+use hyper_util::rt::TokioIo;
+use metrics_exporter_prometheus::{BuildError, Matcher, PrometheusBuilder, PrometheusHandle};
+use tokio::net::TcpListener;
+use tonic::Code;
+
+use crate::service::store::{PriorStore, StoreStats};
+
+const CALLS: &str = "action_priors_calls_total";
+const CALL_DURATION: &str = "action_priors_call_duration_seconds";
+const STORE_DOMAINS: &str = "action_priors_store_domains";
+const STORE_KEYS: &str = "action_priors_store_keys";
+const STORE_POLICIES: &str = "action_priors_store_policies";
+const STORE_BYTES: &str = "action_priors_store_bytes_on_disk";
+const RUNS_QUEUED: &str = "action_priors_runs_queued";
+const RUNS_RUNNING: &str = "action_priors_runs_running";
+const RUNS_FINISHED: &str = "action_priors_runs_finished_total";
+const SESSIONS_OPEN: &str = "action_priors_sessions_open";
+
+/// Latency buckets in seconds: from a cached read to a large policy write.
+const CALL_DURATION_BUCKETS: &[f64] = &[
+    0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0,
+];
+
+/// How often histograms are compacted when nobody scrapes.
+const UPKEEP_INTERVAL: Duration = Duration::from_secs(5);
+
+/// Pause after a failed accept, so a persistent failure does not spin.
+const ACCEPT_BACKOFF: Duration = Duration::from_millis(100);
+
+/// The process's recorder: the facade holds one for the whole process, so
+/// every server in it (tests start many) shares it.
+static HANDLE: Mutex<Option<PrometheusHandle>> = Mutex::new(None);
+
+/// Installs the Prometheus recorder, once per process.
+pub fn install() -> Result<PrometheusHandle, BuildError> {
+    let mut handle = HANDLE.lock().unwrap_or_else(PoisonError::into_inner);
+    if let Some(handle) = handle.as_ref() {
+        return Ok(handle.clone());
+    }
+    let installed = PrometheusBuilder::new()
+        .set_buckets_for_metric(Matcher::Full(CALL_DURATION.into()), CALL_DURATION_BUCKETS)?
+        .install_recorder()?;
+    *handle = Some(installed.clone());
+    Ok(installed)
+}
+
+/// One finished call (from the call log, the one place calls end).
+pub(crate) fn call(service: &str, method: &str, code: Code, latency: Duration) {
+    let service = service.to_owned();
+    let method = method.to_owned();
+    ::metrics::counter!(
+        CALLS,
+        "service" => service.clone(),
+        "method" => method.clone(),
+        "code" => format!("{code:?}")
+    )
+    .increment(1);
+    ::metrics::histogram!(CALL_DURATION, "service" => service, "method" => method)
+        .record(latency.as_secs_f64());
+}
+
+fn store(stats: &StoreStats) {
+    // Gauges are f64; store figures stay far below 2^53.
+    ::metrics::gauge!(STORE_DOMAINS).set(stats.domains as f64);
+    ::metrics::gauge!(STORE_KEYS).set(stats.keys as f64);
+    ::metrics::gauge!(STORE_POLICIES).set(stats.policies as f64);
+    ::metrics::gauge!(STORE_BYTES).set(stats.bytes_on_disk as f64);
+}
+
+/// Runs waiting to start, as the runs queue counts them now.
+pub fn runs_queued(count: usize) {
+    ::metrics::gauge!(RUNS_QUEUED).set(count as f64);
+}
+
+/// Runs executing now.
+pub fn runs_running(count: usize) {
+    ::metrics::gauge!(RUNS_RUNNING).set(count as f64);
+}
+
+/// A run ended; `outcome` is its final state (`finished`, `failed`, ...:
+/// each value is a label, so never put ids in it).
+pub fn run_finished(outcome: &'static str) {
+    ::metrics::counter!(RUNS_FINISHED, "outcome" => outcome).increment(1);
+}
+
+/// Counts a session as open until the guard is dropped, however the session
+/// ends.
+#[must_use = "the session counts as open only while the guard lives"]
+pub fn session_opened() -> OpenSession {
+    ::metrics::gauge!(SESSIONS_OPEN).increment(1.0);
+    OpenSession(())
+}
+
+#[derive(Debug)]
+pub struct OpenSession(());
+
+impl Drop for OpenSession {
+    fn drop(&mut self) {
+        ::metrics::gauge!(SESSIONS_OPEN).decrement(1.0);
+    }
+}
+
+/// The `/metrics` endpoint on a bound listener.
+pub(crate) struct Exporter {
+    pub listener: TcpListener,
+    pub handle: PrometheusHandle,
+    pub store: Arc<dyn PriorStore>,
+}
+
+impl Exporter {
+    /// Serves scrapes for ever (the server aborts it when it stops).
+    pub fn serve(self) -> impl Future<Output = ()> + Send + 'static {
+        let Exporter {
+            listener,
+            handle,
+            store,
+        } = self;
+        let upkeep = {
+            let handle = handle.clone();
+            async move {
+                let mut interval = tokio::time::interval(UPKEEP_INTERVAL);
+                loop {
+                    interval.tick().await;
+                    handle.run_upkeep();
+                }
+            }
+        };
+        let accept = async move {
+            loop {
+                let stream = match listener.accept().await {
+                    Ok((stream, _peer)) => stream,
+                    Err(error) => {
+                        tracing::warn!(%error, "metrics endpoint cannot accept a connection");
+                        // E.g. out of file descriptors: let some close.
+                        tokio::time::sleep(ACCEPT_BACKOFF).await;
+                        continue;
+                    }
+                };
+                let handle = handle.clone();
+                let store = store.clone();
+                let scrape =
+                    service_fn(move |request| respond(request, handle.clone(), store.clone()));
+                tokio::spawn(async move {
+                    if let Err(error) = http1::Builder::new()
+                        .serve_connection(TokioIo::new(stream), scrape)
+                        .await
+                    {
+                        tracing::debug!(%error, "metrics connection failed");
+                    }
+                });
+            }
+        };
+        async move {
+            tokio::join!(upkeep, accept);
+        }
+    }
+}
+
+/// `GET /metrics`; the store figures are read at scrape time, so they are
+/// as fresh as the scrape.
+async fn respond(
+    request: Request<hyper::body::Incoming>,
+    handle: PrometheusHandle,
+    store: Arc<dyn PriorStore>,
+) -> Result<Response<String>, Infallible> {
+    if request.method() != Method::GET || request.uri().path() != "/metrics" {
+        return Ok(plain(
+            StatusCode::NOT_FOUND,
+            "only GET /metrics is served\n".into(),
+        ));
+    }
+    match tokio::task::spawn_blocking(move || store.stats()).await {
+        Ok(Ok(stats)) => self::store(&stats),
+        Ok(Err(error)) => tracing::warn!(%error, "cannot read the store figures for metrics"),
+        Err(error) => tracing::warn!(%error, "the store figures task failed"),
+    }
+    Ok(plain(StatusCode::OK, handle.render()))
+}
+
+fn plain(status: StatusCode, body: String) -> Response<String> {
+    let mut response = Response::new(body);
+    *response.status_mut() = status;
+    response.headers_mut().insert(
+        hyper::header::CONTENT_TYPE,
+        hyper::header::HeaderValue::from_static("text/plain; version=0.0.4"),
+    );
+    response
+}

@@ -1,0 +1,269 @@
+//! The service's own vocabulary, validated once at construction: a domain's
+//! definition, a submitted policy. The gRPC layer converts its generated types
+//! into these; the store only ever sees values that passed validation.
+
+mod runs;
+
+use serde::{Deserialize, Serialize};
+
+use crate::engine::learner::OnlineConfig;
+pub use runs::{RunDefinition, RunProgress, RunRecord, RunState, TaskCurve};
+
+use crate::engine::prior::{Key, KeyKind, PriorError};
+
+/// Bad input, naming the request field at fault.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field}: {message}")]
+pub struct ValidationError {
+    pub field: String,
+    pub message: String,
+}
+
+impl ValidationError {
+    pub fn new(field: impl Into<String>, message: impl std::fmt::Display) -> Self {
+        ValidationError {
+            field: field.into(),
+            message: message.to_string(),
+        }
+    }
+
+    pub fn from_prior(field: impl Into<String>, error: PriorError) -> Self {
+        ValidationError::new(field, error)
+    }
+}
+
+pub const MAX_DOMAIN_NAME_LEN: usize = 64;
+pub const MIN_ACTIONS: usize = 2;
+pub const MAX_ACTIONS: usize = 256;
+
+/// A domain name: lowercase letters, digits, `.`, `_`, `-`; 1 to 64 characters.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct DomainName(String);
+
+impl DomainName {
+    pub fn parse(field: &str, name: &str) -> Result<Self, ValidationError> {
+        if name.is_empty() {
+            return Err(ValidationError::new(field, "must not be empty"));
+        }
+        if name.len() > MAX_DOMAIN_NAME_LEN {
+            return Err(ValidationError::new(
+                field,
+                format!(
+                    "has {} characters, at most {MAX_DOMAIN_NAME_LEN} are allowed",
+                    name.len()
+                ),
+            ));
+        }
+        if let Some(c) = name.chars().find(|c| {
+            !(c.is_ascii_lowercase() || c.is_ascii_digit() || matches!(c, '.' | '_' | '-'))
+        }) {
+            return Err(ValidationError::new(
+                field,
+                format!(
+                    "character {c:?} is not allowed (lowercase letters, digits, '.', '_', '-')"
+                ),
+            ));
+        }
+        Ok(DomainName(name.to_owned()))
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl std::fmt::Display for DomainName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// What defines a domain; two definitions are "the same" when everything but
+/// the description matches.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DomainSpec {
+    pub name: DomainName,
+    pub actions: Vec<String>,
+    pub key_kind: KeyKind,
+    pub feature_names: Vec<String>,
+    /// alpha0, added to every action's count.
+    pub pseudocount: f64,
+    /// `custom`, or a built-in scheme such as `factory.state` or `factory.phi3`.
+    pub key_scheme: String,
+    pub description: String,
+}
+
+pub const CUSTOM_KEY_SCHEME: &str = "custom";
+
+impl DomainSpec {
+    /// Checks every field; `pseudocount` None means 1, an empty scheme `custom`.
+    pub fn new(
+        name: &str,
+        actions: Vec<String>,
+        key_kind: KeyKind,
+        feature_names: Vec<String>,
+        pseudocount: Option<f64>,
+        key_scheme: &str,
+        description: String,
+    ) -> Result<Self, ValidationError> {
+        let name = DomainName::parse("domain.name", name)?;
+        if !(MIN_ACTIONS..=MAX_ACTIONS).contains(&actions.len()) {
+            return Err(ValidationError::new(
+                "domain.actions",
+                format!(
+                    "has {} actions, {MIN_ACTIONS} to {MAX_ACTIONS} are required",
+                    actions.len()
+                ),
+            ));
+        }
+        for (i, action) in actions.iter().enumerate() {
+            if action.is_empty() {
+                return Err(ValidationError::new(
+                    format!("domain.actions[{i}]"),
+                    "must not be empty",
+                ));
+            }
+            if actions[..i].contains(action) {
+                return Err(ValidationError::new(
+                    format!("domain.actions[{i}]"),
+                    format!("duplicate action name {action:?}"),
+                ));
+            }
+        }
+        let pseudocount = pseudocount.unwrap_or(1.0);
+        if !(pseudocount.is_finite() && pseudocount > 0.0) {
+            return Err(ValidationError::new(
+                "domain.pseudocount",
+                format!("must be finite and positive, got {pseudocount}"),
+            ));
+        }
+        let key_scheme = if key_scheme.is_empty() {
+            CUSTOM_KEY_SCHEME
+        } else {
+            key_scheme
+        };
+        Ok(DomainSpec {
+            name,
+            actions,
+            key_kind,
+            feature_names,
+            pseudocount,
+            key_scheme: key_scheme.to_owned(),
+            description,
+        })
+    }
+
+    pub fn n_actions(&self) -> usize {
+        self.actions.len()
+    }
+
+    /// Whether `other` defines the same domain (the description may differ).
+    pub fn same_definition(&self, other: &DomainSpec) -> bool {
+        self.name == other.name
+            && self.actions == other.actions
+            && self.key_kind == other.key_kind
+            && self.feature_names == other.feature_names
+            && self.pseudocount.to_bits() == other.pseudocount.to_bits()
+            && self.key_scheme == other.key_scheme
+    }
+
+    /// Checks a key against the domain: 1..=64 values, and as many as there
+    /// are feature names when those are given.
+    pub fn check_key(&self, field: &str, key: &Key) -> Result<(), ValidationError> {
+        key.validate()
+            .map_err(|e| ValidationError::from_prior(field, e))?;
+        if !self.feature_names.is_empty() && key.0.len() != self.feature_names.len() {
+            return Err(ValidationError::new(
+                field,
+                format!(
+                    "has {} values but the domain has {} features",
+                    key.0.len(),
+                    self.feature_names.len()
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A stored domain: its definition and the figures the store keeps.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DomainRecord {
+    pub spec: DomainSpec,
+    /// Incremented by every change to the domain's counts.
+    pub version: u64,
+    /// Policies counted now (retracted ones excluded).
+    pub policy_count: u64,
+    /// Keys holding evidence.
+    pub key_count: u64,
+}
+
+/// One entry of a validated policy: a key and its tied-best actions (sorted,
+/// distinct, in range).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicyEntry {
+    pub key: Key,
+    pub best_actions: Vec<usize>,
+}
+
+/// A policy that passed validation against its domain.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicySubmission {
+    pub domain: DomainName,
+    pub policy_id: String,
+    pub weight: f64,
+    pub label: String,
+    pub entries: Vec<PolicyEntry>,
+    /// A digest of the request's content (entries as sent, weight, tolerance):
+    /// a retry with the same id must carry the same fingerprint.
+    pub fingerprint: [u8; 32],
+}
+
+/// What a submission did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SubmitOutcome {
+    pub domain_version: u64,
+    pub entries_applied: u64,
+    /// The same policy was submitted before: nothing was counted this time.
+    pub duplicate: bool,
+}
+
+/// A stored policy, as ListPolicies shows it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicyInfo {
+    pub policy_id: String,
+    pub weight: f64,
+    pub label: String,
+    pub entry_count: u64,
+    /// Milliseconds since the Unix epoch.
+    pub submitted_at_ms: u64,
+    pub retracted: bool,
+}
+
+/// The Dirichlet counts at one key, pseudocount included.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct KeyCounts {
+    pub key: Key,
+    pub counts: Vec<f64>,
+    /// False when no policy has counted here: `counts` is then the hyperprior.
+    pub observed: bool,
+}
+
+/// How a learning session opens, validated.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SessionOpening {
+    pub domain: DomainName,
+    pub config: OnlineConfig,
+    /// None: a random seed.
+    pub seed: Option<u64>,
+    /// What to submit at the close; None: nothing.
+    pub commit: Option<CommitPlan>,
+}
+
+/// The policy a session submits when it closes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CommitPlan {
+    pub policy_id: String,
+    pub weight: f64,
+    pub label: String,
+}

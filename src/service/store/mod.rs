@@ -1,0 +1,99 @@
+//! The persistent action-prior store: the only module that touches the disk.
+//!
+//! [`PriorStore`] is the boundary; [`sled_store::SledStore`] the embedded
+//! implementation. A networked, multi-replica backend will implement the same
+//! trait.
+
+use crate::engine::prior::{Key, PriorTable};
+use crate::service::model::{
+    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, RunRecord,
+    SubmitOutcome,
+};
+
+pub mod backup;
+pub mod sled_store;
+
+pub use backup::{Backup, BackupFileError, BackupSummary};
+pub use sled_store::SledStore;
+
+/// Figures about the whole store, for logs and metrics.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StoreStats {
+    pub domains: u64,
+    pub keys: u64,
+    pub policies: u64,
+    pub bytes_on_disk: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("domain {0} not found")]
+    DomainNotFound(String),
+    #[error("domain {0} already exists with a different definition")]
+    DomainConflict(String),
+    #[error("policy {policy_id} not found in domain {domain}")]
+    PolicyNotFound { domain: String, policy_id: String },
+    #[error("policy {policy_id} already exists in domain {domain} with other content")]
+    PolicyConflict { domain: String, policy_id: String },
+    #[error("policy {policy_id} was retracted from domain {domain}; its id stays reserved")]
+    PolicyRetracted { domain: String, policy_id: String },
+    #[error("run {0} not found")]
+    RunNotFound(String),
+    #[error(
+        "store layout version {found} is newer than this build supports ({supported}); upgrade action-priors"
+    )]
+    UnsupportedLayout { found: u32, supported: u32 },
+    /// A submission that does not fit its domain as stored now (e.g. the
+    /// domain was recreated with fewer actions after the request was
+    /// validated); nothing was counted.
+    #[error("invalid submission: {0}")]
+    InvalidSubmission(String),
+    #[error("store data is corrupt: {0}")]
+    Corrupt(String),
+    #[error("store i/o failed: {0}")]
+    Io(String),
+}
+
+/// Every operation is synchronous and may block on the disk: async callers
+/// run them on a blocking thread.
+pub trait PriorStore: Send + Sync + 'static {
+    /// Creates a domain, or returns the existing one when its definition is the
+    /// same (`false` in the second field then).
+    fn create_domain(&self, spec: DomainSpec) -> Result<(DomainRecord, bool), StoreError>;
+    fn get_domain(&self, name: &DomainName) -> Result<DomainRecord, StoreError>;
+    fn list_domains(&self) -> Result<Vec<DomainRecord>, StoreError>;
+    /// Deletes a domain with its policies and counts.
+    fn delete_domain(&self, name: &DomainName) -> Result<(), StoreError>;
+
+    /// Applies eq. (5) for every entry, wholly or not at all, durably before
+    /// returning. A retry (same id, same fingerprint) returns the first outcome
+    /// with `duplicate = true`.
+    fn submit_policy(&self, policy: PolicySubmission) -> Result<SubmitOutcome, StoreError>;
+    /// Removes exactly one policy's contribution; returns the domain version.
+    /// Retracting a retracted policy changes nothing.
+    fn retract_policy(&self, domain: &DomainName, policy_id: &str) -> Result<u64, StoreError>;
+    fn list_policies(&self, domain: &DomainName) -> Result<Vec<PolicyInfo>, StoreError>;
+
+    /// The counts at each key (in order), read at one domain version.
+    fn get_counts(
+        &self,
+        domain: &DomainName,
+        keys: &[Key],
+    ) -> Result<(u64, Vec<KeyCounts>), StoreError>;
+    /// The whole prior of a domain at one version, for export and for runs.
+    fn snapshot(&self, domain: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError>;
+
+    fn stats(&self) -> Result<StoreStats, StoreError>;
+    /// Makes everything acknowledged durable (used at shutdown).
+    fn flush(&self) -> Result<(), StoreError>;
+}
+
+/// The records of learning runs, kept apart from the priors. Synchronous
+/// like [`PriorStore`]; every write is durable before it returns.
+pub trait RunStore: Send + Sync + 'static {
+    /// Writes the run's record, replacing any earlier one of its id.
+    fn put_run(&self, record: &RunRecord) -> Result<(), StoreError>;
+    fn get_run(&self, id: &str) -> Result<RunRecord, StoreError>;
+    /// Every run's record, in no particular order.
+    fn list_runs(&self) -> Result<Vec<RunRecord>, StoreError>;
+}

@@ -1,0 +1,652 @@
+//! [`PriorStore`] on an embedded sled database: one tree, prefixed keys
+//! (see `codec` and `migrations/`).
+//!
+//! On disk, each counted policy keeps its contributions (per key, the
+//! actions its entries named) in one record. In memory, each domain keeps
+//! its evidence per key, folded from those records in seq order when the
+//! store opens and updated by every write, so reads never touch the disk. A
+//! retraction recomputes the touched keys exactly from what remains instead
+//! of subtracting floats.
+//!
+//! Concurrency: per domain, a writer mutex serialises read-modify-write, and
+//! the state lock lets a reader see one domain version across many keys; a
+//! writer computes its changes under the writer mutex alone and holds the
+//! state lock exclusively only to install them. Store-wide, every writer
+//! holds the write gate shared, so that a backup holding it exclusively
+//! sees one point in time across all records. Durability: every change is
+//! one sled batch (atomic on recovery), flushed (fsync) before it becomes
+//! visible and before the call returns.
+
+mod backup;
+mod codec;
+mod layout;
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError, RwLock, RwLockReadGuard};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use sled::{Batch, Db};
+
+use codec::{
+    CONTRIBUTIONS, Contributions, ContributionsWriter, DOMAIN, DOMAIN_DATA_TAGS, POLICY, POLICY_ID,
+    PolicyRecord,
+};
+pub use layout::LAYOUT_VERSION;
+
+use super::{PriorStore, RunStore, StoreError, StoreStats};
+use crate::engine::prior::{Key, PriorTable, Pseudocount};
+use crate::service::model::{
+    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyEntry, PolicyInfo, PolicySubmission,
+    RunRecord, SubmitOutcome,
+};
+
+impl From<sled::Error> for StoreError {
+    fn from(error: sled::Error) -> Self {
+        match error {
+            sled::Error::Corruption { .. } => StoreError::Corrupt(error.to_string()),
+            other => StoreError::Io(other.to_string()),
+        }
+    }
+}
+
+/// Evidence per key (counts without the pseudocount), keyed by the key's
+/// values so that a `&Key` looks up without cloning.
+type Evidence = HashMap<Box<[i64]>, Box<[f64]>>;
+
+/// What readers of an existing domain see.
+struct DomainState {
+    record: DomainRecord,
+    evidence: Evidence,
+}
+
+/// One domain name. Entries are never removed from the store's map, so a
+/// domain deleted and created again keeps one writer mutex.
+#[derive(Default)]
+struct Domain {
+    writer: Mutex<()>,
+    /// `None` while no domain of this name exists.
+    state: RwLock<Option<DomainState>>,
+}
+
+impl Domain {
+    fn read(&self) -> RwLockReadGuard<'_, Option<DomainState>> {
+        self.state.read().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    fn install(&self, change: impl FnOnce(&mut Option<DomainState>)) {
+        change(&mut self.state.write().unwrap_or_else(PoisonError::into_inner));
+    }
+
+    /// A copy of the record, or `DomainNotFound`.
+    fn record(&self, name: &DomainName) -> Result<DomainRecord, StoreError> {
+        self.read()
+            .as_ref()
+            .map(|state| state.record.clone())
+            .ok_or_else(|| not_found(name))
+    }
+}
+
+pub struct SledStore {
+    db: Db,
+    domains: RwLock<HashMap<DomainName, Arc<Domain>>>,
+    /// Held shared by every writer for its whole call (taken before any
+    /// other lock), exclusively by a backup while it gathers the records.
+    /// Every new write path must take it, or backups may tear.
+    write_gate: RwLock<()>,
+}
+
+// Writers change the state only by whole assignments in `install`, so a
+// panic elsewhere cannot leave it half-updated: poisoning is ignored.
+fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+fn not_found(name: &DomainName) -> StoreError {
+    StoreError::DomainNotFound(name.to_string())
+}
+
+impl SledStore {
+    /// Opens (creating if need be) the store in directory `path`, migrating
+    /// an older layout forward and folding every domain's evidence.
+    pub fn open(path: &Path) -> Result<SledStore, StoreError> {
+        Self::with_config(sled::Config::new().path(path))
+    }
+
+    /// A store in a fresh temporary directory, removed when dropped.
+    pub fn temporary() -> Result<SledStore, StoreError> {
+        Self::with_config(sled::Config::new().temporary(true))
+    }
+
+    fn with_config(config: sled::Config) -> Result<SledStore, StoreError> {
+        Self::from_db(config.open()?)
+    }
+
+    fn from_db(db: Db) -> Result<SledStore, StoreError> {
+        layout::prepare(&db)?;
+        let mut domains = HashMap::new();
+        for item in db.scan_prefix([DOMAIN]) {
+            let record = codec::decode_domain(&item?.1)?;
+            let name = record.spec.name.clone();
+            let domain = Domain {
+                state: RwLock::new(Some(load(&db, record)?)),
+                ..Domain::default()
+            };
+            domains.insert(name, Arc::new(domain));
+        }
+        Ok(SledStore {
+            db,
+            domains: RwLock::new(domains),
+            write_gate: RwLock::default(),
+        })
+    }
+
+    /// Lets a writer in unless a backup is gathering the records.
+    fn writing(&self) -> RwLockReadGuard<'_, ()> {
+        self.write_gate
+            .read()
+            .unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// The domain of this name, if it was ever known to this process.
+    fn domain(&self, name: &DomainName) -> Result<Arc<Domain>, StoreError> {
+        let domains = self.domains.read().unwrap_or_else(PoisonError::into_inner);
+        domains.get(name).cloned().ok_or_else(|| not_found(name))
+    }
+
+    fn policy(&self, name: &DomainName, seq: u64) -> Result<PolicyRecord, StoreError> {
+        let bytes = self
+            .db
+            .get(codec::seq_key(POLICY, name, seq))?
+            .ok_or_else(|| codec::corrupt("policy index", format!("seq {seq} has no record")))?;
+        PolicyRecord::decode(seq, &bytes)
+    }
+
+    /// The policy's seq from the id index, if the id was ever submitted.
+    fn policy_seq(&self, name: &DomainName, policy_id: &str) -> Result<Option<u64>, StoreError> {
+        let mut key = codec::domain_prefix(POLICY_ID, name);
+        key.extend_from_slice(policy_id.as_bytes());
+        self.db
+            .get(&key)?
+            .map(|bytes| codec::decode_u64(&bytes, "policy index"))
+            .transpose()
+    }
+
+    /// Applies a writer's batch and makes it durable, then lets readers see
+    /// it. Once sled has applied the batch the memory must mirror it even if
+    /// the flush fails (a retry would find the policy already stored).
+    fn commit(
+        &self,
+        domain: &Domain,
+        batch: Batch,
+        change: impl FnOnce(&mut Option<DomainState>),
+    ) -> Result<(), StoreError> {
+        self.db.apply_batch(batch)?;
+        let flushed = self.flush();
+        domain.install(change);
+        flushed
+    }
+}
+
+/// Folds a domain's `B` records in seq order into its evidence, checking the
+/// record's figures against the result.
+fn load(db: &Db, record: DomainRecord) -> Result<DomainState, StoreError> {
+    let n_actions = record.spec.n_actions();
+    let mut evidence = Evidence::new();
+    let mut policies = 0;
+    let mut values = Vec::new();
+    for item in db.scan_prefix(codec::domain_prefix(CONTRIBUTIONS, &record.spec.name)) {
+        let bytes = item?.1;
+        let contributions = Contributions::parse(&bytes)?;
+        let weight = contributions.weight;
+        for entry in contributions {
+            let (key, hits) = entry?;
+            codec::decode_key_into(key, &mut values)?;
+            // Decoded into a reused buffer: most keys are already present.
+            let slot = match evidence.get_mut(values.as_slice()) {
+                Some(slot) => slot,
+                None => evidence
+                    .entry(values.as_slice().into())
+                    .or_insert_with(|| vec![0.0; n_actions].into()),
+            };
+            codec::add_hits(slot, weight, hits.iter())?;
+        }
+        policies += 1;
+    }
+    if (policies, evidence.len() as u64) != (record.policy_count, record.key_count) {
+        return Err(codec::corrupt(
+            "domain record",
+            format!(
+                "{} counts {} policies and {} keys, its contributions {policies} and {}",
+                record.spec.name,
+                record.policy_count,
+                record.key_count,
+                evidence.len()
+            ),
+        ));
+    }
+    Ok(DomainState { record, evidence })
+}
+
+/// A policy's entries grouped by key: for each distinct key (in first-seen
+/// order), its tied-best actions with how many entries named each.
+struct Aggregate<'a> {
+    keys: Vec<&'a Key>,
+    /// (key index, action), sorted: runs give the multiplicities.
+    hits: Vec<(u32, u8)>,
+}
+
+impl<'a> Aggregate<'a> {
+    /// Groups the entries, refusing what would break the store's invariants
+    /// (the rest of validation happened before the store).
+    fn new(entries: &'a [PolicyEntry], n_actions: usize) -> Result<Self, StoreError> {
+        let mut index: HashMap<&Key, u32> = HashMap::with_capacity(entries.len());
+        let mut keys = Vec::with_capacity(entries.len());
+        let mut hits = Vec::with_capacity(entries.len());
+        for (i, entry) in entries.iter().enumerate() {
+            entry.key.validate().map_err(|e| invalid(i, e))?;
+            let k = *index.entry(&entry.key).or_insert_with(|| {
+                keys.push(&entry.key);
+                keys.len() as u32 - 1
+            });
+            for &action in &entry.best_actions {
+                if action >= n_actions {
+                    return Err(invalid(
+                        i,
+                        format!("action {action} is out of range for {n_actions} actions"),
+                    ));
+                }
+                // n_actions <= 256, checked when the domain record was read.
+                hits.push((k, action as u8));
+            }
+        }
+        hits.sort_unstable();
+        Ok(Aggregate { keys, hits })
+    }
+
+    /// Each touched key with its (action, multiplicity) runs, written into
+    /// `buf` (reused across keys).
+    fn for_each_key(
+        &self,
+        buf: &mut Vec<(u8, u32)>,
+        mut visit: impl FnMut(&'a Key, &[(u8, u32)]) -> Result<(), StoreError>,
+    ) -> Result<(), StoreError> {
+        for run in self.hits.chunk_by(|a, b| a.0 == b.0) {
+            buf.clear();
+            buf.extend(
+                run.chunk_by(|a, b| a.1 == b.1)
+                    .map(|same| (same[0].1, same.len() as u32)),
+            );
+            visit(self.keys[run[0].0 as usize], buf)?;
+        }
+        Ok(())
+    }
+}
+
+fn invalid(entry: usize, problem: impl std::fmt::Display) -> StoreError {
+    StoreError::InvalidSubmission(format!("entries[{entry}]: {problem}"))
+}
+
+fn now_ms() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+impl PriorStore for SledStore {
+    fn create_domain(&self, spec: DomainSpec) -> Result<(DomainRecord, bool), StoreError> {
+        let _writing = self.writing();
+        let domain = Arc::clone(
+            self.domains
+                .write()
+                .unwrap_or_else(PoisonError::into_inner)
+                .entry(spec.name.clone())
+                .or_default(),
+        );
+        let _writer = lock(&domain.writer);
+        if let Some(existing) = domain.read().as_ref().map(|state| &state.record) {
+            return if existing.spec.same_definition(&spec) {
+                Ok((existing.clone(), false))
+            } else {
+                Err(StoreError::DomainConflict(spec.name.to_string()))
+            };
+        }
+        let record = DomainRecord {
+            spec,
+            version: 0,
+            policy_count: 0,
+            key_count: 0,
+        };
+        let mut batch = Batch::default();
+        batch.insert(
+            codec::domain_key(&record.spec.name),
+            codec::encode_domain(&record),
+        );
+        let state = DomainState {
+            record: record.clone(),
+            evidence: Evidence::new(),
+        };
+        self.commit(&domain, batch, |slot| *slot = Some(state))?;
+        Ok((record, true))
+    }
+
+    fn get_domain(&self, name: &DomainName) -> Result<DomainRecord, StoreError> {
+        self.domain(name)?.record(name)
+    }
+
+    fn list_domains(&self) -> Result<Vec<DomainRecord>, StoreError> {
+        let domains = self.domains.read().unwrap_or_else(PoisonError::into_inner);
+        let mut records: Vec<_> = domains
+            .values()
+            .filter_map(|domain| domain.read().as_ref().map(|state| state.record.clone()))
+            .collect();
+        records.sort_unstable_by(|a, b| a.spec.name.cmp(&b.spec.name));
+        Ok(records)
+    }
+
+    fn delete_domain(&self, name: &DomainName) -> Result<(), StoreError> {
+        let _writing = self.writing();
+        let domain = self.domain(name)?;
+        let _writer = lock(&domain.writer);
+        domain.record(name)?;
+        let mut batch = Batch::default();
+        batch.remove(codec::domain_key(name));
+        for tag in DOMAIN_DATA_TAGS {
+            for key in self.db.scan_prefix(codec::domain_prefix(tag, name)).keys() {
+                batch.remove(key?);
+            }
+        }
+        self.commit(&domain, batch, |slot| *slot = None)
+    }
+
+    fn submit_policy(&self, policy: PolicySubmission) -> Result<SubmitOutcome, StoreError> {
+        let _writing = self.writing();
+        let name = &policy.domain;
+        let domain = self.domain(name)?;
+        let _writer = lock(&domain.writer);
+        let mut record = domain.record(name)?;
+
+        if let Some(seq) = self.policy_seq(name, &policy.policy_id)? {
+            let stored = self.policy(name, seq)?;
+            return if stored.retracted {
+                Err(StoreError::PolicyRetracted {
+                    domain: name.to_string(),
+                    policy_id: policy.policy_id,
+                })
+            } else if stored.fingerprint != policy.fingerprint {
+                Err(StoreError::PolicyConflict {
+                    domain: name.to_string(),
+                    policy_id: policy.policy_id,
+                })
+            } else {
+                // The first submission's flush may have failed.
+                self.flush()?;
+                Ok(SubmitOutcome {
+                    duplicate: true,
+                    ..stored.first_outcome()
+                })
+            };
+        }
+
+        if !(policy.weight.is_finite() && policy.weight > 0.0) {
+            return Err(StoreError::InvalidSubmission(format!(
+                "weight must be finite and positive, got {}",
+                policy.weight
+            )));
+        }
+        let n_actions = record.spec.n_actions();
+        let aggregate = Aggregate::new(&policy.entries, n_actions)?;
+        let seq = record.version + 1;
+
+        // The new evidence at every touched key, computed aside: readers keep
+        // seeing the previous version until it is durable.
+        let mut contributions = ContributionsWriter::new(policy.weight, aggregate.keys.len());
+        let mut updates = Vec::with_capacity(aggregate.keys.len());
+        {
+            let state = domain.read();
+            let evidence = &state.as_ref().ok_or_else(|| not_found(name))?.evidence;
+            aggregate.for_each_key(&mut Vec::new(), |key, hits| {
+                contributions.push(key, hits);
+                let mut counts = match evidence.get(key.values()) {
+                    Some(counts) => counts.clone(),
+                    None => {
+                        record.key_count += 1;
+                        vec![0.0; n_actions].into()
+                    }
+                };
+                codec::add_hits(&mut counts, policy.weight, hits.iter().copied())?;
+                updates.push((key, counts));
+                Ok(())
+            })?;
+        }
+
+        let mut batch = Batch::default();
+        batch.insert(
+            codec::seq_key(CONTRIBUTIONS, name, seq),
+            contributions.finish(),
+        );
+        let mut id_key = codec::domain_prefix(POLICY_ID, name);
+        id_key.extend_from_slice(policy.policy_id.as_bytes());
+        batch.insert(id_key, &seq.to_le_bytes());
+        let stored = PolicyRecord {
+            seq,
+            policy_id: policy.policy_id,
+            weight: policy.weight,
+            label: policy.label,
+            fingerprint: policy.fingerprint,
+            entry_count: policy.entries.len() as u64,
+            submitted_at_ms: now_ms(),
+            retracted: false,
+        };
+        batch.insert(codec::seq_key(POLICY, name, seq), stored.encode());
+        record.version = seq;
+        record.policy_count += 1;
+        batch.insert(codec::domain_key(name), codec::encode_domain(&record));
+
+        self.commit(&domain, batch, |slot| {
+            let state = slot.as_mut().expect("the writer mutex keeps the domain");
+            for (key, counts) in updates {
+                // Boxes the key only when it is new.
+                match state.evidence.get_mut(key.values()) {
+                    Some(slot) => *slot = counts,
+                    None => {
+                        state.evidence.insert(key.values().into(), counts);
+                    }
+                }
+            }
+            state.record = record;
+        })?;
+        Ok(stored.first_outcome())
+    }
+
+    fn retract_policy(&self, name: &DomainName, policy_id: &str) -> Result<u64, StoreError> {
+        let _writing = self.writing();
+        let domain = self.domain(name)?;
+        let _writer = lock(&domain.writer);
+        let mut record = domain.record(name)?;
+        let seq = self
+            .policy_seq(name, policy_id)?
+            .ok_or_else(|| StoreError::PolicyNotFound {
+                domain: name.to_string(),
+                policy_id: policy_id.to_owned(),
+            })?;
+        let mut policy = self.policy(name, seq)?;
+        if policy.retracted {
+            self.flush()?;
+            return Ok(record.version);
+        }
+
+        let own_key = codec::seq_key(CONTRIBUTIONS, name, seq);
+        let own = self
+            .db
+            .get(&own_key)?
+            .ok_or_else(|| codec::corrupt("contributions", format!("seq {seq} has none")))?;
+        // Per touched key (encoded): the fold of what remains, and whether
+        // anything remains.
+        let n_actions = record.spec.n_actions();
+        let mut touched = HashMap::new();
+        for entry in Contributions::parse(&own)? {
+            touched.insert(entry?.0, (vec![0.0; n_actions].into_boxed_slice(), false));
+        }
+        // In seq order, as submit and open fold.
+        for item in self
+            .db
+            .scan_prefix(codec::domain_prefix(CONTRIBUTIONS, name))
+        {
+            let (key, bytes) = item?;
+            if key == own_key {
+                continue;
+            }
+            let contributions = Contributions::parse(&bytes)?;
+            let weight = contributions.weight;
+            for entry in contributions {
+                let (key, hits) = entry?;
+                if let Some((counts, remaining)) = touched.get_mut(key) {
+                    codec::add_hits(counts, weight, hits.iter())?;
+                    *remaining = true;
+                }
+            }
+        }
+        let updates = touched
+            .into_iter()
+            .map(|(key, (counts, remaining))| {
+                let key = codec::whole_key(key)?.0.into_boxed_slice();
+                if !remaining {
+                    record.key_count = record.key_count.saturating_sub(1);
+                }
+                Ok((key, remaining.then_some(counts)))
+            })
+            .collect::<Result<Vec<_>, StoreError>>()?;
+
+        let mut batch = Batch::default();
+        batch.remove(own_key);
+        policy.retracted = true;
+        batch.insert(codec::seq_key(POLICY, name, seq), policy.encode());
+        record.version += 1;
+        record.policy_count = record.policy_count.saturating_sub(1);
+        batch.insert(codec::domain_key(name), codec::encode_domain(&record));
+        let version = record.version;
+        self.commit(&domain, batch, |slot| {
+            let state = slot.as_mut().expect("the writer mutex keeps the domain");
+            for (key, counts) in updates {
+                if let Some(counts) = counts {
+                    state.evidence.insert(key, counts);
+                } else {
+                    state.evidence.remove(&key);
+                }
+            }
+            state.record = record;
+        })?;
+        Ok(version)
+    }
+
+    fn list_policies(&self, name: &DomainName) -> Result<Vec<PolicyInfo>, StoreError> {
+        let domain = self.domain(name)?;
+        let state = domain.read();
+        let version = state
+            .as_ref()
+            .ok_or_else(|| not_found(name))?
+            .record
+            .version;
+        let mut policies = Vec::new();
+        for item in self.db.scan_prefix(codec::domain_prefix(POLICY, name)) {
+            let (key, value) = item?;
+            let seq = codec::seq_suffix(&key)?;
+            // A submission applied but not yet visible (it is being flushed).
+            if seq > version {
+                break;
+            }
+            policies.push(PolicyRecord::decode(seq, &value)?.info());
+        }
+        Ok(policies)
+    }
+
+    fn get_counts(
+        &self,
+        name: &DomainName,
+        keys: &[Key],
+    ) -> Result<(u64, Vec<KeyCounts>), StoreError> {
+        let domain = self.domain(name)?;
+        let state = domain.read();
+        let state = state.as_ref().ok_or_else(|| not_found(name))?;
+        let alpha0 = state.record.spec.pseudocount;
+        let n_actions = state.record.spec.n_actions();
+        let counts = keys
+            .iter()
+            .map(|key| {
+                let stored = state.evidence.get(key.values());
+                KeyCounts {
+                    key: key.clone(),
+                    counts: match stored {
+                        Some(evidence) => evidence.iter().map(|e| e + alpha0).collect(),
+                        None => vec![alpha0; n_actions],
+                    },
+                    observed: stored.is_some(),
+                }
+            })
+            .collect();
+        Ok((state.record.version, counts))
+    }
+
+    fn snapshot(&self, name: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError> {
+        let domain = self.domain(name)?;
+        let state = domain.read();
+        let state = state.as_ref().ok_or_else(|| not_found(name))?;
+        let record = &state.record;
+        let evidence = state
+            .evidence
+            .iter()
+            .map(|(key, evidence)| (Key(key.to_vec()), evidence.to_vec()));
+        let table = PriorTable::from_evidence(
+            record.spec.n_actions(),
+            &Pseudocount::Uniform(record.spec.pseudocount),
+            evidence,
+            record.policy_count,
+        )
+        .map_err(|e| codec::corrupt("domain record", e))?;
+        Ok((record.clone(), table))
+    }
+
+    fn stats(&self) -> Result<StoreStats, StoreError> {
+        let mut stats = StoreStats {
+            bytes_on_disk: self.db.size_on_disk()?,
+            ..StoreStats::default()
+        };
+        for domain in self.list_domains()? {
+            stats.domains += 1;
+            stats.keys += domain.key_count;
+            stats.policies += domain.policy_count;
+        }
+        Ok(stats)
+    }
+
+    fn flush(&self) -> Result<(), StoreError> {
+        self.db.flush()?;
+        Ok(())
+    }
+}
+
+impl RunStore for SledStore {
+    fn put_run(&self, record: &RunRecord) -> Result<(), StoreError> {
+        let _writing = self.writing();
+        self.db
+            .insert(codec::run_key(&record.id), codec::encode_run(record)?)?;
+        self.flush()
+    }
+
+    fn get_run(&self, id: &str) -> Result<RunRecord, StoreError> {
+        let bytes = self
+            .db
+            .get(codec::run_key(id))?
+            .ok_or_else(|| StoreError::RunNotFound(id.to_owned()))?;
+        codec::decode_run(&bytes)
+    }
+
+    fn list_runs(&self) -> Result<Vec<RunRecord>, StoreError> {
+        self.db
+            .scan_prefix([codec::RUN])
+            .values()
+            .map(|bytes| codec::decode_run(&bytes?))
+            .collect()
+    }
+}
