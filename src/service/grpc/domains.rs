@@ -42,7 +42,7 @@ impl Domains for DomainsService {
         log.finish(
             blocking(move || {
                 access?.authorize(&name)?;
-                let spec = convert::domain_spec(domain)?;
+                let spec = convert::domains::domain_spec(domain)?;
                 let (record, _created) = store.create_domain(spec)?;
                 Ok(record.into())
             })

@@ -27,7 +27,9 @@ pub use sessions::{SessionLimits, SessionsService};
 /// fuzz target (`fuzz/`): each function returns a `ValidationError` naming
 /// the field at fault, and must never panic.
 pub mod validation {
-    pub use super::convert::{domain_spec, exploration, key, keys, submission};
+    pub use super::convert::domains::domain_spec;
+    pub use super::convert::priors::{exploration, submission};
+    pub use super::convert::{key, keys};
 }
 
 /// The generated `actionpriors.v1` types, servers and clients.

@@ -57,7 +57,8 @@ impl Priors for PriorsService {
                 limits.policy_entries(request.entries.len())?;
                 let name = DomainName::parse("domain", &request.domain)?;
                 let spec = store.get_domain(&name)?.spec;
-                let outcome = store.submit_policy(convert::submission(name, request, &spec)?)?;
+                let outcome =
+                    store.submit_policy(convert::priors::submission(name, request, &spec)?)?;
                 Ok(SubmitPolicyResponse {
                     domain_version: outcome.domain_version,
                     entries_applied: outcome.entries_applied,
@@ -175,7 +176,7 @@ impl Priors for PriorsService {
                 } else {
                     mean(&counts)
                 };
-                let pmf = convert::exploration(&theta, request.epsilon, &request.q_values)?;
+                let pmf = convert::priors::exploration(&theta, request.epsilon, &request.q_values)?;
                 let action = draw_action(&pmf, &mut rng)?;
                 Ok(ExploreResponse {
                     probability: pmf[action],
@@ -202,7 +203,7 @@ impl Priors for PriorsService {
             access?.authorize(&domain)?;
             let name = DomainName::parse("domain", &domain)?;
             let (_record, table) = store.snapshot(&name)?;
-            Ok(convert::exported_priors(&table))
+            Ok(convert::priors::exported_priors(&table))
         })
         .await;
         let log = match &priors {

@@ -259,7 +259,7 @@ impl Session {
     /// Snapshots the domain's prior and starts the learner.
     async fn open(&mut self, open: SessionOpen) -> Result<(), Status> {
         self.access.authorize(&open.domain)?;
-        let opening = convert::session_opening(open, &self.id, self.limits.max_keys)?;
+        let opening = convert::sessions::session_opening(open, &self.id, self.limits.max_keys)?;
         let store = self.store.clone();
         let domain = opening.domain.clone();
         let (record, prior) = blocking(move || Ok(store.snapshot(&domain)?)).await?;
@@ -284,10 +284,10 @@ impl Session {
 
     fn step(&mut self, step: SessionStep) -> Result<Reply, Status> {
         let learning = self.learning.as_mut().ok_or(SessionError::NotOpen)?;
-        let observation = convert::observation(step, &learning.spec)?;
+        let observation = convert::sessions::observation(step, &learning.spec)?;
         let decision = learning.learner.step(observation)?;
         learning.steps += 1;
-        convert::step_response(decision, learning.learner.episodes_done())
+        convert::sessions::step_response(decision, learning.learner.episodes_done())
             .ok_or_else(|| SessionError::NoDecision.into())
     }
 
@@ -308,7 +308,8 @@ impl Session {
                     learning.spec.clone(),
                 );
                 let outcome = blocking(move || {
-                    let submission = convert::commit_submission(domain, plan, policy, &spec)?;
+                    let submission =
+                        convert::sessions::commit_submission(domain, plan, policy, &spec)?;
                     Ok(store.submit_policy(submission)?)
                 })
                 .await?;

@@ -1,6 +1,7 @@
 //! `actionpriors.v1.Sessions` messages to and from the model and the learner.
 
-use super::{learning, submission};
+use super::learning;
+use super::priors::submission;
 use crate::engine::learner::{Decision, Observation};
 use crate::engine::prior::{Key, validate_weight};
 use crate::service::grpc::proto;

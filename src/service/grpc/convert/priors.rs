@@ -1,0 +1,286 @@
+//! `actionpriors.v1.Priors` messages to and from the model: submissions (with
+//! their tied-best actions and idempotency fingerprint), priors and policies.
+
+use sha2::{Digest, Sha256};
+
+use super::{key, timestamp};
+use crate::engine::prior::{
+    DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, best_actions_from_q, exploration_pmf, mean,
+    normalise_best_actions, validate_weight,
+};
+use crate::service::grpc::proto;
+use crate::service::model::{
+    DomainName, DomainSpec, KeyCounts, PolicyEntry, PolicyInfo, PolicySubmission, ValidationError,
+};
+
+/// Explore's distribution at a key whose prior draw is `theta`: checks the
+/// request's epsilon and Q values (none given means none).
+pub fn exploration(
+    theta: &[f64],
+    epsilon: f64,
+    q_values: &[f64],
+) -> Result<Vec<f64>, ValidationError> {
+    let q_values = (!q_values.is_empty()).then_some(q_values);
+    exploration_pmf(theta, epsilon, q_values).map_err(|e| {
+        let field = match e {
+            PriorError::InvalidEpsilon(_) => "epsilon",
+            _ => "q_values",
+        };
+        ValidationError::from_prior(field, e)
+    })
+}
+
+impl From<Key> for proto::Key {
+    fn from(key: Key) -> Self {
+        proto::Key { values: key.0 }
+    }
+}
+
+/// A SubmitPolicy request checked against its domain, with the tied-best
+/// actions of every entry worked out.
+pub fn submission(
+    domain: DomainName,
+    request: proto::SubmitPolicyRequest,
+    spec: &DomainSpec,
+) -> Result<PolicySubmission, ValidationError> {
+    if request.policy_id.is_empty() {
+        return Err(ValidationError::new("policy_id", "must not be empty"));
+    }
+    let weight = validate_weight(request.weight.unwrap_or(1.0))
+        .map_err(|e| ValidationError::from_prior("weight", e))?;
+    let tolerance = request.tie_tolerance.unwrap_or(DEFAULT_TIE_TOLERANCE);
+    if !(tolerance.is_finite() && tolerance >= 0.0) {
+        return Err(ValidationError::from_prior(
+            "tie_tolerance",
+            PriorError::InvalidTieTolerance(tolerance),
+        ));
+    }
+    if request.entries.is_empty() {
+        return Err(ValidationError::new(
+            "entries",
+            "a policy needs at least one entry",
+        ));
+    }
+    let fingerprint = fingerprint(&request.entries, weight, tolerance);
+    let entries = request
+        .entries
+        .into_iter()
+        .enumerate()
+        .map(|(i, entry)| policy_entry(i, entry, tolerance, spec))
+        .collect::<Result<_, _>>()?;
+    Ok(PolicySubmission {
+        domain,
+        policy_id: request.policy_id,
+        weight,
+        label: request.label,
+        entries,
+        fingerprint,
+    })
+}
+
+fn policy_entry(
+    index: usize,
+    entry: proto::PolicyEntry,
+    tolerance: f64,
+    spec: &DomainSpec,
+) -> Result<PolicyEntry, ValidationError> {
+    let key = key(&format!("entries[{index}].key"), entry.key, spec)?;
+    let n_actions = spec.n_actions();
+    let best_actions = match (entry.best_actions.is_empty(), entry.q_values.is_empty()) {
+        (false, true) => {
+            let best: Vec<usize> = entry.best_actions.iter().map(|&a| a as usize).collect();
+            normalise_best_actions(&best, n_actions).map_err(|e| {
+                ValidationError::from_prior(format!("entries[{index}].best_actions"), e)
+            })?
+        }
+        (true, false) => {
+            let field = || format!("entries[{index}].q_values");
+            if entry.q_values.len() != n_actions {
+                return Err(ValidationError::from_prior(
+                    field(),
+                    PriorError::QValueCount {
+                        expected: n_actions,
+                        got: entry.q_values.len(),
+                    },
+                ));
+            }
+            best_actions_from_q(&entry.q_values, tolerance)
+                .map_err(|e| ValidationError::from_prior(field(), e))?
+        }
+        (false, false) => {
+            return Err(ValidationError::new(
+                format!("entries[{index}]"),
+                "give either best_actions or q_values, not both",
+            ));
+        }
+        (true, true) => {
+            return Err(ValidationError::new(
+                format!("entries[{index}]"),
+                "give best_actions or q_values",
+            ));
+        }
+    };
+    Ok(PolicyEntry { key, best_actions })
+}
+
+/// SHA-256 over a canonical encoding of what a submission counts: every entry
+/// as sent (Q values by their bits), the weight and the tie tolerance after
+/// defaulting. Each sequence is length-prefixed so that no two requests share
+/// an encoding.
+fn fingerprint(entries: &[proto::PolicyEntry], weight: f64, tolerance: f64) -> [u8; 32] {
+    let mut hasher = Sha256::new();
+    hasher.update(b"actionpriors.v1.SubmitPolicy\0");
+    hasher.update(weight.to_bits().to_le_bytes());
+    hasher.update(tolerance.to_bits().to_le_bytes());
+    hasher.update((entries.len() as u64).to_le_bytes());
+    for entry in entries {
+        let values = entry.key.as_ref().map_or(&[][..], |k| &k.values);
+        hasher.update((values.len() as u64).to_le_bytes());
+        for v in values {
+            hasher.update(v.to_le_bytes());
+        }
+        hasher.update((entry.best_actions.len() as u64).to_le_bytes());
+        for a in &entry.best_actions {
+            hasher.update(a.to_le_bytes());
+        }
+        hasher.update((entry.q_values.len() as u64).to_le_bytes());
+        for q in &entry.q_values {
+            hasher.update(q.to_bits().to_le_bytes());
+        }
+    }
+    hasher.finalize().into()
+}
+
+impl From<PolicyInfo> for proto::PolicyInfo {
+    fn from(info: PolicyInfo) -> Self {
+        proto::PolicyInfo {
+            policy_id: info.policy_id,
+            weight: info.weight,
+            label: info.label,
+            entry_count: info.entry_count,
+            submitted_at: Some(timestamp(info.submitted_at_ms)),
+            retracted: info.retracted,
+        }
+    }
+}
+
+/// The prior at a key, without a draw.
+impl From<KeyCounts> for proto::Prior {
+    fn from(counts: KeyCounts) -> Self {
+        proto::Prior {
+            probabilities: mean(&counts.counts),
+            key: Some(counts.key.into()),
+            counts: counts.counts,
+            observed: counts.observed,
+            sample: Vec::new(),
+            evidence: Vec::new(),
+        }
+    }
+}
+
+/// Every key holding evidence, in key order, with its evidence as stored.
+pub fn exported_priors(table: &PriorTable) -> Vec<proto::Prior> {
+    let mut evidence: Vec<_> = table.evidence().collect();
+    evidence.sort_unstable_by_key(|&(key, _)| key);
+    evidence
+        .into_iter()
+        .map(|(key, evidence)| proto::Prior {
+            counts: table.counts(key),
+            probabilities: table.probabilities(key),
+            key: Some(key.clone().into()),
+            observed: true,
+            sample: Vec::new(),
+            evidence: evidence.to_vec(),
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::prior::KeyKind;
+
+    fn spec() -> DomainSpec {
+        DomainSpec::new(
+            "grid",
+            vec!["n".into(), "s".into(), "e".into()],
+            KeyKind::State,
+            vec![],
+            None,
+            "",
+            String::new(),
+        )
+        .unwrap()
+    }
+
+    fn entry(best_actions: Vec<u32>, q_values: Vec<f64>) -> proto::PolicyEntry {
+        proto::PolicyEntry {
+            key: Some(proto::Key { values: vec![1, 2] }),
+            best_actions,
+            q_values,
+        }
+    }
+
+    fn request(entries: Vec<proto::PolicyEntry>) -> proto::SubmitPolicyRequest {
+        proto::SubmitPolicyRequest {
+            domain: "grid".into(),
+            policy_id: "p1".into(),
+            entries,
+            ..Default::default()
+        }
+    }
+
+    fn submit(request: proto::SubmitPolicyRequest) -> Result<PolicySubmission, ValidationError> {
+        submission(
+            DomainName::parse("domain", "grid").unwrap(),
+            request,
+            &spec(),
+        )
+    }
+
+    #[test]
+    fn q_values_give_every_action_within_the_tolerance_of_the_max() {
+        let mut req = request(vec![entry(vec![], vec![1.0, 1.0 - 1e-10, 0.5])]);
+        assert_eq!(submit(req.clone()).unwrap().entries[0].best_actions, [0, 1]);
+        req.tie_tolerance = Some(0.6);
+        assert_eq!(submit(req).unwrap().entries[0].best_actions, [0, 1, 2]);
+    }
+
+    #[test]
+    fn best_actions_are_sorted_and_deduplicated() {
+        let policy = submit(request(vec![entry(vec![2, 0, 2], vec![])])).unwrap();
+        assert_eq!(policy.entries[0].best_actions, [0, 2]);
+        assert_eq!(policy.weight, 1.0);
+    }
+
+    #[test]
+    fn an_entry_with_both_forms_or_neither_is_rejected() {
+        for bad in [entry(vec![0], vec![1.0, 0.0, 0.0]), entry(vec![], vec![])] {
+            let error = submit(request(vec![bad])).unwrap_err();
+            assert_eq!(error.field, "entries[0]");
+        }
+    }
+
+    #[test]
+    fn a_fingerprint_tells_apart_weight_tolerance_and_q_value_bits() {
+        let base = request(vec![entry(vec![], vec![1.0, 0.0, 0.0])]);
+        let print = |r: &proto::SubmitPolicyRequest| submit(r.clone()).unwrap().fingerprint;
+        let mut weighted = base.clone();
+        weighted.weight = Some(2.0);
+        let mut tolerant = base.clone();
+        tolerant.tie_tolerance = Some(0.1);
+        let mut negative_zero = base.clone();
+        negative_zero.entries[0].q_values[1] = -0.0;
+        let mut labelled = base.clone();
+        labelled.label = "another label".into();
+        let mut explicit_defaults = base.clone();
+        explicit_defaults.weight = Some(1.0);
+        explicit_defaults.tie_tolerance = Some(DEFAULT_TIE_TOLERANCE);
+
+        assert_ne!(print(&base), print(&weighted));
+        assert_ne!(print(&base), print(&tolerant));
+        assert_ne!(print(&base), print(&negative_zero));
+        assert_eq!(print(&base), print(&labelled));
+        assert_eq!(print(&base), print(&explicit_defaults));
+    }
+}
