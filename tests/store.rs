@@ -1,15 +1,23 @@
-//! `SledStore` against the `PriorStore` contract; each test on a fresh store.
+//! Both store backends against the `PriorStore` contract, each test on a
+//! fresh store (`contract!` runs a test once per backend), then what only
+//! sled (layouts) or only PostgreSQL (replicas sharing a database) has.
 
+#[path = "support/postgres.rs"]
+mod test_database;
+
+use std::ops::Deref;
 use std::path::Path;
 use std::sync::Arc;
 
 use action_priors::engine::prior::KeyKind;
 use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
 use action_priors::service::model::{DomainName, DomainSpec, PolicyEntry, PolicySubmission};
+use action_priors::service::store::postgres::SCHEMA_VERSION;
 use action_priors::service::store::{
-    PriorStore, SledStore, StoreError, sled_store::LAYOUT_VERSION,
+    Backup, BackupFileError, PgStore, PriorStore, SledStore, StoreError, sled_store::LAYOUT_VERSION,
 };
 use proptest::prelude::*;
+use test_database::TestDatabase;
 
 /// A key, its tied-best actions.
 type Entry = (Vec<i64>, Vec<usize>);
@@ -78,12 +86,99 @@ fn expected_table(
     .unwrap()
 }
 
-fn store_with(domain: &str, n_actions: usize, pseudocount: f64) -> SledStore {
-    let store = SledStore::temporary().unwrap();
-    store
-        .create_domain(spec(domain, n_actions, pseudocount))
-        .unwrap();
-    store
+/// A backend every contract test runs against.
+#[derive(Clone, Copy, Debug)]
+enum Backend {
+    Sled,
+    Postgres,
+}
+
+/// Runs each named test (a `fn(Backend)`) once per backend, as
+/// `on_sled::name` and `on_postgres::name`.
+macro_rules! contract {
+    ($($name:ident),* $(,)?) => {
+        mod on_sled {
+            $(#[test]
+            fn $name() {
+                super::$name(super::Backend::Sled)
+            })*
+        }
+        mod on_postgres {
+            $(#[test]
+            fn $name() {
+                if super::test_database::configured() {
+                    super::$name(super::Backend::Postgres)
+                }
+            })*
+        }
+    };
+}
+
+trait Store: PriorStore + Backup {}
+impl<S: PriorStore + Backup> Store for S {}
+
+/// A store under test with what keeps it (its directory or database), so
+/// that it can be opened again.
+struct TestStore {
+    store: Box<dyn Store>,
+    place: Place,
+}
+
+enum Place {
+    Dir(tempfile::TempDir),
+    Database(TestDatabase),
+}
+
+impl Place {
+    fn open(&self) -> Box<dyn Store> {
+        match self {
+            Place::Dir(dir) => Box::new(open_store(dir.path()).unwrap()),
+            Place::Database(database) => Box::new(PgStore::connect(&database.url).unwrap()),
+        }
+    }
+}
+
+impl Deref for TestStore {
+    type Target = dyn Store;
+
+    fn deref(&self) -> &Self::Target {
+        &*self.store
+    }
+}
+
+impl Backend {
+    /// A fresh, empty store.
+    fn store(self) -> TestStore {
+        let place = match self {
+            Backend::Sled => Place::Dir(tempfile::tempdir().unwrap()),
+            Backend::Postgres => Place::Database(TestDatabase::create()),
+        };
+        TestStore {
+            store: place.open(),
+            place,
+        }
+    }
+
+    /// A fresh store holding one domain.
+    fn store_with(self, domain: &str, n_actions: usize, pseudocount: f64) -> TestStore {
+        let store = self.store();
+        store
+            .create_domain(spec(domain, n_actions, pseudocount))
+            .unwrap();
+        store
+    }
+}
+
+impl TestStore {
+    /// The same store, closed and opened again.
+    fn reopen(self) -> TestStore {
+        let TestStore { store, place } = self;
+        drop(store);
+        TestStore {
+            store: place.open(),
+            place,
+        }
+    }
 }
 
 /// sled 0.34 releases its file lock a moment after the last handle is
@@ -110,24 +205,23 @@ fn open_raw(path: &Path) -> sled::Db {
     retry_while_locked(|| sled::open(path)).unwrap()
 }
 
-fn counts_at(store: &SledStore, domain: &str, key: &[i64]) -> (Vec<f64>, bool) {
+fn counts_at(store: &dyn Store, domain: &str, key: &[i64]) -> (Vec<f64>, bool) {
     let (_, mut counts) = store.get_counts(&name(domain), &[Key::new(key)]).unwrap();
     let counts = counts.pop().unwrap();
     (counts.counts, counts.observed)
 }
 
-#[test]
-fn counts_equal_the_pseudocount_plus_the_summed_weights_of_tied_best_entries() {
-    let store = store_with("d", 3, 0.5);
+fn counts_equal_the_pseudocount_plus_the_summed_weights_of_tied_best_entries(backend: Backend) {
+    let store = backend.store_with("d", 3, 0.5);
     let a = entries(&[(&[1], &[0]), (&[1], &[0, 2]), (&[2], &[1])]);
     let b = entries(&[(&[1], &[2])]);
     store.submit_policy(policy("d", "a", 2.0, &a)).unwrap();
     let outcome = store.submit_policy(policy("d", "b", 0.25, &b)).unwrap();
     assert_eq!((outcome.domain_version, outcome.entries_applied), (2, 1));
 
-    assert_eq!(counts_at(&store, "d", &[1]), (vec![4.5, 0.5, 2.75], true));
-    assert_eq!(counts_at(&store, "d", &[2]), (vec![0.5, 2.5, 0.5], true));
-    assert_eq!(counts_at(&store, "d", &[3]), (vec![0.5; 3], false));
+    assert_eq!(counts_at(&*store, "d", &[1]), (vec![4.5, 0.5, 2.75], true));
+    assert_eq!(counts_at(&*store, "d", &[2]), (vec![0.5, 2.5, 0.5], true));
+    assert_eq!(counts_at(&*store, "d", &[3]), (vec![0.5; 3], false));
 
     let (record, table) = store.snapshot(&name("d")).unwrap();
     assert_eq!(
@@ -137,9 +231,8 @@ fn counts_equal_the_pseudocount_plus_the_summed_weights_of_tied_best_entries() {
     assert_eq!(table, expected_table(3, 0.5, &[(2.0, a), (0.25, b)]));
 }
 
-#[test]
-fn get_counts_reads_each_key_in_order_at_one_version() {
-    let store = store_with("d", 2, 1.0);
+fn get_counts_reads_each_key_in_order_at_one_version(backend: Backend) {
+    let store = backend.store_with("d", 2, 1.0);
     store
         .submit_policy(policy("d", "a", 1.0, &entries(&[(&[-5, 7], &[1])])))
         .unwrap();
@@ -158,9 +251,8 @@ fn get_counts_reads_each_key_in_order_at_one_version() {
     assert_eq!(counts[1].counts, vec![1.0, 2.0]);
 }
 
-#[test]
-fn a_duplicate_submit_counts_nothing_and_returns_the_first_outcome() {
-    let store = store_with("d", 2, 1.0);
+fn a_duplicate_submit_counts_nothing_and_returns_the_first_outcome(backend: Backend) {
+    let store = backend.store_with("d", 2, 1.0);
     let a = entries(&[(&[1], &[0])]);
     let first = store.submit_policy(policy("d", "a", 1.0, &a)).unwrap();
     store
@@ -169,23 +261,21 @@ fn a_duplicate_submit_counts_nothing_and_returns_the_first_outcome() {
     let again = store.submit_policy(policy("d", "a", 1.0, &a)).unwrap();
     assert!(!first.duplicate && again.duplicate);
     assert_eq!((again.domain_version, again.entries_applied), (1, 1));
-    assert_eq!(counts_at(&store, "d", &[1]).0, vec![2.0, 1.0]);
+    assert_eq!(counts_at(&*store, "d", &[1]).0, vec![2.0, 1.0]);
     assert_eq!(store.get_domain(&name("d")).unwrap().version, 2);
 }
 
-#[test]
-fn the_same_id_with_other_content_conflicts() {
-    let store = store_with("d", 2, 1.0);
+fn the_same_id_with_other_content_conflicts(backend: Backend) {
+    let store = backend.store_with("d", 2, 1.0);
     store
         .submit_policy(policy("d", "a", 1.0, &entries(&[(&[1], &[0])])))
         .unwrap();
     let other = store.submit_policy(policy("d", "a", 1.0, &entries(&[(&[1], &[1])])));
     assert!(matches!(other, Err(StoreError::PolicyConflict { .. })));
-    assert_eq!(counts_at(&store, "d", &[1]).0, vec![2.0, 1.0]);
+    assert_eq!(counts_at(&*store, "d", &[1]).0, vec![2.0, 1.0]);
 }
 
-#[test]
-fn retract_restores_the_counts_exactly() {
+fn retract_restores_the_counts_exactly(backend: Backend) {
     let awkward = [
         (0.1, entries(&[(&[1], &[0]), (&[1], &[0, 1]), (&[2], &[2])])),
         (0.7, entries(&[(&[1], &[0]), (&[3], &[1]), (&[1], &[0])])),
@@ -195,7 +285,7 @@ fn retract_restores_the_counts_exactly() {
         ),
         (0.3, entries(&[(&[2], &[2]), (&[1], &[0])])),
     ];
-    let store = store_with("d", 3, 1.0);
+    let store = backend.store_with("d", 3, 1.0);
     for (i, (w, es)) in awkward.iter().enumerate() {
         store
             .submit_policy(policy("d", &format!("p{i}"), *w, es))
@@ -208,36 +298,34 @@ fn retract_restores_the_counts_exactly() {
     let (record, table) = store.snapshot(&name("d")).unwrap();
     assert_eq!(table, expected_table(3, 1.0, &remaining));
     assert_eq!((record.policy_count, record.key_count), (2, 2));
-    assert_eq!(counts_at(&store, "d", &[3]), (vec![1.0; 3], false));
+    assert_eq!(counts_at(&*store, "d", &[3]), (vec![1.0; 3], false));
 
-    let fresh = store_with("d", 3, 1.0);
+    let fresh = backend.store_with("d", 3, 1.0);
     for (i, (w, es)) in remaining.iter().enumerate() {
         fresh
             .submit_policy(policy("d", &format!("p{i}"), *w, es))
             .unwrap();
     }
     for key in [[1], [2], [3], [4]] {
-        assert_eq!(counts_at(&store, "d", &key), counts_at(&fresh, "d", &key));
+        assert_eq!(counts_at(&*store, "d", &key), counts_at(&*fresh, "d", &key));
     }
 }
 
-#[test]
-fn retracting_twice_is_harmless() {
-    let store = store_with("d", 2, 1.0);
+fn retracting_twice_is_harmless(backend: Backend) {
+    let store = backend.store_with("d", 2, 1.0);
     store
         .submit_policy(policy("d", "a", 1.0, &entries(&[(&[1], &[0])])))
         .unwrap();
     assert_eq!(store.retract_policy(&name("d"), "a").unwrap(), 2);
     assert_eq!(store.retract_policy(&name("d"), "a").unwrap(), 2);
-    assert_eq!(counts_at(&store, "d", &[1]), (vec![1.0, 1.0], false));
+    assert_eq!(counts_at(&*store, "d", &[1]), (vec![1.0, 1.0], false));
     let policies = store.list_policies(&name("d")).unwrap();
     assert_eq!(policies.len(), 1);
     assert!(policies[0].retracted);
 }
 
-#[test]
-fn a_retracted_id_stays_reserved() {
-    let store = store_with("d", 2, 1.0);
+fn a_retracted_id_stays_reserved(backend: Backend) {
+    let store = backend.store_with("d", 2, 1.0);
     let a = policy("d", "a", 1.0, &entries(&[(&[1], &[0])]));
     store.submit_policy(a.clone()).unwrap();
     store.retract_policy(&name("d"), "a").unwrap();
@@ -246,18 +334,16 @@ fn a_retracted_id_stays_reserved() {
     assert_eq!(store.get_domain(&name("d")).unwrap().version, 2);
 }
 
-#[test]
-fn retracting_an_unknown_policy_is_not_found() {
-    let store = store_with("d", 2, 1.0);
+fn retracting_an_unknown_policy_is_not_found(backend: Backend) {
+    let store = backend.store_with("d", 2, 1.0);
     let missing = store.retract_policy(&name("d"), "nobody");
     assert!(matches!(missing, Err(StoreError::PolicyNotFound { .. })));
     let no_domain = store.retract_policy(&name("e"), "nobody");
     assert!(matches!(no_domain, Err(StoreError::DomainNotFound(_))));
 }
 
-#[test]
-fn a_submission_that_does_not_fit_the_domain_counts_nothing() {
-    let store = store_with("d", 2, 1.0);
+fn a_submission_that_does_not_fit_the_domain_counts_nothing(backend: Backend) {
+    let store = backend.store_with("d", 2, 1.0);
     let out_of_range = policy("d", "a", 1.0, &entries(&[(&[1], &[0]), (&[2], &[2])]));
     let refused = store.submit_policy(out_of_range);
     assert!(matches!(refused, Err(StoreError::InvalidSubmission(_))));
@@ -268,9 +354,8 @@ fn a_submission_that_does_not_fit_the_domain_counts_nothing() {
     assert!(matches!(unknown, Err(StoreError::DomainNotFound(_))));
 }
 
-#[test]
-fn creating_a_domain_again_returns_it_unless_the_definition_differs() {
-    let store = SledStore::temporary().unwrap();
+fn creating_a_domain_again_returns_it_unless_the_definition_differs(backend: Backend) {
+    let store = backend.store();
     let (record, created) = store.create_domain(spec("d", 2, 1.0)).unwrap();
     assert!(created);
     let mut described = spec("d", 2, 1.0);
@@ -288,25 +373,20 @@ fn creating_a_domain_again_returns_it_unless_the_definition_differs() {
     assert_eq!(names, ["a", "d"]);
 }
 
-#[test]
-fn everything_survives_a_restart() {
-    let dir = tempfile::tempdir().unwrap();
-    let before = {
-        let store = open_store(dir.path()).unwrap();
-        store.create_domain(spec("d", 3, 0.5)).unwrap();
-        for i in 0..3 {
-            let es = entries(&[(&[i], &[0]), (&[7], &[1, 2])]);
-            store
-                .submit_policy(policy("d", &format!("p{i}"), 0.1, &es))
-                .unwrap();
-        }
-        store.retract_policy(&name("d"), "p1").unwrap();
-        (
-            store.snapshot(&name("d")).unwrap(),
-            store.list_policies(&name("d")).unwrap(),
-        )
-    };
-    let store = open_store(dir.path()).unwrap();
+fn everything_survives_a_restart(backend: Backend) {
+    let store = backend.store_with("d", 3, 0.5);
+    for i in 0..3 {
+        let es = entries(&[(&[i], &[0]), (&[7], &[1, 2])]);
+        store
+            .submit_policy(policy("d", &format!("p{i}"), 0.1, &es))
+            .unwrap();
+    }
+    store.retract_policy(&name("d"), "p1").unwrap();
+    let before = (
+        store.snapshot(&name("d")).unwrap(),
+        store.list_policies(&name("d")).unwrap(),
+    );
+    let store = store.reopen();
     assert_eq!(store.snapshot(&name("d")).unwrap(), before.0);
     assert_eq!(store.list_policies(&name("d")).unwrap(), before.1);
     let next = store
@@ -315,11 +395,10 @@ fn everything_survives_a_restart() {
     assert_eq!(next.domain_version, 5);
 }
 
-#[test]
-fn concurrent_writers_lose_no_updates() {
+fn concurrent_writers_lose_no_updates(backend: Backend) {
     const THREADS: usize = 32;
     const PER_THREAD: usize = 50;
-    let store = Arc::new(store_with("d", 4, 1.0));
+    let store = Arc::new(backend.store_with("d", 4, 1.0));
     let policy_of = |t: usize, i: usize| {
         let es = entries(&[
             (&[0], &[t % 4]),
@@ -380,7 +459,7 @@ fn an_empty_directory_gets_the_current_layout() {
     assert_eq!(version.as_ref(), LAYOUT_VERSION.to_le_bytes());
 }
 
-/// Writes layout v1 or v2 byte for byte as `migrations/0001-initial-layout.md`
+/// Writes layout v1 or v2 byte for byte as `migrations/sled/0001-initial-layout.md`
 /// and `0002-binary-domain-records.md` document them, independently of the
 /// store's own encoders.
 mod old {
@@ -652,10 +731,8 @@ fn damaged_contributions_are_corrupt_at_open_not_a_panic() {
     }
 }
 
-#[test]
-fn delete_domain_removes_all_its_data() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open_store(dir.path()).unwrap();
+fn delete_domain_removes_all_its_data(backend: Backend) {
+    let store = backend.store();
     for domain in ["d", "dd"] {
         store.create_domain(spec(domain, 2, 1.0)).unwrap();
         let es = entries(&[(&[1], &[0])]);
@@ -676,29 +753,21 @@ fn delete_domain_removes_all_its_data() {
         Err(StoreError::DomainNotFound(_))
     ));
     store.create_domain(spec("d", 2, 1.0)).unwrap();
-    assert_eq!(counts_at(&store, "d", &[1]), (vec![1.0, 1.0], false));
+    assert_eq!(counts_at(&*store, "d", &[1]), (vec![1.0, 1.0], false));
     assert!(store.list_policies(&name("d")).unwrap().is_empty());
     // Ids of the deleted domain are free again; the neighbour is untouched.
     store
         .submit_policy(policy("d", "b", 1.0, &entries(&[(&[1], &[1])])))
         .unwrap();
-    assert_eq!(counts_at(&store, "dd", &[1]), (vec![2.0, 1.0], true));
-    drop(store);
-
-    let db = open_raw(dir.path());
-    let d_records = db
-        .iter()
-        .keys()
-        .map(Result::unwrap)
-        .filter(|k| k.get(1..3) == Some(&[1, b'd'][..]) || k.as_ref() == b"Dd")
-        .count();
-    // The recreated domain's record, one policy's P, I and B records.
-    assert_eq!(d_records, 4);
+    assert_eq!(counts_at(&*store, "dd", &[1]), (vec![2.0, 1.0], true));
+    // The layout version; each domain's record and one policy's P, I and B
+    // records: nothing of the deleted domain is left.
+    let summary = store.backup(&mut Vec::new()).unwrap();
+    assert_eq!(summary.records, 1 + 2 * 4);
 }
 
-#[test]
-fn stats_count_domains_keys_and_policies() {
-    let store = SledStore::temporary().unwrap();
+fn stats_count_domains_keys_and_policies(backend: Backend) {
+    let store = backend.store();
     assert_eq!(store.stats().unwrap().domains, 0);
     store.create_domain(spec("d", 2, 1.0)).unwrap();
     store.create_domain(spec("e", 2, 1.0)).unwrap();
@@ -716,30 +785,35 @@ fn stats_count_domains_keys_and_policies() {
     assert!(stats.bytes_on_disk > 0);
 }
 
-proptest! {
-    #![proptest_config(ProptestConfig::with_cases(12))]
-
-    /// Any run of submits and retracts leaves exactly the batch form of the
-    /// policies still counted.
-    #[test]
-    fn the_store_always_equals_the_batch_form_of_its_counted_policies(
-        policies in prop::collection::vec(
-            (
-                prop::sample::select(vec![0.1, 0.7, 1e-3, 1.0, 2.5]),
-                prop::collection::vec(
-                    (prop::collection::vec(-2i64..2, 1..3), prop::collection::btree_set(0usize..3, 1..3)),
-                    1..8,
+/// Any run of submits and retracts leaves exactly the batch form of the
+/// policies still counted.
+fn the_store_always_equals_the_batch_form_of_its_counted_policies(backend: Backend) {
+    let policies = prop::collection::vec(
+        (
+            prop::sample::select(vec![0.1, 0.7, 1e-3, 1.0, 2.5]),
+            prop::collection::vec(
+                (
+                    prop::collection::vec(-2i64..2, 1..3),
+                    prop::collection::btree_set(0usize..3, 1..3),
                 ),
-                any::<bool>(),
+                1..8,
             ),
-            1..8,
-        )
-    ) {
-        let store = store_with("d", 3, 0.5);
+            any::<bool>(),
+        ),
+        1..8,
+    );
+    let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig::with_cases(12));
+    let outcome = runner.run(&policies, |policies| {
+        let store = backend.store_with("d", 3, 0.5);
         let mut counted = Vec::new();
         for (i, (weight, es, _)) in policies.iter().enumerate() {
-            let es: Vec<Entry> = es.iter().map(|(k, b)| (k.clone(), b.iter().copied().collect())).collect();
-            store.submit_policy(policy("d", &i.to_string(), *weight, &es)).unwrap();
+            let es: Vec<Entry> = es
+                .iter()
+                .map(|(k, b)| (k.clone(), b.iter().copied().collect()))
+                .collect();
+            store
+                .submit_policy(policy("d", &i.to_string(), *weight, &es))
+                .unwrap();
             counted.push((i, *weight, es));
         }
         for (i, (_, _, retract)) in policies.iter().enumerate() {
@@ -752,5 +826,211 @@ proptest! {
         let (record, table) = store.snapshot(&name("d")).unwrap();
         prop_assert_eq!(record.key_count as usize, table.key_count());
         prop_assert_eq!(table, expected_table(3, 0.5, &remaining));
+        Ok(())
+    });
+    if let Err(failure) = outcome {
+        panic!("{failure}");
     }
+}
+
+contract![
+    counts_equal_the_pseudocount_plus_the_summed_weights_of_tied_best_entries,
+    get_counts_reads_each_key_in_order_at_one_version,
+    a_duplicate_submit_counts_nothing_and_returns_the_first_outcome,
+    the_same_id_with_other_content_conflicts,
+    retract_restores_the_counts_exactly,
+    retracting_twice_is_harmless,
+    a_retracted_id_stays_reserved,
+    retracting_an_unknown_policy_is_not_found,
+    a_submission_that_does_not_fit_the_domain_counts_nothing,
+    creating_a_domain_again_returns_it_unless_the_definition_differs,
+    everything_survives_a_restart,
+    concurrent_writers_lose_no_updates,
+    delete_domain_removes_all_its_data,
+    stats_count_domains_keys_and_policies,
+    the_store_always_equals_the_batch_form_of_its_counted_policies,
+];
+
+/// Two stores over one database: replicas of one service.
+fn replicas() -> Option<(TestDatabase, PgStore, PgStore)> {
+    if !test_database::configured() {
+        return None;
+    }
+    let database = TestDatabase::create();
+    let a = PgStore::connect(&database.url).unwrap();
+    let b = PgStore::connect(&database.url).unwrap();
+    Some((database, a, b))
+}
+
+#[test]
+fn postgres_replicas_read_each_others_writes_and_count_a_concurrent_retry_once() {
+    let Some((_database, a, b)) = replicas() else {
+        return;
+    };
+    a.create_domain(spec("d", 2, 1.0)).unwrap();
+    assert_eq!(b.create_domain(spec("d", 2, 1.0)).unwrap().1, false);
+    let retry = policy("d", "p", 0.5, &entries(&[(&[1], &[0]), (&[2], &[0, 1])]));
+    const SENDERS: usize = 8;
+    let barrier = std::sync::Barrier::new(SENDERS);
+    let outcomes: Vec<_> = std::thread::scope(|scope| {
+        let senders: Vec<_> = (0..SENDERS)
+            .map(|i| {
+                let (store, retry, barrier) = (if i % 2 == 0 { &a } else { &b }, &retry, &barrier);
+                scope.spawn(move || {
+                    barrier.wait();
+                    store.submit_policy(retry.clone()).unwrap()
+                })
+            })
+            .collect();
+        senders.into_iter().map(|s| s.join().unwrap()).collect()
+    });
+    assert_eq!(outcomes.iter().filter(|o| !o.duplicate).count(), 1);
+    assert!(outcomes.iter().all(|o| o.domain_version == 1));
+    for store in [&a, &b] {
+        assert_eq!(counts_at(store, "d", &[1]), (vec![1.5, 1.0], true));
+        assert_eq!(counts_at(store, "d", &[2]), (vec![1.5, 1.5], true));
+        assert_eq!(store.get_domain(&name("d")).unwrap().policy_count, 1);
+    }
+}
+
+#[test]
+fn postgres_refuses_a_schema_newer_than_it_knows() {
+    if !test_database::configured() {
+        return;
+    }
+    let database = TestDatabase::create();
+    drop(PgStore::connect(&database.url).unwrap());
+    let newer = SCHEMA_VERSION + 1;
+    database.execute(&format!(
+        "INSERT INTO _sqlx_migrations (version, description, success, checksum, execution_time) \
+         VALUES ({newer}, 'from a newer release', true, '\\x00', 0)"
+    ));
+    match PgStore::connect(&database.url) {
+        Err(error @ StoreError::UnsupportedLayout { found, supported }) => {
+            assert_eq!((found, supported), (newer, SCHEMA_VERSION));
+            assert!(error.to_string().contains("upgrade action-priors"));
+        }
+        other => panic!("expected UnsupportedLayout, got {:?}", other.map(|_| ())),
+    }
+}
+
+/// Submissions with weights whose sums round, and retractions that make the
+/// store recompute keys.
+fn fill_awkwardly(store: &dyn Store) {
+    store.create_domain(spec("d", 3, 0.5)).unwrap();
+    store.create_domain(spec("e", 2, 2.0)).unwrap();
+    let weights = [0.1, 0.7, 1e-3, 0.3, 1.0 / 3.0, 2.5e-7];
+    for (i, weight) in weights.into_iter().enumerate() {
+        let i = i as i64;
+        let es = entries(&[
+            (&[1], &[0]),
+            (&[1], &[0, 2]),
+            (&[i % 3], &[1]),
+            (&[-4, i], &[0, 1, 2]),
+        ]);
+        store
+            .submit_policy(policy("d", &format!("p{i}"), weight, &es))
+            .unwrap();
+    }
+    store.retract_policy(&name("d"), "p1").unwrap();
+    store.retract_policy(&name("d"), "p4").unwrap();
+    store
+        .submit_policy(policy("e", "q", 0.1, &entries(&[(&[9], &[1])])))
+        .unwrap();
+}
+
+fn bits(store: &dyn Store, domain: &str, keys: &[Key]) -> (u64, Vec<(Vec<u64>, bool)>) {
+    let (version, counts) = store.get_counts(&name(domain), keys).unwrap();
+    let bits = counts
+        .into_iter()
+        .map(|c| (c.counts.iter().map(|x| x.to_bits()).collect(), c.observed))
+        .collect();
+    (version, bits)
+}
+
+#[test]
+fn both_backends_count_the_same_submissions_bit_for_bit() {
+    if !test_database::configured() {
+        return;
+    }
+    let (sled, postgres) = (Backend::Sled.store(), Backend::Postgres.store());
+    fill_awkwardly(&*sled);
+    fill_awkwardly(&*postgres);
+    let keys: Vec<Key> = [vec![1], vec![0], vec![2], vec![-4, 3], vec![-4, 1], vec![8]]
+        .into_iter()
+        .map(Key::new)
+        .collect();
+    assert_eq!(bits(&*sled, "d", &keys), bits(&*postgres, "d", &keys));
+    assert_eq!(
+        sled.snapshot(&name("d")).unwrap(),
+        postgres.snapshot(&name("d")).unwrap()
+    );
+    assert_eq!(
+        sled.list_domains().unwrap(),
+        postgres.list_domains().unwrap()
+    );
+}
+
+fn backup_of(store: &dyn Store) -> Vec<u8> {
+    let mut bytes = Vec::new();
+    store.backup(&mut bytes).unwrap();
+    bytes
+}
+
+#[test]
+fn a_backup_moves_between_the_backends_record_for_record() {
+    if !test_database::configured() {
+        return;
+    }
+    let sled = SledStore::temporary().unwrap();
+    fill_awkwardly(&sled);
+    let from_sled = backup_of(&sled);
+
+    let database = TestDatabase::create();
+    let (postgres, summary) = PgStore::restore(&database.url, &mut &from_sled[..], false).unwrap();
+    assert_eq!(summary.bytes, from_sled.len() as u64);
+    // The same records, times of submission included, in the same order.
+    let from_postgres = backup_of(&postgres);
+    assert_eq!(from_postgres, from_sled);
+    for domain in ["d", "e"] {
+        assert_eq!(
+            postgres.snapshot(&name(domain)).unwrap(),
+            sled.snapshot(&name(domain)).unwrap()
+        );
+        assert_eq!(
+            postgres.list_policies(&name(domain)).unwrap(),
+            sled.list_policies(&name(domain)).unwrap()
+        );
+    }
+    // Counting goes on from the restored versions.
+    let next = postgres
+        .submit_policy(policy("d", "p9", 1.0, &entries(&[(&[1], &[1])])))
+        .unwrap();
+    assert_eq!(
+        next.domain_version,
+        sled.get_domain(&name("d")).unwrap().version + 1
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    let (back, _) = SledStore::restore(dir.path(), &mut &from_postgres[..], false).unwrap();
+    assert_eq!(backup_of(&back), from_sled);
+}
+
+#[test]
+fn restoring_into_a_database_in_use_needs_force() {
+    if !test_database::configured() {
+        return;
+    }
+    let sled = SledStore::temporary().unwrap();
+    fill_awkwardly(&sled);
+    let bytes = backup_of(&sled);
+    let database = TestDatabase::create();
+    let postgres = PgStore::connect(&database.url).unwrap();
+    postgres.create_domain(spec("other", 2, 1.0)).unwrap();
+    drop(postgres);
+
+    let refused = PgStore::restore(&database.url, &mut &bytes[..], false);
+    assert!(matches!(refused, Err(BackupFileError::DatabaseNotEmpty)));
+    let (forced, _) = PgStore::restore(&database.url, &mut &bytes[..], true).unwrap();
+    assert_eq!(backup_of(&forced), bytes);
 }

@@ -13,7 +13,7 @@ use crate::client::Connection;
 use crate::client::transfer::TransferError;
 use crate::service::grpc::proto::BackupRequest;
 use crate::service::grpc::proto::admin_client::AdminClient;
-use crate::service::store::{BackupSummary, SledStore, backup};
+use crate::service::store::{BackupSummary, PgStore, SledStore, StoreLocation, backup};
 
 #[derive(Debug, Args)]
 pub struct BackupArgs {
@@ -28,9 +28,17 @@ pub struct BackupArgs {
 pub struct RestoreArgs {
     /// The store directory to restore into: empty or missing, and not in use
     /// by a server.
-    #[arg(long, env = "ACTION_PRIORS_DATA_DIR")]
-    pub data_dir: PathBuf,
-    /// Replace the store already in --data-dir.
+    #[arg(
+        long,
+        env = "ACTION_PRIORS_DATA_DIR",
+        required_unless_present = "database_url"
+    )]
+    pub data_dir: Option<PathBuf>,
+    /// Restore into this PostgreSQL database instead: one holding no domain
+    /// and no run, with no server using it.
+    #[arg(long, env = "ACTION_PRIORS_DATABASE_URL", conflicts_with = "data_dir")]
+    pub database_url: Option<String>,
+    /// Replace the store already in --data-dir (or the database).
     #[arg(long)]
     pub force: bool,
     /// A file written by `action-priors backup`.
@@ -72,8 +80,21 @@ async fn download_to(channel: Connection, path: &Path) -> Result<(), CliError> {
 
 pub fn restore(args: &RestoreArgs) -> Result<BackupSummary, CliError> {
     let mut input = BufReader::new(File::open(&args.file).map_err(io)?);
-    let (_store, summary) = SledStore::restore(&args.data_dir, &mut input, args.force)?;
+    let summary = match args.location() {
+        StoreLocation::Sled(dir) => SledStore::restore(&dir, &mut input, args.force)?.1,
+        StoreLocation::Postgres(url) => PgStore::restore(&url, &mut input, args.force)?.1,
+    };
     Ok(summary)
+}
+
+impl RestoreArgs {
+    pub fn location(&self) -> StoreLocation {
+        match &self.database_url {
+            Some(url) => StoreLocation::Postgres(url.clone()),
+            // clap requires --data-dir without --database-url.
+            None => StoreLocation::Sled(self.data_dir.clone().unwrap_or_default()),
+        }
+    }
 }
 
 fn io(error: std::io::Error) -> CliError {

@@ -203,7 +203,7 @@ async fn run_async(log_format: LogFormat, command: Command) -> Result<(), CliErr
             // Offline and short: blocking the runtime's thread stalls nothing.
             let summary = backup::restore(&args)?;
             tracing::info!(
-                data_dir = %args.data_dir.display(),
+                store = %args.location(),
                 records = summary.records,
                 layout_version = summary.layout_version,
                 "restored"

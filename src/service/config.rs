@@ -6,10 +6,12 @@ use std::num::{NonZeroU32, NonZeroUsize};
 use std::path::PathBuf;
 
 use crate::service::limits::RequestLimits;
+use crate::service::store::StoreLocation;
 
 /// 16 MiB: room for a policy of about 100 000 entries.
 pub const DEFAULT_MAX_MESSAGE_SIZE: usize = 16 * 1024 * 1024;
 pub const DEFAULT_LISTEN: &str = "127.0.0.1:50051";
+pub const DEFAULT_DATA_DIR: &str = "./data";
 pub const DEFAULT_SHUTDOWN_GRACE_SECS: u64 = 30;
 pub const DEFAULT_MAX_KEYS_PER_REQUEST: usize = 10_000;
 pub const DEFAULT_MAX_POLICY_ENTRIES: usize = 1_000_000;
@@ -26,9 +28,13 @@ pub struct ServeSettings {
     /// Without --tokens-file only a loopback address is allowed.
     #[arg(long, env = "ACTION_PRIORS_LISTEN", default_value = DEFAULT_LISTEN)]
     pub listen: SocketAddr,
-    /// Directory of the persistent store, created when missing.
-    #[arg(long, env = "ACTION_PRIORS_DATA_DIR", default_value = "./data")]
+    /// Directory of the embedded (sled) store, created when missing.
+    #[arg(long, env = "ACTION_PRIORS_DATA_DIR", default_value = DEFAULT_DATA_DIR)]
     pub data_dir: PathBuf,
+    /// Keep the store in PostgreSQL instead (`postgres://user:password@host/db`),
+    /// shared by every replica given the same URL; not with --data-dir.
+    #[arg(long, env = "ACTION_PRIORS_DATABASE_URL", conflicts_with = "data_dir")]
+    pub database_url: Option<String>,
     /// Largest message, in bytes, each service decodes or encodes.
     #[arg(long, env = "ACTION_PRIORS_MAX_MESSAGE_SIZE", default_value_t = DEFAULT_MAX_MESSAGE_SIZE)]
     pub max_message_size: usize,
@@ -98,6 +104,7 @@ impl ServeSettings {
         ServeSettings {
             listen,
             data_dir,
+            database_url: None,
             max_message_size: DEFAULT_MAX_MESSAGE_SIZE,
             shutdown_grace_secs: DEFAULT_SHUTDOWN_GRACE_SECS,
             tokens_file: None,
@@ -114,6 +121,14 @@ impl ServeSettings {
             session_idle_timeout_secs: DEFAULT_SESSION_IDLE_TIMEOUT_SECS,
             max_concurrent_runs: NonZeroUsize::MIN,
             max_run_steps: DEFAULT_MAX_RUN_STEPS,
+        }
+    }
+
+    /// Where the store lives: PostgreSQL when a URL is given, else sled.
+    pub fn store(&self) -> StoreLocation {
+        match &self.database_url {
+            Some(url) => StoreLocation::Postgres(url.clone()),
+            None => StoreLocation::Sled(self.data_dir.clone()),
         }
     }
 

@@ -33,8 +33,7 @@ use crate::service::grpc::{
 use crate::service::limits::RateLimiter;
 use crate::service::metrics::{self, Exporter};
 use crate::service::runner::{RunLimits, Runner};
-use crate::service::store::sled_store::SledStore;
-use crate::service::store::{Backup, PriorStore, StoreError};
+use crate::service::store::{Backup, PriorStore, StoreError, Stores};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {
@@ -56,8 +55,11 @@ pub enum ServerError {
     Tls(tonic::transport::Error),
     #[error("cannot set up the metrics recorder: {0}")]
     Metrics(#[from] metrics_exporter_prometheus::BuildError),
-    #[error("cannot open the store in {path}: {source}", path = .path.display())]
-    OpenStore { path: PathBuf, source: StoreError },
+    #[error("cannot open the store {location}: {source}")]
+    OpenStore {
+        location: String,
+        source: StoreError,
+    },
     #[error("cannot listen on {addr}: {source}")]
     Bind {
         addr: SocketAddr,
@@ -111,18 +113,17 @@ impl Application {
         };
         // Start-up and shut-down serve no calls, so blocking on the store's
         // disk there stalls nothing.
-        let sled = Arc::new(SledStore::open(&settings.data_dir).map_err(|source| {
-            ServerError::OpenStore {
-                path: settings.data_dir.clone(),
-                source,
-            }
-        })?);
-        let store: Arc<dyn PriorStore> = sled.clone();
+        let location = settings.store();
+        let stores = Stores::open(&location).map_err(|source| ServerError::OpenStore {
+            location: location.to_string(),
+            source,
+        })?;
+        let store = stores.priors.clone();
         let limits = RunLimits {
             max_concurrent: settings.max_concurrent_runs.get(),
             max_steps: settings.max_run_steps,
         };
-        let runner = Runner::new(store.clone(), sled.clone(), limits)?;
+        let runner = Runner::new(store.clone(), stores.runs.clone(), limits)?;
         let (listener, local_addr) = bind(settings.listen).await?;
         let metrics = match settings.metrics_listen {
             Some(addr) => {
@@ -144,7 +145,7 @@ impl Application {
             local_addr,
             metrics,
             store,
-            backup: sled,
+            backup: stores.backup,
             runner,
         })
     }
@@ -225,7 +226,7 @@ impl Application {
         let stats = self.store.stats()?;
         tracing::info!(
             listen = %self.local_addr,
-            data_dir = %self.settings.data_dir.display(),
+            store = %self.settings.store(),
             max_message_size = limit,
             max_sessions = limits.max_sessions,
             max_session_keys = limits.max_keys,

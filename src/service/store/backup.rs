@@ -57,6 +57,10 @@ pub enum BackupFileError {
     UnsupportedLayout { found: u32, supported: u32 },
     #[error("{} is not empty; restore into an empty data directory, or force it", .0.display())]
     NotEmpty(PathBuf),
+    #[error(
+        "the database already holds domains or runs; restore into an empty database, or force it"
+    )]
+    DatabaseNotEmpty,
     #[error("backup i/o failed: {0}")]
     Io(#[from] io::Error),
     #[error(transparent)]

@@ -1,8 +1,11 @@
 //! The persistent action-prior store: the only module that touches the disk.
 //!
 //! [`PriorStore`] is the boundary; [`sled_store::SledStore`] the embedded
-//! implementation. A networked, multi-replica backend will implement the same
-//! trait.
+//! implementation, [`postgres::PgStore`] the one any number of replicas
+//! share. Both keep the same records, so a backup moves between them.
+
+use std::path::PathBuf;
+use std::sync::Arc;
 
 use crate::engine::prior::{Key, PriorTable};
 use crate::service::model::{
@@ -10,11 +13,66 @@ use crate::service::model::{
     SubmitOutcome,
 };
 
+mod aggregate;
 pub mod backup;
+pub mod postgres;
 pub mod sled_store;
 
 pub use backup::{Backup, BackupFileError, BackupSummary};
+pub use postgres::PgStore;
 pub use sled_store::SledStore;
+
+/// The store a server (or `restore`) opens.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum StoreLocation {
+    /// The embedded store in this directory.
+    Sled(PathBuf),
+    /// A PostgreSQL database, by URL.
+    Postgres(String),
+}
+
+impl std::fmt::Display for StoreLocation {
+    /// The directory, or the URL without its password.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StoreLocation::Sled(dir) => write!(f, "{}", dir.display()),
+            StoreLocation::Postgres(url) => match (url.find("://"), url.rfind('@')) {
+                (Some(scheme), Some(at)) if at > scheme => {
+                    let user = url[scheme + 3..at].split(':').next().unwrap_or_default();
+                    write!(f, "{}{user}@{}", &url[..scheme + 3], &url[at + 1..])
+                }
+                _ => f.write_str(url),
+            },
+        }
+    }
+}
+
+/// One store, seen through each of its capabilities.
+#[derive(Clone)]
+pub struct Stores {
+    pub priors: Arc<dyn PriorStore>,
+    pub runs: Arc<dyn RunStore>,
+    pub backup: Arc<dyn Backup>,
+}
+
+impl Stores {
+    pub fn new<S: PriorStore + RunStore + Backup>(store: Arc<S>) -> Self {
+        Stores {
+            priors: store.clone(),
+            runs: store.clone(),
+            backup: store,
+        }
+    }
+
+    /// Opens (creating or migrating as need be) the store at `location`.
+    /// Blocks until it is ready.
+    pub fn open(location: &StoreLocation) -> Result<Self, StoreError> {
+        Ok(match location {
+            StoreLocation::Sled(dir) => Stores::new(Arc::new(SledStore::open(dir)?)),
+            StoreLocation::Postgres(url) => Stores::new(Arc::new(PgStore::connect(url)?)),
+        })
+    }
+}
 
 /// Figures about the whole store, for logs and metrics.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

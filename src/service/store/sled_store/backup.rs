@@ -78,6 +78,27 @@ impl SledStore {
     }
 }
 
+/// A backup's records brought to the current layout: installed into a
+/// temporary store, which migrates and checks them as opening does, and
+/// gathered again. How another backend reads a backup of any layout.
+pub(crate) fn current_records(
+    snapshot: Snapshot<Vec<u8>>,
+) -> Result<Snapshot<IVec>, BackupFileError> {
+    if snapshot.layout_version > LAYOUT_VERSION {
+        return Err(BackupFileError::UnsupportedLayout {
+            found: snapshot.layout_version,
+            supported: LAYOUT_VERSION,
+        });
+    }
+    let db = sled::Config::new()
+        .temporary(true)
+        .open()
+        .map_err(StoreError::from)?;
+    install(&db, snapshot)?;
+    let store = SledStore::from_db(db)?;
+    Ok(gather(&store.db)?)
+}
+
 /// Replaces every record of `db` with the snapshot's, one batch per tree.
 fn install(db: &Db, snapshot: Snapshot<Vec<u8>>) -> Result<(), StoreError> {
     // Clearing rather than dropping trees: sled cannot drop its default one,

@@ -1,5 +1,5 @@
-//! Byte encodings of the current layout (`migrations/0003-policy-contribution-records.md`,
-//! with the run records of `migrations/0004-run-records.md`).
+//! Byte encodings of the current layout (`migrations/sled/0003-policy-contribution-records.md`,
+//! with the run records of `migrations/sled/0004-run-records.md`).
 //!
 //! Keys start with a one-byte tag and sort so that one domain's records of a
 //! kind form a contiguous prefix range. Integers in keys are big-endian (i64
@@ -408,6 +408,53 @@ pub(crate) fn add_hits(
         }
     }
     Ok(())
+}
+
+/// Evidence per key (counts without the pseudocount), keyed by the key's
+/// values so that a `&Key` looks up without cloning.
+pub(crate) type Evidence = std::collections::HashMap<Box<[i64]>, Box<[f64]>>;
+
+/// A domain's evidence folded from its `B` records, added in seq order.
+pub(crate) struct Fold {
+    pub evidence: Evidence,
+    n_actions: usize,
+    values: Vec<i64>,
+}
+
+impl Fold {
+    pub(crate) fn new(n_actions: usize) -> Self {
+        Fold {
+            evidence: Evidence::new(),
+            n_actions,
+            values: Vec::new(),
+        }
+    }
+
+    pub(crate) fn add(&mut self, contributions: &[u8]) -> Result<(), StoreError> {
+        let contributions = Contributions::parse(contributions)?;
+        let weight = contributions.weight;
+        for entry in contributions {
+            let (key, hits) = entry?;
+            decode_key_into(key, &mut self.values)?;
+            // Decoded into a reused buffer: most keys are already present.
+            let slot = match self.evidence.get_mut(self.values.as_slice()) {
+                Some(slot) => slot,
+                None => self
+                    .evidence
+                    .entry(self.values.as_slice().into())
+                    .or_insert_with(|| vec![0.0; self.n_actions].into()),
+            };
+            add_hits(slot, weight, hits.iter())?;
+        }
+        Ok(())
+    }
+}
+
+/// Milliseconds since the Unix epoch, as policy records keep their time.
+pub(crate) fn now_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
 }
 
 /// A stored policy; its seq is the domain version its submission produced.

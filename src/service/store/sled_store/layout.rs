@@ -1,4 +1,4 @@
-//! The layout version and the forward migrations (`migrations/`).
+//! The layout version and the forward migrations (`migrations/sled/`).
 //!
 //! A store records its layout version under [`META_LAYOUT`]. Opening runs
 //! [`STEPS`] from the stored version up to [`LAYOUT_VERSION`]; each step
@@ -26,7 +26,7 @@ type Step = fn(&Db) -> Result<Batch, StoreError>;
 const STEPS: [Step; LAYOUT_VERSION as usize - 1] = [v1_to_v2, v2_to_v3, v3_to_v4];
 
 /// Record tags of layouts 1 and 2 that layout 3 dropped
-/// (`migrations/0001-initial-layout.md`).
+/// (`migrations/sled/0001-initial-layout.md`).
 mod v2 {
     /// `E` dom key: the evidence at a key.
     pub const EVIDENCE: u8 = b'E';
@@ -82,7 +82,7 @@ pub(super) fn stored_version(db: &Db) -> Result<Option<u32>, StoreError> {
         .transpose()
 }
 
-/// A v1 domain record (`migrations/0001-initial-layout.md`): JSON of the
+/// A v1 domain record (`migrations/sled/0001-initial-layout.md`): JSON of the
 /// definition and the version. Spelled out here rather than reusing
 /// `DomainSpec`'s serde form, so that model changes cannot change how old
 /// stores read.
@@ -109,7 +109,7 @@ enum V1KeyKind {
     Observation,
 }
 
-/// `migrations/0002-binary-domain-records.md`: rewrites each domain record
+/// `migrations/sled/0002-binary-domain-records.md`: rewrites each domain record
 /// in the binary encoding, with the policy and key counts v1 did not keep
 /// (counted from the policy records and the evidence keys).
 fn v1_to_v2(db: &Db) -> Result<Batch, StoreError> {
@@ -170,7 +170,7 @@ fn count(
     Ok(n)
 }
 
-/// `migrations/0003-policy-contribution-records.md`: gathers each counted
+/// `migrations/sled/0003-policy-contribution-records.md`: gathers each counted
 /// policy's `C` records into one `B` record and drops every `E`, `C` and `K`
 /// record; evidence is folded from the `B` records when the store opens.
 fn v2_to_v3(db: &Db) -> Result<Batch, StoreError> {
@@ -226,7 +226,7 @@ fn v2_to_v3(db: &Db) -> Result<Batch, StoreError> {
     Ok(batch)
 }
 
-/// `migrations/0004-run-records.md`: adds the `R` run records; a v3 store
+/// `migrations/sled/0004-run-records.md`: adds the `R` run records; a v3 store
 /// has none, so there is nothing to rewrite.
 fn v3_to_v4(_db: &Db) -> Result<Batch, StoreError> {
     Ok(Batch::default())

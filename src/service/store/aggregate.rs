@@ -1,0 +1,66 @@
+//! A policy's entries grouped by key, as every backend counts them.
+
+use std::collections::HashMap;
+
+use super::StoreError;
+use crate::engine::prior::Key;
+use crate::service::model::PolicyEntry;
+
+/// A policy's entries grouped by key: for each distinct key (in first-seen
+/// order), its tied-best actions with how many entries named each.
+pub(crate) struct Aggregate<'a> {
+    pub(crate) keys: Vec<&'a Key>,
+    /// (key index, action), sorted: runs give the multiplicities.
+    hits: Vec<(u32, u8)>,
+}
+
+impl<'a> Aggregate<'a> {
+    /// Groups the entries, refusing what would break the store's invariants
+    /// (the rest of validation happened before the store).
+    pub(crate) fn new(entries: &'a [PolicyEntry], n_actions: usize) -> Result<Self, StoreError> {
+        let mut index: HashMap<&Key, u32> = HashMap::with_capacity(entries.len());
+        let mut keys = Vec::with_capacity(entries.len());
+        let mut hits = Vec::with_capacity(entries.len());
+        for (i, entry) in entries.iter().enumerate() {
+            entry.key.validate().map_err(|e| invalid(i, e))?;
+            let k = *index.entry(&entry.key).or_insert_with(|| {
+                keys.push(&entry.key);
+                keys.len() as u32 - 1
+            });
+            for &action in &entry.best_actions {
+                if action >= n_actions {
+                    return Err(invalid(
+                        i,
+                        format!("action {action} is out of range for {n_actions} actions"),
+                    ));
+                }
+                // n_actions <= 256, checked when the domain record was read.
+                hits.push((k, action as u8));
+            }
+        }
+        hits.sort_unstable();
+        Ok(Aggregate { keys, hits })
+    }
+
+    /// Each touched key with its (action, multiplicity) runs, written into
+    /// `buf` (reused across keys).
+    pub(crate) fn for_each_key(
+        &self,
+        buf: &mut Vec<(u8, u32)>,
+        mut visit: impl FnMut(&'a Key, &[(u8, u32)]) -> Result<(), StoreError>,
+    ) -> Result<(), StoreError> {
+        for run in self.hits.chunk_by(|a, b| a.0 == b.0) {
+            buf.clear();
+            buf.extend(
+                run.chunk_by(|a, b| a.1 == b.1)
+                    .map(|same| (same[0].1, same.len() as u32)),
+            );
+            visit(self.keys[run[0].0 as usize], buf)?;
+        }
+        Ok(())
+    }
+}
+
+fn invalid(entry: usize, problem: impl std::fmt::Display) -> StoreError {
+    StoreError::InvalidSubmission(format!("entries[{entry}]: {problem}"))
+}

@@ -1,0 +1,785 @@
+//! [`PriorStore`] on PostgreSQL: the schema of `migrations/postgres/`, so
+//! that any number of server replicas can share one database.
+//!
+//! The records are those of the sled store: each policy keeps its
+//! contributions (sled's `B` encoding), each key its evidence, folded in seq
+//! order exactly as sled folds it, so both backends give the same counts bit
+//! for bit.
+//!
+//! Concurrency: every writer of a domain first locks the domain's row
+//! (`SELECT ... FOR UPDATE`), which serialises writers across replicas, and
+//! reads the policy index only then, in a new statement that sees what the
+//! previous holder committed: a retry arriving at two replicas at once
+//! counts once (the unique index on the policy id is the backstop). Readers
+//! use one statement, or one REPEATABLE READ transaction, so they see one
+//! domain version. Durability: every call returns after its transaction has
+//! committed.
+//!
+//! The trait is synchronous: the store owns a small runtime for its pool
+//! and hands every call's work to it, blocking the calling thread on a
+//! channel (never on a runtime), so it may be called from anywhere.
+
+mod backup;
+mod schema;
+
+use std::collections::HashMap;
+use std::future::Future;
+use std::sync::mpsc;
+use std::time::Duration;
+
+use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgRow};
+use sqlx::{PgConnection, PgPool, Row};
+use tokio::runtime::Runtime;
+
+pub use schema::SCHEMA_VERSION;
+
+use super::aggregate::Aggregate;
+use super::sled_store::codec::{self, ContributionsWriter, PolicyRecord};
+use super::{PriorStore, RunStore, StoreError, StoreStats};
+use crate::engine::prior::{Key, KeyKind, PriorTable, Pseudocount};
+use crate::service::model::{
+    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, RunRecord,
+    SubmitOutcome,
+};
+
+/// Connections each process keeps open at most.
+const MAX_CONNECTIONS: u32 = 16;
+
+/// Policies read per query while a retraction recomputes its keys.
+const FOLD_PAGE: i64 = 512;
+
+impl From<sqlx::Error> for StoreError {
+    fn from(error: sqlx::Error) -> Self {
+        StoreError::Io(format!("database: {error}"))
+    }
+}
+
+pub struct PgStore {
+    pool: PgPool,
+    /// Some until dropped.
+    runtime: Option<Runtime>,
+}
+
+impl PgStore {
+    /// Connects to the database at `url` (`postgres://user:password@host/db`)
+    /// and migrates its schema forward, refusing a newer one.
+    pub fn connect(url: &str) -> Result<PgStore, StoreError> {
+        // The URL may hold a password: errors never repeat it.
+        let options: PgConnectOptions = url
+            .parse()
+            .map_err(|e| StoreError::Io(format!("invalid database URL: {e}")))?;
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .thread_name("postgres-store")
+            .enable_all()
+            .build()
+            .map_err(|e| StoreError::Io(format!("cannot start the store's runtime: {e}")))?;
+        let pool = on(&runtime, async move {
+            let pool = PgPoolOptions::new()
+                .max_connections(MAX_CONNECTIONS)
+                .acquire_timeout(Duration::from_secs(10))
+                .connect_with(options)
+                .await?;
+            schema::migrate(&pool).await?;
+            Ok(pool)
+        })?;
+        Ok(PgStore {
+            pool,
+            runtime: Some(runtime),
+        })
+    }
+
+    /// Runs `work` on the store's runtime and waits for its result.
+    fn run<T, F>(&self, work: impl FnOnce(PgPool) -> F) -> Result<T, StoreError>
+    where
+        T: Send + 'static,
+        F: Future<Output = Result<T, StoreError>> + Send + 'static,
+    {
+        let runtime = self.runtime.as_ref().expect("present until dropped");
+        on(runtime, work(self.pool.clone()))
+    }
+}
+
+impl Drop for PgStore {
+    fn drop(&mut self) {
+        if let Some(runtime) = self.runtime.take() {
+            let pool = self.pool.clone();
+            // Closing returns the connections politely; the runtime then
+            // stops without blocking, which is allowed in async code too.
+            let _ = on(&runtime, async move {
+                pool.close().await;
+                Ok(())
+            });
+            runtime.shutdown_background();
+        }
+    }
+}
+
+fn on<T: Send + 'static>(
+    runtime: &Runtime,
+    work: impl Future<Output = Result<T, StoreError>> + Send + 'static,
+) -> Result<T, StoreError> {
+    let (done, result) = mpsc::sync_channel(1);
+    runtime.spawn(async move {
+        let _ = done.send(work.await);
+    });
+    result
+        .recv()
+        .map_err(|_| StoreError::Io("the store's call was abandoned".into()))?
+}
+
+fn not_found(name: &DomainName) -> StoreError {
+    StoreError::DomainNotFound(name.to_string())
+}
+
+fn corrupt(what: &str, problem: impl std::fmt::Display) -> StoreError {
+    codec::corrupt(what, problem)
+}
+
+/// A stored count or version, which is never negative.
+fn unsigned(row: &PgRow, column: &str) -> Result<u64, StoreError> {
+    let value: i64 = row.try_get(column)?;
+    u64::try_from(value).map_err(|_| corrupt(column, value))
+}
+
+fn signed(value: u64) -> i64 {
+    i64::try_from(value).unwrap_or(i64::MAX)
+}
+
+fn encoded(key: &Key) -> Vec<u8> {
+    let mut bytes = Vec::with_capacity(1 + 8 * key.0.len());
+    // A key too long to be stored encodes as nothing, which matches no row.
+    codec::push_key(&mut bytes, key);
+    bytes
+}
+
+const DOMAIN_COLUMNS: &str = "id, name, actions, key_kind, feature_names, pseudocount, \
+                              key_scheme, description, version, policy_count, key_count";
+
+/// A `domains` row: its id and the record.
+fn domain_row(row: &PgRow) -> Result<(i64, DomainRecord), StoreError> {
+    const WHAT: &str = "domain row";
+    let name: String = row.try_get("name")?;
+    let key_kind = match row.try_get::<i16, _>("key_kind")? {
+        0 => KeyKind::State,
+        1 => KeyKind::Observation,
+        other => return Err(corrupt(WHAT, format!("unknown key kind {other}"))),
+    };
+    let spec = DomainSpec {
+        name: DomainName::parse("name", &name).map_err(|e| corrupt(WHAT, e))?,
+        actions: row.try_get("actions")?,
+        key_kind,
+        feature_names: row.try_get("feature_names")?,
+        pseudocount: row.try_get("pseudocount")?,
+        key_scheme: row.try_get("key_scheme")?,
+        description: row.try_get("description")?,
+    };
+    codec::check_spec(&spec, WHAT)?;
+    let record = DomainRecord {
+        spec,
+        version: unsigned(row, "version")?,
+        policy_count: unsigned(row, "policy_count")?,
+        key_count: unsigned(row, "key_count")?,
+    };
+    Ok((row.try_get("id")?, record))
+}
+
+async fn fetch_domain(
+    conn: &mut PgConnection,
+    name: &DomainName,
+    lock: bool,
+) -> Result<(i64, DomainRecord), StoreError> {
+    let suffix = if lock { " FOR UPDATE" } else { "" };
+    let sql = format!("SELECT {DOMAIN_COLUMNS} FROM domains WHERE name = $1{suffix}");
+    let row = sqlx::query(&sql)
+        .bind(name.as_str())
+        .fetch_optional(conn)
+        .await?
+        .ok_or_else(|| not_found(name))?;
+    domain_row(&row)
+}
+
+/// Inserts a domain row, returning its id.
+async fn insert_domain(conn: &mut PgConnection, record: &DomainRecord) -> Result<i64, StoreError> {
+    let spec = &record.spec;
+    let key_kind: i16 = match spec.key_kind {
+        KeyKind::State => 0,
+        KeyKind::Observation => 1,
+    };
+    let row = sqlx::query(
+        "INSERT INTO domains (name, actions, key_kind, feature_names, pseudocount, key_scheme, \
+         description, version, policy_count, key_count) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10) \
+         ON CONFLICT (name) DO NOTHING RETURNING id",
+    )
+    .bind(spec.name.as_str())
+    .bind(&spec.actions)
+    .bind(key_kind)
+    .bind(&spec.feature_names)
+    .bind(spec.pseudocount)
+    .bind(&spec.key_scheme)
+    .bind(&spec.description)
+    .bind(signed(record.version))
+    .bind(signed(record.policy_count))
+    .bind(signed(record.key_count))
+    .fetch_optional(conn)
+    .await?;
+    row.map(|row| row.try_get("id"))
+        .transpose()?
+        .ok_or_else(|| StoreError::DomainConflict(spec.name.to_string()))
+}
+
+/// Writes the evidence of many keys in one statement: `counts` holds
+/// `n_actions` values per key, in the keys' order.
+async fn upsert_evidence(
+    conn: &mut PgConnection,
+    domain_id: i64,
+    keys: &[Vec<u8>],
+    counts: &[f64],
+    n_actions: usize,
+) -> Result<(), StoreError> {
+    if keys.is_empty() {
+        return Ok(());
+    }
+    sqlx::query(
+        "INSERT INTO evidence (domain_id, key, counts) \
+         SELECT $1, k.key, ($3::float8[])[((k.i - 1) * $4 + 1)::int : (k.i * $4)::int] \
+         FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i) \
+         ON CONFLICT (domain_id, key) DO UPDATE SET counts = EXCLUDED.counts",
+    )
+    .bind(domain_id)
+    .bind(keys)
+    .bind(counts)
+    .bind(n_actions as i64)
+    .execute(conn)
+    .await?;
+    Ok(())
+}
+
+/// Sets the domain's figures after a change.
+async fn update_domain(
+    conn: &mut PgConnection,
+    domain_id: i64,
+    record: &DomainRecord,
+) -> Result<(), StoreError> {
+    sqlx::query("UPDATE domains SET version = $2, policy_count = $3, key_count = $4 WHERE id = $1")
+        .bind(domain_id)
+        .bind(signed(record.version))
+        .bind(signed(record.policy_count))
+        .bind(signed(record.key_count))
+        .execute(conn)
+        .await?;
+    Ok(())
+}
+
+const POLICY_COLUMNS: &str =
+    "seq, policy_id, weight, label, fingerprint, entry_count, submitted_at_ms, retracted";
+
+fn policy_row(row: &PgRow) -> Result<PolicyRecord, StoreError> {
+    let fingerprint: Vec<u8> = row.try_get("fingerprint")?;
+    Ok(PolicyRecord {
+        seq: unsigned(row, "seq")?,
+        policy_id: row.try_get("policy_id")?,
+        weight: row.try_get("weight")?,
+        label: row.try_get("label")?,
+        fingerprint: fingerprint
+            .try_into()
+            .map_err(|_| corrupt("policy row", "fingerprint is not 32 bytes"))?,
+        entry_count: unsigned(row, "entry_count")?,
+        submitted_at_ms: unsigned(row, "submitted_at_ms")?,
+        retracted: row.try_get("retracted")?,
+    })
+}
+
+async fn find_policy(
+    conn: &mut PgConnection,
+    domain_id: i64,
+    policy_id: &str,
+) -> Result<Option<PolicyRecord>, StoreError> {
+    let sql =
+        format!("SELECT {POLICY_COLUMNS} FROM policies WHERE domain_id = $1 AND policy_id = $2");
+    sqlx::query(&sql)
+        .bind(domain_id)
+        .bind(policy_id)
+        .fetch_optional(conn)
+        .await?
+        .map(|row| policy_row(&row))
+        .transpose()
+}
+
+async fn create_domain(pool: PgPool, spec: DomainSpec) -> Result<(DomainRecord, bool), StoreError> {
+    let record = DomainRecord {
+        spec,
+        version: 0,
+        policy_count: 0,
+        key_count: 0,
+    };
+    let mut conn = pool.acquire().await?;
+    // A concurrent delete may remove the existing domain between the two
+    // statements: then the insert is tried again.
+    for _ in 0..3 {
+        match insert_domain(&mut conn, &record).await {
+            Ok(_) => return Ok((record, true)),
+            Err(StoreError::DomainConflict(_)) => {}
+            Err(other) => return Err(other),
+        }
+        match fetch_domain(&mut conn, &record.spec.name, false).await {
+            Ok((_, existing)) if existing.spec.same_definition(&record.spec) => {
+                return Ok((existing, false));
+            }
+            Ok(_) => return Err(StoreError::DomainConflict(record.spec.name.to_string())),
+            Err(StoreError::DomainNotFound(_)) => {}
+            Err(other) => return Err(other),
+        }
+    }
+    Err(StoreError::Io(format!(
+        "domain {} kept being created and deleted concurrently",
+        record.spec.name
+    )))
+}
+
+async fn submit_policy(
+    pool: PgPool,
+    policy: PolicySubmission,
+) -> Result<SubmitOutcome, StoreError> {
+    let name = &policy.domain;
+    let mut tx = pool.begin().await?;
+    let (domain_id, mut record) = fetch_domain(&mut tx, name, true).await?;
+    // Read after the lock: a concurrent first submission has committed.
+    if let Some(stored) = find_policy(&mut tx, domain_id, &policy.policy_id).await? {
+        return if stored.retracted {
+            Err(StoreError::PolicyRetracted {
+                domain: name.to_string(),
+                policy_id: policy.policy_id,
+            })
+        } else if stored.fingerprint != policy.fingerprint {
+            Err(StoreError::PolicyConflict {
+                domain: name.to_string(),
+                policy_id: policy.policy_id,
+            })
+        } else {
+            Ok(SubmitOutcome {
+                duplicate: true,
+                ..stored.first_outcome()
+            })
+        };
+    }
+    if !(policy.weight.is_finite() && policy.weight > 0.0) {
+        return Err(StoreError::InvalidSubmission(format!(
+            "weight must be finite and positive, got {}",
+            policy.weight
+        )));
+    }
+    let n_actions = record.spec.n_actions();
+    let aggregate = Aggregate::new(&policy.entries, n_actions)?;
+    let keys: Vec<Vec<u8>> = aggregate.keys.iter().map(|key| encoded(key)).collect();
+    let rows =
+        sqlx::query("SELECT key, counts FROM evidence WHERE domain_id = $1 AND key = ANY($2)")
+            .bind(domain_id)
+            .bind(&keys)
+            .fetch_all(&mut *tx)
+            .await?;
+    let mut existing = HashMap::with_capacity(rows.len());
+    for row in &rows {
+        let key: Vec<u8> = row.try_get("key")?;
+        let counts: Vec<f64> = row.try_get("counts")?;
+        if counts.len() != n_actions {
+            return Err(corrupt("evidence", format!("{} counts", counts.len())));
+        }
+        existing.insert(key, counts);
+    }
+
+    let mut contributions = ContributionsWriter::new(policy.weight, aggregate.keys.len());
+    let mut touched = Vec::with_capacity(keys.len());
+    let mut counts = Vec::with_capacity(keys.len() * n_actions);
+    let mut buf = Vec::new();
+    aggregate.for_each_key(&mut buf, |key, hits| {
+        contributions.push(key, hits);
+        let key = encoded(key);
+        let start = counts.len();
+        match existing.get(&key) {
+            Some(evidence) => counts.extend_from_slice(evidence),
+            None => {
+                record.key_count += 1;
+                counts.resize(start + n_actions, 0.0);
+            }
+        }
+        codec::add_hits(&mut counts[start..], policy.weight, hits.iter().copied())?;
+        touched.push(key);
+        Ok(())
+    })?;
+
+    let stored = PolicyRecord {
+        seq: record.version + 1,
+        policy_id: policy.policy_id,
+        weight: policy.weight,
+        label: policy.label,
+        fingerprint: policy.fingerprint,
+        entry_count: policy.entries.len() as u64,
+        submitted_at_ms: codec::now_ms(),
+        retracted: false,
+    };
+    sqlx::query(
+        "INSERT INTO policies (domain_id, seq, policy_id, weight, label, fingerprint, \
+         entry_count, submitted_at_ms, retracted, contributions) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, false, $9)",
+    )
+    .bind(domain_id)
+    .bind(signed(stored.seq))
+    .bind(&stored.policy_id)
+    .bind(stored.weight)
+    .bind(&stored.label)
+    .bind(&stored.fingerprint[..])
+    .bind(signed(stored.entry_count))
+    .bind(signed(stored.submitted_at_ms))
+    .bind(contributions.finish())
+    .execute(&mut *tx)
+    .await?;
+    upsert_evidence(&mut tx, domain_id, &touched, &counts, n_actions).await?;
+    record.version = stored.seq;
+    record.policy_count += 1;
+    update_domain(&mut tx, domain_id, &record).await?;
+    tx.commit().await?;
+    Ok(stored.first_outcome())
+}
+
+async fn retract_policy(
+    pool: PgPool,
+    name: DomainName,
+    policy_id: String,
+) -> Result<u64, StoreError> {
+    let mut tx = pool.begin().await?;
+    let (domain_id, mut record) = fetch_domain(&mut tx, &name, true).await?;
+    let policy = find_policy(&mut tx, domain_id, &policy_id)
+        .await?
+        .ok_or_else(|| StoreError::PolicyNotFound {
+            domain: name.to_string(),
+            policy_id: policy_id.clone(),
+        })?;
+    if policy.retracted {
+        return Ok(record.version);
+    }
+    let seq = signed(policy.seq);
+    let own: Option<Vec<u8>> =
+        sqlx::query_scalar("SELECT contributions FROM policies WHERE domain_id = $1 AND seq = $2")
+            .bind(domain_id)
+            .bind(seq)
+            .fetch_one(&mut *tx)
+            .await?;
+    let own = own.ok_or_else(|| corrupt("contributions", format!("seq {seq} has none")))?;
+
+    // Per touched key: the fold of what remains, and whether anything does.
+    let n_actions = record.spec.n_actions();
+    let mut touched = HashMap::new();
+    for entry in codec::Contributions::parse(&own)? {
+        touched.insert(entry?.0.to_vec(), (vec![0.0; n_actions], false));
+    }
+    // In seq order, as submit folds, a page at a time.
+    let mut after = 0_i64;
+    loop {
+        let page = sqlx::query(
+            "SELECT seq, contributions FROM policies WHERE domain_id = $1 AND seq > $2 \
+             AND seq <> $3 AND contributions IS NOT NULL ORDER BY seq LIMIT $4",
+        )
+        .bind(domain_id)
+        .bind(after)
+        .bind(seq)
+        .bind(FOLD_PAGE)
+        .fetch_all(&mut *tx)
+        .await?;
+        for row in &page {
+            after = row.try_get("seq")?;
+            let bytes: Vec<u8> = row.try_get("contributions")?;
+            let contributions = codec::Contributions::parse(&bytes)?;
+            let weight = contributions.weight;
+            for entry in contributions {
+                let (key, hits) = entry?;
+                if let Some((counts, remaining)) = touched.get_mut(key) {
+                    codec::add_hits(counts, weight, hits.iter())?;
+                    *remaining = true;
+                }
+            }
+        }
+        if (page.len() as i64) < FOLD_PAGE {
+            break;
+        }
+    }
+    let mut kept = Vec::new();
+    let mut counts = Vec::new();
+    let mut gone = Vec::new();
+    for (key, (evidence, remaining)) in touched {
+        if remaining {
+            kept.push(key);
+            counts.extend_from_slice(&evidence);
+        } else {
+            gone.push(key);
+        }
+    }
+    record.key_count = record.key_count.saturating_sub(gone.len() as u64);
+    sqlx::query("DELETE FROM evidence WHERE domain_id = $1 AND key = ANY($2)")
+        .bind(domain_id)
+        .bind(&gone)
+        .execute(&mut *tx)
+        .await?;
+    upsert_evidence(&mut tx, domain_id, &kept, &counts, n_actions).await?;
+    sqlx::query(
+        "UPDATE policies SET retracted = true, contributions = NULL \
+         WHERE domain_id = $1 AND seq = $2",
+    )
+    .bind(domain_id)
+    .bind(seq)
+    .execute(&mut *tx)
+    .await?;
+    record.version += 1;
+    record.policy_count = record.policy_count.saturating_sub(1);
+    update_domain(&mut tx, domain_id, &record).await?;
+    tx.commit().await?;
+    Ok(record.version)
+}
+
+/// One statement, so one snapshot: the domain's version with the counts.
+async fn get_counts(
+    pool: PgPool,
+    name: DomainName,
+    keys: Vec<Key>,
+) -> Result<(u64, Vec<KeyCounts>), StoreError> {
+    let encoded: Vec<Vec<u8>> = keys.iter().map(encoded).collect();
+    let rows = sqlx::query(
+        "SELECT d.version, d.pseudocount, cardinality(d.actions) AS n_actions, x.i, x.counts \
+         FROM domains d LEFT JOIN LATERAL ( \
+             SELECT k.i, e.counts FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i) \
+             LEFT JOIN evidence e ON e.domain_id = d.id AND e.key = k.key \
+         ) x ON true \
+         WHERE d.name = $1",
+    )
+    .bind(name.as_str())
+    .bind(&encoded)
+    .fetch_all(&pool)
+    .await?;
+    let first = rows.first().ok_or_else(|| not_found(&name))?;
+    let version = unsigned(first, "version")?;
+    let alpha0: f64 = first.try_get("pseudocount")?;
+    let n_actions = first.try_get::<i32, _>("n_actions")? as usize;
+    let mut stored = vec![None; keys.len()];
+    for row in &rows {
+        let Some(i) = row.try_get::<Option<i64>, _>("i")? else {
+            continue;
+        };
+        let slot = usize::try_from(i - 1)
+            .ok()
+            .and_then(|i| stored.get_mut(i))
+            .ok_or_else(|| corrupt("evidence", format!("key ordinal {i}")))?;
+        *slot = row.try_get::<Option<Vec<f64>>, _>("counts")?;
+    }
+    let counts = keys
+        .into_iter()
+        .zip(stored)
+        .map(|(key, evidence)| KeyCounts {
+            key,
+            observed: evidence.is_some(),
+            counts: match evidence {
+                Some(evidence) => evidence.iter().map(|e| e + alpha0).collect(),
+                None => vec![alpha0; n_actions],
+            },
+        })
+        .collect();
+    Ok((version, counts))
+}
+
+/// Starts a read-only transaction that sees one snapshot throughout.
+async fn read_snapshot(
+    pool: &PgPool,
+) -> Result<sqlx::Transaction<'static, sqlx::Postgres>, StoreError> {
+    Ok(pool
+        .begin_with("BEGIN ISOLATION LEVEL REPEATABLE READ READ ONLY")
+        .await?)
+}
+
+async fn snapshot(
+    pool: PgPool,
+    name: DomainName,
+) -> Result<(DomainRecord, PriorTable), StoreError> {
+    let mut tx = read_snapshot(&pool).await?;
+    let (domain_id, record) = fetch_domain(&mut tx, &name, false).await?;
+    let rows = sqlx::query("SELECT key, counts FROM evidence WHERE domain_id = $1")
+        .bind(domain_id)
+        .fetch_all(&mut *tx)
+        .await?;
+    tx.commit().await?;
+    let evidence = rows
+        .iter()
+        .map(|row| {
+            let key: Vec<u8> = row.try_get("key")?;
+            Ok((codec::whole_key(&key)?, row.try_get("counts")?))
+        })
+        .collect::<Result<Vec<(Key, Vec<f64>)>, StoreError>>()?;
+    let table = PriorTable::from_evidence(
+        record.spec.n_actions(),
+        &Pseudocount::Uniform(record.spec.pseudocount),
+        evidence,
+        record.policy_count,
+    )
+    .map_err(|e| corrupt("evidence", e))?;
+    Ok((record, table))
+}
+
+async fn list_policies(pool: PgPool, name: DomainName) -> Result<Vec<PolicyInfo>, StoreError> {
+    let sql = format!(
+        "SELECT {} FROM domains d LEFT JOIN policies p ON p.domain_id = d.id \
+         WHERE d.name = $1 ORDER BY p.seq",
+        POLICY_COLUMNS
+            .split(", ")
+            .map(|column| format!("p.{column}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let rows = sqlx::query(&sql)
+        .bind(name.as_str())
+        .fetch_all(&pool)
+        .await?;
+    if rows.is_empty() {
+        return Err(not_found(&name));
+    }
+    let mut policies = Vec::with_capacity(rows.len());
+    for row in &rows {
+        // The one row of a domain without policies has no seq.
+        if row.try_get::<Option<i64>, _>("seq")?.is_some() {
+            policies.push(policy_row(row)?.info());
+        }
+    }
+    Ok(policies)
+}
+
+impl PriorStore for PgStore {
+    fn create_domain(&self, spec: DomainSpec) -> Result<(DomainRecord, bool), StoreError> {
+        self.run(|pool| create_domain(pool, spec))
+    }
+
+    fn get_domain(&self, name: &DomainName) -> Result<DomainRecord, StoreError> {
+        let name = name.clone();
+        self.run(|pool| async move {
+            let mut conn = pool.acquire().await?;
+            Ok(fetch_domain(&mut conn, &name, false).await?.1)
+        })
+    }
+
+    fn list_domains(&self) -> Result<Vec<DomainRecord>, StoreError> {
+        let mut records = self.run(|pool| async move {
+            let sql = format!("SELECT {DOMAIN_COLUMNS} FROM domains");
+            let rows = sqlx::query(&sql).fetch_all(&pool).await?;
+            rows.iter()
+                .map(|row| Ok(domain_row(row)?.1))
+                .collect::<Result<Vec<_>, StoreError>>()
+        })?;
+        // By bytes, as sled lists them, whatever the database's collation.
+        records.sort_unstable_by(|a, b| a.spec.name.cmp(&b.spec.name));
+        Ok(records)
+    }
+
+    fn delete_domain(&self, name: &DomainName) -> Result<(), StoreError> {
+        let name = name.clone();
+        self.run(|pool| async move {
+            let deleted = sqlx::query("DELETE FROM domains WHERE name = $1")
+                .bind(name.as_str())
+                .execute(&pool)
+                .await?;
+            if deleted.rows_affected() == 0 {
+                return Err(not_found(&name));
+            }
+            Ok(())
+        })
+    }
+
+    fn submit_policy(&self, policy: PolicySubmission) -> Result<SubmitOutcome, StoreError> {
+        self.run(|pool| submit_policy(pool, policy))
+    }
+
+    fn retract_policy(&self, domain: &DomainName, policy_id: &str) -> Result<u64, StoreError> {
+        let (domain, policy_id) = (domain.clone(), policy_id.to_owned());
+        self.run(|pool| retract_policy(pool, domain, policy_id))
+    }
+
+    fn list_policies(&self, domain: &DomainName) -> Result<Vec<PolicyInfo>, StoreError> {
+        let domain = domain.clone();
+        self.run(|pool| list_policies(pool, domain))
+    }
+
+    fn get_counts(
+        &self,
+        domain: &DomainName,
+        keys: &[Key],
+    ) -> Result<(u64, Vec<KeyCounts>), StoreError> {
+        let (domain, keys) = (domain.clone(), keys.to_vec());
+        self.run(|pool| get_counts(pool, domain, keys))
+    }
+
+    fn snapshot(&self, domain: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError> {
+        let domain = domain.clone();
+        self.run(|pool| snapshot(pool, domain))
+    }
+
+    fn stats(&self) -> Result<StoreStats, StoreError> {
+        self.run(|pool| async move {
+            let row = sqlx::query(
+                "SELECT count(*) AS domains, coalesce(sum(key_count), 0)::bigint AS keys, \
+                 coalesce(sum(policy_count), 0)::bigint AS policies, \
+                 pg_database_size(current_database()) AS bytes FROM domains",
+            )
+            .fetch_one(&pool)
+            .await?;
+            Ok(StoreStats {
+                domains: unsigned(&row, "domains")?,
+                keys: unsigned(&row, "keys")?,
+                policies: unsigned(&row, "policies")?,
+                bytes_on_disk: unsigned(&row, "bytes")?,
+            })
+        })
+    }
+
+    /// Every call commits before it returns: nothing is left to flush.
+    fn flush(&self) -> Result<(), StoreError> {
+        Ok(())
+    }
+}
+
+impl RunStore for PgStore {
+    fn put_run(&self, record: &RunRecord) -> Result<(), StoreError> {
+        let id = record.id.clone();
+        let json =
+            String::from_utf8(codec::encode_run(record)?).map_err(|e| corrupt("run record", e))?;
+        self.run(|pool| async move {
+            sqlx::query(
+                "INSERT INTO runs (id, record) VALUES ($1, $2::json) \
+                 ON CONFLICT (id) DO UPDATE SET record = EXCLUDED.record",
+            )
+            .bind(id)
+            .bind(json)
+            .execute(&pool)
+            .await?;
+            Ok(())
+        })
+    }
+
+    fn get_run(&self, id: &str) -> Result<RunRecord, StoreError> {
+        let id = id.to_owned();
+        self.run(|pool| async move {
+            let json: Option<String> =
+                sqlx::query_scalar("SELECT record::text FROM runs WHERE id = $1")
+                    .bind(&id)
+                    .fetch_optional(&pool)
+                    .await?;
+            codec::decode_run(json.ok_or(StoreError::RunNotFound(id))?.as_bytes())
+        })
+    }
+
+    fn list_runs(&self) -> Result<Vec<RunRecord>, StoreError> {
+        self.run(|pool| async move {
+            let records: Vec<String> = sqlx::query_scalar("SELECT record::text FROM runs")
+                .fetch_all(&pool)
+                .await?;
+            records
+                .iter()
+                .map(|json| codec::decode_run(json.as_bytes()))
+                .collect()
+        })
+    }
+}

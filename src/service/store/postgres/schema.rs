@@ -1,0 +1,61 @@
+//! The schema's migrations (`migrations/postgres/`), embedded in the binary
+//! and applied by sqlx's migrator under its advisory lock.
+
+use std::borrow::Cow;
+use std::future::Future;
+use std::pin::Pin;
+
+use sqlx::PgPool;
+use sqlx::error::BoxDynError;
+use sqlx::migrate::{MigrateError, Migration, MigrationSource, MigrationType, Migrator};
+
+use crate::service::store::StoreError;
+
+/// (version, description, SQL), in order.
+const MIGRATIONS: [(i64, &str, &str); 1] = [(
+    1,
+    "initial",
+    include_str!("../../../../migrations/postgres/0001_initial.sql"),
+)];
+
+/// The newest schema this build knows.
+pub const SCHEMA_VERSION: u32 = MIGRATIONS.len() as u32;
+
+#[derive(Debug)]
+struct Embedded;
+
+impl MigrationSource<'static> for Embedded {
+    fn resolve(
+        self,
+    ) -> Pin<Box<dyn Future<Output = Result<Vec<Migration>, BoxDynError>> + Send + 'static>> {
+        Box::pin(async {
+            Ok(MIGRATIONS
+                .iter()
+                .map(|&(version, description, sql)| {
+                    Migration::new(
+                        version,
+                        Cow::Borrowed(description),
+                        MigrationType::Simple,
+                        Cow::Borrowed(sql),
+                        false,
+                    )
+                })
+                .collect())
+        })
+    }
+}
+
+/// Brings the database to [`SCHEMA_VERSION`], refusing one that holds a
+/// migration this build does not know.
+pub(super) async fn migrate(pool: &PgPool) -> Result<(), StoreError> {
+    let migrator = Migrator::new(Embedded)
+        .await
+        .map_err(|e| StoreError::Io(format!("cannot read the migrations: {e}")))?;
+    migrator.run(pool).await.map_err(|e| match e {
+        MigrateError::VersionMissing(found) => StoreError::UnsupportedLayout {
+            found: u32::try_from(found).unwrap_or(u32::MAX),
+            supported: SCHEMA_VERSION,
+        },
+        other => StoreError::Io(format!("cannot migrate the database schema: {other}")),
+    })
+}
