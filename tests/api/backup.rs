@@ -15,9 +15,10 @@ use action_priors::service::grpc::proto::{
 use action_priors::service::model::DomainName;
 use action_priors::service::store::{BackupFileError, PriorStore, SledStore};
 
+use crate::helpers::StorePlace;
 use crate::helpers::{
-    GRID, TestApp, best, connect, grid_domain, policy, q, spawn_app_in, spawn_app_with_grid,
-    weighted,
+    GRID, TestApp, best, connect, contract, grid_domain, policy, q, spawn_app_in,
+    spawn_app_with_grid, weighted,
 };
 
 const OTHER: &str = "other";
@@ -81,55 +82,6 @@ fn path(path: &Path) -> &str {
 }
 
 #[tokio::test]
-async fn a_restored_backup_holds_every_domain_policy_and_count() {
-    let app = spawn_app_with_grid().await;
-    app.create_domain(other_domain()).await.unwrap();
-    app.submit(weighted(
-        "a",
-        0.3,
-        vec![best(&[0], &[1]), best(&[1], &[0, 3])],
-    ))
-    .await
-    .unwrap();
-    app.submit(policy(
-        "b",
-        vec![q(&[0], &[1.0, 2.0, 2.0, 0.0]), best(&[-7, 9], &[2])],
-    ))
-    .await
-    .unwrap();
-    app.submit(policy("c", vec![best(&[5], &[3])]))
-        .await
-        .unwrap();
-    let request = RetractPolicyRequest {
-        domain: GRID.into(),
-        policy_id: "c".into(),
-    };
-    app.priors.clone().retract_policy(request).await.unwrap();
-    let mut other = policy("d", vec![best(&[2], &[1])]);
-    other.domain = OTHER.into();
-    app.submit(other).await.unwrap();
-    let before = everything(&app).await;
-
-    // Through the command line, as an operator would.
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("store.backup");
-    let backed_up = cli(&["backup", "--server", &app.url(), "--out", path(&file)]).await;
-    assert!(backed_up.status.success(), "{backed_up:?}");
-    let restored = tempfile::tempdir().unwrap();
-    let done = cli(&["restore", "--data-dir", path(restored.path()), path(&file)]).await;
-    assert!(done.status.success(), "{done:?}");
-
-    let app = spawn_app_in(restored).await;
-    assert_eq!(everything(&app).await, before);
-    // The restored store goes on from where the backup left it.
-    let outcome = app
-        .submit(policy("e", vec![best(&[0], &[0])]))
-        .await
-        .unwrap();
-    assert_eq!(outcome.domain_version, before[0].0.version + 1);
-}
-
-#[tokio::test]
 async fn restore_refuses_a_non_empty_data_dir_unless_forced() {
     let app = spawn_app_with_grid().await;
     let bytes = backup_bytes(&app).await;
@@ -150,45 +102,6 @@ async fn restore_refuses_a_non_empty_data_dir_unless_forced() {
     let grid = DomainName::parse("name", GRID).unwrap();
     assert_eq!(store.get_domain(&grid).unwrap().version, 0);
 }
-
-#[tokio::test]
-async fn a_truncated_or_corrupted_backup_is_refused_and_restores_nothing() {
-    let app = spawn_app_with_grid().await;
-    app.submit(policy("a", vec![best(&[0], &[1])]))
-        .await
-        .unwrap();
-    let bytes = backup_bytes(&app).await;
-
-    let mut flipped = bytes.clone();
-    let middle = bytes.len() / 2;
-    flipped[middle] ^= 1;
-    let cases: [(&[u8], &str); 4] = [
-        (&bytes[..bytes.len() - 1], "truncated"),
-        (&bytes[..middle], "truncated"),
-        (&flipped, "corrupt"),
-        (b"not a backup at all", "not an action-priors backup"),
-    ];
-    for (damaged, expected) in cases {
-        let dir = tempfile::tempdir().unwrap();
-        let error = SledStore::restore(dir.path(), &mut &damaged[..], false)
-            .err()
-            .expect("a damaged backup is refused");
-        assert!(error.to_string().contains(expected), "{error}");
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
-    }
-
-    // The command line says why, and leaves no partial file behind.
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("damaged.backup");
-    std::fs::write(&file, &flipped).unwrap();
-    let target = dir.path().join("store");
-    let refused = cli(&["restore", "--data-dir", path(&target), path(&file)]).await;
-    assert_eq!(refused.status.code(), Some(1));
-    let stderr = String::from_utf8_lossy(&refused.stderr);
-    assert!(stderr.contains("checksum does not match"), "{stderr}");
-    assert!(!target.exists());
-}
-
 const CLIENTS: usize = 8;
 const POLICIES_PER_CLIENT: usize = 25;
 
@@ -197,77 +110,6 @@ const POLICIES_PER_CLIENT: usize = 25;
 fn client_policy(client: usize, i: usize) -> (f64, Vec<i64>, u32) {
     let weight = if i % 2 == 0 { 0.5 } else { 0.25 };
     (weight, vec![client as i64, i as i64], (client % 4) as u32)
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_backup_under_concurrent_writes_is_one_point_in_time() {
-    let app = spawn_app_with_grid().await;
-    let mut second = grid_domain();
-    second.name = OTHER.into();
-    app.create_domain(second).await.unwrap();
-
-    let mut clients = Vec::new();
-    for client in 0..CLIENTS {
-        let mut priors = PriorsClient::new(connect(app.addr).await);
-        clients.push(tokio::spawn(async move {
-            for i in 0..POLICIES_PER_CLIENT {
-                // Each policy goes to grid, then to other: at any one moment
-                // other holds the same policies as grid, or one fewer.
-                for domain in [GRID, OTHER] {
-                    let (weight, key, action) = client_policy(client, i);
-                    let mut request = weighted(
-                        &format!("{client}/{i}"),
-                        weight,
-                        vec![best(&[-1], &[action]), best(&key, &[3])],
-                    );
-                    request.domain = domain.into();
-                    priors.submit_policy(request).await.unwrap();
-                }
-            }
-        }));
-    }
-    let mut backups = Vec::new();
-    while clients.iter().any(|c| !c.is_finished()) {
-        backups.push(backup_bytes(&app).await);
-    }
-    for client in clients {
-        client.await.unwrap();
-    }
-    backups.push(backup_bytes(&app).await);
-    assert!(backups.len() >= 2, "no backup ran during the writes");
-
-    for bytes in &backups {
-        let dir = tempfile::tempdir().unwrap();
-        let (store, _) = SledStore::restore(dir.path(), &mut &bytes[..], false).unwrap();
-        let present = |domain: &str| {
-            let name = DomainName::parse("name", domain).unwrap();
-            let policies = store.list_policies(&name).unwrap();
-            let mut per_client = BTreeMap::<usize, usize>::new();
-            for info in &policies {
-                let (client, i) = info.policy_id.split_once('/').unwrap();
-                let (client, i): (usize, usize) = (client.parse().unwrap(), i.parse().unwrap());
-                // Each client's policies are a prefix of what it sent.
-                let seen = per_client.entry(client).or_default();
-                assert_eq!(*seen, i, "client {client} skipped a policy");
-                *seen += 1;
-            }
-            assert_consistent(&store, &name, &per_client);
-            per_client
-        };
-        let grid = present(GRID);
-        let other = present(OTHER);
-        for client in 0..CLIENTS {
-            let g = grid.get(&client).copied().unwrap_or(0);
-            let o = other.get(&client).copied().unwrap_or(0);
-            assert!(o <= g && g <= o + 1, "client {client}: grid {g}, other {o}");
-        }
-    }
-    let last = backups.last().unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let (store, _) = SledStore::restore(dir.path(), &mut &last[..], false).unwrap();
-    let grid = DomainName::parse("name", GRID).unwrap();
-    let total = (CLIENTS * POLICIES_PER_CLIENT) as u64;
-    assert_eq!(store.get_domain(&grid).unwrap().policy_count, total);
 }
 
 /// The domain's version, figures and counts are exactly those of the policies
@@ -293,5 +135,166 @@ fn assert_consistent(store: &SledStore, name: &DomainName, per_client: &BTreeMap
     let (_, counts) = store.get_counts(name, &keys).unwrap();
     for ((_, weight), counts) in own.iter().zip(counts) {
         assert_eq!(counts.counts, [1.0, 1.0, 1.0, 1.0 + weight]);
+    }
+}
+
+contract! {
+    #[tokio::test]
+    async fn a_restored_backup_holds_every_domain_policy_and_count() {
+        let app = spawn_app_with_grid().await;
+        app.create_domain(other_domain()).await.unwrap();
+        app.submit(weighted(
+            "a",
+            0.3,
+            vec![best(&[0], &[1]), best(&[1], &[0, 3])],
+        ))
+        .await
+        .unwrap();
+        app.submit(policy(
+            "b",
+            vec![q(&[0], &[1.0, 2.0, 2.0, 0.0]), best(&[-7, 9], &[2])],
+        ))
+        .await
+        .unwrap();
+        app.submit(policy("c", vec![best(&[5], &[3])]))
+            .await
+            .unwrap();
+        let request = RetractPolicyRequest {
+            domain: GRID.into(),
+            policy_id: "c".into(),
+        };
+        app.priors.clone().retract_policy(request).await.unwrap();
+        let mut other = policy("d", vec![best(&[2], &[1])]);
+        other.domain = OTHER.into();
+        app.submit(other).await.unwrap();
+        let before = everything(&app).await;
+
+        // Through the command line, as an operator would.
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("store.backup");
+        let backed_up = cli(&["backup", "--server", &app.url(), "--out", path(&file)]).await;
+        assert!(backed_up.status.success(), "{backed_up:?}");
+        let restored = StorePlace::new();
+        let [store_flag, store] = restored.args();
+        let done = cli(&["restore", &store_flag, &store, path(&file)]).await;
+        assert!(done.status.success(), "{done:?}");
+
+        let app = spawn_app_in(restored).await;
+        assert_eq!(everything(&app).await, before);
+        // The restored store goes on from where the backup left it.
+        let outcome = app
+            .submit(policy("e", vec![best(&[0], &[0])]))
+            .await
+            .unwrap();
+        assert_eq!(outcome.domain_version, before[0].0.version + 1);
+    }
+
+    #[tokio::test]
+    async fn a_truncated_or_corrupted_backup_is_refused_and_restores_nothing() {
+        let app = spawn_app_with_grid().await;
+        app.submit(policy("a", vec![best(&[0], &[1])]))
+            .await
+            .unwrap();
+        let bytes = backup_bytes(&app).await;
+
+        let mut flipped = bytes.clone();
+        let middle = bytes.len() / 2;
+        flipped[middle] ^= 1;
+        let cases: [(&[u8], &str); 4] = [
+            (&bytes[..bytes.len() - 1], "truncated"),
+            (&bytes[..middle], "truncated"),
+            (&flipped, "corrupt"),
+            (b"not a backup at all", "not an action-priors backup"),
+        ];
+        for (damaged, expected) in cases {
+            let dir = tempfile::tempdir().unwrap();
+            let error = SledStore::restore(dir.path(), &mut &damaged[..], false)
+                .err()
+                .expect("a damaged backup is refused");
+            assert!(error.to_string().contains(expected), "{error}");
+            assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+        }
+
+        // The command line says why, and leaves no partial file behind.
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("damaged.backup");
+        std::fs::write(&file, &flipped).unwrap();
+        let target = dir.path().join("store");
+        let refused = cli(&["restore", "--data-dir", path(&target), path(&file)]).await;
+        assert_eq!(refused.status.code(), Some(1));
+        let stderr = String::from_utf8_lossy(&refused.stderr);
+        assert!(stderr.contains("checksum does not match"), "{stderr}");
+        assert!(!target.exists());
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_backup_under_concurrent_writes_is_one_point_in_time() {
+        let app = spawn_app_with_grid().await;
+        let mut second = grid_domain();
+        second.name = OTHER.into();
+        app.create_domain(second).await.unwrap();
+
+        let mut clients = Vec::new();
+        for client in 0..CLIENTS {
+            let mut priors = PriorsClient::new(connect(app.addr).await);
+            clients.push(tokio::spawn(async move {
+                for i in 0..POLICIES_PER_CLIENT {
+                    // Each policy goes to grid, then to other: at any one moment
+                    // other holds the same policies as grid, or one fewer.
+                    for domain in [GRID, OTHER] {
+                        let (weight, key, action) = client_policy(client, i);
+                        let mut request = weighted(
+                            &format!("{client}/{i}"),
+                            weight,
+                            vec![best(&[-1], &[action]), best(&key, &[3])],
+                        );
+                        request.domain = domain.into();
+                        priors.submit_policy(request).await.unwrap();
+                    }
+                }
+            }));
+        }
+        let mut backups = Vec::new();
+        while clients.iter().any(|c| !c.is_finished()) {
+            backups.push(backup_bytes(&app).await);
+        }
+        for client in clients {
+            client.await.unwrap();
+        }
+        backups.push(backup_bytes(&app).await);
+        assert!(backups.len() >= 2, "no backup ran during the writes");
+
+        for bytes in &backups {
+            let dir = tempfile::tempdir().unwrap();
+            let (store, _) = SledStore::restore(dir.path(), &mut &bytes[..], false).unwrap();
+            let present = |domain: &str| {
+                let name = DomainName::parse("name", domain).unwrap();
+                let policies = store.list_policies(&name).unwrap();
+                let mut per_client = BTreeMap::<usize, usize>::new();
+                for info in &policies {
+                    let (client, i) = info.policy_id.split_once('/').unwrap();
+                    let (client, i): (usize, usize) = (client.parse().unwrap(), i.parse().unwrap());
+                    // Each client's policies are a prefix of what it sent.
+                    let seen = per_client.entry(client).or_default();
+                    assert_eq!(*seen, i, "client {client} skipped a policy");
+                    *seen += 1;
+                }
+                assert_consistent(&store, &name, &per_client);
+                per_client
+            };
+            let grid = present(GRID);
+            let other = present(OTHER);
+            for client in 0..CLIENTS {
+                let g = grid.get(&client).copied().unwrap_or(0);
+                let o = other.get(&client).copied().unwrap_or(0);
+                assert!(o <= g && g <= o + 1, "client {client}: grid {g}, other {o}");
+            }
+        }
+        let last = backups.last().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let (store, _) = SledStore::restore(dir.path(), &mut &last[..], false).unwrap();
+        let grid = DomainName::parse("name", GRID).unwrap();
+        let total = (CLIENTS * POLICIES_PER_CLIENT) as u64;
+        assert_eq!(store.get_domain(&grid).unwrap().policy_count, total);
     }
 }

@@ -1,4 +1,5 @@
 use std::collections::HashMap;
+use std::future::Future;
 use std::net::{Ipv4Addr, SocketAddr};
 use std::path::Path;
 use std::sync::LazyLock;
@@ -19,6 +20,86 @@ use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 use tonic::Status;
 use tonic::transport::Channel;
+
+use crate::test_database::TestDatabase;
+
+/// A store backend the servers of a test run on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    Sled,
+    Postgres,
+}
+
+tokio::task_local! {
+    static BACKEND: Backend;
+}
+
+/// Runs `test` with every server it starts on `backend` (sled otherwise).
+pub async fn on(backend: Backend, test: impl Future<Output = ()>) {
+    BACKEND.scope(backend, test).await
+}
+
+/// The backend of the test at hand.
+pub fn backend() -> Backend {
+    BACKEND
+        .try_with(|backend| *backend)
+        .unwrap_or(Backend::Sled)
+}
+
+/// Defines each test once per backend, as `on_sled::name` and
+/// `on_postgres::name`; a test's attributes (`#[tokio::test]`, its flavor)
+/// go on both.
+macro_rules! contract {
+    ($($(#[$attr:meta])* async fn $name:ident() $body:block)*) => {
+        $(async fn $name() $body)*
+        mod on_sled {
+            $($(#[$attr])*
+            async fn $name() {
+                $crate::helpers::on($crate::helpers::Backend::Sled, super::$name()).await
+            })*
+        }
+        mod on_postgres {
+            $($(#[$attr])*
+            async fn $name() {
+                if $crate::test_database::configured() {
+                    $crate::helpers::on($crate::helpers::Backend::Postgres, super::$name()).await
+                }
+            })*
+        }
+    };
+}
+pub(crate) use contract;
+
+/// Where a server keeps its store: a directory, or a database.
+pub enum StorePlace {
+    Dir(TempDir),
+    Database(TestDatabase),
+}
+
+impl StorePlace {
+    /// A fresh store of the test's backend.
+    pub fn new() -> StorePlace {
+        match backend() {
+            Backend::Sled => StorePlace::Dir(tempfile::tempdir().expect("a temporary directory")),
+            Backend::Postgres => StorePlace::Database(TestDatabase::create()),
+        }
+    }
+
+    /// The `serve` (or `restore`) arguments naming it.
+    pub fn args(&self) -> [String; 2] {
+        match self {
+            StorePlace::Dir(dir) => ["--data-dir".into(), dir.path().display().to_string()],
+            StorePlace::Database(database) => ["--database-url".into(), database.url.clone()],
+        }
+    }
+
+    fn configure(&self, settings: &mut ServeSettings) {
+        match self {
+            StorePlace::Dir(dir) => settings.data_dir = dir.path().to_owned(),
+            StorePlace::Database(database) => settings.database_url = Some(database.url.clone()),
+        }
+    }
+}
 
 /// Logs are discarded unless TEST_LOG is set.
 static TRACING: LazyLock<()> = LazyLock::new(|| {
@@ -44,14 +125,14 @@ pub struct TestApp {
     /// Tokens by name, for a server started by [`spawn_app_with_tokens`].
     pub tokens: HashMap<String, String>,
     settings: ServeSettings,
-    data_dir: TempDir,
+    store: StorePlace,
     /// Configuration files (tokens, certificates), kept for restarts.
     _files: TempDir,
     shutdown: oneshot::Sender<()>,
     server: JoinHandle<Result<(), ServerError>>,
 }
 
-/// The real server on 127.0.0.1:0 over a fresh store.
+/// The real server on 127.0.0.1:0 over a fresh store of the test's backend.
 pub async fn spawn_app() -> TestApp {
     spawn_app_with(|_, _| {}).await
 }
@@ -59,28 +140,25 @@ pub async fn spawn_app() -> TestApp {
 /// Like [`spawn_app`], with settings changed by `configure`, which may write
 /// files into the directory it is given.
 pub async fn spawn_app_with(configure: impl FnOnce(&mut ServeSettings, &Path)) -> TestApp {
-    spawn_app_in_with(
-        tempfile::tempdir().expect("a temporary directory"),
-        configure,
-    )
-    .await
+    spawn_app_in_with(StorePlace::new(), configure).await
 }
 
-/// The real server over the store in `data_dir` (which it keeps).
-pub async fn spawn_app_in(data_dir: TempDir) -> TestApp {
-    spawn_app_in_with(data_dir, |_, _| {}).await
+/// The real server over the store `store` (which it keeps).
+pub async fn spawn_app_in(store: StorePlace) -> TestApp {
+    spawn_app_in_with(store, |_, _| {}).await
 }
 
 async fn spawn_app_in_with(
-    data_dir: TempDir,
+    store: StorePlace,
     configure: impl FnOnce(&mut ServeSettings, &Path),
 ) -> TestApp {
     let files = tempfile::tempdir().expect("a temporary directory");
     let mut settings =
-        ServeSettings::new("127.0.0.1:0".parse().unwrap(), data_dir.path().to_owned());
+        ServeSettings::new("127.0.0.1:0".parse().unwrap(), files.path().join("data"));
+    store.configure(&mut settings);
     settings.shutdown_grace_secs = 5;
     configure(&mut settings, files.path());
-    start(data_dir, files, settings).await
+    start(store, files, settings).await
 }
 
 /// A server accepting one token per `(name, scopes)`, e.g.
@@ -131,7 +209,7 @@ pub async fn spawn_app_with_grid() -> TestApp {
     app
 }
 
-async fn start(data_dir: TempDir, files: TempDir, settings: ServeSettings) -> TestApp {
+async fn start(store: StorePlace, files: TempDir, settings: ServeSettings) -> TestApp {
     LazyLock::force(&TRACING);
     let app = Application::build(settings.clone())
         .await
@@ -157,7 +235,7 @@ async fn start(data_dir: TempDir, files: TempDir, settings: ServeSettings) -> Te
         channel,
         tokens: HashMap::new(),
         settings,
-        data_dir,
+        store,
         _files: files,
         shutdown,
         server,
@@ -182,7 +260,7 @@ impl TestApp {
     pub async fn restart(self) -> TestApp {
         let TestApp {
             settings,
-            data_dir,
+            store,
             _files: files,
             tokens,
             shutdown,
@@ -193,7 +271,7 @@ impl TestApp {
         server.await.unwrap().expect("the server stops cleanly");
         TestApp {
             tokens,
-            ..start(data_dir, files, settings).await
+            ..start(store, files, settings).await
         }
     }
 

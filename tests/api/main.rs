@@ -17,3 +17,8 @@ mod sessions;
 mod submit;
 mod tls;
 mod transfer;
+
+// Each test crate uses part of the support module.
+#[allow(dead_code)]
+#[path = "../support/postgres.rs"]
+mod test_database;

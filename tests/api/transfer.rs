@@ -4,7 +4,7 @@ use std::process::{Command, Output, Stdio};
 use action_priors::client::{self, transfer};
 use action_priors::service::grpc::proto::Domain;
 
-use crate::helpers::{GRID, TestApp, best, grid_domain, q, spawn_app, weighted};
+use crate::helpers::{GRID, TestApp, best, contract, grid_domain, q, spawn_app, weighted};
 
 /// A domain whose counts do not add up exactly in floating point.
 async fn spawn_app_with_awkward_counts() -> TestApp {
@@ -43,40 +43,6 @@ fn without_figures(
     (definition, priors)
 }
 
-#[tokio::test]
-async fn export_then_import_into_a_fresh_server_reproduces_every_count_exactly() {
-    let source = spawn_app_with_awkward_counts().await;
-    let mut file = Vec::new();
-    let keys = transfer::export(
-        client::authenticated(source.channel.clone(), None).unwrap(),
-        GRID,
-        &mut file,
-    )
-    .await
-    .unwrap();
-    let target = spawn_app().await;
-
-    let summary = transfer::import(
-        client::authenticated(target.channel.clone(), None).unwrap(),
-        &file[..],
-    )
-    .await
-    .unwrap();
-
-    assert_eq!((summary.keys, summary.duplicates), (keys, 0));
-    let expected = without_figures(source.state(GRID).await);
-    assert_eq!(without_figures(target.state(GRID).await), expected);
-
-    let again = transfer::import(
-        client::authenticated(target.channel.clone(), None).unwrap(),
-        &file[..],
-    )
-    .await
-    .unwrap();
-    assert_eq!(again.duplicates, again.policies);
-    assert_eq!(without_figures(target.state(GRID).await), expected);
-}
-
 fn run_cli(args: &[&str], stdin: &[u8]) -> Output {
     let mut child = Command::new(env!("CARGO_BIN_EXE_action-priors"))
         .args(args)
@@ -95,24 +61,60 @@ fn run_cli(args: &[&str], stdin: &[u8]) -> Output {
     output
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_cli_exports_and_imports_through_the_binary() {
-    let source = spawn_app_with_awkward_counts().await;
-    let target = spawn_app().await;
-    let (from, to) = (source.url(), target.url());
+contract! {
+    #[tokio::test]
+    async fn export_then_import_into_a_fresh_server_reproduces_every_count_exactly() {
+        let source = spawn_app_with_awkward_counts().await;
+        let mut file = Vec::new();
+        let keys = transfer::export(
+            client::authenticated(source.channel.clone(), None).unwrap(),
+            GRID,
+            &mut file,
+        )
+        .await
+        .unwrap();
+        let target = spawn_app().await;
 
-    let file = tokio::task::spawn_blocking(move || {
-        let exported = run_cli(&["export", "--domain", GRID, "--server", &from], b"");
-        run_cli(&["import", "--server", &to], &exported.stdout);
-        exported.stdout
-    })
-    .await
-    .unwrap();
+        let summary = transfer::import(
+            client::authenticated(target.channel.clone(), None).unwrap(),
+            &file[..],
+        )
+        .await
+        .unwrap();
 
-    let first_line = file.split(|&b| b == b'\n').next().unwrap();
-    assert!(first_line.starts_with(br#"{"domain":{"name":"grid""#));
-    assert_eq!(
-        without_figures(target.state(GRID).await),
-        without_figures(source.state(GRID).await)
-    );
+        assert_eq!((summary.keys, summary.duplicates), (keys, 0));
+        let expected = without_figures(source.state(GRID).await);
+        assert_eq!(without_figures(target.state(GRID).await), expected);
+
+        let again = transfer::import(
+            client::authenticated(target.channel.clone(), None).unwrap(),
+            &file[..],
+        )
+        .await
+        .unwrap();
+        assert_eq!(again.duplicates, again.policies);
+        assert_eq!(without_figures(target.state(GRID).await), expected);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_cli_exports_and_imports_through_the_binary() {
+        let source = spawn_app_with_awkward_counts().await;
+        let target = spawn_app().await;
+        let (from, to) = (source.url(), target.url());
+
+        let file = tokio::task::spawn_blocking(move || {
+            let exported = run_cli(&["export", "--domain", GRID, "--server", &from], b"");
+            run_cli(&["import", "--server", &to], &exported.stdout);
+            exported.stdout
+        })
+        .await
+        .unwrap();
+
+        let first_line = file.split(|&b| b == b'\n').next().unwrap();
+        assert!(first_line.starts_with(br#"{"domain":{"name":"grid""#));
+        assert_eq!(
+            without_figures(target.state(GRID).await),
+            without_figures(source.state(GRID).await)
+        );
+    }
 }
