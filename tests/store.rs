@@ -868,7 +868,7 @@ fn postgres_replicas_read_each_others_writes_and_count_a_concurrent_retry_once()
         return;
     };
     a.create_domain(spec("d", 2, 1.0)).unwrap();
-    assert_eq!(b.create_domain(spec("d", 2, 1.0)).unwrap().1, false);
+    assert!(!b.create_domain(spec("d", 2, 1.0)).unwrap().1);
     let retry = policy("d", "p", 0.5, &entries(&[(&[1], &[0]), (&[2], &[0, 1])]));
     const SENDERS: usize = 8;
     let barrier = std::sync::Barrier::new(SENDERS);

@@ -89,10 +89,13 @@ async fn gather(pool: PgPool) -> Result<Snapshot<Vec<u8>>, StoreError> {
 #[derive(Default)]
 struct Restored {
     domains: Vec<crate::service::model::DomainRecord>,
-    /// Per domain, by seq: the policy and its contributions if counted.
-    policies: HashMap<DomainName, BTreeMap<u64, (Option<PolicyRecord>, Option<Vec<u8>>)>>,
+    /// Per domain, by seq.
+    policies: HashMap<DomainName, BTreeMap<u64, RestoredPolicy>>,
     runs: Vec<(String, String)>,
 }
+
+/// A policy's record and, if it is counted, its contributions.
+type RestoredPolicy = (Option<PolicyRecord>, Option<Vec<u8>>);
 
 /// The domain and seq of a `P` or `B` key.
 fn domain_seq(key: &[u8]) -> Result<(DomainName, u64), StoreError> {
