@@ -61,6 +61,17 @@ impl<'a> Aggregate<'a> {
     }
 }
 
+/// Refuses a weight eq. (5) cannot count with.
+pub(crate) fn check_weight(weight: f64) -> Result<(), StoreError> {
+    if weight.is_finite() && weight > 0.0 {
+        Ok(())
+    } else {
+        Err(StoreError::InvalidSubmission(format!(
+            "weight must be finite and positive, got {weight}"
+        )))
+    }
+}
+
 fn invalid(entry: usize, problem: impl std::fmt::Display) -> StoreError {
     StoreError::InvalidSubmission(format!("entries[{entry}]: {problem}"))
 }

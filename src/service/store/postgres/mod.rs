@@ -33,7 +33,7 @@ use tokio::runtime::Runtime;
 
 pub use schema::SCHEMA_VERSION;
 
-use super::aggregate::Aggregate;
+use super::aggregate::{Aggregate, check_weight};
 use super::sled_store::codec::{self, ContributionsWriter, PolicyRecord};
 use super::{PriorStore, RunStore, StoreError, StoreStats};
 use crate::engine::prior::{Key, KeyKind, PriorTable, Pseudocount};
@@ -346,29 +346,9 @@ async fn submit_policy(
     let (domain_id, mut record) = fetch_domain(&mut tx, name, true).await?;
     // Read after the lock: a concurrent first submission has committed.
     if let Some(stored) = find_policy(&mut tx, domain_id, &policy.policy_id).await? {
-        return if stored.retracted {
-            Err(StoreError::PolicyRetracted {
-                domain: name.to_string(),
-                policy_id: policy.policy_id,
-            })
-        } else if stored.fingerprint != policy.fingerprint {
-            Err(StoreError::PolicyConflict {
-                domain: name.to_string(),
-                policy_id: policy.policy_id,
-            })
-        } else {
-            Ok(SubmitOutcome {
-                duplicate: true,
-                ..stored.first_outcome()
-            })
-        };
+        return stored.resubmitted(policy);
     }
-    if !(policy.weight.is_finite() && policy.weight > 0.0) {
-        return Err(StoreError::InvalidSubmission(format!(
-            "weight must be finite and positive, got {}",
-            policy.weight
-        )));
-    }
+    check_weight(policy.weight)?;
     let n_actions = record.spec.n_actions();
     let aggregate = Aggregate::new(&policy.entries, n_actions)?;
     let keys: Vec<Vec<u8>> = aggregate.keys.iter().map(|key| encoded(key)).collect();

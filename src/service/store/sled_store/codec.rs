@@ -9,7 +9,7 @@
 
 use crate::engine::prior::{Key, KeyKind};
 use crate::service::model::{
-    DomainName, DomainRecord, DomainSpec, PolicyInfo, RunRecord, SubmitOutcome,
+    DomainName, DomainRecord, DomainSpec, PolicyInfo, PolicySubmission, RunRecord, SubmitOutcome,
 };
 use crate::service::store::StoreError;
 
@@ -510,6 +510,30 @@ impl PolicyRecord {
             submitted_at_ms,
             retracted,
         })
+    }
+
+    /// The answer to `policy` submitted again with this record's id: the
+    /// first outcome, marked duplicate, if it is the same policy.
+    pub(crate) fn resubmitted(
+        &self,
+        policy: PolicySubmission,
+    ) -> Result<SubmitOutcome, StoreError> {
+        if self.retracted {
+            Err(StoreError::PolicyRetracted {
+                domain: policy.domain.to_string(),
+                policy_id: policy.policy_id,
+            })
+        } else if self.fingerprint != policy.fingerprint {
+            Err(StoreError::PolicyConflict {
+                domain: policy.domain.to_string(),
+                policy_id: policy.policy_id,
+            })
+        } else {
+            Ok(SubmitOutcome {
+                duplicate: true,
+                ..self.first_outcome()
+            })
+        }
     }
 
     /// What the first submission returned: its seq is the version it made.

@@ -34,7 +34,7 @@ use codec::{
 };
 pub use layout::LAYOUT_VERSION;
 
-use super::aggregate::Aggregate;
+use super::aggregate::{Aggregate, check_weight};
 use super::{PriorStore, RunStore, StoreError, StoreStats};
 use crate::engine::prior::{Key, PriorTable, Pseudocount};
 use crate::service::model::{
@@ -285,32 +285,11 @@ impl PriorStore for SledStore {
 
         if let Some(seq) = self.policy_seq(name, &policy.policy_id)? {
             let stored = self.policy(name, seq)?;
-            return if stored.retracted {
-                Err(StoreError::PolicyRetracted {
-                    domain: name.to_string(),
-                    policy_id: policy.policy_id,
-                })
-            } else if stored.fingerprint != policy.fingerprint {
-                Err(StoreError::PolicyConflict {
-                    domain: name.to_string(),
-                    policy_id: policy.policy_id,
-                })
-            } else {
-                // The first submission's flush may have failed.
-                self.flush()?;
-                Ok(SubmitOutcome {
-                    duplicate: true,
-                    ..stored.first_outcome()
-                })
-            };
+            // The first submission's flush may have failed.
+            self.flush()?;
+            return stored.resubmitted(policy);
         }
-
-        if !(policy.weight.is_finite() && policy.weight > 0.0) {
-            return Err(StoreError::InvalidSubmission(format!(
-                "weight must be finite and positive, got {}",
-                policy.weight
-            )));
-        }
+        check_weight(policy.weight)?;
         let n_actions = record.spec.n_actions();
         let aggregate = Aggregate::new(&policy.entries, n_actions)?;
         let seq = record.version + 1;
