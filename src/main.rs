@@ -12,15 +12,7 @@ fn main() -> ExitCode {
             return ExitCode::SUCCESS;
         }
         Err(error) => {
-            // One line, as every other argument error: clap's first.
-            let rendered = error.to_string();
-            eprintln!(
-                "{}",
-                rendered
-                    .lines()
-                    .next()
-                    .unwrap_or("error: invalid arguments")
-            );
+            eprintln!("{}", one_line(&error.to_string()));
             return ExitCode::from(2);
         }
     };
@@ -30,5 +22,21 @@ fn main() -> ExitCode {
             eprintln!("error: {error}");
             ExitCode::from(error.exit_code())
         }
+    }
+}
+
+/// Clap's message on one line, as every other argument error: its first
+/// paragraph (which names what is wrong, e.g. each missing argument), without
+/// the tips and usage after it.
+fn one_line(rendered: &str) -> String {
+    let first: Vec<&str> = rendered
+        .lines()
+        .take_while(|line| !line.trim().is_empty())
+        .map(str::trim)
+        .collect();
+    if first.is_empty() {
+        "error: invalid arguments".to_owned()
+    } else {
+        first.join(" ")
     }
 }

@@ -7,12 +7,13 @@ pub mod backup;
 pub mod experiment;
 pub mod runs;
 
-use std::io::{BufWriter, Write};
+use std::io::{BufWriter, IsTerminal, Write};
+use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
 
 use crate::client::transfer::{self, TransferError};
-use crate::client::{self, ConnectError, Connection};
+use crate::client::{self, ConnectError, Connection, TlsFiles};
 use crate::service::auth::{self, Grant, NewTokenError};
 use crate::service::config::ServeSettings;
 use crate::service::server::{Application, ServerError};
@@ -22,15 +23,10 @@ use crate::service::telemetry::{self, LogFormat};
 #[derive(Debug, Parser)]
 #[command(name = "action-priors", version, about)]
 pub struct Cli {
-    /// How to write logs (to stderr).
-    #[arg(
-        long,
-        global = true,
-        value_enum,
-        env = "ACTION_PRIORS_LOG_FORMAT",
-        default_value_t
-    )]
-    pub log_format: LogFormat,
+    /// How to write logs (to stderr) [default: pretty on a terminal, json
+    /// otherwise].
+    #[arg(long, global = true, value_enum, env = "ACTION_PRIORS_LOG_FORMAT")]
+    pub log_format: Option<LogFormat>,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -88,11 +84,30 @@ pub struct ServerArg {
     /// file); prefer the environment variable, which stays out of `ps`.
     #[arg(long, env = "ACTION_PRIORS_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// PEM certificate of the CA that signed the server's certificate: talk
+    /// TLS (use an https:// URL).
+    #[arg(long, env = "ACTION_PRIORS_CA_CERT")]
+    pub ca_cert: Option<PathBuf>,
+    /// PEM client certificate, for a server that requires mutual TLS.
+    #[arg(long, env = "ACTION_PRIORS_CLIENT_CERT", requires_all = ["client_key", "ca_cert"])]
+    pub client_cert: Option<PathBuf>,
+    /// PEM private key of --client-cert.
+    #[arg(long, env = "ACTION_PRIORS_CLIENT_KEY", requires = "client_cert")]
+    pub client_key: Option<PathBuf>,
+    /// The name the server's certificate must carry, when it is not the
+    /// URL's host.
+    #[arg(long, env = "ACTION_PRIORS_TLS_DOMAIN", requires = "ca_cert")]
+    pub tls_domain: Option<String>,
 }
 
 impl ServerArg {
     pub async fn connect(&self) -> Result<Connection, ConnectError> {
-        client::connect(&self.url, self.token.as_deref()).await
+        let tls = TlsFiles {
+            ca_cert: self.ca_cert.clone(),
+            identity: self.client_cert.clone().zip(self.client_key.clone()),
+            domain_name: self.tls_domain.clone(),
+        };
+        client::connect(&self.url, &tls, self.token.as_deref()).await
     }
 }
 
@@ -163,8 +178,10 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     }
 }
 
-async fn run_async(log_format: LogFormat, command: Command) -> Result<(), CliError> {
-    telemetry::init(telemetry::subscriber(log_format, std::io::stderr))?;
+async fn run_async(log_format: Option<LogFormat>, command: Command) -> Result<(), CliError> {
+    let format = log_format.unwrap_or_else(LogFormat::for_stderr);
+    let colour = std::io::stderr().is_terminal();
+    telemetry::init(telemetry::subscriber(format, colour, std::io::stderr))?;
     match command {
         Command::Serve(settings) => serve(settings).await,
         Command::Export(args) => {

@@ -32,20 +32,16 @@ pub enum RunCommand {
 }
 
 #[derive(Debug, clap::Args)]
+#[group(id = "task", required = true, multiple = false)]
 pub struct StartArgs {
     /// fixed or modified.
     #[arg(long, default_value = "fixed", value_parser = parse_environment)]
     pub environment: proto::Environment,
     /// The task's components, 1 to 9, e.g. 1,4.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        conflicts_with = "task_size",
-        required_unless_present = "task_size"
-    )]
+    #[arg(long, value_delimiter = ',', group = "task")]
     pub components: Vec<u32>,
     /// A random task of this many components, from the seed.
-    #[arg(long)]
+    #[arg(long, group = "task")]
     pub task_size: Option<u32>,
     /// uniform, expert, incorrect or domain:NAME:SCHEME (e.g. domain:factory:state).
     #[arg(long, default_value = "uniform", value_parser = parse_prior)]
@@ -188,7 +184,7 @@ pub async fn run(command: RunCommand) -> Result<(), CliError> {
         RunCommand::Watch(args) => {
             let mut runs = client(&args.server).await?;
             let state = watch(&mut runs, args.id).await?;
-            println!("{}", state.as_str_name());
+            println!("{}", state_name(state));
             if state == RunState::Failed {
                 return Err(CliError::Run("the run failed".into()));
             }
@@ -212,7 +208,7 @@ pub async fn run(command: RunCommand) -> Result<(), CliError> {
                 println!(
                     "{} {} tasks={} episodes={} steps={}",
                     run.id,
-                    run.state().as_str_name(),
+                    state_name(run.state()),
                     run.tasks.len(),
                     episodes,
                     run.steps
@@ -225,10 +221,23 @@ pub async fn run(command: RunCommand) -> Result<(), CliError> {
                 .cancel_run(CancelRunRequest { id: args.id })
                 .await?
                 .into_inner();
-            println!("{}", run.state().as_str_name());
+            println!("{}", state_name(run.state()));
         }
     }
     Ok(())
+}
+
+/// A run state as a person reads it.
+fn state_name(state: RunState) -> &'static str {
+    match state {
+        RunState::Unspecified => "unknown",
+        RunState::Queued => "queued",
+        RunState::Running => "running",
+        RunState::Finished => "finished",
+        RunState::Cancelled => "cancelled",
+        RunState::Failed => "failed",
+        RunState::Interrupted => "interrupted",
+    }
 }
 
 /// Follows a run with a progress bar over all its episodes; returns its final state.

@@ -4,11 +4,13 @@
 
 pub mod transfer;
 
+use std::path::{Path, PathBuf};
+
 use tonic::Status;
 use tonic::metadata::{Ascii, MetadataValue};
 use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConnectError {
@@ -19,6 +21,13 @@ pub enum ConnectError {
     },
     #[error("the token is not a valid header value (printable ASCII)")]
     Token,
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("invalid TLS settings: {0}")]
+    Tls(tonic::transport::Error),
     #[error("cannot connect to {url}: {source}")]
     Connect {
         url: String,
@@ -64,12 +73,55 @@ pub fn authenticated(channel: Channel, token: Option<&str>) -> Result<Connection
     Ok(InterceptedService::new(channel, Bearer::new(token)?))
 }
 
-/// Connects to the server at `url`, authenticating with `token` if given.
-pub async fn connect(url: &str, token: Option<&str>) -> Result<Connection, ConnectError> {
-    let endpoint = Endpoint::from_shared(url.to_owned()).map_err(|source| ConnectError::Url {
-        url: url.to_owned(),
+/// How a client proves the server (and, for mutual TLS, itself): PEM files.
+#[derive(Clone, Debug, Default)]
+pub struct TlsFiles {
+    /// The CA that signed the server's certificate; TLS is used when given.
+    pub ca_cert: Option<PathBuf>,
+    /// The client's certificate and key, for a server that asks for one.
+    pub identity: Option<(PathBuf, PathBuf)>,
+    /// The name the server's certificate must carry (default: the URL's host).
+    pub domain_name: Option<String>,
+}
+
+impl TlsFiles {
+    fn config(&self) -> Result<Option<ClientTlsConfig>, ConnectError> {
+        let Some(ca) = &self.ca_cert else {
+            return Ok(None);
+        };
+        let mut config = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(ca)?));
+        if let Some((cert, key)) = &self.identity {
+            config = config.identity(Identity::from_pem(read(cert)?, read(key)?));
+        }
+        if let Some(name) = &self.domain_name {
+            config = config.domain_name(name);
+        }
+        Ok(Some(config))
+    }
+}
+
+fn read(path: &Path) -> Result<Vec<u8>, ConnectError> {
+    std::fs::read(path).map_err(|source| ConnectError::Read {
+        path: path.to_owned(),
         source,
-    })?;
+    })
+}
+
+/// Connects to the server at `url`, over TLS when `tls` names a CA,
+/// authenticating with `token` if given.
+pub async fn connect(
+    url: &str,
+    tls: &TlsFiles,
+    token: Option<&str>,
+) -> Result<Connection, ConnectError> {
+    let mut endpoint =
+        Endpoint::from_shared(url.to_owned()).map_err(|source| ConnectError::Url {
+            url: url.to_owned(),
+            source,
+        })?;
+    if let Some(config) = tls.config()? {
+        endpoint = endpoint.tls_config(config).map_err(ConnectError::Tls)?;
+    }
     let channel = endpoint
         .connect()
         .await

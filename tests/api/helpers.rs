@@ -23,9 +23,9 @@ use tonic::transport::Channel;
 /// Logs are discarded unless TEST_LOG is set.
 static TRACING: LazyLock<()> = LazyLock::new(|| {
     let subscriber = if std::env::var_os("TEST_LOG").is_some() {
-        telemetry::subscriber(LogFormat::Pretty, std::io::stdout)
+        telemetry::subscriber(LogFormat::Pretty, true, std::io::stdout)
     } else {
-        telemetry::subscriber(LogFormat::Pretty, std::io::sink)
+        telemetry::subscriber(LogFormat::Pretty, false, std::io::sink)
     };
     telemetry::init(subscriber).expect("no other subscriber is installed");
 });

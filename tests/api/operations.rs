@@ -78,3 +78,28 @@ async fn reflection_v1alpha_lists_the_services() {
     let channel: Channel = app.channel.clone();
     assert_lists_the_api(&list_services!(v1alpha, channel));
 }
+
+#[test]
+fn serve_logs_json_without_colour_codes_when_stderr_is_not_a_terminal() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut server = std::process::Command::new(env!("CARGO_BIN_EXE_action-priors"))
+        .args(["serve", "--listen", "127.0.0.1:0", "--data-dir"])
+        .arg(dir.path())
+        .env_remove("ACTION_PRIORS_LOG_FORMAT")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(server.stderr.take().unwrap()),
+        &mut first,
+    )
+    .unwrap();
+    server.kill().unwrap();
+    server.wait().unwrap();
+
+    assert!(!first.contains('\u{1b}'), "colour codes in {first:?}");
+    let event: serde_json::Value = serde_json::from_str(&first).expect("a JSON log line");
+    assert_eq!(event["message"], "server started");
+}

@@ -712,7 +712,7 @@ async fn the_cli_starts_a_run_and_plots_its_curve() {
         ])
         .trim()
         .to_owned();
-        cli(&["run", "watch", &id]);
+        assert_eq!(cli(&["run", "watch", &id]).trim(), "finished");
         let json = cli(&["run", "get", &id, "--plot", plot_path.to_str().unwrap()]);
         (id, json)
     })
@@ -727,4 +727,33 @@ async fn the_cli_starts_a_run_and_plots_its_curve() {
     assert_eq!(record["state"], "Finished");
     let svg = std::fs::read_to_string(&plot).unwrap();
     assert!(svg.starts_with("<svg"), "{}", &svg[..svg.len().min(100)]);
+}
+
+#[test]
+fn run_start_names_every_missing_argument_on_one_line() {
+    let start = |args: &[&str]| {
+        let output = Command::new(env!("CARGO_BIN_EXE_action-priors"))
+            .args(["run", "start"])
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(output.status.code(), Some(2));
+        String::from_utf8(output.stderr).unwrap()
+    };
+
+    let neither = start(&["--episodes", "5"]);
+    assert!(
+        neither.contains("--components") && neither.contains("--task-size"),
+        "{neither}"
+    );
+    let no_episodes = start(&["--components", "1"]);
+    assert!(no_episodes.contains("--episodes"), "{no_episodes}");
+    let nothing = start(&[]);
+    assert!(
+        nothing.contains("--episodes") && nothing.contains("--components"),
+        "{nothing}"
+    );
+    for message in [neither, no_episodes, nothing] {
+        assert_eq!(message.lines().count(), 1, "{message}");
+    }
 }

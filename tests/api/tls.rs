@@ -119,3 +119,55 @@ async fn a_missing_certificate_file_stops_the_server_naming_it() {
         .unwrap_or_default();
     assert!(error.contains("/nonexistent/cert.pem"), "{error:?}");
 }
+
+/// `action-priors backup` against `addr` over TLS with the given extra flags.
+fn backup_over_tls(addr: SocketAddr, dir: &Path, flags: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_action-priors"))
+        .args(["backup", "--server", &format!("https://{addr}")])
+        .args(["--ca-cert", dir.join("ca.pem").to_str().unwrap()])
+        .args(["--tls-domain", "localhost", "--out"])
+        .arg(dir.join("store.backup"))
+        .args(flags)
+        .output()
+        .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_command_line_talks_mutual_tls_with_a_ca_and_a_client_certificate() {
+    let pki = pki();
+    let app = spawn_tls(&pki, true).await;
+    let dir = tempfile::tempdir().unwrap();
+    for (name, pem) in [
+        ("ca.pem", &pki.ca),
+        ("client.pem", &pki.client.0),
+        ("client.key", &pki.client.1),
+    ] {
+        std::fs::write(dir.path().join(name), pem).unwrap();
+    }
+    let (addr, path) = (app.addr, dir.path().to_owned());
+    let (anonymous, identified) = tokio::task::spawn_blocking(move || {
+        let anonymous = backup_over_tls(addr, &path, &[]);
+        let client = |name: &str| path.join(name).to_str().unwrap().to_owned();
+        let identified = backup_over_tls(
+            addr,
+            &path,
+            &[
+                "--client-cert",
+                &client("client.pem"),
+                "--client-key",
+                &client("client.key"),
+            ],
+        );
+        (anonymous, identified)
+    })
+    .await
+    .unwrap();
+
+    assert!(
+        !anonymous.status.success(),
+        "a client without a certificate got in"
+    );
+    let stderr = String::from_utf8_lossy(&identified.stderr);
+    assert!(identified.status.success(), "{stderr}");
+    assert!(dir.path().join("store.backup").metadata().unwrap().len() > 0);
+}
