@@ -70,7 +70,8 @@ pub enum Accumulate {
     Learned,
 }
 
-/// Everything a run needs, validated by [`RunSpec::validate`].
+/// Everything a run needs, validated by [`RunSpec::validate`] (a stored
+/// prior's snapshot is [`execute`]'s to check).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunSpec {
     pub environment: Environment,
@@ -112,7 +113,7 @@ fn invalid(field: &'static str, message: impl Into<String>) -> RunError {
 }
 
 impl RunSpec {
-    pub fn validate(&self, stored: Option<&PriorTable>) -> Result<(), RunError> {
+    pub fn validate(&self) -> Result<(), RunError> {
         self.learner.validate()?;
         match &self.task {
             TaskChoice::Components(components) => {
@@ -144,21 +145,6 @@ impl RunSpec {
                     field,
                     format!("must be finite and positive, got {value}"),
                 ));
-            }
-        }
-        if let PriorChoice::Stored { .. } = self.prior {
-            match stored {
-                None => return Err(invalid("prior", "a stored prior needs a domain snapshot")),
-                Some(table) if table.n_actions() != N_ACTIONS => {
-                    return Err(invalid(
-                        "prior.domain",
-                        format!(
-                            "has {} actions, the factory has {N_ACTIONS}",
-                            table.n_actions()
-                        ),
-                    ));
-                }
-                Some(_) => {}
             }
         }
         Ok(())
@@ -240,12 +226,8 @@ pub fn execute(
     stored: Option<&PriorTable>,
     mut observer: impl FnMut(RunEvent) -> ControlFlow<()>,
 ) -> Result<RunOutcome, RunError> {
-    spec.validate(stored)?;
-    let pseudocount = Pseudocount::Uniform(spec.pseudocount);
-    let base = match stored {
-        Some(table) if matches!(spec.prior, PriorChoice::Stored { .. }) => table.clone(),
-        _ => PriorTable::new(N_ACTIONS, &pseudocount).expect("pseudocount validated"),
-    };
+    spec.validate()?;
+    let base = base_prior(spec, stored)?;
     let mut accumulated: Vec<PriorTable> = vec![base; spec.repeats];
     let fixed = Layout::fixed();
     let mut outcome = RunOutcome {
@@ -371,6 +353,30 @@ pub fn execute(
         }
     }
     Ok(outcome)
+}
+
+/// The prior every repeat starts from: the stored snapshot, which must be
+/// the factory's, or the uniform one.
+fn base_prior(spec: &RunSpec, stored: Option<&PriorTable>) -> Result<PriorTable, RunError> {
+    match (spec.prior, stored) {
+        (PriorChoice::Stored { .. }, None) => {
+            Err(invalid("prior", "a stored prior needs a domain snapshot"))
+        }
+        (PriorChoice::Stored { .. }, Some(table)) if table.n_actions() != N_ACTIONS => {
+            Err(invalid(
+                "prior.domain",
+                format!(
+                    "has {} actions, the factory has {N_ACTIONS}",
+                    table.n_actions()
+                ),
+            ))
+        }
+        (PriorChoice::Stored { .. }, Some(table)) => Ok(table.clone()),
+        _ => Ok(
+            PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(spec.pseudocount))
+                .expect("pseudocount validated"),
+        ),
+    }
 }
 
 fn source<'a>(spec: &RunSpec, table: &'a PriorTable) -> PriorSource<'a> {

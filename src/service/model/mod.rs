@@ -6,7 +6,7 @@ mod runs;
 
 use serde::{Deserialize, Serialize};
 
-use crate::engine::learner::OnlineConfig;
+use crate::engine::learner::{LearnerError, OnlineConfig};
 pub use runs::{RunDefinition, RunProgress, RunRecord, RunState, TaskCurve};
 
 use crate::engine::prior::{Key, KeyKind, PriorError};
@@ -29,6 +29,23 @@ impl ValidationError {
 
     pub fn from_prior(field: impl Into<String>, error: PriorError) -> Self {
         ValidationError::new(field, error)
+    }
+
+    /// A learner settings error, naming the member of `field` at fault (the
+    /// step cap and the prior sit beside the settings, at the top of a run's
+    /// spec).
+    pub fn from_learner(field: &str, error: LearnerError) -> Self {
+        let member = match &error {
+            LearnerError::InvalidSchedule {
+                name: "epsilon", ..
+            } => "epsilon",
+            LearnerError::InvalidSchedule { .. } => "learning_rate",
+            LearnerError::InvalidGamma(_) => "gamma",
+            LearnerError::InvalidInitialQ(_) => "initial_q",
+            LearnerError::ZeroStepCap => return ValidationError::new("step_cap", error),
+            LearnerError::PriorShape { .. } => return ValidationError::new("prior", error),
+        };
+        ValidationError::new(format!("{field}.{member}"), error)
     }
 }
 

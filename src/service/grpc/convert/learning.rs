@@ -1,8 +1,7 @@
 //! `LearnerSettings` (learning.proto), shared by runs and sessions.
 
 use crate::engine::learner::{
-    DEFAULT_STEP_CAP, ExplorationDraw, LearnerConfig, LearnerError, OnlineConfig, Schedule,
-    TieBreak,
+    DEFAULT_STEP_CAP, ExplorationDraw, LearnerConfig, OnlineConfig, Schedule, TieBreak,
 };
 use crate::service::grpc::proto;
 use crate::service::model::ValidationError;
@@ -61,12 +60,15 @@ pub fn online_config(
         draw: given.draw,
         max_states,
     };
-    config.validate().map_err(|e| learner_error(field, e))?;
+    config
+        .validate()
+        .map_err(|e| ValidationError::from_learner(field, e))?;
     Ok(config)
 }
 
 /// The learner of a run of `episodes` episodes: a run's defaults
-/// ([`LearnerConfig::paper`]) with the settings given. Checked by the run.
+/// ([`LearnerConfig::paper`]) with the settings given. Checked when the run
+/// is admitted.
 pub fn learner_config(
     field: &str,
     settings: Option<proto::LearnerSettings>,
@@ -139,22 +141,6 @@ fn draw(field: &str, value: i32) -> Result<ExplorationDraw, ValidationError> {
             format!("{value} is not an ExplorationDraw"),
         )),
     }
-}
-
-/// A settings error, naming the member of `field` at fault (the step cap and
-/// the prior sit beside the settings, at the top of a run's spec).
-pub fn learner_error(field: &str, error: LearnerError) -> ValidationError {
-    let member = match &error {
-        LearnerError::InvalidSchedule {
-            name: "epsilon", ..
-        } => "epsilon",
-        LearnerError::InvalidSchedule { .. } => "learning_rate",
-        LearnerError::InvalidGamma(_) => "gamma",
-        LearnerError::InvalidInitialQ(_) => "initial_q",
-        LearnerError::ZeroStepCap => return ValidationError::new("step_cap", error),
-        LearnerError::PriorShape { .. } => return ValidationError::new("prior", error),
-    };
-    ValidationError::new(format!("{field}.{member}"), error)
 }
 
 #[cfg(test)]

@@ -5,7 +5,7 @@
 use crate::engine::domain::{KeyScheme, N_COMPONENTS};
 use crate::engine::learner::{ExplorationDraw, Schedule, TieBreak};
 use crate::engine::run::Point;
-use crate::engine::run::{self, Accumulate, Environment, PriorChoice, RunError, TaskChoice};
+use crate::engine::run::{self, Accumulate, Environment, PriorChoice, TaskChoice};
 use crate::service::model::{
     DomainName, RunDefinition, RunProgress, RunRecord, RunState, TaskCurve, ValidationError,
 };
@@ -16,17 +16,11 @@ use super::{learning, proto, timestamp, timestamp_ms};
 /// learned prior has.
 pub const DEFAULT_HAND_WEIGHT: f64 = 35.0;
 pub const DEFAULT_PSEUDOCOUNT: f64 = 1.0;
-/// Longest request_id accepted.
-pub const MAX_REQUEST_ID_LEN: usize = 128;
-/// Bounds on what a run holds in memory and in its record, whatever the
-/// step budget allows: repeats and tasks, and points on the curve.
-pub const MAX_REPEATS: u32 = 1000;
-pub const MAX_TASKS: u32 = 1000;
-pub const MAX_CURVE_POINTS: u64 = 1_000_000;
 
-/// A StartRun request, validated: the run's definition and its request id.
+/// A StartRun request as the model's run definition and its request id. Only
+/// the message's shape is checked here; the runner validates the run
+/// (`runner::admission`).
 pub fn run_definition(spec: proto::RunSpec) -> Result<(RunDefinition, String), ValidationError> {
-    check_size(&spec)?;
     let environment = match proto::Environment::try_from(spec.environment) {
         Ok(proto::Environment::Fixed) => Environment::Fixed,
         Ok(proto::Environment::Modified) => Environment::Modified,
@@ -64,29 +58,10 @@ pub fn run_definition(spec: proto::RunSpec) -> Result<(RunDefinition, String), V
         learner: learning::learner_config("learner", spec.learner, episodes, spec.step_cap)?,
         seed: spec.seed,
     };
-    // The stored prior is checked against its domain when the run starts.
-    run::RunSpec {
-        prior: PriorChoice::Uniform,
-        ..library.clone()
-    }
-    .validate(None)
-    .map_err(|e| match e {
-        RunError::Invalid { field, message } => ValidationError::new(field, message),
-        RunError::Learner(e) => learning::learner_error("learner", e),
-    })?;
     let contribute_to = match spec.contribute_to.as_str() {
         "" => None,
         name => Some(DomainName::parse("contribute_to", name)?),
     };
-    if spec.request_id.len() > MAX_REQUEST_ID_LEN {
-        return Err(ValidationError::new(
-            "request_id",
-            format!(
-                "has {} bytes, at most {MAX_REQUEST_ID_LEN} are allowed",
-                spec.request_id.len()
-            ),
-        ));
-    }
     let definition = RunDefinition {
         spec: library,
         prior_domain,
@@ -135,24 +110,6 @@ fn prior_choice(
         ));
     }
     Ok((choice, scheme, None))
-}
-
-fn check_size(spec: &proto::RunSpec) -> Result<(), ValidationError> {
-    let too_many =
-        |field, limit: u64| ValidationError::new(field, format!("must be at most {limit}"));
-    if spec.repeats > MAX_REPEATS {
-        return Err(too_many("repeats", MAX_REPEATS.into()));
-    }
-    if spec.tasks > MAX_TASKS {
-        return Err(too_many("tasks", MAX_TASKS.into()));
-    }
-    if u64::from(spec.episodes) * u64::from(spec.tasks.max(1)) > MAX_CURVE_POINTS {
-        return Err(ValidationError::new(
-            "episodes",
-            format!("episodes x tasks must be at most {MAX_CURVE_POINTS} (points of the curve)"),
-        ));
-    }
-    Ok(())
 }
 
 fn task_choice(task: Option<proto::TaskChoice>) -> Result<TaskChoice, ValidationError> {

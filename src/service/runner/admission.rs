@@ -1,0 +1,125 @@
+//! Whether a run may start: the one place a run's definition is validated
+//! (the library's rules for its spec, the bounds on its size, this server's
+//! step limit), then the stored domains it names are checked to be factory
+//! domains of its key scheme and its stored prior is snapshotted.
+
+use crate::engine::domain::{KeyScheme, N_ACTIONS};
+use crate::engine::prior::PriorTable;
+use crate::engine::run::RunError;
+use crate::service::model::{DomainRecord, RunDefinition, ValidationError};
+use crate::service::store::PriorStore;
+
+use super::{RunLimits, RunsError};
+
+/// Longest request_id accepted.
+const MAX_REQUEST_ID_LEN: usize = 128;
+/// Bounds on what a run holds in memory and in its record, whatever the
+/// step budget allows: repeats and tasks, and points on the curve.
+const MAX_REPEATS: usize = 1000;
+const MAX_TASKS: usize = 1000;
+const MAX_CURVE_POINTS: usize = 1_000_000;
+
+/// What an admitted run starts with.
+pub(super) struct Admission {
+    /// The stored prior, when the run reads one.
+    pub(super) snapshot: Option<PriorTable>,
+    pub(super) domain_version: Option<u64>,
+}
+
+/// Validates the run, then checks and reads the domains it names. Blocks on
+/// the store.
+pub(super) fn admit(
+    definition: &RunDefinition,
+    request_id: &str,
+    limits: &RunLimits,
+    priors: &dyn PriorStore,
+) -> Result<Admission, RunsError> {
+    validate(definition, request_id, limits.max_steps)?;
+    let scheme = definition.spec.scheme();
+    let (snapshot, domain_version) = match &definition.prior_domain {
+        Some(name) => {
+            let (record, table) = priors.snapshot(name)?;
+            check_factory_domain(&record, scheme, "prior.domain")?;
+            (Some(table), Some(record.version))
+        }
+        None => (None, None),
+    };
+    if let Some(name) = &definition.contribute_to {
+        check_factory_domain(&priors.get_domain(name)?, scheme, "contribute_to")?;
+    }
+    Ok(Admission {
+        snapshot,
+        domain_version,
+    })
+}
+
+/// Everything about a run that needs no store, each error naming the
+/// StartRun field at fault.
+fn validate(
+    definition: &RunDefinition,
+    request_id: &str,
+    max_steps: u64,
+) -> Result<(), ValidationError> {
+    let spec = &definition.spec;
+    let too_many =
+        |field, limit: usize| ValidationError::new(field, format!("must be at most {limit}"));
+    if spec.repeats > MAX_REPEATS {
+        return Err(too_many("repeats", MAX_REPEATS));
+    }
+    if spec.tasks > MAX_TASKS {
+        return Err(too_many("tasks", MAX_TASKS));
+    }
+    if spec.learner.episodes.saturating_mul(spec.tasks) > MAX_CURVE_POINTS {
+        return Err(ValidationError::new(
+            "episodes",
+            format!("episodes x tasks must be at most {MAX_CURVE_POINTS} (points of the curve)"),
+        ));
+    }
+    spec.validate().map_err(|e| match e {
+        RunError::Invalid { field, message } => ValidationError::new(field, message),
+        RunError::Learner(e) => ValidationError::from_learner("learner", e),
+    })?;
+    let budget = spec.step_budget();
+    if budget > u128::from(max_steps) {
+        return Err(ValidationError::new(
+            "episodes",
+            format!(
+                "episodes x repeats x tasks x step_cap is {budget} steps, above this server's limit of {max_steps} (--max-run-steps)"
+            ),
+        ));
+    }
+    if request_id.len() > MAX_REQUEST_ID_LEN {
+        return Err(ValidationError::new(
+            "request_id",
+            format!(
+                "has {} bytes, at most {MAX_REQUEST_ID_LEN} are allowed",
+                request_id.len()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// A stored domain a run reads or writes must be a factory domain of the
+/// run's key scheme.
+fn check_factory_domain(
+    record: &DomainRecord,
+    scheme: KeyScheme,
+    field: &str,
+) -> Result<(), RunsError> {
+    let name = &record.spec.name;
+    if record.spec.n_actions() != N_ACTIONS {
+        return Err(RunsError::Precondition(format!(
+            "{field}: domain {name} has {} actions, the factory has {N_ACTIONS}",
+            record.spec.n_actions()
+        )));
+    }
+    if record.spec.key_scheme != scheme.name() {
+        return Err(RunsError::Precondition(format!(
+            "{field}: domain {name} has key scheme {:?}, the run uses {:?}",
+            record.spec.key_scheme,
+            scheme.name()
+        )));
+    }
+    Ok(())
+}
