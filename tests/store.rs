@@ -54,6 +54,7 @@ fn policy(domain: &str, id: &str, weight: f64, entries: &[Entry]) -> PolicySubmi
             })
             .collect(),
         fingerprint,
+        earlier_fingerprint: None,
     }
 }
 

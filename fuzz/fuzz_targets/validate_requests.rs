@@ -9,7 +9,7 @@ use action_priors::service::grpc::proto::{
     CreateDomainRequest, ExploreRequest, GetPriorsRequest, SubmitPolicyRequest,
 };
 use action_priors::service::grpc::validation;
-use action_priors::engine::prior::KeyKind;
+use action_priors::engine::prior::{KeyKind, Sampler};
 use action_priors::service::model::{DomainName, DomainSpec};
 use libfuzzer_sys::fuzz_target;
 use prost::Message;
@@ -50,8 +50,13 @@ fuzz_target!(|data: &[u8]| {
             if let Ok(request) = ExploreRequest::decode(bytes) {
                 let _ = DomainName::parse("domain", &request.domain);
                 if validation::key("key", request.key, spec).is_ok() {
-                    let uniform = [0.25; 4];
-                    let _ = validation::exploration(&uniform, request.epsilon, &request.q_values);
+                    let q_values = (!request.q_values.is_empty()).then_some(&request.q_values[..]);
+                    let _ = Sampler::new(request.seed.unwrap_or_default()).explore(
+                        &[1.0; 4],
+                        request.dirichlet_sample,
+                        request.epsilon,
+                        q_values,
+                    );
                 }
             }
         }

@@ -1,11 +1,10 @@
 //! Typed settings of `action-priors serve`. Every flag can also come from an
-//! environment variable (documented in docs/operations.md).
+//! environment variable (documented in docs/operations.md). Each limit is
+//! built from these by its own `from_settings`.
 
 use std::net::SocketAddr;
 use std::num::{NonZeroU32, NonZeroUsize};
 use std::path::PathBuf;
-
-use crate::service::limits::RequestLimits;
 
 /// 16 MiB: room for a policy of about 100 000 entries.
 pub const DEFAULT_MAX_MESSAGE_SIZE: usize = 16 * 1024 * 1024;
@@ -114,13 +113,6 @@ impl ServeSettings {
             session_idle_timeout_secs: DEFAULT_SESSION_IDLE_TIMEOUT_SECS,
             max_concurrent_runs: NonZeroUsize::MIN,
             max_run_steps: DEFAULT_MAX_RUN_STEPS,
-        }
-    }
-
-    pub fn request_limits(&self) -> RequestLimits {
-        RequestLimits {
-            max_keys_per_request: self.max_keys_per_request,
-            max_policy_entries: self.max_policy_entries,
         }
     }
 }

@@ -6,6 +6,8 @@ use std::num::NonZeroU32;
 use std::sync::{Mutex, PoisonError};
 use std::time::Instant;
 
+use crate::service::config::ServeSettings;
+
 #[derive(Debug, thiserror::Error)]
 pub enum LimitError {
     #[error("{count} keys requested; --max-keys-per-request allows {limit}")]
@@ -30,6 +32,13 @@ pub struct RequestLimits {
 }
 
 impl RequestLimits {
+    pub fn from_settings(settings: &ServeSettings) -> Self {
+        RequestLimits {
+            max_keys_per_request: settings.max_keys_per_request,
+            max_policy_entries: settings.max_policy_entries,
+        }
+    }
+
     pub fn keys(&self, count: usize) -> Result<(), LimitError> {
         check(count, self.max_keys_per_request)
             .map_err(|limit| LimitError::KeysPerRequest { count, limit })
@@ -62,6 +71,13 @@ struct Bucket {
 }
 
 impl RateLimiter {
+    /// The limiter the settings ask for, if any (the burst defaults to the rate).
+    pub fn from_settings(settings: &ServeSettings) -> Option<Self> {
+        settings.rate_limit_per_second.map(|per_second| {
+            RateLimiter::new(per_second, settings.rate_limit_burst.unwrap_or(per_second))
+        })
+    }
+
     pub fn new(per_second: NonZeroU32, burst: NonZeroU32) -> Self {
         RateLimiter {
             per_second,

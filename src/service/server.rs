@@ -1,7 +1,7 @@
 //! The gRPC server: checks its security settings and binds first (so callers
-//! learn the port, and mistakes show, before serving), then serves every
-//! service behind the access layer until told to stop, then stops the
-//! learning runs and flushes the store.
+//! learn the port, and mistakes show, before serving), then serves the
+//! routes of [`grpc::routes`] until told to stop, then stops the learning
+//! runs and flushes the store.
 //!
 //! Deadlines: tonic's server honours each call's `grpc-timeout` header.
 
@@ -16,20 +16,10 @@ use tokio::sync::oneshot;
 use tokio::task::JoinSet;
 use tokio_stream::wrappers::TcpListenerStream;
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
-use tonic_health::ServingStatus;
 
 use crate::service::auth::{Tokens, TokensFileError};
 use crate::service::config::ServeSettings;
-use crate::service::grpc::RunsService;
-use crate::service::grpc::proto::admin_server::AdminServer;
-use crate::service::grpc::proto::domains_server::DomainsServer;
-use crate::service::grpc::proto::priors_server::PriorsServer;
-use crate::service::grpc::proto::runs_server::RunsServer;
-use crate::service::grpc::proto::sessions_server::SessionsServer;
-use crate::service::grpc::{
-    AccessLayer, AdminService, DomainsService, Gate, PriorsService, SessionLimits, SessionsService,
-    proto,
-};
+use crate::service::grpc::{self, Backends, Gate, SessionLimits};
 use crate::service::limits::RateLimiter;
 use crate::service::metrics::{self, Exporter};
 use crate::service::runner::{RunLimits, Runner};
@@ -99,9 +89,6 @@ impl Application {
                 });
             }
         };
-        let rate = settings.rate_limit_per_second.map(|per_second| {
-            RateLimiter::new(per_second, settings.rate_limit_burst.unwrap_or(per_second))
-        });
         // Small unary calls and session steps must not wait on Nagle's
         // algorithm for the client's delayed acknowledgement.
         let server = Server::builder().tcp_nodelay(true);
@@ -118,11 +105,11 @@ impl Application {
             }
         })?);
         let store: Arc<dyn PriorStore> = sled.clone();
-        let limits = RunLimits {
-            max_concurrent: settings.max_concurrent_runs.get(),
-            max_steps: settings.max_run_steps,
-        };
-        let runner = Runner::new(store.clone(), sled.clone(), limits)?;
+        let runner = Runner::new(
+            store.clone(),
+            sled.clone(),
+            RunLimits::from_settings(&settings),
+        )?;
         let (listener, local_addr) = bind(settings.listen).await?;
         let metrics = match settings.metrics_listen {
             Some(addr) => {
@@ -136,10 +123,11 @@ impl Application {
             }
             None => None,
         };
+        let gate = Gate::new(tokens, RateLimiter::from_settings(&settings));
         Ok(Application {
             settings,
             server,
-            gate: Gate::new(tokens, rate),
+            gate,
             listener,
             local_addr,
             metrics,
@@ -166,54 +154,12 @@ impl Application {
         self,
         shutdown: impl Future<Output = ()> + Send,
     ) -> Result<(), ServerError> {
-        let limit = self.settings.max_message_size;
-        let domains = DomainsServer::new(DomainsService::new(self.store.clone()))
-            .max_decoding_message_size(limit)
-            .max_encoding_message_size(limit);
-        let priors = PriorsServer::new(PriorsService::new(
-            self.store.clone(),
-            self.settings.request_limits(),
-        ))
-        .max_decoding_message_size(limit)
-        .max_encoding_message_size(limit);
-        let limits = SessionLimits::from_settings(&self.settings);
-        let sessions = SessionsServer::new(SessionsService::new(self.store.clone(), limits))
-            .max_decoding_message_size(limit)
-            .max_encoding_message_size(limit);
-        let runs = RunsServer::new(RunsService::new(self.runner.clone()))
-            .max_decoding_message_size(limit)
-            .max_encoding_message_size(limit);
-        let admin = AdminServer::new(AdminService::new(self.backup))
-            .max_decoding_message_size(limit)
-            .max_encoding_message_size(limit);
-
-        let (health_reporter, health) = tonic_health::server::health_reporter();
-        health_reporter
-            .set_serving::<DomainsServer<DomainsService>>()
-            .await;
-        health_reporter
-            .set_serving::<PriorsServer<PriorsService>>()
-            .await;
-        health_reporter
-            .set_serving::<SessionsServer<SessionsService>>()
-            .await;
-        health_reporter
-            .set_serving::<RunsServer<RunsService>>()
-            .await;
-        health_reporter
-            .set_serving::<AdminServer<AdminService>>()
-            .await;
-        health_reporter
-            .set_service_status("", ServingStatus::Serving)
-            .await;
-
-        let reflection = || {
-            tonic_reflection::server::Builder::configure()
-                .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
-                .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        let backends = Backends {
+            store: self.store.clone(),
+            backup: self.backup,
+            runner: self.runner.clone(),
         };
-        let reflection_v1 = reflection().build_v1()?;
-        let reflection_v1alpha = reflection().build_v1alpha()?;
+        let routes = grpc::routes(self.server, self.gate, backends, &self.settings).await?;
 
         // Dropping the set (however this returns) stops the metrics endpoint.
         let mut background = JoinSet::new();
@@ -223,13 +169,14 @@ impl Application {
         });
 
         let stats = self.store.stats()?;
+        let sessions = SessionLimits::from_settings(&self.settings);
         tracing::info!(
             listen = %self.local_addr,
             data_dir = %self.settings.data_dir.display(),
-            max_message_size = limit,
-            max_sessions = limits.max_sessions,
-            max_session_keys = limits.max_keys,
-            session_idle_timeout_secs = limits.idle_timeout.as_secs(),
+            max_message_size = self.settings.max_message_size,
+            max_sessions = sessions.max_sessions,
+            max_session_keys = sessions.max_keys,
+            session_idle_timeout_secs = sessions.idle_timeout.as_secs(),
             tls = self.settings.tls_cert.is_some(),
             mutual_tls = self.settings.tls_client_ca.is_some(),
             tokens_file = self.settings.tokens_file.as_ref().map(|p| p.display().to_string()),
@@ -248,22 +195,14 @@ impl Application {
         // Runs are interrupted first, so that their watchers' streams end.
         let (signalled, grace_started) = oneshot::channel();
         let runner = self.runner.clone();
-        let serve = self
-            .server
-            .layer(AccessLayer::new(self.gate))
-            .add_service(health)
-            .add_service(reflection_v1)
-            .add_service(reflection_v1alpha)
-            .add_service(domains)
-            .add_service(priors)
-            .add_service(sessions)
-            .add_service(runs)
-            .add_service(admin)
-            .serve_with_incoming_shutdown(TcpListenerStream::new(self.listener), async move {
+        let serve = routes.serve_with_incoming_shutdown(
+            TcpListenerStream::new(self.listener),
+            async move {
                 shutdown.await;
                 runner.interrupt_all();
                 let _ = signalled.send(());
-            });
+            },
+        );
         let grace = Duration::from_secs(self.settings.shutdown_grace_secs);
         let grace_expired = async {
             // An error means the server stopped by itself: the other arm wins.

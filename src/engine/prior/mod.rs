@@ -6,9 +6,11 @@
 //! caller's RNG.
 
 mod dirichlet;
+mod sampling;
 mod table;
 
 pub use dirichlet::sample_dirichlet;
+pub use sampling::{Explored, Sampler, SamplingError};
 pub use table::PriorTable;
 
 use serde::{Deserialize, Serialize};

@@ -18,9 +18,10 @@ use http::header::AUTHORIZATION;
 use tonic::{Request, Status};
 use tower::{Layer, Service};
 
-use super::call_log;
+use super::{Fault, call_log};
 use crate::service::auth::{AuthError, Principal, Scope, Tokens};
 use crate::service::limits::RateLimiter;
+use crate::service::model::DomainName;
 
 /// Paths under this prefix are the API; the others (health, reflection) are
 /// open.
@@ -125,7 +126,14 @@ impl Access {
             .extensions()
             .get::<Access>()
             .cloned()
-            .ok_or_else(|| Status::internal("the call was not authenticated"))
+            .ok_or_else(|| Fault::Unguarded.into())
+    }
+
+    /// Authorizes the call on the domain a request names, then parses the
+    /// name (`field` is the request's field).
+    pub fn domain(&self, field: &str, name: &str) -> Result<DomainName, Status> {
+        self.authorize(name)?;
+        Ok(DomainName::parse(field, name)?)
     }
 
     /// Allows the call on `domain`, the name as the request gives it.

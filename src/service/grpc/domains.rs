@@ -13,7 +13,6 @@ use super::proto::{
     ListDomainsRequest, ListDomainsResponse,
 };
 use super::{blocking, convert};
-use crate::service::model::DomainName;
 use crate::service::store::PriorStore;
 
 const SERVICE: &str = <DomainsServer<DomainsService> as NamedService>::NAME;
@@ -60,8 +59,7 @@ impl Domains for DomainsService {
         let store = self.store.clone();
         log.finish(
             blocking(move || {
-                access?.authorize(&name)?;
-                let name = DomainName::parse("name", &name)?;
+                let name = access?.domain("name", &name)?;
                 Ok(store.get_domain(&name)?.into())
             })
             .await,
@@ -101,8 +99,7 @@ impl Domains for DomainsService {
         let store = self.store.clone();
         log.finish(
             blocking(move || {
-                access?.authorize(&name)?;
-                let name = DomainName::parse("name", &name)?;
+                let name = access?.domain("name", &name)?;
                 store.delete_domain(&name)?;
                 Ok(DeleteDomainResponse {})
             })

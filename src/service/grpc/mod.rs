@@ -1,7 +1,7 @@
 //! The gRPC API (`actionpriors.v1`): one file per service, conversions between
 //! the generated types and the model in [`convert`], the mapping of every
 //! error to a [`tonic::Status`] in [`status`], who may call what in
-//! [`access`].
+//! [`access`], the routes the server serves in [`routes`].
 
 mod access;
 mod admin;
@@ -9,6 +9,7 @@ mod call_log;
 mod convert;
 mod domains;
 mod priors;
+mod routes;
 mod runs;
 mod sessions;
 mod status;
@@ -20,6 +21,7 @@ pub use admin::AdminService;
 pub use convert::runs::{proto_schedule, run_record};
 pub use domains::DomainsService;
 pub use priors::PriorsService;
+pub use routes::{Backends, Routes, routes};
 pub use runs::RunsService;
 pub use sessions::{SessionLimits, SessionsService};
 
@@ -28,7 +30,7 @@ pub use sessions::{SessionLimits, SessionsService};
 /// the field at fault, and must never panic.
 pub mod validation {
     pub use super::convert::domains::domain_spec;
-    pub use super::convert::priors::{exploration, submission};
+    pub use super::convert::priors::submission;
     pub use super::convert::{key, keys};
 }
 
@@ -50,5 +52,15 @@ where
 {
     tokio::task::spawn_blocking(operation)
         .await
-        .map_err(|e| Status::internal(format!("store task failed: {e}")))?
+        .map_err(Fault::Task)?
+}
+
+/// Failures of the server itself rather than of a request.
+#[derive(Debug, thiserror::Error)]
+enum Fault {
+    /// The access layer was not applied to the call.
+    #[error("the call was not authenticated")]
+    Unguarded,
+    #[error("store task failed: {0}")]
+    Task(tokio::task::JoinError),
 }

@@ -2,10 +2,6 @@
 
 use std::sync::Arc;
 
-use rand::SeedableRng;
-use rand::distr::Distribution;
-use rand::distr::weighted::WeightedIndex;
-use rand_xoshiro::Xoshiro256PlusPlus;
 use tonic::server::NamedService;
 use tonic::{Request, Response, Status};
 
@@ -18,15 +14,11 @@ use super::proto::{
     SubmitPolicyRequest, SubmitPolicyResponse,
 };
 use super::{blocking, convert};
-use crate::engine::prior::{mean, sample_dirichlet};
+use crate::engine::prior::{Explored, Sampler, SamplingError};
 use crate::service::limits::RequestLimits;
-use crate::service::model::DomainName;
 use crate::service::store::PriorStore;
 
 const SERVICE: &str = <PriorsServer<PriorsService> as NamedService>::NAME;
-
-/// How far a pmf's total may stray from 1 through rounding.
-const PMF_TOLERANCE: f64 = 1e-9;
 
 pub struct PriorsService {
     store: Arc<dyn PriorStore>,
@@ -53,9 +45,8 @@ impl Priors for PriorsService {
         let limits = self.limits;
         log.finish(
             blocking(move || {
-                access?.authorize(&request.domain)?;
+                let name = access?.domain("domain", &request.domain)?;
                 limits.policy_entries(request.entries.len())?;
-                let name = DomainName::parse("domain", &request.domain)?;
                 let spec = store.get_domain(&name)?.spec;
                 let outcome =
                     store.submit_policy(convert::priors::submission(name, request, &spec)?)?;
@@ -79,8 +70,7 @@ impl Priors for PriorsService {
         let store = self.store.clone();
         log.finish(
             blocking(move || {
-                access?.authorize(&request.domain)?;
-                let name = DomainName::parse("domain", &request.domain)?;
+                let name = access?.domain("domain", &request.domain)?;
                 let domain_version = store.retract_policy(&name, &request.policy_id)?;
                 Ok(RetractPolicyResponse { domain_version })
             })
@@ -98,8 +88,7 @@ impl Priors for PriorsService {
         let store = self.store.clone();
         log.finish(
             blocking(move || {
-                access?.authorize(&domain)?;
-                let name = DomainName::parse("domain", &domain)?;
+                let name = access?.domain("domain", &domain)?;
                 let policies = store.list_policies(&name)?;
                 Ok(ListPoliciesResponse {
                     policies: policies.into_iter().map(Into::into).collect(),
@@ -120,19 +109,19 @@ impl Priors for PriorsService {
         let limits = self.limits;
         log.finish(
             blocking(move || {
-                access?.authorize(&request.domain)?;
+                let name = access?.domain("domain", &request.domain)?;
                 limits.keys(request.keys.len())?;
-                let name = DomainName::parse("domain", &request.domain)?;
                 let spec = store.get_domain(&name)?.spec;
                 let keys = convert::keys(request.keys, &spec)?;
                 let (domain_version, counts) = store.get_counts(&name, &keys)?;
-                // One generator for the whole call, drawing keys in order.
-                let mut rng = request.dirichlet_sample.then(|| rng(request.seed));
+                let mut sampler = request
+                    .dirichlet_sample
+                    .then(|| Sampler::new(request.seed.unwrap_or_else(rand::random)));
                 let priors = counts
                     .into_iter()
                     .map(|counts| {
-                        let sample = match rng.as_mut() {
-                            Some(rng) => dirichlet_draw(&counts.counts, rng)?,
+                        let sample = match sampler.as_mut() {
+                            Some(sampler) => sampler.dirichlet(&counts.counts)?,
                             None => Vec::new(),
                         };
                         Ok(Prior {
@@ -140,7 +129,7 @@ impl Priors for PriorsService {
                             ..counts.into()
                         })
                     })
-                    .collect::<Result<_, Status>>()?;
+                    .collect::<Result<_, SamplingError>>()?;
                 Ok(GetPriorsResponse {
                     domain_version,
                     priors,
@@ -160,24 +149,19 @@ impl Priors for PriorsService {
         let store = self.store.clone();
         log.finish(
             blocking(move || {
-                access?.authorize(&request.domain)?;
-                let name = DomainName::parse("domain", &request.domain)?;
+                let name = access?.domain("domain", &request.domain)?;
                 let spec = store.get_domain(&name)?.spec;
                 let key = convert::key("key", request.key, &spec)?;
                 let (domain_version, counts) = store.get_counts(&name, &[key])?;
-                let counts = counts
-                    .into_iter()
-                    .next()
-                    .ok_or_else(|| Status::internal("the store returned no counts for the key"))?
-                    .counts;
-                let mut rng = rng(request.seed);
-                let theta = if request.dirichlet_sample {
-                    dirichlet_draw(&counts, &mut rng)?
-                } else {
-                    mean(&counts)
-                };
-                let pmf = convert::priors::exploration(&theta, request.epsilon, &request.q_values)?;
-                let action = draw_action(&pmf, &mut rng)?;
+                let counts = counts.first().map_or(&[][..], |c| c.counts.as_slice());
+                let q_values = (!request.q_values.is_empty()).then_some(&request.q_values[..]);
+                let Explored { pmf, action } =
+                    Sampler::new(request.seed.unwrap_or_else(rand::random)).explore(
+                        counts,
+                        request.dirichlet_sample,
+                        request.epsilon,
+                        q_values,
+                    )?;
                 Ok(ExploreResponse {
                     probability: pmf[action],
                     action: action as u32,
@@ -200,8 +184,7 @@ impl Priors for PriorsService {
         let log = CallLog::start(SERVICE, "ExportPriors", &domain);
         let store = self.store.clone();
         let priors = blocking(move || {
-            access?.authorize(&domain)?;
-            let name = DomainName::parse("domain", &domain)?;
+            let name = access?.domain("domain", &domain)?;
             let (_record, table) = store.snapshot(&name)?;
             Ok(convert::priors::exported_priors(&table))
         })
@@ -214,35 +197,4 @@ impl Priors for PriorsService {
             priors.map(|priors| tokio_stream::iter(priors.into_iter().map(Ok).collect::<Vec<_>>())),
         )
     }
-}
-
-/// A seeded generator when the client gave a seed, else a fresh one.
-fn rng(seed: Option<u64>) -> Xoshiro256PlusPlus {
-    match seed {
-        Some(seed) => Xoshiro256PlusPlus::seed_from_u64(seed),
-        None => Xoshiro256PlusPlus::from_rng(&mut rand::rng()),
-    }
-}
-
-/// theta ~ Dir(counts). The counts come from the store, which keeps them
-/// positive; checking here keeps a damaged store from panicking the draw.
-fn dirichlet_draw(counts: &[f64], rng: &mut Xoshiro256PlusPlus) -> Result<Vec<f64>, Status> {
-    if counts.iter().any(|c| !(c.is_finite() && *c > 0.0)) {
-        return Err(Status::internal(format!(
-            "stored counts {counts:?} are not a valid Dirichlet concentration"
-        )));
-    }
-    Ok(sample_dirichlet(counts, rng))
-}
-
-/// Draws an action from `pmf` once it is checked to be a distribution.
-fn draw_action(pmf: &[f64], rng: &mut Xoshiro256PlusPlus) -> Result<usize, Status> {
-    let total: f64 = pmf.iter().sum();
-    let valid =
-        pmf.iter().all(|p| p.is_finite() && *p >= 0.0) && (total - 1.0).abs() <= PMF_TOLERANCE;
-    let invalid = || Status::internal(format!("exploration pmf {pmf:?} is not a distribution"));
-    if !valid {
-        return Err(invalid());
-    }
-    Ok(WeightedIndex::new(pmf).map_err(|_| invalid())?.sample(rng))
 }

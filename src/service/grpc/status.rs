@@ -2,8 +2,10 @@
 
 use tonic::Status;
 
+use super::Fault;
 use super::sessions::SessionError;
 use crate::engine::learner::{LearnerError, OnlineError};
+use crate::engine::prior::{PriorError, SamplingError};
 use crate::service::auth::AuthError;
 use crate::service::limits::LimitError;
 use crate::service::model::ValidationError;
@@ -84,6 +86,30 @@ impl From<SessionError> for Status {
             SessionError::Idle(_) => Status::deadline_exceeded(message),
             SessionError::ClientGone => Status::cancelled(message),
             SessionError::NoDecision => Status::internal(message),
+        }
+    }
+}
+
+impl From<Fault> for Status {
+    fn from(fault: Fault) -> Self {
+        Status::internal(fault.to_string())
+    }
+}
+
+/// Explore's epsilon and Q values are the only request fields sampling
+/// checks; bad counts come from a damaged store.
+impl From<SamplingError> for Status {
+    fn from(error: SamplingError) -> Self {
+        match error {
+            SamplingError::Request(error) => {
+                let field = match error {
+                    PriorError::InvalidEpsilon(_) => "epsilon",
+                    _ => "q_values",
+                };
+                ValidationError::from_prior(field, error).into()
+            }
+            SamplingError::Concentration(_) => Status::internal(format!("stored {error}")),
+            SamplingError::Pmf(_) => Status::internal(error.to_string()),
         }
     }
 }

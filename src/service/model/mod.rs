@@ -2,11 +2,13 @@
 //! definition, a submitted policy. The gRPC layer converts its generated types
 //! into these; the store only ever sees values that passed validation.
 
+mod policy;
 mod runs;
 
 use serde::{Deserialize, Serialize};
 
 use crate::engine::learner::{LearnerError, OnlineConfig};
+pub use policy::Fingerprint;
 pub use runs::{RunDefinition, RunProgress, RunRecord, RunState, TaskCurve};
 
 use crate::engine::prior::{Key, KeyKind, PriorError};
@@ -231,9 +233,13 @@ pub struct PolicySubmission {
     pub weight: f64,
     pub label: String,
     pub entries: Vec<PolicyEntry>,
-    /// A digest of the request's content (entries as sent, weight, tolerance):
-    /// a retry with the same id must carry the same fingerprint.
+    /// A digest of the request's content (entries as sent, weight, tolerance;
+    /// [`Fingerprint`]): a retry with the same id must carry the same
+    /// fingerprint.
     pub fingerprint: [u8; 32],
+    /// The fingerprint an earlier build gave this same submission, which a
+    /// stored policy may carry ([`PolicySubmission::matches`]).
+    pub earlier_fingerprint: Option<[u8; 32]>,
 }
 
 /// What a submission did.

@@ -6,7 +6,7 @@
 use crate::engine::domain::{KeyScheme, N_ACTIONS};
 use crate::engine::prior::PriorTable;
 use crate::engine::run::RunError;
-use crate::service::model::{DomainRecord, RunDefinition, ValidationError};
+use crate::service::model::{DomainRecord, DomainSpec, RunDefinition, ValidationError};
 use crate::service::store::PriorStore;
 
 use super::{RunLimits, RunsError};
@@ -24,6 +24,8 @@ pub(super) struct Admission {
     /// The stored prior, when the run reads one.
     pub(super) snapshot: Option<PriorTable>,
     pub(super) domain_version: Option<u64>,
+    /// The definition of the domain the run contributes to, if any.
+    pub(super) contribute_to: Option<DomainSpec>,
 }
 
 /// Validates the run, then checks and reads the domains it names. Blocks on
@@ -44,12 +46,18 @@ pub(super) fn admit(
         }
         None => (None, None),
     };
-    if let Some(name) = &definition.contribute_to {
-        check_factory_domain(&priors.get_domain(name)?, scheme, "contribute_to")?;
-    }
+    let contribute_to = match &definition.contribute_to {
+        Some(name) => {
+            let record = priors.get_domain(name)?;
+            check_factory_domain(&record, scheme, "contribute_to")?;
+            Some(record.spec)
+        }
+        None => None,
+    };
     Ok(Admission {
         snapshot,
         domain_version,
+        contribute_to,
     })
 }
 

@@ -11,7 +11,7 @@ use super::contribution::contribution;
 use super::live::{LiveRun, now_ms};
 use crate::engine::run::{self, Point, RunEvent};
 use crate::service::metrics;
-use crate::service::model::{DomainName, RunRecord, RunState, TaskCurve};
+use crate::service::model::{DomainName, DomainSpec, RunRecord, RunState, TaskCurve};
 use crate::service::store::{PriorStore, RunStore};
 
 /// At most one episode event per this interval reaches watchers.
@@ -35,7 +35,10 @@ impl Runner {
                     priors: &*self.inner.priors,
                     run,
                     id: &id,
-                    contribute_to: definition.contribute_to.as_ref(),
+                    contribute_to: definition
+                        .contribute_to
+                        .as_ref()
+                        .zip(run.contribute_to.as_ref()),
                     repeats: definition.spec.repeats,
                     episodes: definition.spec.learner.episodes,
                     last_event: started,
@@ -92,7 +95,8 @@ struct Observer<'a> {
     priors: &'a dyn PriorStore,
     run: &'a LiveRun,
     id: &'a str,
-    contribute_to: Option<&'a DomainName>,
+    /// The domain contributed to, and its definition.
+    contribute_to: Option<(&'a DomainName, &'a DomainSpec)>,
     repeats: usize,
     episodes: usize,
     last_event: Instant,
@@ -160,12 +164,15 @@ impl Observer<'_> {
                 Ok(())
             }
             RunEvent::TaskFinished { task, policies } => {
-                if let Some(domain) = self.contribute_to {
+                if let Some((domain, spec)) = self.contribute_to {
+                    let failed =
+                        |e: &dyn std::fmt::Display| format!("contributing to {domain}: {e}");
                     for (repeat, policy) in policies.iter().enumerate() {
-                        let submission = contribution(domain, self.id, task, repeat, policy);
+                        let submission = contribution(domain, spec, self.id, task, repeat, policy)
+                            .map_err(|e| failed(&e))?;
                         self.priors
                             .submit_policy(submission)
-                            .map_err(|e| format!("contributing to {domain}: {e}"))?;
+                            .map_err(|e| failed(&e))?;
                     }
                 }
                 self.last_checkpoint = Instant::now();

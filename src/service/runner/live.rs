@@ -1,7 +1,7 @@
 //! A queued or running run as the runner holds it: its record (the one
 //! copy every change goes through, under its mutex, so that one run's
-//! writes reach the store in order), the prior snapshot it learns from, its
-//! stop flags and the channel its watchers follow.
+//! writes reach the store in order), what it was admitted with, its stop
+//! flags and the channel its watchers follow.
 
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Mutex, MutexGuard, PoisonError};
@@ -9,14 +9,17 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use tokio::sync::watch;
 
+use super::admission::Admission;
 use crate::engine::prior::PriorTable;
-use crate::service::model::{RunProgress, RunRecord, RunState};
+use crate::service::model::{DomainSpec, RunProgress, RunRecord, RunState};
 use crate::service::store::{RunStore, StoreError};
 
 pub(super) struct LiveRun {
     record: Mutex<RunRecord>,
     /// The stored prior, read when the run was started.
     pub(super) snapshot: Option<PriorTable>,
+    /// The definition of the domain it contributes to, read then too.
+    pub(super) contribute_to: Option<DomainSpec>,
     pub(super) cancel: AtomicBool,
     pub(super) interrupt: AtomicBool,
     events: watch::Sender<RunProgress>,
@@ -43,11 +46,12 @@ pub(super) fn now_ms() -> u64 {
 }
 
 impl LiveRun {
-    pub(super) fn new(record: RunRecord, snapshot: Option<PriorTable>) -> Self {
+    pub(super) fn new(record: RunRecord, admission: Admission) -> Self {
         LiveRun {
             events: watch::Sender::new(record.progress(now_ms())),
             record: Mutex::new(record),
-            snapshot,
+            snapshot: admission.snapshot,
+            contribute_to: admission.contribute_to,
             cancel: AtomicBool::new(false),
             interrupt: AtomicBool::new(false),
         }

@@ -24,6 +24,7 @@ use std::sync::{Arc, Mutex};
 
 use tokio::sync::watch;
 
+use crate::service::config::ServeSettings;
 use crate::service::model::{RunDefinition, RunProgress, RunRecord, RunState, ValidationError};
 use crate::service::store::{PriorStore, RunStore, StoreError};
 use live::{LiveRun, lock, now_ms, run_id};
@@ -35,6 +36,15 @@ pub struct RunLimits {
     pub max_concurrent: usize,
     /// The largest `RunSpec::step_budget` accepted.
     pub max_steps: u64,
+}
+
+impl RunLimits {
+    pub fn from_settings(settings: &ServeSettings) -> Self {
+        RunLimits {
+            max_concurrent: settings.max_concurrent_runs.get(),
+            max_steps: settings.max_run_steps,
+        }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -146,7 +156,7 @@ impl Runner {
             error: String::new(),
         };
         inner.records.put_run(&record)?;
-        let run = Arc::new(LiveRun::new(record, admission.snapshot));
+        let run = Arc::new(LiveRun::new(record, admission));
         if queue.add(run.clone(), inner.limits.max_concurrent) {
             self.launch(run.clone());
         }

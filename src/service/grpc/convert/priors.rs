@@ -1,34 +1,16 @@
 //! `actionpriors.v1.Priors` messages to and from the model: submissions (with
 //! their tied-best actions and idempotency fingerprint), priors and policies.
 
-use sha2::{Digest, Sha256};
-
 use super::{key, timestamp};
 use crate::engine::prior::{
-    DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, best_actions_from_q, exploration_pmf, mean,
+    DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, best_actions_from_q, mean,
     normalise_best_actions, validate_weight,
 };
 use crate::service::grpc::proto;
 use crate::service::model::{
-    DomainName, DomainSpec, KeyCounts, PolicyEntry, PolicyInfo, PolicySubmission, ValidationError,
+    DomainName, DomainSpec, Fingerprint, KeyCounts, PolicyEntry, PolicyInfo, PolicySubmission,
+    ValidationError,
 };
-
-/// Explore's distribution at a key whose prior draw is `theta`: checks the
-/// request's epsilon and Q values (none given means none).
-pub fn exploration(
-    theta: &[f64],
-    epsilon: f64,
-    q_values: &[f64],
-) -> Result<Vec<f64>, ValidationError> {
-    let q_values = (!q_values.is_empty()).then_some(q_values);
-    exploration_pmf(theta, epsilon, q_values).map_err(|e| {
-        let field = match e {
-            PriorError::InvalidEpsilon(_) => "epsilon",
-            _ => "q_values",
-        };
-        ValidationError::from_prior(field, e)
-    })
-}
 
 impl From<Key> for proto::Key {
     fn from(key: Key) -> Self {
@@ -75,6 +57,7 @@ pub fn submission(
         label: request.label,
         entries,
         fingerprint,
+        earlier_fingerprint: None,
     })
 }
 
@@ -123,32 +106,14 @@ fn policy_entry(
     Ok(PolicyEntry { key, best_actions })
 }
 
-/// SHA-256 over a canonical encoding of what a submission counts: every entry
-/// as sent (Q values by their bits), the weight and the tie tolerance after
-/// defaulting. Each sequence is length-prefixed so that no two requests share
-/// an encoding.
+/// The request's [`Fingerprint`]: its entries as sent.
 fn fingerprint(entries: &[proto::PolicyEntry], weight: f64, tolerance: f64) -> [u8; 32] {
-    let mut hasher = Sha256::new();
-    hasher.update(b"actionpriors.v1.SubmitPolicy\0");
-    hasher.update(weight.to_bits().to_le_bytes());
-    hasher.update(tolerance.to_bits().to_le_bytes());
-    hasher.update((entries.len() as u64).to_le_bytes());
+    let mut fingerprint = Fingerprint::new(weight, tolerance, entries.len());
     for entry in entries {
-        let values = entry.key.as_ref().map_or(&[][..], |k| &k.values);
-        hasher.update((values.len() as u64).to_le_bytes());
-        for v in values {
-            hasher.update(v.to_le_bytes());
-        }
-        hasher.update((entry.best_actions.len() as u64).to_le_bytes());
-        for a in &entry.best_actions {
-            hasher.update(a.to_le_bytes());
-        }
-        hasher.update((entry.q_values.len() as u64).to_le_bytes());
-        for q in &entry.q_values {
-            hasher.update(q.to_bits().to_le_bytes());
-        }
+        let key = entry.key.as_ref().map_or(&[][..], |k| &k.values);
+        fingerprint.entry(key, &entry.best_actions, &entry.q_values);
     }
-    hasher.finalize().into()
+    fingerprint.finish()
 }
 
 impl From<PolicyInfo> for proto::PolicyInfo {
@@ -282,5 +247,17 @@ mod tests {
         assert_ne!(print(&base), print(&negative_zero));
         assert_eq!(print(&base), print(&labelled));
         assert_eq!(print(&base), print(&explicit_defaults));
+    }
+
+    #[test]
+    fn a_greedy_policy_is_the_submission_of_its_best_actions_so_stored_commits_still_match() {
+        let name = DomainName::parse("domain", "grid").unwrap();
+        let policy = vec![(Key(vec![1, 2]), vec![0, 2])];
+        let greedy =
+            PolicySubmission::greedy(name, &spec(), "p1".into(), String::new(), 1.0, policy)
+                .unwrap();
+        let submitted = submit(request(vec![entry(vec![0, 2], vec![])])).unwrap();
+        assert_eq!(greedy.fingerprint, submitted.fingerprint);
+        assert_eq!(greedy.entries, submitted.entries);
     }
 }

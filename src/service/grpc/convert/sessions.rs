@@ -1,7 +1,6 @@
 //! `actionpriors.v1.Sessions` messages to and from the model and the learner.
 
 use super::learning;
-use super::priors::submission;
 use crate::engine::learner::{Decision, Observation};
 use crate::engine::prior::{Key, validate_weight};
 use crate::service::grpc::proto;
@@ -79,32 +78,22 @@ pub fn step_response(
     })
 }
 
-/// The greedy policy as the SubmitPolicy request that carries it, validated
-/// as one: committing a session and submitting its policy are the same
-/// policy for idempotency.
+/// The greedy policy a session commits ([`PolicySubmission::greedy`]): the
+/// same policy as the SubmitPolicy request of its best actions.
 pub fn commit_submission(
     domain: DomainName,
     plan: CommitPlan,
     policy: Vec<(Key, Vec<usize>)>,
     spec: &DomainSpec,
 ) -> Result<PolicySubmission, ValidationError> {
-    let entries = policy
-        .into_iter()
-        .map(|(key, best)| proto::PolicyEntry {
-            key: Some(key.into()),
-            best_actions: best.into_iter().map(|a| a as u32).collect(),
-            q_values: Vec::new(),
-        })
-        .collect();
-    let request = proto::SubmitPolicyRequest {
-        domain: domain.to_string(),
-        policy_id: plan.policy_id,
-        weight: Some(plan.weight),
-        label: plan.label,
-        entries,
-        tie_tolerance: None,
-    };
-    submission(domain, request, spec)
+    PolicySubmission::greedy(
+        domain,
+        spec,
+        plan.policy_id,
+        plan.label,
+        plan.weight,
+        policy,
+    )
 }
 
 #[cfg(test)]

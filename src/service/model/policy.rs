@@ -1,0 +1,102 @@
+//! The one canonical fingerprint of a submission, and the one way a greedy
+//! policy (tied-best actions per key, from a learner's Q table) becomes a
+//! submission: the runner's contributions and the sessions' commits.
+
+use sha2::{Digest, Sha256};
+
+use super::{DomainName, DomainSpec, PolicyEntry, PolicySubmission, ValidationError};
+use crate::engine::prior::{DEFAULT_TIE_TOLERANCE, Key, normalise_best_actions, validate_weight};
+
+/// SHA-256 over a canonical encoding of what a SubmitPolicy request counts:
+/// the weight and the tie tolerance after defaulting, then every entry as
+/// sent (Q values by their bits). Each sequence is length-prefixed so that
+/// no two requests share an encoding.
+pub struct Fingerprint(Sha256);
+
+impl Fingerprint {
+    pub fn new(weight: f64, tolerance: f64, entries: usize) -> Self {
+        let mut hasher = Sha256::new();
+        hasher.update(b"actionpriors.v1.SubmitPolicy\0");
+        hasher.update(weight.to_bits().to_le_bytes());
+        hasher.update(tolerance.to_bits().to_le_bytes());
+        hasher.update((entries as u64).to_le_bytes());
+        Fingerprint(hasher)
+    }
+
+    pub fn entry(&mut self, key: &[i64], best_actions: &[u32], q_values: &[f64]) {
+        let hasher = &mut self.0;
+        hasher.update((key.len() as u64).to_le_bytes());
+        for v in key {
+            hasher.update(v.to_le_bytes());
+        }
+        hasher.update((best_actions.len() as u64).to_le_bytes());
+        for a in best_actions {
+            hasher.update(a.to_le_bytes());
+        }
+        hasher.update((q_values.len() as u64).to_le_bytes());
+        for q in q_values {
+            hasher.update(q.to_bits().to_le_bytes());
+        }
+    }
+
+    pub fn finish(self) -> [u8; 32] {
+        self.0.finalize().into()
+    }
+}
+
+impl PolicySubmission {
+    /// A greedy policy as the SubmitPolicy request of its best actions (at
+    /// the default tie tolerance) would be: checked against the domain the
+    /// same way, fingerprinted the same way, so that submitting the same
+    /// policy again either way is a duplicate.
+    pub fn greedy(
+        domain: DomainName,
+        spec: &DomainSpec,
+        policy_id: String,
+        label: String,
+        weight: f64,
+        policy: Vec<(Key, Vec<usize>)>,
+    ) -> Result<Self, ValidationError> {
+        if policy_id.is_empty() {
+            return Err(ValidationError::new("policy_id", "must not be empty"));
+        }
+        let weight =
+            validate_weight(weight).map_err(|e| ValidationError::from_prior("weight", e))?;
+        if policy.is_empty() {
+            return Err(ValidationError::new(
+                "entries",
+                "a policy needs at least one entry",
+            ));
+        }
+        let mut fingerprint = Fingerprint::new(weight, DEFAULT_TIE_TOLERANCE, policy.len());
+        let entries = policy
+            .into_iter()
+            .enumerate()
+            .map(|(i, (key, best))| {
+                let sent: Vec<u32> = best.iter().map(|&a| a as u32).collect();
+                fingerprint.entry(&key.0, &sent, &[]);
+                spec.check_key(&format!("entries[{i}].key"), &key)?;
+                let best_actions =
+                    normalise_best_actions(&best, spec.n_actions()).map_err(|e| {
+                        ValidationError::from_prior(format!("entries[{i}].best_actions"), e)
+                    })?;
+                Ok(PolicyEntry { key, best_actions })
+            })
+            .collect::<Result<_, ValidationError>>()?;
+        Ok(PolicySubmission {
+            domain,
+            policy_id,
+            weight,
+            label,
+            entries,
+            fingerprint: fingerprint.finish(),
+            earlier_fingerprint: None,
+        })
+    }
+
+    /// Whether a stored policy of the same id, fingerprinted `stored`, is
+    /// this one.
+    pub fn matches(&self, stored: &[u8; 32]) -> bool {
+        *stored == self.fingerprint || Some(*stored) == self.earlier_fingerprint
+    }
+}
