@@ -4,14 +4,23 @@
 /// Index of a state in a [`DenseMdp`].
 pub type StateId = u32;
 
-/// Transitions and rewards in flat arrays indexed by `state * n_actions + action`,
-/// so that the learner's inner loop does no hashing and no branching on the domain.
+/// What taking one action in one state does.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transition {
+    pub reward: f64,
+    pub next: StateId,
+    /// Whether `next` is terminal, so that a step reads one entry.
+    pub terminal: bool,
+}
+
+/// Transitions in one flat array indexed by `state * n_actions + action`,
+/// so that the learner's inner loop does no hashing, no branching on the
+/// domain, and one memory access per step.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DenseMdp {
     n_actions: usize,
     start: StateId,
-    next: Vec<StateId>,
-    reward: Vec<f64>,
+    transitions: Vec<Transition>,
     terminal: Vec<bool>,
 }
 
@@ -42,11 +51,19 @@ impl DenseMdp {
             next.iter().all(|&s| (s as usize) < n_states),
             "every successor is a state of the MDP"
         );
+        let transitions = next
+            .iter()
+            .zip(&reward)
+            .map(|(&next, &reward)| Transition {
+                reward,
+                next,
+                terminal: terminal[next as usize],
+            })
+            .collect();
         DenseMdp {
             n_actions,
             start,
-            next,
-            reward,
+            transitions,
             terminal,
         }
     }
@@ -69,8 +86,13 @@ impl DenseMdp {
     /// The successor and reward of taking `action` in `state`.
     #[inline]
     pub fn step(&self, state: StateId, action: usize) -> (StateId, f64) {
-        let index = state as usize * self.n_actions + action;
-        (self.next[index], self.reward[index])
+        let t = self.transition(state, action);
+        (t.next, t.reward)
+    }
+
+    #[inline]
+    pub fn transition(&self, state: StateId, action: usize) -> Transition {
+        self.transitions[state as usize * self.n_actions + action]
     }
 
     #[inline]

@@ -1,15 +1,24 @@
 //! A prior compiled into a dense table per learner state, so that no hash
 //! lookup sits on the step path.
 
+use foldhash::{HashMap, HashMapExt};
+
 use rand::Rng;
 
 use crate::engine::mdp::StateId;
 use crate::engine::prior::{mean, sample_dirichlet};
 
 /// The Dirichlet counts and the cumulative mean (theta) of every learner state.
+///
+/// States with the same counts share one row: a uniform or observation-keyed
+/// prior has a handful of distinct rows, which stay in the first-level cache
+/// however many states there are.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ExplorationPrior {
     n_actions: usize,
+    /// The row of each state.
+    row_of: Vec<u32>,
+    /// alpha of each distinct row.
     alpha: Vec<f64>,
     cumulative_theta: Vec<f64>,
 }
@@ -17,7 +26,8 @@ pub struct ExplorationPrior {
 impl ExplorationPrior {
     /// The uniform prior: standard epsilon-greedy Q-learning.
     pub fn uniform(n_states: usize, n_actions: usize) -> Self {
-        Self::from_counts(n_states, n_actions, |_| vec![1.0; n_actions])
+        let ones = vec![1.0; n_actions];
+        Self::from_counts(n_states, n_actions, |_| ones.clone())
     }
 
     /// Compiles `counts_at(state)` (alpha, pseudocount included) for every state.
@@ -26,8 +36,13 @@ impl ExplorationPrior {
         n_actions: usize,
         mut counts_at: impl FnMut(StateId) -> Vec<f64>,
     ) -> Self {
-        let mut alpha = Vec::with_capacity(n_states * n_actions);
-        let mut cumulative_theta = Vec::with_capacity(n_states * n_actions);
+        let mut prior = ExplorationPrior {
+            n_actions,
+            row_of: Vec::with_capacity(n_states),
+            alpha: Vec::new(),
+            cumulative_theta: Vec::new(),
+        };
+        let mut rows: HashMap<Vec<u64>, u32> = HashMap::new();
         for state in 0..n_states {
             let counts = counts_at(state as StateId);
             assert_eq!(
@@ -35,31 +50,38 @@ impl ExplorationPrior {
                 n_actions,
                 "counts of state {state} have one value per action"
             );
-            let mut cumulative = 0.0;
-            for p in mean(&counts) {
-                cumulative += p;
-                cumulative_theta.push(cumulative);
-            }
-            alpha.extend_from_slice(&counts);
+            let bits: Vec<u64> = counts.iter().map(|c| c.to_bits()).collect();
+            let next_row = rows.len() as u32;
+            let row = *rows.entry(bits).or_insert_with(|| {
+                let mut cumulative = 0.0;
+                for p in mean(&counts) {
+                    cumulative += p;
+                    prior.cumulative_theta.push(cumulative);
+                }
+                prior.alpha.extend_from_slice(&counts);
+                next_row
+            });
+            prior.row_of.push(row);
         }
-        ExplorationPrior {
-            n_actions,
-            alpha,
-            cumulative_theta,
-        }
+        prior
     }
 
     pub fn n_states(&self) -> usize {
-        self.alpha.len() / self.n_actions
+        self.row_of.len()
     }
 
     pub fn n_actions(&self) -> usize {
         self.n_actions
     }
 
+    #[inline]
+    fn start(&self, state: StateId) -> usize {
+        self.row_of[state as usize] as usize * self.n_actions
+    }
+
     /// alpha at `state`.
     pub fn counts(&self, state: StateId) -> &[f64] {
-        let start = state as usize * self.n_actions;
+        let start = self.start(state);
         &self.alpha[start..start + self.n_actions]
     }
 
@@ -71,7 +93,7 @@ impl ExplorationPrior {
 
     #[inline]
     fn cumulative_row(&self, state: StateId) -> &[f64] {
-        let start = state as usize * self.n_actions;
+        let start = self.start(state);
         &self.cumulative_theta[start..start + self.n_actions]
     }
 
@@ -80,11 +102,15 @@ impl ExplorationPrior {
     #[inline]
     pub fn sample_from_mean<R: Rng>(&self, state: StateId, rng: &mut R) -> usize {
         let u: f64 = rng.random();
-        let row = self.cumulative_row(state);
-        // The last entry may round below 1; anything past it is the last action.
-        row.iter()
-            .position(|&c| u < c)
-            .unwrap_or(self.n_actions - 1)
+        // The first action whose cumulative theta exceeds u, counted without
+        // branches: the row never decreases. The last entry may round below
+        // 1; anything past it is the last action.
+        let below = self
+            .cumulative_row(state)
+            .iter()
+            .map(|&c| usize::from(c <= u))
+            .sum::<usize>();
+        below.min(self.n_actions - 1)
     }
 
     /// theta ~ Dir(alpha_state), then a ~ Cat(theta): the paper's explicit form.

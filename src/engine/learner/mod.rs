@@ -149,10 +149,7 @@ impl QTable {
 
     #[inline]
     fn max(&self, state: StateId) -> f64 {
-        self.row(state)
-            .iter()
-            .copied()
-            .fold(f64::NEG_INFINITY, f64::max)
+        row_max(self.row(state))
     }
 
     /// Line 7 of Algorithm 1: Q(s,a) += lr [r + gamma max Q(s',.) - Q(s,a)].
@@ -210,42 +207,47 @@ pub fn select_action<R: Rng>(
             ExplorationDraw::Dirichlet => prior.sample_through_dirichlet(state, rng),
         };
     }
-    let row = q.row(state);
-    let mut best = 0;
-    let mut ties = 1u32;
-    for a in 1..row.len() {
-        if row[a] > row[best] {
-            best = a;
-            ties = 1;
-        } else if row[a] == row[best] {
-            ties += 1;
-        }
-    }
+    greedy(q.row(state), prior, state, tie_break, rng)
+}
+
+/// The largest of `row`, finite values assumed (no NaN handling on the step path).
+#[inline]
+fn row_max(row: &[f64]) -> f64 {
+    row.iter()
+        .copied()
+        .fold(f64::NEG_INFINITY, |m, v| if v > m { v } else { m })
+}
+
+/// The action with the highest Q value; ties broken as `tie_break` says.
+#[inline]
+fn greedy<R: Rng>(
+    row: &[f64],
+    prior: &ExplorationPrior,
+    state: StateId,
+    tie_break: TieBreak,
+    rng: &mut R,
+) -> usize {
+    let max = row_max(row);
+    let ties = row.iter().filter(|&&v| v == max).count();
+    let tied = || (0..row.len()).filter(move |&a| row[a] == max);
     if ties == 1 {
-        return best;
+        return tied().next().unwrap_or(0);
     }
-    let max = row[best];
     match tie_break {
         TieBreak::Uniform => {
-            let pick = rng.random_range(0..ties);
-            (0..row.len())
-                .filter(|&a| row[a] == max)
-                .nth(pick as usize)
-                .unwrap_or(best)
+            let pick = rng.random_range(0..ties as u32);
+            tied().nth(pick as usize).unwrap_or(0)
         }
         TieBreak::Prior => {
-            let mass: f64 = (0..row.len())
-                .filter(|&a| row[a] == max)
-                .map(|a| prior.theta(state, a))
-                .sum();
+            let mass: f64 = tied().map(|a| prior.theta(state, a)).sum();
             let mut u = rng.random::<f64>() * mass;
-            for a in (0..row.len()).filter(|&a| row[a] == max) {
+            for a in tied() {
                 u -= prior.theta(state, a);
                 if u < 0.0 {
                     return a;
                 }
             }
-            best
+            tied().next().unwrap_or(0)
         }
     }
 }
@@ -336,14 +338,13 @@ impl<'a> Qsap<'a> {
             }
             let action =
                 select_action(q, prior, state, epsilon, config.tie_break, config.draw, rng);
-            let (next, reward) = mdp.step(state, action);
-            let terminal = mdp.is_terminal(next);
-            let future = (!terminal).then_some(next);
-            q.update(state, action, reward, future, config.gamma, learning_rate);
-            stats.total_reward += reward;
+            let t = mdp.transition(state, action);
+            let future = (!t.terminal).then_some(t.next);
+            q.update(state, action, t.reward, future, config.gamma, learning_rate);
+            stats.total_reward += t.reward;
             stats.steps += 1;
-            state = next;
-            if terminal {
+            state = t.next;
+            if t.terminal {
                 return stats;
             }
         }

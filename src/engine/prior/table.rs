@@ -1,14 +1,17 @@
 //! An in-memory prior over keys: what a learner reads, and the batch form
 //! of eqs. (3)-(4).
 
-use std::collections::HashMap;
+use std::borrow::Cow;
+
+use foldhash::{HashMap, HashMapExt};
 
 use super::{
     Key, PriorError, Pseudocount, apply_update, mean, normalise_best_actions, validate_weight,
 };
 
 /// Dirichlet counts per key: alpha_s(a) = alpha0(a) + sum of policy weights
-/// for which a was tied-best at s.
+/// for which a was tied-best at s. Hashed with foldhash: keys are short
+/// integer tuples, and compiling a prior looks up every state of a task.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PriorTable {
     n_actions: usize,
@@ -88,7 +91,7 @@ impl PriorTable {
         let weight = validate_weight(weight)?;
         let checked = entries
             .iter()
-            .map(|(key, best)| Ok((key, normalise_best_actions(best, self.n_actions)?)))
+            .map(|(key, best)| Ok((key, self.normalised(best)?)))
             .collect::<Result<Vec<_>, PriorError>>()?;
         for (key, best) in checked {
             self.apply(key, &best, weight);
@@ -97,13 +100,26 @@ impl PriorTable {
         Ok(())
     }
 
+    /// `best` sorted and deduplicated, copied only when it is not already
+    /// (solved policies list their actions ascending).
+    fn normalised<'b>(&self, best: &'b [usize]) -> Result<Cow<'b, [usize]>, PriorError> {
+        let ascending = best.windows(2).all(|pair| pair[0] < pair[1]);
+        match best.last() {
+            Some(&last) if ascending && last < self.n_actions => Ok(Cow::Borrowed(best)),
+            _ => normalise_best_actions(best, self.n_actions).map(Cow::Owned),
+        }
+    }
+
     fn apply(&mut self, key: &Key, best: &[usize], weight: f64) {
-        let n = self.n_actions;
-        let counts = self
-            .evidence
-            .entry(key.clone())
-            .or_insert_with(|| vec![0.0; n]);
-        apply_update(counts, best, weight);
+        // Clones the key only when it is new.
+        match self.evidence.get_mut(key) {
+            Some(counts) => apply_update(counts, best, weight),
+            None => {
+                let mut counts = vec![0.0; self.n_actions];
+                apply_update(&mut counts, best, weight);
+                self.evidence.insert(key.clone(), counts);
+            }
+        }
     }
 
     /// Whether any policy has counted at this key.

@@ -15,6 +15,7 @@ pub use seed::derive_seed;
 pub use sources::PriorSource;
 pub use stats::{Point, Series, mean_and_std};
 
+use std::borrow::Cow;
 use std::ops::ControlFlow;
 use std::sync::Arc;
 
@@ -242,11 +243,12 @@ pub fn execute(
 ) -> Result<RunOutcome, RunError> {
     spec.validate(stored)?;
     let pseudocount = Pseudocount::Uniform(spec.pseudocount);
+    // Borrowed until a lifelong run adds to it: a stored table can be large.
     let base = match stored {
-        Some(table) if matches!(spec.prior, PriorChoice::Stored { .. }) => table.clone(),
-        _ => PriorTable::new(N_ACTIONS, &pseudocount).expect("pseudocount validated"),
+        Some(table) if matches!(spec.prior, PriorChoice::Stored { .. }) => Cow::Borrowed(table),
+        _ => Cow::Owned(PriorTable::new(N_ACTIONS, &pseudocount).expect("pseudocount validated")),
     };
-    let mut accumulated: Vec<PriorTable> = vec![base; spec.repeats];
+    let mut accumulated: Vec<Cow<PriorTable>> = vec![base; spec.repeats];
     let fixed = Layout::fixed();
     let mut outcome = RunOutcome {
         tasks: Vec::new(),
@@ -365,6 +367,7 @@ pub fn execute(
                     Accumulate::Learned => policies[repeat].clone(),
                 };
                 table
+                    .to_mut()
                     .add_policy(&entries, 1.0)
                     .expect("policies of the factory are valid");
             }
