@@ -1,6 +1,9 @@
 //! Environment steps per second of epsilon-QSAP on the fixed factory with a
 //! 4-component task, one thread, for the uniform, state and phi3 priors, next
 //! to a plain epsilon-greedy Q-learner with no prior measured in the same run.
+//! Then the set-up of one learning run beside the run itself: compiling the
+//! task, solving it, and compiling a state prior, each against 300 episodes
+//! of learning with that prior.
 
 use std::ops::ControlFlow;
 
@@ -103,6 +106,38 @@ fn learner_steps(c: &mut Criterion) {
     group.finish();
 }
 
+fn set_up(c: &mut Criterion) {
+    let layout = Layout::fixed();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(SEED);
+    let components = Task::random(4, &mut rng);
+    let (state_table, _) = priors_from_training_tasks(&layout, &mut rng);
+    let task = FactoryTask::new(layout.clone(), components.clone());
+    let source = PriorSource::Learned {
+        table: &state_table,
+        scheme: KeyScheme::State,
+    };
+    let prior = source.compile(&task);
+    let config = config();
+
+    let mut group = c.benchmark_group("set_up_fixed_factory_4_components");
+    group.sample_size(10);
+    group.bench_function("learn_300_episodes", |b| {
+        b.iter(|| {
+            learn(task.mdp(), &prior, &config, SEED, |_, _| {
+                ControlFlow::Continue(())
+            })
+        })
+    });
+    group.bench_function("compile_task", |b| {
+        b.iter(|| FactoryTask::new(layout.clone(), components.clone()))
+    });
+    group.bench_function("value_iteration", |b| {
+        b.iter(|| value_iteration(task.mdp(), 0.99))
+    });
+    group.bench_function("compile_state_prior", |b| b.iter(|| source.compile(&task)));
+    group.finish();
+}
+
 fn priors_from_training_tasks(
     layout: &std::sync::Arc<Layout>,
     rng: &mut Xoshiro256PlusPlus,
@@ -121,5 +156,5 @@ fn priors_from_training_tasks(
     (state, phi3)
 }
 
-criterion_group!(benches, learner_steps);
+criterion_group!(benches, learner_steps, set_up);
 criterion_main!(benches);

@@ -2,9 +2,16 @@
 //! and durable SubmitPolicy of 10,000-entry policies, each next to a bare
 //! tonic service answering the same messages without a store (the echo),
 //! measured in the same run. Calls are issued 16 at a time over one channel.
+//!
+//! Under load: 64 clients, each over its own connection and waiting for each
+//! answer before its next call, on GetPriors (1 key), Explore, SubmitPolicy
+//! of small policies, and GetPriors while a writer submits without pause;
+//! throughput from criterion, p50 and p99 latency printed per target.
 
 use std::future::Future;
 use std::net::SocketAddr;
+use std::pin::Pin;
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use action_priors::service::config::ServeSettings;
@@ -27,6 +34,10 @@ use tonic::{Request, Response, Status};
 const DOMAIN: &str = "bench";
 const ACTIONS: usize = 6;
 const IN_FLIGHT: usize = 16;
+/// Clients of the load benchmark, each over its own connection.
+const CLIENTS: usize = 64;
+/// Entries of a policy submitted under load.
+const SMALL_POLICY: usize = 10;
 
 /// The same messages, answered from the request alone: what tonic and the
 /// network cost without the store and the prior mathematics.
@@ -119,7 +130,17 @@ struct Serve {
 struct Servers {
     service: PriorsClient<Channel>,
     echo: PriorsClient<Channel>,
+    service_addr: SocketAddr,
+    echo_addr: SocketAddr,
     _data_dir: tempfile::TempDir,
+}
+
+async fn channel(addr: SocketAddr) -> Channel {
+    Channel::from_shared(format!("http://{addr}"))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap()
 }
 
 async fn start() -> Servers {
@@ -141,13 +162,6 @@ async fn start() -> Servers {
             .serve_with_incoming(incoming),
     );
 
-    let channel = |addr: SocketAddr| async move {
-        Channel::from_shared(format!("http://{addr}"))
-            .unwrap()
-            .connect()
-            .await
-            .unwrap()
-    };
     let service_channel = channel(service_addr).await;
     DomainsClient::new(service_channel.clone())
         .create_domain(CreateDomainRequest {
@@ -168,6 +182,8 @@ async fn start() -> Servers {
     Servers {
         service,
         echo: PriorsClient::new(channel(echo_addr).await),
+        service_addr,
+        echo_addr,
         _data_dir: data_dir,
     }
 }
@@ -213,40 +229,87 @@ where
     })
 }
 
-fn service_calls(c: &mut Criterion) {
-    let rt = tokio::runtime::Builder::new_multi_thread()
+fn runtime() -> Runtime {
+    tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
-        .unwrap();
-    let servers = rt.block_on(start());
-    let targets = [("service", &servers.service), ("echo", &servers.echo)];
+        .unwrap()
+}
 
-    let one_key = GetPriorsRequest {
+fn one_key() -> GetPriorsRequest {
+    GetPriorsRequest {
         domain: DOMAIN.into(),
         keys: vec![key(7)],
         ..Default::default()
-    };
-    let many_keys = GetPriorsRequest {
-        domain: DOMAIN.into(),
-        keys: (0..1000).map(key).collect(),
-        ..Default::default()
-    };
-    let explore = ExploreRequest {
+    }
+}
+
+fn explore_request() -> ExploreRequest {
+    ExploreRequest {
         domain: DOMAIN.into(),
         key: Some(key(7)),
         epsilon: 0.3,
         q_values: vec![0.0, 1.0, 1.0, -2.0, 0.5, 0.0],
         ..Default::default()
-    };
+    }
+}
 
-    let get_priors = |request: &GetPriorsRequest| {
+/// One call in flight, boxed so that call makers can be named.
+type Call = Pin<Box<dyn Future<Output = ()> + Send>>;
+
+fn get_priors(
+    request: &GetPriorsRequest,
+) -> impl Fn(PriorsClient<Channel>) -> Call + Clone + Send + 'static {
+    let request = request.clone();
+    move |mut client: PriorsClient<Channel>| {
         let request = request.clone();
-        move |mut client: PriorsClient<Channel>| {
-            let request = request.clone();
-            async move {
-                client.get_priors(request).await.unwrap();
-            }
-        }
+        Box::pin(async move {
+            client.get_priors(request).await.unwrap();
+        })
+    }
+}
+
+fn explore(mut client: PriorsClient<Channel>) -> impl Future<Output = ()> + Send + 'static {
+    async move {
+        client.explore(explore_request()).await.unwrap();
+    }
+}
+
+/// A durable submit of a fresh policy of `entries` entries.
+fn submit(entries: usize) -> impl Fn(PriorsClient<Channel>) -> Call + Clone + Send + 'static {
+    let template = policy("template", entries);
+    move |mut client: PriorsClient<Channel>| {
+        let request = SubmitPolicyRequest {
+            policy_id: unique_policy_id(),
+            ..template.clone()
+        };
+        Box::pin(async move {
+            client.submit_policy(request).await.unwrap();
+        })
+    }
+}
+
+/// A durable submit of a fresh policy of a few entries.
+fn submit_small(mut client: PriorsClient<Channel>) -> Call {
+    let request = SubmitPolicyRequest {
+        policy_id: unique_policy_id(),
+        ..policy("small", SMALL_POLICY)
+    };
+    Box::pin(async move {
+        client.submit_policy(request).await.unwrap();
+    })
+}
+
+fn service_calls(c: &mut Criterion) {
+    let rt = runtime();
+    let servers = rt.block_on(start());
+    let targets = [("service", &servers.service), ("echo", &servers.echo)];
+
+    let one_key = one_key();
+    let many_keys = GetPriorsRequest {
+        domain: DOMAIN.into(),
+        keys: (0..1000).map(key).collect(),
+        ..Default::default()
     };
     compare(
         c,
@@ -266,22 +329,8 @@ fn service_calls(c: &mut Criterion) {
         IN_FLIGHT,
         get_priors(&many_keys),
     );
-    compare(
-        c,
-        &rt,
-        &targets,
-        "explore",
-        1,
-        IN_FLIGHT,
-        move |mut client: PriorsClient<Channel>| {
-            let request = explore.clone();
-            async move {
-                client.explore(request).await.unwrap();
-            }
-        },
-    );
+    compare(c, &rt, &targets, "explore", 1, IN_FLIGHT, explore);
     // Durable submits, one at a time: each is flushed to disk before it returns.
-    let template = policy("template", 10_000);
     compare(
         c,
         &rt,
@@ -289,16 +338,138 @@ fn service_calls(c: &mut Criterion) {
         "submit_policy_10000_entries",
         10_000,
         1,
-        move |mut client: PriorsClient<Channel>| {
-            let request = SubmitPolicyRequest {
-                policy_id: unique_policy_id(),
-                ..template.clone()
-            };
-            async move {
-                client.submit_policy(request).await.unwrap();
-            }
-        },
+        submit(10_000),
     );
+}
+
+/// 64 clients at once, each with its own connection, against the service
+/// and the echo.
+fn many_clients(c: &mut Criterion) {
+    let rt = runtime();
+    let servers = rt.block_on(start());
+    let connect = |addr| {
+        rt.block_on(async {
+            // One more for a background writer.
+            let mut clients = Vec::with_capacity(CLIENTS + 1);
+            for _ in 0..=CLIENTS {
+                clients.push(PriorsClient::new(channel(addr).await));
+            }
+            clients
+        })
+    };
+    let targets = [
+        ("service", connect(servers.service_addr)),
+        ("echo", connect(servers.echo_addr)),
+    ];
+    let one_key = one_key();
+    load(
+        c,
+        &rt,
+        &targets,
+        "load_64_clients_get_priors_1_key",
+        None,
+        get_priors(&one_key),
+    );
+    load(c, &rt, &targets, "load_64_clients_explore", None, explore);
+    load(
+        c,
+        &rt,
+        &targets,
+        "load_64_clients_submit_policy_10_entries",
+        None,
+        submit_small,
+    );
+    // Readers must not wait for a writer's flush.
+    load(
+        c,
+        &rt,
+        &targets,
+        "load_64_clients_get_priors_1_key_while_submitting",
+        Some(submit_small),
+        get_priors(&one_key),
+    );
+}
+
+/// Throughput of `call` from every client of each target but the last in a
+/// closed loop, with `background` (if any) called without pause on the last;
+/// prints the p50 and p99 latency of `call` over all samples.
+fn load<F, Fut>(
+    c: &mut Criterion,
+    rt: &Runtime,
+    targets: &[(&str, Vec<PriorsClient<Channel>>)],
+    group_name: &str,
+    background: Option<fn(PriorsClient<Channel>) -> Call>,
+    call: F,
+) where
+    F: Fn(PriorsClient<Channel>) -> Fut + Clone + Send + 'static,
+    Fut: Future<Output = ()> + Send + 'static,
+{
+    let mut group = c.benchmark_group(group_name);
+    group.throughput(Throughput::Elements(1));
+    group.sample_size(10);
+    for (name, connections) in targets {
+        let (spare, clients) = connections.split_last().expect("clients connected");
+        let latencies = Mutex::new(Vec::new());
+        let writer = background.map(|background| {
+            let client = spare.clone();
+            rt.spawn(async move {
+                loop {
+                    background(client.clone()).await;
+                }
+            })
+        });
+        group.bench_function(*name, |b| {
+            b.iter_custom(|iters| {
+                let (elapsed, mut sample) = rt.block_on(closed_loop(clients, iters, &call));
+                latencies.lock().unwrap().append(&mut sample);
+                elapsed
+            })
+        });
+        if let Some(writer) = writer {
+            writer.abort();
+        }
+        let mut latencies = latencies.into_inner().unwrap();
+        latencies.sort_unstable();
+        let at = |q: f64| latencies[((latencies.len() - 1) as f64 * q) as usize];
+        println!(
+            "{group_name}/{name}: {} calls, p50 {:?}, p99 {:?}",
+            latencies.len(),
+            at(0.5),
+            at(0.99)
+        );
+    }
+    group.finish();
+}
+
+/// `iters` calls spread over the clients, each client calling in turn;
+/// the wall time and every call's latency.
+async fn closed_loop<F, Fut>(
+    clients: &[PriorsClient<Channel>],
+    iters: u64,
+    call: &F,
+) -> (Duration, Vec<Duration>)
+where
+    F: Fn(PriorsClient<Channel>) -> Fut + Clone + Send + 'static,
+    Fut: Future<Output = ()> + Send + 'static,
+{
+    let n = clients.len() as u64;
+    let start = Instant::now();
+    let mut tasks = tokio::task::JoinSet::new();
+    for (i, client) in clients.iter().enumerate() {
+        let calls = iters / n + u64::from((i as u64) < iters % n);
+        let (client, call) = (client.clone(), call.clone());
+        tasks.spawn(async move {
+            let mut latencies = Vec::with_capacity(calls as usize);
+            for _ in 0..calls {
+                let sent = Instant::now();
+                call(client.clone()).await;
+                latencies.push(sent.elapsed());
+            }
+            latencies
+        });
+    }
+    let latencies = tasks.join_all().await.concat();
+    (start.elapsed(), latencies)
 }
 
 /// The service and the echo side by side in one criterion group.
@@ -337,5 +508,5 @@ fn unique_policy_id() -> String {
     )
 }
 
-criterion_group!(benches, service_calls);
+criterion_group!(benches, service_calls, many_clients);
 criterion_main!(benches);

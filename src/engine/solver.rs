@@ -46,8 +46,9 @@ impl Solution {
 
 /// Solves `mdp` for discount `gamma` in (0, 1).
 ///
-/// Gauss-Seidel sweeps (values updated in place) until the largest change
-/// guarantees values within 1e-10 of the optimum. A four-component task of
+/// Gauss-Seidel sweeps (values updated in place), alternately up and down
+/// the state numbering, until the largest change guarantees values within
+/// 1e-10 of the optimum. A four-component task of
 /// the fixed factory (23,814 states) takes about 20 ms in release.
 ///
 /// # Panics
@@ -66,17 +67,25 @@ pub fn value_iteration(mdp: &DenseMdp, gamma: f64) -> Solution {
     let mut v = vec![0.0; mdp.n_states()];
     // ||v - v*|| <= gamma / (1 - gamma) * (largest change of the last sweep).
     let threshold = VALUE_TOLERANCE * (1.0 - gamma) / gamma;
-    loop {
+    let mut sweep = |s: StateId, change: &mut f64| {
+        if mdp.is_terminal(s) {
+            return;
+        }
+        let best = (0..n_actions)
+            .map(|a| backup(&v, s, a))
+            .fold(f64::NEG_INFINITY, f64::max);
+        *change = change.max((best - v[s as usize]).abs());
+        v[s as usize] = best;
+    };
+    // Sweeps alternate direction, so that values travel both ways along the
+    // state numbering in one round trip.
+    let states = 0..mdp.n_states() as StateId;
+    for forward in [true, false].into_iter().cycle() {
         let mut change: f64 = 0.0;
-        for s in 0..mdp.n_states() as StateId {
-            if mdp.is_terminal(s) {
-                continue;
-            }
-            let best = (0..n_actions)
-                .map(|a| backup(&v, s, a))
-                .fold(f64::NEG_INFINITY, f64::max);
-            change = change.max((best - v[s as usize]).abs());
-            v[s as usize] = best;
+        if forward {
+            states.clone().for_each(|s| sweep(s, &mut change));
+        } else {
+            states.clone().rev().for_each(|s| sweep(s, &mut change));
         }
         if change <= threshold {
             break;

@@ -26,8 +26,10 @@ pub struct ExplorationPrior {
 impl ExplorationPrior {
     /// The uniform prior: standard epsilon-greedy Q-learning.
     pub fn uniform(n_states: usize, n_actions: usize) -> Self {
-        let ones = vec![1.0; n_actions];
-        Self::from_counts(n_states, n_actions, |_| ones.clone())
+        let mut prior = Self::empty(n_states, n_actions);
+        prior.push_row(&vec![1.0; n_actions]);
+        prior.row_of.resize(n_states, 0);
+        prior
     }
 
     /// Compiles `counts_at(state)` (alpha, pseudocount included) for every state.
@@ -36,13 +38,9 @@ impl ExplorationPrior {
         n_actions: usize,
         mut counts_at: impl FnMut(StateId) -> Vec<f64>,
     ) -> Self {
-        let mut prior = ExplorationPrior {
-            n_actions,
-            row_of: Vec::with_capacity(n_states),
-            alpha: Vec::new(),
-            cumulative_theta: Vec::new(),
-        };
+        let mut prior = Self::empty(n_states, n_actions);
         let mut rows: HashMap<Vec<u64>, u32> = HashMap::new();
+        let mut bits = Vec::with_capacity(n_actions);
         for state in 0..n_states {
             let counts = counts_at(state as StateId);
             assert_eq!(
@@ -50,20 +48,40 @@ impl ExplorationPrior {
                 n_actions,
                 "counts of state {state} have one value per action"
             );
-            let bits: Vec<u64> = counts.iter().map(|c| c.to_bits()).collect();
-            let next_row = rows.len() as u32;
-            let row = *rows.entry(bits).or_insert_with(|| {
-                let mut cumulative = 0.0;
-                for p in mean(&counts) {
-                    cumulative += p;
-                    prior.cumulative_theta.push(cumulative);
+            bits.clear();
+            bits.extend(counts.iter().map(|c| c.to_bits()));
+            let row = match rows.get(bits.as_slice()) {
+                Some(&row) => row,
+                None => {
+                    let row = prior.push_row(&counts);
+                    rows.insert(bits.clone(), row);
+                    row
                 }
-                prior.alpha.extend_from_slice(&counts);
-                next_row
-            });
+            };
             prior.row_of.push(row);
         }
         prior
+    }
+
+    fn empty(n_states: usize, n_actions: usize) -> Self {
+        ExplorationPrior {
+            n_actions,
+            row_of: Vec::with_capacity(n_states),
+            alpha: Vec::new(),
+            cumulative_theta: Vec::new(),
+        }
+    }
+
+    /// Adds a distinct row of counts; its index.
+    fn push_row(&mut self, counts: &[f64]) -> u32 {
+        let row = (self.alpha.len() / self.n_actions) as u32;
+        let mut cumulative = 0.0;
+        for p in mean(counts) {
+            cumulative += p;
+            self.cumulative_theta.push(cumulative);
+        }
+        self.alpha.extend_from_slice(counts);
+        row
     }
 
     pub fn n_states(&self) -> usize {
