@@ -269,10 +269,8 @@ fn get_priors(
     }
 }
 
-fn explore(mut client: PriorsClient<Channel>) -> impl Future<Output = ()> + Send + 'static {
-    async move {
-        client.explore(explore_request()).await.unwrap();
-    }
+async fn explore(mut client: PriorsClient<Channel>) {
+    client.explore(explore_request()).await.unwrap();
 }
 
 /// A durable submit of a fresh policy of `entries` entries.
