@@ -15,6 +15,7 @@ pub use seed::derive_seed;
 pub use sources::PriorSource;
 pub use stats::{Point, Series, mean_and_std};
 
+use std::borrow::Cow;
 use std::ops::ControlFlow;
 use std::sync::Arc;
 
@@ -228,7 +229,7 @@ pub fn execute(
 ) -> Result<RunOutcome, RunError> {
     spec.validate()?;
     let base = base_prior(spec, stored)?;
-    let mut accumulated: Vec<PriorTable> = vec![base; spec.repeats];
+    let mut accumulated: Vec<Cow<PriorTable>> = vec![base; spec.repeats];
     let fixed = Layout::fixed();
     let mut outcome = RunOutcome {
         tasks: Vec::new(),
@@ -347,6 +348,7 @@ pub fn execute(
                     Accumulate::Learned => policies[repeat].clone(),
                 };
                 table
+                    .to_mut()
                     .add_policy(&entries, 1.0)
                     .expect("policies of the factory are valid");
             }
@@ -357,7 +359,12 @@ pub fn execute(
 
 /// The prior every repeat starts from: the stored snapshot, which must be
 /// the factory's, or the uniform one.
-fn base_prior(spec: &RunSpec, stored: Option<&PriorTable>) -> Result<PriorTable, RunError> {
+/// The prior a run starts from; borrowed until a lifelong run adds to it,
+/// since a stored table can be large.
+fn base_prior<'a>(
+    spec: &RunSpec,
+    stored: Option<&'a PriorTable>,
+) -> Result<Cow<'a, PriorTable>, RunError> {
     match (spec.prior, stored) {
         (PriorChoice::Stored { .. }, None) => {
             Err(invalid("prior", "a stored prior needs a domain snapshot"))
@@ -371,11 +378,11 @@ fn base_prior(spec: &RunSpec, stored: Option<&PriorTable>) -> Result<PriorTable,
                 ),
             ))
         }
-        (PriorChoice::Stored { .. }, Some(table)) => Ok(table.clone()),
-        _ => Ok(
+        (PriorChoice::Stored { .. }, Some(table)) => Ok(Cow::Borrowed(table)),
+        _ => Ok(Cow::Owned(
             PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(spec.pseudocount))
                 .expect("pseudocount validated"),
-        ),
+        )),
     }
 }
 
