@@ -4,7 +4,8 @@ use std::sync::Arc;
 
 use action_priors::engine::domain::{FactoryTask, KeyScheme, Layout, Task};
 use action_priors::engine::learner::{
-    ExplorationDraw, Observation, OnlineConfig, OnlineError, OnlineQsap, Schedule, TieBreak,
+    CommitRule, Decision, ExplorationDraw, Observation, OnlineConfig, OnlineError, OnlineQsap,
+    Schedule, TieBreak,
 };
 use action_priors::engine::mdp::StateId;
 use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
@@ -36,6 +37,7 @@ fn step(state: Key, reward: f64, terminal: bool) -> Observation {
         observation: None,
         reward,
         terminal,
+        truncated: false,
         allowed: None,
     }
 }
@@ -184,7 +186,7 @@ fn the_committed_policy_is_keyed_by_observation() {
     };
     learner.step(observed(0)).unwrap();
     learner.step(observed(1)).unwrap();
-    let policy = learner.greedy_policy();
+    let policy = learner.greedy_policy(CommitRule::VISITED);
     assert_eq!(policy.len(), 2);
     assert!(
         policy
@@ -198,7 +200,202 @@ fn terminal_states_are_left_out_of_the_committed_policy() {
     let mut learner = OnlineQsap::new(config(), uniform_prior(2), 3).unwrap();
     learner.step(step(Key::new(vec![0]), 0.0, false)).unwrap();
     learner.step(step(Key::new(vec![1]), 1.0, true)).unwrap();
-    let policy = learner.greedy_policy();
+    let policy = learner.greedy_policy(CommitRule::VISITED);
     assert_eq!(policy.len(), 1);
     assert_eq!(policy[0].0, Key::new(vec![0]));
+}
+
+fn truncated(state: Key, reward: f64) -> Observation {
+    Observation {
+        truncated: true,
+        ..step(state, reward, false)
+    }
+}
+
+/// A learner with Q at 1 everywhere, learning rate 1 and gamma 0.5: one
+/// update sets Q(s, a) to the reward plus half the next state's value.
+fn exact_learner() -> OnlineQsap {
+    let config = OnlineConfig {
+        learning_rate: Schedule::Constant(1.0),
+        gamma: 0.5,
+        initial_q: 1.0,
+        ..config()
+    };
+    OnlineQsap::new(config, uniform_prior(2), 3).unwrap()
+}
+
+#[test]
+fn a_truncated_step_bootstraps_from_the_state_it_cut_and_a_terminal_one_does_not() {
+    for (last, expected, truncated) in [
+        (truncated(Key::new(vec![1]), 2.0), 2.5, true),
+        (step(Key::new(vec![1]), 2.0, true), 2.0, false),
+    ] {
+        let mut learner = exact_learner();
+        let first = learner.step(step(Key::new(vec![0]), 0.0, false)).unwrap();
+        let end = learner.step(last).unwrap();
+        let action = first.action.unwrap();
+        assert_eq!(
+            learner.q_values(&Key::new(vec![0])).unwrap()[action],
+            expected
+        );
+        let episode = end.finished_episode.unwrap();
+        assert_eq!((episode.steps, episode.total_reward), (1, 2.0));
+        assert_eq!(episode.capped, truncated);
+        assert_eq!(end.action, None);
+    }
+}
+
+#[test]
+fn terminal_wins_over_truncated_when_both_are_set() {
+    let mut learner = exact_learner();
+    let first = learner.step(step(Key::new(vec![0]), 0.0, false)).unwrap();
+    let end = learner
+        .step(Observation {
+            terminal: true,
+            ..truncated(Key::new(vec![1]), 2.0)
+        })
+        .unwrap();
+    assert_eq!(
+        learner.q_values(&Key::new(vec![0])).unwrap()[first.action.unwrap()],
+        2.0
+    );
+    assert!(!end.finished_episode.unwrap().capped);
+}
+
+/// Two environments on a chain 0 -> 1 -> 2 (terminal), stepped together.
+fn chain_batch(position: [i64; 2]) -> Vec<(usize, Observation)> {
+    position
+        .iter()
+        .enumerate()
+        .map(|(environment, &p)| (environment, step(Key::new(vec![p]), -1.0, p == 2)))
+        .collect()
+}
+
+#[test]
+fn each_environment_of_a_vector_learner_keeps_its_own_episode() {
+    let mut learner = OnlineQsap::vector(config(), uniform_prior(2), 5, 2).unwrap();
+    // Environment 1 starts one step behind environment 0.
+    learner
+        .step_batch(&[(0, step(Key::new(vec![0]), 0.0, false))])
+        .unwrap();
+    for position in [[1, 0], [2, 1]] {
+        let decisions = learner.step_batch(&chain_batch(position)).unwrap();
+        assert_eq!(decisions.len(), 2);
+    }
+    let decisions = learner.step_batch(&chain_batch([0, 2])).unwrap();
+    let ended: Vec<_> = decisions.iter().map(|d| d.finished_episode).collect();
+    assert!(ended[0].is_none() && decisions[0].action.is_some());
+    let episode = ended[1].expect("environment 1 reached the end");
+    assert_eq!((episode.steps, episode.total_reward), (2, -2.0));
+    assert_eq!(learner.episodes_done(), 2);
+    assert_eq!(learner.environment_count(), 2);
+}
+
+#[test]
+fn the_same_batches_with_the_same_seed_make_the_same_decisions() {
+    let run = |seed| {
+        let mut learner = OnlineQsap::vector(config(), uniform_prior(3), seed, 2).unwrap();
+        (0..200)
+            .flat_map(|i| {
+                learner
+                    .step_batch(&chain_batch([i % 3, (i + 1) % 3]))
+                    .unwrap()
+            })
+            .collect::<Vec<Decision>>()
+    };
+    assert_eq!(run(9), run(9));
+    assert_ne!(run(9), run(10));
+}
+
+#[test]
+fn one_environment_stepped_in_batches_of_one_is_the_single_environment_learner() {
+    let observations: Vec<Observation> = (0..300)
+        .map(|i| step(Key::new(vec![i % 4]), -1.0, i % 4 == 3))
+        .collect();
+    let mut single = OnlineQsap::new(config(), uniform_prior(3), 4).unwrap();
+    let mut batched = OnlineQsap::vector(config(), uniform_prior(3), 4, 1).unwrap();
+    for observation in observations {
+        let alone = single.step(observation.clone()).unwrap();
+        assert_eq!(batched.step_batch(&[(0, observation)]).unwrap(), [alone]);
+    }
+}
+
+#[test]
+fn a_batch_with_a_bad_step_is_rejected_whole_naming_the_step() {
+    let config = OnlineConfig {
+        max_states: 2,
+        ..config()
+    };
+    let mut learner = OnlineQsap::vector(config, uniform_prior(2), 3, 2).unwrap();
+    let good = (0, step(Key::new(vec![0]), 0.0, false));
+    let cases = [
+        (
+            vec![good.clone(), (1, step(Key::new(vec![1]), f64::NAN, false))],
+            1,
+        ),
+        (
+            vec![good.clone(), (0, step(Key::new(vec![1]), 0.0, false))],
+            1,
+        ),
+        (vec![(2, step(Key::new(vec![1]), 0.0, false))], 0),
+        (
+            vec![good.clone(), (1, step(Key::new(vec![0]), 0.0, false))],
+            usize::MAX,
+        ),
+    ];
+    for (batch, bad) in cases {
+        match learner.step_batch(&batch) {
+            Err(OnlineError::InBatch { index, .. }) => assert_eq!(index, bad),
+            Ok(_) => assert_eq!(bad, usize::MAX, "only the last batch is good"),
+            Err(other) => panic!("{other:?}"),
+        }
+    }
+    // The good batch added state 0 only; two new states would pass the limit.
+    assert_eq!(learner.state_count(), 1);
+    let two_new = [
+        (0, step(Key::new(vec![1]), 0.0, false)),
+        (1, step(Key::new(vec![2]), 0.0, false)),
+    ];
+    assert!(matches!(
+        learner.step_batch(&two_new),
+        Err(OnlineError::InBatch { index: 1, source }) if *source == OnlineError::TooManyStates(2)
+    ));
+    assert_eq!(learner.state_count(), 1);
+}
+
+#[test]
+fn the_commit_rule_leaves_out_rarely_visited_and_undecided_states() {
+    let mut learner = exact_learner();
+    // State 0 is acted in three times, each leading to the terminal state 9
+    // with reward 0: every action tried drops below the untried ones' 1.
+    for _ in 0..3 {
+        learner.step(step(Key::new(vec![0]), 0.0, false)).unwrap();
+        learner.step(step(Key::new(vec![9]), 0.0, true)).unwrap();
+    }
+    // State 1 is acted in once and its episode never ends: its Q values are
+    // still tied.
+    learner.step(step(Key::new(vec![1]), 0.0, false)).unwrap();
+    let keys = |rule| -> Vec<Key> {
+        learner
+            .greedy_policy(rule)
+            .into_iter()
+            .map(|(key, _)| key)
+            .collect()
+    };
+    let (zero, one) = (Key::new(vec![0]), Key::new(vec![1]));
+    assert_eq!(keys(CommitRule::VISITED), [zero.clone(), one.clone()]);
+    let decided = CommitRule {
+        decided: true,
+        ..CommitRule::VISITED
+    };
+    let tied = learner.q_values(&zero).unwrap().iter().all(|&q| q == 0.0);
+    assert_eq!(
+        keys(decided),
+        if tied { vec![] } else { vec![zero.clone()] }
+    );
+    let visited_twice = CommitRule {
+        min_visits: 2,
+        ..CommitRule::VISITED
+    };
+    assert_eq!(keys(visited_twice), [zero]);
 }

@@ -9,7 +9,7 @@ mod online;
 mod schedule;
 
 pub use exploration::ExplorationPrior;
-pub use online::{Decision, Observation, OnlineConfig, OnlineError, OnlineQsap};
+pub use online::{CommitRule, Decision, Observation, OnlineConfig, OnlineError, OnlineQsap};
 pub use schedule::Schedule;
 
 use std::ops::ControlFlow;

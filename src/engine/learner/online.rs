@@ -1,8 +1,9 @@
-//! epsilon-QSAP against an environment that the caller steps (a robot, a
-//! client's simulator): states arrive one at a time as keys, and the Q table
-//! grows as new ones are seen.
+//! epsilon-QSAP against environments that the caller steps (a robot, a
+//! client's simulator, a vector of simulators): states arrive as keys, and the
+//! Q table grows as new ones are seen. N environments of one task share one Q
+//! table, one prior and one random stream; each keeps its own episode.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
 use rand::{Rng, SeedableRng};
@@ -49,8 +50,13 @@ pub struct Observation {
     pub observation: Option<Key>,
     /// The reward of the previous action (ignored at an episode's first step).
     pub reward: f64,
-    /// The previous action ended the episode in this state.
+    /// The previous action ended the episode in this state (Gymnasium's
+    /// `terminated`): the state has no future value.
     pub terminal: bool,
+    /// Something outside the task (a time limit) cut the episode here
+    /// (Gymnasium's `truncated`): the update still bootstraps from the
+    /// state's value. `terminal` wins when both are set.
+    pub truncated: bool,
     /// The actions allowed here; all when absent.
     pub allowed: Option<Vec<bool>>,
 }
@@ -58,9 +64,9 @@ pub struct Observation {
 /// The learner's answer to one step.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Decision {
-    /// The action to take; None when the step was terminal.
+    /// The action to take; None when the step ended the episode.
     pub action: Option<usize>,
-    /// The distribution the action was drawn from (empty when terminal).
+    /// The distribution the action was drawn from (empty when the episode ended).
     pub pmf: Vec<f64>,
     /// The episode that this step ended, if it did.
     pub finished_episode: Option<EpisodeStats>,
@@ -81,6 +87,55 @@ pub enum OnlineError {
     EmptyMask,
     #[error("the session already holds its limit of {0} state keys")]
     TooManyStates(usize),
+    #[error("environment {index} does not exist: the learner steps {count}")]
+    NoSuchEnvironment { index: usize, count: usize },
+    #[error("environment {0} appears twice in one batch of steps")]
+    RepeatedEnvironment(usize),
+    #[error("step {index}: {source}")]
+    InBatch {
+        index: usize,
+        source: Box<OnlineError>,
+    },
+}
+
+/// Which states a learner's greedy policy covers when it is committed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CommitRule {
+    /// Only states an action was chosen in at least this many times (at
+    /// least 1: a terminal state has no policy).
+    pub min_visits: u64,
+    /// Only states whose Q values are not all tied: at a state where
+    /// learning has not yet told the actions apart, the greedy policy is
+    /// every action, which flattens the prior it is counted into.
+    pub decided: bool,
+}
+
+impl CommitRule {
+    /// Every state an action was chosen in: what sessions committed first.
+    pub const VISITED: CommitRule = CommitRule {
+        min_visits: 1,
+        decided: false,
+    };
+}
+
+/// One environment's place in its episode.
+#[derive(Clone, Debug)]
+struct Environment {
+    previous: Option<(StateId, usize)>,
+    current: EpisodeStats,
+}
+
+impl Environment {
+    fn new() -> Self {
+        Environment {
+            previous: None,
+            current: EpisodeStats {
+                total_reward: 0.0,
+                steps: 0,
+                capped: false,
+            },
+        }
+    }
 }
 
 /// epsilon-QSAP over keys, exploring with a snapshot of a domain's prior.
@@ -92,19 +147,31 @@ pub struct OnlineQsap {
     states: HashMap<Key, StateId>,
     /// The prior key each state was last seen with, for the committed policy.
     observations: Vec<Key>,
-    /// Whether an action was chosen at each state: terminal states never are,
-    /// and have no policy to commit.
-    acted: Vec<bool>,
-    previous: Option<(StateId, usize)>,
+    /// How many times an action was chosen at each state: terminal states
+    /// never are, and have no policy to commit.
+    visits: Vec<u64>,
+    environments: Vec<Environment>,
+    /// Episodes ended by any environment: the schedules' clock.
     episode: usize,
-    current: EpisodeStats,
 }
 
 impl OnlineQsap {
+    /// A learner stepped by one environment.
     pub fn new(
         config: OnlineConfig,
         prior: Arc<PriorTable>,
         seed: u64,
+    ) -> Result<Self, LearnerError> {
+        Self::vector(config, prior, seed, 1)
+    }
+
+    /// A learner stepped by `environments` environments of one task (at
+    /// least 1), each with its own episode.
+    pub fn vector(
+        config: OnlineConfig,
+        prior: Arc<PriorTable>,
+        seed: u64,
+        environments: usize,
     ) -> Result<Self, LearnerError> {
         config.validate()?;
         let n_actions = prior.n_actions();
@@ -115,15 +182,14 @@ impl OnlineQsap {
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
             states: HashMap::new(),
             observations: Vec::new(),
-            acted: Vec::new(),
-            previous: None,
+            visits: Vec::new(),
+            environments: vec![Environment::new(); environments.max(1)],
             episode: 0,
-            current: EpisodeStats {
-                total_reward: 0.0,
-                steps: 0,
-                capped: false,
-            },
         })
+    }
+
+    pub fn environment_count(&self) -> usize {
+        self.environments.len()
     }
 
     pub fn n_actions(&self) -> usize {
@@ -138,16 +204,61 @@ impl OnlineQsap {
         self.states.len()
     }
 
-    /// Learns from the previous action's outcome, then chooses the next action.
-    /// A rejected step changes nothing.
+    /// Learns from environment 0's previous action, then chooses its next
+    /// action. A rejected step changes nothing.
     pub fn step(&mut self, step: Observation) -> Result<Decision, OnlineError> {
         self.check(&step)?;
+        if !self.states.contains_key(&step.state) {
+            self.room_for(1)?;
+        }
+        Ok(self.apply(0, &step))
+    }
+
+    /// One step of each of several environments (distinct indices), applied
+    /// in the order given: the same batches in the same order with the same
+    /// seed make the same decisions. A batch with any rejected step changes
+    /// nothing; the error names the step.
+    pub fn step_batch(
+        &mut self,
+        steps: &[(usize, Observation)],
+    ) -> Result<Vec<Decision>, OnlineError> {
+        let mut seen = vec![false; self.environments.len()];
+        let mut new_states = HashSet::new();
+        for (index, (environment, step)) in steps.iter().enumerate() {
+            let in_batch = |source| OnlineError::InBatch {
+                index,
+                source: Box::new(source),
+            };
+            let slot = seen
+                .get_mut(*environment)
+                .ok_or(OnlineError::NoSuchEnvironment {
+                    index: *environment,
+                    count: self.environments.len(),
+                })
+                .map_err(in_batch)?;
+            if std::mem::replace(slot, true) {
+                return Err(in_batch(OnlineError::RepeatedEnvironment(*environment)));
+            }
+            self.check(step).map_err(in_batch)?;
+            if !self.states.contains_key(&step.state) && new_states.insert(&step.state) {
+                self.room_for(new_states.len()).map_err(in_batch)?;
+            }
+        }
+        Ok(steps
+            .iter()
+            .map(|(environment, step)| self.apply(*environment, step))
+            .collect())
+    }
+
+    fn apply(&mut self, environment: usize, step: &Observation) -> Decision {
         let state = self.intern(
             &step.state,
             step.observation.as_ref().unwrap_or(&step.state),
         );
         let learning_rate = self.config.learning_rate.at(self.episode);
-        if let Some((previous, action)) = self.previous.take() {
+        let ends = step.terminal || step.truncated;
+        let env = &mut self.environments[environment];
+        if let Some((previous, action)) = env.previous.take() {
             let future = (!step.terminal).then_some(state);
             self.q.update(
                 previous,
@@ -157,34 +268,28 @@ impl OnlineQsap {
                 self.config.gamma,
                 learning_rate,
             );
-            self.current.total_reward += step.reward;
-            self.current.steps += 1;
+            env.current.total_reward += step.reward;
+            env.current.steps += 1;
         }
-        if step.terminal {
-            let finished = std::mem::replace(
-                &mut self.current,
-                EpisodeStats {
-                    total_reward: 0.0,
-                    steps: 0,
-                    capped: false,
-                },
-            );
+        if ends {
+            let mut finished = std::mem::replace(&mut env.current, Environment::new().current);
+            finished.capped = !step.terminal;
             self.episode += 1;
-            return Ok(Decision {
+            return Decision {
                 action: None,
                 pmf: Vec::new(),
                 finished_episode: Some(finished),
-            });
+            };
         }
         let pmf = self.pmf(state, step.allowed.as_deref());
-        self.acted[state as usize] = true;
+        self.visits[state as usize] += 1;
         let action = draw(&pmf, &mut self.rng);
-        self.previous = Some((state, action));
-        Ok(Decision {
+        self.environments[environment].previous = Some((state, action));
+        Decision {
             action: Some(action),
             pmf,
             finished_episode: None,
-        })
+        }
     }
 
     fn check(&self, step: &Observation) -> Result<(), OnlineError> {
@@ -212,22 +317,30 @@ impl OnlineQsap {
                 return Err(OnlineError::EmptyMask);
             }
         }
-        if !self.states.contains_key(&step.state) && self.states.len() >= self.config.max_states {
+        Ok(())
+    }
+
+    /// Whether the Q table may grow by `new` states.
+    fn room_for(&self, new: usize) -> Result<(), OnlineError> {
+        if self.states.len() + new > self.config.max_states {
             return Err(OnlineError::TooManyStates(self.config.max_states));
         }
         Ok(())
     }
 
     fn intern(&mut self, state: &Key, observation: &Key) -> StateId {
-        let next = self.states.len() as StateId;
-        let id = *self.states.entry(state.clone()).or_insert(next);
-        if id == next {
-            self.q.grow(self.states.len(), self.config.initial_q);
-            self.observations.push(observation.clone());
-            self.acted.push(false);
-        } else {
-            self.observations[id as usize] = observation.clone();
+        if let Some(&id) = self.states.get(state) {
+            // Clones only when the observation of a known state changed.
+            if &self.observations[id as usize] != observation {
+                self.observations[id as usize] = observation.clone();
+            }
+            return id;
         }
+        let id = self.states.len() as StateId;
+        self.states.insert(state.clone(), id);
+        self.q.grow(self.states.len(), self.config.initial_q);
+        self.observations.push(observation.clone());
+        self.visits.push(0);
         id
     }
 
@@ -261,29 +374,26 @@ impl OnlineQsap {
         pmf
     }
 
+    /// Q(s, .) at a state seen before.
+    pub fn q_values(&self, state: &Key) -> Option<&[f64]> {
+        self.states.get(state).map(|&id| self.q.row(id))
+    }
+
     /// The greedy actions at a state seen before.
     pub fn greedy_actions(&self, state: &Key) -> Option<Vec<usize>> {
         self.states.get(state).map(|&id| self.q.greedy_actions(id))
     }
 
-    /// The greedy policy over every state an action was chosen in, keyed as
-    /// the prior is (by observation where one was given): what a session
-    /// commits.
-    pub fn greedy_policy(&self) -> Vec<(Key, Vec<usize>)> {
-        let mut ids: Vec<StateId> = self
-            .states
-            .values()
-            .copied()
-            .filter(|&id| self.acted[id as usize])
-            .collect();
-        ids.sort_unstable();
-        ids.into_iter()
-            .map(|id| {
-                (
-                    self.observations[id as usize].clone(),
-                    self.q.greedy_actions(id),
-                )
-            })
+    /// The greedy policy over the states `rule` admits, in the order they
+    /// were first seen, keyed as the prior is (by observation where one was
+    /// given): what a session commits.
+    pub fn greedy_policy(&self, rule: CommitRule) -> Vec<(Key, Vec<usize>)> {
+        let n = self.n_actions();
+        (0..self.visits.len() as StateId)
+            .filter(|&id| self.visits[id as usize] >= rule.min_visits.max(1))
+            .map(|id| (id, self.q.greedy_actions(id)))
+            .filter(|(_, greedy)| !rule.decided || greedy.len() < n)
+            .map(|(id, greedy)| (self.observations[id as usize].clone(), greedy))
             .collect()
     }
 }

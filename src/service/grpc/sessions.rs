@@ -18,14 +18,14 @@ use super::proto::session_response::Kind as Reply;
 use super::proto::sessions_server::{Sessions, SessionsServer};
 use super::proto::{
     SessionClosed, SessionCommit, SessionOpen, SessionOpened, SessionRequest, SessionResponse,
-    SessionStep,
+    SessionStep, SessionSteps,
 };
 use super::{blocking, convert};
-use crate::engine::learner::OnlineQsap;
+use crate::engine::learner::{CommitRule, OnlineQsap};
 use crate::service::config::ServeSettings;
 use crate::service::metrics;
 use crate::service::model::{CommitPlan, DomainName, DomainSpec};
-use crate::service::store::PriorStore;
+use crate::service::store::{PriorStore, StoreError};
 
 const SERVICE: &str = <SessionsServer<SessionsService> as NamedService>::NAME;
 
@@ -162,6 +162,8 @@ struct Learning {
     spec: DomainSpec,
     learner: OnlineQsap,
     commit: Option<CommitPlan>,
+    commit_rule: CommitRule,
+    /// Environment steps, over every environment.
     steps: u64,
     committed: bool,
 }
@@ -191,7 +193,9 @@ impl Session {
     async fn serve(&mut self, requests: &mut Streaming<SessionRequest>) -> Result<(), Status> {
         match self.next(requests).await? {
             Some(Kind::Open(open)) => self.open(open).await?,
-            Some(Kind::Step(_) | Kind::Close(_)) => return Err(SessionError::NotOpen.into()),
+            Some(Kind::Step(_) | Kind::Steps(_) | Kind::Close(_)) => {
+                return Err(SessionError::NotOpen.into());
+            }
             None => {
                 self.end = End::HalfClosed;
                 return Ok(());
@@ -203,14 +207,19 @@ impl Session {
                     let reply = self.step(step)?;
                     self.send(reply).await?;
                 }
+                Some(Kind::Steps(steps)) => {
+                    let reply = self.steps(steps)?;
+                    self.send(reply).await?;
+                }
                 Some(Kind::Open(_)) => return Err(SessionError::AlreadyOpen.into()),
-                Some(Kind::Close(_)) => break End::Closed,
-                None => break End::HalfClosed,
+                Some(Kind::Close(close)) => break (End::Closed, close.return_policy),
+                None => break (End::HalfClosed, false),
             }
         };
+        let (end, return_policy) = end;
         // Only an explicit close commits: a stream that merely ends may be a
         // client that gave up (a cancelled call can look like a half-close).
-        self.close(end == End::Closed).await?;
+        self.close(end == End::Closed, return_policy).await?;
         self.end = end;
         Ok(())
     }
@@ -264,7 +273,8 @@ impl Session {
         let domain = opening.domain.clone();
         let (record, prior) = blocking(move || Ok(store.snapshot(&domain)?)).await?;
         let seed = opening.seed.unwrap_or_else(rand::random);
-        let learner = OnlineQsap::new(opening.config, Arc::new(prior), seed)?;
+        let learner =
+            OnlineQsap::vector(opening.config, Arc::new(prior), seed, opening.environments)?;
         let opened = SessionOpened {
             session_id: self.id.clone(),
             domain_version: record.version,
@@ -276,6 +286,7 @@ impl Session {
             spec: record.spec,
             learner,
             commit: opening.commit,
+            commit_rule: opening.commit_rule,
             steps: 0,
             committed: false,
         });
@@ -291,9 +302,28 @@ impl Session {
             .ok_or_else(|| SessionError::NoDecision.into())
     }
 
-    /// Commits the greedy policy if the open asked for it, then says goodbye.
-    async fn close(&mut self, commit_if_asked: bool) -> Result<(), Status> {
+    fn steps(&mut self, steps: SessionSteps) -> Result<Reply, Status> {
         let learning = self.learning.as_mut().ok_or(SessionError::NotOpen)?;
+        let with_pmfs = steps.with_pmfs;
+        let batch = convert::sessions::batch(steps, &learning.spec)?;
+        let decisions = learning.learner.step_batch(&batch)?;
+        learning.steps += batch.len() as u64;
+        Ok(Reply::Actions(convert::sessions::actions_response(
+            decisions,
+            batch.iter().map(|(environment, _)| *environment),
+            learning.learner.episodes_done(),
+            learning.learner.n_actions(),
+            with_pmfs,
+        )))
+    }
+
+    /// Commits the greedy policy if the open asked for it, then says goodbye
+    /// (with the policy when asked: then a refused commit is reported, not
+    /// an error).
+    async fn close(&mut self, commit_if_asked: bool, return_policy: bool) -> Result<(), Status> {
+        let learning = self.learning.as_mut().ok_or(SessionError::NotOpen)?;
+        let policy = learning.learner.greedy_policy(learning.commit_rule);
+        let mut commit_refused = String::new();
         let commit = match learning.commit.clone().filter(|_| commit_if_asked) {
             None => None,
             Some(plan) => {
@@ -301,25 +331,34 @@ impl Session {
                     return Err(SessionError::NothingToCommit.into());
                 }
                 let policy_id = plan.policy_id.clone();
-                let policy = learning.learner.greedy_policy();
-                let (store, domain, spec) = (
+                let (store, domain, spec, policy) = (
                     self.store.clone(),
                     learning.domain.clone(),
                     learning.spec.clone(),
+                    policy.clone(),
                 );
                 let outcome = blocking(move || {
                     let submission =
                         convert::sessions::commit_submission(domain, plan, policy, &spec)?;
-                    Ok(store.submit_policy(submission)?)
+                    Ok(store.submit_policy(submission))
                 })
                 .await?;
-                learning.committed = true;
-                Some(SessionCommit {
-                    policy_id,
-                    domain_version: outcome.domain_version,
-                    entries_applied: outcome.entries_applied,
-                    duplicate: outcome.duplicate,
-                })
+                match outcome {
+                    Ok(outcome) => {
+                        learning.committed = true;
+                        Some(SessionCommit {
+                            policy_id,
+                            domain_version: outcome.domain_version,
+                            entries_applied: outcome.entries_applied,
+                            duplicate: outcome.duplicate,
+                        })
+                    }
+                    Err(error @ StoreError::PolicyConflict { .. }) if return_policy => {
+                        commit_refused = error.to_string();
+                        None
+                    }
+                    Err(error) => return Err(error.into()),
+                }
             }
         };
         let closed = SessionClosed {
@@ -328,6 +367,12 @@ impl Session {
             episodes: learning.learner.episodes_done() as u64,
             states: learning.learner.state_count() as u64,
             commit,
+            policy: if return_policy {
+                convert::sessions::policy_entries(policy)
+            } else {
+                Vec::new()
+            },
+            commit_refused,
         };
         self.send(Reply::Closed(closed)).await
     }

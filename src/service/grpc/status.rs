@@ -56,7 +56,8 @@ impl From<LearnerError> for Status {
     }
 }
 
-/// A rejected session step, naming the field of `SessionStep` at fault.
+/// A rejected session step, naming the field of `SessionStep` (or, for a
+/// vector step, the entry of `SessionSteps`) at fault.
 impl From<OnlineError> for Status {
     fn from(error: OnlineError) -> Self {
         match &error {
@@ -67,6 +68,25 @@ impl From<OnlineError> for Status {
             }
             OnlineError::TooManyStates(_) => {
                 Status::resource_exhausted(format!("step.state: {error} (--max-session-keys)"))
+            }
+            OnlineError::NoSuchEnvironment { .. } | OnlineError::RepeatedEnvironment(_) => {
+                Status::invalid_argument(format!("steps.environments: {error}"))
+            }
+            OnlineError::InBatch { index, source } => {
+                let column = match source.as_ref() {
+                    OnlineError::Key { field, .. } => format!("{field}s"),
+                    OnlineError::Reward(_) => "rewards".into(),
+                    OnlineError::MaskLength { .. } | OnlineError::EmptyMask => "allowed".into(),
+                    OnlineError::TooManyStates(_) => "states".into(),
+                    _ => "environments".into(),
+                };
+                let message = format!("steps.{column}[{index}]: {source}");
+                match source.as_ref() {
+                    OnlineError::TooManyStates(_) => {
+                        Status::resource_exhausted(format!("{message} (--max-session-keys)"))
+                    }
+                    _ => Status::invalid_argument(message),
+                }
             }
         }
     }

@@ -6,7 +6,7 @@ mod runs;
 
 use serde::{Deserialize, Serialize};
 
-use crate::engine::learner::OnlineConfig;
+use crate::engine::learner::{CommitRule, OnlineConfig};
 pub use runs::{RunDefinition, RunProgress, RunRecord, RunState, TaskCurve};
 
 use crate::engine::prior::{Key, KeyKind, PriorError};
@@ -258,6 +258,10 @@ pub struct SessionOpening {
     pub seed: Option<u64>,
     /// What to submit at the close; None: nothing.
     pub commit: Option<CommitPlan>,
+    /// The environments stepping the session, at least 1.
+    pub environments: usize,
+    /// Which states the greedy policy covers at the close.
+    pub commit_rule: CommitRule,
 }
 
 /// The policy a session submits when it closes.

@@ -2,12 +2,16 @@
 
 use super::learning;
 use super::priors::submission;
-use crate::engine::learner::{Decision, Observation};
+use crate::engine::learner::{CommitRule, Decision, EpisodeStats, Observation};
 use crate::engine::prior::{Key, validate_weight};
 use crate::service::grpc::proto;
 use crate::service::model::{
     CommitPlan, DomainName, DomainSpec, PolicySubmission, SessionOpening, ValidationError,
 };
+
+/// The most environments one session steps: a vector environment's N is
+/// rarely above a few hundred, and each holds only its place in an episode.
+pub const MAX_ENVIRONMENTS: u32 = 4096;
 
 /// An open message; a session without a policy id commits as
 /// `session-<session_id>`.
@@ -29,11 +33,23 @@ pub fn session_opening(
         weight,
         label: open.label,
     });
+    if open.environments > MAX_ENVIRONMENTS {
+        return Err(ValidationError::new(
+            "open.environments",
+            format!("at most {MAX_ENVIRONMENTS}, got {}", open.environments),
+        ));
+    }
+    let rule = open.commit_rule.unwrap_or_default();
     Ok(SessionOpening {
         domain,
         config,
         seed: open.seed,
         commit,
+        environments: open.environments.max(1) as usize,
+        commit_rule: CommitRule {
+            min_visits: u64::from(rule.min_visits.max(1)),
+            decided: rule.decided,
+        },
     })
 }
 
@@ -54,8 +70,120 @@ pub fn observation(
         observation,
         reward: step.reward,
         terminal: step.terminal,
+        truncated: step.truncated,
         allowed: (!step.allowed.is_empty()).then_some(step.allowed),
     })
+}
+
+/// A vector step's columns as one observation per step, each with its
+/// environment; the learner checks environments, rewards and masks.
+pub fn batch(
+    steps: proto::SessionSteps,
+    spec: &DomainSpec,
+) -> Result<Vec<(usize, Observation)>, ValidationError> {
+    let n = steps.rewards.len();
+    let n_actions = spec.actions.len();
+    let column = |field: &str, len: usize, per_step: usize, optional: bool| {
+        if len == n * per_step || (optional && len == 0) {
+            Ok(())
+        } else {
+            Err(ValidationError::new(
+                format!("steps.{field}"),
+                format!("holds {len} values, expected {} ({n} steps)", n * per_step),
+            ))
+        }
+    };
+    let (state_width, observation_width) =
+        (steps.state_width as usize, steps.observation_width as usize);
+    column("states", steps.states.len(), state_width, false)?;
+    column(
+        "observations",
+        steps.observations.len(),
+        observation_width,
+        false,
+    )?;
+    column("environments", steps.environments.len(), 1, true)?;
+    column("terminated", steps.terminated.len(), 1, true)?;
+    column("truncated", steps.truncated.len(), 1, true)?;
+    column("allowed", steps.allowed.len(), n_actions, true)?;
+    let flag = |flags: &[bool], i: usize| flags.get(i).copied().unwrap_or(false);
+    (0..n)
+        .map(|i| {
+            let state = Key(steps.states[i * state_width..(i + 1) * state_width].to_vec());
+            let observation = (observation_width > 0).then(|| {
+                Key(steps.observations[i * observation_width..(i + 1) * observation_width].to_vec())
+            });
+            match &observation {
+                Some(key) => spec.check_key(&format!("steps.observations[{i}]"), key)?,
+                None => spec.check_key(&format!("steps.states[{i}]"), &state)?,
+            }
+            let environment = steps.environments.get(i).map_or(i, |&e| e as usize);
+            let allowed = (!steps.allowed.is_empty())
+                .then(|| steps.allowed[i * n_actions..(i + 1) * n_actions].to_vec());
+            Ok((
+                environment,
+                Observation {
+                    state,
+                    observation,
+                    reward: steps.rewards[i],
+                    terminal: flag(&steps.terminated, i),
+                    truncated: flag(&steps.truncated, i),
+                    allowed,
+                },
+            ))
+        })
+        .collect()
+}
+
+/// The answer to a vector step: its decisions in step order. `episodes_done`
+/// counts the episodes ended after them, theirs included.
+pub fn actions_response(
+    decisions: Vec<Decision>,
+    environments: impl Iterator<Item = usize>,
+    episodes_done: usize,
+    n_actions: usize,
+    with_pmfs: bool,
+) -> proto::SessionActions {
+    let ended = decisions
+        .iter()
+        .filter(|d| d.finished_episode.is_some())
+        .count();
+    let mut first_episode = episodes_done - ended;
+    let mut reply = proto::SessionActions {
+        actions: Vec::with_capacity(decisions.len()),
+        pmfs: Vec::with_capacity(if with_pmfs {
+            decisions.len() * n_actions
+        } else {
+            0
+        }),
+        episodes: Vec::with_capacity(ended),
+    };
+    for (decision, environment) in decisions.into_iter().zip(environments) {
+        reply.actions.push(decision.action.map_or(-1, |a| a as i32));
+        if with_pmfs {
+            match decision.action {
+                Some(_) => reply.pmfs.extend_from_slice(&decision.pmf),
+                None => reply.pmfs.extend(std::iter::repeat_n(0.0, n_actions)),
+            }
+        }
+        if let Some(stats) = decision.finished_episode {
+            reply
+                .episodes
+                .push(episode(first_episode, environment, stats));
+            first_episode += 1;
+        }
+    }
+    reply
+}
+
+fn episode(number: usize, environment: usize, stats: EpisodeStats) -> proto::SessionEpisode {
+    proto::SessionEpisode {
+        episode: number as u64,
+        total_reward: stats.total_reward,
+        steps: stats.steps,
+        environment: environment as u32,
+        truncated: stats.capped,
+    }
 }
 
 /// The reply to a step: its action, or the episode a terminal step ended.
@@ -70,13 +198,21 @@ pub fn step_response(
             action: u32::try_from(action).ok()?,
             pmf: decision.pmf,
         }),
-        (None, Some(episode)) => Kind::Episode(proto::SessionEpisode {
-            episode: episodes_done.checked_sub(1)? as u64,
-            total_reward: episode.total_reward,
-            steps: episode.steps,
-        }),
+        (None, Some(stats)) => Kind::Episode(episode(episodes_done.checked_sub(1)?, 0, stats)),
         (None, None) => return None,
     })
+}
+
+/// A greedy policy as the entries of a SubmitPolicy request.
+pub fn policy_entries(policy: Vec<(Key, Vec<usize>)>) -> Vec<proto::PolicyEntry> {
+    policy
+        .into_iter()
+        .map(|(key, best)| proto::PolicyEntry {
+            key: Some(key.into()),
+            best_actions: best.into_iter().map(|a| a as u32).collect(),
+            q_values: Vec::new(),
+        })
+        .collect()
 }
 
 /// The greedy policy as the SubmitPolicy request that carries it, validated
@@ -88,14 +224,7 @@ pub fn commit_submission(
     policy: Vec<(Key, Vec<usize>)>,
     spec: &DomainSpec,
 ) -> Result<PolicySubmission, ValidationError> {
-    let entries = policy
-        .into_iter()
-        .map(|(key, best)| proto::PolicyEntry {
-            key: Some(key.into()),
-            best_actions: best.into_iter().map(|a| a as u32).collect(),
-            q_values: Vec::new(),
-        })
-        .collect();
+    let entries = policy_entries(policy);
     let request = proto::SubmitPolicyRequest {
         domain: domain.to_string(),
         policy_id: plan.policy_id,
@@ -170,6 +299,8 @@ mod tests {
                     episode: 4,
                     total_reward: -3.0,
                     steps: 2,
+                    environment: 0,
+                    truncated: false,
                 }
             ))
         );
