@@ -4,15 +4,16 @@
 use std::time::Duration;
 
 use action_priors::engine::domain::{Action, FactoryTask, KeyScheme, Layout, Task};
+use action_priors::engine::mdp::StateId;
 use action_priors::engine::solver::value_iteration;
 use action_priors::service::config::ServeSettings;
 use action_priors::service::grpc::proto::session_request::Kind;
 use action_priors::service::grpc::proto::session_response::Kind as Reply;
 use action_priors::service::grpc::proto::sessions_client::SessionsClient;
 use action_priors::service::grpc::proto::{
-    Domain, Key, KeyKind, LearnerSettings, LinearSchedule, PolicyEntry, Schedule, SessionClose,
-    SessionClosed, SessionCommit, SessionOpen, SessionOpened, SessionRequest, SessionResponse,
-    SessionStep, SubmitPolicyRequest, schedule,
+    CommitRule, Domain, Key, KeyKind, LearnerSettings, LinearSchedule, PolicyEntry, Schedule,
+    SessionActions, SessionClose, SessionClosed, SessionCommit, SessionOpen, SessionOpened,
+    SessionRequest, SessionResponse, SessionStep, SessionSteps, SubmitPolicyRequest, schedule,
 };
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
@@ -67,7 +68,11 @@ impl Client {
     }
 
     async fn close(&mut self) -> SessionClosed {
-        match self.call(Kind::Close(SessionClose {})).await.unwrap() {
+        match self
+            .call(Kind::Close(SessionClose::default()))
+            .await
+            .unwrap()
+        {
             Reply::Closed(closed) => closed,
             other => panic!("expected closed, got {other:?}"),
         }
@@ -159,8 +164,11 @@ async fn stepping_on_the_plane() -> (TestApp, Client) {
     (app, client)
 }
 
-#[tokio::test]
-async fn a_client_stepped_session_learns_the_optimal_return_of_a_fixed_factory_task() {
+/// A factory domain keyed by phi3, one single-component task on the fixed
+/// map, and settings that learn it: exploration ends at episode 800, from
+/// then on every episode is greedy; optimistic initial values keep the
+/// greedy episodes exploring what the random ones missed.
+async fn factory_app() -> (TestApp, FactoryTask, LearnerSettings) {
     let scheme = KeyScheme::Phi3;
     let app = spawn_app_with(|_, _| {}).await;
     app.create_domain(Domain {
@@ -178,18 +186,12 @@ async fn a_client_stepped_session_learns_the_optimal_return_of_a_fixed_factory_t
     .await
     .unwrap();
     let task = FactoryTask::new(Layout::fixed(), Task::new(&[2]).unwrap());
-    let mdp = task.mdp();
-    let optimal = value_iteration(mdp, 0.99).optimal_return();
-    // Exploration ends at episode 800; from then on every episode is greedy.
-    // Optimistic initial values keep the greedy episodes exploring what the
-    // random ones missed.
-    let exploring: u32 = 800;
     let settings = LearnerSettings {
         epsilon: Some(Schedule {
             kind: Some(schedule::Kind::Linear(LinearSchedule {
                 start: 0.9,
                 end: 0.0,
-                episodes: exploring,
+                episodes: EXPLORING,
             })),
         }),
         learning_rate: constant(0.5),
@@ -197,6 +199,18 @@ async fn a_client_stepped_session_learns_the_optimal_return_of_a_fixed_factory_t
         initial_q: Some(50.0),
         ..Default::default()
     };
+    (app, task, settings)
+}
+
+const EXPLORING: u32 = 800;
+
+#[tokio::test]
+async fn a_client_stepped_session_learns_the_optimal_return_of_a_fixed_factory_task() {
+    let scheme = KeyScheme::Phi3;
+    let (app, task, settings) = factory_app().await;
+    let mdp = task.mdp();
+    let optimal = value_iteration(mdp, 0.99).optimal_return();
+    let exploring = EXPLORING;
     let (mut client, opened) = Client::open(
         &app,
         SessionOpen {
@@ -343,7 +357,7 @@ async fn closing_with_commit_before_any_step_is_failed_precondition() {
     )
     .await;
     assert_status(
-        client.call(Kind::Close(SessionClose {})).await,
+        client.call(Kind::Close(SessionClose::default())).await,
         Code::FailedPrecondition,
         "nothing to commit",
     );
@@ -558,5 +572,314 @@ async fn an_idle_session_ends_with_deadline_exceeded() {
         client.reply().await,
         Code::DeadlineExceeded,
         "--session-idle-timeout-secs",
+    );
+}
+
+/// Little-endian bytes, as SessionSteps' columns hold values.
+fn ints(values: impl IntoIterator<Item = i64>) -> Vec<u8> {
+    values.into_iter().flat_map(i64::to_le_bytes).collect()
+}
+
+fn floats(values: &[f64]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+fn flags(values: impl IntoIterator<Item = bool>) -> Vec<u8> {
+    values.into_iter().map(u8::from).collect()
+}
+
+/// A SessionActions' actions, and its pmfs as one row per step.
+fn decoded(actions: &SessionActions) -> (Vec<i32>, Vec<Vec<f64>>) {
+    let (chunks, _) = actions.actions.as_chunks::<4>();
+    let (pmfs, _) = actions.pmfs.as_chunks::<8>();
+    let pmfs: Vec<f64> = pmfs.iter().map(|b| f64::from_le_bytes(*b)).collect();
+    (
+        chunks.iter().map(|b| i32::from_le_bytes(*b)).collect(),
+        pmfs.chunks(4).map(<[f64]>::to_vec).collect(),
+    )
+}
+
+/// One lock-step batch of a vector session over the factory task: every
+/// environment's state, reward and whether its last action ended the episode.
+fn factory_steps(task: &FactoryTask, states: &[StateId], rewards: &[f64]) -> SessionSteps {
+    let mdp = task.mdp();
+    let keys = |scheme| ints(states.iter().flat_map(|&s| task.key(s, scheme).0));
+    SessionSteps {
+        state_width: task.key(states[0], KeyScheme::State).0.len() as u32,
+        states: keys(KeyScheme::State),
+        observation_width: task.key(states[0], KeyScheme::Phi3).0.len() as u32,
+        observations: keys(KeyScheme::Phi3),
+        rewards: floats(rewards),
+        terminated: flags(states.iter().map(|&s| mdp.is_terminal(s))),
+        ..Default::default()
+    }
+}
+
+#[tokio::test]
+async fn a_vector_session_of_eight_environments_learns_the_optimal_return_of_a_fixed_factory_task()
+{
+    const N: usize = 8;
+    let (app, task, settings) = factory_app().await;
+    let mdp = task.mdp();
+    let optimal = value_iteration(mdp, 0.99).optimal_return();
+    let (mut client, _) = Client::open(
+        &app,
+        SessionOpen {
+            settings: Some(settings),
+            seed: Some(1),
+            environments: N as u32,
+            ..open("factory")
+        },
+    )
+    .await;
+    let (mut states, mut rewards) = (vec![mdp.start(); N], vec![0.0; N]);
+    let mut greedy_returns = Vec::new();
+    let mut batches = 0;
+    while greedy_returns.last() != Some(&optimal) {
+        batches += 1;
+        assert!(batches < 200_000, "greedy returns {greedy_returns:?}");
+        let reply = client
+            .call(Kind::Steps(factory_steps(&task, &states, &rewards)))
+            .await
+            .unwrap();
+        let Reply::Actions(actions) = reply else {
+            panic!("expected actions, got {reply:?}");
+        };
+        assert!(actions.pmfs.is_empty(), "pmfs only when asked");
+        for episode in &actions.episodes {
+            assert!(!episode.truncated);
+            assert_eq!(mdp.is_terminal(states[episode.environment as usize]), true);
+            if episode.episode >= u64::from(EXPLORING) {
+                greedy_returns.push(episode.total_reward);
+            }
+        }
+        let (chosen, _) = decoded(&actions);
+        assert_eq!(chosen.len(), N);
+        for (i, &action) in chosen.iter().enumerate() {
+            (states[i], rewards[i]) = match usize::try_from(action) {
+                Ok(action) => mdp.step(states[i], action),
+                // The episode ended: the next step is the next episode's first.
+                Err(_) => (mdp.start(), 0.0),
+            };
+        }
+    }
+    let closed = client.close().await;
+    assert!(closed.episodes > u64::from(EXPLORING));
+    assert_eq!(closed.steps, batches * N as u64);
+}
+
+#[tokio::test]
+async fn a_truncated_step_ends_the_episode_and_says_it_was_truncated() {
+    let (_app, mut client) = stepping_on_the_plane().await;
+    let reply = client
+        .step(SessionStep {
+            reward: 2.0,
+            truncated: true,
+            ..step(&[0, 1])
+        })
+        .await
+        .unwrap();
+    let Reply::Episode(episode) = reply else {
+        panic!("expected an episode, got {reply:?}");
+    };
+    assert_eq!((episode.steps, episode.total_reward), (1, 2.0));
+    assert!(episode.truncated);
+    // The next step starts the next episode.
+    assert!(matches!(
+        client.step(step(&[0, 0])).await.unwrap(),
+        Reply::Action(_)
+    ));
+}
+
+fn plane_steps(states: &[i64], environments: &[u32]) -> SessionSteps {
+    SessionSteps {
+        environments: environments.to_vec(),
+        state_width: 2,
+        states: ints(states.iter().flat_map(|&s| [s, 0])),
+        rewards: floats(&vec![-1.0; states.len()]),
+        ..Default::default()
+    }
+}
+
+#[tokio::test]
+async fn a_vector_step_answers_each_environment_and_pmfs_when_asked() {
+    let app = spawn_plane().await;
+    let (mut client, _) = Client::open(
+        &app,
+        SessionOpen {
+            environments: 3,
+            ..open(PLANE)
+        },
+    )
+    .await;
+    let reply = client
+        .call(Kind::Steps(SessionSteps {
+            with_pmfs: true,
+            allowed: flags([[true, true, false, false]; 3].concat()),
+            truncated: flags([false, true, false]),
+            ..plane_steps(&[0, 1, 2], &[2, 0, 1])
+        }))
+        .await
+        .unwrap();
+    let Reply::Actions(actions) = reply else {
+        panic!("expected actions, got {reply:?}");
+    };
+    let (chosen, pmfs) = decoded(&actions);
+    assert_eq!(chosen[1], -1);
+    assert!(chosen.iter().all(|&a| (-1..2).contains(&a)));
+    assert_eq!(pmfs.len(), 3);
+    assert_eq!(pmfs[1], [0.0; 4]);
+    for i in [0, 2] {
+        assert!((pmfs[i].iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        assert!(pmfs[i][chosen[i] as usize] > 0.0);
+    }
+    let [episode] = actions.episodes.as_slice() else {
+        panic!("one episode ended: {:?}", actions.episodes);
+    };
+    // Environment 0's first step ended its episode: nothing was learnt.
+    assert_eq!((episode.environment, episode.steps), (0, 0));
+    assert!(episode.truncated);
+}
+
+#[tokio::test]
+async fn a_vector_step_with_columns_that_disagree_is_invalid_argument_naming_the_column() {
+    let app = spawn_plane().await;
+    let opening = SessionOpen {
+        environments: 2,
+        ..open(PLANE)
+    };
+    let cases = [
+        (
+            SessionSteps {
+                rewards: floats(&[0.0]),
+                ..plane_steps(&[0, 1], &[])
+            },
+            "steps.states",
+        ),
+        (
+            SessionSteps {
+                terminated: flags([true]),
+                ..plane_steps(&[0, 1], &[])
+            },
+            "steps.terminated",
+        ),
+        (plane_steps(&[0, 1], &[0, 2]), "steps.environments[1]"),
+        (plane_steps(&[0, 1], &[1, 1]), "steps.environments[1]"),
+        (
+            SessionSteps {
+                rewards: floats(&[0.0, f64::NAN]),
+                ..plane_steps(&[0, 1], &[])
+            },
+            "steps.rewards[1]",
+        ),
+        (
+            SessionSteps {
+                state_width: 1,
+                states: ints([0, 1]),
+                ..plane_steps(&[0, 1], &[])
+            },
+            "steps.states[0]",
+        ),
+        (
+            SessionSteps {
+                rewards: vec![0; 12],
+                ..plane_steps(&[0, 1], &[])
+            },
+            "steps.rewards",
+        ),
+    ];
+    for (steps, field) in cases {
+        let (mut client, _) = Client::open(&app, opening.clone()).await;
+        assert_status(
+            client.call(Kind::Steps(steps)).await,
+            Code::InvalidArgument,
+            field,
+        );
+    }
+}
+
+#[tokio::test]
+async fn opening_with_too_many_environments_is_invalid_argument() {
+    let app = spawn_plane().await;
+    let mut client = Client::start(&app).await.unwrap();
+    let opening = SessionOpen {
+        environments: 1 << 20,
+        ..open(PLANE)
+    };
+    assert_status(
+        client.call(Kind::Open(opening)).await,
+        Code::InvalidArgument,
+        "open.environments",
+    );
+}
+
+/// A session on the plane that acts at [0, 0] twice and at [0, 1] once.
+async fn plane_session(app: &TestApp, opening: SessionOpen) -> Client {
+    let (mut client, _) = Client::open(app, opening).await;
+    for state in [[0, 0], [0, 0], [0, 1]] {
+        client.step(step(&state)).await.unwrap();
+    }
+    client
+}
+
+#[tokio::test]
+async fn a_commit_rule_of_two_visits_commits_only_the_states_acted_in_twice() {
+    let app = spawn_plane().await;
+    let opening = SessionOpen {
+        commit: true,
+        commit_rule: Some(CommitRule {
+            min_visits: 2,
+            decided: false,
+        }),
+        ..open(PLANE)
+    };
+    let closed = plane_session(&app, opening).await.close().await;
+    assert_eq!(closed.commit.unwrap().entries_applied, 1);
+    let (_, priors) = app.state(PLANE).await;
+    let keys: Vec<Key> = priors.into_iter().filter_map(|p| p.key).collect();
+    assert_eq!(keys, [key(&[0, 0])]);
+}
+
+#[tokio::test]
+async fn a_close_that_asks_for_the_policy_reports_a_refused_commit_and_keeps_the_policy() {
+    let app = spawn_plane().await;
+    app.submit(plane_policy(vec![best(&[7, 7], &[0])]))
+        .await
+        .unwrap();
+    let opening = SessionOpen {
+        commit: true,
+        policy_id: "p".into(),
+        ..open(PLANE)
+    };
+    let mut client = plane_session(&app, opening).await;
+    let reply = client
+        .call(Kind::Close(SessionClose {
+            return_policy: true,
+        }))
+        .await
+        .unwrap();
+    let Reply::Closed(closed) = reply else {
+        panic!("expected closed, got {reply:?}");
+    };
+    assert_eq!(closed.commit, None);
+    assert!(
+        closed.commit_refused.contains("other content"),
+        "{closed:?}"
+    );
+    let keys: Vec<Key> = closed.policy.iter().filter_map(|e| e.key.clone()).collect();
+    assert_eq!(keys, [key(&[0, 0]), key(&[0, 1])]);
+    assert!(closed.policy.iter().all(|e| !e.best_actions.is_empty()));
+    assert_eq!(closed.steps, 3);
+    // Without asking, the same refusal ends the stream with ALREADY_EXISTS.
+    let opening = SessionOpen {
+        commit: true,
+        policy_id: "p".into(),
+        ..open(PLANE)
+    };
+    let mut client = plane_session(&app, opening).await;
+    assert_status(
+        client.call(Kind::Close(SessionClose::default())).await,
+        Code::AlreadyExists,
+        "other content",
     );
 }

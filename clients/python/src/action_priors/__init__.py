@@ -6,7 +6,8 @@
 ...     client.submit_policy("grid", "task-1", best_actions={(0, 0): [1], (0, 1): [1, 3]})
 ...     client.get_priors("grid", [(0, 0)]).probabilities
 
-Sessions (``Client.session``) learn against an environment stepped here;
+Sessions (``Client.session``, ``Client.vector_session``, or ``learn`` over a
+Gymnasium environment) learn against environments stepped here;
 runs (``Client.start_run``, ``watch_run``, ...) learn the factory domains on
 the server.
 """
@@ -42,7 +43,15 @@ from .models import (
     SubmitResult,
     TieBreak,
 )
-from .session import Commit, Session, SessionSummary
+from .session import (
+    Commit,
+    CommitRule,
+    Episode,
+    Session,
+    SessionClosedError,
+    SessionSummary,
+    VectorSession,
+)
 
 __all__ = [
     "ActionPriorsError",
@@ -50,9 +59,11 @@ __all__ = [
     "Cancelled",
     "Client",
     "Commit",
+    "CommitRule",
     "Constant",
     "DataLoss",
     "Domain",
+    "Episode",
     "Exploration",
     "ExplorationDraw",
     "Exponential",
@@ -70,9 +81,11 @@ __all__ = [
     "ResourceExhausted",
     "Schedule",
     "Session",
+    "SessionClosedError",
     "SessionSummary",
     "SubmitResult",
     "TieBreak",
     "Unauthenticated",
     "Unavailable",
+    "VectorSession",
 ]

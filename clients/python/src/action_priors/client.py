@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from types import TracebackType
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import grpc
 import numpy as np
@@ -32,7 +32,8 @@ from .models import (
     SubmitResult,
     key_to_proto,
 )
-from .session import Session
+from .gym import learn
+from .session import CommitRule, Session, VectorSession
 
 __all__ = ["Client"]
 
@@ -286,15 +287,61 @@ class Client:
         policy_id: str = "",
         weight: float | None = None,
         label: str = "",
+        commit_rule: CommitRule | None = None,
     ) -> Session:
         """Opens a learning session exploring with a snapshot of ``domain``'s prior.
 
         With ``commit=True``, closing the session submits its greedy policy
         (keyed by observation) to the domain as ``policy_id`` (default
-        ``session-<id>``) with ``weight`` and ``label``. ``seed`` makes it
-        reproducible. Use it as a context manager; see ``Session``.
+        ``session-<id>``) with ``weight`` and ``label``, over the states
+        ``commit_rule`` admits (default: every state acted in). ``seed``
+        makes it reproducible. Use it as a context manager; see ``Session``.
         """
-        opening = sessions_pb2.SessionOpen(
+        opening = self._opening(
+            domain, settings, seed, commit, policy_id, weight, label, commit_rule, 1
+        )
+        return Session(self._sessions, opening, self._metadata, self.submit_policy)
+
+    def vector_session(
+        self,
+        domain: str,
+        environments: int,
+        *,
+        settings: LearnerSettings | None = None,
+        seed: int | None = None,
+        commit: bool = False,
+        policy_id: str = "",
+        weight: float | None = None,
+        label: str = "",
+        commit_rule: CommitRule | None = None,
+    ) -> VectorSession:
+        """A session stepped by ``environments`` environments at once; see ``VectorSession``.
+
+        The arguments are ``session``'s.
+        """
+        opening = self._opening(
+            domain, settings, seed, commit, policy_id, weight, label, commit_rule, environments
+        )
+        return VectorSession(self._sessions, opening, self._metadata, self.submit_policy)
+
+    def learn(self, env: Any, domain: str, key_fn: Callable[[Any], Any], episodes: int,
+              **options: Any) -> Session | VectorSession:
+        """Learns a Gymnasium ``Env`` or ``VectorEnv`` end to end; see ``action_priors.learn``."""
+        return learn(self, env, domain, key_fn, episodes, **options)  # type: ignore[return-value]
+
+    @staticmethod
+    def _opening(
+        domain: str,
+        settings: LearnerSettings | None,
+        seed: int | None,
+        commit: bool,
+        policy_id: str,
+        weight: float | None,
+        label: str,
+        commit_rule: CommitRule | None,
+        environments: int,
+    ) -> sessions_pb2.SessionOpen:
+        return sessions_pb2.SessionOpen(
             domain=domain,
             settings=None if settings is None else settings.to_proto(),
             seed=seed,
@@ -302,8 +349,9 @@ class Client:
             policy_id=policy_id,
             weight=weight,
             label=label,
+            environments=environments,
+            commit_rule=None if commit_rule is None else commit_rule.to_proto(),
         )
-        return Session(self._sessions, opening, self._metadata)
 
 
 def _q_rows(

@@ -81,58 +81,90 @@ pub fn batch(
     steps: proto::SessionSteps,
     spec: &DomainSpec,
 ) -> Result<Vec<(usize, Observation)>, ValidationError> {
-    let n = steps.rewards.len();
-    let n_actions = spec.actions.len();
-    let column = |field: &str, len: usize, per_step: usize, optional: bool| {
-        if len == n * per_step || (optional && len == 0) {
-            Ok(())
-        } else {
-            Err(ValidationError::new(
-                format!("steps.{field}"),
-                format!("holds {len} values, expected {} ({n} steps)", n * per_step),
-            ))
-        }
-    };
+    let rewards = column::<8>("rewards", &steps.rewards, 1, None)?;
+    let n = rewards.len();
     let (state_width, observation_width) =
         (steps.state_width as usize, steps.observation_width as usize);
-    column("states", steps.states.len(), state_width, false)?;
-    column(
+    let states = column::<8>("states", &steps.states, state_width, Some(n))?;
+    let observations = column::<8>(
         "observations",
-        steps.observations.len(),
+        &steps.observations,
         observation_width,
-        false,
+        Some(n),
     )?;
-    column("environments", steps.environments.len(), 1, true)?;
-    column("terminated", steps.terminated.len(), 1, true)?;
-    column("truncated", steps.truncated.len(), 1, true)?;
-    column("allowed", steps.allowed.len(), n_actions, true)?;
-    let flag = |flags: &[bool], i: usize| flags.get(i).copied().unwrap_or(false);
+    let flags = |field, bytes: &[u8], per_step| -> Result<Vec<bool>, ValidationError> {
+        if bytes.is_empty() {
+            return Ok(Vec::new());
+        }
+        Ok(column::<1>(field, bytes, per_step, Some(n))?
+            .into_iter()
+            .map(|[b]| b != 0)
+            .collect())
+    };
+    let terminated = flags("terminated", &steps.terminated, 1)?;
+    let truncated = flags("truncated", &steps.truncated, 1)?;
+    let n_actions = spec.actions.len();
+    let allowed = flags("allowed", &steps.allowed, n_actions)?;
+    if !steps.environments.is_empty() && steps.environments.len() != n {
+        return Err(ValidationError::new(
+            "steps.environments",
+            format!("holds {} values for {n} steps", steps.environments.len()),
+        ));
+    }
+    let int = |chunk: &[[u8; 8]]| Key(chunk.iter().map(|b| i64::from_le_bytes(*b)).collect());
     (0..n)
         .map(|i| {
-            let state = Key(steps.states[i * state_width..(i + 1) * state_width].to_vec());
-            let observation = (observation_width > 0).then(|| {
-                Key(steps.observations[i * observation_width..(i + 1) * observation_width].to_vec())
-            });
+            let state = int(&states[i * state_width..(i + 1) * state_width]);
+            let observation = (observation_width > 0)
+                .then(|| int(&observations[i * observation_width..(i + 1) * observation_width]));
             match &observation {
                 Some(key) => spec.check_key(&format!("steps.observations[{i}]"), key)?,
                 None => spec.check_key(&format!("steps.states[{i}]"), &state)?,
             }
-            let environment = steps.environments.get(i).map_or(i, |&e| e as usize);
-            let allowed = (!steps.allowed.is_empty())
-                .then(|| steps.allowed[i * n_actions..(i + 1) * n_actions].to_vec());
+            let flag = |flags: &[bool]| flags.get(i).copied().unwrap_or(false);
             Ok((
-                environment,
+                steps.environments.get(i).map_or(i, |&e| e as usize),
                 Observation {
                     state,
                     observation,
-                    reward: steps.rewards[i],
-                    terminal: flag(&steps.terminated, i),
-                    truncated: flag(&steps.truncated, i),
-                    allowed,
+                    reward: f64::from_le_bytes(rewards[i]),
+                    terminal: flag(&terminated),
+                    truncated: flag(&truncated),
+                    allowed: (!allowed.is_empty())
+                        .then(|| allowed[i * n_actions..(i + 1) * n_actions].to_vec()),
                 },
             ))
         })
         .collect()
+}
+
+/// A little-endian column of `SIZE`-byte values, `per_step` of them per step
+/// (its length sets the step count when `steps` is None).
+fn column<const SIZE: usize>(
+    field: &str,
+    bytes: &[u8],
+    per_step: usize,
+    steps: Option<usize>,
+) -> Result<Vec<[u8; SIZE]>, ValidationError> {
+    let error = |expected: String| {
+        ValidationError::new(
+            format!("steps.{field}"),
+            format!("holds {} bytes, expected {expected}", bytes.len()),
+        )
+    };
+    let (values, rest) = bytes.as_chunks::<SIZE>();
+    if !rest.is_empty() {
+        return Err(error(format!("a multiple of {SIZE}")));
+    }
+    if let Some(n) = steps {
+        if values.len() != n * per_step {
+            return Err(error(format!(
+                "{} ({n} steps of {per_step} values of {SIZE} bytes)",
+                n * per_step * SIZE
+            )));
+        }
+    }
+    Ok(values.to_vec())
 }
 
 /// The answer to a vector step: its decisions in step order. `episodes_done`
@@ -150,21 +182,23 @@ pub fn actions_response(
         .count();
     let mut first_episode = episodes_done - ended;
     let mut reply = proto::SessionActions {
-        actions: Vec::with_capacity(decisions.len()),
+        actions: Vec::with_capacity(4 * decisions.len()),
         pmfs: Vec::with_capacity(if with_pmfs {
-            decisions.len() * n_actions
+            8 * decisions.len() * n_actions
         } else {
             0
         }),
         episodes: Vec::with_capacity(ended),
     };
     for (decision, environment) in decisions.into_iter().zip(environments) {
-        reply.actions.push(decision.action.map_or(-1, |a| a as i32));
+        let action = decision.action.map_or(-1, |a| a as i32);
+        reply.actions.extend_from_slice(&action.to_le_bytes());
         if with_pmfs {
-            match decision.action {
-                Some(_) => reply.pmfs.extend_from_slice(&decision.pmf),
-                None => reply.pmfs.extend(std::iter::repeat_n(0.0, n_actions)),
-            }
+            let pmf = match decision.action {
+                Some(_) => decision.pmf,
+                None => vec![0.0; n_actions],
+            };
+            reply.pmfs.extend(pmf.iter().flat_map(|p| p.to_le_bytes()));
         }
         if let Some(stats) = decision.finished_episode {
             reply

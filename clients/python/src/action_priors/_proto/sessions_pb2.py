@@ -23,36 +23,43 @@ _sym_db = _symbol_database.Default()
 
 
 from . import learning_pb2 as actionpriors_dot_v1_dot_learning__pb2
+from . import priors_pb2 as actionpriors_dot_v1_dot_priors__pb2
 from . import types_pb2 as actionpriors_dot_v1_dot_types__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1e\x61\x63tionpriors/v1/sessions.proto\x12\x0f\x61\x63tionpriors.v1\x1a\x1e\x61\x63tionpriors/v1/learning.proto\x1a\x1b\x61\x63tionpriors/v1/types.proto\"\xa4\x01\n\x0eSessionRequest\x12,\n\x04open\x18\x01 \x01(\x0b\x32\x1c.actionpriors.v1.SessionOpenH\x00\x12,\n\x04step\x18\x02 \x01(\x0b\x32\x1c.actionpriors.v1.SessionStepH\x00\x12.\n\x05\x63lose\x18\x03 \x01(\x0b\x32\x1d.actionpriors.v1.SessionCloseH\x00\x42\x06\n\x04kind\"\xbf\x01\n\x0bSessionOpen\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12\x32\n\x08settings\x18\x02 \x01(\x0b\x32 .actionpriors.v1.LearnerSettings\x12\x11\n\x04seed\x18\x03 \x01(\x04H\x00\x88\x01\x01\x12\x0e\n\x06\x63ommit\x18\x04 \x01(\x08\x12\x11\n\tpolicy_id\x18\x05 \x01(\t\x12\x13\n\x06weight\x18\x06 \x01(\x01H\x01\x88\x01\x01\x12\r\n\x05label\x18\x07 \x01(\tB\x07\n\x05_seedB\t\n\x07_weight\"\x90\x01\n\x0bSessionStep\x12#\n\x05state\x18\x01 \x01(\x0b\x32\x14.actionpriors.v1.Key\x12)\n\x0bobservation\x18\x02 \x01(\x0b\x32\x14.actionpriors.v1.Key\x12\x0e\n\x06reward\x18\x03 \x01(\x01\x12\x10\n\x08terminal\x18\x04 \x01(\x08\x12\x0f\n\x07\x61llowed\x18\x05 \x03(\x08\"\x0e\n\x0cSessionClose\"\xe3\x01\n\x0fSessionResponse\x12\x30\n\x06opened\x18\x01 \x01(\x0b\x32\x1e.actionpriors.v1.SessionOpenedH\x00\x12\x30\n\x06\x61\x63tion\x18\x02 \x01(\x0b\x32\x1e.actionpriors.v1.SessionActionH\x00\x12\x32\n\x07\x65pisode\x18\x03 \x01(\x0b\x32\x1f.actionpriors.v1.SessionEpisodeH\x00\x12\x30\n\x06\x63losed\x18\x04 \x01(\x0b\x32\x1e.actionpriors.v1.SessionClosedH\x00\x42\x06\n\x04kind\"Z\n\rSessionOpened\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x16\n\x0e\x64omain_version\x18\x02 \x01(\x04\x12\x0f\n\x07\x61\x63tions\x18\x03 \x03(\t\x12\x0c\n\x04seed\x18\x04 \x01(\x04\",\n\rSessionAction\x12\x0e\n\x06\x61\x63tion\x18\x01 \x01(\r\x12\x0b\n\x03pmf\x18\x02 \x03(\x01\"F\n\x0eSessionEpisode\x12\x0f\n\x07\x65pisode\x18\x01 \x01(\x04\x12\x14\n\x0ctotal_reward\x18\x02 \x01(\x01\x12\r\n\x05steps\x18\x03 \x01(\x04\"\x84\x01\n\rSessionClosed\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05steps\x18\x02 \x01(\x04\x12\x10\n\x08\x65pisodes\x18\x03 \x01(\x04\x12\x0e\n\x06states\x18\x04 \x01(\x04\x12.\n\x06\x63ommit\x18\x05 \x01(\x0b\x32\x1e.actionpriors.v1.SessionCommit\"f\n\rSessionCommit\x12\x11\n\tpolicy_id\x18\x01 \x01(\t\x12\x16\n\x0e\x64omain_version\x18\x02 \x01(\x04\x12\x17\n\x0f\x65ntries_applied\x18\x03 \x01(\x04\x12\x11\n\tduplicate\x18\x04 \x01(\x08\x32Z\n\x08Sessions\x12N\n\x05Learn\x12\x1f.actionpriors.v1.SessionRequest\x1a .actionpriors.v1.SessionResponse(\x01\x30\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1e\x61\x63tionpriors/v1/sessions.proto\x12\x0f\x61\x63tionpriors.v1\x1a\x1e\x61\x63tionpriors/v1/learning.proto\x1a\x1c\x61\x63tionpriors/v1/priors.proto\x1a\x1b\x61\x63tionpriors/v1/types.proto\"\xd4\x01\n\x0eSessionRequest\x12,\n\x04open\x18\x01 \x01(\x0b\x32\x1c.actionpriors.v1.SessionOpenH\x00\x12,\n\x04step\x18\x02 \x01(\x0b\x32\x1c.actionpriors.v1.SessionStepH\x00\x12.\n\x05\x63lose\x18\x03 \x01(\x0b\x32\x1d.actionpriors.v1.SessionCloseH\x00\x12.\n\x05steps\x18\x04 \x01(\x0b\x32\x1d.actionpriors.v1.SessionStepsH\x00\x42\x06\n\x04kind\"\x87\x02\n\x0bSessionOpen\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12\x32\n\x08settings\x18\x02 \x01(\x0b\x32 .actionpriors.v1.LearnerSettings\x12\x11\n\x04seed\x18\x03 \x01(\x04H\x00\x88\x01\x01\x12\x0e\n\x06\x63ommit\x18\x04 \x01(\x08\x12\x11\n\tpolicy_id\x18\x05 \x01(\t\x12\x13\n\x06weight\x18\x06 \x01(\x01H\x01\x88\x01\x01\x12\r\n\x05label\x18\x07 \x01(\t\x12\x14\n\x0c\x65nvironments\x18\x08 \x01(\r\x12\x30\n\x0b\x63ommit_rule\x18\t \x01(\x0b\x32\x1b.actionpriors.v1.CommitRuleB\x07\n\x05_seedB\t\n\x07_weight\"1\n\nCommitRule\x12\x12\n\nmin_visits\x18\x01 \x01(\r\x12\x0f\n\x07\x64\x65\x63ided\x18\x02 \x01(\x08\"\xa3\x01\n\x0bSessionStep\x12#\n\x05state\x18\x01 \x01(\x0b\x32\x14.actionpriors.v1.Key\x12)\n\x0bobservation\x18\x02 \x01(\x0b\x32\x14.actionpriors.v1.Key\x12\x0e\n\x06reward\x18\x03 \x01(\x01\x12\x10\n\x08terminal\x18\x04 \x01(\x08\x12\x0f\n\x07\x61llowed\x18\x05 \x03(\x08\x12\x11\n\ttruncated\x18\x06 \x01(\x08\"\xd6\x01\n\x0cSessionSteps\x12\x14\n\x0c\x65nvironments\x18\x01 \x03(\r\x12\x13\n\x0bstate_width\x18\x02 \x01(\r\x12\x0e\n\x06states\x18\x03 \x01(\x0c\x12\x19\n\x11observation_width\x18\x04 \x01(\r\x12\x14\n\x0cobservations\x18\x05 \x01(\x0c\x12\x0f\n\x07rewards\x18\x06 \x01(\x0c\x12\x12\n\nterminated\x18\x07 \x01(\x0c\x12\x11\n\ttruncated\x18\x08 \x01(\x0c\x12\x0f\n\x07\x61llowed\x18\t \x01(\x0c\x12\x11\n\twith_pmfs\x18\n \x01(\x08\"%\n\x0cSessionClose\x12\x15\n\rreturn_policy\x18\x01 \x01(\x08\"\x97\x02\n\x0fSessionResponse\x12\x30\n\x06opened\x18\x01 \x01(\x0b\x32\x1e.actionpriors.v1.SessionOpenedH\x00\x12\x30\n\x06\x61\x63tion\x18\x02 \x01(\x0b\x32\x1e.actionpriors.v1.SessionActionH\x00\x12\x32\n\x07\x65pisode\x18\x03 \x01(\x0b\x32\x1f.actionpriors.v1.SessionEpisodeH\x00\x12\x30\n\x06\x63losed\x18\x04 \x01(\x0b\x32\x1e.actionpriors.v1.SessionClosedH\x00\x12\x32\n\x07\x61\x63tions\x18\x05 \x01(\x0b\x32\x1f.actionpriors.v1.SessionActionsH\x00\x42\x06\n\x04kind\"Z\n\rSessionOpened\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x16\n\x0e\x64omain_version\x18\x02 \x01(\x04\x12\x0f\n\x07\x61\x63tions\x18\x03 \x03(\t\x12\x0c\n\x04seed\x18\x04 \x01(\x04\",\n\rSessionAction\x12\x0e\n\x06\x61\x63tion\x18\x01 \x01(\r\x12\x0b\n\x03pmf\x18\x02 \x03(\x01\"b\n\x0eSessionActions\x12\x0f\n\x07\x61\x63tions\x18\x01 \x01(\x0c\x12\x0c\n\x04pmfs\x18\x02 \x01(\x0c\x12\x31\n\x08\x65pisodes\x18\x03 \x03(\x0b\x32\x1f.actionpriors.v1.SessionEpisode\"n\n\x0eSessionEpisode\x12\x0f\n\x07\x65pisode\x18\x01 \x01(\x04\x12\x14\n\x0ctotal_reward\x18\x02 \x01(\x01\x12\r\n\x05steps\x18\x03 \x01(\x04\x12\x13\n\x0b\x65nvironment\x18\x04 \x01(\r\x12\x11\n\ttruncated\x18\x05 \x01(\x08\"\xca\x01\n\rSessionClosed\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05steps\x18\x02 \x01(\x04\x12\x10\n\x08\x65pisodes\x18\x03 \x01(\x04\x12\x0e\n\x06states\x18\x04 \x01(\x04\x12.\n\x06\x63ommit\x18\x05 \x01(\x0b\x32\x1e.actionpriors.v1.SessionCommit\x12,\n\x06policy\x18\x06 \x03(\x0b\x32\x1c.actionpriors.v1.PolicyEntry\x12\x16\n\x0e\x63ommit_refused\x18\x07 \x01(\t\"f\n\rSessionCommit\x12\x11\n\tpolicy_id\x18\x01 \x01(\t\x12\x16\n\x0e\x64omain_version\x18\x02 \x01(\x04\x12\x17\n\x0f\x65ntries_applied\x18\x03 \x01(\x04\x12\x11\n\tduplicate\x18\x04 \x01(\x08\x32Z\n\x08Sessions\x12N\n\x05Learn\x12\x1f.actionpriors.v1.SessionRequest\x1a .actionpriors.v1.SessionResponse(\x01\x30\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'actionpriors.v1.sessions_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_SESSIONREQUEST']._serialized_start=113
-  _globals['_SESSIONREQUEST']._serialized_end=277
-  _globals['_SESSIONOPEN']._serialized_start=280
-  _globals['_SESSIONOPEN']._serialized_end=471
-  _globals['_SESSIONSTEP']._serialized_start=474
-  _globals['_SESSIONSTEP']._serialized_end=618
-  _globals['_SESSIONCLOSE']._serialized_start=620
-  _globals['_SESSIONCLOSE']._serialized_end=634
-  _globals['_SESSIONRESPONSE']._serialized_start=637
-  _globals['_SESSIONRESPONSE']._serialized_end=864
-  _globals['_SESSIONOPENED']._serialized_start=866
-  _globals['_SESSIONOPENED']._serialized_end=956
-  _globals['_SESSIONACTION']._serialized_start=958
-  _globals['_SESSIONACTION']._serialized_end=1002
-  _globals['_SESSIONEPISODE']._serialized_start=1004
-  _globals['_SESSIONEPISODE']._serialized_end=1074
-  _globals['_SESSIONCLOSED']._serialized_start=1077
-  _globals['_SESSIONCLOSED']._serialized_end=1209
-  _globals['_SESSIONCOMMIT']._serialized_start=1211
-  _globals['_SESSIONCOMMIT']._serialized_end=1313
-  _globals['_SESSIONS']._serialized_start=1315
-  _globals['_SESSIONS']._serialized_end=1405
+  _globals['_SESSIONREQUEST']._serialized_start=143
+  _globals['_SESSIONREQUEST']._serialized_end=355
+  _globals['_SESSIONOPEN']._serialized_start=358
+  _globals['_SESSIONOPEN']._serialized_end=621
+  _globals['_COMMITRULE']._serialized_start=623
+  _globals['_COMMITRULE']._serialized_end=672
+  _globals['_SESSIONSTEP']._serialized_start=675
+  _globals['_SESSIONSTEP']._serialized_end=838
+  _globals['_SESSIONSTEPS']._serialized_start=841
+  _globals['_SESSIONSTEPS']._serialized_end=1055
+  _globals['_SESSIONCLOSE']._serialized_start=1057
+  _globals['_SESSIONCLOSE']._serialized_end=1094
+  _globals['_SESSIONRESPONSE']._serialized_start=1097
+  _globals['_SESSIONRESPONSE']._serialized_end=1376
+  _globals['_SESSIONOPENED']._serialized_start=1378
+  _globals['_SESSIONOPENED']._serialized_end=1468
+  _globals['_SESSIONACTION']._serialized_start=1470
+  _globals['_SESSIONACTION']._serialized_end=1514
+  _globals['_SESSIONACTIONS']._serialized_start=1516
+  _globals['_SESSIONACTIONS']._serialized_end=1614
+  _globals['_SESSIONEPISODE']._serialized_start=1616
+  _globals['_SESSIONEPISODE']._serialized_end=1726
+  _globals['_SESSIONCLOSED']._serialized_start=1729
+  _globals['_SESSIONCLOSED']._serialized_end=1931
+  _globals['_SESSIONCOMMIT']._serialized_start=1933
+  _globals['_SESSIONCOMMIT']._serialized_end=2035
+  _globals['_SESSIONS']._serialized_start=2037
+  _globals['_SESSIONS']._serialized_end=2127
 # @@protoc_insertion_point(module_scope)

@@ -52,11 +52,13 @@ class SessionsServicer:
 
     def Learn(self, request_iterator, context):
         """The first request opens the session and is answered with `opened`; each
-        step is answered with an `action`, or with an `episode` when it is
-        terminal. A `close` ends the session with `closed`, committing when the
-        open asked to; half-closing the stream without a `close` also answers
-        `closed` but commits nothing (it may be a client giving up). A bad
-        request ends the stream with a status naming the field.
+        step is answered with an `action`, or with an `episode` when it ends the
+        episode (terminated or truncated); each `steps` (a vector session's N
+        environments at once) with one `actions`. A `close` ends the session with
+        `closed`, committing when the open asked to; half-closing the stream
+        without a `close` also answers `closed` but commits nothing (it may be a
+        client giving up). A bad request ends the stream with a status naming
+        the field.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
