@@ -141,16 +141,13 @@ def test_a_commit_rule_leaves_out_states_visited_too_rarely(client: Client, corr
     assert session.policy is not None and set(session.policy) == {(0,)}
 
 
-LAKE = gym.envs.toy_text.FrozenLakeEnv
-
-
 def lake_domain(client: Client) -> str:
     client.create_domain("lake", ["left", "down", "right", "up"])
     return "lake"
 
 
 def lake() -> gym.Env:
-    return gym.wrappers.TimeLimit(LAKE(map_name="4x4", is_slippery=False), max_episode_steps=20)
+    return gym.make("FrozenLake-v1", map_name="4x4", is_slippery=False, max_episode_steps=20)
 
 
 def test_learn_runs_a_gymnasium_env_and_a_vector_env_end_to_end(
