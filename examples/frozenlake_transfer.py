@@ -4,8 +4,10 @@ Each task is a new random FrozenLake map (Gymnasium, not slippery). The agent
 learns it with epsilon-QSAP in a session on the server; the prior is keyed by
 an observation of the agent's surroundings (the tiles left, down, right and
 up of it, and whether more rows than columns separate it from the goal), so
-what was learnt on one map applies to another. The greedy policy of every
-training task is committed into one domain. Fresh test maps are then learnt
+what was learnt on one map applies to another. Every training map is learnt
+by a vector session over a Gymnasium vector environment of that map
+(``--environments`` copies stepped at once), and its greedy policy committed
+into one domain, over the states ``--commit-rule`` admits. Fresh test maps are then learnt
 twice, exploring with that prior and with a domain holding no policies (a
 uniform prior), and the first episodes compared.
 
@@ -22,6 +24,7 @@ against 0.001). The summary says how many maps each arm solved.
     python examples/frozenlake_transfer.py --quick                 # starts a server
     python examples/frozenlake_transfer.py --server 127.0.0.1:50051 --seeds 5
     python examples/frozenlake_transfer.py --train-initial-q 0
+    python examples/frozenlake_transfer.py --commit-rule decided   # or visited, visits:5
 
 Needs gymnasium (pip install -e 'clients/python[example]').
 """
@@ -39,9 +42,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 from gymnasium.envs.toy_text.frozen_lake import generate_random_map
 
-from action_priors import Client, Exponential, KeyKind, LearnerSettings, TieBreak
+from action_priors import Client, CommitRule, Exponential, KeyKind, LearnerSettings, TieBreak
 from action_priors.local import local_server
 
 ACTIONS = ("left", "down", "right", "up")  # FrozenLake's action order
@@ -77,6 +81,11 @@ class Outcome:
         return next((i + 1 for i, r in enumerate(self.returns) if r > 0), None)
 
 
+def observations(desc: Sequence[str]) -> np.ndarray:
+    """Every state's observation key, one row per state: a lookup for a vector of states."""
+    return np.array([observe(desc, state) for state in range(len(desc) ** 2)], dtype=np.int64)
+
+
 def learn(
     client: Client,
     domain: str,
@@ -84,20 +93,41 @@ def learn(
     episodes: int,
     settings: LearnerSettings,
     seed: int,
-    commit: bool,
+    commit_rule: CommitRule | None,
+    environments: int = 1,
 ) -> Outcome:
-    """Learns one map for ``episodes`` episodes in a session; commits if asked."""
-    env = gym.make("FrozenLake-v1", desc=desc, is_slippery=False)
-    with client.session(domain, settings=settings, seed=seed, commit=commit) as session:
-        for episode in range(episodes):
-            state, _ = env.reset(seed=seed + episode)
-            reward, terminal = 0.0, False
-            while (
-                action := session.act(state, reward, terminal, observation=observe(desc, state))
-            ) is not None:
-                state, reward, terminated, truncated, _ = env.step(action)
-                terminal = terminated or truncated
-    return Outcome(session.episode_returns)
+    """Learns one map for ``episodes`` episodes; commits over ``commit_rule`` unless None.
+
+    With ``environments`` above 1 the map is stepped as a Gymnasium vector
+    environment; its time limit (200 steps) ends episodes as truncated.
+    """
+    table = observations(desc)
+    make = lambda: gym.make("FrozenLake-v1", desc=desc, is_slippery=False)  # noqa: E731
+    env = make() if environments == 1 else gym.vector.SyncVectorEnv([make] * environments)
+    session = client.learn(
+        env,
+        domain,
+        lambda states: states,
+        episodes,
+        observation_fn=lambda states: table[states],
+        settings=settings,
+        seed=seed,
+        commit=commit_rule is not None,
+        commit_rule=commit_rule,
+    )
+    env.close()
+    return Outcome(session.episode_returns[:episodes])
+
+
+def commit_rule(text: str) -> CommitRule:
+    """``visited`` (every state acted in), ``decided`` (Q not all tied) or ``visits:K``."""
+    if text == "visited":
+        return CommitRule()
+    if text == "decided":
+        return CommitRule(decided=True)
+    if text.startswith("visits:"):
+        return CommitRule(min_visits=int(text.removeprefix("visits:")))
+    raise argparse.ArgumentTypeError(f"unknown commit rule {text!r}")
 
 
 def create_domain(client: Client, name: str) -> str:
@@ -129,14 +159,15 @@ def compare(
     for task in range(args.train_tasks):
         desc = generate_random_map(args.size, args.frozen, seed=base + task)
         training.append(
-            learn(client, prior, desc, args.train_episodes, training_settings, base + task, True)
+            learn(client, prior, desc, args.train_episodes, training_settings, base + task,
+                  args.commit_rule, args.environments)
         )
     with_prior, without = [], []
     for task in range(args.test_tasks):
         desc = generate_random_map(args.size, args.frozen, seed=base + 500 + task)
         session_seed = base + 500 + task
-        with_prior.append(learn(client, prior, desc, args.episodes, settings, session_seed, False))
-        without.append(learn(client, uniform, desc, args.episodes, settings, session_seed, False))
+        with_prior.append(learn(client, prior, desc, args.episodes, settings, session_seed, None))
+        without.append(learn(client, uniform, desc, args.episodes, settings, session_seed, None))
     return training, with_prior, without
 
 
@@ -169,6 +200,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         type=float,
         default=1.0,
         help="initial Q of the training sessions only (1 explores optimistically); test maps use 0",
+    )
+    parser.add_argument(
+        "--environments", type=int, default=8, help="copies of a training map stepped at once"
+    )
+    parser.add_argument(
+        "--commit-rule",
+        type=commit_rule,
+        default=CommitRule(),
+        help="which states a training map commits: visited (default), decided, visits:K",
     )
     parser.add_argument("--quick", action="store_true", help="a small version, for tests")
     parser.add_argument("--server", help="host:port of a running server (default: start one)")

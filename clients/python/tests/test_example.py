@@ -24,3 +24,19 @@ def test_the_frozenlake_example_compares_learning_with_and_without_the_prior(ser
     assert "uniform prior: mean return over the first 20 episodes" in result.stdout
     assert "training maps solved at least once:" in result.stdout
     assert "difference in mean return:" in result.stdout
+
+
+def test_the_taxi_example_reports_truncated_episodes(server: str) -> None:
+    result = subprocess.run(
+        [sys.executable, str(REPO_ROOT / "examples" / "taxi_time_limit.py"), "--quick",
+         "--server", server],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+
+    assert result.returncode == 0, result.stderr
+    truncated, as_terminal = result.stdout.splitlines()
+    assert "episodes reported truncated" in truncated and not truncated.strip().startswith("0/")
+    assert as_terminal.strip().startswith("truncation as terminal: 0/120 episodes reported")

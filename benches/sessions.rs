@@ -1,0 +1,236 @@
+//! Sessions on loopback, lock-step (each reply awaited before the next
+//! request): one environment per message (`SessionStep`) next to 64 per
+//! message (`SessionSteps`), measured in the same run against the release
+//! server binary in its own process; then the server's CPU time per
+//! environment step of the 64-environment stream (Linux: /proc/<pid>/stat).
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use action_priors::service::grpc::proto::domains_client::DomainsClient;
+use action_priors::service::grpc::proto::session_request::Kind;
+use action_priors::service::grpc::proto::session_response::Kind as Reply;
+use action_priors::service::grpc::proto::sessions_client::SessionsClient;
+use action_priors::service::grpc::proto::{
+    CreateDomainRequest, Domain, Key, KeyKind, SessionOpen, SessionRequest, SessionResponse,
+    SessionStep, SessionSteps,
+};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use tokio::runtime::Runtime;
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::Streaming;
+
+const DOMAIN: &str = "bench";
+const ACTIONS: usize = 6;
+const ENVIRONMENTS: usize = 64;
+/// Distinct states each environment cycles through, and its episode length.
+const STATES: u64 = 1000;
+const EPISODE: u64 = 50;
+
+/// The server binary serving on a free loopback port over a temporary store.
+struct Server {
+    process: Child,
+    address: String,
+    _data_dir: tempfile::TempDir,
+}
+
+impl Server {
+    fn start() -> Server {
+        let data_dir = tempfile::tempdir().unwrap();
+        let mut process = Command::new(env!("CARGO_BIN_EXE_action-priors"))
+            .args(["serve", "--listen", "127.0.0.1:0", "--data-dir"])
+            .arg(data_dir.path())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(process.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let address = line.trim().strip_prefix("listening on ").unwrap().to_owned();
+        Server {
+            process,
+            address,
+            _data_dir: data_dir,
+        }
+    }
+
+    /// User plus system CPU time of the server process so far.
+    fn cpu_time(&self) -> Duration {
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.process.id())).unwrap();
+        // Fields after the command name, which ends with the last ')'.
+        let fields: Vec<&str> = stat[stat.rfind(')').unwrap() + 2..].split(' ').collect();
+        let ticks: u64 = fields[11].parse::<u64>().unwrap() + fields[12].parse::<u64>().unwrap();
+        // The kernel's USER_HZ is 100 on every Linux this runs on.
+        Duration::from_millis(ticks * 10)
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.process.kill();
+        let _ = self.process.wait();
+    }
+}
+
+/// An open session stepped lock-step, with each environment's position.
+struct Stream {
+    requests: mpsc::Sender<SessionRequest>,
+    responses: Streaming<SessionResponse>,
+    clock: u64,
+}
+
+impl Stream {
+    async fn open(address: &str, environments: u32) -> Stream {
+        let channel = tonic::transport::Channel::from_shared(format!("http://{address}"))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let (requests, receiver) = mpsc::channel(4);
+        let mut responses = SessionsClient::new(channel)
+            .learn(ReceiverStream::new(receiver))
+            .await
+            .unwrap()
+            .into_inner();
+        let open = SessionOpen {
+            domain: DOMAIN.into(),
+            seed: Some(1),
+            environments,
+            ..Default::default()
+        };
+        requests
+            .send(SessionRequest {
+                kind: Some(Kind::Open(open)),
+            })
+            .await
+            .unwrap();
+        responses.message().await.unwrap().unwrap();
+        Stream {
+            requests,
+            responses,
+            clock: 0,
+        }
+    }
+
+    /// Environment `e`'s state at this step, and whether its episode ends.
+    fn position(&self, e: u64) -> (i64, bool) {
+        let t = self.clock + e * 7;
+        ((t % STATES) as i64, t % EPISODE == EPISODE - 1)
+    }
+
+    async fn exchange(&mut self, kind: Kind) -> Reply {
+        self.clock += 1;
+        self.requests
+            .send(SessionRequest { kind: Some(kind) })
+            .await
+            .unwrap();
+        self.responses
+            .message()
+            .await
+            .unwrap()
+            .and_then(|r| r.kind)
+            .unwrap()
+    }
+
+    async fn step_one(&mut self) {
+        let (state, terminal) = self.position(0);
+        let step = SessionStep {
+            state: Some(Key {
+                values: vec![state],
+            }),
+            reward: -1.0,
+            terminal,
+            ..Default::default()
+        };
+        self.exchange(Kind::Step(step)).await;
+    }
+
+    async fn step_many(&mut self) {
+        let positions: Vec<(i64, bool)> = (0..ENVIRONMENTS as u64)
+            .map(|e| self.position(e))
+            .collect();
+        let steps = SessionSteps {
+            state_width: 1,
+            states: positions.iter().flat_map(|p| p.0.to_le_bytes()).collect(),
+            rewards: (0..ENVIRONMENTS).flat_map(|_| (-1.0f64).to_le_bytes()).collect(),
+            terminated: positions.iter().map(|p| u8::from(p.1)).collect(),
+            ..Default::default()
+        };
+        let Reply::Actions(_) = self.exchange(Kind::Steps(steps)).await else {
+            panic!("expected actions");
+        };
+    }
+}
+
+async fn create_domain(address: &str) {
+    DomainsClient::connect(format!("http://{address}"))
+        .await
+        .unwrap()
+        .create_domain(CreateDomainRequest {
+            domain: Some(Domain {
+                name: DOMAIN.into(),
+                actions: (0..ACTIONS).map(|a| format!("a{a}")).collect(),
+                key_kind: KeyKind::State as i32,
+                ..Default::default()
+            }),
+        })
+        .await
+        .unwrap();
+}
+
+fn time(rt: &Runtime, stream: &mut Stream, iters: u64, vector: bool) -> Duration {
+    rt.block_on(async {
+        let start = Instant::now();
+        for _ in 0..iters {
+            if vector {
+                stream.step_many().await;
+            } else {
+                stream.step_one().await;
+            }
+        }
+        start.elapsed()
+    })
+}
+
+fn sessions(c: &mut Criterion) {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let server = Server::start();
+    rt.block_on(create_domain(&server.address));
+    let mut single = rt.block_on(Stream::open(&server.address, 1));
+    let mut vector = rt.block_on(Stream::open(&server.address, ENVIRONMENTS as u32));
+
+    let mut group = c.benchmark_group("session_lock_step");
+    group.throughput(Throughput::Elements(1));
+    group.bench_function("1_environment_per_message", |b| {
+        b.iter_custom(|iters| time(&rt, &mut single, iters, false))
+    });
+    group.throughput(Throughput::Elements(ENVIRONMENTS as u64));
+    group.bench_function("64_environments_per_message", |b| {
+        b.iter_custom(|iters| time(&rt, &mut vector, iters, true))
+    });
+    group.finish();
+
+    // Long enough for the kernel's 10 ms CPU-time ticks to be precise to 1%.
+    let batches = 20_000;
+    let before = server.cpu_time();
+    let wall = time(&rt, &mut vector, batches, true);
+    let cpu = server.cpu_time() - before;
+    let steps = batches as f64 * ENVIRONMENTS as f64;
+    eprintln!(
+        "session_lock_step/64_environments_per_message: server CPU {:.3} us per environment step \
+         ({:.0} environment steps/s over {:.1} s)",
+        cpu.as_secs_f64() * 1e6 / steps,
+        steps / wall.as_secs_f64(),
+        wall.as_secs_f64()
+    );
+}
+
+criterion_group!(benches, sessions);
+criterion_main!(benches);
