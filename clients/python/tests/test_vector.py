@@ -167,3 +167,37 @@ def test_learn_runs_a_gymnasium_env_and_a_vector_env_end_to_end(
     assert any(e.truncated for e in vector.episodes)
     assert max(vector.episode_returns) == 1.0
     assert vector.summary is not None and vector.summary.commit is not None
+
+
+def test_the_explorer_draws_locally_what_explore_draws_and_refreshes_when_the_domain_moves(
+    client: Client,
+) -> None:
+    client.create_domain("grid", ["up", "down", "left", "right"])
+    client.submit_policy("grid", "p", best_actions={(0, 0): [1], (0, 1): [1, 3], (5,): [2]},
+                         weight=3.0)
+    explorer = client.explorer("grid")
+    assert explorer.version == client.get_domain("grid").version
+    keys = np.array([[0, 0], [0, 1], [9, 9]])
+    q = np.array([[0.0, 1.0, 1.0, 0.0], [0.5, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    pmf = explorer.pmf(keys, 0.3, q)
+    for row, key in enumerate(keys):
+        served = client.explore("grid", tuple(key), 0.3, q[row]).pmf
+        np.testing.assert_allclose(pmf[row], served, rtol=1e-12)
+    np.testing.assert_allclose(explorer.pmf([5], 1.0), [client.explore("grid", 5, 1.0).pmf])
+
+    # Draws: each action's count within 5 standard deviations of its binomial
+    # mean (each side fails with probability below 3e-7), for the mean and
+    # for Dirichlet draws of theta, whose marginal is the same.
+    n = 20_000
+    rng = np.random.default_rng(7)
+    for dirichlet_sample in (False, True):
+        actions, _ = explorer.explore(np.tile(keys[1], (n, 1)), 0.3, np.tile(q[1], (n, 1)),
+                                      dirichlet_sample=dirichlet_sample, rng=rng)
+        counts = np.bincount(actions, minlength=4)
+        expected = n * pmf[1]
+        assert (np.abs(counts - expected) <= 5 * np.sqrt(expected * (1 - pmf[1]))).all(), counts
+
+    assert not explorer.refresh()
+    client.submit_policy("grid", "q", best_actions={(9, 9): [0]})
+    assert explorer.refresh() and explorer.version == client.get_domain("grid").version
+    np.testing.assert_allclose(explorer.counts([[9, 9]]), [[2.0, 1.0, 1.0, 1.0]])

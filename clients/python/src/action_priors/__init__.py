@@ -27,6 +27,7 @@ from .errors import (
     Unauthenticated,
     Unavailable,
 )
+from .explorer import Explorer
 from .models import (
     Constant,
     Domain,
@@ -66,6 +67,7 @@ __all__ = [
     "Episode",
     "Exploration",
     "ExplorationDraw",
+    "Explorer",
     "Exponential",
     "FailedPrecondition",
     "InvalidArgument",

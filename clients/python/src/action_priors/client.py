@@ -19,6 +19,7 @@ from ._proto import (
     runs_pb2_grpc,
     sessions_pb2,
     sessions_pb2_grpc,
+    types_pb2,
 )
 from .errors import translated
 from .models import (
@@ -32,6 +33,7 @@ from .models import (
     SubmitResult,
     key_to_proto,
 )
+from .explorer import Explorer
 from .gym import learn
 from .session import CommitRule, Session, VectorSession
 
@@ -242,6 +244,16 @@ class Client:
             seed=seed,
         )
         return Exploration.from_proto(self._call(self._priors.Explore, request))
+
+    def explorer(self, domain: str) -> Explorer:
+        """The domain's priors fetched once, to draw exploration locally; see ``Explorer``."""
+        return Explorer(self, domain)
+
+    def _export_priors(self, domain: str) -> Iterator[types_pb2.Prior]:
+        """Every prior the domain holds (ExportPriors)."""
+        request = priors_pb2.ExportPriorsRequest(domain=domain)
+        with translated():
+            yield from self._priors.ExportPriors(request, metadata=self._metadata)
 
     # Runs (server-side learning on the factory domains). Runs are described
     # and reported by the API's own messages: see runs_pb2 and runs.proto.
