@@ -50,7 +50,11 @@ impl Server {
         BufReader::new(process.stdout.take().unwrap())
             .read_line(&mut line)
             .unwrap();
-        let address = line.trim().strip_prefix("listening on ").unwrap().to_owned();
+        let address = line
+            .trim()
+            .strip_prefix("listening on ")
+            .unwrap()
+            .to_owned();
         Server {
             process,
             address,
@@ -150,13 +154,14 @@ impl Stream {
     }
 
     async fn step_many(&mut self) {
-        let positions: Vec<(i64, bool)> = (0..ENVIRONMENTS as u64)
-            .map(|e| self.position(e))
-            .collect();
+        let positions: Vec<(i64, bool)> =
+            (0..ENVIRONMENTS as u64).map(|e| self.position(e)).collect();
         let steps = SessionSteps {
             state_width: 1,
             states: positions.iter().flat_map(|p| p.0.to_le_bytes()).collect(),
-            rewards: (0..ENVIRONMENTS).flat_map(|_| (-1.0f64).to_le_bytes()).collect(),
+            rewards: (0..ENVIRONMENTS)
+                .flat_map(|_| (-1.0f64).to_le_bytes())
+                .collect(),
             terminated: positions.iter().map(|p| u8::from(p.1)).collect(),
             ..Default::default()
         };

@@ -590,11 +590,17 @@ fn flags(values: impl IntoIterator<Item = bool>) -> Vec<u8> {
 
 /// A SessionActions' actions, and its pmfs as one row per step.
 fn decoded(actions: &SessionActions) -> (Vec<i32>, Vec<Vec<f64>>) {
-    let (chunks, _) = actions.actions.as_chunks::<4>();
-    let (pmfs, _) = actions.pmfs.as_chunks::<8>();
-    let pmfs: Vec<f64> = pmfs.iter().map(|b| f64::from_le_bytes(*b)).collect();
+    let pmfs: Vec<f64> = actions
+        .pmfs
+        .chunks_exact(8)
+        .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
+        .collect();
     (
-        chunks.iter().map(|b| i32::from_le_bytes(*b)).collect(),
+        actions
+            .actions
+            .chunks_exact(4)
+            .map(|b| i32::from_le_bytes(b.try_into().unwrap()))
+            .collect(),
         pmfs.chunks(4).map(<[f64]>::to_vec).collect(),
     )
 }
@@ -648,7 +654,7 @@ async fn a_vector_session_of_eight_environments_learns_the_optimal_return_of_a_f
         assert!(actions.pmfs.is_empty(), "pmfs only when asked");
         for episode in &actions.episodes {
             assert!(!episode.truncated);
-            assert_eq!(mdp.is_terminal(states[episode.environment as usize]), true);
+            assert!(mdp.is_terminal(states[episode.environment as usize]));
             if episode.episode >= u64::from(EXPLORING) {
                 greedy_returns.push(episode.total_reward);
             }

@@ -152,10 +152,17 @@ fn column<const SIZE: usize>(
             format!("holds {} bytes, expected {expected}", bytes.len()),
         )
     };
-    let (values, rest) = bytes.as_chunks::<SIZE>();
-    if !rest.is_empty() {
+    let chunks = bytes.chunks_exact(SIZE);
+    if !chunks.remainder().is_empty() {
         return Err(error(format!("a multiple of {SIZE}")));
     }
+    let values: Vec<[u8; SIZE]> = chunks
+        .map(|chunk| {
+            let mut value = [0; SIZE];
+            value.copy_from_slice(chunk);
+            value
+        })
+        .collect();
     if let Some(n) = steps {
         if values.len() != n * per_step {
             return Err(error(format!(
@@ -164,7 +171,7 @@ fn column<const SIZE: usize>(
             )));
         }
     }
-    Ok(values.to_vec())
+    Ok(values)
 }
 
 /// The answer to a vector step: its decisions in step order. `episodes_done`
