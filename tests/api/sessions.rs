@@ -889,3 +889,24 @@ async fn a_close_that_asks_for_the_policy_reports_a_refused_commit_and_keeps_the
         "other content",
     );
 }
+
+#[tokio::test]
+async fn a_commit_that_no_state_meets_the_rule_of_is_failed_precondition() {
+    let app = spawn_plane().await;
+    let opening = SessionOpen {
+        commit: true,
+        commit_rule: Some(CommitRule {
+            min_visits: 0,
+            decided: true,
+        }),
+        ..open(PLANE)
+    };
+    // One step per state and no episode ended: every Q value is still tied.
+    let (mut client, _) = Client::open(&app, opening).await;
+    client.step(step(&[0, 0])).await.unwrap();
+    assert_status(
+        client.call(Kind::Close(SessionClose::default())).await,
+        Code::FailedPrecondition,
+        "commit rule",
+    );
+}

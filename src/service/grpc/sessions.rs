@@ -48,7 +48,7 @@ pub(super) enum SessionError {
     Idle(u64),
     #[error("the client went away")]
     ClientGone,
-    #[error("nothing to commit: the session saw no state")]
+    #[error("nothing to commit: no state the session acted in meets its commit rule")]
     NothingToCommit,
     #[error("the learner answered a step with neither an action nor an episode")]
     NoDecision,
@@ -327,7 +327,7 @@ impl Session {
         let commit = match learning.commit.clone().filter(|_| commit_if_asked) {
             None => None,
             Some(plan) => {
-                if learning.learner.state_count() == 0 {
+                if policy.is_empty() {
                     return Err(SessionError::NothingToCommit.into());
                 }
                 let policy_id = plan.policy_id.clone();
