@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from action_priors import Client
+from action_priors import Client, Constant, LearnerSettings
 from action_priors.local import local_server
 
 CLIENT_DIR = Path(__file__).resolve().parent.parent
@@ -36,3 +36,16 @@ def server(tmp_path: Path) -> Iterator[str]:
 def client(server: str) -> Iterator[Client]:
     with Client(server) as client:
         yield client
+
+
+LENGTH = 4
+"""The corridor's goal state."""
+SETTINGS = LearnerSettings(epsilon=Constant(0.2), learning_rate=Constant(0.5), gamma=0.9)
+"""Settings that learn the corridor within a few dozen episodes."""
+
+
+@pytest.fixture
+def corridor(client: Client) -> str:
+    """Two actions, left and right, over states 0..LENGTH; the goal is at LENGTH."""
+    client.create_domain("corridor", ["left", "right"])
+    return "corridor"

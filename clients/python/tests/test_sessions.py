@@ -16,15 +16,7 @@ from action_priors import (
     Session,
 )
 
-LENGTH = 4
-SETTINGS = LearnerSettings(epsilon=Constant(0.2), learning_rate=Constant(0.5), gamma=0.9)
-
-
-@pytest.fixture
-def corridor(client: Client) -> str:
-    """Two actions, left and right, over states 0..LENGTH; the goal is at LENGTH."""
-    client.create_domain("corridor", ["left", "right"])
-    return "corridor"
+from conftest import LENGTH, SETTINGS
 
 
 def walk(session, episodes: int, mask=None) -> list[int]:  # type: ignore[no-untyped-def]

@@ -289,81 +289,58 @@ class Client:
 
     # Sessions (client-stepped learning)
 
-    def session(
-        self,
-        domain: str,
-        *,
-        settings: LearnerSettings | None = None,
-        seed: int | None = None,
-        commit: bool = False,
-        policy_id: str = "",
-        weight: float | None = None,
-        label: str = "",
-        commit_rule: CommitRule | None = None,
-    ) -> Session:
+    def session(self, domain: str, **options: Any) -> Session:
         """Opens a learning session exploring with a snapshot of ``domain``'s prior.
 
-        With ``commit=True``, closing the session submits its greedy policy
-        (keyed by observation) to the domain as ``policy_id`` (default
-        ``session-<id>``) with ``weight`` and ``label``, over the states
-        ``commit_rule`` admits (default: every state acted in). ``seed``
-        makes it reproducible. Use it as a context manager; see ``Session``.
+        Options: ``settings`` (a ``LearnerSettings``), ``seed`` (makes it
+        reproducible), ``commit`` (closing the session submits its greedy
+        policy, keyed by observation, to the domain as ``policy_id``,
+        default ``session-<id>``, with ``weight`` and ``label``), and
+        ``commit_rule`` (a ``CommitRule``: which states the policy covers;
+        default every state acted in). Use it as a context manager; see
+        ``Session``.
         """
-        opening = self._opening(
-            domain, settings, seed, commit, policy_id, weight, label, commit_rule, 1
-        )
-        return Session(self._sessions, opening, self._metadata, self.submit_policy)
+        return Session(self._sessions, _opening(domain, 1, **options), self._metadata,
+                       self.submit_policy)
 
-    def vector_session(
-        self,
-        domain: str,
-        environments: int,
-        *,
-        settings: LearnerSettings | None = None,
-        seed: int | None = None,
-        commit: bool = False,
-        policy_id: str = "",
-        weight: float | None = None,
-        label: str = "",
-        commit_rule: CommitRule | None = None,
-    ) -> VectorSession:
+    def vector_session(self, domain: str, environments: int, **options: Any) -> VectorSession:
         """A session stepped by ``environments`` environments at once; see ``VectorSession``.
 
-        The arguments are ``session``'s.
+        The options are ``session``'s.
         """
-        opening = self._opening(
-            domain, settings, seed, commit, policy_id, weight, label, commit_rule, environments
-        )
-        return VectorSession(self._sessions, opening, self._metadata, self.submit_policy)
+        return VectorSession(self._sessions, _opening(domain, environments, **options),
+                             self._metadata, self.submit_policy)
 
     def learn(self, env: Any, domain: str, key_fn: Callable[[Any], Any], episodes: int,
               **options: Any) -> Session | VectorSession:
-        """Learns a Gymnasium ``Env`` or ``VectorEnv`` end to end; see ``action_priors.learn``."""
-        return learn(self, env, domain, key_fn, episodes, **options)  # type: ignore[return-value]
+        """Learns a Gymnasium ``Env`` or ``VectorEnv`` end to end; see ``gym.learn``."""
+        return learn(self, env, domain, key_fn, episodes, **options)
 
-    @staticmethod
-    def _opening(
-        domain: str,
-        settings: LearnerSettings | None,
-        seed: int | None,
-        commit: bool,
-        policy_id: str,
-        weight: float | None,
-        label: str,
-        commit_rule: CommitRule | None,
-        environments: int,
-    ) -> sessions_pb2.SessionOpen:
-        return sessions_pb2.SessionOpen(
-            domain=domain,
-            settings=None if settings is None else settings.to_proto(),
-            seed=seed,
-            commit=commit,
-            policy_id=policy_id,
-            weight=weight,
-            label=label,
-            environments=environments,
-            commit_rule=None if commit_rule is None else commit_rule.to_proto(),
-        )
+
+def _opening(
+    domain: str,
+    environments: int,
+    *,
+    settings: LearnerSettings | None = None,
+    seed: int | None = None,
+    commit: bool = False,
+    policy_id: str = "",
+    weight: float | None = None,
+    label: str = "",
+    commit_rule: CommitRule | None = None,
+) -> sessions_pb2.SessionOpen:
+    """The open message of a session; the keyword arguments are ``Client.session``'s options."""
+    return sessions_pb2.SessionOpen(
+        domain=domain,
+        settings=None if settings is None else settings.to_proto(),
+        seed=seed,
+        commit=commit,
+        policy_id=policy_id,
+        weight=weight,
+        label=label,
+        environments=environments,
+        commit_rule=None if commit_rule is None else commit_rule.to_proto(),
+    )
 
 
 def _q_rows(

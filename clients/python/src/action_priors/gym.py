@@ -8,8 +8,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .models import KeyLike, LearnerSettings
-from .session import CommitRule, Session, VectorSession, _Stream
+from .models import KeyLike
+from .session import Session, VectorSession, _Stream
 
 if TYPE_CHECKING:
     from .client import Client
@@ -25,15 +25,10 @@ def learn(
     episodes: int,
     *,
     observation_fn: Callable[[Any], Any] | None = None,
-    settings: LearnerSettings | None = None,
     seed: int | None = None,
-    commit: bool = False,
-    policy_id: str = "",
-    weight: float | None = None,
-    label: str = "",
-    commit_rule: CommitRule | None = None,
     progress: bool = False,
-) -> _Stream:
+    **options: Any,
+) -> Session | VectorSession:
     """Learns ``env`` (a Gymnasium ``Env`` or ``VectorEnv``) for ``episodes`` episodes.
 
     ``key_fn`` maps an observation to the state key (for a ``VectorEnv``: the
@@ -41,29 +36,21 @@ def learn(
     ``observation_fn`` likewise to what the prior sees (default: the state
     key). Terminated and truncated steps are reported as such. A
     ``VectorEnv`` must reset on the step after an episode ends (Gymnasium's
-    default autoreset). ``progress`` draws a progress bar on stderr. Returns
-    the closed session: its ``episodes``, ``summary`` and ``policy``; the
-    other arguments are ``Client.session``'s.
+    default autoreset). ``seed`` seeds the session and the environment's
+    first reset. ``progress`` draws a progress bar on stderr. Returns the
+    closed session: its ``episodes``, ``summary`` and ``policy``; the other
+    options are ``Client.session``'s.
     """
-    options = dict(
-        settings=settings,
-        seed=seed,
-        commit=commit,
-        policy_id=policy_id,
-        weight=weight,
-        label=label,
-        commit_rule=commit_rule,
-    )
     bar = _Progress(episodes) if progress else None
     n = getattr(env, "num_envs", None)
     if n is None:
-        with client.session(domain, **options) as session:
+        with client.session(domain, seed=seed, **options) as session:
             _learn_env(session, env, key_fn, observation_fn, episodes, seed, bar)
         return session
     mode = getattr(env, "metadata", {}).get("autoreset_mode")
     if mode is not None and getattr(mode, "name", str(mode)) != "NEXT_STEP":
         raise ValueError(f"the vector environment resets in mode {mode}; learn needs NEXT_STEP")
-    with client.vector_session(domain, n, **options) as vector:
+    with client.vector_session(domain, n, seed=seed, **options) as vector:
         _learn_vector(vector, env, key_fn, observation_fn, episodes, seed, bar)
     return vector
 

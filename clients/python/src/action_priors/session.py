@@ -120,6 +120,8 @@ class _Stream:
         self._submit = submit
         self._ended = False
         self.domain: str = open.domain
+        self.environments: int = max(1, open.environments)
+        """The environments stepping the session (1 for a ``Session``)."""
         self._responses: Iterator[sessions_pb2.SessionResponse] = stub.Learn(
             self._outgoing(), metadata=metadata
         )
@@ -284,16 +286,8 @@ class Session(_Stream):
     (a Gymnasium ``VectorEnv``) use ``VectorSession``.
     """
 
-    def __init__(
-        self,
-        stub: sessions_pb2_grpc.SessionsStub,
-        open: sessions_pb2.SessionOpen,
-        metadata: Sequence[tuple[str, str]],
-        submit: Callable[..., SubmitResult],
-    ) -> None:
-        super().__init__(stub, open, metadata, submit)
-        self.pmf: FloatArray | None = None
-        """The distribution the last action was drawn from (None after an episode's end)."""
+    pmf: FloatArray | None = None
+    """The distribution the last action was drawn from (None after an episode's end)."""
 
     def act(
         self,
@@ -361,17 +355,8 @@ class VectorSession(_Stream):
     the new episode's first.
     """
 
-    def __init__(
-        self,
-        stub: sessions_pb2_grpc.SessionsStub,
-        open: sessions_pb2.SessionOpen,
-        metadata: Sequence[tuple[str, str]],
-        submit: Callable[..., SubmitResult],
-    ) -> None:
-        super().__init__(stub, open, metadata, submit)
-        self.environments: int = max(1, open.environments)
-        self.pmfs: FloatArray | None = None
-        """The pmf of each action of the last step (one row per environment), when asked."""
+    pmfs: FloatArray | None = None
+    """The pmf of each action of the last step (one row per environment), when asked."""
 
     def step(
         self,
