@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import pytest
 
-from action_priors import AlreadyExists, Client, FailedPrecondition, InvalidArgument, NotFound
+from action_priors import (
+    AlreadyExists,
+    Client,
+    FailedPrecondition,
+    InvalidArgument,
+    NotFound,
+    Run,
+    RunEvent,
+    RunState,
+)
 from action_priors._proto import learning_pb2, runs_pb2
 
 FINAL = {
@@ -43,8 +52,11 @@ def test_a_watched_run_ends_finished_with_its_curve(client: Client) -> None:
     assert finished.spec.episodes == 5 and finished.spec.repeats == 2
     (task,) = finished.tasks
     assert [p.episode for p in task.points] == [1, 2, 3, 4, 5]
-    assert task.HasField("optimal_return") and finished.HasField("optimal_return")
-    assert finished.HasField("started") and finished.HasField("finished")
+    assert task.optimal_return is not None and finished.optimal_return is not None
+    assert finished.started is not None and finished.finished is not None
+    assert finished.created is not None and finished.created <= finished.started <= finished.finished
+    assert isinstance(finished, Run) and isinstance(events[-1], RunEvent)
+    assert finished.state is RunState.FINISHED and finished.state.ended
     # A run that has ended: watching it gives its final event only, and
     # cancelling it returns it unchanged.
     (again,) = client.watch_run(run.id)

@@ -44,6 +44,7 @@ from .models import (
     SubmitResult,
     TieBreak,
 )
+from .runs import CurvePoint, Run, RunEvent, RunState, TaskCurve
 from .session import (
     Commit,
     CommitRule,
@@ -62,6 +63,7 @@ __all__ = [
     "Commit",
     "CommitRule",
     "Constant",
+    "CurvePoint",
     "DataLoss",
     "Domain",
     "Episode",
@@ -81,11 +83,15 @@ __all__ = [
     "PolicyInfo",
     "Priors",
     "ResourceExhausted",
+    "Run",
+    "RunEvent",
+    "RunState",
     "Schedule",
     "Session",
     "SessionClosedError",
     "SessionSummary",
     "SubmitResult",
+    "TaskCurve",
     "TieBreak",
     "Unauthenticated",
     "Unavailable",

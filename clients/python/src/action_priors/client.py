@@ -35,6 +35,7 @@ from .models import (
 )
 from .explorer import Explorer
 from .gym import learn
+from .runs import Run, RunEvent
 from .session import CommitRule, Session, VectorSession
 
 __all__ = ["Client"]
@@ -255,26 +256,28 @@ class Client:
         with translated():
             yield from self._priors.ExportPriors(request, metadata=self._metadata)
 
-    # Runs (server-side learning on the factory domains). Runs are described
-    # and reported by the API's own messages: see runs_pb2 and runs.proto.
+    # Runs (server-side learning on the factory domains), started from the
+    # API's own RunSpec message (see runs_pb2 and runs.proto).
 
-    def start_run(self, spec: runs_pb2.RunSpec) -> runs_pb2.Run:
+    def start_run(self, spec: runs_pb2.RunSpec) -> Run:
         """Validates and queues a learning run; a retry with its request_id starts nothing."""
-        return self._call(self._runs.StartRun, spec)
+        return Run.from_proto(self._call(self._runs.StartRun, spec))
 
-    def get_run(self, run_id: str) -> runs_pb2.Run:
+    def get_run(self, run_id: str) -> Run:
         """A run's record: state, spec, curves."""
-        return self._call(self._runs.GetRun, runs_pb2.GetRunRequest(id=run_id))
+        return Run.from_proto(self._call(self._runs.GetRun, runs_pb2.GetRunRequest(id=run_id)))
 
-    def list_runs(self) -> list[runs_pb2.Run]:
+    def list_runs(self) -> list[Run]:
         """Every run the server holds, oldest first."""
-        return list(self._call(self._runs.ListRuns, runs_pb2.ListRunsRequest()).runs)
+        response = self._call(self._runs.ListRuns, runs_pb2.ListRunsRequest())
+        return [Run.from_proto(r) for r in response.runs]
 
-    def cancel_run(self, run_id: str) -> runs_pb2.Run:
+    def cancel_run(self, run_id: str) -> Run:
         """Stops a queued or running run; one that has ended comes back unchanged."""
-        return self._call(self._runs.CancelRun, runs_pb2.CancelRunRequest(id=run_id))
+        request = runs_pb2.CancelRunRequest(id=run_id)
+        return Run.from_proto(self._call(self._runs.CancelRun, request))
 
-    def watch_run(self, run_id: str) -> Iterator[runs_pb2.RunEvent]:
+    def watch_run(self, run_id: str) -> Iterator[RunEvent]:
         """The run's progress events until it ends (the last is its final state).
 
         No deadline applies; stop early by closing the iterator (or breaking
@@ -283,7 +286,8 @@ class Client:
         events = self._runs.WatchRun(runs_pb2.WatchRunRequest(id=run_id), metadata=self._metadata)
         try:
             with translated():
-                yield from events
+                for event in events:
+                    yield RunEvent.from_proto(event)
         finally:
             events.cancel()
 
