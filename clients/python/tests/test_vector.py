@@ -37,14 +37,18 @@ class Corridors:
         self.ended = terminated | truncated
         return self.position.copy(), rewards, terminated, truncated
 
+    def reset(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What the first step reports: the start states, no reward, no episode ended."""
+        n = len(self.position)
+        return self.position.copy(), np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+
 
 def test_a_vector_session_learns_sixteen_corridors_at_once_and_commits(
     client: Client, corridor: str
 ) -> None:
     n = 16
     envs = Corridors(n, limit=50)
-    states, rewards = envs.position.copy(), np.zeros(n)
-    terminated = truncated = np.zeros(n, dtype=bool)
+    states, rewards, terminated, truncated = envs.reset()
     with client.vector_session(corridor, n, settings=SETTINGS, seed=3, commit=True) as session:
         for _ in range(100):
             actions = session.step(states, rewards, terminated, truncated)
@@ -65,8 +69,7 @@ def test_a_time_limit_ends_episodes_as_truncated_and_pmfs_come_when_asked(
 ) -> None:
     n = 4
     envs = Corridors(n, limit=2)
-    states, rewards = envs.position.copy(), np.zeros(n)
-    terminated = truncated = np.zeros(n, dtype=bool)
+    states, rewards, terminated, truncated = envs.reset()
     left_only = np.tile([True, False], (n, 1))
     with client.vector_session(corridor, n, settings=SETTINGS, seed=1) as session:
         for _ in range(9):
