@@ -7,7 +7,7 @@ mod runs;
 
 use serde::{Deserialize, Serialize};
 
-use crate::engine::learner::{LearnerError, OnlineConfig};
+use crate::engine::learner::{CommitRule, LearnerError, OnlineConfig};
 pub use policy::Fingerprint;
 pub use runs::{RunDefinition, RunProgress, RunRecord, RunState, TaskCurve};
 
@@ -281,6 +281,10 @@ pub struct SessionOpening {
     pub seed: Option<u64>,
     /// What to submit at the close; None: nothing.
     pub commit: Option<CommitPlan>,
+    /// The environments stepping the session, at least 1.
+    pub environments: usize,
+    /// Which states the greedy policy covers at the close.
+    pub commit_rule: CommitRule,
 }
 
 /// The policy a session submits when it closes.
