@@ -181,3 +181,68 @@ async fn an_epsilon_above_one_is_invalid() {
 async fn a_nan_epsilon_is_invalid() {
     assert_epsilon_rejected(f64::NAN).await;
 }
+
+#[tokio::test]
+async fn a_weight_near_the_largest_double_is_out_of_range() {
+    let request = weighted("p", f64::MAX / 2.0, vec![best(&[0], &[0])]);
+    assert_submission_rejected(request, Code::InvalidArgument, "weight").await;
+}
+
+#[tokio::test]
+async fn a_weight_below_the_smallest_accepted_is_out_of_range() {
+    let request = weighted("p", 1e-9, vec![best(&[0], &[0])]);
+    assert_submission_rejected(request, Code::InvalidArgument, "weight").await;
+}
+
+#[tokio::test]
+async fn pseudocounts_at_either_edge_of_the_doubles_are_out_of_range() {
+    for pseudocount in [1e308, 5e-324] {
+        let domain = other_domain(|d| d.pseudocount = Some(pseudocount));
+        assert_domain_rejected(domain, "domain.pseudocount").await;
+    }
+}
+
+#[tokio::test]
+async fn an_unknown_key_scheme_is_invalid() {
+    let domain = other_domain(|d| d.key_scheme = "factory.phi9".into());
+    assert_domain_rejected(domain, "domain.key_scheme").await;
+}
+
+#[tokio::test]
+async fn a_built_in_key_scheme_of_the_other_key_kind_is_invalid() {
+    let domain = other_domain(|d| d.key_scheme = "factory.phi3".into());
+    assert_domain_rejected(domain, "domain.key_kind").await;
+}
+
+#[tokio::test]
+async fn duplicate_feature_names_are_invalid() {
+    let domain = other_domain(|d| d.feature_names = vec!["x".into(), "y".into(), "x".into()]);
+    assert_domain_rejected(domain, "domain.feature_names[2]").await;
+}
+
+#[tokio::test]
+async fn more_feature_names_than_a_key_holds_are_invalid() {
+    let domain = other_domain(|d| d.feature_names = (0..65).map(|i| format!("f{i}")).collect());
+    assert_domain_rejected(domain, "domain.feature_names").await;
+}
+
+#[tokio::test]
+async fn a_description_past_its_limit_is_invalid() {
+    let domain = other_domain(|d| d.description = "d".repeat(4097));
+    assert_domain_rejected(domain, "domain.description").await;
+}
+
+#[tokio::test]
+async fn a_policy_id_past_its_limit_is_invalid() {
+    let request = policy(&"p".repeat(100_000), vec![best(&[0], &[0])]);
+    assert_submission_rejected(request, Code::InvalidArgument, "policy_id").await;
+}
+
+#[tokio::test]
+async fn a_label_past_its_limit_is_invalid() {
+    let request = SubmitPolicyRequest {
+        label: "l".repeat(1025),
+        ..policy("p", vec![best(&[0], &[0])])
+    };
+    assert_submission_rejected(request, Code::InvalidArgument, "label").await;
+}

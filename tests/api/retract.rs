@@ -107,3 +107,16 @@ async fn policies_are_listed_with_their_figures() {
             .retracted
     );
 }
+
+#[tokio::test]
+async fn retracting_an_empty_policy_id_is_invalid_and_names_the_field() {
+    let app = spawn_app_with_grid().await;
+    app.submit(policy("kept", vec![best(&[0], &[1])]))
+        .await
+        .unwrap();
+    let before = app.state(GRID).await;
+    let status = retract(&app, "").await.unwrap_err();
+    assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+    assert!(status.message().contains("policy_id"), "{status:?}");
+    assert_eq!(app.state(GRID).await, before);
+}

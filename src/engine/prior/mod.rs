@@ -11,6 +11,8 @@ mod table;
 pub use dirichlet::sample_dirichlet;
 pub use table::PriorTable;
 
+use std::ops::RangeInclusive;
+
 use serde::{Deserialize, Serialize};
 
 /// The default absolute tolerance within which Q values count as tied.
@@ -57,9 +59,9 @@ impl From<&[i64]> for Key {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PriorError {
-    #[error("weight must be finite and positive, got {0}")]
+    #[error("weight must be from {lo} to {hi}, got {0}", lo = WEIGHT_RANGE.start(), hi = WEIGHT_RANGE.end())]
     InvalidWeight(f64),
-    #[error("pseudocount must be finite and positive, got {0}")]
+    #[error("pseudocount must be from {lo} to {hi}, got {0}", lo = PSEUDOCOUNT_RANGE.start(), hi = PSEUDOCOUNT_RANGE.end())]
     InvalidPseudocount(f64),
     #[error("pseudocount has {got} values but there are {expected} actions")]
     PseudocountLength { expected: usize, got: usize },
@@ -81,9 +83,19 @@ pub enum PriorError {
     InvalidEpsilon(f64),
 }
 
-/// A policy's weight w(pi) in eqs. (2)-(5): finite and positive.
+/// The accepted range of a policy's weight w(pi).
+pub const WEIGHT_RANGE: RangeInclusive<f64> = 1e-6..=1e6;
+/// The accepted range of a pseudocount alpha0: below it Dirichlet draws lose
+/// all precision, above it no evidence could move the prior.
+pub const PSEUDOCOUNT_RANGE: RangeInclusive<f64> = 1e-3..=1e6;
+/// The most evidence one (key, action) may hold: with the ranges above every
+/// count, sum and draw stays finite (and exact to well below one unit of
+/// weight). A submission that would pass it is refused whole.
+pub const MAX_EVIDENCE: f64 = 1e15;
+
+/// A policy's weight w(pi) in eqs. (2)-(5), within [`WEIGHT_RANGE`].
 pub fn validate_weight(weight: f64) -> Result<f64, PriorError> {
-    if weight.is_finite() && weight > 0.0 {
+    if WEIGHT_RANGE.contains(&weight) {
         Ok(weight)
     } else {
         Err(PriorError::InvalidWeight(weight))
@@ -106,7 +118,7 @@ impl Default for Pseudocount {
 impl Pseudocount {
     pub fn validate(&self, n_actions: usize) -> Result<(), PriorError> {
         let check = |v: f64| {
-            if v.is_finite() && v > 0.0 {
+            if PSEUDOCOUNT_RANGE.contains(&v) {
                 Ok(())
             } else {
                 Err(PriorError::InvalidPseudocount(v))

@@ -20,7 +20,7 @@ use super::proto::{
 use super::{blocking, convert};
 use crate::engine::prior::{mean, sample_dirichlet};
 use crate::service::limits::RequestLimits;
-use crate::service::model::DomainName;
+use crate::service::model::{self, DomainName};
 use crate::service::store::PriorStore;
 
 const SERVICE: &str = <PriorsServer<PriorsService> as NamedService>::NAME;
@@ -81,6 +81,7 @@ impl Priors for PriorsService {
             blocking(move || {
                 access?.authorize(&request.domain)?;
                 let name = DomainName::parse("domain", &request.domain)?;
+                model::policy_id("policy_id", &request.policy_id)?;
                 let domain_version = store.retract_policy(&name, &request.policy_id)?;
                 Ok(RetractPolicyResponse { domain_version })
             })

@@ -43,7 +43,9 @@ impl From<StoreError> for Status {
             | StoreError::PolicyConflict { .. }
             | StoreError::PolicyRetracted { .. } => Status::already_exists(message),
             // The domain changed under a request validated against it.
-            StoreError::InvalidSubmission(_) => Status::invalid_argument(message),
+            StoreError::InvalidSubmission(_) | StoreError::EvidenceOutOfRange { .. } => {
+                Status::invalid_argument(message)
+            }
             StoreError::Corrupt(_) => Status::data_loss(message),
             StoreError::UnsupportedLayout { .. } | StoreError::Io(_) => Status::internal(message),
         }

@@ -9,7 +9,8 @@ use serde::{Deserialize, Serialize};
 use crate::engine::learner::OnlineConfig;
 pub use runs::{RunDefinition, RunProgress, RunRecord, RunState, TaskCurve};
 
-use crate::engine::prior::{Key, KeyKind, PriorError};
+use crate::engine::domain::KeyScheme;
+use crate::engine::prior::{Key, KeyKind, MAX_KEY_LEN, PSEUDOCOUNT_RANGE, PriorError};
 
 /// Bad input, naming the request field at fault.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -35,6 +36,33 @@ impl ValidationError {
 pub const MAX_DOMAIN_NAME_LEN: usize = 64;
 pub const MIN_ACTIONS: usize = 2;
 pub const MAX_ACTIONS: usize = 256;
+/// Longest action or feature name, in bytes.
+pub const MAX_NAME_LEN: usize = 128;
+/// Longest policy id or run request id, in bytes.
+pub const MAX_ID_LEN: usize = 256;
+/// Longest policy label, in bytes.
+pub const MAX_LABEL_LEN: usize = 1024;
+/// Longest domain description, in bytes.
+pub const MAX_DESCRIPTION_LEN: usize = 4096;
+
+/// Refuses `value` when it is longer than `max` bytes.
+pub fn check_len(field: &str, value: &str, max: usize) -> Result<(), ValidationError> {
+    if value.len() > max {
+        return Err(ValidationError::new(
+            field,
+            format!("has {} bytes, at most {max} are allowed", value.len()),
+        ));
+    }
+    Ok(())
+}
+
+/// A policy id: 1 to [`MAX_ID_LEN`] bytes.
+pub fn policy_id(field: &str, id: &str) -> Result<(), ValidationError> {
+    if id.is_empty() {
+        return Err(ValidationError::new(field, "must not be empty"));
+    }
+    check_len(field, id, MAX_ID_LEN)
+}
 
 /// A domain name: lowercase letters, digits, `.`, `_`, `-`; 1 to 64 characters.
 #[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -116,25 +144,22 @@ impl DomainSpec {
                 ),
             ));
         }
-        for (i, action) in actions.iter().enumerate() {
-            if action.is_empty() {
-                return Err(ValidationError::new(
-                    format!("domain.actions[{i}]"),
-                    "must not be empty",
-                ));
-            }
-            if actions[..i].contains(action) {
-                return Err(ValidationError::new(
-                    format!("domain.actions[{i}]"),
-                    format!("duplicate action name {action:?}"),
-                ));
-            }
-        }
-        let pseudocount = pseudocount.unwrap_or(1.0);
-        if !(pseudocount.is_finite() && pseudocount > 0.0) {
+        check_names("domain.actions", "action", &actions)?;
+        if feature_names.len() > MAX_KEY_LEN {
             return Err(ValidationError::new(
+                "domain.feature_names",
+                format!(
+                    "has {} names but a key holds at most {MAX_KEY_LEN} values",
+                    feature_names.len()
+                ),
+            ));
+        }
+        check_names("domain.feature_names", "feature", &feature_names)?;
+        let pseudocount = pseudocount.unwrap_or(1.0);
+        if !PSEUDOCOUNT_RANGE.contains(&pseudocount) {
+            return Err(ValidationError::from_prior(
                 "domain.pseudocount",
-                format!("must be finite and positive, got {pseudocount}"),
+                PriorError::InvalidPseudocount(pseudocount),
             ));
         }
         let key_scheme = if key_scheme.is_empty() {
@@ -142,6 +167,28 @@ impl DomainSpec {
         } else {
             key_scheme
         };
+        if key_scheme != CUSTOM_KEY_SCHEME {
+            let scheme = KeyScheme::ALL
+                .into_iter()
+                .find(|scheme| scheme.name() == key_scheme)
+                .ok_or_else(|| {
+                    let known: Vec<_> = KeyScheme::ALL.iter().map(KeyScheme::name).collect();
+                    ValidationError::new(
+                        "domain.key_scheme",
+                        format!(
+                            "unknown scheme {key_scheme:?}: {CUSTOM_KEY_SCHEME} or one of {}",
+                            known.join(", ")
+                        ),
+                    )
+                })?;
+            if scheme.key_kind() != key_kind {
+                return Err(ValidationError::new(
+                    "domain.key_kind",
+                    format!("{key_scheme} keys are {:?} keys", scheme.key_kind()),
+                ));
+            }
+        }
+        check_len("domain.description", &description, MAX_DESCRIPTION_LEN)?;
         Ok(DomainSpec {
             name,
             actions,
@@ -184,6 +231,24 @@ impl DomainSpec {
         }
         Ok(())
     }
+}
+
+/// Names (of actions or features) that are non-empty, bounded and distinct.
+fn check_names(field: &str, what: &str, names: &[String]) -> Result<(), ValidationError> {
+    for (i, name) in names.iter().enumerate() {
+        let field = format!("{field}[{i}]");
+        if name.is_empty() {
+            return Err(ValidationError::new(field, "must not be empty"));
+        }
+        check_len(&field, name, MAX_NAME_LEN)?;
+        if names[..i].contains(name) {
+            return Err(ValidationError::new(
+                field,
+                format!("duplicate {what} name {name:?}"),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// A stored domain: its definition and the figures the store keeps.

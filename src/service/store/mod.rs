@@ -4,7 +4,7 @@
 //! implementation. A networked, multi-replica backend will implement the same
 //! trait.
 
-use crate::engine::prior::{Key, PriorTable};
+use crate::engine::prior::{Key, MAX_EVIDENCE, PriorTable};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, RunRecord,
     SubmitOutcome,
@@ -48,10 +48,28 @@ pub enum StoreError {
     /// validated); nothing was counted.
     #[error("invalid submission: {0}")]
     InvalidSubmission(String),
+    /// Counting the submission would take the evidence at a key past
+    /// [`MAX_EVIDENCE`]; nothing was counted.
+    #[error(
+        "weight: counting this policy would take the evidence at key {key:?}, action {action}, past {MAX_EVIDENCE}; nothing was counted"
+    )]
+    EvidenceOutOfRange { key: Vec<i64>, action: usize },
     #[error("store data is corrupt: {0}")]
     Corrupt(String),
     #[error("store i/o failed: {0}")]
     Io(String),
+}
+
+/// Refuses `evidence` (at `key`, after a submission was added) when any
+/// action's passes [`MAX_EVIDENCE`]: every backend checks before it applies.
+pub fn check_evidence(key: &[i64], evidence: &[f64]) -> Result<(), StoreError> {
+    match evidence.iter().position(|&e| !(e <= MAX_EVIDENCE)) {
+        Some(action) => Err(StoreError::EvidenceOutOfRange {
+            key: key.to_vec(),
+            action,
+        }),
+        None => Ok(()),
+    }
 }
 
 /// Every operation is synchronous and may block on the disk: async callers
@@ -96,4 +114,24 @@ pub trait RunStore: Send + Sync + 'static {
     fn get_run(&self, id: &str) -> Result<RunRecord, StoreError>;
     /// Every run's record, in no particular order.
     fn list_runs(&self) -> Result<Vec<RunRecord>, StoreError>;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn evidence_past_the_maximum_is_refused_naming_the_key_and_action() {
+        assert!(check_evidence(&[1], &[0.0, MAX_EVIDENCE]).is_ok());
+        let past = check_evidence(&[1, 2], &[1.0, MAX_EVIDENCE * 1.001, 0.0]);
+        assert!(matches!(
+            past,
+            Err(StoreError::EvidenceOutOfRange { ref key, action: 1 }) if key == &[1, 2]
+        ));
+        let nan = check_evidence(&[3], &[f64::NAN, 0.0]);
+        assert!(matches!(
+            nan,
+            Err(StoreError::EvidenceOutOfRange { action: 0, .. })
+        ));
+    }
 }

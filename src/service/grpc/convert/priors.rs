@@ -10,7 +10,8 @@ use crate::engine::prior::{
 };
 use crate::service::grpc::proto;
 use crate::service::model::{
-    DomainName, DomainSpec, KeyCounts, PolicyEntry, PolicyInfo, PolicySubmission, ValidationError,
+    DomainName, DomainSpec, KeyCounts, MAX_LABEL_LEN, PolicyEntry, PolicyInfo, PolicySubmission,
+    ValidationError, check_len, policy_id,
 };
 
 /// Explore's distribution at a key whose prior draw is `theta`: checks the
@@ -43,9 +44,8 @@ pub fn submission(
     request: proto::SubmitPolicyRequest,
     spec: &DomainSpec,
 ) -> Result<PolicySubmission, ValidationError> {
-    if request.policy_id.is_empty() {
-        return Err(ValidationError::new("policy_id", "must not be empty"));
-    }
+    policy_id("policy_id", &request.policy_id)?;
+    check_len("label", &request.label, MAX_LABEL_LEN)?;
     let weight = validate_weight(request.weight.unwrap_or(1.0))
         .map_err(|e| ValidationError::from_prior("weight", e))?;
     let tolerance = request.tie_tolerance.unwrap_or(DEFAULT_TIE_TOLERANCE);

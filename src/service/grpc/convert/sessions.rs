@@ -6,7 +6,8 @@ use crate::engine::learner::{Decision, Observation};
 use crate::engine::prior::{Key, validate_weight};
 use crate::service::grpc::proto;
 use crate::service::model::{
-    CommitPlan, DomainName, DomainSpec, PolicySubmission, SessionOpening, ValidationError,
+    CommitPlan, DomainName, DomainSpec, MAX_ID_LEN, MAX_LABEL_LEN, PolicySubmission,
+    SessionOpening, ValidationError, check_len,
 };
 
 /// An open message; a session without a policy id commits as
@@ -20,6 +21,8 @@ pub fn session_opening(
     let config = learning::online_config("open.settings", open.settings, max_states)?;
     let weight = validate_weight(open.weight.unwrap_or(1.0))
         .map_err(|e| ValidationError::from_prior("open.weight", e))?;
+    check_len("open.policy_id", &open.policy_id, MAX_ID_LEN)?;
+    check_len("open.label", &open.label, MAX_LABEL_LEN)?;
     let commit = open.commit.then(|| CommitPlan {
         policy_id: if open.policy_id.is_empty() {
             format!("session-{session_id}")

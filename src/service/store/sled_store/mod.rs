@@ -34,8 +34,8 @@ use codec::{
 };
 pub use layout::LAYOUT_VERSION;
 
-use super::{PriorStore, RunStore, StoreError, StoreStats};
-use crate::engine::prior::{Key, PriorTable, Pseudocount};
+use super::{PriorStore, RunStore, StoreError, StoreStats, check_evidence};
+use crate::engine::prior::{Key, PriorTable, Pseudocount, validate_weight};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyEntry, PolicyInfo, PolicySubmission,
     RunRecord, SubmitOutcome,
@@ -388,12 +388,8 @@ impl PriorStore for SledStore {
             };
         }
 
-        if !(policy.weight.is_finite() && policy.weight > 0.0) {
-            return Err(StoreError::InvalidSubmission(format!(
-                "weight must be finite and positive, got {}",
-                policy.weight
-            )));
-        }
+        validate_weight(policy.weight)
+            .map_err(|e| StoreError::InvalidSubmission(format!("weight: {e}")))?;
         let n_actions = record.spec.n_actions();
         let aggregate = Aggregate::new(&policy.entries, n_actions)?;
         let seq = record.version + 1;
@@ -415,6 +411,7 @@ impl PriorStore for SledStore {
                     }
                 };
                 codec::add_hits(&mut counts, policy.weight, hits.iter().copied())?;
+                check_evidence(key.values(), &counts)?;
                 updates.push((key, counts));
                 Ok(())
             })?;
