@@ -16,6 +16,7 @@ use super::proto::{
 use super::{blocking, convert};
 use crate::engine::prior::{Explored, Sampler, SamplingError};
 use crate::service::limits::RequestLimits;
+use crate::service::model;
 use crate::service::store::PriorStore;
 
 const SERVICE: &str = <PriorsServer<PriorsService> as NamedService>::NAME;
@@ -71,6 +72,7 @@ impl Priors for PriorsService {
         log.finish(
             blocking(move || {
                 let name = access?.domain("domain", &request.domain)?;
+                model::policy_id("policy_id", &request.policy_id)?;
                 let domain_version = store.retract_policy(&name, &request.policy_id)?;
                 Ok(RetractPolicyResponse { domain_version })
             })
