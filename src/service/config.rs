@@ -1,11 +1,11 @@
 //! Typed settings of `action-priors serve`. Every flag can also come from an
-//! environment variable (documented in docs/operations.md).
+//! environment variable (documented in docs/operations.md). Each limit is
+//! built from these by its own `from_settings`.
 
 use std::net::SocketAddr;
 use std::num::{NonZeroU32, NonZeroUsize};
 use std::path::PathBuf;
 
-use crate::service::limits::RequestLimits;
 use crate::service::store::StoreLocation;
 
 /// 16 MiB: room for a policy of about 100 000 entries.
@@ -129,13 +129,6 @@ impl ServeSettings {
         match &self.database_url {
             Some(url) => StoreLocation::Postgres(url.clone()),
             None => StoreLocation::Sled(self.data_dir.clone()),
-        }
-    }
-
-    pub fn request_limits(&self) -> RequestLimits {
-        RequestLimits {
-            max_keys_per_request: self.max_keys_per_request,
-            max_policy_entries: self.max_policy_entries,
         }
     }
 }

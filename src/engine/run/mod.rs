@@ -15,6 +15,7 @@ pub use seed::derive_seed;
 pub use sources::PriorSource;
 pub use stats::{Point, Series, mean_and_std};
 
+use std::borrow::Cow;
 use std::ops::ControlFlow;
 use std::sync::Arc;
 
@@ -70,7 +71,8 @@ pub enum Accumulate {
     Learned,
 }
 
-/// Everything a run needs, validated by [`RunSpec::validate`].
+/// Everything a run needs, validated by [`RunSpec::validate`] (a stored
+/// prior's snapshot is [`execute`]'s to check).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunSpec {
     pub environment: Environment,
@@ -112,7 +114,7 @@ fn invalid(field: &'static str, message: impl Into<String>) -> RunError {
 }
 
 impl RunSpec {
-    pub fn validate(&self, stored: Option<&PriorTable>) -> Result<(), RunError> {
+    pub fn validate(&self) -> Result<(), RunError> {
         self.learner.validate()?;
         match &self.task {
             TaskChoice::Components(components) => {
@@ -144,21 +146,6 @@ impl RunSpec {
                     field,
                     format!("must be finite and positive, got {value}"),
                 ));
-            }
-        }
-        if let PriorChoice::Stored { .. } = self.prior {
-            match stored {
-                None => return Err(invalid("prior", "a stored prior needs a domain snapshot")),
-                Some(table) if table.n_actions() != N_ACTIONS => {
-                    return Err(invalid(
-                        "prior.domain",
-                        format!(
-                            "has {} actions, the factory has {N_ACTIONS}",
-                            table.n_actions()
-                        ),
-                    ));
-                }
-                Some(_) => {}
             }
         }
         Ok(())
@@ -240,13 +227,9 @@ pub fn execute(
     stored: Option<&PriorTable>,
     mut observer: impl FnMut(RunEvent) -> ControlFlow<()>,
 ) -> Result<RunOutcome, RunError> {
-    spec.validate(stored)?;
-    let pseudocount = Pseudocount::Uniform(spec.pseudocount);
-    let base = match stored {
-        Some(table) if matches!(spec.prior, PriorChoice::Stored { .. }) => table.clone(),
-        _ => PriorTable::new(N_ACTIONS, &pseudocount).expect("pseudocount validated"),
-    };
-    let mut accumulated: Vec<PriorTable> = vec![base; spec.repeats];
+    spec.validate()?;
+    let base = base_prior(spec, stored)?;
+    let mut accumulated: Vec<Cow<PriorTable>> = vec![base; spec.repeats];
     let fixed = Layout::fixed();
     let mut outcome = RunOutcome {
         tasks: Vec::new(),
@@ -365,12 +348,42 @@ pub fn execute(
                     Accumulate::Learned => policies[repeat].clone(),
                 };
                 table
+                    .to_mut()
                     .add_policy(&entries, 1.0)
                     .expect("policies of the factory are valid");
             }
         }
     }
     Ok(outcome)
+}
+
+/// The prior every repeat starts from: the stored snapshot, which must be
+/// the factory's, or the uniform one.
+/// The prior a run starts from; borrowed until a lifelong run adds to it,
+/// since a stored table can be large.
+fn base_prior<'a>(
+    spec: &RunSpec,
+    stored: Option<&'a PriorTable>,
+) -> Result<Cow<'a, PriorTable>, RunError> {
+    match (spec.prior, stored) {
+        (PriorChoice::Stored { .. }, None) => {
+            Err(invalid("prior", "a stored prior needs a domain snapshot"))
+        }
+        (PriorChoice::Stored { .. }, Some(table)) if table.n_actions() != N_ACTIONS => {
+            Err(invalid(
+                "prior.domain",
+                format!(
+                    "has {} actions, the factory has {N_ACTIONS}",
+                    table.n_actions()
+                ),
+            ))
+        }
+        (PriorChoice::Stored { .. }, Some(table)) => Ok(Cow::Borrowed(table)),
+        _ => Ok(Cow::Owned(
+            PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(spec.pseudocount))
+                .expect("pseudocount validated"),
+        )),
+    }
 }
 
 fn source<'a>(spec: &RunSpec, table: &'a PriorTable) -> PriorSource<'a> {

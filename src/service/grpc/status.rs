@@ -2,8 +2,10 @@
 
 use tonic::Status;
 
+use super::Fault;
 use super::sessions::SessionError;
 use crate::engine::learner::{LearnerError, OnlineError};
+use crate::engine::prior::{PriorError, SamplingError};
 use crate::service::auth::AuthError;
 use crate::service::limits::LimitError;
 use crate::service::model::ValidationError;
@@ -43,7 +45,9 @@ impl From<StoreError> for Status {
             | StoreError::PolicyConflict { .. }
             | StoreError::PolicyRetracted { .. } => Status::already_exists(message),
             // The domain changed under a request validated against it.
-            StoreError::InvalidSubmission(_) => Status::invalid_argument(message),
+            StoreError::InvalidSubmission(_) | StoreError::EvidenceOutOfRange { .. } => {
+                Status::invalid_argument(message)
+            }
             StoreError::Corrupt(_) => Status::data_loss(message),
             StoreError::UnsupportedLayout { .. } | StoreError::Io(_) => Status::internal(message),
         }
@@ -56,7 +60,8 @@ impl From<LearnerError> for Status {
     }
 }
 
-/// A rejected session step, naming the field of `SessionStep` at fault.
+/// A rejected session step, naming the field of `SessionStep` (or, for a
+/// vector step, the entry of `SessionSteps`) at fault.
 impl From<OnlineError> for Status {
     fn from(error: OnlineError) -> Self {
         match &error {
@@ -67,6 +72,25 @@ impl From<OnlineError> for Status {
             }
             OnlineError::TooManyStates(_) => {
                 Status::resource_exhausted(format!("step.state: {error} (--max-session-keys)"))
+            }
+            OnlineError::NoSuchEnvironment { .. } | OnlineError::RepeatedEnvironment(_) => {
+                Status::invalid_argument(format!("steps.environments: {error}"))
+            }
+            OnlineError::InBatch { index, source } => {
+                let column = match source.as_ref() {
+                    OnlineError::Key { field, .. } => format!("{field}s"),
+                    OnlineError::Reward(_) => "rewards".into(),
+                    OnlineError::MaskLength { .. } | OnlineError::EmptyMask => "allowed".into(),
+                    OnlineError::TooManyStates(_) => "states".into(),
+                    _ => "environments".into(),
+                };
+                let message = format!("steps.{column}[{index}]: {source}");
+                match source.as_ref() {
+                    OnlineError::TooManyStates(_) => {
+                        Status::resource_exhausted(format!("{message} (--max-session-keys)"))
+                    }
+                    _ => Status::invalid_argument(message),
+                }
             }
         }
     }
@@ -84,6 +108,30 @@ impl From<SessionError> for Status {
             SessionError::Idle(_) => Status::deadline_exceeded(message),
             SessionError::ClientGone => Status::cancelled(message),
             SessionError::NoDecision => Status::internal(message),
+        }
+    }
+}
+
+impl From<Fault> for Status {
+    fn from(fault: Fault) -> Self {
+        Status::internal(fault.to_string())
+    }
+}
+
+/// Explore's epsilon and Q values are the only request fields sampling
+/// checks; bad counts come from a damaged store.
+impl From<SamplingError> for Status {
+    fn from(error: SamplingError) -> Self {
+        match error {
+            SamplingError::Request(error) => {
+                let field = match error {
+                    PriorError::InvalidEpsilon(_) => "epsilon",
+                    _ => "q_values",
+                };
+                ValidationError::from_prior(field, error).into()
+            }
+            SamplingError::Concentration(_) => Status::internal(format!("stored {error}")),
+            SamplingError::Pmf(_) => Status::internal(error.to_string()),
         }
     }
 }

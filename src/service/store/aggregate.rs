@@ -3,7 +3,7 @@
 use std::collections::HashMap;
 
 use super::StoreError;
-use crate::engine::prior::Key;
+use crate::engine::prior::{Key, validate_weight};
 use crate::service::model::PolicyEntry;
 
 /// A policy's entries grouped by key: for each distinct key (in first-seen
@@ -63,13 +63,9 @@ impl<'a> Aggregate<'a> {
 
 /// Refuses a weight eq. (5) cannot count with.
 pub(crate) fn check_weight(weight: f64) -> Result<(), StoreError> {
-    if weight.is_finite() && weight > 0.0 {
-        Ok(())
-    } else {
-        Err(StoreError::InvalidSubmission(format!(
-            "weight must be finite and positive, got {weight}"
-        )))
-    }
+    validate_weight(weight)
+        .map(drop)
+        .map_err(|e| StoreError::InvalidSubmission(format!("weight: {e}")))
 }
 
 fn invalid(entry: usize, problem: impl std::fmt::Display) -> StoreError {

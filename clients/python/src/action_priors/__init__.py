@@ -6,7 +6,8 @@
 ...     client.submit_policy("grid", "task-1", best_actions={(0, 0): [1], (0, 1): [1, 3]})
 ...     client.get_priors("grid", [(0, 0)]).probabilities
 
-Sessions (``Client.session``) learn against an environment stepped here;
+Sessions (``Client.session``, ``Client.vector_session``, or ``learn`` over a
+Gymnasium environment) learn against environments stepped here;
 runs (``Client.start_run``, ``watch_run``, ...) learn the factory domains on
 the server.
 """
@@ -26,6 +27,7 @@ from .errors import (
     Unauthenticated,
     Unavailable,
 )
+from .explorer import Explorer
 from .models import (
     Constant,
     Domain,
@@ -42,7 +44,16 @@ from .models import (
     SubmitResult,
     TieBreak,
 )
-from .session import Commit, Session, SessionSummary
+from .runs import CurvePoint, Run, RunEvent, RunState, TaskCurve
+from .session import (
+    Commit,
+    CommitRule,
+    Episode,
+    Session,
+    SessionClosedError,
+    SessionSummary,
+    VectorSession,
+)
 
 __all__ = [
     "ActionPriorsError",
@@ -50,11 +61,15 @@ __all__ = [
     "Cancelled",
     "Client",
     "Commit",
+    "CommitRule",
     "Constant",
+    "CurvePoint",
     "DataLoss",
     "Domain",
+    "Episode",
     "Exploration",
     "ExplorationDraw",
+    "Explorer",
     "Exponential",
     "FailedPrecondition",
     "InvalidArgument",
@@ -68,11 +83,17 @@ __all__ = [
     "PolicyInfo",
     "Priors",
     "ResourceExhausted",
+    "Run",
+    "RunEvent",
+    "RunState",
     "Schedule",
     "Session",
+    "SessionClosedError",
     "SessionSummary",
     "SubmitResult",
+    "TaskCurve",
     "TieBreak",
     "Unauthenticated",
     "Unavailable",
+    "VectorSession",
 ]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from types import TracebackType
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import grpc
 import numpy as np
@@ -19,6 +19,7 @@ from ._proto import (
     runs_pb2_grpc,
     sessions_pb2,
     sessions_pb2_grpc,
+    types_pb2,
 )
 from .errors import translated
 from .models import (
@@ -32,7 +33,10 @@ from .models import (
     SubmitResult,
     key_to_proto,
 )
-from .session import Session
+from .explorer import Explorer
+from .gym import learn
+from .runs import Run, RunEvent
+from .session import CommitRule, Session, VectorSession
 
 __all__ = ["Client"]
 
@@ -242,26 +246,38 @@ class Client:
         )
         return Exploration.from_proto(self._call(self._priors.Explore, request))
 
-    # Runs (server-side learning on the factory domains). Runs are described
-    # and reported by the API's own messages: see runs_pb2 and runs.proto.
+    def explorer(self, domain: str) -> Explorer:
+        """The domain's priors fetched once, to draw exploration locally; see ``Explorer``."""
+        return Explorer(self, domain)
 
-    def start_run(self, spec: runs_pb2.RunSpec) -> runs_pb2.Run:
+    def _export_priors(self, domain: str) -> Iterator[types_pb2.Prior]:
+        """Every prior the domain holds (ExportPriors)."""
+        request = priors_pb2.ExportPriorsRequest(domain=domain)
+        with translated():
+            yield from self._priors.ExportPriors(request, metadata=self._metadata)
+
+    # Runs (server-side learning on the factory domains), started from the
+    # API's own RunSpec message (see runs_pb2 and runs.proto).
+
+    def start_run(self, spec: runs_pb2.RunSpec) -> Run:
         """Validates and queues a learning run; a retry with its request_id starts nothing."""
-        return self._call(self._runs.StartRun, spec)
+        return Run.from_proto(self._call(self._runs.StartRun, spec))
 
-    def get_run(self, run_id: str) -> runs_pb2.Run:
+    def get_run(self, run_id: str) -> Run:
         """A run's record: state, spec, curves."""
-        return self._call(self._runs.GetRun, runs_pb2.GetRunRequest(id=run_id))
+        return Run.from_proto(self._call(self._runs.GetRun, runs_pb2.GetRunRequest(id=run_id)))
 
-    def list_runs(self) -> list[runs_pb2.Run]:
+    def list_runs(self) -> list[Run]:
         """Every run the server holds, oldest first."""
-        return list(self._call(self._runs.ListRuns, runs_pb2.ListRunsRequest()).runs)
+        response = self._call(self._runs.ListRuns, runs_pb2.ListRunsRequest())
+        return [Run.from_proto(r) for r in response.runs]
 
-    def cancel_run(self, run_id: str) -> runs_pb2.Run:
+    def cancel_run(self, run_id: str) -> Run:
         """Stops a queued or running run; one that has ended comes back unchanged."""
-        return self._call(self._runs.CancelRun, runs_pb2.CancelRunRequest(id=run_id))
+        request = runs_pb2.CancelRunRequest(id=run_id)
+        return Run.from_proto(self._call(self._runs.CancelRun, request))
 
-    def watch_run(self, run_id: str) -> Iterator[runs_pb2.RunEvent]:
+    def watch_run(self, run_id: str) -> Iterator[RunEvent]:
         """The run's progress events until it ends (the last is its final state).
 
         No deadline applies; stop early by closing the iterator (or breaking
@@ -270,40 +286,65 @@ class Client:
         events = self._runs.WatchRun(runs_pb2.WatchRunRequest(id=run_id), metadata=self._metadata)
         try:
             with translated():
-                yield from events
+                for event in events:
+                    yield RunEvent.from_proto(event)
         finally:
             events.cancel()
 
     # Sessions (client-stepped learning)
 
-    def session(
-        self,
-        domain: str,
-        *,
-        settings: LearnerSettings | None = None,
-        seed: int | None = None,
-        commit: bool = False,
-        policy_id: str = "",
-        weight: float | None = None,
-        label: str = "",
-    ) -> Session:
+    def session(self, domain: str, **options: Any) -> Session:
         """Opens a learning session exploring with a snapshot of ``domain``'s prior.
 
-        With ``commit=True``, closing the session submits its greedy policy
-        (keyed by observation) to the domain as ``policy_id`` (default
-        ``session-<id>``) with ``weight`` and ``label``. ``seed`` makes it
-        reproducible. Use it as a context manager; see ``Session``.
+        Options: ``settings`` (a ``LearnerSettings``), ``seed`` (makes it
+        reproducible), ``commit`` (closing the session submits its greedy
+        policy, keyed by observation, to the domain as ``policy_id``,
+        default ``session-<id>``, with ``weight`` and ``label``), and
+        ``commit_rule`` (a ``CommitRule``: which states the policy covers;
+        default every state acted in). Use it as a context manager; see
+        ``Session``.
         """
-        opening = sessions_pb2.SessionOpen(
-            domain=domain,
-            settings=None if settings is None else settings.to_proto(),
-            seed=seed,
-            commit=commit,
-            policy_id=policy_id,
-            weight=weight,
-            label=label,
-        )
-        return Session(self._sessions, opening, self._metadata)
+        return Session(self._sessions, _opening(domain, 1, **options), self._metadata,
+                       self.submit_policy)
+
+    def vector_session(self, domain: str, environments: int, **options: Any) -> VectorSession:
+        """A session stepped by ``environments`` environments at once; see ``VectorSession``.
+
+        The options are ``session``'s.
+        """
+        return VectorSession(self._sessions, _opening(domain, environments, **options),
+                             self._metadata, self.submit_policy)
+
+    def learn(self, env: Any, domain: str, key_fn: Callable[[Any], Any], episodes: int,
+              **options: Any) -> Session | VectorSession:
+        """Learns a Gymnasium ``Env`` or ``VectorEnv`` end to end; see ``gym.learn``."""
+        return learn(self, env, domain, key_fn, episodes, **options)
+
+
+def _opening(
+    domain: str,
+    environments: int,
+    *,
+    settings: LearnerSettings | None = None,
+    seed: int | None = None,
+    commit: bool = False,
+    policy_id: str = "",
+    weight: float | None = None,
+    label: str = "",
+    commit_rule: CommitRule | None = None,
+) -> sessions_pb2.SessionOpen:
+    """The open message of a session; the keyword arguments are ``Client.session``'s options."""
+    return sessions_pb2.SessionOpen(
+        domain=domain,
+        settings=None if settings is None else settings.to_proto(),
+        seed=seed,
+        commit=commit,
+        policy_id=policy_id,
+        weight=weight,
+        label=label,
+        environments=environments,
+        commit_rule=None if commit_rule is None else commit_rule.to_proto(),
+    )
 
 
 def _q_rows(

@@ -1,13 +1,17 @@
 //! `actionpriors.v1.Sessions` messages to and from the model and the learner.
 
 use super::learning;
-use super::priors::submission;
-use crate::engine::learner::{Decision, Observation};
+use crate::engine::learner::{CommitRule, Decision, EpisodeStats, Observation};
 use crate::engine::prior::{Key, validate_weight};
 use crate::service::grpc::proto;
 use crate::service::model::{
-    CommitPlan, DomainName, DomainSpec, PolicySubmission, SessionOpening, ValidationError,
+    CommitPlan, DomainName, DomainSpec, MAX_ID_LEN, MAX_LABEL_LEN, PolicySubmission,
+    SessionOpening, ValidationError, check_len,
 };
+
+/// The most environments one session steps: a vector environment's N is
+/// rarely above a few hundred, and each holds only its place in an episode.
+pub const MAX_ENVIRONMENTS: u32 = 4096;
 
 /// An open message; a session without a policy id commits as
 /// `session-<session_id>`.
@@ -20,6 +24,8 @@ pub fn session_opening(
     let config = learning::online_config("open.settings", open.settings, max_states)?;
     let weight = validate_weight(open.weight.unwrap_or(1.0))
         .map_err(|e| ValidationError::from_prior("open.weight", e))?;
+    check_len("open.policy_id", &open.policy_id, MAX_ID_LEN)?;
+    check_len("open.label", &open.label, MAX_LABEL_LEN)?;
     let commit = open.commit.then(|| CommitPlan {
         policy_id: if open.policy_id.is_empty() {
             format!("session-{session_id}")
@@ -29,11 +35,23 @@ pub fn session_opening(
         weight,
         label: open.label,
     });
+    if open.environments > MAX_ENVIRONMENTS {
+        return Err(ValidationError::new(
+            "open.environments",
+            format!("at most {MAX_ENVIRONMENTS}, got {}", open.environments),
+        ));
+    }
+    let rule = open.commit_rule.unwrap_or_default();
     Ok(SessionOpening {
         domain,
         config,
         seed: open.seed,
         commit,
+        environments: open.environments.max(1) as usize,
+        commit_rule: CommitRule {
+            min_visits: u64::from(rule.min_visits.max(1)),
+            decided: rule.decided,
+        },
     })
 }
 
@@ -54,8 +72,161 @@ pub fn observation(
         observation,
         reward: step.reward,
         terminal: step.terminal,
+        truncated: step.truncated,
         allowed: (!step.allowed.is_empty()).then_some(step.allowed),
     })
+}
+
+/// A vector step's columns as one observation per step, each with its
+/// environment; the learner checks environments, rewards and masks.
+pub fn batch(
+    steps: proto::SessionSteps,
+    spec: &DomainSpec,
+) -> Result<Vec<(usize, Observation)>, ValidationError> {
+    let rewards = column::<8>("rewards", &steps.rewards, 1, None)?;
+    let n = rewards.len();
+    let (state_width, observation_width) =
+        (steps.state_width as usize, steps.observation_width as usize);
+    let states = column::<8>("states", &steps.states, state_width, Some(n))?;
+    let observations = column::<8>(
+        "observations",
+        &steps.observations,
+        observation_width,
+        Some(n),
+    )?;
+    let flags = |field, bytes: &[u8], per_step| -> Result<Vec<bool>, ValidationError> {
+        if bytes.is_empty() {
+            return Ok(Vec::new());
+        }
+        Ok(column::<1>(field, bytes, per_step, Some(n))?
+            .into_iter()
+            .map(|[b]| b != 0)
+            .collect())
+    };
+    let terminated = flags("terminated", &steps.terminated, 1)?;
+    let truncated = flags("truncated", &steps.truncated, 1)?;
+    let n_actions = spec.actions.len();
+    let allowed = flags("allowed", &steps.allowed, n_actions)?;
+    if !steps.environments.is_empty() && steps.environments.len() != n {
+        return Err(ValidationError::new(
+            "steps.environments",
+            format!("holds {} values for {n} steps", steps.environments.len()),
+        ));
+    }
+    let int = |chunk: &[[u8; 8]]| Key(chunk.iter().map(|b| i64::from_le_bytes(*b)).collect());
+    (0..n)
+        .map(|i| {
+            let state = int(&states[i * state_width..(i + 1) * state_width]);
+            let observation = (observation_width > 0)
+                .then(|| int(&observations[i * observation_width..(i + 1) * observation_width]));
+            match &observation {
+                Some(key) => spec.check_key(&format!("steps.observations[{i}]"), key)?,
+                None => spec.check_key(&format!("steps.states[{i}]"), &state)?,
+            }
+            let flag = |flags: &[bool]| flags.get(i).copied().unwrap_or(false);
+            Ok((
+                steps.environments.get(i).map_or(i, |&e| e as usize),
+                Observation {
+                    state,
+                    observation,
+                    reward: f64::from_le_bytes(rewards[i]),
+                    terminal: flag(&terminated),
+                    truncated: flag(&truncated),
+                    allowed: (!allowed.is_empty())
+                        .then(|| allowed[i * n_actions..(i + 1) * n_actions].to_vec()),
+                },
+            ))
+        })
+        .collect()
+}
+
+/// A little-endian column of `SIZE`-byte values, `per_step` of them per step
+/// (its length sets the step count when `steps` is None).
+fn column<const SIZE: usize>(
+    field: &str,
+    bytes: &[u8],
+    per_step: usize,
+    steps: Option<usize>,
+) -> Result<Vec<[u8; SIZE]>, ValidationError> {
+    let error = |expected: String| {
+        ValidationError::new(
+            format!("steps.{field}"),
+            format!("holds {} bytes, expected {expected}", bytes.len()),
+        )
+    };
+    let chunks = bytes.chunks_exact(SIZE);
+    if !chunks.remainder().is_empty() {
+        return Err(error(format!("a multiple of {SIZE}")));
+    }
+    let values: Vec<[u8; SIZE]> = chunks
+        .map(|chunk| {
+            let mut value = [0; SIZE];
+            value.copy_from_slice(chunk);
+            value
+        })
+        .collect();
+    if let Some(n) = steps {
+        if values.len() != n * per_step {
+            return Err(error(format!(
+                "{} ({n} steps of {per_step} values of {SIZE} bytes)",
+                n * per_step * SIZE
+            )));
+        }
+    }
+    Ok(values)
+}
+
+/// The answer to a vector step: its decisions in step order. `episodes_done`
+/// counts the episodes ended after them, theirs included.
+pub fn actions_response(
+    decisions: Vec<Decision>,
+    environments: impl Iterator<Item = usize>,
+    episodes_done: usize,
+    n_actions: usize,
+    with_pmfs: bool,
+) -> proto::SessionActions {
+    let ended = decisions
+        .iter()
+        .filter(|d| d.finished_episode.is_some())
+        .count();
+    let mut first_episode = episodes_done - ended;
+    let mut reply = proto::SessionActions {
+        actions: Vec::with_capacity(4 * decisions.len()),
+        pmfs: Vec::with_capacity(if with_pmfs {
+            8 * decisions.len() * n_actions
+        } else {
+            0
+        }),
+        episodes: Vec::with_capacity(ended),
+    };
+    for (decision, environment) in decisions.into_iter().zip(environments) {
+        let action = decision.action.map_or(-1, |a| a as i32);
+        reply.actions.extend_from_slice(&action.to_le_bytes());
+        if with_pmfs {
+            let pmf = match decision.action {
+                Some(_) => decision.pmf,
+                None => vec![0.0; n_actions],
+            };
+            reply.pmfs.extend(pmf.iter().flat_map(|p| p.to_le_bytes()));
+        }
+        if let Some(stats) = decision.finished_episode {
+            reply
+                .episodes
+                .push(episode(first_episode, environment, stats));
+            first_episode += 1;
+        }
+    }
+    reply
+}
+
+fn episode(number: usize, environment: usize, stats: EpisodeStats) -> proto::SessionEpisode {
+    proto::SessionEpisode {
+        episode: number as u64,
+        total_reward: stats.total_reward,
+        steps: stats.steps,
+        environment: environment as u32,
+        truncated: stats.capped,
+    }
 }
 
 /// The reply to a step: its action, or the episode a terminal step ended.
@@ -70,41 +241,39 @@ pub fn step_response(
             action: u32::try_from(action).ok()?,
             pmf: decision.pmf,
         }),
-        (None, Some(episode)) => Kind::Episode(proto::SessionEpisode {
-            episode: episodes_done.checked_sub(1)? as u64,
-            total_reward: episode.total_reward,
-            steps: episode.steps,
-        }),
+        (None, Some(stats)) => Kind::Episode(episode(episodes_done.checked_sub(1)?, 0, stats)),
         (None, None) => return None,
     })
 }
 
-/// The greedy policy as the SubmitPolicy request that carries it, validated
-/// as one: committing a session and submitting its policy are the same
-/// policy for idempotency.
-pub fn commit_submission(
-    domain: DomainName,
-    plan: CommitPlan,
-    policy: Vec<(Key, Vec<usize>)>,
-    spec: &DomainSpec,
-) -> Result<PolicySubmission, ValidationError> {
-    let entries = policy
+/// A greedy policy as the entries of a SubmitPolicy request.
+pub fn policy_entries(policy: Vec<(Key, Vec<usize>)>) -> Vec<proto::PolicyEntry> {
+    policy
         .into_iter()
         .map(|(key, best)| proto::PolicyEntry {
             key: Some(key.into()),
             best_actions: best.into_iter().map(|a| a as u32).collect(),
             q_values: Vec::new(),
         })
-        .collect();
-    let request = proto::SubmitPolicyRequest {
-        domain: domain.to_string(),
-        policy_id: plan.policy_id,
-        weight: Some(plan.weight),
-        label: plan.label,
-        entries,
-        tie_tolerance: None,
-    };
-    submission(domain, request, spec)
+        .collect()
+}
+
+/// The greedy policy a session commits ([`PolicySubmission::greedy`]): the
+/// same policy as the SubmitPolicy request of its best actions.
+pub fn commit_submission(
+    domain: DomainName,
+    plan: CommitPlan,
+    policy: Vec<(Key, Vec<usize>)>,
+    spec: &DomainSpec,
+) -> Result<PolicySubmission, ValidationError> {
+    PolicySubmission::greedy(
+        domain,
+        spec,
+        plan.policy_id,
+        plan.label,
+        plan.weight,
+        policy,
+    )
 }
 
 #[cfg(test)]
@@ -170,6 +339,8 @@ mod tests {
                     episode: 4,
                     total_reward: -3.0,
                     steps: 2,
+                    environment: 0,
+                    truncated: false,
                 }
             ))
         );

@@ -35,7 +35,7 @@ pub use schema::SCHEMA_VERSION;
 
 use super::aggregate::{Aggregate, check_weight};
 use super::sled_store::codec::{self, ContributionsWriter, PolicyRecord};
-use super::{PriorStore, RunStore, StoreError, StoreStats};
+use super::{PriorStore, RunStore, StoreError, StoreStats, check_evidence};
 use crate::engine::prior::{Key, KeyKind, PriorTable, Pseudocount};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, RunRecord,
@@ -374,9 +374,9 @@ async fn submit_policy(
     let mut buf = Vec::new();
     aggregate.for_each_key(&mut buf, |key, hits| {
         contributions.push(key, hits);
-        let key = encoded(key);
+        let encoded_key = encoded(key);
         let start = counts.len();
-        match existing.get(&key) {
+        match existing.get(&encoded_key) {
             Some(evidence) => counts.extend_from_slice(evidence),
             None => {
                 record.key_count += 1;
@@ -384,7 +384,8 @@ async fn submit_policy(
             }
         }
         codec::add_hits(&mut counts[start..], policy.weight, hits.iter().copied())?;
-        touched.push(key);
+        check_evidence(key.values(), &counts[start..])?;
+        touched.push(encoded_key);
         Ok(())
     })?;
 

@@ -523,7 +523,7 @@ impl PolicyRecord {
                 domain: policy.domain.to_string(),
                 policy_id: policy.policy_id,
             })
-        } else if self.fingerprint != policy.fingerprint {
+        } else if !policy.matches(&self.fingerprint) {
             Err(StoreError::PolicyConflict {
                 domain: policy.domain.to_string(),
                 policy_id: policy.policy_id,

@@ -35,7 +35,7 @@ use codec::{
 pub use layout::LAYOUT_VERSION;
 
 use super::aggregate::{Aggregate, check_weight};
-use super::{PriorStore, RunStore, StoreError, StoreStats};
+use super::{PriorStore, RunStore, StoreError, StoreStats, check_evidence};
 use crate::engine::prior::{Key, PriorTable, Pseudocount};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, RunRecord,
@@ -311,6 +311,7 @@ impl PriorStore for SledStore {
                     }
                 };
                 codec::add_hits(&mut counts, policy.weight, hits.iter().copied())?;
+                check_evidence(key.values(), &counts)?;
                 updates.push((key, counts));
                 Ok(())
             })?;
