@@ -189,12 +189,6 @@ async fn a_weight_near_the_largest_double_is_out_of_range() {
 }
 
 #[tokio::test]
-async fn a_weight_below_the_smallest_accepted_is_out_of_range() {
-    let request = weighted("p", 1e-9, vec![best(&[0], &[0])]);
-    assert_submission_rejected(request, Code::InvalidArgument, "weight").await;
-}
-
-#[tokio::test]
 async fn pseudocounts_at_either_edge_of_the_doubles_are_out_of_range() {
     for pseudocount in [1e308, 5e-324] {
         let domain = other_domain(|d| d.pseudocount = Some(pseudocount));

@@ -34,7 +34,11 @@ fn factory_domain(name: &str, scheme: KeyScheme) -> Domain {
         actions: ["north", "south", "east", "west", "procure", "assemble"]
             .map(String::from)
             .to_vec(),
-        key_kind: KeyKind::State.into(),
+        key_kind: match scheme.key_kind() {
+            action_priors::engine::prior::KeyKind::State => KeyKind::State,
+            action_priors::engine::prior::KeyKind::Observation => KeyKind::Observation,
+        }
+        .into(),
         key_scheme: scheme.name().into(),
         ..Default::default()
     }

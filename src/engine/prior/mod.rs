@@ -61,7 +61,7 @@ impl From<&[i64]> for Key {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PriorError {
-    #[error("weight must be from {lo} to {hi}, got {0}", lo = WEIGHT_RANGE.start(), hi = WEIGHT_RANGE.end())]
+    #[error("weight must be positive and at most {MAX_EVIDENCE:e}, got {0}")]
     InvalidWeight(f64),
     #[error("pseudocount must be from {lo} to {hi}, got {0}", lo = PSEUDOCOUNT_RANGE.start(), hi = PSEUDOCOUNT_RANGE.end())]
     InvalidPseudocount(f64),
@@ -85,8 +85,6 @@ pub enum PriorError {
     InvalidEpsilon(f64),
 }
 
-/// The accepted range of a policy's weight w(pi).
-pub const WEIGHT_RANGE: RangeInclusive<f64> = 1e-6..=1e6;
 /// The accepted range of a pseudocount alpha0: below it Dirichlet draws lose
 /// all precision, above it no evidence could move the prior.
 pub const PSEUDOCOUNT_RANGE: RangeInclusive<f64> = 1e-3..=1e6;
@@ -95,9 +93,10 @@ pub const PSEUDOCOUNT_RANGE: RangeInclusive<f64> = 1e-3..=1e6;
 /// weight). A submission that would pass it is refused whole.
 pub const MAX_EVIDENCE: f64 = 1e15;
 
-/// A policy's weight w(pi) in eqs. (2)-(5), within [`WEIGHT_RANGE`].
+/// A policy's weight w(pi) in eqs. (2)-(5): positive and at most
+/// [`MAX_EVIDENCE`] (an import carries a key's whole evidence as one weight).
 pub fn validate_weight(weight: f64) -> Result<f64, PriorError> {
-    if WEIGHT_RANGE.contains(&weight) {
+    if weight > 0.0 && weight <= MAX_EVIDENCE {
         Ok(weight)
     } else {
         Err(PriorError::InvalidWeight(weight))

@@ -131,6 +131,40 @@ proptest! {
         prop_assert!((draw.iter().sum::<f64>() - 1.0).abs() < 1e-12);
     }
 
+    /// Every count the store can hold: a pseudocount from its range plus
+    /// evidence from none to the most a key may hold, spread over decades.
+    #[test]
+    fn every_accepted_count_gives_a_distribution_and_draws_on_the_simplex(
+        log_pseudocount in PSEUDOCOUNT_RANGE.start().log10()..=PSEUDOCOUNT_RANGE.end().log10(),
+        log_evidence in prop::collection::vec(
+            prop::option::of(-12.0f64..=MAX_EVIDENCE.log10()), 2..16),
+        epsilon in 0.0f64..=1.0,
+        q in prop::collection::vec(-1e300f64..1e300, 16),
+        seed in any::<u64>(),
+    ) {
+        let pseudocount = 10f64.powf(log_pseudocount).clamp(
+            *PSEUDOCOUNT_RANGE.start(),
+            *PSEUDOCOUNT_RANGE.end(),
+        );
+        let counts: Vec<f64> = log_evidence
+            .iter()
+            .map(|e| pseudocount + e.map_or(0.0, |e| 10f64.powf(e).min(MAX_EVIDENCE)))
+            .collect();
+        let theta = mean(&counts);
+        prop_assert!(theta.iter().all(|p| p.is_finite() && *p >= 0.0));
+        prop_assert!((theta.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        let mut sampler = Sampler::new(seed);
+        let draw = sampler.dirichlet(&counts).unwrap();
+        prop_assert!(draw.iter().all(|p| p.is_finite() && (0.0..=1.0).contains(p)));
+        prop_assert!((draw.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        for dirichlet in [false, true] {
+            let explored = sampler
+                .explore(&counts, dirichlet, epsilon, Some(&q[..counts.len()]))
+                .unwrap();
+            prop_assert!(explored.action < counts.len());
+        }
+    }
+
     #[test]
     fn the_exploration_pmf_is_a_distribution(
         alpha in prop::collection::vec(0.1f64..50.0, N_ACTIONS),
@@ -185,10 +219,10 @@ fn the_online_update_equals_the_batch_form() {
 fn invalid_weights_and_pseudocounts_are_rejected() {
     let mut table = PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(1.0)).unwrap();
     let key = Key::new(vec![0]);
-    for weight in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+    for weight in [0.0, -1.0, f64::NAN, f64::INFINITY, MAX_EVIDENCE * 2.0] {
         assert!(table.update(&key, &[0], weight).is_err(), "weight {weight}");
     }
-    for pseudocount in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+    for pseudocount in [0.0, -1.0, f64::NAN, f64::INFINITY, 5e-324, 1e308] {
         assert!(PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(pseudocount)).is_err());
     }
     assert_eq!(

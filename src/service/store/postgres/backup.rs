@@ -13,8 +13,9 @@ use crate::service::model::DomainName;
 use crate::service::store::StoreError;
 use crate::service::store::backup::{self, Backup, BackupFileError, BackupSummary, Snapshot, Tree};
 use crate::service::store::sled_store::codec::{
-    self, CONTRIBUTIONS, DOMAIN, Fold, META_LAYOUT, POLICY, POLICY_ID, PolicyRecord, RUN,
+    self, CONTRIBUTIONS, DOMAIN, META_LAYOUT, POLICY, POLICY_ID, PolicyRecord, RUN,
 };
+use crate::service::store::sled_store::contributions::Fold;
 use crate::service::store::sled_store::{LAYOUT_VERSION, current_records};
 
 /// sled's default tree, the only one its store uses.

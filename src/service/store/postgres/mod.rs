@@ -20,7 +20,12 @@
 //! channel (never on a runtime), so it may be called from anywhere.
 
 mod backup;
+mod reads;
+mod rows;
 mod schema;
+
+use reads::{get_counts, list_policies, read_snapshot, snapshot};
+use rows::*;
 
 use std::collections::HashMap;
 use std::future::Future;
@@ -34,7 +39,8 @@ use tokio::runtime::Runtime;
 pub use schema::SCHEMA_VERSION;
 
 use super::aggregate::{Aggregate, check_weight};
-use super::sled_store::codec::{self, ContributionsWriter, PolicyRecord};
+use super::sled_store::codec::{self, PolicyRecord};
+use super::sled_store::contributions::{self, ContributionsWriter};
 use super::{PriorStore, RunStore, StoreError, StoreStats, check_evidence};
 use crate::engine::prior::{Key, KeyKind, PriorTable, Pseudocount};
 use crate::service::model::{
@@ -127,185 +133,6 @@ fn on<T: Send + 'static>(
         .map_err(|_| StoreError::Io("the store's call was abandoned".into()))?
 }
 
-fn not_found(name: &DomainName) -> StoreError {
-    StoreError::DomainNotFound(name.to_string())
-}
-
-fn corrupt(what: &str, problem: impl std::fmt::Display) -> StoreError {
-    codec::corrupt(what, problem)
-}
-
-/// A stored count or version, which is never negative.
-fn unsigned(row: &PgRow, column: &str) -> Result<u64, StoreError> {
-    let value: i64 = row.try_get(column)?;
-    u64::try_from(value).map_err(|_| corrupt(column, value))
-}
-
-fn signed(value: u64) -> i64 {
-    i64::try_from(value).unwrap_or(i64::MAX)
-}
-
-fn encoded(key: &Key) -> Vec<u8> {
-    let mut bytes = Vec::with_capacity(1 + 8 * key.0.len());
-    // A key too long to be stored encodes as nothing, which matches no row.
-    codec::push_key(&mut bytes, key);
-    bytes
-}
-
-const DOMAIN_COLUMNS: &str = "id, name, actions, key_kind, feature_names, pseudocount, \
-                              key_scheme, description, version, policy_count, key_count";
-
-/// A `domains` row: its id and the record.
-fn domain_row(row: &PgRow) -> Result<(i64, DomainRecord), StoreError> {
-    const WHAT: &str = "domain row";
-    let name: String = row.try_get("name")?;
-    let key_kind = match row.try_get::<i16, _>("key_kind")? {
-        0 => KeyKind::State,
-        1 => KeyKind::Observation,
-        other => return Err(corrupt(WHAT, format!("unknown key kind {other}"))),
-    };
-    let spec = DomainSpec {
-        name: DomainName::parse("name", &name).map_err(|e| corrupt(WHAT, e))?,
-        actions: row.try_get("actions")?,
-        key_kind,
-        feature_names: row.try_get("feature_names")?,
-        pseudocount: row.try_get("pseudocount")?,
-        key_scheme: row.try_get("key_scheme")?,
-        description: row.try_get("description")?,
-    };
-    codec::check_spec(&spec, WHAT)?;
-    let record = DomainRecord {
-        spec,
-        version: unsigned(row, "version")?,
-        policy_count: unsigned(row, "policy_count")?,
-        key_count: unsigned(row, "key_count")?,
-    };
-    Ok((row.try_get("id")?, record))
-}
-
-async fn fetch_domain(
-    conn: &mut PgConnection,
-    name: &DomainName,
-    lock: bool,
-) -> Result<(i64, DomainRecord), StoreError> {
-    let suffix = if lock { " FOR UPDATE" } else { "" };
-    let sql = format!("SELECT {DOMAIN_COLUMNS} FROM domains WHERE name = $1{suffix}");
-    let row = sqlx::query(&sql)
-        .bind(name.as_str())
-        .fetch_optional(conn)
-        .await?
-        .ok_or_else(|| not_found(name))?;
-    domain_row(&row)
-}
-
-/// Inserts a domain row, returning its id.
-async fn insert_domain(conn: &mut PgConnection, record: &DomainRecord) -> Result<i64, StoreError> {
-    let spec = &record.spec;
-    let key_kind: i16 = match spec.key_kind {
-        KeyKind::State => 0,
-        KeyKind::Observation => 1,
-    };
-    let row = sqlx::query(
-        "INSERT INTO domains (name, actions, key_kind, feature_names, pseudocount, key_scheme, \
-         description, version, policy_count, key_count) \
-         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10) \
-         ON CONFLICT (name) DO NOTHING RETURNING id",
-    )
-    .bind(spec.name.as_str())
-    .bind(&spec.actions)
-    .bind(key_kind)
-    .bind(&spec.feature_names)
-    .bind(spec.pseudocount)
-    .bind(&spec.key_scheme)
-    .bind(&spec.description)
-    .bind(signed(record.version))
-    .bind(signed(record.policy_count))
-    .bind(signed(record.key_count))
-    .fetch_optional(conn)
-    .await?;
-    row.map(|row| row.try_get("id"))
-        .transpose()?
-        .ok_or_else(|| StoreError::DomainConflict(spec.name.to_string()))
-}
-
-/// Writes the evidence of many keys in one statement: `counts` holds
-/// `n_actions` values per key, in the keys' order.
-async fn upsert_evidence(
-    conn: &mut PgConnection,
-    domain_id: i64,
-    keys: &[Vec<u8>],
-    counts: &[f64],
-    n_actions: usize,
-) -> Result<(), StoreError> {
-    if keys.is_empty() {
-        return Ok(());
-    }
-    sqlx::query(
-        "INSERT INTO evidence (domain_id, key, counts) \
-         SELECT $1, k.key, ($3::float8[])[((k.i - 1) * $4 + 1)::int : (k.i * $4)::int] \
-         FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i) \
-         ON CONFLICT (domain_id, key) DO UPDATE SET counts = EXCLUDED.counts",
-    )
-    .bind(domain_id)
-    .bind(keys)
-    .bind(counts)
-    .bind(n_actions as i64)
-    .execute(conn)
-    .await?;
-    Ok(())
-}
-
-/// Sets the domain's figures after a change.
-async fn update_domain(
-    conn: &mut PgConnection,
-    domain_id: i64,
-    record: &DomainRecord,
-) -> Result<(), StoreError> {
-    sqlx::query("UPDATE domains SET version = $2, policy_count = $3, key_count = $4 WHERE id = $1")
-        .bind(domain_id)
-        .bind(signed(record.version))
-        .bind(signed(record.policy_count))
-        .bind(signed(record.key_count))
-        .execute(conn)
-        .await?;
-    Ok(())
-}
-
-const POLICY_COLUMNS: &str =
-    "seq, policy_id, weight, label, fingerprint, entry_count, submitted_at_ms, retracted";
-
-fn policy_row(row: &PgRow) -> Result<PolicyRecord, StoreError> {
-    let fingerprint: Vec<u8> = row.try_get("fingerprint")?;
-    Ok(PolicyRecord {
-        seq: unsigned(row, "seq")?,
-        policy_id: row.try_get("policy_id")?,
-        weight: row.try_get("weight")?,
-        label: row.try_get("label")?,
-        fingerprint: fingerprint
-            .try_into()
-            .map_err(|_| corrupt("policy row", "fingerprint is not 32 bytes"))?,
-        entry_count: unsigned(row, "entry_count")?,
-        submitted_at_ms: unsigned(row, "submitted_at_ms")?,
-        retracted: row.try_get("retracted")?,
-    })
-}
-
-async fn find_policy(
-    conn: &mut PgConnection,
-    domain_id: i64,
-    policy_id: &str,
-) -> Result<Option<PolicyRecord>, StoreError> {
-    let sql =
-        format!("SELECT {POLICY_COLUMNS} FROM policies WHERE domain_id = $1 AND policy_id = $2");
-    sqlx::query(&sql)
-        .bind(domain_id)
-        .bind(policy_id)
-        .fetch_optional(conn)
-        .await?
-        .map(|row| policy_row(&row))
-        .transpose()
-}
-
 async fn create_domain(pool: PgPool, spec: DomainSpec) -> Result<(DomainRecord, bool), StoreError> {
     let record = DomainRecord {
         spec,
@@ -383,7 +210,7 @@ async fn submit_policy(
                 counts.resize(start + n_actions, 0.0);
             }
         }
-        codec::add_hits(&mut counts[start..], policy.weight, hits.iter().copied())?;
+        contributions::add_hits(&mut counts[start..], policy.weight, hits.iter().copied())?;
         check_evidence(key.values(), &counts[start..])?;
         touched.push(encoded_key);
         Ok(())
@@ -451,7 +278,7 @@ async fn retract_policy(
     // Per touched key: the fold of what remains, and whether anything does.
     let n_actions = record.spec.n_actions();
     let mut touched = HashMap::new();
-    for entry in codec::Contributions::parse(&own)? {
+    for entry in contributions::Contributions::parse(&own)? {
         touched.insert(entry?.0.to_vec(), (vec![0.0; n_actions], false));
     }
     // In seq order, as submit folds, a page at a time.
@@ -470,12 +297,12 @@ async fn retract_policy(
         for row in &page {
             after = row.try_get("seq")?;
             let bytes: Vec<u8> = row.try_get("contributions")?;
-            let contributions = codec::Contributions::parse(&bytes)?;
+            let contributions = contributions::Contributions::parse(&bytes)?;
             let weight = contributions.weight;
             for entry in contributions {
                 let (key, hits) = entry?;
                 if let Some((counts, remaining)) = touched.get_mut(key) {
-                    codec::add_hits(counts, weight, hits.iter())?;
+                    contributions::add_hits(counts, weight, hits.iter())?;
                     *remaining = true;
                 }
             }
@@ -515,119 +342,6 @@ async fn retract_policy(
     update_domain(&mut tx, domain_id, &record).await?;
     tx.commit().await?;
     Ok(record.version)
-}
-
-/// One statement, so one snapshot: the domain's version with the counts.
-async fn get_counts(
-    pool: PgPool,
-    name: DomainName,
-    keys: Vec<Key>,
-) -> Result<(u64, Vec<KeyCounts>), StoreError> {
-    let encoded: Vec<Vec<u8>> = keys.iter().map(encoded).collect();
-    let rows = sqlx::query(
-        "SELECT d.version, d.pseudocount, cardinality(d.actions) AS n_actions, x.i, x.counts \
-         FROM domains d LEFT JOIN LATERAL ( \
-             SELECT k.i, e.counts FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i) \
-             LEFT JOIN evidence e ON e.domain_id = d.id AND e.key = k.key \
-         ) x ON true \
-         WHERE d.name = $1",
-    )
-    .bind(name.as_str())
-    .bind(&encoded)
-    .fetch_all(&pool)
-    .await?;
-    let first = rows.first().ok_or_else(|| not_found(&name))?;
-    let version = unsigned(first, "version")?;
-    let alpha0: f64 = first.try_get("pseudocount")?;
-    let n_actions = first.try_get::<i32, _>("n_actions")? as usize;
-    let mut stored = vec![None; keys.len()];
-    for row in &rows {
-        let Some(i) = row.try_get::<Option<i64>, _>("i")? else {
-            continue;
-        };
-        let slot = usize::try_from(i - 1)
-            .ok()
-            .and_then(|i| stored.get_mut(i))
-            .ok_or_else(|| corrupt("evidence", format!("key ordinal {i}")))?;
-        *slot = row.try_get::<Option<Vec<f64>>, _>("counts")?;
-    }
-    let counts = keys
-        .into_iter()
-        .zip(stored)
-        .map(|(key, evidence)| KeyCounts {
-            key,
-            observed: evidence.is_some(),
-            counts: match evidence {
-                Some(evidence) => evidence.iter().map(|e| e + alpha0).collect(),
-                None => vec![alpha0; n_actions],
-            },
-        })
-        .collect();
-    Ok((version, counts))
-}
-
-/// Starts a read-only transaction that sees one snapshot throughout.
-async fn read_snapshot(
-    pool: &PgPool,
-) -> Result<sqlx::Transaction<'static, sqlx::Postgres>, StoreError> {
-    Ok(pool
-        .begin_with("BEGIN ISOLATION LEVEL REPEATABLE READ READ ONLY")
-        .await?)
-}
-
-async fn snapshot(
-    pool: PgPool,
-    name: DomainName,
-) -> Result<(DomainRecord, PriorTable), StoreError> {
-    let mut tx = read_snapshot(&pool).await?;
-    let (domain_id, record) = fetch_domain(&mut tx, &name, false).await?;
-    let rows = sqlx::query("SELECT key, counts FROM evidence WHERE domain_id = $1")
-        .bind(domain_id)
-        .fetch_all(&mut *tx)
-        .await?;
-    tx.commit().await?;
-    let evidence = rows
-        .iter()
-        .map(|row| {
-            let key: Vec<u8> = row.try_get("key")?;
-            Ok((codec::whole_key(&key)?, row.try_get("counts")?))
-        })
-        .collect::<Result<Vec<(Key, Vec<f64>)>, StoreError>>()?;
-    let table = PriorTable::from_evidence(
-        record.spec.n_actions(),
-        &Pseudocount::Uniform(record.spec.pseudocount),
-        evidence,
-        record.policy_count,
-    )
-    .map_err(|e| corrupt("evidence", e))?;
-    Ok((record, table))
-}
-
-async fn list_policies(pool: PgPool, name: DomainName) -> Result<Vec<PolicyInfo>, StoreError> {
-    let sql = format!(
-        "SELECT {} FROM domains d LEFT JOIN policies p ON p.domain_id = d.id \
-         WHERE d.name = $1 ORDER BY p.seq",
-        POLICY_COLUMNS
-            .split(", ")
-            .map(|column| format!("p.{column}"))
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
-    let rows = sqlx::query(&sql)
-        .bind(name.as_str())
-        .fetch_all(&pool)
-        .await?;
-    if rows.is_empty() {
-        return Err(not_found(&name));
-    }
-    let mut policies = Vec::with_capacity(rows.len());
-    for row in &rows {
-        // The one row of a domain without policies has no seq.
-        if row.try_get::<Option<i64>, _>("seq")?.is_some() {
-            policies.push(policy_row(row)?.info());
-        }
-    }
-    Ok(policies)
 }
 
 impl PriorStore for PgStore {

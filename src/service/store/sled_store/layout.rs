@@ -10,9 +10,8 @@ use std::collections::BTreeMap;
 use serde::Deserialize;
 use sled::{Batch, Db};
 
-use super::codec::{
-    self, CONTRIBUTIONS, ContributionsWriter, DOMAIN, META_LAYOUT, POLICY, PolicyRecord, corrupt,
-};
+use super::codec::{self, CONTRIBUTIONS, DOMAIN, META_LAYOUT, POLICY, PolicyRecord, corrupt};
+use super::contributions::ContributionsWriter;
 use crate::engine::prior::KeyKind;
 use crate::service::model::{DomainName, DomainRecord, DomainSpec};
 use crate::service::store::StoreError;

@@ -19,6 +19,7 @@
 
 mod backup;
 pub(in crate::service::store) mod codec;
+pub(in crate::service::store) mod contributions;
 mod layout;
 
 use std::collections::HashMap;
@@ -28,10 +29,8 @@ use std::sync::{Arc, Mutex, MutexGuard, PoisonError, RwLock, RwLockReadGuard};
 use sled::{Batch, Db};
 
 pub(crate) use backup::current_records;
-use codec::{
-    CONTRIBUTIONS, Contributions, ContributionsWriter, DOMAIN, DOMAIN_DATA_TAGS, Evidence, POLICY,
-    POLICY_ID, PolicyRecord,
-};
+use codec::{CONTRIBUTIONS, DOMAIN, DOMAIN_DATA_TAGS, POLICY, POLICY_ID, PolicyRecord};
+use contributions::{Contributions, ContributionsWriter, Evidence};
 pub use layout::LAYOUT_VERSION;
 
 use super::aggregate::{Aggregate, check_weight};
@@ -188,7 +187,7 @@ impl SledStore {
 /// Folds a domain's `B` records in seq order into its evidence, checking the
 /// record's figures against the result.
 fn load(db: &Db, record: DomainRecord) -> Result<DomainState, StoreError> {
-    let mut fold = codec::Fold::new(record.spec.n_actions());
+    let mut fold = contributions::Fold::new(record.spec.n_actions());
     let mut policies = 0;
     for item in db.scan_prefix(codec::domain_prefix(CONTRIBUTIONS, &record.spec.name)) {
         fold.add(&item?.1)?;
@@ -310,7 +309,7 @@ impl PriorStore for SledStore {
                         vec![0.0; n_actions].into()
                     }
                 };
-                codec::add_hits(&mut counts, policy.weight, hits.iter().copied())?;
+                contributions::add_hits(&mut counts, policy.weight, hits.iter().copied())?;
                 check_evidence(key.values(), &counts)?;
                 updates.push((key, counts));
                 Ok(())
@@ -399,7 +398,7 @@ impl PriorStore for SledStore {
             for entry in contributions {
                 let (key, hits) = entry?;
                 if let Some((counts, remaining)) = touched.get_mut(key) {
-                    codec::add_hits(counts, weight, hits.iter())?;
+                    contributions::add_hits(counts, weight, hits.iter())?;
                     *remaining = true;
                 }
             }
