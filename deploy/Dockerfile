@@ -26,8 +26,10 @@ RUN groupadd --system --gid 10001 action-priors \
 COPY --from=builder /usr/local/bin/action-priors /usr/local/bin/action-priors
 USER 10001:10001
 VOLUME /var/lib/action-priors
+# The store is chosen per deployment, --data-dir or --database-url (exactly
+# one), so the environment names neither: the default command names the
+# volume.
 ENV ACTION_PRIORS_LISTEN=0.0.0.0:50051 \
-    ACTION_PRIORS_DATA_DIR=/var/lib/action-priors \
     ACTION_PRIORS_LOG_FORMAT=json
 # 50051: gRPC (the API, grpc.health.v1, reflection); 9090: metrics.
 EXPOSE 50051 9090
@@ -38,4 +40,4 @@ HEALTHCHECK NONE
 # The server exits on SIGTERM after finishing in-flight calls.
 STOPSIGNAL SIGTERM
 ENTRYPOINT ["/usr/local/bin/action-priors"]
-CMD ["serve"]
+CMD ["serve", "--data-dir=/var/lib/action-priors"]

@@ -4,8 +4,12 @@
 //!
 //! Recording goes through the `metrics` facade, so it costs nothing when the
 //! endpoint is off (no recorder is installed). The Runs and Sessions services
-//! report through [`runs_queued`], [`runs_running`], [`run_finished`] and
-//! [`session_opened`].
+//! report through [`runs_queued`], [`runs_running`], [`run_finished`],
+//! [`run_lease_expired`] and [`session_opened`].
+//!
+//! Every series the dashboards and alerts in deploy/ query exists from the
+//! moment the recorder is installed (at zero), so a fresh server's scrape
+//! shows it and `rate()` sees the first increment.
 
 use std::convert::Infallible;
 use std::future::Future;
@@ -16,10 +20,13 @@ use hyper::server::conn::http1;
 use hyper::service::service_fn;
 use hyper::{Method, Request, Response, StatusCode};
 use hyper_util::rt::TokioIo;
+use metrics::Unit;
 use metrics_exporter_prometheus::{BuildError, Matcher, PrometheusBuilder, PrometheusHandle};
 use tokio::net::TcpListener;
 use tonic::Code;
 
+use crate::service::grpc::logged_methods;
+use crate::service::model::RunState;
 use crate::service::store::{PriorStore, StoreStats};
 
 const CALLS: &str = "action_priors_calls_total";
@@ -31,7 +38,20 @@ const STORE_BYTES: &str = "action_priors_store_bytes_on_disk";
 const RUNS_QUEUED: &str = "action_priors_runs_queued";
 const RUNS_RUNNING: &str = "action_priors_runs_running";
 const RUNS_FINISHED: &str = "action_priors_runs_finished_total";
+const RUN_LEASE_EXPIRIES: &str = "action_priors_run_lease_expiries_total";
 const SESSIONS_OPEN: &str = "action_priors_sessions_open";
+
+/// The codes the server-fault alerts watch, registered at zero for every
+/// method beside `Ok`.
+const FAULT_CODES: [Code; 3] = [Code::Internal, Code::DataLoss, Code::Unavailable];
+
+/// The states a run can end in, each a label value of [`RUNS_FINISHED`].
+const OUTCOMES: [RunState; 4] = [
+    RunState::Finished,
+    RunState::Cancelled,
+    RunState::Failed,
+    RunState::Interrupted,
+];
 
 /// Latency buckets in seconds: from a cached read to a large policy write.
 const CALL_DURATION_BUCKETS: &[f64] = &[
@@ -58,22 +78,71 @@ pub fn install() -> Result<PrometheusHandle, BuildError> {
         .set_buckets_for_metric(Matcher::Full(CALL_DURATION.into()), CALL_DURATION_BUCKETS)?
         .install_recorder()?;
     *handle = Some(installed.clone());
+    register_at_zero();
     Ok(installed)
+}
+
+/// Describes every metric and creates its series without changing a value.
+fn register_at_zero() {
+    ::metrics::describe_counter!(CALLS, Unit::Count, "Calls finished, by status code.");
+    ::metrics::describe_histogram!(CALL_DURATION, Unit::Seconds, "Handler time of a call.");
+    for (service, method) in logged_methods() {
+        for code in [Code::Ok].into_iter().chain(FAULT_CODES) {
+            calls(&service, &method, code).increment(0);
+        }
+        // Registering alone creates the (empty) histogram.
+        drop(::metrics::histogram!(CALL_DURATION, "service" => service, "method" => method));
+    }
+    for (name, help) in [
+        (STORE_DOMAINS, "Domains in the store."),
+        (STORE_KEYS, "Keys holding evidence, over all domains."),
+        (
+            STORE_POLICIES,
+            "Counted (non-retracted) policies, over all domains.",
+        ),
+        (RUNS_QUEUED, "Learning runs waiting to start."),
+        (RUNS_RUNNING, "Learning runs executing."),
+        (SESSIONS_OPEN, "Open learning sessions."),
+    ] {
+        ::metrics::describe_gauge!(name, Unit::Count, help);
+        ::metrics::gauge!(name).increment(0.0);
+    }
+    ::metrics::describe_gauge!(STORE_BYTES, Unit::Bytes, "Size of the store on disk.");
+    ::metrics::gauge!(STORE_BYTES).increment(0.0);
+    ::metrics::describe_counter!(
+        RUNS_FINISHED,
+        Unit::Count,
+        "Runs that ended, by final state."
+    );
+    for outcome in OUTCOMES {
+        ::metrics::counter!(RUNS_FINISHED, "outcome" => outcome.as_str()).increment(0);
+    }
+    ::metrics::describe_counter!(
+        RUN_LEASE_EXPIRIES,
+        Unit::Count,
+        "Runs whose replica's lease expired before the run ended."
+    );
+    ::metrics::counter!(RUN_LEASE_EXPIRIES).increment(0);
+}
+
+fn calls(service: &str, method: &str, code: Code) -> ::metrics::Counter {
+    ::metrics::counter!(
+        CALLS,
+        "service" => service.to_owned(),
+        "method" => method.to_owned(),
+        "code" => format!("{code:?}")
+    )
 }
 
 /// One finished call (from the call log, the one place calls end).
 pub(crate) fn call(service: &str, method: &str, code: Code, latency: Duration) {
-    let service = service.to_owned();
-    let method = method.to_owned();
-    ::metrics::counter!(
-        CALLS,
-        "service" => service.clone(),
-        "method" => method.clone(),
-        "code" => format!("{code:?}")
+    calls(service, method, code).increment(1);
+    ::metrics::histogram!(
+        CALL_DURATION,
+        "service" => service.to_owned(),
+        "method" => method.to_owned()
     )
-    .increment(1);
-    ::metrics::histogram!(CALL_DURATION, "service" => service, "method" => method)
-        .record(latency.as_secs_f64());
+    .record(latency.as_secs_f64());
 }
 
 fn store(stats: &StoreStats) {
@@ -98,6 +167,13 @@ pub fn runs_running(count: usize) {
 /// each value is a label, so never put ids in it).
 pub fn run_finished(outcome: &'static str) {
     ::metrics::counter!(RUNS_FINISHED, "outcome" => outcome).increment(1);
+}
+
+/// A run's lease expired while it was queued or running elsewhere (its
+/// replica died or lost the database): counted once, by the replica that
+/// records the run as ended.
+pub fn run_lease_expired() {
+    ::metrics::counter!(RUN_LEASE_EXPIRIES).increment(1);
 }
 
 /// Counts a session as open until the guard is dropped, however the session

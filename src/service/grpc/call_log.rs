@@ -4,9 +4,15 @@
 
 use std::time::Instant;
 
+use prost::Message;
+use prost_types::FileDescriptorSet;
 use tonic::{Code, Response, Status};
 
+use super::proto::FILE_DESCRIPTOR_SET;
 use crate::service::metrics;
+
+/// The package whose RPCs are logged (health and reflection are not).
+const API_PACKAGE: &str = "actionpriors.v1";
 
 /// A call being served: started when the request arrives, logged by
 /// [`CallLog::finish`] with the call's outcome.
@@ -96,4 +102,30 @@ fn record(call: &CallLog<'_>, error: Option<&Status>) {
         error = error.map(Status::message),
         "call"
     );
+}
+
+/// Every RPC whose calls this log records, as (full service name, method),
+/// read from the API's descriptors so that a new RPC is included. A method
+/// taking a request stream (`Sessions.Learn`) logs a session event instead.
+pub fn logged_methods() -> Vec<(String, String)> {
+    let set = match FileDescriptorSet::decode(FILE_DESCRIPTOR_SET) {
+        Ok(set) => set,
+        Err(error) => {
+            tracing::warn!(%error, "cannot read the API's descriptors");
+            return Vec::new();
+        }
+    };
+    set.file
+        .into_iter()
+        .filter(|file| file.package() == API_PACKAGE)
+        .flat_map(|file| file.service)
+        .flat_map(|service| {
+            let name = format!("{API_PACKAGE}.{}", service.name());
+            service
+                .method
+                .into_iter()
+                .filter(|method| !method.client_streaming())
+                .map(move |method| (name.clone(), method.name().to_owned()))
+        })
+        .collect()
 }

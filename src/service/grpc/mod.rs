@@ -17,6 +17,7 @@ use tonic::Status;
 
 pub use access::{Access, AccessLayer, Gate};
 pub use admin::AdminService;
+pub(crate) use call_log::logged_methods;
 pub use convert::runs::{proto_schedule, run_record};
 pub use domains::DomainsService;
 pub use priors::PriorsService;
