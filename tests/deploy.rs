@@ -925,3 +925,52 @@ fn every_metric_the_dashboard_and_alerts_query_is_exported_by_a_server_from_its_
         }
     }
 }
+
+/// Every `rpc` of proto/actionpriors/v1 whose request is not a stream, as
+/// (service, method).
+fn unary_request_rpcs() -> BTreeSet<(String, String)> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("proto/actionpriors/v1");
+    let mut rpcs = BTreeSet::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let text = std::fs::read_to_string(entry.unwrap().path()).unwrap();
+        let mut service = None;
+        for line in text.lines().map(str::trim) {
+            if let Some(rest) = line.strip_prefix("service ") {
+                service = rest.split_whitespace().next().map(String::from);
+            }
+            let Some(rest) = line.strip_prefix("rpc ") else {
+                continue;
+            };
+            let (method, request) = rest.split_once('(').unwrap();
+            if !request.trim_start().starts_with("stream ") {
+                let service = service.as_ref().expect("an rpc inside a service");
+                rpcs.insert((
+                    format!("actionpriors.v1.{service}"),
+                    method.trim().to_owned(),
+                ));
+            }
+        }
+    }
+    rpcs
+}
+
+#[test]
+fn a_fresh_server_counts_every_rpc_that_logs_calls_from_zero_including_its_faults() {
+    let exposition = fresh_server_scrape();
+    let rpcs = unary_request_rpcs();
+    assert!(rpcs.len() >= 10, "{rpcs:?}");
+    for (service, method) in &rpcs {
+        for code in ["Ok", "Internal", "DataLoss", "Unavailable"] {
+            let series = format!(
+                "action_priors_calls_total{{service=\"{service}\",method=\"{method}\",code=\"{code}\"}} 0\n"
+            );
+            assert!(exposition.contains(&series), "no {series}");
+        }
+        let count = format!(
+            "action_priors_call_duration_seconds_count{{service=\"{service}\",method=\"{method}\"}} 0\n"
+        );
+        assert!(exposition.contains(&count), "no {count}");
+    }
+    // Learn logs a session event, never a call.
+    assert!(!exposition.contains("method=\"Learn\""));
+}
