@@ -111,23 +111,28 @@ fn every_manifest_document_has_api_version_kind_and_name() {
 #[test]
 fn the_statefulset_probes_limits_runs_as_non_root_and_mounts_its_store_and_tokens() {
     let set = statefulset();
-    let pod = at(&set, &["spec", "template", "spec"]).unwrap();
-    assert_eq!(
-        at(pod, &["securityContext", "runAsNonRoot"]).and_then(Value::as_bool),
-        Some(true)
-    );
-    let container = first_container(&set);
-    assert_probes_health_on_the_grpc_port_and_sets_resources(container);
-
+    let container = assert_serves_probed_non_root_with_limits_and_tokens(&set);
     let claims = sequence(&set, &["spec", "volumeClaimTemplates"]);
     let store = claims
         .iter()
         .filter_map(|claim| str_at(claim, &["metadata", "name"]))
         .find(|name| mount_path(container, name) == Some(DATA_DIR));
     assert!(store.is_some(), "no claim mounted at {DATA_DIR}");
-
-    assert_reads_the_tokens_file_from_its_secret(&set);
     assert!(serve_args(container).contains(&format!("--data-dir={DATA_DIR}")));
+}
+
+/// The workload's pods run as non-root, read the tokens file from its
+/// Secret, and their container (returned) is probed and bounded.
+fn assert_serves_probed_non_root_with_limits_and_tokens(workload: &Value) -> &Value {
+    let pod = at(workload, &["spec", "template", "spec"]).unwrap();
+    assert_eq!(
+        at(pod, &["securityContext", "runAsNonRoot"]).and_then(Value::as_bool),
+        Some(true)
+    );
+    assert_reads_the_tokens_file_from_its_secret(workload);
+    let container = first_container(workload);
+    assert_probes_health_on_the_grpc_port_and_sets_resources(container);
+    container
 }
 
 /// Startup, liveness and readiness call grpc.health.v1 on the port the
@@ -214,14 +219,7 @@ fn the_deployment_runs_three_probed_non_root_replicas_over_the_database_and_no_d
         selects(&selector, &pod_labels(&set)),
         "the selector misses its pods"
     );
-    let pod = at(&set, &["spec", "template", "spec"]).unwrap();
-    assert_eq!(
-        at(pod, &["securityContext", "runAsNonRoot"]).and_then(Value::as_bool),
-        Some(true)
-    );
-    let container = first_container(&set);
-    assert_probes_health_on_the_grpc_port_and_sets_resources(container);
-    assert_reads_the_tokens_file_from_its_secret(&set);
+    let container = assert_serves_probed_non_root_with_limits_and_tokens(&set);
     let args = serve_args(container);
     assert!(
         !flags(&args).iter().any(|flag| flag == "--data-dir"),

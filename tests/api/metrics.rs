@@ -59,3 +59,16 @@ async fn the_metrics_endpoint_serves_only_metrics() {
     let (status, _) = http_get(app.metrics_addr.unwrap(), "/other").await;
     assert!(status.contains("404"), "{status}");
 }
+
+#[tokio::test]
+async fn a_lease_expiry_is_counted_under_the_name_the_dashboard_queries() {
+    let app = spawn_with_metrics().await;
+    action_priors::service::metrics::run_lease_expired();
+    let (_, body) = http_get(app.metrics_addr.unwrap(), "/metrics").await;
+    let count = body
+        .lines()
+        .find_map(|line| line.strip_prefix("action_priors_run_lease_expiries_total "))
+        .and_then(|value| value.parse::<f64>().ok());
+    // Other tests of this process may count some too.
+    assert!(count.is_some_and(|n| n >= 1.0), "{count:?} in\n{body}");
+}
