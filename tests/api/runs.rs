@@ -34,7 +34,11 @@ fn factory_domain(name: &str, scheme: KeyScheme) -> Domain {
         actions: ["north", "south", "east", "west", "procure", "assemble"]
             .map(String::from)
             .to_vec(),
-        key_kind: KeyKind::State.into(),
+        key_kind: match scheme {
+            KeyScheme::State => KeyKind::State,
+            _ => KeyKind::Observation,
+        }
+        .into(),
         key_scheme: scheme.name().into(),
         ..Default::default()
     }
@@ -670,6 +674,51 @@ async fn every_bad_request_gets_a_clear_status() {
     let request = WatchRunRequest { id: "0123".into() };
     let unknown = runs(&app).watch_run(request).await.unwrap_err();
     assert_eq!(unknown.code(), Code::NotFound);
+    let listed = runs(&app).list_runs(ListRunsRequest {}).await.unwrap();
+    assert!(listed.into_inner().runs.is_empty());
+}
+
+#[tokio::test]
+async fn a_domain_with_six_actions_named_or_ordered_otherwise_is_refused_for_a_factory_run() {
+    let app = spawn_app().await;
+    let with_actions = |name: &str, actions: [&str; 6]| Domain {
+        actions: actions.map(String::from).to_vec(),
+        ..factory_domain(name, KeyScheme::State)
+    };
+    let reordered = ["south", "north", "east", "west", "procure", "assemble"];
+    let renamed = ["north", "south", "east", "west", "pick", "assemble"];
+    for domain in [
+        with_actions("reordered", reordered),
+        with_actions("renamed", renamed),
+    ] {
+        app.create_domain(domain).await.unwrap();
+    }
+    let before = (app.state("reordered").await, app.state("renamed").await);
+
+    let cases = [
+        ("reordered", "action 0 is \"south\", not \"north\""),
+        ("renamed", "action 4 is \"pick\", not \"procure\""),
+    ];
+    for (domain, difference) in cases {
+        let read = quick_spec(prior(PriorKind::Stored, domain, "state"));
+        let written = RunSpec {
+            contribute_to: domain.into(),
+            ..quick_spec(prior(PriorKind::Uniform, "", ""))
+        };
+        for (spec, field) in [(read, "prior.domain"), (written, "contribute_to")] {
+            let status = runs(&app).start_run(spec).await.unwrap_err();
+            assert_eq!(status.code(), Code::FailedPrecondition, "{status:?}");
+            for needle in [field, difference] {
+                assert!(
+                    status.message().contains(needle),
+                    "{needle:?} not in {status:?}"
+                );
+            }
+        }
+    }
+
+    let after = (app.state("reordered").await, app.state("renamed").await);
+    assert_eq!(after, before);
     let listed = runs(&app).list_runs(ListRunsRequest {}).await.unwrap();
     assert!(listed.into_inner().runs.is_empty());
 }

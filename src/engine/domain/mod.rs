@@ -48,6 +48,9 @@ pub use layout::Layout;
 pub use task::{FactoryState, FactoryTask, Status, Task};
 
 pub const N_ACTIONS: usize = 6;
+/// The actions' names in id order, as a factory domain definition lists them.
+pub const ACTION_NAMES: [&str; N_ACTIONS] =
+    ["north", "south", "east", "west", "procure", "assemble"];
 pub const N_COMPONENTS: usize = 9;
 
 /// Reward for moving onto a free, station or start cell.
@@ -97,14 +100,7 @@ impl Action {
 
     /// The action's name as a domain definition lists it.
     pub fn name(self) -> &'static str {
-        match self {
-            Action::North => "north",
-            Action::South => "south",
-            Action::East => "east",
-            Action::West => "west",
-            Action::Procure => "procure",
-            Action::Assemble => "assemble",
-        }
+        ACTION_NAMES[self.index()]
     }
 
     /// The cell offset of a movement action; None for Procure and Assemble.

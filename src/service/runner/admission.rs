@@ -3,7 +3,7 @@
 //! step limit), then the stored domains it names are checked to be factory
 //! domains of its key scheme and its stored prior is snapshotted.
 
-use crate::engine::domain::{KeyScheme, N_ACTIONS};
+use crate::engine::domain::{ACTION_NAMES, KeyScheme, N_ACTIONS};
 use crate::engine::prior::PriorTable;
 use crate::engine::run::RunError;
 use crate::service::model::{DomainRecord, DomainSpec, RunDefinition, ValidationError};
@@ -109,7 +109,8 @@ fn validate(
 }
 
 /// A stored domain a run reads or writes must be a factory domain of the
-/// run's key scheme.
+/// run's key scheme: the factory's actions, named and ordered as the engine
+/// numbers them, since priors are read by action index.
 fn check_factory_domain(
     record: &DomainRecord,
     scheme: KeyScheme,
@@ -120,6 +121,21 @@ fn check_factory_domain(
         return Err(RunsError::Precondition(format!(
             "{field}: domain {name} has {} actions, the factory has {N_ACTIONS}",
             record.spec.n_actions()
+        )));
+    }
+    let differing: Vec<String> = record
+        .spec
+        .actions
+        .iter()
+        .zip(ACTION_NAMES)
+        .enumerate()
+        .filter(|(_, (stored, factory))| stored.as_str() != *factory)
+        .map(|(i, (stored, factory))| format!("action {i} is {stored:?}, not {factory:?}"))
+        .collect();
+    if !differing.is_empty() {
+        return Err(RunsError::Precondition(format!(
+            "{field}: domain {name} does not list the factory's actions {ACTION_NAMES:?} in order: {}",
+            differing.join(", ")
         )));
     }
     if record.spec.key_scheme != scheme.name() {
