@@ -1,5 +1,6 @@
 //! Limits on what one call, or one caller, may ask of the server. Going over
-//! any of them is `RESOURCE_EXHAUSTED`, naming the limit (`grpc::status`).
+//! one names the limit: a request too big is `OUT_OF_RANGE`, a caller over
+//! its rate `RESOURCE_EXHAUSTED` (`grpc::status`).
 
 use std::collections::HashMap;
 use std::num::NonZeroU32;

@@ -9,7 +9,7 @@ use tonic::{Code, Request};
 use crate::helpers::{GRID, best, grid_domain, key, policy, spawn_app_with, spawn_app_with_grid};
 
 #[tokio::test]
-async fn get_priors_over_the_keys_limit_is_resource_exhausted_naming_it() {
+async fn get_priors_over_the_keys_limit_is_out_of_range_naming_it() {
     let app = spawn_app_with(|settings, _| settings.max_keys_per_request = 2).await;
     app.create_domain(grid_domain()).await.unwrap();
     let request = |n: i64| GetPriorsRequest {
@@ -19,7 +19,7 @@ async fn get_priors_over_the_keys_limit_is_resource_exhausted_naming_it() {
     };
     app.priors.clone().get_priors(request(2)).await.unwrap();
     let status = app.priors.clone().get_priors(request(3)).await.unwrap_err();
-    assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
+    assert_eq!(status.code(), Code::OutOfRange, "{status:?}");
     assert!(
         status.message().contains("--max-keys-per-request"),
         "{status:?}"
@@ -27,7 +27,20 @@ async fn get_priors_over_the_keys_limit_is_resource_exhausted_naming_it() {
 }
 
 #[tokio::test]
-async fn a_policy_over_the_entries_limit_is_resource_exhausted_and_changes_nothing() {
+async fn a_message_over_the_size_limit_is_out_of_range_like_every_request_too_big() {
+    let app = spawn_app_with(|settings, _| settings.max_message_size = 1024).await;
+    app.create_domain(grid_domain()).await.unwrap();
+    let request = GetPriorsRequest {
+        domain: GRID.into(),
+        keys: (0..200).map(|i| key(&[i])).collect(),
+        ..Default::default()
+    };
+    let status = app.priors.clone().get_priors(request).await.unwrap_err();
+    assert_eq!(status.code(), Code::OutOfRange, "{status:?}");
+}
+
+#[tokio::test]
+async fn a_policy_over_the_entries_limit_is_out_of_range_and_changes_nothing() {
     let app = spawn_app_with(|settings, _| settings.max_policy_entries = 1).await;
     app.create_domain(grid_domain()).await.unwrap();
     let before = app.state(GRID).await;
@@ -35,7 +48,7 @@ async fn a_policy_over_the_entries_limit_is_resource_exhausted_and_changes_nothi
         .submit(policy("p", vec![best(&[0], &[1]), best(&[1], &[1])]))
         .await
         .unwrap_err();
-    assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
+    assert_eq!(status.code(), Code::OutOfRange, "{status:?}");
     assert!(
         status.message().contains("--max-policy-entries"),
         "{status:?}"

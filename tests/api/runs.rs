@@ -423,7 +423,11 @@ async fn every_bad_request_gets_a_clear_status() {
         })
     };
     let cases: Vec<(RunSpec, Code, &str)> = vec![
-        (stored("nowhere", "state"), Code::NotFound, "nowhere"),
+        (
+            stored("nowhere", "state"),
+            Code::NotFound,
+            "prior.domain: domain nowhere not found",
+        ),
         (
             stored(FACTORY, "phi3"),
             Code::FailedPrecondition,
@@ -440,7 +444,7 @@ async fn every_bad_request_gets_a_clear_status() {
                 ..uniform()
             },
             Code::NotFound,
-            "nowhere",
+            "contribute_to: domain nowhere not found",
         ),
         (
             RunSpec {

@@ -24,7 +24,15 @@ impl From<AuthError> for Status {
 
 impl From<LimitError> for Status {
     fn from(error: LimitError) -> Self {
-        Status::resource_exhausted(error.to_string())
+        let message = error.to_string();
+        match error {
+            // A request too big is OUT_OF_RANGE, as tonic answers a message
+            // over --max-message-size (before any handler runs).
+            LimitError::KeysPerRequest { .. } | LimitError::PolicyEntries { .. } => {
+                Status::out_of_range(message)
+            }
+            LimitError::Rate { .. } => Status::resource_exhausted(message),
+        }
     }
 }
 
@@ -141,6 +149,7 @@ impl From<RunsError> for Status {
         match error {
             RunsError::Invalid(error) => error.into(),
             RunsError::Store(error) => error.into(),
+            RunsError::DomainNotFound { .. } => Status::not_found(error.to_string()),
             RunsError::Precondition(_) => Status::failed_precondition(error.to_string()),
             RunsError::RequestConflict(_) => Status::already_exists(error.to_string()),
             RunsError::ShuttingDown => Status::unavailable(error.to_string()),
@@ -257,7 +266,15 @@ mod tests {
         };
         assert_eq!(Status::from(denied).code(), Code::PermissionDenied);
         let status = Status::from(LimitError::KeysPerRequest { count: 3, limit: 2 });
-        assert_eq!(status.code(), Code::ResourceExhausted);
+        assert_eq!(status.code(), Code::OutOfRange);
         assert!(status.message().contains("--max-keys-per-request"));
+        let status = Status::from(LimitError::PolicyEntries { count: 3, limit: 2 });
+        assert_eq!(status.code(), Code::OutOfRange);
+        let rate = LimitError::Rate {
+            principal: "ci".into(),
+            per_second: 1,
+            burst: 1,
+        };
+        assert_eq!(Status::from(rate).code(), Code::ResourceExhausted);
     }
 }

@@ -7,7 +7,7 @@ use crate::engine::domain::{ACTION_NAMES, KeyScheme, N_ACTIONS};
 use crate::engine::prior::PriorTable;
 use crate::engine::run::RunError;
 use crate::service::model::{DomainRecord, DomainSpec, RunDefinition, ValidationError};
-use crate::service::store::PriorStore;
+use crate::service::store::{PriorStore, StoreError};
 
 use super::{RunLimits, RunsError};
 
@@ -40,7 +40,9 @@ pub(super) fn admit(
     let scheme = definition.spec.scheme();
     let (snapshot, domain_version) = match &definition.prior_domain {
         Some(name) => {
-            let (record, table) = priors.snapshot(name)?;
+            let (record, table) = priors
+                .snapshot(name)
+                .map_err(|e| named_in("prior.domain", e))?;
             check_factory_domain(&record, scheme, "prior.domain")?;
             (Some(table), Some(record.version))
         }
@@ -48,7 +50,9 @@ pub(super) fn admit(
     };
     let contribute_to = match &definition.contribute_to {
         Some(name) => {
-            let record = priors.get_domain(name)?;
+            let record = priors
+                .get_domain(name)
+                .map_err(|e| named_in("contribute_to", e))?;
             check_factory_domain(&record, scheme, "contribute_to")?;
             Some(record.spec)
         }
@@ -59,6 +63,15 @@ pub(super) fn admit(
         domain_version,
         contribute_to,
     })
+}
+
+/// A store error reading the domain named by `field`, naming the field when
+/// the domain is missing.
+fn named_in(field: &'static str, error: StoreError) -> RunsError {
+    match error {
+        StoreError::DomainNotFound(name) => RunsError::DomainNotFound { field, name },
+        error => error.into(),
+    }
 }
 
 /// Everything about a run that needs no store, each error naming the

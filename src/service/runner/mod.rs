@@ -54,6 +54,9 @@ pub enum RunsError {
     /// The request is valid but a domain it names does not fit the run.
     #[error("{0}")]
     Precondition(String),
+    /// A domain the run names is not stored.
+    #[error("{field}: domain {name} not found")]
+    DomainNotFound { field: &'static str, name: String },
     #[error("request_id {0:?} was used for a run with another spec")]
     RequestConflict(String),
     #[error("the server is shutting down")]

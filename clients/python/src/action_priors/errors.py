@@ -59,7 +59,7 @@ class PermissionDenied(ActionPriorsError):
 
 
 class ResourceExhausted(ActionPriorsError):
-    """RESOURCE_EXHAUSTED: a server limit was reached."""
+    """RESOURCE_EXHAUSTED: a quota or server resource is used up."""
 
 
 class FailedPrecondition(ActionPriorsError):
@@ -67,7 +67,7 @@ class FailedPrecondition(ActionPriorsError):
 
 
 class OutOfRange(ActionPriorsError):
-    """OUT_OF_RANGE: e.g. a message larger than the server's limit."""
+    """OUT_OF_RANGE: a request over a size limit (bytes, keys, entries)."""
 
 
 class DataLoss(ActionPriorsError):
