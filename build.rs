@@ -25,6 +25,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         out_dir.join("actionpriors_descriptor.bin"),
         fds.encode_to_vec(),
     )?;
-    tonic_prost_build::configure().compile_fds(fds)?;
+    tonic_prost_build::configure()
+        .codec_path("crate::service::grpc::codec::ProtoCodec")
+        .compile_fds(fds)?;
     Ok(())
 }

@@ -9,13 +9,13 @@ use tokio::net::TcpStream;
 
 use crate::helpers::{TestApp, best, grid_domain, policy, spawn_app_with};
 
-async fn spawn_with_metrics() -> TestApp {
+pub async fn spawn_with_metrics() -> TestApp {
     spawn_app_with(|settings, _| settings.metrics_listen = Some("127.0.0.1:0".parse().unwrap()))
         .await
 }
 
 /// `GET path` over HTTP/1.1: the status line and the body.
-async fn http_get(addr: SocketAddr, path: &str) -> (String, String) {
+pub async fn http_get(addr: SocketAddr, path: &str) -> (String, String) {
     let mut stream = TcpStream::connect(addr).await.unwrap();
     let request = format!("GET {path} HTTP/1.1\r\nHost: metrics\r\nConnection: close\r\n\r\n");
     stream.write_all(request.as_bytes()).await.unwrap();

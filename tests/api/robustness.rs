@@ -18,6 +18,7 @@ use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
 
 use crate::helpers::{GRID, TestApp, best, grid_domain, spawn_app_with_grid, weighted};
+use crate::metrics::{http_get, spawn_with_metrics};
 
 const REQUESTS: usize = 10_000;
 const IN_FLIGHT: usize = 32;
@@ -270,18 +271,20 @@ fn bad_domain(rng: &mut Rand) -> Domain {
     domain
 }
 
+/// A gRPC message frame: the compressed flag, the length and the payload.
+fn frame(flag: u8, len: u32, payload: &[u8]) -> Vec<u8> {
+    let mut body = vec![flag];
+    body.extend_from_slice(&len.to_be_bytes());
+    body.extend_from_slice(payload);
+    body
+}
+
 /// A gRPC body: a 5-byte frame header (compressed flag, length) and a
 /// payload, each possibly wrong.
 fn raw_body(rng: &mut Rand) -> Vec<u8> {
     let payload: Vec<u8> = (0..rng.random_range(0..300))
         .map(|_| rng.random())
         .collect();
-    let frame = |flag: u8, len: u32, payload: &[u8]| {
-        let mut body = vec![flag];
-        body.extend_from_slice(&len.to_be_bytes());
-        body.extend_from_slice(payload);
-        body
-    };
     match rng.random_range(0..6) {
         // No framing at all.
         0 => payload,
@@ -382,19 +385,25 @@ async fn raw(
     stream
         .send_data(body.into(), true)
         .map_err(|e| e.to_string())?;
+    grpc_status(response).await.map(drop)
+}
+
+/// The status of a reply, from its headers or trailers.
+async fn grpc_status(response: h2::client::ResponseFuture) -> Result<Status, String> {
     let response = response.await.map_err(|e| e.to_string())?;
-    if response.headers().contains_key("grpc-status") {
-        return Ok(());
+    if let Some(status) = Status::from_header_map(response.headers()) {
+        return Ok(status);
     }
     let mut body = response.into_body();
     while let Some(chunk) = body.data().await {
         let chunk = chunk.map_err(|e| e.to_string())?;
         let _ = body.flow_control().release_capacity(chunk.len());
     }
-    match body.trailers().await.map_err(|e| e.to_string())? {
-        Some(trailers) if trailers.contains_key("grpc-status") => Ok(()),
-        other => Err(format!("no grpc-status: {other:?}")),
-    }
+    let trailers = body.trailers().await.map_err(|e| e.to_string())?;
+    trailers
+        .as_ref()
+        .and_then(Status::from_header_map)
+        .ok_or_else(|| format!("no grpc-status: {trailers:?}"))
 }
 
 #[derive(Clone)]
@@ -488,4 +497,59 @@ async fn ten_thousand_malformed_requests_get_statuses_and_change_nothing() {
         .into_inner();
     assert_eq!(reply.status(), ServingStatus::Serving);
     assert_eq!(everything(&app).await, before);
+}
+
+/// The value of the calls counter of `method` (of `service`) ending InvalidArgument.
+async fn invalid_argument_calls(app: &TestApp, service: &str, method: &str) -> u64 {
+    let (_, body) = http_get(app.metrics_addr.unwrap(), "/metrics").await;
+    let series = format!(
+        r#"action_priors_calls_total{{service="{service}",method="{method}",code="InvalidArgument"}} "#
+    );
+    body.lines()
+        .find_map(|line| line.strip_prefix(&series))
+        .map_or(0, |value| value.parse().unwrap())
+}
+
+#[tokio::test]
+async fn undecodable_requests_are_invalid_argument_naming_the_message_and_counted() {
+    let app = spawn_with_metrics().await;
+    let tcp = tokio::net::TcpStream::connect(app.addr).await.unwrap();
+    let (h2, connection) = h2::client::handshake(tcp).await.unwrap();
+    tokio::spawn(connection);
+    // Field 1 (a string in each request) holding bytes that are not UTF-8;
+    // field 15 (unknown) a varint whose last byte still says "more".
+    let not_utf8 = [0x0a, 0x02, 0xff, 0xfe];
+    let truncated_varint = [0x78, 0xff];
+    let calls = [
+        ("Runs", "GetRun", "GetRunRequest"),
+        ("Runs", "WatchRun", "WatchRunRequest"),
+        ("Sessions", "Learn", "SessionRequest"),
+    ];
+    for (service, method, message) in calls {
+        let service = format!("actionpriors.v1.{service}");
+        let before = invalid_argument_calls(&app, &service, method).await;
+        for payload in [&not_utf8[..], &truncated_varint[..]] {
+            let request = http::Request::post(format!("http://{}/{service}/{method}", app.addr))
+                .header("content-type", "application/grpc")
+                .header("te", "trailers")
+                .body(())
+                .unwrap();
+            let mut h2 = h2.clone().ready().await.unwrap();
+            let (response, mut stream) = h2.send_request(request, false).unwrap();
+            let body = frame(0, payload.len() as u32, payload);
+            stream.send_data(body.into(), true).unwrap();
+            let status = grpc_status(response).await.unwrap();
+            assert_eq!(status.code(), Code::InvalidArgument, "{method}: {status:?}");
+            let needle = format!("cannot decode actionpriors.v1.{message}: ");
+            assert!(
+                status.message().contains(&needle),
+                "{needle:?} not in {status:?}"
+            );
+        }
+        // A session is logged by its own event, not as a call.
+        if method != "Learn" {
+            let after = invalid_argument_calls(&app, &service, method).await;
+            assert_eq!(after - before, 2, "{service}/{method}");
+        }
+    }
 }

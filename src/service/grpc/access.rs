@@ -18,7 +18,7 @@ use http::header::AUTHORIZATION;
 use tonic::{Request, Status};
 use tower::{Layer, Service};
 
-use super::{Fault, call_log};
+use super::{Fault, call_log, codec};
 use crate::service::auth::{AuthError, Principal, Scope, Tokens};
 use crate::service::limits::RateLimiter;
 use crate::service::model::DomainName;
@@ -263,17 +263,17 @@ where
 
     fn call(&mut self, mut request: http::Request<B>) -> Self::Future {
         let started = Instant::now();
-        let path = request.uri().path();
-        match self.gate.admit(path, request.headers()) {
+        let path = request.uri().path().to_owned();
+        match self.gate.admit(&path, request.headers()) {
             Ok(access) => {
                 if let Some(access) = access {
                     request.extensions_mut().insert(access);
                 }
-                Box::pin(self.inner.call(request))
+                Box::pin(codec::serve(path, started, self.inner.call(request)))
             }
             Err(status) => {
                 // Refused calls never reach a handler: log them here.
-                call_log::refused(path, &status, started);
+                call_log::refused(&path, &status, started);
                 Box::pin(std::future::ready(Ok(status.into_http())))
             }
         }

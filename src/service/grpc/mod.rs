@@ -6,6 +6,7 @@
 mod access;
 mod admin;
 mod call_log;
+mod codec;
 mod convert;
 mod domains;
 mod priors;

@@ -234,8 +234,12 @@ impl Session {
                 self.end = End::IdleTimeout;
                 Err(SessionError::Idle(self.limits.idle_timeout.as_secs()).into())
             }
+            // A request that does not decode (the codec's refusal) is
+            // answered; any other stream error means the client is gone.
             Ok(Err(status)) => {
-                self.end = End::ClientGone;
+                if status.code() != Code::InvalidArgument {
+                    self.end = End::ClientGone;
+                }
                 Err(status)
             }
             Ok(Ok(None)) => Ok(None),
