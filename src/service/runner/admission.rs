@@ -3,11 +3,11 @@
 //! step limit), then the stored domains it names are checked to be factory
 //! domains of its key scheme and its stored prior is snapshotted.
 
-use crate::engine::domain::{KeyScheme, N_ACTIONS};
+use crate::engine::domain::{ACTION_NAMES, KeyScheme, N_ACTIONS};
 use crate::engine::prior::PriorTable;
 use crate::engine::run::RunError;
 use crate::service::model::{DomainRecord, DomainSpec, RunDefinition, ValidationError};
-use crate::service::store::PriorStore;
+use crate::service::store::{PriorStore, StoreError};
 
 use super::{RunLimits, RunsError};
 
@@ -40,7 +40,9 @@ pub(super) fn admit(
     let scheme = definition.spec.scheme();
     let (snapshot, domain_version) = match &definition.prior_domain {
         Some(name) => {
-            let (record, table) = priors.snapshot(name)?;
+            let (record, table) = priors
+                .snapshot(name)
+                .map_err(|e| named_in("prior.domain", e))?;
             check_factory_domain(&record, scheme, "prior.domain")?;
             (Some(table), Some(record.version))
         }
@@ -48,7 +50,9 @@ pub(super) fn admit(
     };
     let contribute_to = match &definition.contribute_to {
         Some(name) => {
-            let record = priors.get_domain(name)?;
+            let record = priors
+                .get_domain(name)
+                .map_err(|e| named_in("contribute_to", e))?;
             check_factory_domain(&record, scheme, "contribute_to")?;
             Some(record.spec)
         }
@@ -59,6 +63,15 @@ pub(super) fn admit(
         domain_version,
         contribute_to,
     })
+}
+
+/// A store error reading the domain named by `field`, naming the field when
+/// the domain is missing.
+fn named_in(field: &'static str, error: StoreError) -> RunsError {
+    match error {
+        StoreError::DomainNotFound(name) => RunsError::DomainNotFound { field, name },
+        error => error.into(),
+    }
 }
 
 /// Everything about a run that needs no store, each error naming the
@@ -109,7 +122,8 @@ fn validate(
 }
 
 /// A stored domain a run reads or writes must be a factory domain of the
-/// run's key scheme.
+/// run's key scheme: the factory's actions, named and ordered as the engine
+/// numbers them, since priors are read by action index.
 fn check_factory_domain(
     record: &DomainRecord,
     scheme: KeyScheme,
@@ -120,6 +134,21 @@ fn check_factory_domain(
         return Err(RunsError::Precondition(format!(
             "{field}: domain {name} has {} actions, the factory has {N_ACTIONS}",
             record.spec.n_actions()
+        )));
+    }
+    let differing: Vec<String> = record
+        .spec
+        .actions
+        .iter()
+        .zip(ACTION_NAMES)
+        .enumerate()
+        .filter(|(_, (stored, factory))| stored.as_str() != *factory)
+        .map(|(i, (stored, factory))| format!("action {i} is {stored:?}, not {factory:?}"))
+        .collect();
+    if !differing.is_empty() {
+        return Err(RunsError::Precondition(format!(
+            "{field}: domain {name} does not list the factory's actions {ACTION_NAMES:?} in order: {}",
+            differing.join(", ")
         )));
     }
     if record.spec.key_scheme != scheme.name() {
