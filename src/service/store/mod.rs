@@ -121,7 +121,10 @@ pub enum StoreError {
 /// Refuses `evidence` (at `key`, after a submission was added) when any
 /// action's passes [`MAX_EVIDENCE`]: every backend checks before it applies.
 pub fn check_evidence(key: &[i64], evidence: &[f64]) -> Result<(), StoreError> {
-    match evidence.iter().position(|&e| e.is_nan() || e > MAX_EVIDENCE) {
+    match evidence
+        .iter()
+        .position(|&e| e.is_nan() || e > MAX_EVIDENCE)
+    {
         Some(action) => Err(StoreError::EvidenceOutOfRange {
             key: key.to_vec(),
             action,
