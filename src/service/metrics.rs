@@ -25,7 +25,6 @@ use metrics_exporter_prometheus::{BuildError, Matcher, PrometheusBuilder, Promet
 use tokio::net::TcpListener;
 use tonic::Code;
 
-use crate::service::grpc::logged_methods;
 use crate::service::model::RunState;
 use crate::service::store::{PriorStore, StoreStats};
 
@@ -68,8 +67,10 @@ const ACCEPT_BACKOFF: Duration = Duration::from_millis(100);
 /// every server in it (tests start many) shares it.
 static HANDLE: Mutex<Option<PrometheusHandle>> = Mutex::new(None);
 
-/// Installs the Prometheus recorder, once per process.
-pub fn install() -> Result<PrometheusHandle, BuildError> {
+/// Installs the Prometheus recorder, once per process, with a call series at
+/// zero for each (service, method) in `methods` (the gRPC layer's list: this
+/// module knows nothing of the API).
+pub fn install(methods: &[(String, String)]) -> Result<PrometheusHandle, BuildError> {
     let mut handle = HANDLE.lock().unwrap_or_else(PoisonError::into_inner);
     if let Some(handle) = handle.as_ref() {
         return Ok(handle.clone());
@@ -78,20 +79,22 @@ pub fn install() -> Result<PrometheusHandle, BuildError> {
         .set_buckets_for_metric(Matcher::Full(CALL_DURATION.into()), CALL_DURATION_BUCKETS)?
         .install_recorder()?;
     *handle = Some(installed.clone());
-    register_at_zero();
+    register_at_zero(methods);
     Ok(installed)
 }
 
 /// Describes every metric and creates its series without changing a value.
-fn register_at_zero() {
+fn register_at_zero(methods: &[(String, String)]) {
     ::metrics::describe_counter!(CALLS, Unit::Count, "Calls finished, by status code.");
     ::metrics::describe_histogram!(CALL_DURATION, Unit::Seconds, "Handler time of a call.");
-    for (service, method) in logged_methods() {
+    for (service, method) in methods {
         for code in [Code::Ok].into_iter().chain(FAULT_CODES) {
-            calls(&service, &method, code).increment(0);
+            calls(service, method, code).increment(0);
         }
         // Registering alone creates the (empty) histogram.
-        drop(::metrics::histogram!(CALL_DURATION, "service" => service, "method" => method));
+        drop(
+            ::metrics::histogram!(CALL_DURATION, "service" => service.clone(), "method" => method.clone()),
+        );
     }
     for (name, help) in [
         (STORE_DOMAINS, "Domains in the store."),

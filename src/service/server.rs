@@ -117,7 +117,7 @@ impl Application {
                 let (listener, local_addr) = bind(addr).await?;
                 let exporter = Exporter {
                     listener,
-                    handle: metrics::install()?,
+                    handle: metrics::install(&grpc::logged_methods())?,
                     store: store.clone(),
                 };
                 Some((exporter, local_addr))
