@@ -216,16 +216,7 @@ async fn submit_policy(
         Ok(())
     })?;
 
-    let stored = PolicyRecord {
-        seq: record.version + 1,
-        policy_id: policy.policy_id,
-        weight: policy.weight,
-        label: policy.label,
-        fingerprint: policy.fingerprint,
-        entry_count: policy.entries.len() as u64,
-        submitted_at_ms: codec::now_ms(),
-        retracted: false,
-    };
+    let stored = PolicyRecord::submitted(record.version + 1, &policy);
     sqlx::query(
         "INSERT INTO policies (domain_id, seq, policy_id, weight, label, fingerprint, \
          entry_count, submitted_at_ms, retracted, contributions) \

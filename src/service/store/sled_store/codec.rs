@@ -316,6 +316,20 @@ pub(crate) struct PolicyRecord {
 }
 
 impl PolicyRecord {
+    /// The record of `policy`, counted now as the domain's version `seq`.
+    pub(crate) fn submitted(seq: u64, policy: &PolicySubmission) -> Self {
+        PolicyRecord {
+            seq,
+            entry_count: policy.entries.len() as u64,
+            policy_id: policy.policy_id.clone(),
+            weight: policy.weight,
+            label: policy.label.clone(),
+            fingerprint: policy.fingerprint,
+            submitted_at_ms: now_ms(),
+            retracted: false,
+        }
+    }
+
     /// fingerprint (32 bytes), weight (f64), entry_count, submitted_at_ms
     /// (u64), retracted (u8 0/1), policy id (u32 length + UTF-8), label (the
     /// rest, UTF-8). The seq lives in the key.

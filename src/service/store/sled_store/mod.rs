@@ -324,16 +324,7 @@ impl PriorStore for SledStore {
         let mut id_key = codec::domain_prefix(POLICY_ID, name);
         id_key.extend_from_slice(policy.policy_id.as_bytes());
         batch.insert(id_key, &seq.to_le_bytes());
-        let stored = PolicyRecord {
-            seq,
-            policy_id: policy.policy_id,
-            weight: policy.weight,
-            label: policy.label,
-            fingerprint: policy.fingerprint,
-            entry_count: policy.entries.len() as u64,
-            submitted_at_ms: codec::now_ms(),
-            retracted: false,
-        };
+        let stored = PolicyRecord::submitted(seq, &policy);
         batch.insert(codec::seq_key(POLICY, name, seq), stored.encode());
         record.version = seq;
         record.policy_count += 1;
