@@ -3,16 +3,16 @@
 //! Q table grows as new ones are seen. N environments of one task share one Q
 //! table, one prior and one random stream; each keeps its own episode.
 
-use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
+use foldhash::{HashMap, HashMapExt, HashSet, HashSetExt};
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
 use super::{EpisodeStats, ExplorationDraw, LearnerError, QTable, Schedule, TieBreak};
 use crate::engine::mdp::StateId;
-use crate::engine::prior::{Key, PriorError, PriorTable, mean, sample_dirichlet};
+use crate::engine::prior::{Key, PriorError, PriorTable, sample_dirichlet};
 
 /// The hyperparameters of an online learner.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -345,33 +345,43 @@ impl OnlineQsap {
     }
 
     /// Line 5 of Algorithm 1 as a distribution, over the allowed actions:
-    /// (1 - epsilon) on the greedy actions, epsilon times theta.
+    /// (1 - epsilon) on the greedy actions, epsilon times theta. Built in
+    /// place in the prior's counts, with no other vector per step; the same
+    /// arithmetic in the same order as the mean, `restrict` and the split.
     fn pmf(&mut self, state: StateId, allowed: Option<&[bool]>) -> Vec<f64> {
-        let n = self.n_actions();
         let is_allowed = |a: usize| allowed.is_none_or(|mask| mask[a]);
-        let alpha = self.prior.counts(&self.observations[state as usize]);
-        let theta = match self.config.draw {
-            ExplorationDraw::Mean => mean(&alpha),
-            ExplorationDraw::Dirichlet => sample_dirichlet(&alpha, &mut self.rng),
-        };
-        let theta = restrict(&theta, is_allowed);
+        let mut theta = self.prior.counts(&self.observations[state as usize]);
+        match self.config.draw {
+            ExplorationDraw::Mean => {
+                let total: f64 = theta.iter().sum();
+                theta.iter_mut().for_each(|t| *t /= total);
+            }
+            ExplorationDraw::Dirichlet => theta = sample_dirichlet(&theta, &mut self.rng),
+        }
+        restrict(&mut theta, is_allowed);
         let row = self.q.row(state);
-        let max = (0..n)
+        let max = (0..row.len())
             .filter(|&a| is_allowed(a))
             .map(|a| row[a])
             .fold(f64::NEG_INFINITY, f64::max);
-        let greedy: Vec<usize> = (0..n).filter(|&a| is_allowed(a) && row[a] == max).collect();
-        let greedy_weights: Vec<f64> = match self.config.tie_break {
-            TieBreak::Uniform => vec![1.0; greedy.len()],
-            TieBreak::Prior => greedy.iter().map(|&a| theta[a]).collect(),
+        let is_greedy = |a: usize| is_allowed(a) && row[a] == max;
+        let weight = |a: usize, theta: &[f64]| match self.config.tie_break {
+            TieBreak::Uniform => 1.0,
+            TieBreak::Prior => theta[a],
         };
-        let greedy_total: f64 = greedy_weights.iter().sum();
+        let greedy_total: f64 = (0..row.len())
+            .filter(|&a| is_greedy(a))
+            .map(|a| weight(a, &theta))
+            .sum();
         let epsilon = self.config.epsilon.at(self.episode);
-        let mut pmf: Vec<f64> = theta.iter().map(|t| epsilon * t).collect();
-        for (&a, w) in greedy.iter().zip(greedy_weights) {
-            pmf[a] += (1.0 - epsilon) * w / greedy_total;
+        for a in 0..theta.len() {
+            let w = weight(a, &theta);
+            theta[a] *= epsilon;
+            if is_greedy(a) {
+                theta[a] += (1.0 - epsilon) * w / greedy_total;
+            }
         }
-        pmf
+        theta
     }
 
     /// Q(s, .) at a state seen before.
@@ -398,21 +408,21 @@ impl OnlineQsap {
     }
 }
 
-/// theta renormalised over the allowed actions (zero elsewhere); uniform over
-/// them if a Dirichlet draw left them no mass.
-fn restrict(theta: &[f64], is_allowed: impl Fn(usize) -> bool) -> Vec<f64> {
+/// theta renormalised in place over the allowed actions (zero elsewhere);
+/// uniform over them if a Dirichlet draw left them no mass.
+fn restrict(theta: &mut [f64], is_allowed: impl Fn(usize) -> bool) {
     let total: f64 = (0..theta.len())
         .filter(|&a| is_allowed(a))
         .map(|a| theta[a])
         .sum();
     let allowed = (0..theta.len()).filter(|&a| is_allowed(a)).count() as f64;
-    (0..theta.len())
-        .map(|a| match (is_allowed(a), total > 0.0) {
+    for (a, t) in theta.iter_mut().enumerate() {
+        *t = match (is_allowed(a), total > 0.0) {
             (false, _) => 0.0,
-            (true, true) => theta[a] / total,
+            (true, true) => *t / total,
             (true, false) => 1.0 / allowed,
-        })
-        .collect()
+        };
+    }
 }
 
 fn draw<R: Rng>(pmf: &[f64], rng: &mut R) -> usize {

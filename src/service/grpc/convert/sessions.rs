@@ -119,10 +119,16 @@ pub fn batch(
             let state = int(&states[i * state_width..(i + 1) * state_width]);
             let observation = (observation_width > 0)
                 .then(|| int(&observations[i * observation_width..(i + 1) * observation_width]));
+            // The field's name with its index is formatted on a refusal
+            // only: per step it cost about a tenth of the server's time.
             match &observation {
-                Some(key) => spec.check_key(&format!("steps.observations[{i}]"), key)?,
-                None => spec.check_key(&format!("steps.states[{i}]"), &state)?,
+                Some(key) => spec.check_key("steps.observations", key),
+                None => spec.check_key("steps.states", &state),
             }
+            .map_err(|mut error| {
+                error.field = format!("{}[{i}]", error.field);
+                error
+            })?;
             let flag = |flags: &[bool]| flags.get(i).copied().unwrap_or(false);
             Ok((
                 steps.environments.get(i).map_or(i, |&e| e as usize),
