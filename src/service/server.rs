@@ -14,7 +14,7 @@ use std::time::Duration;
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 use tokio::task::JoinSet;
-use tokio_stream::wrappers::TcpListenerStream;
+use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 
 use crate::service::auth::{Tokens, TokensFileError};
@@ -91,9 +91,7 @@ impl Application {
                 });
             }
         };
-        // Small unary calls and session steps must not wait on Nagle's
-        // algorithm for the client's delayed acknowledgement.
-        let server = Server::builder().tcp_nodelay(true);
+        let server = Server::builder();
         let server = match tls_config(&settings)? {
             Some(tls) => server.tls_config(tls).map_err(ServerError::Tls)?,
             None => server,
@@ -196,8 +194,13 @@ impl Application {
         // Runs are interrupted first, so that their watchers' streams end.
         let (signalled, grace_started) = oneshot::channel();
         let runner = self.runner.clone();
+        // Small unary calls and session steps must not wait on Nagle's
+        // algorithm for the client's delayed acknowledgement. Set on the
+        // incoming connections: the builder's `tcp_nodelay` applies only to
+        // listeners tonic binds itself.
+        let incoming = TcpIncoming::from(self.listener).with_nodelay(Some(true));
         let serve = routes.serve_with_incoming_shutdown(
-            TcpListenerStream::new(self.listener),
+            incoming,
             async move {
                 shutdown.await;
                 runner.interrupt_all();

@@ -380,12 +380,14 @@ class VectorSession(_Stream):
         """
         state_keys = _key_rows(states, "states")
         n = state_keys.shape[0]
-        steps = sessions_pb2.SessionSteps(
-            state_width=state_keys.shape[1],
-            states=state_keys.tobytes(),
-            rewards=np.ascontiguousarray(rewards, dtype="<f8").tobytes(),
-            with_pmfs=with_pmfs,
-        )
+        # Filled in place: a SessionSteps passed to the request's constructor
+        # would be copied, which costs more than building it.
+        request = sessions_pb2.SessionRequest()
+        steps = request.steps
+        steps.state_width = state_keys.shape[1]
+        steps.states = state_keys.tobytes()
+        steps.rewards = np.ascontiguousarray(rewards, dtype="<f8").tobytes()
+        steps.with_pmfs = with_pmfs
         if observations is not None:
             observation_keys = _key_rows(observations, "observations")
             steps.observation_width = observation_keys.shape[1]
@@ -396,7 +398,7 @@ class VectorSession(_Stream):
             steps.truncated = np.ascontiguousarray(truncated, dtype=np.uint8).tobytes()
         if masks is not None:
             steps.allowed = np.ascontiguousarray(masks, dtype=np.uint8).tobytes()
-        reply = self._exchange(sessions_pb2.SessionRequest(steps=steps), "actions").actions
+        reply = self._exchange(request, "actions").actions
         for episode in reply.episodes:
             self.episodes.append(Episode.from_proto(episode))
         self.pmfs = (
