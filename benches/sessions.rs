@@ -223,7 +223,7 @@ fn sessions(c: &mut Criterion) {
     group.finish();
 
     // Long enough for the kernel's 10 ms CPU-time ticks to be precise to 1%.
-    let batches = 20_000;
+    let batches = 100_000;
     let before = server.cpu_time();
     let wall = time(&rt, &mut vector, batches, true);
     let cpu = server.cpu_time() - before;

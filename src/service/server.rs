@@ -195,12 +195,11 @@ impl Application {
         let (signalled, grace_started) = oneshot::channel();
         let runner = self.runner.clone();
         // Small unary calls and session steps must not wait on Nagle's
-        // algorithm for the client's delayed acknowledgement. Set on the
-        // incoming connections: the builder's `tcp_nodelay` applies only to
-        // listeners tonic binds itself.
-        let incoming = TcpIncoming::from(self.listener).with_nodelay(Some(true));
+        // algorithm for the client's delayed acknowledgement: set on the
+        // accepted connections, as the builder's `tcp_nodelay` is only for
+        // listeners that tonic binds itself.
         let serve = routes.serve_with_incoming_shutdown(
-            incoming,
+            TcpIncoming::from(self.listener).with_nodelay(Some(true)),
             async move {
                 shutdown.await;
                 runner.interrupt_all();
