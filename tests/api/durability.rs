@@ -1,6 +1,5 @@
-use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 
 use action_priors::service::grpc::proto::domains_client::DomainsClient;
 use action_priors::service::grpc::proto::priors_client::PriorsClient;
@@ -10,32 +9,16 @@ use crate::helpers::StorePlace;
 use crate::helpers::{
     GRID, best, connect, contract, grid_domain, key, spawn_app_with_grid, weighted,
 };
+use crate::serve;
 
-/// `action-priors serve` on port 0, and the address it reports.
+/// `action-priors serve` on port 0 over `store`, and the address it reports.
 fn spawn_binary(store: &StorePlace, extra_args: &[&str]) -> (Child, SocketAddr) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_action-priors"))
-        .args(["serve", "--listen", "127.0.0.1:0"])
-        .args(store.args())
-        .args(extra_args)
-        .stdout(Stdio::piped())
-        .stderr(if std::env::var_os("TEST_LOG").is_some() {
-            Stdio::inherit()
-        } else {
-            Stdio::null()
-        })
-        .spawn()
-        .expect("the binary starts");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line
-        .trim()
-        .strip_prefix("listening on ")
-        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-        .parse()
-        .unwrap();
-    (child, addr)
+    let args = store.args();
+    serve::serve(
+        args.iter()
+            .map(String::as_str)
+            .chain(extra_args.iter().copied()),
+    )
 }
 
 fn terminate(server: &Child) {

@@ -10,8 +10,8 @@ use action_priors::service::config::ServeSettings;
 use action_priors::service::grpc::proto::domains_client::DomainsClient;
 use action_priors::service::grpc::proto::priors_client::PriorsClient;
 use action_priors::service::grpc::proto::{
-    CreateDomainRequest, Domain, ExportPriorsRequest, GetDomainRequest, GetPriorsRequest, Key,
-    KeyKind, PolicyEntry, Prior, SubmitPolicyRequest, SubmitPolicyResponse,
+    CreateDomainRequest, Domain, ExportPriorsRequest, GetDomainRequest, GetPriorsRequest, Prior,
+    SubmitPolicyRequest, SubmitPolicyResponse,
 };
 use action_priors::service::server::{Application, ServerError};
 use action_priors::service::telemetry::{self, LogFormat};
@@ -21,6 +21,7 @@ use tokio::task::JoinHandle;
 use tonic::Status;
 use tonic::transport::Channel;
 
+pub use crate::requests::{GRID, best, grid_domain, key, policy, q, weighted};
 use crate::test_database::TestDatabase;
 
 /// A store backend the servers of a test run on.
@@ -110,9 +111,6 @@ static TRACING: LazyLock<()> = LazyLock::new(|| {
     };
     telemetry::init(subscriber).expect("no other subscriber is installed");
 });
-
-/// The domain most tests use: four actions, pseudocount 1.
-pub const GRID: &str = "grid";
 
 pub struct TestApp {
     /// Where clients connect (loopback, also when listening on 0.0.0.0).
@@ -352,55 +350,6 @@ impl TestApp {
             priors.push(prior);
         }
         (record, priors)
-    }
-}
-
-pub fn grid_domain() -> Domain {
-    Domain {
-        name: GRID.into(),
-        actions: ["up", "down", "left", "right"].map(String::from).to_vec(),
-        key_kind: KeyKind::State.into(),
-        description: "a 4-action grid world".into(),
-        ..Default::default()
-    }
-}
-
-pub fn key(values: &[i64]) -> Key {
-    Key {
-        values: values.to_vec(),
-    }
-}
-
-pub fn best(key: &[i64], actions: &[u32]) -> PolicyEntry {
-    PolicyEntry {
-        key: Some(self::key(key)),
-        best_actions: actions.to_vec(),
-        q_values: Vec::new(),
-    }
-}
-
-pub fn q(key: &[i64], q_values: &[f64]) -> PolicyEntry {
-    PolicyEntry {
-        key: Some(self::key(key)),
-        best_actions: Vec::new(),
-        q_values: q_values.to_vec(),
-    }
-}
-
-/// A policy for `grid`; the weight is left at its default of 1.
-pub fn policy(id: &str, entries: Vec<PolicyEntry>) -> SubmitPolicyRequest {
-    SubmitPolicyRequest {
-        domain: GRID.into(),
-        policy_id: id.into(),
-        entries,
-        ..Default::default()
-    }
-}
-
-pub fn weighted(id: &str, weight: f64, entries: Vec<PolicyEntry>) -> SubmitPolicyRequest {
-    SubmitPolicyRequest {
-        weight: Some(weight),
-        ..policy(id, entries)
     }
 }
 

@@ -22,3 +22,9 @@ mod transfer;
 #[allow(dead_code)]
 #[path = "../support/postgres.rs"]
 mod test_database;
+
+#[path = "../support/serve.rs"]
+mod serve;
+
+#[path = "../support/requests.rs"]
+mod requests;
