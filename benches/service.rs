@@ -10,19 +10,21 @@
 
 use std::future::Future;
 use std::net::SocketAddr;
-use std::pin::Pin;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use action_priors::service::config::ServeSettings;
-use action_priors::service::grpc::proto::domains_client::DomainsClient;
+#[allow(dead_code)]
+#[path = "support/priors.rs"]
+mod priors;
+
+use priors::*;
+
 use action_priors::service::grpc::proto::priors_client::PriorsClient;
 use action_priors::service::grpc::proto::priors_server::{Priors, PriorsServer};
 use action_priors::service::grpc::proto::{
-    CreateDomainRequest, Domain, ExploreRequest, ExploreResponse, ExportPriorsRequest,
-    GetPriorsRequest, GetPriorsResponse, Key, KeyKind, ListPoliciesRequest, ListPoliciesResponse,
-    PolicyEntry, Prior, RetractPolicyRequest, RetractPolicyResponse, SubmitPolicyRequest,
-    SubmitPolicyResponse,
+    ExploreRequest, ExploreResponse, ExportPriorsRequest, GetPriorsRequest, GetPriorsResponse, Key,
+    ListPoliciesRequest, ListPoliciesResponse, Prior, RetractPolicyRequest, RetractPolicyResponse,
+    SubmitPolicyRequest, SubmitPolicyResponse,
 };
 use action_priors::service::server::Application;
 use clap::Parser;
@@ -31,8 +33,6 @@ use tokio::runtime::Runtime;
 use tonic::transport::{Channel, Server};
 use tonic::{Request, Response, Status};
 
-const DOMAIN: &str = "bench";
-const ACTIONS: usize = 6;
 const IN_FLIGHT: usize = 16;
 /// Clients of the load benchmark, each over its own connection.
 const CLIENTS: usize = 64;
@@ -121,26 +121,12 @@ impl Priors for Echo {
     }
 }
 
-#[derive(Parser)]
-struct Serve {
-    #[command(flatten)]
-    settings: ServeSettings,
-}
-
 struct Servers {
     service: PriorsClient<Channel>,
     echo: PriorsClient<Channel>,
     service_addr: SocketAddr,
     echo_addr: SocketAddr,
     _data_dir: tempfile::TempDir,
-}
-
-async fn channel(addr: SocketAddr) -> Channel {
-    Channel::from_shared(format!("http://{addr}"))
-        .unwrap()
-        .connect()
-        .await
-        .unwrap()
 }
 
 async fn start() -> Servers {
@@ -163,49 +149,13 @@ async fn start() -> Servers {
     );
 
     let service_channel = channel(service_addr).await;
-    DomainsClient::new(service_channel.clone())
-        .create_domain(CreateDomainRequest {
-            domain: Some(Domain {
-                name: DOMAIN.into(),
-                actions: (0..ACTIONS).map(|a| format!("a{a}")).collect(),
-                key_kind: KeyKind::State as i32,
-                ..Default::default()
-            }),
-        })
-        .await
-        .unwrap();
-    let mut service = PriorsClient::new(service_channel);
-    service
-        .submit_policy(policy("warm-up", 10_000))
-        .await
-        .unwrap();
+    let service = prepare(service_channel).await;
     Servers {
         service,
         echo: PriorsClient::new(channel(echo_addr).await),
         service_addr,
         echo_addr,
         _data_dir: data_dir,
-    }
-}
-
-fn key(i: usize) -> Key {
-    Key {
-        values: vec![(i % 1000) as i64, (i / 1000) as i64],
-    }
-}
-
-fn policy(id: &str, entries: usize) -> SubmitPolicyRequest {
-    SubmitPolicyRequest {
-        domain: DOMAIN.into(),
-        policy_id: id.into(),
-        entries: (0..entries)
-            .map(|i| PolicyEntry {
-                key: Some(key(i)),
-                best_actions: vec![(i % ACTIONS) as u32],
-                q_values: Vec::new(),
-            })
-            .collect(),
-        ..Default::default()
     }
 }
 
@@ -227,64 +177,6 @@ where
         calls.join_all().await;
         start.elapsed()
     })
-}
-
-fn runtime() -> Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .unwrap()
-}
-
-fn one_key() -> GetPriorsRequest {
-    GetPriorsRequest {
-        domain: DOMAIN.into(),
-        keys: vec![key(7)],
-        ..Default::default()
-    }
-}
-
-fn explore_request() -> ExploreRequest {
-    ExploreRequest {
-        domain: DOMAIN.into(),
-        key: Some(key(7)),
-        epsilon: 0.3,
-        q_values: vec![0.0, 1.0, 1.0, -2.0, 0.5, 0.0],
-        ..Default::default()
-    }
-}
-
-/// One call in flight, boxed so that call makers can be named.
-type Call = Pin<Box<dyn Future<Output = ()> + Send>>;
-
-fn get_priors(
-    request: &GetPriorsRequest,
-) -> impl Fn(PriorsClient<Channel>) -> Call + Clone + Send + 'static {
-    let request = request.clone();
-    move |mut client: PriorsClient<Channel>| {
-        let request = request.clone();
-        Box::pin(async move {
-            client.get_priors(request).await.unwrap();
-        })
-    }
-}
-
-async fn explore(mut client: PriorsClient<Channel>) {
-    client.explore(explore_request()).await.unwrap();
-}
-
-/// A durable submit of a fresh policy of `entries` entries.
-fn submit(entries: usize) -> impl Fn(PriorsClient<Channel>) -> Call + Clone + Send + 'static {
-    let template = policy("template", entries);
-    move |mut client: PriorsClient<Channel>| {
-        let request = SubmitPolicyRequest {
-            policy_id: unique_policy_id(),
-            ..template.clone()
-        };
-        Box::pin(async move {
-            client.submit_policy(request).await.unwrap();
-        })
-    }
 }
 
 /// A durable submit of a fresh policy of a few entries.
@@ -439,37 +331,6 @@ fn load<F, Fut>(
     group.finish();
 }
 
-/// `iters` calls spread over the clients, each client calling in turn;
-/// the wall time and every call's latency.
-async fn closed_loop<F, Fut>(
-    clients: &[PriorsClient<Channel>],
-    iters: u64,
-    call: &F,
-) -> (Duration, Vec<Duration>)
-where
-    F: Fn(PriorsClient<Channel>) -> Fut + Clone + Send + 'static,
-    Fut: Future<Output = ()> + Send + 'static,
-{
-    let n = clients.len() as u64;
-    let start = Instant::now();
-    let mut tasks = tokio::task::JoinSet::new();
-    for (i, client) in clients.iter().enumerate() {
-        let calls = iters / n + u64::from((i as u64) < iters % n);
-        let (client, call) = (client.clone(), call.clone());
-        tasks.spawn(async move {
-            let mut latencies = Vec::with_capacity(calls as usize);
-            for _ in 0..calls {
-                let sent = Instant::now();
-                call(client.clone()).await;
-                latencies.push(sent.elapsed());
-            }
-            latencies
-        });
-    }
-    let latencies = tasks.join_all().await.concat();
-    (start.elapsed(), latencies)
-}
-
 /// The service and the echo side by side in one criterion group.
 fn compare<F, Fut>(
     c: &mut Criterion,
@@ -494,16 +355,6 @@ fn compare<F, Fut>(
         });
     }
     group.finish();
-}
-
-/// Policy ids unique across criterion's repeated iterations, so that every
-/// submit counts (a repeated id would be answered as a duplicate).
-fn unique_policy_id() -> String {
-    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    format!(
-        "p{}",
-        NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-    )
 }
 
 criterion_group!(benches, service_calls, many_clients);
