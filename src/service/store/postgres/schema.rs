@@ -12,14 +12,21 @@ use sqlx::migrate::{MigrateError, Migration, MigrationSource, MigrationType, Mig
 use crate::service::store::StoreError;
 
 /// (version, description, SQL), in order.
-const MIGRATIONS: [(i64, &str, &str); 1] = [(
-    1,
-    "initial",
-    include_str!("../../../../migrations/postgres/0001_initial.sql"),
-)];
+const MIGRATIONS: [(i64, &str, &str); 2] = [
+    (
+        1,
+        "initial",
+        include_str!("../../../../migrations/postgres/0001_initial.sql"),
+    ),
+    (
+        3,
+        "evidence fillfactor",
+        include_str!("../../../../migrations/postgres/0003_evidence_fillfactor.sql"),
+    ),
+];
 
-/// The newest schema this build knows.
-pub const SCHEMA_VERSION: u32 = MIGRATIONS.len() as u32;
+/// The newest schema this build knows: the last migration's version.
+pub const SCHEMA_VERSION: u32 = MIGRATIONS[MIGRATIONS.len() - 1].0 as u32;
 
 #[derive(Debug)]
 struct Embedded;
