@@ -10,7 +10,8 @@
 //!   database URL.
 //! - [`Replica::addr`]: where it listens; [`Replica::channel`] a connected
 //!   channel for any generated client, [`Replica::priors`] and
-//!   [`Replica::domains`] the two most used clients.
+//!   [`Replica::domains`] the two most used clients, and
+//!   [`Replica::create_domain`].
 //! - [`Replica::kill`]: SIGKILL (no shutdown, no flush), then reaps it.
 //! - [`Replica::restart`]: a new process with the same arguments (killing
 //!   the old one if it still runs); its address changes.
@@ -23,6 +24,7 @@ use std::process::Child;
 
 use action_priors::service::grpc::proto::domains_client::DomainsClient;
 use action_priors::service::grpc::proto::priors_client::PriorsClient;
+use action_priors::service::grpc::proto::{CreateDomainRequest, Domain};
 use tokio::task::JoinHandle;
 use tonic::transport::Channel;
 
@@ -64,6 +66,14 @@ impl Replica {
 
     pub async fn domains(&self) -> DomainsClient<Channel> {
         DomainsClient::new(self.channel().await)
+    }
+
+    /// Creates `domain` through this replica.
+    pub async fn create_domain(&self, domain: Domain) {
+        let request = CreateDomainRequest {
+            domain: Some(domain),
+        };
+        self.domains().await.create_domain(request).await.unwrap();
     }
 
     /// SIGKILL, and waits for the process to be gone; nothing if it already is.

@@ -8,8 +8,8 @@ use std::time::Duration;
 
 use action_priors::service::grpc::proto::priors_client::PriorsClient;
 use action_priors::service::grpc::proto::{
-    CreateDomainRequest, GetDomainRequest, GetPriorsRequest, ListPoliciesRequest,
-    SubmitPolicyRequest, SubmitPolicyResponse,
+    GetDomainRequest, GetPriorsRequest, ListPoliciesRequest, SubmitPolicyRequest,
+    SubmitPolicyResponse,
 };
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -37,15 +37,7 @@ async fn no_acknowledged_policy_is_lost_over_twenty_sigkills_of_random_replicas_
     let Some(mut cluster) = Cluster::start(REPLICAS, &[]).await else {
         return;
     };
-    let request = CreateDomainRequest {
-        domain: Some(grid_domain()),
-    };
-    cluster[0]
-        .domains()
-        .await
-        .create_domain(request)
-        .await
-        .unwrap();
+    cluster[0].create_domain(grid_domain()).await;
     let addrs = |cluster: &Cluster| -> Vec<SocketAddr> {
         (0..cluster.len())
             .filter(|&i| cluster[i].is_running())
@@ -201,10 +193,7 @@ async fn a_replica_killed_during_its_start_up_migrations_leaves_a_schema_the_nex
             first.wait().unwrap();
 
             let next = Replica::start(&database.url, &[]).await;
-            let request = CreateDomainRequest {
-                domain: Some(grid_domain()),
-            };
-            next.domains().await.create_domain(request).await.unwrap();
+            next.create_domain(grid_domain()).await;
             let ack = next
                 .priors()
                 .await

@@ -1,7 +1,7 @@
 //! What one replica acknowledges, the other serves at once.
 
 use action_priors::service::grpc::proto::{
-    CreateDomainRequest, GetDomainRequest, GetPriorsRequest, ListPoliciesRequest,
+    GetDomainRequest, GetPriorsRequest, ListPoliciesRequest,
 };
 
 use crate::harness::Cluster;
@@ -12,15 +12,7 @@ async fn a_policy_acknowledged_by_one_replica_is_read_by_the_other_at_its_versio
     let Some(cluster) = Cluster::start(2, &[]).await else {
         return;
     };
-    let request = CreateDomainRequest {
-        domain: Some(grid_domain()),
-    };
-    cluster[0]
-        .domains()
-        .await
-        .create_domain(request)
-        .await
-        .unwrap();
+    cluster[0].create_domain(grid_domain()).await;
     let request = GetDomainRequest { name: GRID.into() };
     let on_b = cluster[1]
         .domains()

@@ -1,7 +1,7 @@
 //! The same submission arriving at two replicas at once counts once.
 
 use action_priors::service::grpc::proto::{
-    CreateDomainRequest, GetPriorsRequest, ListPoliciesRequest, SubmitPolicyResponse,
+    GetPriorsRequest, ListPoliciesRequest, SubmitPolicyResponse,
 };
 use tokio::task::JoinSet;
 
@@ -16,15 +16,7 @@ async fn identical_retries_split_over_two_replicas_count_once() {
     let Some(cluster) = Cluster::start(2, &[]).await else {
         return;
     };
-    let request = CreateDomainRequest {
-        domain: Some(grid_domain()),
-    };
-    cluster[0]
-        .domains()
-        .await
-        .create_domain(request)
-        .await
-        .unwrap();
+    cluster[0].create_domain(grid_domain()).await;
     let clients = [cluster[0].priors().await, cluster[1].priors().await];
 
     let policies = 12_u32;
