@@ -1,4 +1,5 @@
-//! The prior service on loopback: GetPriors with 1 and 1,000 keys, Explore,
+//! The prior service on loopback: GetPriors with 1 and 1,000 keys (the
+//! 1,000 both per key and packed), Explore,
 //! and durable SubmitPolicy of 10,000-entry policies, each next to a bare
 //! tonic service answering the same messages without a store (the echo),
 //! measured in the same run. Calls are issued 16 at a time over one channel.
@@ -21,8 +22,8 @@ use action_priors::service::grpc::proto::priors_server::{Priors, PriorsServer};
 use action_priors::service::grpc::proto::{
     CreateDomainRequest, Domain, ExploreRequest, ExploreResponse, ExportPriorsRequest,
     GetPriorsRequest, GetPriorsResponse, Key, KeyKind, ListPoliciesRequest, ListPoliciesResponse,
-    PolicyEntry, Prior, RetractPolicyRequest, RetractPolicyResponse, SubmitPolicyRequest,
-    SubmitPolicyResponse,
+    PackedPriors, PolicyEntry, Prior, RetractPolicyRequest, RetractPolicyResponse,
+    SubmitPolicyRequest, SubmitPolicyResponse,
 };
 use action_priors::service::server::Application;
 use clap::Parser;
@@ -86,8 +87,25 @@ impl Priors for Echo {
         &self,
         request: Request<GetPriorsRequest>,
     ) -> Result<Response<GetPriorsResponse>, Status> {
+        let request = request.into_inner();
+        if request.packed {
+            let n = request.packed_keys.len() / (8 * request.key_width as usize);
+            let packed = PackedPriors {
+                domain_version: 1,
+                n_actions: ACTIONS as u32,
+                key_width: request.key_width,
+                keys: request.packed_keys,
+                counts: 1.0f64.to_le_bytes().repeat(n * ACTIONS),
+                observed: vec![0; n],
+                ..Default::default()
+            };
+            return Ok(Response::new(GetPriorsResponse {
+                domain_version: 1,
+                priors: Vec::new(),
+                packed: Some(packed),
+            }));
+        }
         let priors = request
-            .into_inner()
             .keys
             .into_iter()
             .map(|k| echo_prior(Some(k)))
@@ -95,6 +113,7 @@ impl Priors for Echo {
         Ok(Response::new(GetPriorsResponse {
             domain_version: 1,
             priors,
+            packed: None,
         }))
     }
 
@@ -117,6 +136,16 @@ impl Priors for Echo {
         &self,
         _: Request<ExportPriorsRequest>,
     ) -> Result<Response<Self::ExportPriorsStream>, Status> {
+        Err(Status::unimplemented("echo"))
+    }
+
+    type ExportPackedPriorsStream =
+        tokio_stream::Iter<std::vec::IntoIter<Result<PackedPriors, Status>>>;
+
+    async fn export_packed_priors(
+        &self,
+        _: Request<ExportPriorsRequest>,
+    ) -> Result<Response<Self::ExportPackedPriorsStream>, Status> {
         Err(Status::unimplemented("echo"))
     }
 }
@@ -327,6 +356,26 @@ fn service_calls(c: &mut Criterion) {
         IN_FLIGHT,
         get_priors(&many_keys),
     );
+    // The same keys as one packed column, answered as one packed block.
+    let packed_keys = GetPriorsRequest {
+        domain: DOMAIN.into(),
+        packed: true,
+        key_width: 2,
+        packed_keys: (0..1000)
+            .flat_map(|i| key(i).values)
+            .flat_map(i64::to_le_bytes)
+            .collect(),
+        ..Default::default()
+    };
+    compare(
+        c,
+        &rt,
+        &targets,
+        "get_priors_1000_keys_packed",
+        1000,
+        IN_FLIGHT,
+        get_priors(&packed_keys),
+    );
     compare(c, &rt, &targets, "explore", 1, IN_FLIGHT, explore);
     // Durable submits, one at a time: each is flushed to disk before it returns.
     compare(
@@ -427,6 +476,10 @@ fn load<F, Fut>(
             writer.abort();
         }
         let mut latencies = latencies.into_inner().unwrap();
+        if latencies.is_empty() {
+            // Filtered out.
+            continue;
+        }
         latencies.sort_unstable();
         let at = |q: f64| latencies[((latencies.len() - 1) as f64 * q) as usize];
         println!(

@@ -41,9 +41,9 @@ fuzz_target!(|data: &[u8]| {
             }
         }
         2 => {
-            if let Ok(request) = GetPriorsRequest::decode(bytes) {
+            if let Ok(mut request) = GetPriorsRequest::decode(bytes) {
                 let _ = DomainName::parse("domain", &request.domain);
-                let _ = validation::keys(request.keys, spec);
+                let _ = validation::requested_keys(&mut request, spec);
             }
         }
         _ => {

@@ -32,7 +32,8 @@ const MAX_TOKEN_NAME_LEN: usize = 64;
 /// allows everything.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Scope {
-    /// GetPriors, Explore, ExportPriors, ListPolicies, GetDomain, ListDomains.
+    /// GetPriors, Explore, ExportPriors, ExportPackedPriors, ListPolicies,
+    /// GetDomain, ListDomains.
     Read,
     /// SubmitPolicy, RetractPolicy, CreateDomain, DeleteDomain.
     Write,

@@ -1,4 +1,6 @@
-use action_priors::service::grpc::proto::{Domain, GetPriorsRequest, GetPriorsResponse, Key};
+use action_priors::service::grpc::proto::{
+    Domain, ExportPriorsRequest, GetPriorsRequest, GetPriorsResponse, Key, PackedPriors,
+};
 use tonic::Code;
 
 use crate::helpers::{
@@ -11,6 +13,7 @@ async fn get_priors(app: &TestApp, keys: Vec<Key>, seed: Option<u64>) -> GetPrio
         keys,
         dirichlet_sample: seed.is_some(),
         seed,
+        ..Default::default()
     };
     app.priors
         .clone()
@@ -18,6 +21,43 @@ async fn get_priors(app: &TestApp, keys: Vec<Key>, seed: Option<u64>) -> GetPrio
         .await
         .unwrap()
         .into_inner()
+}
+
+/// GetPriors of `keys` as one packed column, answered packed.
+async fn get_packed(
+    app: &TestApp,
+    width: u32,
+    keys: &[i64],
+    seed: Option<u64>,
+) -> Result<PackedPriors, tonic::Status> {
+    let request = GetPriorsRequest {
+        domain: GRID.into(),
+        packed: true,
+        key_width: width,
+        packed_keys: keys.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        dirichlet_sample: seed.is_some(),
+        seed,
+        ..Default::default()
+    };
+    let response = app.priors.clone().get_priors(request).await?.into_inner();
+    assert!(response.priors.is_empty());
+    let packed = response.packed.expect("a packed answer");
+    assert_eq!(packed.domain_version, response.domain_version);
+    Ok(packed)
+}
+
+fn f64s(column: &[u8]) -> Vec<f64> {
+    column
+        .chunks_exact(8)
+        .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
+        .collect()
+}
+
+fn i64s(column: &[u8]) -> Vec<i64> {
+    column
+        .chunks_exact(8)
+        .map(|b| i64::from_le_bytes(b.try_into().unwrap()))
+        .collect()
 }
 
 async fn spawn_app_with_half_pseudocount() -> TestApp {
@@ -93,5 +133,146 @@ contract! {
         let status = app.priors.clone().get_priors(request).await.unwrap_err();
         assert_eq!(status.code(), Code::InvalidArgument);
         assert!(status.message().contains("keys[1]"), "{status:?}");
+    }
+
+    #[tokio::test]
+    async fn a_packed_answer_holds_the_per_key_answer_as_columns() {
+        let app = spawn_app_with_half_pseudocount().await;
+        let values = [9, 9, 4, 2, 0, 0];
+        let keys = values.chunks(2).map(key).collect();
+        let per_key = get_priors(&app, keys, Some(5)).await;
+        let packed = get_packed(&app, 2, &values, Some(5)).await.unwrap();
+
+        assert_eq!((packed.n_actions, packed.key_width), (4, 2));
+        assert_eq!(i64s(&packed.keys), values);
+        assert_eq!(packed.observed, [0, 1, 0]);
+        let column = |field: fn(&_) -> &Vec<f64>| -> Vec<f64> {
+            per_key.priors.iter().flat_map(|p| field(p).clone()).collect()
+        };
+        assert_eq!(f64s(&packed.counts), column(|p| &p.counts));
+        assert_eq!(f64s(&packed.samples), column(|p| &p.sample));
+        assert!(packed.evidence.is_empty());
+        assert_eq!(packed.domain_version, per_key.domain_version);
+
+        // Keys sent one message each may be answered packed too.
+        let request = GetPriorsRequest {
+            domain: GRID.into(),
+            keys: vec![key(&[4, 2])],
+            packed: true,
+            ..Default::default()
+        };
+        let response = app.priors.clone().get_priors(request).await.unwrap();
+        let packed = response.into_inner().packed.unwrap();
+        assert_eq!(f64s(&packed.counts), [3.5, 0.5, 0.5, 3.5]);
+        assert!(packed.samples.is_empty());
+    }
+
+    #[tokio::test]
+    async fn packed_keys_that_do_not_make_whole_keys_are_invalid_naming_the_field() {
+        let app = spawn_app_with_half_pseudocount().await;
+        let bytes = |n: usize| GetPriorsRequest {
+            domain: GRID.into(),
+            key_width: 2,
+            packed_keys: vec![0; n],
+            ..Default::default()
+        };
+        let both = GetPriorsRequest {
+            keys: vec![key(&[1, 2])],
+            ..bytes(16)
+        };
+        let no_width = GetPriorsRequest {
+            key_width: 0,
+            ..bytes(16)
+        };
+        let mixed_widths = GetPriorsRequest {
+            domain: GRID.into(),
+            keys: vec![key(&[1, 2]), key(&[1])],
+            packed: true,
+            ..Default::default()
+        };
+        for (request, field) in [
+            (bytes(12), "packed_keys"),
+            (bytes(24), "packed_keys"),
+            (both, "keys"),
+            (no_width, "key_width"),
+            (mixed_widths, "keys"),
+        ] {
+            let status = app.priors.clone().get_priors(request).await.unwrap_err();
+            assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+            assert!(status.message().starts_with(field), "{status:?}");
+        }
+        let status = get_packed(&app, 65, &[0; 65], None).await.unwrap_err();
+        assert!(status.message().starts_with("packed_keys[0]"), "{status:?}");
+    }
+
+    #[tokio::test]
+    async fn the_packed_export_holds_what_the_per_key_export_holds_at_the_domain_version() {
+        let app = spawn_app_with_half_pseudocount().await;
+        app.submit(weighted("b", 0.25, vec![best(&[1], &[2]), best(&[0, 7], &[1])]))
+            .await
+            .unwrap();
+        let (record, priors) = app.state(GRID).await;
+        let request = ExportPriorsRequest {
+            domain: GRID.into(),
+        };
+        let mut stream = app
+            .priors
+            .clone()
+            .export_packed_priors(request)
+            .await
+            .unwrap()
+            .into_inner();
+        let mut blocks = Vec::new();
+        while let Some(block) = stream.message().await.unwrap() {
+            blocks.push(block);
+        }
+
+        // Key order puts [0, 7] before [1] before [4, 2]: three blocks.
+        assert_eq!(blocks.len(), 3, "{blocks:?}");
+        let mut rows = Vec::new();
+        for block in &blocks {
+            assert_eq!((block.domain_version, block.n_actions), (record.version, 4));
+            let width = block.key_width as usize;
+            let keys = i64s(&block.keys);
+            let (counts, evidence) = (f64s(&block.counts), f64s(&block.evidence));
+            for (i, observed) in block.observed.iter().enumerate() {
+                assert_eq!(*observed, 1);
+                rows.push((
+                    keys[i * width..(i + 1) * width].to_vec(),
+                    counts[i * 4..(i + 1) * 4].to_vec(),
+                    evidence[i * 4..(i + 1) * 4].to_vec(),
+                ));
+            }
+        }
+        let expected: Vec<_> = priors
+            .into_iter()
+            .map(|p| (p.key.unwrap().values, p.counts, p.evidence))
+            .collect();
+        assert_eq!(rows, expected);
+    }
+
+    #[tokio::test]
+    async fn the_packed_export_of_a_domain_without_evidence_is_one_empty_block() {
+        let app = spawn_app().await;
+        app.create_domain(grid_domain()).await.unwrap();
+        let request = ExportPriorsRequest {
+            domain: GRID.into(),
+        };
+        let mut stream = app
+            .priors
+            .clone()
+            .export_packed_priors(request)
+            .await
+            .unwrap()
+            .into_inner();
+        let block = stream.message().await.unwrap().unwrap();
+        assert_eq!(
+            block,
+            PackedPriors {
+                n_actions: 4,
+                ..Default::default()
+            }
+        );
+        assert!(stream.message().await.unwrap().is_none());
     }
 }

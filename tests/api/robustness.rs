@@ -32,7 +32,7 @@ const REFUSALS: [Code; 4] = [
     Code::OutOfRange,
 ];
 
-const METHODS: [&str; 10] = [
+const METHODS: [&str; 11] = [
     "/actionpriors.v1.Domains/CreateDomain",
     "/actionpriors.v1.Domains/GetDomain",
     "/actionpriors.v1.Domains/ListDomains",
@@ -42,6 +42,7 @@ const METHODS: [&str; 10] = [
     "/actionpriors.v1.Priors/GetPriors",
     "/actionpriors.v1.Priors/Explore",
     "/actionpriors.v1.Priors/ExportPriors",
+    "/actionpriors.v1.Priors/ExportPackedPriors",
     "/actionpriors.v1.Priors/NoSuchMethod",
 ];
 
@@ -215,6 +216,8 @@ fn bad_get_priors(rng: &mut Rand) -> GetPriorsRequest {
         keys,
         dirichlet_sample: rng.random(),
         seed: rng.random_bool(0.5).then(|| rng.random()),
+        packed: rng.random(),
+        ..Default::default()
     }
 }
 

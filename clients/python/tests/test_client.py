@@ -182,6 +182,47 @@ def test_seeded_dirichlet_samples_are_reproducible(client: Client, grid: str) ->
     np.testing.assert_allclose(first.samples.sum(axis=1), 1.0)
 
 
+def test_packed_priors_are_the_per_key_priors_as_arrays(client: Client, grid: str) -> None:
+    client.submit_policy(grid, "a", best_actions={(5, 1): [1], (6, 1): [0, 2]}, weight=2.0)
+    keys = np.array([[5, 1], [7, 1], [6, 1]])
+    packed = client.get_priors_array(grid, keys, dirichlet_sample=True, seed=4)
+    per_key = client.get_priors(grid, [tuple(k) for k in keys], dirichlet_sample=True, seed=4)
+
+    np.testing.assert_array_equal(packed.keys, keys)
+    np.testing.assert_array_equal(packed.counts, per_key.counts)
+    np.testing.assert_array_equal(packed.probabilities, per_key.probabilities)
+    np.testing.assert_array_equal(packed.samples, per_key.samples)
+    assert packed.observed.tolist() == [True, False, True]
+    assert packed.evidence is None
+    assert packed.domain_version == per_key.domain_version == 1
+    one_value = client.get_priors_array(grid, np.arange(3))
+    assert one_value.keys.shape == (3, 1) and one_value.samples is None
+
+
+def test_packed_keys_that_do_not_fit_the_domain_name_the_key(client: Client) -> None:
+    client.create_domain("obs", ACTIONS, feature_names=("wall", "goal"))
+    with pytest.raises(InvalidArgument, match=r"packed_keys\[0\]"):
+        client.get_priors_array("obs", np.zeros((2, 3), dtype=np.int64))
+
+
+def test_the_packed_export_holds_every_counted_key_with_its_evidence_by_width(
+    client: Client, grid: str
+) -> None:
+    assert client.export_priors_arrays(grid) == (0, {})
+    client.submit_policy(grid, "a", best_actions={(2, 0): [1], (1, 5): [3], (4,): [0, 1]},
+                         weight=0.5)
+    version, tables = client.export_priors_arrays(grid)
+
+    assert version == 1 and sorted(tables) == [1, 2]
+    pairs = tables[2]
+    np.testing.assert_array_equal(pairs.keys, [[1, 5], [2, 0]])
+    np.testing.assert_array_equal(pairs.evidence, [[0, 0, 0, 0.5], [0, 0.5, 0, 0]])
+    np.testing.assert_array_equal(pairs.counts, pairs.evidence + 1.0)
+    assert pairs.observed.all() and pairs.domain_version == 1
+    np.testing.assert_array_equal(tables[1].keys, [[4]])
+    np.testing.assert_array_equal(tables[1].evidence, [[0.5, 0.5, 0, 0]])
+
+
 def test_explore_mixes_the_greedy_actions_with_the_prior(client: Client, grid: str) -> None:
     client.submit_policy(grid, "a", best_actions={(5,): [1]}, weight=2.0)
     exploration = client.explore(grid, 5, 0.3, np.array([0.0, 5.0, 5.0, 1.0]), seed=1)

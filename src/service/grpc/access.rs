@@ -91,6 +91,11 @@ const RULES: &[(&str, Scope, Target)] = &[
         Scope::Read,
         Target::Domain,
     ),
+    (
+        "/actionpriors.v1.Priors/ExportPackedPriors",
+        Scope::Read,
+        Target::Domain,
+    ),
     ("/actionpriors.v1.Runs/", Scope::Run, Target::Server),
     (
         "/actionpriors.v1.Sessions/Learn",

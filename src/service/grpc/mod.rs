@@ -32,8 +32,8 @@ pub use sessions::{SessionLimits, SessionsService};
 /// the field at fault, and must never panic.
 pub mod validation {
     pub use super::convert::domains::domain_spec;
-    pub use super::convert::priors::submission;
-    pub use super::convert::{key, keys};
+    pub use super::convert::key;
+    pub use super::convert::priors::{requested_keys, submission};
 }
 
 /// The generated `actionpriors.v1` types, servers and clients.

@@ -10,11 +10,11 @@ use super::call_log::CallLog;
 use super::proto::priors_server::{Priors, PriorsServer};
 use super::proto::{
     ExploreRequest, ExploreResponse, ExportPriorsRequest, GetPriorsRequest, GetPriorsResponse,
-    ListPoliciesRequest, ListPoliciesResponse, Prior, RetractPolicyRequest, RetractPolicyResponse,
-    SubmitPolicyRequest, SubmitPolicyResponse,
+    ListPoliciesRequest, ListPoliciesResponse, PackedPriors, Prior, RetractPolicyRequest,
+    RetractPolicyResponse, SubmitPolicyRequest, SubmitPolicyResponse,
 };
 use super::{blocking, convert};
-use crate::engine::prior::{Explored, Sampler, SamplingError};
+use crate::engine::prior::{Explored, PriorTable, Sampler, SamplingError};
 use crate::service::limits::RequestLimits;
 use crate::service::model;
 use crate::service::store::PriorStore;
@@ -106,35 +106,51 @@ impl Priors for PriorsService {
     ) -> Result<Response<GetPriorsResponse>, Status> {
         let access = Access::of(&request);
         let request = request.into_inner();
-        let log = CallLog::start(SERVICE, "GetPriors", &request.domain).keys(request.keys.len());
+        let log = CallLog::start(SERVICE, "GetPriors", &request.domain)
+            .keys(convert::priors::key_count(&request));
         let store = self.store.clone();
         let limits = self.limits;
         log.finish(
             blocking(move || {
+                let mut request = request;
                 let name = access?.domain("domain", &request.domain)?;
-                limits.keys(request.keys.len())?;
+                limits.keys(convert::priors::key_count(&request))?;
                 let spec = store.get_domain(&name)?.spec;
-                let keys = convert::keys(request.keys, &spec)?;
+                let keys = convert::priors::requested_keys(&mut request, &spec)?;
                 let (domain_version, counts) = store.get_counts(&name, &keys)?;
-                let mut sampler = request
-                    .dirichlet_sample
-                    .then(|| Sampler::new(request.seed.unwrap_or_else(rand::random)));
+                let samples = match request.dirichlet_sample {
+                    true => {
+                        let mut sampler = Sampler::new(request.seed.unwrap_or_else(rand::random));
+                        let samples = counts.iter().map(|c| sampler.dirichlet(&c.counts));
+                        Some(samples.collect::<Result<Vec<_>, SamplingError>>()?)
+                    }
+                    false => None,
+                };
+                if request.packed {
+                    let packed = convert::priors::packed_priors(
+                        domain_version,
+                        spec.n_actions(),
+                        &counts,
+                        samples.as_deref(),
+                    );
+                    return Ok(GetPriorsResponse {
+                        domain_version,
+                        priors: Vec::new(),
+                        packed: Some(packed),
+                    });
+                }
+                let mut samples = samples.into_iter().flatten();
                 let priors = counts
                     .into_iter()
-                    .map(|counts| {
-                        let sample = match sampler.as_mut() {
-                            Some(sampler) => sampler.dirichlet(&counts.counts)?,
-                            None => Vec::new(),
-                        };
-                        Ok(Prior {
-                            sample,
-                            ..counts.into()
-                        })
+                    .map(|counts| Prior {
+                        sample: samples.next().unwrap_or_default(),
+                        ..counts.into()
                     })
-                    .collect::<Result<_, SamplingError>>()?;
+                    .collect();
                 Ok(GetPriorsResponse {
                     domain_version,
                     priors,
+                    packed: None,
                 })
             })
             .await,
@@ -175,28 +191,61 @@ impl Priors for PriorsService {
         )
     }
 
-    type ExportPriorsStream = tokio_stream::Iter<std::vec::IntoIter<Result<Prior, Status>>>;
+    type ExportPriorsStream = Messages<Prior>;
 
     async fn export_priors(
         &self,
         request: Request<ExportPriorsRequest>,
     ) -> Result<Response<Self::ExportPriorsStream>, Status> {
+        self.export(request, "ExportPriors", |_, table| {
+            let priors = convert::priors::exported_priors(table);
+            (priors.len(), priors)
+        })
+        .await
+    }
+
+    type ExportPackedPriorsStream = Messages<PackedPriors>;
+
+    async fn export_packed_priors(
+        &self,
+        request: Request<ExportPriorsRequest>,
+    ) -> Result<Response<Self::ExportPackedPriorsStream>, Status> {
+        self.export(request, "ExportPackedPriors", |version, table| {
+            let blocks = convert::priors::exported_packed_priors(version, table);
+            (table.key_count(), blocks)
+        })
+        .await
+    }
+}
+
+/// A server stream of messages already built.
+type Messages<T> = tokio_stream::Iter<std::vec::IntoIter<Result<T, Status>>>;
+
+impl PriorsService {
+    /// An export of a domain's snapshot as the messages `convert` makes of
+    /// it (and the count of keys they hold).
+    async fn export<T: Send + 'static>(
+        &self,
+        request: Request<ExportPriorsRequest>,
+        method: &'static str,
+        convert: impl FnOnce(u64, &PriorTable) -> (usize, Vec<T>) + Send + 'static,
+    ) -> Result<Response<Messages<T>>, Status> {
         let access = Access::of(&request);
         let domain = request.into_inner().domain;
-        let log = CallLog::start(SERVICE, "ExportPriors", &domain);
+        let log = CallLog::start(SERVICE, method, &domain);
         let store = self.store.clone();
-        let priors = blocking(move || {
+        let messages = blocking(move || {
             let name = access?.domain("domain", &domain)?;
-            let (_record, table) = store.snapshot(&name)?;
-            Ok(convert::priors::exported_priors(&table))
+            let (record, table) = store.snapshot(&name)?;
+            Ok(convert(record.version, &table))
         })
         .await;
-        let log = match &priors {
-            Ok(priors) => log.keys(priors.len()),
+        let log = match &messages {
+            Ok((keys, _)) => log.keys(*keys),
             Err(_) => log,
         };
-        log.finish(
-            priors.map(|priors| tokio_stream::iter(priors.into_iter().map(Ok).collect::<Vec<_>>())),
-        )
+        log.finish(messages.map(|(_, messages)| {
+            tokio_stream::iter(messages.into_iter().map(Ok).collect::<Vec<_>>())
+        }))
     }
 }

@@ -11,36 +11,55 @@ use crate::engine::prior::{DEFAULT_TIE_TOLERANCE, Key, normalise_best_actions, v
 /// the weight and the tie tolerance after defaulting, then every entry as
 /// sent (Q values by their bits). Each sequence is length-prefixed so that
 /// no two requests share an encoding.
-pub struct Fingerprint(Sha256);
+pub struct Fingerprint {
+    hasher: Sha256,
+    /// The encoding not yet hashed: one update per few kilobytes rather
+    /// than per value (the digest is the same).
+    pending: Vec<u8>,
+}
+
+/// Bytes gathered before they are hashed.
+const FINGERPRINT_CHUNK: usize = 4096;
 
 impl Fingerprint {
     pub fn new(weight: f64, tolerance: f64, entries: usize) -> Self {
-        let mut hasher = Sha256::new();
-        hasher.update(b"actionpriors.v1.SubmitPolicy\0");
-        hasher.update(weight.to_bits().to_le_bytes());
-        hasher.update(tolerance.to_bits().to_le_bytes());
-        hasher.update((entries as u64).to_le_bytes());
-        Fingerprint(hasher)
+        let mut fingerprint = Fingerprint {
+            hasher: Sha256::new(),
+            pending: Vec::with_capacity(2 * FINGERPRINT_CHUNK),
+        };
+        fingerprint.put(b"actionpriors.v1.SubmitPolicy\0");
+        fingerprint.put(&weight.to_bits().to_le_bytes());
+        fingerprint.put(&tolerance.to_bits().to_le_bytes());
+        fingerprint.put(&(entries as u64).to_le_bytes());
+        fingerprint
     }
 
     pub fn entry(&mut self, key: &[i64], best_actions: &[u32], q_values: &[f64]) {
-        let hasher = &mut self.0;
-        hasher.update((key.len() as u64).to_le_bytes());
+        self.put(&(key.len() as u64).to_le_bytes());
         for v in key {
-            hasher.update(v.to_le_bytes());
+            self.put(&v.to_le_bytes());
         }
-        hasher.update((best_actions.len() as u64).to_le_bytes());
+        self.put(&(best_actions.len() as u64).to_le_bytes());
         for a in best_actions {
-            hasher.update(a.to_le_bytes());
+            self.put(&a.to_le_bytes());
         }
-        hasher.update((q_values.len() as u64).to_le_bytes());
+        self.put(&(q_values.len() as u64).to_le_bytes());
         for q in q_values {
-            hasher.update(q.to_bits().to_le_bytes());
+            self.put(&q.to_bits().to_le_bytes());
+        }
+        if self.pending.len() >= FINGERPRINT_CHUNK {
+            self.hasher.update(&self.pending);
+            self.pending.clear();
         }
     }
 
-    pub fn finish(self) -> [u8; 32] {
-        self.0.finalize().into()
+    fn put(&mut self, bytes: &[u8]) {
+        self.pending.extend_from_slice(bytes);
+    }
+
+    pub fn finish(mut self) -> [u8; 32] {
+        self.hasher.update(&self.pending);
+        self.hasher.finalize().into()
     }
 }
 

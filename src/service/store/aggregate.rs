@@ -18,7 +18,8 @@ impl<'a> Aggregate<'a> {
     /// Groups the entries, refusing what would break the store's invariants
     /// (the rest of validation happened before the store).
     pub(crate) fn new(entries: &'a [PolicyEntry], n_actions: usize) -> Result<Self, StoreError> {
-        let mut index: HashMap<&Key, u32> = HashMap::with_capacity(entries.len());
+        let mut index: HashMap<&Key, u32, foldhash::fast::RandomState> =
+            HashMap::with_capacity_and_hasher(entries.len(), Default::default());
         let mut keys = Vec::with_capacity(entries.len());
         let mut hits = Vec::with_capacity(entries.len());
         for (i, entry) in entries.iter().enumerate() {

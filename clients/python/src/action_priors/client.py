@@ -19,7 +19,6 @@ from ._proto import (
     runs_pb2_grpc,
     sessions_pb2,
     sessions_pb2_grpc,
-    types_pb2,
 )
 from .errors import translated
 from .models import (
@@ -29,8 +28,10 @@ from .models import (
     KeyLike,
     LearnerSettings,
     PolicyInfo,
+    PriorArrays,
     Priors,
     SubmitResult,
+    key_rows,
     key_to_proto,
 )
 from .explorer import Explorer
@@ -220,6 +221,46 @@ class Client:
         )
         return Priors.from_proto(self._call(self._priors.GetPriors, request))
 
+    def get_priors_array(
+        self,
+        domain: str,
+        keys: npt.ArrayLike,
+        *,
+        dirichlet_sample: bool = False,
+        seed: int | None = None,
+    ) -> PriorArrays:
+        """``get_priors`` in bulk: keys as an int array of shape (N, width), or (N,)
+        for keys of one value, sent and answered as packed columns.
+
+        The answer's arrays are views of the reply's bytes, with no Python object
+        per key; draws are those ``get_priors`` makes with the same seed.
+        """
+        rows = key_rows(keys)
+        request = priors_pb2.GetPriorsRequest(
+            domain=domain,
+            packed=True,
+            key_width=rows.shape[1],
+            packed_keys=rows.astype("<i8", copy=False).tobytes(),
+            dirichlet_sample=dirichlet_sample,
+            seed=seed,
+        )
+        return PriorArrays.from_proto(self._call(self._priors.GetPriors, request).packed)
+
+    def export_priors_arrays(self, domain: str) -> tuple[int, dict[int, PriorArrays]]:
+        """Every key holding evidence, with its counts and evidence, read at one
+        domain version (ExportPackedPriors): that version, and one ``PriorArrays``
+        per key width, its keys in order (none for a domain without evidence).
+        """
+        request = priors_pb2.ExportPriorsRequest(domain=domain)
+        version = 0
+        by_width: dict[int, list[PriorArrays]] = {}
+        with translated():
+            for block in self._priors.ExportPackedPriors(request, metadata=self._metadata):
+                version = block.domain_version
+                if block.observed:
+                    by_width.setdefault(block.key_width, []).append(PriorArrays.from_proto(block))
+        return version, {w: PriorArrays.concatenate(b) for w, b in by_width.items()}
+
     def explore(
         self,
         domain: str,
@@ -249,12 +290,6 @@ class Client:
     def explorer(self, domain: str) -> Explorer:
         """The domain's priors fetched once, to draw exploration locally; see ``Explorer``."""
         return Explorer(self, domain)
-
-    def _export_priors(self, domain: str) -> Iterator[types_pb2.Prior]:
-        """Every prior the domain holds (ExportPriors)."""
-        request = priors_pb2.ExportPriorsRequest(domain=domain)
-        with translated():
-            yield from self._priors.ExportPriors(request, metadata=self._metadata)
 
     # Runs (server-side learning on the factory domains), started from the
     # API's own RunSpec message (see runs_pb2 and runs.proto).

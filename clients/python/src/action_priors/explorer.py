@@ -1,8 +1,8 @@
 """A local snapshot of a domain's priors, for agents that keep their own learner.
 
 Explore draws an epsilon-QSAP action at the server, a round trip per step; an
-``Explorer`` fetches the domain's priors once (ExportPriors, in bulk) into
-numpy arrays and draws the same distribution locally, for a batch of keys at
+``Explorer`` fetches the domain's priors once (ExportPackedPriors, in bulk)
+into numpy arrays and draws the same distribution locally, for a batch of keys at
 once. It is tagged with the domain version it was read at; ``refresh``
 re-reads it when the domain has moved on.
 """
@@ -15,15 +15,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from .models import FloatArray
+from .models import FloatArray, IntArray, key_rows
 
 if TYPE_CHECKING:
     from .client import Client
 
 __all__ = ["Explorer"]
-
-IntArray = npt.NDArray[np.int64]
-
 
 @dataclass(frozen=True)
 class _Table:
@@ -31,11 +28,6 @@ class _Table:
 
     keys: npt.NDArray[np.void]
     counts: FloatArray
-
-
-def _rows(keys: npt.ArrayLike) -> IntArray:
-    array = np.ascontiguousarray(keys, dtype=np.int64)
-    return array.reshape(-1, 1) if array.ndim == 1 else array
 
 
 def _as_void(rows: IntArray) -> npt.NDArray[np.void]:
@@ -57,28 +49,16 @@ class Explorer:
         self._load()
 
     def _load(self) -> None:
-        # The export has no version of its own: one read between two equal
-        # versions is a snapshot of that version.
-        while True:
-            before = self._client.get_domain(self.domain)
-            priors = list(self._client._export_priors(self.domain))
-            if self._client.get_domain(self.domain).version == before.version:
-                break
-        version, pseudocount = before.version, before.pseudocount or 1.0
-        n_actions = len(before.actions)
-        by_width: dict[int, tuple[list[tuple[int, ...]], list[list[float]]]] = {}
-        for prior in priors:
-            keys, counts = by_width.setdefault(len(prior.key.values), ([], []))
-            keys.append(tuple(prior.key.values))
-            counts.append(list(prior.counts))
+        domain = self._client.get_domain(self.domain)
+        version, tables = self._client.export_priors_arrays(self.domain)
         self.version: int = version
         """The domain version the snapshot was read at."""
-        self.pseudocount = np.full(n_actions, pseudocount)
         self._tables: dict[int, _Table] = {}
-        for width, (keys, counts) in by_width.items():
-            void = _as_void(np.array(keys, dtype=np.int64))
+        for width, priors in tables.items():
+            void = _as_void(priors.keys)
             order = np.argsort(void)
-            self._tables[width] = _Table(void[order], np.array(counts)[order])
+            self._tables[width] = _Table(void[order], priors.counts[order])
+        self.pseudocount = np.full(len(domain.actions), domain.pseudocount or 1.0)
 
     def refresh(self) -> bool:
         """Re-reads the priors if the domain's version moved; returns whether it did."""
@@ -89,7 +69,7 @@ class Explorer:
 
     def counts(self, keys: npt.ArrayLike) -> FloatArray:
         """alpha at each key: one row per key."""
-        rows = _rows(keys)
+        rows = key_rows(keys)
         result = np.tile(self.pseudocount, (rows.shape[0], 1))
         table = self._tables.get(rows.shape[1])
         if table is not None and len(table.keys):

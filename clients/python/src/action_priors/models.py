@@ -23,6 +23,7 @@ __all__ = [
     "LearnerSettings",
     "Linear",
     "PolicyInfo",
+    "PriorArrays",
     "Priors",
     "Schedule",
     "SubmitResult",
@@ -33,6 +34,7 @@ KeyLike = int | Sequence[int]
 """A key: a sequence of 1 to 64 integers (a bare int is a key of one value)."""
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 
 
 def key_to_proto(key: KeyLike) -> types_pb2.Key:
@@ -156,6 +158,70 @@ class Priors:
             observed=np.array([p.observed for p in rows], dtype=np.bool_),
             samples=_matrix([p.sample for p in rows], n_actions) if rows and rows[0].sample else None,
         )
+
+
+@dataclass(frozen=True, eq=False)
+class PriorArrays:
+    """Priors at keys of one width read in bulk (packed), one row per key.
+
+    The arrays are read-only views of the message's bytes (``np.frombuffer``):
+    copy one to change it.
+    """
+
+    domain_version: int
+    keys: IntArray
+    """Shape (N, key width)."""
+    counts: FloatArray
+    """alpha: shape (N, n_actions)."""
+    observed: npt.NDArray[np.bool_]
+    """Shape (N,): False where no policy has counted (counts are the hyperprior)."""
+    samples: FloatArray | None = None
+    """Draws theta ~ Dir(counts), one row per key, when asked for."""
+    evidence: FloatArray | None = None
+    """counts minus the pseudocount, exactly as stored: set by the export only."""
+
+    @property
+    def probabilities(self) -> FloatArray:
+        """The prior means, counts / counts.sum(axis=1)."""
+        return self.counts / self.counts.sum(axis=1, keepdims=True)
+
+    @classmethod
+    def from_proto(cls, block: priors_pb2.PackedPriors) -> PriorArrays:
+        n, n_actions = len(block.observed), block.n_actions
+
+        def rows(column: bytes, dtype: str, width: int) -> npt.NDArray[np.generic]:
+            return np.frombuffer(column, dtype=dtype).reshape(n, width)
+
+        return cls(
+            domain_version=block.domain_version,
+            keys=rows(block.keys, "<i8", block.key_width),
+            counts=rows(block.counts, "<f8", n_actions),
+            observed=np.frombuffer(block.observed, dtype=np.bool_),
+            samples=rows(block.samples, "<f8", n_actions) if block.samples else None,
+            evidence=rows(block.evidence, "<f8", n_actions) if block.evidence else None,
+        )
+
+    @classmethod
+    def concatenate(cls, blocks: Sequence[PriorArrays]) -> PriorArrays:
+        """Blocks of keys of one width as one (their rows in order)."""
+
+        def stacked(columns: list[FloatArray | None]) -> FloatArray | None:
+            return None if any(c is None for c in columns) else np.concatenate(columns)
+
+        return cls(
+            domain_version=blocks[0].domain_version,
+            keys=np.concatenate([b.keys for b in blocks]),
+            counts=np.concatenate([b.counts for b in blocks]),
+            observed=np.concatenate([b.observed for b in blocks]),
+            samples=stacked([b.samples for b in blocks]),
+            evidence=stacked([b.evidence for b in blocks]),
+        )
+
+
+def key_rows(keys: npt.ArrayLike) -> IntArray:
+    """Keys as an int64 array of shape (N, width): a 1-d array is N keys of one value."""
+    array = np.ascontiguousarray(keys, dtype=np.int64)
+    return array.reshape(-1, 1) if array.ndim == 1 else array
 
 
 def _matrix(rows: Sequence[Sequence[float]], n_columns: int) -> FloatArray:

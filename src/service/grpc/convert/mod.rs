@@ -24,12 +24,73 @@ pub fn key(
     Ok(key)
 }
 
-/// GetPriors' keys, each checked against the domain.
-pub fn keys(keys: Vec<proto::Key>, spec: &DomainSpec) -> Result<Vec<Key>, ValidationError> {
-    keys.into_iter()
-        .enumerate()
-        .map(|(i, k)| key(&format!("keys[{i}]"), Some(k), spec))
+/// A key checked against its domain, `field` naming it in an error
+/// (formatted only then: a bulk request checks thousands).
+pub(super) fn checked_key(
+    key: Key,
+    spec: &DomainSpec,
+    field: impl FnOnce() -> String,
+) -> Result<Key, ValidationError> {
+    match spec.check_key("", &key) {
+        Ok(()) => Ok(key),
+        Err(error) => Err(ValidationError {
+            field: field(),
+            ..error
+        }),
+    }
+}
+
+/// Keys, each checked against the domain; `field(i)` names the i-th.
+pub(super) fn checked_keys(
+    keys: impl Iterator<Item = Key>,
+    spec: &DomainSpec,
+    field: impl Fn(usize) -> String,
+) -> Result<Vec<Key>, ValidationError> {
+    keys.enumerate()
+        .map(|(i, key)| checked_key(key, spec, || field(i)))
         .collect()
+}
+
+/// A little-endian column of `SIZE`-byte values (a numpy array's bytes),
+/// `per_row` of them per row; its length sets the row count when `rows` is
+/// None. `field` names it in errors.
+pub(super) fn column<const SIZE: usize>(
+    field: &str,
+    bytes: &[u8],
+    per_row: usize,
+    rows: Option<usize>,
+) -> Result<Vec<[u8; SIZE]>, ValidationError> {
+    let error = |expected: String| {
+        ValidationError::new(
+            field,
+            format!("holds {} bytes, expected {expected}", bytes.len()),
+        )
+    };
+    let chunks = bytes.chunks_exact(SIZE);
+    if !chunks.remainder().is_empty() {
+        return Err(error(format!("a multiple of {SIZE}")));
+    }
+    let values: Vec<[u8; SIZE]> = chunks
+        .map(|chunk| {
+            let mut value = [0; SIZE];
+            value.copy_from_slice(chunk);
+            value
+        })
+        .collect();
+    if let Some(n) = rows {
+        if values.len() != n * per_row {
+            return Err(error(format!(
+                "{} ({n} rows of {per_row} values of {SIZE} bytes)",
+                n * per_row * SIZE
+            )));
+        }
+    }
+    Ok(values)
+}
+
+/// Appends `values` to a little-endian float64 column.
+pub(super) fn push_f64s(column: &mut Vec<u8>, values: &[f64]) {
+    column.extend(values.iter().flat_map(|v| v.to_le_bytes()));
 }
 
 /// Milliseconds since the Unix epoch as a Timestamp.

@@ -1,7 +1,7 @@
 //! `actionpriors.v1.Priors` messages to and from the model: submissions (with
 //! their tied-best actions and idempotency fingerprint), priors and policies.
 
-use super::{key, timestamp};
+use super::{checked_key, checked_keys, column, push_f64s, timestamp};
 use crate::engine::prior::{
     DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, best_actions_from_q, mean,
     normalise_best_actions, validate_weight,
@@ -66,7 +66,9 @@ fn policy_entry(
     tolerance: f64,
     spec: &DomainSpec,
 ) -> Result<PolicyEntry, ValidationError> {
-    let key = key(&format!("entries[{index}].key"), entry.key, spec)?;
+    let key = checked_key(Key(entry.key.unwrap_or_default().values), spec, || {
+        format!("entries[{index}].key")
+    })?;
     let n_actions = spec.n_actions();
     let best_actions = match (entry.best_actions.is_empty(), entry.q_values.is_empty()) {
         (false, true) => {
@@ -142,11 +144,138 @@ impl From<KeyCounts> for proto::Prior {
     }
 }
 
+/// How many keys a GetPriors request names, before they are decoded (for
+/// the limit on keys per request).
+pub fn key_count(request: &proto::GetPriorsRequest) -> usize {
+    match request.key_width {
+        0 => request.keys.len(),
+        width => request.packed_keys.len() / (8 * width as usize),
+    }
+}
+
+/// GetPriors' keys, from `keys` or the `packed_keys` column, each checked
+/// against the domain; a packed answer needs keys of one width.
+pub fn requested_keys(
+    request: &mut proto::GetPriorsRequest,
+    spec: &DomainSpec,
+) -> Result<Vec<Key>, ValidationError> {
+    let keys = if request.key_width == 0 && request.packed_keys.is_empty() {
+        let keys = std::mem::take(&mut request.keys).into_iter();
+        checked_keys(keys.map(|k| Key(k.values)), spec, |i| format!("keys[{i}]"))?
+    } else {
+        if !request.keys.is_empty() {
+            return Err(ValidationError::new(
+                "keys",
+                "give keys or packed_keys, not both",
+            ));
+        }
+        let width = request.key_width as usize;
+        if width == 0 {
+            return Err(ValidationError::new(
+                "key_width",
+                "must be given with packed_keys",
+            ));
+        }
+        let n = request.packed_keys.len() / (8 * width);
+        let values = column::<8>("packed_keys", &request.packed_keys, width, Some(n))?;
+        let keys = values
+            .chunks_exact(width)
+            .map(|key| Key(key.iter().map(|v| i64::from_le_bytes(*v)).collect()));
+        checked_keys(keys, spec, |i| format!("packed_keys[{i}]"))?
+    };
+    if request.packed && keys.iter().any(|k| k.0.len() != keys[0].0.len()) {
+        return Err(ValidationError::new(
+            "keys",
+            "a packed answer needs keys of one width",
+        ));
+    }
+    Ok(keys)
+}
+
+/// Priors as one packed block, `samples` (if drawn) one row per key.
+pub fn packed_priors(
+    domain_version: u64,
+    n_actions: usize,
+    counts: &[KeyCounts],
+    samples: Option<&[Vec<f64>]>,
+) -> proto::PackedPriors {
+    let key_width = counts.first().map_or(0, |c| c.key.0.len());
+    let mut block = PackedBlock::new(domain_version, n_actions, key_width, counts.len());
+    for counts in counts {
+        block.push(&counts.key, &counts.counts, counts.observed);
+    }
+    if let Some(samples) = samples {
+        block.0.samples.reserve(8 * n_actions * samples.len());
+        for sample in samples {
+            push_f64s(&mut block.0.samples, sample);
+        }
+    }
+    block.0
+}
+
+/// A [`proto::PackedPriors`] being filled one key at a time.
+struct PackedBlock(proto::PackedPriors);
+
+impl PackedBlock {
+    fn new(domain_version: u64, n_actions: usize, key_width: usize, keys: usize) -> Self {
+        PackedBlock(proto::PackedPriors {
+            domain_version,
+            n_actions: n_actions as u32,
+            key_width: key_width as u32,
+            keys: Vec::with_capacity(8 * key_width * keys),
+            counts: Vec::with_capacity(8 * n_actions * keys),
+            observed: Vec::with_capacity(keys),
+            samples: Vec::new(),
+            evidence: Vec::new(),
+        })
+    }
+
+    fn push(&mut self, key: &Key, counts: &[f64], observed: bool) {
+        let block = &mut self.0;
+        block
+            .keys
+            .extend(key.0.iter().flat_map(|v| v.to_le_bytes()));
+        push_f64s(&mut block.counts, counts);
+        block.observed.push(u8::from(observed));
+    }
+}
+
+/// Keys per ExportPackedPriors block at most: about 1 MiB of columns for
+/// keys of 2 values and 6 actions, well under a client's default 4 MiB.
+const EXPORT_BLOCK_KEYS: usize = 8192;
+
+/// Every key holding evidence, in key order, with its evidence as stored:
+/// blocks of at most [`EXPORT_BLOCK_KEYS`] keys, a new one wherever the key
+/// width changes; one empty block for a domain without evidence.
+pub fn exported_packed_priors(domain_version: u64, table: &PriorTable) -> Vec<proto::PackedPriors> {
+    let n_actions = table.n_actions();
+    let mut blocks: Vec<PackedBlock> = Vec::new();
+    for (key, evidence) in sorted_evidence(table) {
+        let width = key.0.len() as u32;
+        let block = match blocks.last_mut() {
+            Some(last)
+                if last.0.key_width == width && last.0.observed.len() < EXPORT_BLOCK_KEYS =>
+            {
+                last
+            }
+            _ => {
+                blocks.push(PackedBlock::new(domain_version, n_actions, key.0.len(), 0));
+                blocks.last_mut().expect("just pushed")
+            }
+        };
+        block.push(key, &table.counts(key), true);
+        push_f64s(&mut block.0.evidence, evidence);
+    }
+    if blocks.is_empty() {
+        // Still tells the version and the action count.
+        blocks.push(PackedBlock::new(domain_version, n_actions, 0, 0));
+    }
+    blocks.into_iter().map(|block| block.0).collect()
+}
+
 /// Every key holding evidence, in key order, with its evidence as stored.
 pub fn exported_priors(table: &PriorTable) -> Vec<proto::Prior> {
-    let mut evidence: Vec<_> = table.evidence().collect();
-    evidence.sort_unstable_by_key(|&(key, _)| key);
-    evidence
+    sorted_evidence(table)
         .into_iter()
         .map(|(key, evidence)| proto::Prior {
             counts: table.counts(key),
@@ -157,6 +286,12 @@ pub fn exported_priors(table: &PriorTable) -> Vec<proto::Prior> {
             evidence: evidence.to_vec(),
         })
         .collect()
+}
+
+fn sorted_evidence(table: &PriorTable) -> Vec<(&Key, &[f64])> {
+    let mut evidence: Vec<_> = table.evidence().collect();
+    evidence.sort_unstable_by_key(|&(key, _)| key);
+    evidence
 }
 
 #[cfg(test)]

@@ -1,6 +1,6 @@
 //! `actionpriors.v1.Sessions` messages to and from the model and the learner.
 
-use super::learning;
+use super::{column, learning, push_f64s};
 use crate::engine::learner::{CommitRule, Decision, EpisodeStats, Observation};
 use crate::engine::prior::{Key, validate_weight};
 use crate::service::grpc::proto;
@@ -83,13 +83,13 @@ pub fn batch(
     steps: proto::SessionSteps,
     spec: &DomainSpec,
 ) -> Result<Vec<(usize, Observation)>, ValidationError> {
-    let rewards = column::<8>("rewards", &steps.rewards, 1, None)?;
+    let rewards = column::<8>("steps.rewards", &steps.rewards, 1, None)?;
     let n = rewards.len();
     let (state_width, observation_width) =
         (steps.state_width as usize, steps.observation_width as usize);
-    let states = column::<8>("states", &steps.states, state_width, Some(n))?;
+    let states = column::<8>("steps.states", &steps.states, state_width, Some(n))?;
     let observations = column::<8>(
-        "observations",
+        "steps.observations",
         &steps.observations,
         observation_width,
         Some(n),
@@ -103,10 +103,10 @@ pub fn batch(
             .map(|[b]| b != 0)
             .collect())
     };
-    let terminated = flags("terminated", &steps.terminated, 1)?;
-    let truncated = flags("truncated", &steps.truncated, 1)?;
+    let terminated = flags("steps.terminated", &steps.terminated, 1)?;
+    let truncated = flags("steps.truncated", &steps.truncated, 1)?;
     let n_actions = spec.actions.len();
-    let allowed = flags("allowed", &steps.allowed, n_actions)?;
+    let allowed = flags("steps.allowed", &steps.allowed, n_actions)?;
     if !steps.environments.is_empty() && steps.environments.len() != n {
         return Err(ValidationError::new(
             "steps.environments",
@@ -140,42 +140,6 @@ pub fn batch(
         .collect()
 }
 
-/// A little-endian column of `SIZE`-byte values, `per_step` of them per step
-/// (its length sets the step count when `steps` is None).
-fn column<const SIZE: usize>(
-    field: &str,
-    bytes: &[u8],
-    per_step: usize,
-    steps: Option<usize>,
-) -> Result<Vec<[u8; SIZE]>, ValidationError> {
-    let error = |expected: String| {
-        ValidationError::new(
-            format!("steps.{field}"),
-            format!("holds {} bytes, expected {expected}", bytes.len()),
-        )
-    };
-    let chunks = bytes.chunks_exact(SIZE);
-    if !chunks.remainder().is_empty() {
-        return Err(error(format!("a multiple of {SIZE}")));
-    }
-    let values: Vec<[u8; SIZE]> = chunks
-        .map(|chunk| {
-            let mut value = [0; SIZE];
-            value.copy_from_slice(chunk);
-            value
-        })
-        .collect();
-    if let Some(n) = steps {
-        if values.len() != n * per_step {
-            return Err(error(format!(
-                "{} ({n} steps of {per_step} values of {SIZE} bytes)",
-                n * per_step * SIZE
-            )));
-        }
-    }
-    Ok(values)
-}
-
 /// The answer to a vector step: its decisions in step order. `episodes_done`
 /// counts the episodes ended after them, theirs included.
 pub fn actions_response(
@@ -207,7 +171,7 @@ pub fn actions_response(
                 Some(_) => decision.pmf,
                 None => vec![0.0; n_actions],
             };
-            reply.pmfs.extend(pmf.iter().flat_map(|p| p.to_le_bytes()));
+            push_f64s(&mut reply.pmfs, &pmf);
         }
         if let Some(stats) = decision.finished_episode {
             reply

@@ -121,8 +121,10 @@ pub(crate) fn add_hits(
 }
 
 /// Evidence per key (counts without the pseudocount), keyed by the key's
-/// values so that a `&Key` looks up without cloning.
-pub(crate) type Evidence = std::collections::HashMap<Box<[i64]>, Box<[f64]>>;
+/// values so that a `&Key` looks up without cloning; foldhash, as
+/// `PriorTable`: the keys are the server's own, SipHash's cost is not needed.
+pub(crate) type Evidence = std::collections::HashMap<Box<[i64]>, Box<[f64]>, FoldHasher>;
+pub(crate) type FoldHasher = foldhash::fast::RandomState;
 
 /// A domain's evidence folded from its `B` records, added in seq order.
 pub(crate) struct Fold {
@@ -134,7 +136,7 @@ pub(crate) struct Fold {
 impl Fold {
     pub(crate) fn new(n_actions: usize) -> Self {
         Fold {
-            evidence: Evidence::new(),
+            evidence: Evidence::default(),
             n_actions,
             values: Vec::new(),
         }

@@ -11,16 +11,19 @@
 //! Concurrency: per domain, a writer mutex serialises read-modify-write, and
 //! the state lock lets a reader see one domain version across many keys; a
 //! writer computes its changes under the writer mutex alone and holds the
-//! state lock exclusively only to install them. Store-wide, every writer
-//! holds the write gate shared, so that a backup holding it exclusively
-//! sees one point in time across all records. Durability: every change is
-//! one sled batch (atomic on recovery), flushed (fsync) before it becomes
-//! visible and before the call returns.
+//! state lock exclusively only to install them. A submit flushes after
+//! releasing the writer mutex, so that concurrent submits share a flush
+//! (group commit, `pending`). Store-wide, every writer holds the write gate
+//! shared, so that a backup holding it exclusively sees one point in time
+//! across all records. Durability: every change is one sled batch (atomic
+//! on recovery), flushed (fsync) before it becomes visible and before the
+//! call returns.
 
 mod backup;
 pub(in crate::service::store) mod codec;
 pub(in crate::service::store) mod contributions;
 mod layout;
+mod pending;
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -32,6 +35,7 @@ pub(crate) use backup::current_records;
 use codec::{CONTRIBUTIONS, DOMAIN, DOMAIN_DATA_TAGS, POLICY, POLICY_ID, PolicyRecord};
 use contributions::{Contributions, ContributionsWriter, Evidence};
 pub use layout::LAYOUT_VERSION;
+use pending::{Change, Pending};
 
 use super::aggregate::{Aggregate, check_weight};
 use super::{PriorStore, RunStore, StoreError, StoreStats, check_evidence};
@@ -60,7 +64,9 @@ struct DomainState {
 /// domain deleted and created again keeps one writer mutex.
 #[derive(Default)]
 struct Domain {
-    writer: Mutex<()>,
+    /// Held while a writer reads the latest state and applies its batch:
+    /// the submissions applied but not yet installed.
+    writer: Mutex<Pending>,
     /// `None` while no domain of this name exists.
     state: RwLock<Option<DomainState>>,
 }
@@ -72,6 +78,13 @@ impl Domain {
 
     fn install(&self, change: impl FnOnce(&mut Option<DomainState>)) {
         change(&mut self.state.write().unwrap_or_else(PoisonError::into_inner));
+    }
+
+    /// Makes visible every pending change up to `version`.
+    fn install_pending(&self, pending: &mut Pending, version: u64) {
+        if pending.holds_up_to(version) {
+            self.install(|state| pending.install(version, state));
+        }
     }
 
     /// A copy of the record, or `DomainNotFound`.
@@ -168,6 +181,17 @@ impl SledStore {
             .transpose()
     }
 
+    /// Flushes and installs every pending change, for a writer that reads
+    /// the installed state (holding the writer mutex, so none is added).
+    fn settle(&self, domain: &Domain, pending: &mut Pending) -> Result<(), StoreError> {
+        if pending.is_empty() {
+            return Ok(());
+        }
+        let flushed = self.flush();
+        domain.install_pending(pending, u64::MAX);
+        flushed
+    }
+
     /// Applies a writer's batch and makes it durable, then lets readers see
     /// it. Once sled has applied the batch the memory must mirror it even if
     /// the flush fails (a retry would find the policy already stored).
@@ -219,7 +243,8 @@ impl PriorStore for SledStore {
                 .entry(spec.name.clone())
                 .or_default(),
         );
-        let _writer = lock(&domain.writer);
+        let mut pending = lock(&domain.writer);
+        self.settle(&domain, &mut pending)?;
         if let Some(existing) = domain.read().as_ref().map(|state| &state.record) {
             return if existing.spec.same_definition(&spec) {
                 Ok((existing.clone(), false))
@@ -240,7 +265,7 @@ impl PriorStore for SledStore {
         );
         let state = DomainState {
             record: record.clone(),
-            evidence: Evidence::new(),
+            evidence: Evidence::default(),
         };
         self.commit(&domain, batch, |slot| *slot = Some(state))?;
         Ok((record, true))
@@ -263,7 +288,8 @@ impl PriorStore for SledStore {
     fn delete_domain(&self, name: &DomainName) -> Result<(), StoreError> {
         let _writing = self.writing();
         let domain = self.domain(name)?;
-        let _writer = lock(&domain.writer);
+        let mut pending = lock(&domain.writer);
+        self.settle(&domain, &mut pending)?;
         domain.record(name)?;
         let mut batch = Batch::default();
         batch.remove(codec::domain_key(name));
@@ -279,13 +305,16 @@ impl PriorStore for SledStore {
         let _writing = self.writing();
         let name = &policy.domain;
         let domain = self.domain(name)?;
-        let _writer = lock(&domain.writer);
-        let mut record = domain.record(name)?;
+        let mut pending = lock(&domain.writer);
+        let mut record = match pending.record() {
+            Some(latest) => latest.clone(),
+            None => domain.record(name)?,
+        };
 
         if let Some(seq) = self.policy_seq(name, &policy.policy_id)? {
             let stored = self.policy(name, seq)?;
-            // The first submission's flush may have failed.
-            self.flush()?;
+            // The first submission's flush may have failed, or be under way.
+            self.settle(&domain, &mut pending)?;
             return stored.resubmitted(policy);
         }
         check_weight(policy.weight)?;
@@ -293,25 +322,31 @@ impl PriorStore for SledStore {
         let aggregate = Aggregate::new(&policy.entries, n_actions)?;
         let seq = record.version + 1;
 
-        // The new evidence at every touched key, computed aside: readers keep
-        // seeing the previous version until it is durable.
+        // The new evidence at every touched key, computed aside (one row of
+        // `updated` per key of `touched`): readers keep seeing the previous
+        // version until it is durable.
         let mut contributions = ContributionsWriter::new(policy.weight, aggregate.keys.len());
-        let mut updates = Vec::with_capacity(aggregate.keys.len());
+        let mut touched = Vec::with_capacity(aggregate.keys.len());
+        let mut updated = Vec::with_capacity(aggregate.keys.len() * n_actions);
         {
             let state = domain.read();
-            let evidence = &state.as_ref().ok_or_else(|| not_found(name))?.evidence;
+            let installed = &state.as_ref().ok_or_else(|| not_found(name))?.evidence;
+            let applied = pending.evidence();
             aggregate.for_each_key(&mut Vec::new(), |key, hits| {
                 contributions.push(key, hits);
-                let mut counts = match evidence.get(key.values()) {
-                    Some(counts) => counts.clone(),
+                let start = updated.len();
+                let latest = applied.get(key.values()).copied();
+                match latest.or_else(|| installed.get(key.values()).map(|c| &**c)) {
+                    Some(counts) => updated.extend_from_slice(counts),
                     None => {
                         record.key_count += 1;
-                        vec![0.0; n_actions].into()
+                        updated.resize(start + n_actions, 0.0);
                     }
-                };
-                contributions::add_hits(&mut counts, policy.weight, hits.iter().copied())?;
-                check_evidence(key.values(), &counts)?;
-                updates.push((key, counts));
+                }
+                let counts = &mut updated[start..];
+                contributions::add_hits(counts, policy.weight, hits.iter().copied())?;
+                check_evidence(key.values(), counts)?;
+                touched.push(key);
                 Ok(())
             })?;
         }
@@ -330,26 +365,27 @@ impl PriorStore for SledStore {
         record.policy_count += 1;
         batch.insert(codec::domain_key(name), codec::encode_domain(&record));
 
-        self.commit(&domain, batch, |slot| {
-            let state = slot.as_mut().expect("the writer mutex keeps the domain");
-            for (key, counts) in updates {
-                // Boxes the key only when it is new.
-                match state.evidence.get_mut(key.values()) {
-                    Some(slot) => *slot = counts,
-                    None => {
-                        state.evidence.insert(key.values().into(), counts);
-                    }
-                }
-            }
-            state.record = record;
-        })?;
+        self.db.apply_batch(batch)?;
+        pending.push(Change {
+            record,
+            keys: touched.into_iter().map(|key| key.values().into()).collect(),
+            counts: updated,
+        });
+        drop(pending);
+        // Without the mutex: writers applying meanwhile share this flush.
+        let flushed = self.flush();
+        // Once applied the memory must mirror sled even if the flush failed
+        // (a retry would find the policy stored).
+        domain.install_pending(&mut lock(&domain.writer), seq);
+        flushed?;
         Ok(stored.first_outcome())
     }
 
     fn retract_policy(&self, name: &DomainName, policy_id: &str) -> Result<u64, StoreError> {
         let _writing = self.writing();
         let domain = self.domain(name)?;
-        let _writer = lock(&domain.writer);
+        let mut pending = lock(&domain.writer);
+        self.settle(&domain, &mut pending)?;
         let mut record = domain.record(name)?;
         let seq = self
             .policy_seq(name, policy_id)?

@@ -89,24 +89,52 @@ class ListPoliciesResponse(_message.Message):
     def __init__(self, policies: _Optional[_Iterable[_Union[PolicyInfo, _Mapping]]] = ...) -> None: ...
 
 class GetPriorsRequest(_message.Message):
-    __slots__ = ("domain", "keys", "dirichlet_sample", "seed")
+    __slots__ = ("domain", "keys", "dirichlet_sample", "seed", "packed", "key_width", "packed_keys")
     DOMAIN_FIELD_NUMBER: _ClassVar[int]
     KEYS_FIELD_NUMBER: _ClassVar[int]
     DIRICHLET_SAMPLE_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
+    PACKED_FIELD_NUMBER: _ClassVar[int]
+    KEY_WIDTH_FIELD_NUMBER: _ClassVar[int]
+    PACKED_KEYS_FIELD_NUMBER: _ClassVar[int]
     domain: str
     keys: _containers.RepeatedCompositeFieldContainer[_types_pb2.Key]
     dirichlet_sample: bool
     seed: int
-    def __init__(self, domain: _Optional[str] = ..., keys: _Optional[_Iterable[_Union[_types_pb2.Key, _Mapping]]] = ..., dirichlet_sample: _Optional[bool] = ..., seed: _Optional[int] = ...) -> None: ...
+    packed: bool
+    key_width: int
+    packed_keys: bytes
+    def __init__(self, domain: _Optional[str] = ..., keys: _Optional[_Iterable[_Union[_types_pb2.Key, _Mapping]]] = ..., dirichlet_sample: _Optional[bool] = ..., seed: _Optional[int] = ..., packed: _Optional[bool] = ..., key_width: _Optional[int] = ..., packed_keys: _Optional[bytes] = ...) -> None: ...
 
 class GetPriorsResponse(_message.Message):
-    __slots__ = ("domain_version", "priors")
+    __slots__ = ("domain_version", "priors", "packed")
     DOMAIN_VERSION_FIELD_NUMBER: _ClassVar[int]
     PRIORS_FIELD_NUMBER: _ClassVar[int]
+    PACKED_FIELD_NUMBER: _ClassVar[int]
     domain_version: int
     priors: _containers.RepeatedCompositeFieldContainer[_types_pb2.Prior]
-    def __init__(self, domain_version: _Optional[int] = ..., priors: _Optional[_Iterable[_Union[_types_pb2.Prior, _Mapping]]] = ...) -> None: ...
+    packed: PackedPriors
+    def __init__(self, domain_version: _Optional[int] = ..., priors: _Optional[_Iterable[_Union[_types_pb2.Prior, _Mapping]]] = ..., packed: _Optional[_Union[PackedPriors, _Mapping]] = ...) -> None: ...
+
+class PackedPriors(_message.Message):
+    __slots__ = ("domain_version", "n_actions", "key_width", "keys", "counts", "observed", "samples", "evidence")
+    DOMAIN_VERSION_FIELD_NUMBER: _ClassVar[int]
+    N_ACTIONS_FIELD_NUMBER: _ClassVar[int]
+    KEY_WIDTH_FIELD_NUMBER: _ClassVar[int]
+    KEYS_FIELD_NUMBER: _ClassVar[int]
+    COUNTS_FIELD_NUMBER: _ClassVar[int]
+    OBSERVED_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    EVIDENCE_FIELD_NUMBER: _ClassVar[int]
+    domain_version: int
+    n_actions: int
+    key_width: int
+    keys: bytes
+    counts: bytes
+    observed: bytes
+    samples: bytes
+    evidence: bytes
+    def __init__(self, domain_version: _Optional[int] = ..., n_actions: _Optional[int] = ..., key_width: _Optional[int] = ..., keys: _Optional[bytes] = ..., counts: _Optional[bytes] = ..., observed: _Optional[bytes] = ..., samples: _Optional[bytes] = ..., evidence: _Optional[bytes] = ...) -> None: ...
 
 class ExploreRequest(_message.Message):
     __slots__ = ("domain", "key", "epsilon", "q_values", "dirichlet_sample", "seed")

@@ -66,6 +66,11 @@ class PriorsStub:
                 request_serializer=actionpriors_dot_v1_dot_priors__pb2.ExportPriorsRequest.SerializeToString,
                 response_deserializer=actionpriors_dot_v1_dot_types__pb2.Prior.FromString,
                 _registered_method=True)
+        self.ExportPackedPriors = channel.unary_stream(
+                '/actionpriors.v1.Priors/ExportPackedPriors',
+                request_serializer=actionpriors_dot_v1_dot_priors__pb2.ExportPriorsRequest.SerializeToString,
+                response_deserializer=actionpriors_dot_v1_dot_priors__pb2.PackedPriors.FromString,
+                _registered_method=True)
 
 
 class PriorsServicer:
@@ -115,6 +120,14 @@ class PriorsServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ExportPackedPriors(self, request, context):
+        """ExportPriors as packed blocks: every key holding evidence, in key order,
+        read at one domain version, in blocks of keys of one width.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_PriorsServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -147,6 +160,11 @@ def add_PriorsServicer_to_server(servicer, server):
                     servicer.ExportPriors,
                     request_deserializer=actionpriors_dot_v1_dot_priors__pb2.ExportPriorsRequest.FromString,
                     response_serializer=actionpriors_dot_v1_dot_types__pb2.Prior.SerializeToString,
+            ),
+            'ExportPackedPriors': grpc.unary_stream_rpc_method_handler(
+                    servicer.ExportPackedPriors,
+                    request_deserializer=actionpriors_dot_v1_dot_priors__pb2.ExportPriorsRequest.FromString,
+                    response_serializer=actionpriors_dot_v1_dot_priors__pb2.PackedPriors.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -312,6 +330,33 @@ class Priors:
             '/actionpriors.v1.Priors/ExportPriors',
             actionpriors_dot_v1_dot_priors__pb2.ExportPriorsRequest.SerializeToString,
             actionpriors_dot_v1_dot_types__pb2.Prior.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ExportPackedPriors(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_stream(
+            request,
+            target,
+            '/actionpriors.v1.Priors/ExportPackedPriors',
+            actionpriors_dot_v1_dot_priors__pb2.ExportPriorsRequest.SerializeToString,
+            actionpriors_dot_v1_dot_priors__pb2.PackedPriors.FromString,
             options,
             channel_credentials,
             insecure,
