@@ -46,6 +46,25 @@ async fn get_packed(
     Ok(packed)
 }
 
+/// Every block ExportPackedPriors streams for the grid.
+async fn packed_export(app: &TestApp) -> Vec<PackedPriors> {
+    let request = ExportPriorsRequest {
+        domain: GRID.into(),
+    };
+    let mut stream = app
+        .priors
+        .clone()
+        .export_packed_priors(request)
+        .await
+        .unwrap()
+        .into_inner();
+    let mut blocks = Vec::new();
+    while let Some(block) = stream.message().await.unwrap() {
+        blocks.push(block);
+    }
+    blocks
+}
+
 fn f64s(column: &[u8]) -> Vec<f64> {
     column
         .chunks_exact(8)
@@ -212,20 +231,7 @@ contract! {
             .await
             .unwrap();
         let (record, priors) = app.state(GRID).await;
-        let request = ExportPriorsRequest {
-            domain: GRID.into(),
-        };
-        let mut stream = app
-            .priors
-            .clone()
-            .export_packed_priors(request)
-            .await
-            .unwrap()
-            .into_inner();
-        let mut blocks = Vec::new();
-        while let Some(block) = stream.message().await.unwrap() {
-            blocks.push(block);
-        }
+        let blocks = packed_export(&app).await;
 
         // Key order puts [0, 7] before [1] before [4, 2]: three blocks.
         assert_eq!(blocks.len(), 3, "{blocks:?}");
@@ -255,24 +261,10 @@ contract! {
     async fn the_packed_export_of_a_domain_without_evidence_is_one_empty_block() {
         let app = spawn_app().await;
         app.create_domain(grid_domain()).await.unwrap();
-        let request = ExportPriorsRequest {
-            domain: GRID.into(),
+        let empty = PackedPriors {
+            n_actions: 4,
+            ..Default::default()
         };
-        let mut stream = app
-            .priors
-            .clone()
-            .export_packed_priors(request)
-            .await
-            .unwrap()
-            .into_inner();
-        let block = stream.message().await.unwrap().unwrap();
-        assert_eq!(
-            block,
-            PackedPriors {
-                n_actions: 4,
-                ..Default::default()
-            }
-        );
-        assert!(stream.message().await.unwrap().is_none());
+        assert_eq!(packed_export(&app).await, [empty]);
     }
 }
