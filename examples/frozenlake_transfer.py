@@ -25,6 +25,7 @@ against 0.001). The summary says how many maps each arm solved.
     python examples/frozenlake_transfer.py --server 127.0.0.1:50051 --seeds 5
     python examples/frozenlake_transfer.py --train-initial-q 0
     python examples/frozenlake_transfer.py --commit-rule decided   # or visited, visits:5
+    python examples/frozenlake_transfer.py --exploration guarded   # or paper, trust, pooled
 
 Needs gymnasium (pip install -e 'clients/python[example]').
 """
@@ -45,7 +46,15 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.envs.toy_text.frozen_lake import generate_random_map
 
-from action_priors import Client, CommitRule, Exponential, KeyKind, LearnerSettings, TieBreak
+from action_priors import (
+    Client,
+    CommitRule,
+    ExplorationStrategy,
+    Exponential,
+    KeyKind,
+    LearnerSettings,
+    TieBreak,
+)
 from action_priors.local import local_server
 
 ACTIONS = ("left", "down", "right", "up")  # FrozenLake's action order
@@ -148,6 +157,7 @@ def compare(
         learning_rate=0.5,
         gamma=0.95,
         tie_break=TieBreak.PRIOR,
+        exploration=args.exploration,
     )
     prior = create_domain(client, f"frozenlake-prior-{seed}")
     uniform = create_domain(client, f"frozenlake-uniform-{seed}")
@@ -210,6 +220,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=CommitRule(),
         help="which states a training map commits: visited (default), decided, visits:K",
     )
+    parser.add_argument(
+        "--exploration",
+        type=lambda name: ExplorationStrategy[name.upper()],
+        default=ExplorationStrategy.PAPER,
+        help="paper (epsilon-QSAP, default), or beyond the paper trust, pooled or guarded",
+    )
     parser.add_argument("--quick", action="store_true", help="a small version, for tests")
     parser.add_argument("--server", help="host:port of a running server (default: start one)")
     args = parser.parse_args(argv)
@@ -246,6 +262,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     verdict = "a gain" if gain > 0 else "no gain"
     print(f"difference in mean return: {gain:+.3f} ({verdict} from the prior)")
+    gaps = [p.mean_return - u.mean_return for p, u in zip(with_prior, without)]
+    print(
+        f"per map: the prior ahead on {sum(g > 0 for g in gaps)}, behind on "
+        f"{sum(g < 0 for g in gaps)} of {len(gaps)}; largest deficit {max(0.0, -min(gaps)):.3f}"
+    )
     return 0
 
 

@@ -4,8 +4,8 @@ use std::sync::Arc;
 
 use action_priors::engine::domain::{FactoryTask, KeyScheme, Layout, Task};
 use action_priors::engine::learner::{
-    CommitRule, Decision, ExplorationDraw, Observation, OnlineConfig, OnlineError, OnlineQsap,
-    Schedule, TieBreak,
+    CommitRule, Decision, Exploration, ExplorationDraw, Observation, OnlineConfig, OnlineError,
+    OnlineQsap, Schedule, TieBreak,
 };
 use action_priors::engine::mdp::StateId;
 use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
@@ -23,6 +23,7 @@ fn config() -> OnlineConfig {
         initial_q: 0.0,
         tie_break: TieBreak::Uniform,
         draw: ExplorationDraw::Mean,
+        exploration: Exploration::Paper,
         max_states: 100_000,
     }
 }
@@ -398,4 +399,44 @@ fn the_commit_rule_leaves_out_rarely_visited_and_undecided_states() {
         ..CommitRule::VISITED
     };
     assert_eq!(keys(visited_twice), [zero]);
+}
+
+/// Steps one state whose prior favours action 0, where action 0 costs 10 and
+/// the others 1, exploring always; the pmf of the last step.
+fn last_pmf_where_the_prior_is_wrong(exploration: Exploration) -> Vec<f64> {
+    let mut table = PriorTable::new(3, &Pseudocount::Uniform(1.0)).unwrap();
+    table.update(&Key::new(vec![0]), &[0], 50.0).unwrap();
+    let config = OnlineConfig {
+        epsilon: Schedule::Constant(1.0),
+        exploration,
+        ..config()
+    };
+    let mut learner = OnlineQsap::new(config, Arc::new(table), 4).unwrap();
+    let mut reward = 0.0;
+    let mut pmf = Vec::new();
+    for _ in 0..200 {
+        let decision = learner
+            .step(step(Key::new(vec![0]), reward, false))
+            .unwrap();
+        reward = if decision.action == Some(0) {
+            -10.0
+        } else {
+            -1.0
+        };
+        pmf = decision.pmf;
+    }
+    pmf
+}
+
+#[test]
+fn a_guarded_session_stops_trusting_a_prior_its_q_values_contradict() {
+    let paper = last_pmf_where_the_prior_is_wrong(Exploration::Paper);
+    let guarded = last_pmf_where_the_prior_is_wrong(Exploration::GUARDED);
+    assert!((paper[0] - 51.0 / 53.0).abs() < 1e-12, "{paper:?}");
+    // After 199 unconfirmed visits the prior keeps 20 / 219 of its weight.
+    let trust = 20.0 / 219.0;
+    let expected = [51.0, 1.0, 1.0].map(|c| trust * c / 53.0 + (1.0 - trust) / 3.0);
+    for (p, e) in guarded.iter().zip(expected) {
+        assert!((p - e).abs() < 1e-12, "{guarded:?} against {expected:?}");
+    }
 }

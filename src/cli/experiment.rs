@@ -7,7 +7,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::engine::domain::KeyScheme;
 use crate::engine::experiment::{self, Figure, Settings};
-use crate::engine::learner::{ExplorationDraw, Schedule, TieBreak};
+use crate::engine::learner::{Exploration, ExplorationDraw, Schedule, TieBreak};
 
 #[derive(Debug, clap::Args)]
 pub struct ExperimentArgs {
@@ -63,6 +63,10 @@ pub struct ExperimentArgs {
     /// Exploratory draw: mean (fast) or dirichlet (theta ~ Dir, then a ~ theta).
     #[arg(long, default_value = "mean", value_parser = parse_draw)]
     pub draw: ExplorationDraw,
+    /// How exploratory steps use the prior: paper (epsilon-QSAP), or beyond
+    /// the paper trust[:DISTRUST], pooled or guarded[:DISTRUST] (both).
+    #[arg(long, default_value = "paper")]
+    pub exploration: Exploration,
 }
 
 fn parse_tie_break(s: &str) -> Result<TieBreak, String> {
@@ -105,6 +109,7 @@ impl ExperimentArgs {
             initial_q: self.initial_q,
             tie_break: self.tie_break,
             draw: self.draw,
+            exploration: self.exploration,
             pseudocount: self.pseudocount,
             key_scheme: self.key_scheme,
         }

@@ -73,6 +73,9 @@ pub struct StartArgs {
     /// Steps after which an episode is cut [default: 100000].
     #[arg(long)]
     pub step_cap: Option<u64>,
+    /// paper (epsilon-QSAP), or beyond the paper trust, pooled or guarded.
+    #[arg(long, default_value = "paper", value_parser = parse_exploration)]
+    pub exploration: proto::Exploration,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// A domain into which each task's learned greedy policies are submitted.
@@ -114,6 +117,12 @@ fn parse_environment(s: &str) -> Result<proto::Environment, String> {
         "modified" => Ok(proto::Environment::Modified),
         _ => Err(format!("{s:?} is not fixed or modified")),
     }
+}
+
+fn parse_exploration(s: &str) -> Result<proto::Exploration, String> {
+    proto::Exploration::from_str_name(&format!("EXPLORATION_{}", s.to_uppercase()))
+        .filter(|e| *e != proto::Exploration::Unspecified)
+        .ok_or_else(|| format!("{s:?} is not paper, trust, pooled or guarded"))
 }
 
 fn parse_prior(s: &str) -> Result<proto::PriorChoice, String> {
@@ -159,6 +168,7 @@ impl StartArgs {
                 epsilon: self.epsilon.map(proto_schedule),
                 learning_rate: self.learning_rate.map(proto_schedule),
                 gamma: self.gamma,
+                exploration: self.exploration.into(),
                 ..Default::default()
             }),
             step_cap: self.step_cap,

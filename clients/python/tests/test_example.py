@@ -26,6 +26,22 @@ def test_the_frozenlake_example_compares_learning_with_and_without_the_prior(ser
     assert "difference in mean return:" in result.stdout
 
 
+def test_the_frozenlake_example_learns_with_guarded_exploration_and_compares_map_by_map(
+    server: str,
+) -> None:
+    result = subprocess.run(
+        [sys.executable, str(EXAMPLE), "--quick", "--server", server, "--exploration", "guarded"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+
+    assert result.returncode == 0, result.stderr
+    assert "per map: the prior ahead on" in result.stdout
+    assert "largest deficit" in result.stdout
+
+
 def test_the_taxi_example_reports_truncated_episodes(server: str) -> None:
     result = subprocess.run(
         [sys.executable, str(REPO_ROOT / "examples" / "taxi_time_limit.py"), "--quick",

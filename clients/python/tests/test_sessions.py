@@ -8,6 +8,7 @@ import pytest
 from action_priors import (
     Client,
     Constant,
+    ExplorationStrategy,
     FailedPrecondition,
     InvalidArgument,
     KeyKind,
@@ -137,6 +138,29 @@ def test_the_prior_guides_exploration_by_observation(client: Client) -> None:
             assert session.pmf is not None and session.pmf[1] > 0.95
             session.act((17, 5), observation=(1, 0))
     assert "observation" in raised.value.message
+
+
+def test_a_guarded_session_stops_trusting_a_prior_its_q_values_contradict(
+    client: Client,
+) -> None:
+    client.create_domain("misled", ["costly", "cheap", "other"])
+    client.submit_policy("misled", "wrong", best_actions={(0,): [0]}, weight=50.0)
+
+    def last_pmf(strategy: ExplorationStrategy) -> np.ndarray:
+        settings = LearnerSettings(epsilon=Constant(1.0), exploration=strategy)
+        with client.session("misled", settings=settings, seed=4) as session:
+            reward = 0.0
+            for _ in range(200):
+                action = session.act((0,), reward)
+                reward = -10.0 if action == 0 else -1.0
+            assert session.pmf is not None
+            return session.pmf
+
+    assert last_pmf(ExplorationStrategy.PAPER)[0] == pytest.approx(51 / 53)
+    # After 199 visits the prior keeps 20 / 219 of its weight.
+    trust = 20 / 219
+    expected = [trust * 51 / 53 + (1 - trust) / 3, *[trust / 53 + (1 - trust) / 3] * 2]
+    assert last_pmf(ExplorationStrategy.GUARDED) == pytest.approx(expected)
 
 
 def test_committing_a_session_that_saw_nothing_is_refused(client: Client, corridor: str) -> None:

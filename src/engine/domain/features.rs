@@ -98,6 +98,19 @@ impl KeyScheme {
         }
     }
 
+    /// The (cell, flag) key that pools a state key's states, for guarded
+    /// exploration's backoff; None for the schemes that are already pooled,
+    /// or a key of another length.
+    pub fn pooled_key(self, key: &Key) -> Option<Key> {
+        match (self, key.values()) {
+            (KeyScheme::State, [x, y, owed @ ..]) => {
+                let owed: &Owed = owed.try_into().ok()?;
+                Some(Key(vec![*x, *y, flag(owed)]))
+            }
+            _ => None,
+        }
+    }
+
     /// The key of the agent at `(x, y)` with `owed` outstanding.
     pub(super) fn key(self, layout: &Layout, (x, y): (i64, i64), owed: &Owed) -> Key {
         let t = |dx: i64, dy: i64| layout.terrain(x + dx, y + dy).code();

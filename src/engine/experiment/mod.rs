@@ -13,7 +13,7 @@ use std::io::Write;
 use std::path::Path;
 
 use crate::engine::domain::{KeyScheme, N_COMPONENTS};
-use crate::engine::learner::{ExplorationDraw, LearnerConfig, Schedule, TieBreak};
+use crate::engine::learner::{Exploration, ExplorationDraw, LearnerConfig, Schedule, TieBreak};
 use crate::engine::run::Series;
 
 /// A figure of the paper.
@@ -133,6 +133,8 @@ pub struct Settings {
     pub initial_q: f64,
     pub tie_break: TieBreak,
     pub draw: ExplorationDraw,
+    /// The paper's epsilon-QSAP, or guarded exploration (beyond the paper).
+    pub exploration: Exploration,
     /// alpha0 of learned and hand-made priors.
     pub pseudocount: f64,
     /// The key of the fixed factory's learned priors (Figures 2 to 4).
@@ -156,6 +158,7 @@ impl Default for Settings {
             initial_q: paper.initial_q,
             tie_break: paper.tie_break,
             draw: paper.draw,
+            exploration: paper.exploration,
             pseudocount: 1.0,
             key_scheme: KeyScheme::State,
         }
@@ -199,6 +202,7 @@ impl Settings {
             initial_q: self.initial_q,
             tie_break: self.tie_break,
             draw: self.draw,
+            exploration: self.exploration,
         };
         config.validate()?;
         Ok(config)

@@ -109,6 +109,13 @@ impl ExplorationPrior {
         row[action] - if action == 0 { 0.0 } else { row[action - 1] }
     }
 
+    /// theta at `state`, action by action.
+    #[inline]
+    pub fn thetas(&self, state: StateId) -> impl Iterator<Item = f64> + '_ {
+        let row = self.cumulative_row(state);
+        (0..row.len()).map(move |a| row[a] - if a == 0 { 0.0 } else { row[a - 1] })
+    }
+
     #[inline]
     fn cumulative_row(&self, state: StateId) -> &[f64] {
         let start = self.start(state);
@@ -119,7 +126,12 @@ impl ExplorationPrior {
     /// marginal distribution (see the prior tests), so this is the fast path.
     #[inline]
     pub fn sample_from_mean<R: Rng>(&self, state: StateId, rng: &mut R) -> usize {
-        let u: f64 = rng.random();
+        self.action_at(state, rng.random())
+    }
+
+    /// The action whose share of theta_state holds `u` in [0, 1).
+    #[inline]
+    pub fn action_at(&self, state: StateId, u: f64) -> usize {
         // The first action whose cumulative theta exceeds u, counted without
         // branches: the row never decreases. The last entry may round below
         // 1; anything past it is the last action.

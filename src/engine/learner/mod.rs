@@ -5,10 +5,12 @@
 //! and seed give the same curve bit for bit.
 
 mod exploration;
+mod guard;
 mod online;
 mod schedule;
 
 pub use exploration::ExplorationPrior;
+pub use guard::{DEFAULT_PATIENCE, Exploration, Guard, trust};
 pub use online::{CommitRule, Decision, Observation, OnlineConfig, OnlineError, OnlineQsap};
 pub use schedule::Schedule;
 
@@ -36,6 +38,8 @@ pub enum LearnerError {
     ZeroStepCap,
     #[error("initial q value must be finite, got {0}")]
     InvalidInitialQ(f64),
+    #[error("patience must be finite and positive, got {0}")]
+    InvalidPatience(f64),
     #[error(
         "the prior covers {prior} states and {prior_actions} actions, the MDP {mdp} and {mdp_actions}"
     )]
@@ -79,6 +83,9 @@ pub struct LearnerConfig {
     pub initial_q: f64,
     pub tie_break: TieBreak,
     pub draw: ExplorationDraw,
+    /// How exploratory steps use the prior; absent from records made before it.
+    #[serde(default)]
+    pub exploration: Exploration,
 }
 
 impl LearnerConfig {
@@ -97,6 +104,7 @@ impl LearnerConfig {
             initial_q: 0.0,
             tie_break: TieBreak::Uniform,
             draw: ExplorationDraw::Mean,
+            exploration: Exploration::Paper,
         }
     }
 
@@ -112,7 +120,7 @@ impl LearnerConfig {
         if !self.initial_q.is_finite() {
             return Err(LearnerError::InvalidInitialQ(self.initial_q));
         }
-        Ok(())
+        self.exploration.validate()
     }
 }
 
@@ -274,6 +282,8 @@ pub struct Qsap<'a> {
     rng: Xoshiro256PlusPlus,
     q: QTable,
     episode: usize,
+    /// Actions chosen at each state, where guarded exploration needs them.
+    visits: Vec<u32>,
 }
 
 impl<'a> Qsap<'a> {
@@ -299,6 +309,7 @@ impl<'a> Qsap<'a> {
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
             q: QTable::new(mdp.n_states(), mdp.n_actions(), config.initial_q),
             episode: 0,
+            visits: vec![0; config.exploration.counts_visits() as usize * mdp.n_states()],
         })
     }
 
@@ -321,6 +332,7 @@ impl<'a> Qsap<'a> {
             rng,
             q,
             episode,
+            visits,
         } = self;
         let epsilon = config.epsilon.at(*episode);
         let learning_rate = config.learning_rate.at(*episode);
@@ -336,8 +348,14 @@ impl<'a> Qsap<'a> {
                 stats.capped = true;
                 return stats;
             }
-            let action =
-                select_action(q, prior, state, epsilon, config.tie_break, config.draw, rng);
+            let action = match &config.exploration {
+                Exploration::Paper => {
+                    select_action(q, prior, state, epsilon, config.tie_break, config.draw, rng)
+                }
+                Exploration::Guarded(guard) => {
+                    guard.select_action(q, prior, state, epsilon, config, visits, rng)
+                }
+            };
             let t = mdp.transition(state, action);
             let future = (!t.terminal).then_some(t.next);
             q.update(state, action, t.reward, future, config.gamma, learning_rate);

@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use super::{EpisodeStats, ExplorationDraw, LearnerError, QTable, Schedule, TieBreak};
+use super::{EpisodeStats, Exploration, ExplorationDraw, LearnerError, QTable, Schedule, TieBreak};
 use crate::engine::mdp::StateId;
 use crate::engine::prior::{Key, PriorError, PriorTable, mean, sample_dirichlet};
 
@@ -23,6 +23,8 @@ pub struct OnlineConfig {
     pub initial_q: f64,
     pub tie_break: TieBreak,
     pub draw: ExplorationDraw,
+    #[serde(default)]
+    pub exploration: Exploration,
     /// The most distinct state keys the Q table may hold.
     pub max_states: usize,
 }
@@ -37,7 +39,7 @@ impl OnlineConfig {
         if !self.initial_q.is_finite() {
             return Err(LearnerError::InvalidInitialQ(self.initial_q));
         }
-        Ok(())
+        self.exploration.validate()
     }
 }
 
@@ -350,12 +352,16 @@ impl OnlineQsap {
         let n = self.n_actions();
         let is_allowed = |a: usize| allowed.is_none_or(|mask| mask[a]);
         let alpha = self.prior.counts(&self.observations[state as usize]);
-        let theta = match self.config.draw {
+        let mut theta = match self.config.draw {
             ExplorationDraw::Mean => mean(&alpha),
             ExplorationDraw::Dirichlet => sample_dirichlet(&alpha, &mut self.rng),
         };
-        let theta = restrict(&theta, is_allowed);
         let row = self.q.row(state);
+        let visits = self.visits[state as usize];
+        self.config
+            .exploration
+            .mix(&mut theta, row, self.config.initial_q, visits);
+        let theta = restrict(&theta, is_allowed);
         let max = (0..n)
             .filter(|&a| is_allowed(a))
             .map(|a| row[a])

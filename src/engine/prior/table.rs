@@ -144,8 +144,53 @@ impl PriorTable {
         mean(&self.counts(key))
     }
 
+    /// The evidence of every key summed under `coarse(key)` (keys it maps
+    /// to None are left out), over the same pseudocount and policies. The
+    /// sums do not depend on the table's hash order: whole counts add up
+    /// exactly in any order, and other values are added in sorted order.
+    pub fn pooled(&self, coarse: impl Fn(&Key) -> Option<Key>) -> PriorTable {
+        let mut groups: HashMap<Key, Vec<&[f64]>> = HashMap::new();
+        for (key, counts) in &self.evidence {
+            if let Some(pooled) = coarse(key) {
+                groups.entry(pooled).or_default().push(counts);
+            }
+        }
+        let mut column = Vec::new();
+        let evidence = groups
+            .into_iter()
+            .map(|(key, members)| {
+                let sums = (0..self.n_actions)
+                    .map(|a| {
+                        column.clear();
+                        column.extend(members.iter().map(|counts| counts[a]));
+                        order_free_sum(&mut column)
+                    })
+                    .collect();
+                (key, sums)
+            })
+            .collect();
+        PriorTable {
+            n_actions: self.n_actions,
+            pseudocount: self.pseudocount.clone(),
+            evidence,
+            policies: self.policies,
+        }
+    }
+
     /// The keys that hold evidence, with their evidence (no pseudocount).
     pub fn evidence(&self) -> impl Iterator<Item = (&Key, &[f64])> {
         self.evidence.iter().map(|(k, v)| (k, v.as_slice()))
     }
+}
+
+/// Below this every sum of whole numbers is exact in f64.
+const EXACT_WHOLE: f64 = 9_007_199_254_740_992.0;
+
+/// The sum of `values`, the same in whatever order they come.
+fn order_free_sum(values: &mut [f64]) -> f64 {
+    let whole = values.iter().all(|v| v.fract() == 0.0);
+    if !(whole && values.iter().sum::<f64>() < EXACT_WHOLE) {
+        values.sort_unstable_by(f64::total_cmp);
+    }
+    values.iter().sum()
 }

@@ -394,6 +394,15 @@ fn source<'a>(spec: &RunSpec, table: &'a PriorTable) -> PriorSource<'a> {
     };
     match spec.prior {
         PriorChoice::Uniform if !spec.lifelong => PriorSource::Uniform,
+        // Cells are the same places only on the fixed floor.
+        PriorChoice::Uniform | PriorChoice::Stored { .. }
+            if spec.learner.exploration.pools() && spec.environment == Environment::Fixed =>
+        {
+            PriorSource::Pooled {
+                table,
+                scheme: spec.scheme(),
+            }
+        }
         PriorChoice::Uniform | PriorChoice::Stored { .. } => PriorSource::Learned {
             table,
             scheme: spec.scheme(),

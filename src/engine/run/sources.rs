@@ -14,6 +14,14 @@ pub enum PriorSource<'a> {
         table: &'a PriorTable,
         scheme: KeyScheme,
     },
+    /// A learned prior read at each state's key, and where no policy has
+    /// seen that key at its pooled key ([`KeyScheme::pooled_key`], the
+    /// table's evidence summed over the keys it pools): guarded
+    /// exploration's backoff.
+    Pooled {
+        table: &'a PriorTable,
+        scheme: KeyScheme,
+    },
     /// The expert or incorrect prior of Figure 2: `weight` policies' worth of
     /// counts on the chosen actions, on top of `pseudocount`.
     Hand {
@@ -32,6 +40,16 @@ impl PriorSource<'_> {
             PriorSource::Learned { table, scheme } => {
                 ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state| {
                     table.counts(&task.key(state, scheme))
+                })
+            }
+            PriorSource::Pooled { table, scheme } => {
+                let pooled = table.pooled(|key| scheme.pooled_key(key));
+                ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state| {
+                    let key = task.key(state, scheme);
+                    match scheme.pooled_key(&key) {
+                        Some(coarse) if !table.observed(&key) => pooled.counts(&coarse),
+                        _ => table.counts(&key),
+                    }
                 })
             }
             PriorSource::Hand {

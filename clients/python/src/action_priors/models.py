@@ -16,6 +16,7 @@ __all__ = [
     "Constant",
     "Domain",
     "ExplorationDraw",
+    "ExplorationStrategy",
     "Exploration",
     "Exponential",
     "KeyKind",
@@ -242,6 +243,19 @@ class ExplorationDraw(enum.IntEnum):
     DIRICHLET = learning_pb2.EXPLORATION_DRAW_DIRICHLET
 
 
+class ExplorationStrategy(enum.IntEnum):
+    """How an exploratory step uses the prior (docs/results.md, "A prior that cannot trap")."""
+
+    PAPER = learning_pb2.EXPLORATION_PAPER
+    """epsilon-QSAP: the paper's Algorithm 1."""
+    TRUST = learning_pb2.EXPLORATION_TRUST
+    """The prior mixed with uniform as far as the learner's Q values at the state contradict it."""
+    POOLED = learning_pb2.EXPLORATION_POOLED
+    """Unseen fixed-factory state keys read by their (cell, flag) key; in sessions as PAPER."""
+    GUARDED = learning_pb2.EXPLORATION_GUARDED
+    """TRUST and POOLED together."""
+
+
 @dataclass(frozen=True)
 class LearnerSettings:
     """epsilon-QSAP's hyperparameters; None leaves the server's documented default."""
@@ -252,6 +266,7 @@ class LearnerSettings:
     initial_q: float | None = None
     tie_break: TieBreak | None = None
     draw: ExplorationDraw | None = None
+    exploration: ExplorationStrategy | None = None
 
     def to_proto(self) -> learning_pb2.LearnerSettings:
         message = learning_pb2.LearnerSettings(gamma=self.gamma, initial_q=self.initial_q)
@@ -263,6 +278,8 @@ class LearnerSettings:
             message.tie_break = self.tie_break.value
         if self.draw is not None:
             message.draw = self.draw.value
+        if self.exploration is not None:
+            message.exploration = self.exploration.value
         return message
 
 

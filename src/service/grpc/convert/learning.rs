@@ -1,7 +1,8 @@
 //! `LearnerSettings` (learning.proto), shared by runs and sessions.
 
 use crate::engine::learner::{
-    DEFAULT_STEP_CAP, ExplorationDraw, LearnerConfig, OnlineConfig, Schedule, TieBreak,
+    DEFAULT_STEP_CAP, Exploration, ExplorationDraw, Guard, LearnerConfig, OnlineConfig, Schedule,
+    TieBreak,
 };
 use crate::service::grpc::proto;
 use crate::service::model::ValidationError;
@@ -24,6 +25,7 @@ struct Given {
     initial_q: Option<f64>,
     tie_break: TieBreak,
     draw: ExplorationDraw,
+    exploration: Exploration,
 }
 
 impl Given {
@@ -39,6 +41,7 @@ impl Given {
             initial_q: settings.initial_q,
             tie_break: tie_break(field, settings.tie_break)?,
             draw: draw(field, settings.draw)?,
+            exploration: exploration(field, settings.exploration)?,
         })
     }
 }
@@ -58,6 +61,7 @@ pub fn online_config(
         initial_q: given.initial_q.unwrap_or(DEFAULT_INITIAL_Q),
         tie_break: given.tie_break,
         draw: given.draw,
+        exploration: given.exploration,
         max_states,
     };
     config
@@ -86,6 +90,7 @@ pub fn learner_config(
         initial_q: given.initial_q.unwrap_or(defaults.initial_q),
         tie_break: given.tie_break,
         draw: given.draw,
+        exploration: given.exploration,
     })
 }
 
@@ -140,6 +145,29 @@ fn draw(field: &str, value: i32) -> Result<ExplorationDraw, ValidationError> {
             format!("{field}.draw"),
             format!("{value} is not an ExplorationDraw"),
         )),
+    }
+}
+
+fn exploration(field: &str, value: i32) -> Result<Exploration, ValidationError> {
+    match proto::Exploration::try_from(value) {
+        Ok(proto::Exploration::Unspecified | proto::Exploration::Paper) => Ok(Exploration::Paper),
+        Ok(proto::Exploration::Trust) => Ok(Exploration::TRUST),
+        Ok(proto::Exploration::Pooled) => Ok(Exploration::POOLED),
+        Ok(proto::Exploration::Guarded) => Ok(Exploration::GUARDED),
+        Err(_) => Err(ValidationError::new(
+            format!("{field}.exploration"),
+            format!("{value} is not an Exploration"),
+        )),
+    }
+}
+
+/// The named strategy of `exploration`, as the API knows them.
+pub fn proto_exploration(exploration: Exploration) -> proto::Exploration {
+    match exploration {
+        Exploration::Paper => proto::Exploration::Paper,
+        Exploration::Guarded(Guard { patience: None, .. }) => proto::Exploration::Pooled,
+        Exploration::Guarded(Guard { pool: false, .. }) => proto::Exploration::Trust,
+        Exploration::Guarded(Guard { pool: true, .. }) => proto::Exploration::Guarded,
     }
 }
 
@@ -227,9 +255,35 @@ mod tests {
                 },
                 "open.settings.draw",
             ),
+            (
+                proto::LearnerSettings {
+                    exploration: 9,
+                    ..Default::default()
+                },
+                "open.settings.exploration",
+            ),
         ];
         for (settings, field) in cases {
             assert_eq!(with(settings).unwrap_err().field, field);
         }
+    }
+
+    #[test]
+    fn each_named_exploration_comes_back_as_it_went() {
+        for kind in [
+            proto::Exploration::Paper,
+            proto::Exploration::Trust,
+            proto::Exploration::Pooled,
+            proto::Exploration::Guarded,
+        ] {
+            let settings = proto::LearnerSettings {
+                exploration: kind.into(),
+                ..Default::default()
+            };
+            let config = learner_config("spec.learner", Some(settings), 10, None).unwrap();
+            assert_eq!(proto_exploration(config.exploration), kind);
+        }
+        let absent = online_config("open.settings", None, 10).unwrap();
+        assert_eq!(absent.exploration, Exploration::Paper);
     }
 }

@@ -195,6 +195,7 @@ fn run_spec(definition: &RunDefinition, request_id: &str) -> proto::RunSpec {
                 ExplorationDraw::Dirichlet => proto::ExplorationDraw::Dirichlet,
             }
             .into(),
+            exploration: super::learning::proto_exploration(learner.exploration).into(),
         }),
         step_cap: Some(learner.step_cap),
         seed: spec.seed,

@@ -24,23 +24,25 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1e\x61\x63tionpriors/v1/learning.proto\x12\x0f\x61\x63tionpriors.v1\"\x91\x02\n\x0fLearnerSettings\x12*\n\x07\x65psilon\x18\x01 \x01(\x0b\x32\x19.actionpriors.v1.Schedule\x12\x30\n\rlearning_rate\x18\x02 \x01(\x0b\x32\x19.actionpriors.v1.Schedule\x12\x12\n\x05gamma\x18\x03 \x01(\x01H\x00\x88\x01\x01\x12\x16\n\tinitial_q\x18\x04 \x01(\x01H\x01\x88\x01\x01\x12,\n\ttie_break\x18\x05 \x01(\x0e\x32\x19.actionpriors.v1.TieBreak\x12.\n\x04\x64raw\x18\x06 \x01(\x0e\x32 .actionpriors.v1.ExplorationDrawB\x08\n\x06_gammaB\x0c\n\n_initial_q\"\x96\x01\n\x08Schedule\x12\x12\n\x08\x63onstant\x18\x01 \x01(\x01H\x00\x12;\n\x0b\x65xponential\x18\x02 \x01(\x0b\x32$.actionpriors.v1.ExponentialScheduleH\x00\x12\x31\n\x06linear\x18\x03 \x01(\x0b\x32\x1f.actionpriors.v1.LinearScheduleH\x00\x42\x06\n\x04kind\"B\n\x13\x45xponentialSchedule\x12\r\n\x05start\x18\x01 \x01(\x01\x12\r\n\x05\x64\x65\x63\x61y\x18\x02 \x01(\x01\x12\r\n\x05\x66loor\x18\x03 \x01(\x01\">\n\x0eLinearSchedule\x12\r\n\x05start\x18\x01 \x01(\x01\x12\x0b\n\x03\x65nd\x18\x02 \x01(\x01\x12\x10\n\x08\x65pisodes\x18\x03 \x01(\r*Q\n\x08TieBreak\x12\x19\n\x15TIE_BREAK_UNSPECIFIED\x10\x00\x12\x15\n\x11TIE_BREAK_UNIFORM\x10\x01\x12\x13\n\x0fTIE_BREAK_PRIOR\x10\x02*n\n\x0f\x45xplorationDraw\x12 \n\x1c\x45XPLORATION_DRAW_UNSPECIFIED\x10\x00\x12\x19\n\x15\x45XPLORATION_DRAW_MEAN\x10\x01\x12\x1e\n\x1a\x45XPLORATION_DRAW_DIRICHLET\x10\x02\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1e\x61\x63tionpriors/v1/learning.proto\x12\x0f\x61\x63tionpriors.v1\"\xc4\x02\n\x0fLearnerSettings\x12*\n\x07\x65psilon\x18\x01 \x01(\x0b\x32\x19.actionpriors.v1.Schedule\x12\x30\n\rlearning_rate\x18\x02 \x01(\x0b\x32\x19.actionpriors.v1.Schedule\x12\x12\n\x05gamma\x18\x03 \x01(\x01H\x00\x88\x01\x01\x12\x16\n\tinitial_q\x18\x04 \x01(\x01H\x01\x88\x01\x01\x12,\n\ttie_break\x18\x05 \x01(\x0e\x32\x19.actionpriors.v1.TieBreak\x12.\n\x04\x64raw\x18\x06 \x01(\x0e\x32 .actionpriors.v1.ExplorationDraw\x12\x31\n\x0b\x65xploration\x18\x07 \x01(\x0e\x32\x1c.actionpriors.v1.ExplorationB\x08\n\x06_gammaB\x0c\n\n_initial_q\"\x96\x01\n\x08Schedule\x12\x12\n\x08\x63onstant\x18\x01 \x01(\x01H\x00\x12;\n\x0b\x65xponential\x18\x02 \x01(\x0b\x32$.actionpriors.v1.ExponentialScheduleH\x00\x12\x31\n\x06linear\x18\x03 \x01(\x0b\x32\x1f.actionpriors.v1.LinearScheduleH\x00\x42\x06\n\x04kind\"B\n\x13\x45xponentialSchedule\x12\r\n\x05start\x18\x01 \x01(\x01\x12\r\n\x05\x64\x65\x63\x61y\x18\x02 \x01(\x01\x12\r\n\x05\x66loor\x18\x03 \x01(\x01\">\n\x0eLinearSchedule\x12\r\n\x05start\x18\x01 \x01(\x01\x12\x0b\n\x03\x65nd\x18\x02 \x01(\x01\x12\x10\n\x08\x65pisodes\x18\x03 \x01(\r*Q\n\x08TieBreak\x12\x19\n\x15TIE_BREAK_UNSPECIFIED\x10\x00\x12\x15\n\x11TIE_BREAK_UNIFORM\x10\x01\x12\x13\n\x0fTIE_BREAK_PRIOR\x10\x02*n\n\x0f\x45xplorationDraw\x12 \n\x1c\x45XPLORATION_DRAW_UNSPECIFIED\x10\x00\x12\x19\n\x15\x45XPLORATION_DRAW_MEAN\x10\x01\x12\x1e\n\x1a\x45XPLORATION_DRAW_DIRICHLET\x10\x02*\x89\x01\n\x0b\x45xploration\x12\x1b\n\x17\x45XPLORATION_UNSPECIFIED\x10\x00\x12\x15\n\x11\x45XPLORATION_PAPER\x10\x01\x12\x15\n\x11\x45XPLORATION_TRUST\x10\x02\x12\x16\n\x12\x45XPLORATION_POOLED\x10\x03\x12\x17\n\x13\x45XPLORATION_GUARDED\x10\x04\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'actionpriors.v1.learning_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_TIEBREAK']._serialized_start=612
-  _globals['_TIEBREAK']._serialized_end=693
-  _globals['_EXPLORATIONDRAW']._serialized_start=695
-  _globals['_EXPLORATIONDRAW']._serialized_end=805
+  _globals['_TIEBREAK']._serialized_start=663
+  _globals['_TIEBREAK']._serialized_end=744
+  _globals['_EXPLORATIONDRAW']._serialized_start=746
+  _globals['_EXPLORATIONDRAW']._serialized_end=856
+  _globals['_EXPLORATION']._serialized_start=859
+  _globals['_EXPLORATION']._serialized_end=996
   _globals['_LEARNERSETTINGS']._serialized_start=52
-  _globals['_LEARNERSETTINGS']._serialized_end=325
-  _globals['_SCHEDULE']._serialized_start=328
-  _globals['_SCHEDULE']._serialized_end=478
-  _globals['_EXPONENTIALSCHEDULE']._serialized_start=480
-  _globals['_EXPONENTIALSCHEDULE']._serialized_end=546
-  _globals['_LINEARSCHEDULE']._serialized_start=548
-  _globals['_LINEARSCHEDULE']._serialized_end=610
+  _globals['_LEARNERSETTINGS']._serialized_end=376
+  _globals['_SCHEDULE']._serialized_start=379
+  _globals['_SCHEDULE']._serialized_end=529
+  _globals['_EXPONENTIALSCHEDULE']._serialized_start=531
+  _globals['_EXPONENTIALSCHEDULE']._serialized_end=597
+  _globals['_LINEARSCHEDULE']._serialized_start=599
+  _globals['_LINEARSCHEDULE']._serialized_end=661
 # @@protoc_insertion_point(module_scope)

@@ -17,28 +17,43 @@ class ExplorationDraw(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     EXPLORATION_DRAW_UNSPECIFIED: _ClassVar[ExplorationDraw]
     EXPLORATION_DRAW_MEAN: _ClassVar[ExplorationDraw]
     EXPLORATION_DRAW_DIRICHLET: _ClassVar[ExplorationDraw]
+
+class Exploration(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    EXPLORATION_UNSPECIFIED: _ClassVar[Exploration]
+    EXPLORATION_PAPER: _ClassVar[Exploration]
+    EXPLORATION_TRUST: _ClassVar[Exploration]
+    EXPLORATION_POOLED: _ClassVar[Exploration]
+    EXPLORATION_GUARDED: _ClassVar[Exploration]
 TIE_BREAK_UNSPECIFIED: TieBreak
 TIE_BREAK_UNIFORM: TieBreak
 TIE_BREAK_PRIOR: TieBreak
 EXPLORATION_DRAW_UNSPECIFIED: ExplorationDraw
 EXPLORATION_DRAW_MEAN: ExplorationDraw
 EXPLORATION_DRAW_DIRICHLET: ExplorationDraw
+EXPLORATION_UNSPECIFIED: Exploration
+EXPLORATION_PAPER: Exploration
+EXPLORATION_TRUST: Exploration
+EXPLORATION_POOLED: Exploration
+EXPLORATION_GUARDED: Exploration
 
 class LearnerSettings(_message.Message):
-    __slots__ = ("epsilon", "learning_rate", "gamma", "initial_q", "tie_break", "draw")
+    __slots__ = ("epsilon", "learning_rate", "gamma", "initial_q", "tie_break", "draw", "exploration")
     EPSILON_FIELD_NUMBER: _ClassVar[int]
     LEARNING_RATE_FIELD_NUMBER: _ClassVar[int]
     GAMMA_FIELD_NUMBER: _ClassVar[int]
     INITIAL_Q_FIELD_NUMBER: _ClassVar[int]
     TIE_BREAK_FIELD_NUMBER: _ClassVar[int]
     DRAW_FIELD_NUMBER: _ClassVar[int]
+    EXPLORATION_FIELD_NUMBER: _ClassVar[int]
     epsilon: Schedule
     learning_rate: Schedule
     gamma: float
     initial_q: float
     tie_break: TieBreak
     draw: ExplorationDraw
-    def __init__(self, epsilon: _Optional[_Union[Schedule, _Mapping]] = ..., learning_rate: _Optional[_Union[Schedule, _Mapping]] = ..., gamma: _Optional[float] = ..., initial_q: _Optional[float] = ..., tie_break: _Optional[_Union[TieBreak, str]] = ..., draw: _Optional[_Union[ExplorationDraw, str]] = ...) -> None: ...
+    exploration: Exploration
+    def __init__(self, epsilon: _Optional[_Union[Schedule, _Mapping]] = ..., learning_rate: _Optional[_Union[Schedule, _Mapping]] = ..., gamma: _Optional[float] = ..., initial_q: _Optional[float] = ..., tie_break: _Optional[_Union[TieBreak, str]] = ..., draw: _Optional[_Union[ExplorationDraw, str]] = ..., exploration: _Optional[_Union[Exploration, str]] = ...) -> None: ...
 
 class Schedule(_message.Message):
     __slots__ = ("constant", "exponential", "linear")
