@@ -10,14 +10,19 @@ from conftest import REPO_ROOT
 EXAMPLE = REPO_ROOT / "examples" / "frozenlake_transfer.py"
 
 
-def test_the_frozenlake_example_compares_learning_with_and_without_the_prior(server: str) -> None:
-    result = subprocess.run(
-        [sys.executable, str(EXAMPLE), "--quick", "--server", server],
+def run_example(server: str, *options: str) -> subprocess.CompletedProcess[str]:
+    """Runs the FrozenLake example's --quick version against ``server``."""
+    return subprocess.run(
+        [sys.executable, str(EXAMPLE), "--quick", "--server", server, *options],
         capture_output=True,
         text=True,
         timeout=60,
         check=False,
     )
+
+
+def test_the_frozenlake_example_compares_learning_with_and_without_the_prior(server: str) -> None:
+    result = run_example(server)
 
     assert result.returncode == 0, result.stderr
     assert "with the prior: mean return over the first 20 episodes" in result.stdout
@@ -29,13 +34,7 @@ def test_the_frozenlake_example_compares_learning_with_and_without_the_prior(ser
 def test_the_frozenlake_example_learns_with_guarded_exploration_and_compares_map_by_map(
     server: str,
 ) -> None:
-    result = subprocess.run(
-        [sys.executable, str(EXAMPLE), "--quick", "--server", server, "--exploration", "guarded"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    result = run_example(server, "--exploration", "guarded")
 
     assert result.returncode == 0, result.stderr
     assert "per map: the prior ahead on" in result.stdout
