@@ -4,18 +4,33 @@
 use std::process::Command;
 
 use action_priors::engine::experiment::{self, Figure, FigureData, Settings};
+use action_priors::engine::learner::Exploration;
 use action_priors::engine::run;
 
 fn quick(figure: Figure, threads: usize) -> FigureData {
+    quick_with(figure, threads, Exploration::Paper)
+}
+
+fn quick_with(figure: Figure, threads: usize, exploration: Exploration) -> FigureData {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .unwrap();
     let settings = Settings {
         quick: true,
+        exploration,
         ..Settings::default()
     };
     experiment::run_figure(figure, &settings, &pool, &|| ()).unwrap()
+}
+
+#[test]
+fn guarded_exploration_is_deterministic_and_leaves_the_uniform_arm_as_the_papers() {
+    let guarded = quick_with(Figure::Fig2, 1, Exploration::GUARDED);
+    assert_eq!(guarded, quick_with(Figure::Fig2, 2, Exploration::GUARDED));
+    let paper = quick(Figure::Fig2, 2);
+    assert_eq!(paper.series("uniform"), guarded.series("uniform"));
+    assert_ne!(paper.series("learned"), guarded.series("learned"));
 }
 
 #[test]

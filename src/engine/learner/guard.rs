@@ -439,10 +439,15 @@ mod tests {
             if before[favourite] == Q0 {
                 before[favourite] = -1.0;
             }
-            let others = (0..q.len()).filter(|&a| a != favourite && q[a] != Q0);
-            let floor = others.map(|a| q[a]).fold(f64::INFINITY, f64::min);
-            prop_assume!(floor.is_finite() && before[favourite] >= floor);
-            // Down to the worst other tried action: past it the spread grows too.
+            let others: Vec<f64> = (0..q.len())
+                .filter(|&a| a != favourite && q[a] != Q0)
+                .map(|a| q[a])
+                .collect();
+            let floor = others.iter().copied().fold(f64::INFINITY, f64::min);
+            let ceiling = others.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            // Within the other tried actions' range, so that their spread
+            // stays the scale: past it the spread moves too.
+            prop_assume!(floor.is_finite() && (floor..=ceiling).contains(&before[favourite]));
             let mut after = before.clone();
             after[favourite] = (before[favourite] - drop).max(floor);
             prop_assume!(after[favourite] != Q0);
