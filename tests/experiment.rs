@@ -15,7 +15,7 @@ fn quick(figure: Figure, threads: usize) -> FigureData {
         quick: true,
         ..Settings::default()
     };
-    experiment::run_figure(figure, &settings, &pool, &|| ()).unwrap()
+    experiment::run_figure(figure, &settings, &pool, &run::SolvedTasks::new(), &|| ()).unwrap()
 }
 
 #[test]

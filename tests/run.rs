@@ -76,7 +76,7 @@ fn a_lifelong_run_finishes_every_task_and_learns_cheaper_with_its_prior() {
     let lifelong = execute(&accumulating, None, |event| {
         if let RunEvent::TaskFinished { task, policies } = event {
             assert_eq!(policies.len(), 2);
-            assert!(policies.iter().all(|p| !p.is_empty()));
+            assert!((0..policies.len()).all(|r| !policies.repeat(r).is_empty()));
             finished.push(task);
         }
         ControlFlow::Continue(())

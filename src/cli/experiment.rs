@@ -152,10 +152,11 @@ pub fn run(args: ExperimentArgs) -> Result<(), ExperimentCommandError> {
         .expect("the template is valid"),
     );
     let started = Instant::now();
+    let solved = crate::engine::run::SolvedTasks::new();
     let mut steps = 0;
     for figure in figures {
         bar.set_prefix(figure.name());
-        let data = experiment::run_figure(figure, &settings, &pool, &|| bar.inc(1))
+        let data = experiment::run_figure(figure, &settings, &pool, &solved, &|| bar.inc(1))
             .map_err(|e| Failed(e.to_string()))?;
         data.write_all(&args.out)
             .map_err(|e| Failed(format!("{}: {e}", figure.name())))?;

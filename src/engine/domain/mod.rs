@@ -45,7 +45,7 @@ mod task;
 pub use features::KeyScheme;
 pub use hand::{HandPrior, hand_prior_counts};
 pub use layout::Layout;
-pub use task::{FactoryState, FactoryTask, Status, Task};
+pub use task::{FactoryState, FactoryTask, SolvedTask, Status, Task};
 
 pub const N_ACTIONS: usize = 6;
 /// The actions' names in id order, as a factory domain definition lists them.

@@ -12,7 +12,7 @@ use super::{
 };
 use crate::engine::mdp::{DenseMdp, StateId};
 use crate::engine::prior::Key;
-use crate::engine::solver::Solution;
+use crate::engine::solver::{Solution, value_iteration};
 
 /// The components to procure and assemble: non-empty, distinct, each in
 /// 0..9, kept sorted.
@@ -175,9 +175,43 @@ impl FactoryTask {
     /// actions from `solution` (a solution of this task's MDP). Entries of
     /// states that share a key each appear.
     pub fn policy_entries(&self, solution: &Solution, scheme: KeyScheme) -> Vec<(Key, Vec<usize>)> {
+        self.entries(scheme, |s| solution.best_actions(s))
+    }
+
+    /// [`FactoryTask::policy_entries`] from what [`FactoryTask::solve`] kept.
+    pub fn solved_policy_entries(
+        &self,
+        solved: &SolvedTask,
+        scheme: KeyScheme,
+    ) -> Vec<(Key, Vec<usize>)> {
+        self.entries(scheme, |s| solved.best_actions(s))
+    }
+
+    /// Solves the task by value iteration, keeping only what runs read.
+    pub fn solve(&self, gamma: f64) -> SolvedTask {
+        let solution = value_iteration(&self.mdp, gamma);
+        let best = (0..self.mdp.n_states() as StateId)
+            .map(|s| {
+                solution
+                    .best_actions(s)
+                    .iter()
+                    .fold(0u8, |mask, &a| mask | 1 << a)
+            })
+            .collect();
+        SolvedTask {
+            best,
+            optimal_return: solution.optimal_return(),
+        }
+    }
+
+    fn entries(
+        &self,
+        scheme: KeyScheme,
+        best_actions: impl Fn(StateId) -> Vec<usize>,
+    ) -> Vec<(Key, Vec<usize>)> {
         (0..self.mdp.n_states() as StateId)
             .filter(|&s| !self.mdp.is_terminal(s))
-            .map(|s| (self.key(s, scheme), solution.best_actions(s)))
+            .map(|s| (self.key(s, scheme), best_actions(s)))
             .collect()
     }
 
@@ -189,6 +223,32 @@ impl FactoryTask {
     fn statuses(&self, digits: u32) -> impl Iterator<Item = Status> + use<> {
         let k = self.task.components().len() as u32;
         (0..k).map(move |j| Status::ALL[(digits / 3u32.pow(j) % 3) as usize])
+    }
+}
+
+/// A solved task as runs keep it: the tied-best actions of every state as
+/// one bit per action (a fiftieth of the [`Solution`]'s size, so that many
+/// can be kept) and the optimal return.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SolvedTask {
+    best: Vec<u8>,
+    optimal_return: f64,
+}
+
+const _: () = assert!(Action::ALL.len() <= u8::BITS as usize);
+
+impl SolvedTask {
+    /// [`Solution::optimal_return`].
+    pub fn optimal_return(&self) -> f64 {
+        self.optimal_return
+    }
+
+    /// [`Solution::best_actions`].
+    pub fn best_actions(&self, state: StateId) -> Vec<usize> {
+        let mask = self.best[state as usize];
+        (0..Action::ALL.len())
+            .filter(|&a| mask & 1 << a != 0)
+            .collect()
     }
 }
 

@@ -12,11 +12,10 @@ use crate::engine::domain::{FactoryTask, KeyScheme, Layout, N_ACTIONS, Task};
 use crate::engine::learner::LearnerConfig;
 use crate::engine::prior::{PriorTable, Pseudocount};
 use crate::engine::run::{
-    Accumulate, Environment, PriorChoice, RunEvent, RunOutcome, RunSpec, TaskChoice, TaskResult,
-    execute,
+    Accumulate, Environment, PriorChoice, RunEvent, RunOutcome, RunSpec, SolvedTasks, Solving,
+    TaskChoice, TaskResult, execute_with,
 };
 use crate::engine::run::{Series, derive_seed};
-use crate::engine::solver::value_iteration;
 
 pub(super) struct Context<'a> {
     pub figure: Figure,
@@ -24,6 +23,7 @@ pub(super) struct Context<'a> {
     pub learner: LearnerConfig,
     pub settings: &'a Settings,
     pub on_learning_run: &'a (dyn Fn() + Sync),
+    pub solved: &'a SolvedTasks,
 }
 
 /// What a seed is for, so that streams never overlap.
@@ -71,14 +71,26 @@ impl Context<'_> {
         }
     }
 
-    fn execute(&self, spec: &RunSpec, stored: Option<&PriorTable>) -> RunOutcome {
+    /// Runs `spec`, solving its tasks for their optimal return only if
+    /// `optimal_return` (only the lifelong figures plot it).
+    fn execute(
+        &self,
+        spec: &RunSpec,
+        stored: Option<&PriorTable>,
+        optimal_return: bool,
+    ) -> RunOutcome {
         let observer = |event: RunEvent| {
             if let RunEvent::TaskFinished { .. } = event {
                 (self.on_learning_run)();
             }
             ControlFlow::Continue(())
         };
-        execute(spec, stored, observer).expect("run specs are built from validated settings")
+        let solving = Solving {
+            skip_optimal_return: !optimal_return,
+            shared: Some(self.solved),
+        };
+        execute_with(spec, stored, solving, observer)
+            .expect("run specs are built from validated settings")
     }
 
     /// One prior per scheme from the solved policies of `tasks`, each weighted 1.
@@ -91,10 +103,10 @@ impl Context<'_> {
             let solved: Vec<Vec<_>> = chunk
                 .par_iter()
                 .map(|task| {
-                    let solution = value_iteration(task.mdp(), self.learner.gamma);
+                    let solved = self.solved.solve(task, self.learner.gamma);
                     schemes
                         .iter()
-                        .map(|&s| task.policy_entries(&solution, s))
+                        .map(|&s| task.solved_policy_entries(&solved, s))
                         .collect()
                 })
                 .collect();
@@ -161,6 +173,7 @@ pub(super) fn fig2(cx: &Context) -> FigureData {
         cx.execute(
             &cx.spec(Environment::Fixed, task, priors[method], run),
             Some(&learned),
+            false,
         )
     })
 }
@@ -188,8 +201,8 @@ pub(super) fn lifelong(cx: &Context) -> FigureData {
                 ..from_scratch.clone()
             };
             [
-                cx.execute(&from_scratch, None),
-                cx.execute(&accumulating, None),
+                cx.execute(&from_scratch, None, false),
+                cx.execute(&accumulating, None, true),
             ]
         })
         .collect();
@@ -199,7 +212,12 @@ pub(super) fn lifelong(cx: &Context) -> FigureData {
     let uniform =
         per_task(&|[scratch, _]| scratch.tasks.iter().map(TaskResult::mean_reward).collect());
     let prior = per_task(&|[_, acc]| acc.tasks.iter().map(TaskResult::mean_reward).collect());
-    let optimal = per_task(&|[_, acc]| acc.tasks.iter().map(|t| t.optimal_return).collect());
+    let optimal = per_task(&|[_, acc]| {
+        acc.tasks
+            .iter()
+            .map(|t| t.optimal_return.expect("asked for"))
+            .collect()
+    });
     let series = vec![
         Series::from_runs("uniform", 0, &uniform),
         Series::from_runs("prior", 0, &prior),
@@ -247,6 +265,10 @@ pub(super) fn fig6(cx: &Context) -> FigureData {
             ),
         };
         let task = TaskChoice::Random { size: p.task_size };
-        cx.execute(&cx.spec(Environment::Modified, task, prior, run), stored)
+        cx.execute(
+            &cx.spec(Environment::Modified, task, prior, run),
+            stored,
+            false,
+        )
     })
 }

@@ -14,7 +14,7 @@ use std::path::Path;
 
 use crate::engine::domain::{KeyScheme, N_COMPONENTS};
 use crate::engine::learner::{ExplorationDraw, LearnerConfig, Schedule, TieBreak};
-use crate::engine::run::Series;
+use crate::engine::run::{Series, SolvedTasks};
 
 /// A figure of the paper.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -262,11 +262,13 @@ impl FigureData {
     }
 }
 
-/// Runs one figure on `pool`, calling `on_learning_run` after each learning run.
+/// Runs one figure on `pool`, calling `on_learning_run` after each learning
+/// run; `solved` keeps the tasks it solves for the figures that follow.
 pub fn run_figure(
     figure: Figure,
     settings: &Settings,
     pool: &rayon::ThreadPool,
+    solved: &SolvedTasks,
     on_learning_run: &(dyn Fn() + Sync),
 ) -> Result<FigureData, ExperimentError> {
     settings.validate(&[figure])?;
@@ -278,6 +280,7 @@ pub fn run_figure(
         learner,
         settings,
         on_learning_run,
+        solved,
     };
     Ok(pool.install(|| match figure {
         Figure::Fig2 => figures::fig2(&context),

@@ -8,10 +8,12 @@
 //! Deterministic given the spec and the stored prior.
 
 mod seed;
+mod solved;
 mod sources;
 mod stats;
 
 pub use seed::derive_seed;
+pub use solved::SolvedTasks;
 pub use sources::PriorSource;
 pub use stats::{Point, Series, mean_and_std};
 
@@ -28,7 +30,6 @@ use crate::engine::domain::{
 };
 use crate::engine::learner::{LearnerConfig, LearnerError, QTable, Qsap};
 use crate::engine::prior::{Key, PriorTable, Pseudocount};
-use crate::engine::solver::value_iteration;
 
 /// Which factory floor.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -169,7 +170,7 @@ impl RunSpec {
 }
 
 /// Progress reported while a run works.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug)]
 pub enum RunEvent<'a> {
     /// Every repeat finished `episode` (1-based) of task `task`.
     Episode {
@@ -179,12 +180,53 @@ pub enum RunEvent<'a> {
         std: f64,
         steps: u64,
     },
-    /// Task `task` is learned; `policies` holds each repeat's greedy policy
+    /// Task `task` is learned; `policies` gives each repeat's greedy policy
     /// over the states it visited.
     TaskFinished {
         task: usize,
-        policies: &'a [Vec<(Key, Vec<usize>)>],
+        policies: GreedyPolicies<'a>,
     },
+}
+
+/// Each repeat's greedy policy over the states it visited, built only when
+/// asked: a policy is a key per visited state, and most observers never ask.
+#[derive(Clone, Copy, Debug)]
+pub struct GreedyPolicies<'a> {
+    tasks: &'a [FactoryTask],
+    q: &'a [&'a QTable],
+    initial_q: f64,
+    scheme: KeyScheme,
+}
+
+impl GreedyPolicies<'_> {
+    /// The number of repeats.
+    pub fn len(&self) -> usize {
+        self.q.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.q.is_empty()
+    }
+
+    /// The greedy actions at every state of repeat `repeat` whose Q values
+    /// moved from their start.
+    pub fn repeat(&self, repeat: usize) -> Vec<(Key, Vec<usize>)> {
+        let (task, q) = (&self.tasks[repeat], self.q[repeat]);
+        (0..q.n_states() as u32)
+            .filter(|&s| q.row(s).iter().any(|&v| v != self.initial_q))
+            .map(|s| (task.key(s, self.scheme), q.greedy_actions(s)))
+            .collect()
+    }
+}
+
+/// What a run solves exactly, beyond what its prior needs.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Solving<'a> {
+    /// Leave [`TaskResult::optimal_return`] out, sparing a solve of every
+    /// task that nothing else needs solved.
+    pub skip_optimal_return: bool,
+    /// Solutions shared with other runs.
+    pub shared: Option<&'a SolvedTasks>,
 }
 
 /// What one task of a run gave.
@@ -194,8 +236,9 @@ pub struct TaskResult {
     pub components: Vec<Vec<u8>>,
     /// Mean and spread over repeats of each episode's return.
     pub curve: Vec<Point>,
-    /// The mean over repeats of the optimal policy's return.
-    pub optimal_return: f64,
+    /// The mean over repeats of the optimal policy's return, unless the
+    /// run was asked to skip it ([`Solving::skip_optimal_return`]).
+    pub optimal_return: Option<f64>,
 }
 
 impl TaskResult {
@@ -225,9 +268,22 @@ enum Stream {
 pub fn execute(
     spec: &RunSpec,
     stored: Option<&PriorTable>,
+    observer: impl FnMut(RunEvent) -> ControlFlow<()>,
+) -> Result<RunOutcome, RunError> {
+    execute_with(spec, stored, Solving::default(), observer)
+}
+
+/// [`execute`], solving tasks as `solving` says.
+pub fn execute_with(
+    spec: &RunSpec,
+    stored: Option<&PriorTable>,
+    solving: Solving,
     mut observer: impl FnMut(RunEvent) -> ControlFlow<()>,
 ) -> Result<RunOutcome, RunError> {
     spec.validate()?;
+    let own = SolvedTasks::new();
+    let solver = solving.shared.unwrap_or(&own);
+    let accumulate_solved = spec.lifelong && spec.accumulate == Accumulate::Solved;
     let base = base_prior(spec, stored)?;
     let mut accumulated: Vec<Cow<PriorTable>> = vec![base; spec.repeats];
     let fixed = Layout::fixed();
@@ -308,33 +364,38 @@ pub fn execute(
                 break;
             }
         }
-        let solutions: Vec<_> = tasks
-            .iter()
-            .map(|t| value_iteration(t.mdp(), spec.learner.gamma))
-            .collect();
+        let solutions: Vec<_> = if accumulate_solved || !solving.skip_optimal_return {
+            tasks
+                .iter()
+                .map(|t| solver.solve(t, spec.learner.gamma))
+                .collect()
+        } else {
+            Vec::new()
+        };
         outcome.tasks.push(TaskResult {
             components: tasks
                 .iter()
                 .map(|t| t.task().components().to_vec())
                 .collect(),
             curve,
-            optimal_return: solutions.iter().map(|s| s.optimal_return()).sum::<f64>()
-                / tasks.len() as f64,
+            optimal_return: (!solving.skip_optimal_return).then(|| {
+                solutions.iter().map(|s| s.optimal_return()).sum::<f64>() / tasks.len() as f64
+            }),
         });
         if outcome.cancelled {
             break;
         }
         let scheme = spec.scheme();
-        let policies: Vec<_> = tasks
-            .iter()
-            .zip(&learners)
-            .map(|(task, learner)| {
-                visited_greedy_policy(task, learner.q(), spec.learner.initial_q, scheme)
-            })
-            .collect();
+        let q: Vec<&QTable> = learners.iter().map(Qsap::q).collect();
+        let policies = GreedyPolicies {
+            tasks: &tasks,
+            q: &q,
+            initial_q: spec.learner.initial_q,
+            scheme,
+        };
         if observer(RunEvent::TaskFinished {
             task: task_index,
-            policies: &policies,
+            policies,
         })
         .is_break()
         {
@@ -344,8 +405,10 @@ pub fn execute(
         if spec.lifelong {
             for (repeat, table) in accumulated.iter_mut().enumerate() {
                 let entries = match spec.accumulate {
-                    Accumulate::Solved => tasks[repeat].policy_entries(&solutions[repeat], scheme),
-                    Accumulate::Learned => policies[repeat].clone(),
+                    Accumulate::Solved => {
+                        tasks[repeat].solved_policy_entries(&solutions[repeat], scheme)
+                    }
+                    Accumulate::Learned => policies.repeat(repeat),
                 };
                 table
                     .to_mut()
@@ -401,17 +464,4 @@ fn source<'a>(spec: &RunSpec, table: &'a PriorTable) -> PriorSource<'a> {
         PriorChoice::Expert => hand(HandPrior::Expert),
         PriorChoice::Incorrect => hand(HandPrior::Incorrect),
     }
-}
-
-/// The greedy actions at every state whose Q values moved from their start.
-fn visited_greedy_policy(
-    task: &FactoryTask,
-    q: &QTable,
-    initial_q: f64,
-    scheme: KeyScheme,
-) -> Vec<(Key, Vec<usize>)> {
-    (0..q.n_states() as u32)
-        .filter(|&s| q.row(s).iter().any(|&v| v != initial_q))
-        .map(|s| (task.key(s, scheme), q.greedy_actions(s)))
-        .collect()
 }

@@ -60,7 +60,7 @@ impl From<TaskResult> for TaskCurve {
     fn from(task: TaskResult) -> Self {
         TaskCurve {
             points: task.curve,
-            optimal_return: Some(task.optimal_return),
+            optimal_return: task.optimal_return,
             components: task.components,
         }
     }

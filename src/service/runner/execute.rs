@@ -167,8 +167,9 @@ impl Observer<'_> {
                 if let Some((domain, spec)) = self.contribute_to {
                     let failed =
                         |e: &dyn std::fmt::Display| format!("contributing to {domain}: {e}");
-                    for (repeat, policy) in policies.iter().enumerate() {
-                        let submission = contribution(domain, spec, self.id, task, repeat, policy)
+                    for repeat in 0..policies.len() {
+                        let policy = policies.repeat(repeat);
+                        let submission = contribution(domain, spec, self.id, task, repeat, &policy)
                             .map_err(|e| failed(&e))?;
                         self.priors
                             .submit_policy(submission)
