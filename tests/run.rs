@@ -139,3 +139,55 @@ fn invalid_specs_name_the_field() {
         "hand_weight"
     );
 }
+
+#[test]
+fn a_shared_solution_gives_the_policy_entries_and_optimal_return_of_value_iteration() {
+    use action_priors::engine::domain::{FactoryTask, Layout, Task};
+    use action_priors::engine::run::SolvedTasks;
+    use action_priors::engine::solver::value_iteration;
+
+    let solved_tasks = SolvedTasks::new();
+    let layouts = [Layout::fixed(), std::sync::Arc::new(Layout::modified(3))];
+    for layout in layouts {
+        let task = FactoryTask::new(layout, Task::new(&[1, 4]).unwrap());
+        let exact = value_iteration(task.mdp(), 0.99);
+        let solved = solved_tasks.solve(&task, 0.99);
+        assert_eq!(solved.optimal_return(), exact.optimal_return());
+        for scheme in [KeyScheme::State, KeyScheme::Phi3] {
+            let entries = task.policy_entries(&exact, scheme);
+            assert_eq!(task.solved_policy_entries(&solved, scheme), entries);
+            let mut visited = Vec::new();
+            task.for_each_solved_entry(&solved, scheme, |key, best| {
+                visited.push((key.clone(), best.to_vec()));
+            });
+            assert_eq!(visited, entries);
+        }
+        // Asked again, the fixed factory's task is not solved again.
+        let again = solved_tasks.solve(&task, 0.99);
+        assert_eq!(
+            std::sync::Arc::ptr_eq(&solved, &again),
+            std::ptr::eq(task.layout(), &*Layout::fixed())
+        );
+    }
+}
+
+#[test]
+fn a_dense_mdp_reads_back_every_reward_and_successor_it_was_given() {
+    use action_priors::engine::mdp::DenseMdp;
+
+    let rewards = vec![-1.0, -0.0, 0.0, 0.1 + 0.2, f64::MIN_POSITIVE, -1.0];
+    let next = vec![1, 2, 0, 2, 2, 1];
+    let mdp = DenseMdp::new(
+        2,
+        0,
+        next.clone(),
+        rewards.clone(),
+        vec![false, false, true],
+    );
+    for (i, (&to, &reward)) in next.iter().zip(&rewards).enumerate() {
+        let t = mdp.transition((i / 2) as u32, i % 2);
+        assert_eq!(t.next, to);
+        assert_eq!(t.reward.to_bits(), reward.to_bits());
+        assert_eq!(t.terminal, to == 2);
+    }
+}

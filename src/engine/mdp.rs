@@ -20,9 +20,17 @@ pub struct Transition {
 pub struct DenseMdp {
     n_actions: usize,
     start: StateId,
-    transitions: Vec<Transition>,
+    /// Each transition in 8 bytes, so that the learner's working set stays
+    /// in the second-level cache: the successor in the low 32 bits, whether
+    /// it is terminal in bit 32, the index of its reward in `rewards` above.
+    transitions: Vec<u64>,
+    /// The distinct rewards (a domain has a handful).
+    rewards: Vec<f64>,
     terminal: Vec<bool>,
 }
+
+const TERMINAL_BIT: u64 = 1 << 32;
+const REWARD_SHIFT: u32 = 33;
 
 impl DenseMdp {
     /// `next` and `reward` hold `terminal.len() * n_actions` entries; a
@@ -51,19 +59,34 @@ impl DenseMdp {
             next.iter().all(|&s| (s as usize) < n_states),
             "every successor is a state of the MDP"
         );
+        // Rewards are told apart by their bits, so each reads back exactly.
+        let mut rewards = Vec::new();
+        let mut index_of = foldhash::HashMap::default();
         let transitions = next
             .iter()
             .zip(&reward)
-            .map(|(&next, &reward)| Transition {
-                reward,
-                next,
-                terminal: terminal[next as usize],
+            .map(|(&next, &reward)| {
+                let index = *index_of.entry(reward.to_bits()).or_insert_with(|| {
+                    rewards.push(reward);
+                    rewards.len() as u64 - 1
+                });
+                assert!(
+                    index < 1 << (64 - REWARD_SHIFT),
+                    "too many distinct rewards"
+                );
+                let terminal = if terminal[next as usize] {
+                    TERMINAL_BIT
+                } else {
+                    0
+                };
+                u64::from(next) | terminal | index << REWARD_SHIFT
             })
             .collect();
         DenseMdp {
             n_actions,
             start,
             transitions,
+            rewards,
             terminal,
         }
     }
@@ -92,7 +115,12 @@ impl DenseMdp {
 
     #[inline]
     pub fn transition(&self, state: StateId, action: usize) -> Transition {
-        self.transitions[state as usize * self.n_actions + action]
+        let packed = self.transitions[state as usize * self.n_actions + action];
+        Transition {
+            reward: self.rewards[(packed >> REWARD_SHIFT) as usize],
+            next: packed as StateId,
+            terminal: packed & TERMINAL_BIT != 0,
+        }
     }
 
     #[inline]

@@ -98,23 +98,28 @@ impl KeyScheme {
         }
     }
 
-    /// The key of the agent at `(x, y)` with `owed` outstanding.
-    pub(super) fn key(self, layout: &Layout, (x, y): (i64, i64), owed: &Owed) -> Key {
+    /// Writes the key of the agent at `(x, y)` with `owed` outstanding over
+    /// `key` (reusing its allocation).
+    pub(super) fn write_key(self, layout: &Layout, (x, y): (i64, i64), owed: &Owed, key: &mut Key) {
         let t = |dx: i64, dy: i64| layout.terrain(x + dx, y + dy).code();
         let flag = flag(owed);
-        let values = match self {
-            KeyScheme::State => [x, y].into_iter().chain(owed.iter().copied()).collect(),
-            KeyScheme::CellFlag => vec![x, y, flag],
-            KeyScheme::Phi1 => vec![t(0, 0), flag],
-            KeyScheme::Phi2 => vec![t(0, 1), t(0, -1), t(1, 0), t(-1, 0)],
-            KeyScheme::Phi3 => vec![t(0, 0), t(0, 1), t(0, -1), t(1, 0), t(-1, 0), flag],
-            KeyScheme::Phi4 => [1, 0, -1]
-                .into_iter()
-                .flat_map(|dy| [-1, 0, 1].map(|dx| t(dx, dy)))
-                .chain([flag])
-                .collect(),
-        };
-        Key(values)
+        let values = &mut key.0;
+        values.clear();
+        match self {
+            KeyScheme::State => values.extend([x, y].into_iter().chain(owed.iter().copied())),
+            KeyScheme::CellFlag => values.extend([x, y, flag]),
+            KeyScheme::Phi1 => values.extend([t(0, 0), flag]),
+            KeyScheme::Phi2 => values.extend([t(0, 1), t(0, -1), t(1, 0), t(-1, 0)]),
+            KeyScheme::Phi3 => {
+                values.extend([t(0, 0), t(0, 1), t(0, -1), t(1, 0), t(-1, 0), flag]);
+            }
+            KeyScheme::Phi4 => values.extend(
+                [1, 0, -1]
+                    .into_iter()
+                    .flat_map(|dy| [-1, 0, 1].map(|dx| t(dx, dy)))
+                    .chain([flag]),
+            ),
+        }
     }
 }
 

@@ -159,6 +159,13 @@ impl FactoryTask {
     /// The prior key of a learner state under `scheme` (formats in the
     /// [module docs](super)).
     pub fn key(&self, state: StateId, scheme: KeyScheme) -> Key {
+        let mut key = Key(Vec::with_capacity(scheme.feature_names().len()));
+        self.write_key(state, scheme, &mut key);
+        key
+    }
+
+    /// [`FactoryTask::key`] written over `key`, reusing its allocation.
+    pub fn write_key(&self, state: StateId, scheme: KeyScheme, key: &mut Key) {
         let (cell, digits) = self.split(state);
         let mut owed: Owed = [0; N_COMPONENTS];
         for (&component, status) in self.task.components().iter().zip(self.statuses(digits)) {
@@ -168,7 +175,7 @@ impl FactoryTask {
                 Status::Assembled => 0,
             };
         }
-        scheme.key(&self.layout, cell, &owed)
+        scheme.write_key(&self.layout, cell, &owed, key);
     }
 
     /// Every non-terminal state's key under `scheme` with its tied-best
@@ -201,6 +208,25 @@ impl FactoryTask {
         SolvedTask {
             best,
             optimal_return: solution.optimal_return(),
+        }
+    }
+
+    /// Calls `f` with every non-terminal state's key under `scheme` and its
+    /// tied-best actions in `solved`: [`FactoryTask::solved_policy_entries`]
+    /// without building the entries.
+    pub fn for_each_solved_entry(
+        &self,
+        solved: &SolvedTask,
+        scheme: KeyScheme,
+        mut f: impl FnMut(&Key, &[usize]),
+    ) {
+        let mut key = Key(Vec::with_capacity(scheme.feature_names().len()));
+        let mut best = Vec::with_capacity(Action::ALL.len());
+        for s in (0..self.mdp.n_states() as StateId).filter(|&s| !self.mdp.is_terminal(s)) {
+            self.write_key(s, scheme, &mut key);
+            best.clear();
+            best.extend(solved.best_actions_iter(s));
+            f(&key, &best);
         }
     }
 
@@ -245,10 +271,12 @@ impl SolvedTask {
 
     /// [`Solution::best_actions`].
     pub fn best_actions(&self, state: StateId) -> Vec<usize> {
+        self.best_actions_iter(state).collect()
+    }
+
+    fn best_actions_iter(&self, state: StateId) -> impl Iterator<Item = usize> + use<> {
         let mask = self.best[state as usize];
-        (0..Action::ALL.len())
-            .filter(|&a| mask & 1 << a != 0)
-            .collect()
+        (0..Action::ALL.len()).filter(move |&a| mask & 1 << a != 0)
     }
 }
 

@@ -3,6 +3,7 @@
 
 use std::ops::ControlFlow;
 
+use foldhash::{HashMap, HashMapExt};
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
@@ -10,7 +11,7 @@ use rayon::prelude::*;
 use super::{Figure, FigureData, Protocol, Settings};
 use crate::engine::domain::{FactoryTask, KeyScheme, Layout, N_ACTIONS, Task};
 use crate::engine::learner::LearnerConfig;
-use crate::engine::prior::{PriorTable, Pseudocount};
+use crate::engine::prior::{Key, PriorTable, Pseudocount, apply_update};
 use crate::engine::run::{
     Accumulate, Environment, PriorChoice, RunEvent, RunOutcome, RunSpec, SolvedTasks, Solving,
     TaskChoice, TaskResult, execute_with,
@@ -93,32 +94,43 @@ impl Context<'_> {
             .expect("run specs are built from validated settings")
     }
 
-    /// One prior per scheme from the solved policies of `tasks`, each weighted 1.
+    /// One prior per scheme from the solved policies of `tasks`, each weighted
+    /// 1: the counts eq. (5) gives, summed straight from the solutions
+    /// without building each policy's entries.
     fn learned_priors(&self, tasks: &[FactoryTask], schemes: &[KeyScheme]) -> Vec<PriorTable> {
-        let empty = PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(self.settings.pseudocount))
-            .expect("pseudocount validated with the settings");
-        let mut tables = vec![empty; schemes.len()];
-        // Solved in parallel, a few at a time, so that entries never pile up.
+        let mut evidence: Vec<HashMap<Key, Vec<f64>>> = vec![HashMap::new(); schemes.len()];
+        // Solved in parallel, a few at a time, so that solutions never pile up.
         for chunk in tasks.chunks(2 * rayon::current_num_threads()) {
-            let solved: Vec<Vec<_>> = chunk
+            let solved: Vec<_> = chunk
                 .par_iter()
-                .map(|task| {
-                    let solved = self.solved.solve(task, self.learner.gamma);
-                    schemes
-                        .iter()
-                        .map(|&s| task.solved_policy_entries(&solved, s))
-                        .collect()
-                })
+                .map(|task| self.solved.solve(task, self.learner.gamma))
                 .collect();
-            for entries in solved {
-                for (table, entries) in tables.iter_mut().zip(entries) {
-                    table
-                        .add_policy(&entries, 1.0)
-                        .expect("solved policies are valid");
-                }
-            }
+            evidence
+                .par_iter_mut()
+                .zip(schemes)
+                .for_each(|(evidence, &scheme)| {
+                    for (task, solved) in chunk.iter().zip(&solved) {
+                        task.for_each_solved_entry(solved, scheme, |key, best| {
+                            match evidence.get_mut(key) {
+                                Some(counts) => apply_update(counts, best, 1.0),
+                                None => {
+                                    let mut counts = vec![0.0; N_ACTIONS];
+                                    apply_update(&mut counts, best, 1.0);
+                                    evidence.insert(key.clone(), counts);
+                                }
+                            }
+                        });
+                    }
+                });
         }
-        tables
+        let pseudocount = Pseudocount::Uniform(self.settings.pseudocount);
+        evidence
+            .into_iter()
+            .map(|evidence| {
+                PriorTable::from_evidence(N_ACTIONS, &pseudocount, evidence, tasks.len() as u64)
+                    .expect("pseudocount validated with the settings")
+            })
+            .collect()
     }
 }
 
@@ -200,10 +212,12 @@ pub(super) fn lifelong(cx: &Context) -> FigureData {
                 lifelong: true,
                 ..from_scratch.clone()
             };
-            [
-                cx.execute(&from_scratch, None, false),
-                cx.execute(&accumulating, None, true),
-            ]
+            // Both methods at once, so that a few runs still fill the cores.
+            let (scratch, accumulated) = rayon::join(
+                || cx.execute(&from_scratch, None, false),
+                || cx.execute(&accumulating, None, true),
+            );
+            [scratch, accumulated]
         })
         .collect();
     let per_task = |value: &dyn Fn(&[RunOutcome; 2]) -> Vec<f64>| -> Vec<Vec<f64>> {

@@ -339,6 +339,11 @@ impl<'a> Qsap<'a> {
             let action =
                 select_action(q, prior, state, epsilon, config.tie_break, config.draw, rng);
             let t = mdp.transition(state, action);
+            // Reading both ends of the successor's row of transitions starts
+            // their loads now, beside that of its Q values, rather than
+            // after the next action is chosen: the step's cache misses overlap.
+            std::hint::black_box(mdp.transition(t.next, 0).next);
+            std::hint::black_box(mdp.transition(t.next, mdp.n_actions() - 1).next);
             let future = (!t.terminal).then_some(t.next);
             q.update(state, action, t.reward, future, config.gamma, learning_rate);
             stats.total_reward += t.reward;

@@ -2,7 +2,7 @@
 
 use crate::engine::domain::{FactoryTask, HandPrior, KeyScheme, hand_prior_counts};
 use crate::engine::learner::ExplorationPrior;
-use crate::engine::prior::PriorTable;
+use crate::engine::prior::{Key, PriorTable};
 
 /// A prior to explore with, before it is compiled for a task.
 #[derive(Clone, Copy, Debug)]
@@ -30,8 +30,10 @@ impl PriorSource<'_> {
         match *self {
             PriorSource::Uniform => ExplorationPrior::uniform(mdp.n_states(), mdp.n_actions()),
             PriorSource::Learned { table, scheme } => {
+                let mut key = Key(Vec::new());
                 ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state| {
-                    table.counts(&task.key(state, scheme))
+                    task.write_key(state, scheme, &mut key);
+                    table.counts(&key)
                 })
             }
             PriorSource::Hand {
