@@ -5,12 +5,15 @@ use std::sync::{Arc, Mutex, PoisonError};
 
 use crate::engine::domain::{FactoryTask, Layout, SolvedTask};
 
+/// Solutions by task components and the discount factor's bits.
+type ByTask = HashMap<(Vec<u8>, u64), Arc<SolvedTask>>;
+
 /// Solutions of fixed-factory tasks, each solved once per discount factor:
 /// the fixed factory has only 511 tasks, and the lifelong figures draw the
 /// same ones again and again. Tasks on other layouts are solved every time.
 #[derive(Debug, Default)]
 pub struct SolvedTasks {
-    fixed: Mutex<HashMap<(Vec<u8>, u64), Arc<SolvedTask>>>,
+    fixed: Mutex<ByTask>,
 }
 
 impl SolvedTasks {
@@ -33,7 +36,7 @@ impl SolvedTasks {
         self.lock().entry(key).or_insert(solved).clone()
     }
 
-    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<(Vec<u8>, u64), Arc<SolvedTask>>> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, ByTask> {
         // The map is valid whatever a panicking thread was doing.
         self.fixed.lock().unwrap_or_else(PoisonError::into_inner)
     }
