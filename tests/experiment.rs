@@ -21,7 +21,7 @@ fn quick_with(figure: Figure, threads: usize, exploration: Exploration) -> Figur
         exploration,
         ..Settings::default()
     };
-    experiment::run_figure(figure, &settings, &pool, &|| ()).unwrap()
+    experiment::run_figure(figure, &settings, &pool, &run::SolvedTasks::new(), &|| ()).unwrap()
 }
 
 #[test]

@@ -3,6 +3,7 @@
 
 use std::ops::ControlFlow;
 
+use foldhash::{HashMap, HashMapExt};
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
@@ -10,13 +11,12 @@ use rayon::prelude::*;
 use super::{Figure, FigureData, Protocol, Settings};
 use crate::engine::domain::{FactoryTask, KeyScheme, Layout, N_ACTIONS, Task};
 use crate::engine::learner::LearnerConfig;
-use crate::engine::prior::{PriorTable, Pseudocount};
+use crate::engine::prior::{Key, PriorTable, Pseudocount, apply_update};
 use crate::engine::run::{
-    Accumulate, Environment, PriorChoice, RunEvent, RunOutcome, RunSpec, TaskChoice, TaskResult,
-    execute,
+    Accumulate, Environment, PriorChoice, RunEvent, RunOutcome, RunSpec, SolvedTasks, Solving,
+    TaskChoice, TaskResult, execute_with,
 };
 use crate::engine::run::{Series, derive_seed};
-use crate::engine::solver::value_iteration;
 
 pub(super) struct Context<'a> {
     pub figure: Figure,
@@ -24,6 +24,7 @@ pub(super) struct Context<'a> {
     pub learner: LearnerConfig,
     pub settings: &'a Settings,
     pub on_learning_run: &'a (dyn Fn() + Sync),
+    pub solved: &'a SolvedTasks,
 }
 
 /// What a seed is for, so that streams never overlap.
@@ -71,42 +72,65 @@ impl Context<'_> {
         }
     }
 
-    fn execute(&self, spec: &RunSpec, stored: Option<&PriorTable>) -> RunOutcome {
+    /// Runs `spec`, solving its tasks for their optimal return only if
+    /// `optimal_return` (only the lifelong figures plot it).
+    fn execute(
+        &self,
+        spec: &RunSpec,
+        stored: Option<&PriorTable>,
+        optimal_return: bool,
+    ) -> RunOutcome {
         let observer = |event: RunEvent| {
             if let RunEvent::TaskFinished { .. } = event {
                 (self.on_learning_run)();
             }
             ControlFlow::Continue(())
         };
-        execute(spec, stored, observer).expect("run specs are built from validated settings")
+        let solving = Solving {
+            skip_optimal_return: !optimal_return,
+            shared: Some(self.solved),
+        };
+        execute_with(spec, stored, solving, observer)
+            .expect("run specs are built from validated settings")
     }
 
-    /// One prior per scheme from the solved policies of `tasks`, each weighted 1.
+    /// One prior per scheme from the solved policies of `tasks`, each weighted
+    /// 1: the counts eq. (5) gives, summed straight from the solutions
+    /// without building each policy's entries.
     fn learned_priors(&self, tasks: &[FactoryTask], schemes: &[KeyScheme]) -> Vec<PriorTable> {
-        let empty = PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(self.settings.pseudocount))
-            .expect("pseudocount validated with the settings");
-        let mut tables = vec![empty; schemes.len()];
-        // Solved in parallel, a few at a time, so that entries never pile up.
+        let mut evidence: Vec<HashMap<Key, Vec<f64>>> = vec![HashMap::new(); schemes.len()];
+        // Solved in parallel, a few at a time, so that solutions never pile up.
         for chunk in tasks.chunks(2 * rayon::current_num_threads()) {
-            let solved: Vec<Vec<_>> = chunk
+            let solved: Vec<_> = chunk
                 .par_iter()
-                .map(|task| {
-                    let solution = value_iteration(task.mdp(), self.learner.gamma);
-                    schemes
-                        .iter()
-                        .map(|&s| task.policy_entries(&solution, s))
-                        .collect()
-                })
+                .map(|task| self.solved.solve(task, self.learner.gamma))
                 .collect();
-            for entries in solved {
-                for (table, entries) in tables.iter_mut().zip(entries) {
-                    table
-                        .add_policy(&entries, 1.0)
-                        .expect("solved policies are valid");
-                }
-            }
+            evidence
+                .par_iter_mut()
+                .zip(schemes)
+                .for_each(|(evidence, &scheme)| {
+                    for (task, solved) in chunk.iter().zip(&solved) {
+                        task.for_each_solved_entry(solved, scheme, |key, best| {
+                            match evidence.get_mut(key) {
+                                Some(counts) => apply_update(counts, best, 1.0),
+                                None => {
+                                    let mut counts = vec![0.0; N_ACTIONS];
+                                    apply_update(&mut counts, best, 1.0);
+                                    evidence.insert(key.clone(), counts);
+                                }
+                            }
+                        });
+                    }
+                });
         }
-        tables
+        let pseudocount = Pseudocount::Uniform(self.settings.pseudocount);
+        evidence
+            .into_iter()
+            .map(|evidence| {
+                PriorTable::from_evidence(N_ACTIONS, &pseudocount, evidence, tasks.len() as u64)
+                    .expect("pseudocount validated with the settings")
+            })
+            .collect()
     }
 }
 
@@ -161,6 +185,7 @@ pub(super) fn fig2(cx: &Context) -> FigureData {
         cx.execute(
             &cx.spec(Environment::Fixed, task, priors[method], run),
             Some(&learned),
+            false,
         )
     })
 }
@@ -187,10 +212,12 @@ pub(super) fn lifelong(cx: &Context) -> FigureData {
                 lifelong: true,
                 ..from_scratch.clone()
             };
-            [
-                cx.execute(&from_scratch, None),
-                cx.execute(&accumulating, None),
-            ]
+            // Both methods at once, so that a few runs still fill the cores.
+            let (scratch, accumulated) = rayon::join(
+                || cx.execute(&from_scratch, None, false),
+                || cx.execute(&accumulating, None, true),
+            );
+            [scratch, accumulated]
         })
         .collect();
     let per_task = |value: &dyn Fn(&[RunOutcome; 2]) -> Vec<f64>| -> Vec<Vec<f64>> {
@@ -199,7 +226,12 @@ pub(super) fn lifelong(cx: &Context) -> FigureData {
     let uniform =
         per_task(&|[scratch, _]| scratch.tasks.iter().map(TaskResult::mean_reward).collect());
     let prior = per_task(&|[_, acc]| acc.tasks.iter().map(TaskResult::mean_reward).collect());
-    let optimal = per_task(&|[_, acc]| acc.tasks.iter().map(|t| t.optimal_return).collect());
+    let optimal = per_task(&|[_, acc]| {
+        acc.tasks
+            .iter()
+            .map(|t| t.optimal_return.expect("asked for"))
+            .collect()
+    });
     let series = vec![
         Series::from_runs("uniform", 0, &uniform),
         Series::from_runs("prior", 0, &prior),
@@ -247,6 +279,10 @@ pub(super) fn fig6(cx: &Context) -> FigureData {
             ),
         };
         let task = TaskChoice::Random { size: p.task_size };
-        cx.execute(&cx.spec(Environment::Modified, task, prior, run), stored)
+        cx.execute(
+            &cx.spec(Environment::Modified, task, prior, run),
+            stored,
+            false,
+        )
     })
 }
