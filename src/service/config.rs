@@ -19,6 +19,13 @@ pub const DEFAULT_MAX_SESSIONS: u64 = 256;
 pub const DEFAULT_MAX_SESSION_KEYS: u64 = 1_000_000;
 pub const DEFAULT_SESSION_IDLE_TIMEOUT_SECS: u64 = 300;
 
+/// A run's lease: how long its replica may go without renewing it before
+/// any other replica records the run interrupted.
+pub const DEFAULT_RUN_LEASE_SECS: u64 = 10;
+/// How often a replica renews its runs' leases, looks for queued runs and
+/// cancellations, and reads a run it follows for a watcher.
+pub const DEFAULT_RUN_POLL_MS: u64 = 500;
+
 /// 10^11 environment steps: hours of one core, at most.
 pub const DEFAULT_MAX_RUN_STEPS: u64 = 100_000_000_000;
 
@@ -96,6 +103,18 @@ pub struct ServeSettings {
     /// (episodes x repeats x tasks x step cap).
     #[arg(long, env = "ACTION_PRIORS_MAX_RUN_STEPS", default_value_t = DEFAULT_MAX_RUN_STEPS)]
     pub max_run_steps: u64,
+    /// Seconds a replica's lease on a learning run lasts unrenewed; when
+    /// it expires (the replica died or lost the database) another replica
+    /// records the run interrupted. Keep it several --run-poll-ms long.
+    #[arg(long, env = "ACTION_PRIORS_RUN_LEASE_SECS", default_value_t = DEFAULT_RUN_LEASE_SECS,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub run_lease_secs: u64,
+    /// Milliseconds between a replica's rounds over the shared runs: renew
+    /// its leases, learn of cancellations, claim queued runs, end expired
+    /// ones; and between reads of a run watched on another replica.
+    #[arg(long, env = "ACTION_PRIORS_RUN_POLL_MS", default_value_t = DEFAULT_RUN_POLL_MS,
+          value_parser = clap::value_parser!(u64).range(10..))]
+    pub run_poll_ms: u64,
 }
 
 impl ServeSettings {
@@ -121,6 +140,8 @@ impl ServeSettings {
             session_idle_timeout_secs: DEFAULT_SESSION_IDLE_TIMEOUT_SECS,
             max_concurrent_runs: NonZeroUsize::MIN,
             max_run_steps: DEFAULT_MAX_RUN_STEPS,
+            run_lease_secs: DEFAULT_RUN_LEASE_SECS,
+            run_poll_ms: DEFAULT_RUN_POLL_MS,
         }
     }
 

@@ -79,8 +79,8 @@ pub struct Application {
 
 impl Application {
     /// Checks the security settings, loads the tokens and certificates,
-    /// opens the store (marking runs a previous server left unfinished as
-    /// interrupted), then binds the listen (and metrics) address.
+    /// opens the store (sled marks runs a previous server left unfinished
+    /// as interrupted), then binds the listen (and metrics) address.
     pub async fn build(settings: ServeSettings) -> Result<Self, ServerError> {
         let tokens = match &settings.tokens_file {
             Some(path) => Some(Tokens::load(path)?),
@@ -110,7 +110,7 @@ impl Application {
             store.clone(),
             stores.runs.clone(),
             RunLimits::from_settings(&settings),
-        )?;
+        );
         let (listener, local_addr) = bind(settings.listen).await?;
         let metrics = match settings.metrics_listen {
             Some(addr) => {
@@ -170,6 +170,7 @@ impl Application {
         });
 
         let stats = self.store.stats()?;
+        self.runner.serve();
         let sessions = SessionLimits::from_settings(&self.settings);
         tracing::info!(
             listen = %self.local_addr,
@@ -184,6 +185,9 @@ impl Application {
             metrics_listen = metrics_listen.map(|addr| addr.to_string()),
             max_concurrent_runs = self.settings.max_concurrent_runs.get(),
             max_run_steps = self.settings.max_run_steps,
+            replica = self.runner.replica(),
+            run_lease_secs = self.settings.run_lease_secs,
+            run_poll_ms = self.settings.run_poll_ms,
             domains = stats.domains,
             keys = stats.keys,
             policies = stats.policies,

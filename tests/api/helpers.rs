@@ -70,10 +70,12 @@ macro_rules! contract {
 }
 pub(crate) use contract;
 
-/// Where a server keeps its store: a directory, or a database.
+/// Where a server keeps its store: a directory, or a database (its own,
+/// or by URL one that another server of the test owns).
 pub enum StorePlace {
     Dir(TempDir),
     Database(TestDatabase),
+    Shared(String),
 }
 
 impl StorePlace {
@@ -90,6 +92,7 @@ impl StorePlace {
         match self {
             StorePlace::Dir(dir) => ["--data-dir".into(), dir.path().display().to_string()],
             StorePlace::Database(database) => ["--database-url".into(), database.url.clone()],
+            StorePlace::Shared(url) => ["--database-url".into(), url.clone()],
         }
     }
 
@@ -97,6 +100,7 @@ impl StorePlace {
         match self {
             StorePlace::Dir(dir) => settings.data_dir = dir.path().to_owned(),
             StorePlace::Database(database) => settings.database_url = Some(database.url.clone()),
+            StorePlace::Shared(url) => settings.database_url = Some(url.clone()),
         }
     }
 }
@@ -148,7 +152,21 @@ pub async fn spawn_app_in(store: StorePlace) -> TestApp {
     spawn_app_in_with(store, |_, _| {}).await
 }
 
-async fn spawn_app_in_with(
+/// Another replica over `app`'s database (a PostgreSQL one), with
+/// settings changed by `configure`.
+pub async fn spawn_replica_with(
+    app: &TestApp,
+    configure: impl FnOnce(&mut ServeSettings, &Path),
+) -> TestApp {
+    let url = app
+        .settings
+        .database_url
+        .clone()
+        .expect("replicas share a PostgreSQL database");
+    spawn_app_in_with(StorePlace::Shared(url), configure).await
+}
+
+pub async fn spawn_app_in_with(
     store: StorePlace,
     configure: impl FnOnce(&mut ServeSettings, &Path),
 ) -> TestApp {
@@ -273,6 +291,15 @@ impl TestApp {
             tokens,
             ..start(store, files, settings).await
         }
+    }
+
+    /// Shuts the server down gracefully and waits until it has stopped.
+    pub async fn stop(self) {
+        self.shutdown.send(()).expect("the server is running");
+        self.server
+            .await
+            .unwrap()
+            .expect("the server stops cleanly");
     }
 
     /// The token named `name` (see [`spawn_app_with_tokens`]).

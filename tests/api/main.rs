@@ -14,6 +14,7 @@ mod retract;
 mod robustness;
 mod runs;
 mod sessions;
+mod shared_runs;
 mod submit;
 mod tls;
 mod transfer;

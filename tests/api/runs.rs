@@ -23,7 +23,7 @@ use crate::helpers::{TestApp, spawn_app};
 const FACTORY: &str = "factory";
 const COMPONENTS: [u32; 4] = [1, 4, 6, 9];
 
-fn runs(app: &TestApp) -> RunsClient<Channel> {
+pub(crate) fn runs(app: &TestApp) -> RunsClient<Channel> {
     RunsClient::new(app.channel.clone())
 }
 
@@ -95,7 +95,7 @@ async fn snapshot(app: &TestApp) -> (u64, PriorTable) {
     (record.version, table)
 }
 
-fn prior(kind: PriorKind, domain: &str, scheme: &str) -> Option<PriorChoice> {
+pub(crate) fn prior(kind: PriorKind, domain: &str, scheme: &str) -> Option<PriorChoice> {
     Some(PriorChoice {
         kind: kind.into(),
         domain: domain.into(),
@@ -104,7 +104,7 @@ fn prior(kind: PriorKind, domain: &str, scheme: &str) -> Option<PriorChoice> {
 }
 
 /// A quick fig2-style run on the fixed factory: the four components given.
-fn quick_spec(prior: Option<PriorChoice>) -> RunSpec {
+pub(crate) fn quick_spec(prior: Option<PriorChoice>) -> RunSpec {
     RunSpec {
         environment: proto::Environment::Fixed.into(),
         task: Some(TaskChoice {
@@ -122,7 +122,7 @@ fn quick_spec(prior: Option<PriorChoice>) -> RunSpec {
 }
 
 /// The library's spec of `quick_spec`, with the service's documented defaults.
-fn quick_library_spec(prior: run::PriorChoice) -> run::RunSpec {
+pub(crate) fn quick_library_spec(prior: run::PriorChoice) -> run::RunSpec {
     run::RunSpec {
         environment: Environment::Fixed,
         task: LibraryTask::Components(COMPONENTS.iter().map(|&c| c as u8 - 1).collect()),
@@ -144,7 +144,7 @@ fn quick_library_spec(prior: run::PriorChoice) -> run::RunSpec {
 
 /// A run long enough to be caught running, yet bounded (at most 10^7
 /// steps) should a failing test leave it running.
-fn long_spec() -> RunSpec {
+pub(crate) fn long_spec() -> RunSpec {
     RunSpec {
         episodes: 50_000,
         repeats: 1,
@@ -153,23 +153,27 @@ fn long_spec() -> RunSpec {
     }
 }
 
-async fn start(app: &TestApp, spec: RunSpec) -> Run {
+pub(crate) async fn start(app: &TestApp, spec: RunSpec) -> Run {
     runs(app).start_run(spec).await.unwrap().into_inner()
 }
 
-async fn get(app: &TestApp, id: &str) -> Run {
+pub(crate) async fn get(app: &TestApp, id: &str) -> Run {
     let request = GetRunRequest { id: id.into() };
     runs(app).get_run(request).await.unwrap().into_inner()
 }
 
-async fn cancel(app: &TestApp, id: &str) -> Run {
+pub(crate) async fn cancel(app: &TestApp, id: &str) -> Run {
     let request = CancelRunRequest { id: id.into() };
     runs(app).cancel_run(request).await.unwrap().into_inner()
 }
 
 /// Watches the run until `stop` holds for an event (or the stream ends);
 /// returns the events seen.
-async fn watch_until(app: &TestApp, id: &str, stop: impl Fn(&RunEvent) -> bool) -> Vec<RunEvent> {
+pub(crate) async fn watch_until(
+    app: &TestApp,
+    id: &str,
+    stop: impl Fn(&RunEvent) -> bool,
+) -> Vec<RunEvent> {
     let request = WatchRunRequest { id: id.into() };
     let mut stream = runs(app).watch_run(request).await.unwrap().into_inner();
     let mut events = Vec::new();
@@ -184,7 +188,7 @@ async fn watch_until(app: &TestApp, id: &str, stop: impl Fn(&RunEvent) -> bool) 
 }
 
 /// Waits for the run to end and returns it.
-async fn finish(app: &TestApp, id: &str) -> Run {
+pub(crate) async fn finish(app: &TestApp, id: &str) -> Run {
     let events = watch_until(app, id, |_| false).await;
     let last = events.last().expect("a final event");
     assert!(
@@ -195,7 +199,10 @@ async fn finish(app: &TestApp, id: &str) -> Run {
 }
 
 /// The library's curve, as (episode, mean bits, std bits) per task.
-fn library_curve(spec: &run::RunSpec, snapshot: Option<&PriorTable>) -> Vec<Vec<(u32, u64, u64)>> {
+pub(crate) fn library_curve(
+    spec: &run::RunSpec,
+    snapshot: Option<&PriorTable>,
+) -> Vec<Vec<(u32, u64, u64)>> {
     let outcome = run::execute(spec, snapshot, |_| ControlFlow::Continue(())).unwrap();
     outcome
         .tasks
@@ -209,7 +216,7 @@ fn library_curve(spec: &run::RunSpec, snapshot: Option<&PriorTable>) -> Vec<Vec<
         .collect()
 }
 
-fn curve(run: &Run) -> Vec<Vec<(u32, u64, u64)>> {
+pub(crate) fn curve(run: &Run) -> Vec<Vec<(u32, u64, u64)>> {
     run.tasks
         .iter()
         .map(|t| {

@@ -4,10 +4,9 @@
 //! domains of its key scheme and its stored prior is snapshotted.
 
 use crate::engine::domain::{ACTION_NAMES, KeyScheme, N_ACTIONS};
-use crate::engine::prior::PriorTable;
 use crate::engine::run::RunError;
-use crate::service::model::{DomainRecord, DomainSpec, RunDefinition, ValidationError};
-use crate::service::store::{PriorStore, StoreError};
+use crate::service::model::{DomainRecord, RunDefinition, ValidationError};
+use crate::service::store::{PriorStore, RunInputs, StoreError};
 
 use super::{RunLimits, RunsError};
 
@@ -21,11 +20,9 @@ const MAX_CURVE_POINTS: usize = 1_000_000;
 
 /// What an admitted run starts with.
 pub(super) struct Admission {
-    /// The stored prior, when the run reads one.
-    pub(super) snapshot: Option<PriorTable>,
+    /// The stored prior it reads and the domain it contributes to.
+    pub(super) inputs: RunInputs,
     pub(super) domain_version: Option<u64>,
-    /// The definition of the domain the run contributes to, if any.
-    pub(super) contribute_to: Option<DomainSpec>,
 }
 
 /// Validates the run, then checks and reads the domains it names. Blocks on
@@ -59,9 +56,11 @@ pub(super) fn admit(
         None => None,
     };
     Ok(Admission {
-        snapshot,
+        inputs: RunInputs {
+            snapshot,
+            contribute_to,
+        },
         domain_version,
-        contribute_to,
     })
 }
 

@@ -25,32 +25,29 @@ impl Runner {
     pub(super) fn execute(&self, run: &LiveRun) {
         let started = Instant::now();
         let store = &*self.inner.records;
+        let holder = self.inner.replica.as_str();
         let RunRecord { id, definition, .. } = run.record();
         let mut failure = None;
-        let outcome = match run.persist(store, |_| {}) {
-            Err(error) => Err(error.to_string()),
-            Ok(()) => {
-                let mut observer = Observer {
-                    records: store,
-                    priors: &*self.inner.priors,
-                    run,
-                    id: &id,
-                    contribute_to: definition
-                        .contribute_to
-                        .as_ref()
-                        .zip(run.contribute_to.as_ref()),
-                    repeats: definition.spec.repeats,
-                    episodes: definition.spec.learner.episodes,
-                    last_event: started,
-                    last_checkpoint: started,
-                    failure: &mut failure,
-                };
-                run::execute(&definition.spec, run.snapshot.as_ref(), |event| {
-                    observer.observe(event)
-                })
-                .map_err(|e| e.to_string())
-            }
+        let mut observer = Observer {
+            records: store,
+            holder,
+            priors: &*self.inner.priors,
+            run,
+            id: &id,
+            contribute_to: definition
+                .contribute_to
+                .as_ref()
+                .zip(run.inputs.contribute_to.as_ref()),
+            repeats: definition.spec.repeats,
+            episodes: definition.spec.learner.episodes,
+            last_event: started,
+            last_checkpoint: started,
+            failure: &mut failure,
         };
+        let outcome = run::execute(&definition.spec, run.inputs.snapshot.as_ref(), |event| {
+            observer.observe(event)
+        })
+        .map_err(|e| e.to_string());
         let error = failure.or_else(|| outcome.as_ref().err().cloned());
         let state = match &outcome {
             _ if error.is_some() => RunState::Failed,
@@ -58,7 +55,7 @@ impl Runner {
             Ok(o) if o.cancelled => RunState::Cancelled,
             _ => RunState::Finished,
         };
-        let ended = run.persist(store, |record| {
+        let ended = run.persist(store, holder, |record| {
             record.state = state;
             record.finished_ms = Some(now_ms());
             record.error = error.unwrap_or_default();
@@ -68,7 +65,14 @@ impl Runner {
             }
         });
         let record = run.record();
-        metrics::run_finished(record.state.as_str());
+        match ended {
+            Ok(true) => metrics::run_finished(record.state.as_str()),
+            Ok(false) => tracing::warn!(
+                id,
+                "run lost: another replica recorded it interrupted after this one's lease expired"
+            ),
+            Err(error) => tracing::error!(id, %error, "cannot record the end of a run"),
+        }
         let seconds = started.elapsed().as_secs_f64();
         tracing::info!(
             target: "action_priors::runs",
@@ -82,9 +86,6 @@ impl Runner {
             error = record.error,
             "run ended"
         );
-        if let Err(error) = ended {
-            tracing::error!(id, %error, "cannot record the end of a run");
-        }
         self.finished(&id);
     }
 }
@@ -92,6 +93,8 @@ impl Runner {
 /// What a run's observer keeps between events.
 struct Observer<'a> {
     records: &'a dyn RunStore,
+    /// This replica, as the run's holder.
+    holder: &'a str,
     priors: &'a dyn PriorStore,
     run: &'a LiveRun,
     id: &'a str,
@@ -152,7 +155,8 @@ impl Observer<'_> {
                     (self.last_event, self.last_checkpoint) = (now, now);
                     return self
                         .run
-                        .persist(self.records, change)
+                        .persist(self.records, self.holder, change)
+                        .map(drop)
                         .map_err(|e| e.to_string());
                 }
                 if publish {
@@ -177,7 +181,8 @@ impl Observer<'_> {
                 }
                 self.last_checkpoint = Instant::now();
                 self.run
-                    .persist(self.records, |_| {})
+                    .persist(self.records, self.holder, |_| {})
+                    .map(drop)
                     .map_err(|e| e.to_string())
             }
         }

@@ -1,5 +1,5 @@
-//! A queued or running run as the runner holds it: its record (the one
-//! copy every change goes through, under its mutex, so that one run's
+//! A run this process executes, as the runner holds it: its record (the
+//! one copy every change goes through, under its mutex, so that one run's
 //! writes reach the store in order), what it was admitted with, its stop
 //! flags and the channel its watchers follow.
 
@@ -9,18 +9,15 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use tokio::sync::watch;
 
-use super::admission::Admission;
-use crate::engine::prior::PriorTable;
-use crate::service::model::{DomainSpec, RunProgress, RunRecord, RunState};
-use crate::service::store::{RunStore, StoreError};
+use crate::service::model::{RunProgress, RunRecord};
+use crate::service::store::{RunInputs, RunStore, StoreError};
 
 pub(super) struct LiveRun {
     record: Mutex<RunRecord>,
-    /// The stored prior, read when the run was started.
-    pub(super) snapshot: Option<PriorTable>,
-    /// The definition of the domain it contributes to, read then too.
-    pub(super) contribute_to: Option<DomainSpec>,
+    /// The stored prior and contributed domain, read when it was started.
+    pub(super) inputs: RunInputs,
     pub(super) cancel: AtomicBool,
+    /// Set for shutdown, and when this process no longer holds the run.
     pub(super) interrupt: AtomicBool,
     events: watch::Sender<RunProgress>,
 }
@@ -30,11 +27,12 @@ pub(super) fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
 }
 
 /// A run id that sorts in creation order (milliseconds, then a counter for
-/// runs created in the same one), unique across restarts.
-pub(super) fn run_id(created_ms: u64) -> String {
+/// runs this process created in the same one), unique across restarts and
+/// replicas (the creating replica's `tag` ends it).
+pub(super) fn run_id(created_ms: u64, tag: &str) -> String {
     static NEXT: AtomicU32 = AtomicU32::new(0);
     format!(
-        "{created_ms:012x}{:08x}",
+        "{created_ms:012x}{:08x}{tag}",
         NEXT.fetch_add(1, Ordering::Relaxed)
     )
 }
@@ -45,20 +43,24 @@ pub(super) fn now_ms() -> u64 {
         .map_or(0, |d| d.as_millis() as u64)
 }
 
+/// Whether a watcher would see a difference (the rate aside, which moves
+/// with the clock).
+pub(super) fn differs(a: &RunProgress, b: &RunProgress) -> bool {
+    a != &RunProgress {
+        steps_per_second: a.steps_per_second,
+        ..b.clone()
+    }
+}
+
 impl LiveRun {
-    pub(super) fn new(record: RunRecord, admission: Admission) -> Self {
+    pub(super) fn new(record: RunRecord, inputs: RunInputs) -> Self {
         LiveRun {
             events: watch::Sender::new(record.progress(now_ms())),
             record: Mutex::new(record),
-            snapshot: admission.snapshot,
-            contribute_to: admission.contribute_to,
+            inputs,
             cancel: AtomicBool::new(false),
             interrupt: AtomicBool::new(false),
         }
-    }
-
-    pub(super) fn id(&self) -> String {
-        lock(&self.record).id.clone()
     }
 
     pub(super) fn record(&self) -> RunRecord {
@@ -84,13 +86,20 @@ impl LiveRun {
         drop(self.apply(change));
     }
 
-    /// Updates, then writes the record under the same lock.
+    /// Updates, then writes the record under the same lock as `holder`.
+    /// False when the store says `holder` holds the run no more: then the
+    /// run is asked to stop, and nothing more of it is written.
     pub(super) fn persist(
         &self,
         store: &dyn RunStore,
+        holder: &str,
         change: impl FnOnce(&mut RunRecord),
-    ) -> Result<(), StoreError> {
-        store.put_run(&self.apply(change))
+    ) -> Result<bool, StoreError> {
+        let held = store.update_run(holder, &self.apply(change))?;
+        if !held {
+            self.interrupt.store(true, Ordering::Relaxed);
+        }
+        Ok(held)
     }
 
     fn apply(&self, change: impl FnOnce(&mut RunRecord)) -> MutexGuard<'_, RunRecord> {
@@ -98,18 +107,5 @@ impl LiveRun {
         change(&mut record);
         self.events.send_replace(record.progress(now_ms()));
         record
-    }
-
-    /// Ends a run that never started.
-    pub(super) fn end_unstarted(
-        &self,
-        store: &dyn RunStore,
-        state: RunState,
-    ) -> Result<(), StoreError> {
-        self.persist(store, |record| {
-            record.state = state;
-            record.queue_position = 0;
-            record.finished_ms = Some(now_ms());
-        })
     }
 }

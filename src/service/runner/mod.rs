@@ -1,41 +1,54 @@
 //! The service's learning runs: admitted (validated, checked against the
-//! domains they name, a stored prior snapshotted), queued FIFO, executed by
-//! [`run::execute`](crate::engine::run::execute) on at most `max_concurrent`
-//! blocking threads, published to watchers through a watch channel per run,
-//! and recorded in the [`RunStore`].
+//! domains they name, a stored prior snapshotted), queued FIFO in the
+//! [`RunStore`], claimed by a replica with room in its pool of
+//! `max_concurrent` blocking threads, executed by
+//! [`run::execute`](crate::engine::run::execute) under a lease the replica
+//! renews, and published to watchers.
 //!
-//! By concern: [`admission`] validates and snapshots, [`queue`] holds the
-//! waiting and live runs and hands out places in the [`pool`], [`live`] is a
-//! run's record and stop flags (every change under its mutex, so one run's
-//! writes reach the store in order), [`execute`] drives a run and writes its
-//! record, [`contribution`] is what a run submits. Cancellation and shutdown
-//! set flags that the run's observer checks after every episode.
+//! One code path for both stores: sled keeps the queue in this process,
+//! PostgreSQL in the database, where every replica claims from it. By
+//! concern: [`admission`] validates and snapshots, [`live`] is a run this
+//! process executes (its record, stop flags and watch channel; every
+//! change under its mutex, so one run's writes reach the store in order),
+//! [`pool`] the threads, [`execute`] drives a run and writes its record,
+//! [`contribution`] is what a run submits, [`rounds`] the periodic round
+//! (renew leases, learn of cancellations, claim, end expired leases) and
+//! [`follow`] how a run executed elsewhere is watched (by polling the
+//! store). Cancellation and shutdown set flags that the run's observer
+//! checks after every episode.
 
 mod admission;
 mod contribution;
 mod execute;
+mod follow;
 mod live;
 mod pool;
-mod queue;
+mod rounds;
 
 use std::collections::HashMap;
 use std::sync::atomic::Ordering;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::Duration;
 
 use tokio::sync::watch;
 
 use crate::service::config::ServeSettings;
+use crate::service::metrics;
 use crate::service::model::{RunDefinition, RunProgress, RunRecord, RunState, ValidationError};
-use crate::service::store::{PriorStore, RunStore, StoreError};
+use crate::service::store::{Enqueued, PriorStore, RunStore, StoreError};
 use live::{LiveRun, lock, now_ms, run_id};
 use pool::Pool;
-use queue::Queue;
 
 #[derive(Clone, Copy, Debug)]
 pub struct RunLimits {
+    /// Runs this process executes at once.
     pub max_concurrent: usize,
     /// The largest `RunSpec::step_budget` accepted.
     pub max_steps: u64,
+    /// How long a lease on a run lasts unrenewed.
+    pub lease: Duration,
+    /// The interval of the runner's rounds and of reads of a followed run.
+    pub poll: Duration,
 }
 
 impl RunLimits {
@@ -43,6 +56,8 @@ impl RunLimits {
         RunLimits {
             max_concurrent: settings.max_concurrent_runs.get(),
             max_steps: settings.max_run_steps,
+            lease: Duration::from_secs(settings.run_lease_secs),
+            poll: Duration::from_millis(settings.run_poll_ms),
         }
     }
 }
@@ -84,37 +99,59 @@ struct Inner {
     priors: Arc<dyn PriorStore>,
     records: Arc<dyn RunStore>,
     limits: RunLimits,
-    queue: Mutex<Queue>,
+    /// This process as the holder of the runs it executes: random, logged
+    /// at start-up.
+    replica: String,
+    local: Mutex<Local>,
+    /// Wakes the rounds (waiting on `local`) when the runner stops.
+    wake: Condvar,
+    /// Serialises claims, so that the pool never takes more than its room.
+    claiming: Mutex<()>,
+    /// Bumped by every change this process makes, waking its followers.
+    changes: watch::Sender<u64>,
+}
+
+/// What this process holds.
+#[derive(Default)]
+struct Local {
+    /// The runs it executes.
+    live: HashMap<String, Arc<LiveRun>>,
+    stopping: bool,
 }
 
 impl Runner {
-    /// The runs of `records`, after marking those a previous server left
-    /// queued or running as interrupted. Must be called within a tokio
-    /// runtime, on which runs are then executed.
+    /// The runs of `records`. Must be called within a tokio runtime, on
+    /// which runs are then executed once [`serve`](Self::serve) is called.
     pub fn new(
         priors: Arc<dyn PriorStore>,
         records: Arc<dyn RunStore>,
         limits: RunLimits,
-    ) -> Result<Runner, StoreError> {
-        let mut stored = records.list_runs()?;
-        for record in &mut stored {
-            if !record.state.is_final() {
-                record.state = RunState::Interrupted;
-                record.queue_position = 0;
-                record.finished_ms = Some(now_ms());
-                records.put_run(record)?;
-                tracing::warn!(id = record.id, "run interrupted by a server stop");
-            }
-        }
-        Ok(Runner {
+    ) -> Runner {
+        Runner {
             inner: Arc::new(Inner {
                 priors,
                 records,
                 limits,
-                queue: Mutex::new(Queue::recovered(&stored)),
+                replica: format!("{:016x}", rand::random::<u64>()),
+                local: Mutex::default(),
+                wake: Condvar::new(),
+                claiming: Mutex::new(()),
+                changes: watch::Sender::new(0),
             }),
             pool: Pool::current(),
-        })
+        }
+    }
+
+    /// This process's replica id, the holder of the runs it executes.
+    pub fn replica(&self) -> &str {
+        &self.inner.replica
+    }
+
+    /// Starts the rounds: from now on this process claims queued runs and
+    /// ends those whose lease expired, until [`interrupt_all`](Self::interrupt_all).
+    pub fn serve(&self) {
+        let runner = self.clone();
+        self.pool.spawn(move || runner.rounds());
     }
 
     /// Admits a run and queues it (starting it if the pool has room).
@@ -127,29 +164,16 @@ impl Runner {
     ) -> Result<RunRecord, RunsError> {
         let inner = &self.inner;
         let admission = admission::admit(&definition, &request_id, &inner.limits, &*inner.priors)?;
-
-        let mut queue = lock(&inner.queue);
-        if queue.stopping() {
+        if lock(&inner.local).stopping {
             return Err(RunsError::ShuttingDown);
-        }
-        if let Some(id) = queue.run_of_request(&request_id) {
-            let earlier = match queue.live(id) {
-                Some(run) => run.record(),
-                None => inner.records.get_run(id)?,
-            };
-            return if earlier.definition == definition {
-                Ok(earlier)
-            } else {
-                Err(RunsError::RequestConflict(request_id))
-            };
         }
         let created_ms = now_ms();
         let record = RunRecord {
-            id: run_id(created_ms),
+            id: run_id(created_ms, &inner.replica[..8]),
             request_id,
             definition,
             state: RunState::Queued,
-            queue_position: queue.next_position(),
+            queue_position: 0,
             tasks: Vec::new(),
             domain_version: admission.domain_version,
             created_ms,
@@ -158,83 +182,84 @@ impl Runner {
             steps: 0,
             error: String::new(),
         };
-        inner.records.put_run(&record)?;
-        let run = Arc::new(LiveRun::new(record, admission));
-        if queue.add(run.clone(), inner.limits.max_concurrent) {
-            self.launch(run.clone());
+        if let Enqueued::Existing(earlier) = inner.records.enqueue(&record, &admission.inputs)? {
+            return if earlier.definition == record.definition {
+                Ok(self.local_record(&earlier.id).unwrap_or(earlier))
+            } else {
+                Err(RunsError::RequestConflict(record.request_id))
+            };
         }
-        queue.publish();
-        Ok(run.record())
+        self.claim();
+        self.changed();
+        self.get(&record.id)
     }
 
     /// The run as it stands. Blocks on the store.
     pub fn get(&self, id: &str) -> Result<RunRecord, RunsError> {
-        let live = lock(&self.inner.queue).live(id);
-        match live {
-            Some(run) => Ok(run.record()),
+        match self.local_record(id) {
+            Some(record) => Ok(record),
             None => Ok(self.inner.records.get_run(id)?),
         }
     }
 
     /// Every run, oldest first. Blocks on the store.
     pub fn list(&self) -> Result<Vec<RunRecord>, RunsError> {
-        let live = lock(&self.inner.queue).live_records();
-        let mut runs: HashMap<String, RunRecord> = self
-            .inner
-            .records
-            .list_runs()?
-            .into_iter()
-            .map(|record| (record.id.clone(), record))
-            .collect();
-        runs.extend(live.into_iter().map(|record| (record.id.clone(), record)));
-        let mut runs: Vec<RunRecord> = runs.into_values().collect();
-        runs.sort_by(|a, b| (a.created_ms, &a.id).cmp(&(b.created_ms, &b.id)));
+        let mut runs = self.inner.records.list_runs()?;
+        let local = lock(&self.inner.local);
+        for record in &mut runs {
+            if let Some(run) = local.live.get(&record.id) {
+                *record = run.record();
+            }
+        }
         Ok(runs)
     }
 
-    /// Follows a run. Blocks on the store.
+    /// Follows a run, wherever it executes. Blocks on the store.
     pub fn watch(&self, id: &str) -> Result<Watch, RunsError> {
-        let live = lock(&self.inner.queue).live(id);
-        Ok(match live {
-            Some(run) => Watch::Live(run.subscribe()),
-            None => Watch::Ended(self.inner.records.get_run(id)?.progress(now_ms())),
+        if let Some(run) = self.local(id) {
+            return Ok(Watch::Live(run.subscribe()));
+        }
+        let record = self.inner.records.get_run(id)?;
+        Ok(if record.state.is_final() {
+            Watch::Ended(record.progress(now_ms()))
+        } else {
+            Watch::Live(self.follow(record))
         })
     }
 
     /// Cancels a run: a queued one ends at once, a running one after its
-    /// current episode (wait on the receiver returned). A run that has ended
-    /// is left as it is. Blocks on the store.
+    /// current episode (wait on the receiver returned), on whichever
+    /// replica executes it. A run that has ended is left as it is. Blocks
+    /// on the store.
     pub fn cancel(&self, id: &str) -> Result<Option<watch::Receiver<RunProgress>>, RunsError> {
-        let mut queue = lock(&self.inner.queue);
-        let Some(run) = queue.live(id) else {
-            drop(queue);
-            self.inner.records.get_run(id)?;
-            return Ok(None);
-        };
-        if queue.withdraw(&run) {
-            queue.publish();
-            run.end_unstarted(&*self.inner.records, RunState::Cancelled)?;
-            return Ok(None);
+        let record = self.inner.records.cancel_run(id)?;
+        if let Some(run) = self.local(id) {
+            run.cancel.store(true, Ordering::Relaxed);
+            return Ok(Some(run.subscribe()));
         }
-        run.cancel.store(true, Ordering::Relaxed);
-        Ok(Some(run.subscribe()))
+        if record.state == RunState::Running {
+            return Ok(Some(self.follow(record)));
+        }
+        self.changed();
+        Ok(None)
     }
 
-    /// Stops everything for shutdown: queued runs end interrupted at once,
-    /// running ones after their current episode; nothing starts any more.
-    /// Blocks on the store.
+    /// Stops everything for shutdown: running runs end interrupted after
+    /// their current episode, queued ones that no other process will run
+    /// at once; nothing is claimed any more. Blocks on the store.
     pub fn interrupt_all(&self) {
-        let mut queue = lock(&self.inner.queue);
-        let (waiting, running) = queue.stop();
-        for run in waiting {
-            if let Err(error) = run.end_unstarted(&*self.inner.records, RunState::Interrupted) {
-                tracing::error!(id = run.id(), %error, "cannot record an interrupted run");
+        {
+            let mut local = lock(&self.inner.local);
+            local.stopping = true;
+            for run in local.live.values() {
+                run.interrupt.store(true, Ordering::Relaxed);
             }
         }
-        for run in running {
-            run.interrupt.store(true, Ordering::Relaxed);
+        self.inner.wake.notify_all();
+        if let Err(error) = self.inner.records.abandon_queued() {
+            tracing::error!(%error, "cannot record the queued runs interrupted");
         }
-        queue.publish();
+        self.changed();
     }
 
     /// Resolves when no run is executing any more (after [`interrupt_all`](Self::interrupt_all)).
@@ -242,98 +267,67 @@ impl Runner {
         self.pool.idle().await;
     }
 
-    /// Starts a run that claimed a place on a thread of the pool (which
-    /// records it).
-    fn launch(&self, run: Arc<LiveRun>) {
-        // Made durable by the run's thread.
-        run.update(|record| {
-            record.state = RunState::Running;
-            record.queue_position = 0;
-            record.started_ms = Some(now_ms());
-        });
-        let runner = self.clone();
-        self.pool.spawn(move || runner.execute(&run));
+    fn local(&self, id: &str) -> Option<Arc<LiveRun>> {
+        lock(&self.inner.local).live.get(id).cloned()
     }
 
-    /// Frees the run's place in the pool for the next queued run.
+    fn local_record(&self, id: &str) -> Option<RunRecord> {
+        self.local(id).map(|run| run.record())
+    }
+
+    /// Tells this process's followers that something changed.
+    fn changed(&self) {
+        self.inner.changes.send_modify(|n| *n = n.wrapping_add(1));
+    }
+
+    /// Claims as many queued runs as the pool has room for and starts them.
+    fn claim(&self) {
+        let inner = &self.inner;
+        let _claiming = lock(&inner.claiming);
+        let room = {
+            let local = lock(&inner.local);
+            if local.stopping {
+                return;
+            }
+            inner.limits.max_concurrent.saturating_sub(local.live.len())
+        };
+        if room == 0 {
+            return;
+        }
+        let claimed = match inner
+            .records
+            .claim(&inner.replica, room, inner.limits.lease)
+        {
+            Ok(claimed) => claimed,
+            Err(error) => {
+                tracing::warn!(%error, "cannot claim queued runs");
+                return;
+            }
+        };
+        if claimed.is_empty() {
+            return;
+        }
+        let mut local = lock(&inner.local);
+        for claimed in claimed {
+            let run = Arc::new(LiveRun::new(claimed.record, claimed.inputs));
+            // Claimed while stopping: it ends at its first episode.
+            if local.stopping {
+                run.interrupt.store(true, Ordering::Relaxed);
+            }
+            local.live.insert(run.record().id, run.clone());
+            let runner = self.clone();
+            self.pool.spawn(move || runner.execute(&run));
+        }
+        metrics::runs_running(local.live.len());
+        self.changed();
+    }
+
+    /// Frees the place of a run that ended for the next queued run.
     fn finished(&self, id: &str) {
-        let mut queue = lock(&self.inner.queue);
-        if let Some(next) = queue.finish(id) {
-            self.launch(next);
-        }
-        queue.publish();
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::engine::domain::KeyScheme;
-    use crate::engine::learner::LearnerConfig;
-    use crate::engine::run::{Accumulate, Environment, PriorChoice, RunSpec, TaskChoice};
-    use crate::service::store::SledStore;
-
-    fn record(id: &str, state: RunState) -> RunRecord {
-        let spec = RunSpec {
-            environment: Environment::Fixed,
-            task: TaskChoice::Random { size: 1 },
-            prior: PriorChoice::Uniform,
-            accumulate_scheme: KeyScheme::State,
-            hand_weight: 1.0,
-            pseudocount: 1.0,
-            repeats: 1,
-            tasks: 1,
-            lifelong: false,
-            accumulate: Accumulate::Solved,
-            learner: LearnerConfig::paper(3),
-            seed: 0,
-        };
-        RunRecord {
-            id: id.into(),
-            request_id: format!("request-{id}"),
-            definition: RunDefinition {
-                spec,
-                prior_domain: None,
-                contribute_to: None,
-            },
-            state,
-            queue_position: 0,
-            tasks: Vec::new(),
-            domain_version: None,
-            created_ms: 1,
-            started_ms: None,
-            finished_ms: None,
-            steps: 0,
-            error: String::new(),
-        }
-    }
-
-    #[tokio::test]
-    async fn runs_a_crashed_server_left_queued_or_running_are_interrupted_at_start() {
-        let store = Arc::new(SledStore::temporary().unwrap());
-        for (id, state) in [
-            ("queued", RunState::Queued),
-            ("running", RunState::Running),
-            ("finished", RunState::Finished),
-        ] {
-            store.put_run(&record(id, state)).unwrap();
-        }
-        let limits = RunLimits {
-            max_concurrent: 1,
-            max_steps: u64::MAX,
-        };
-        let runner = Runner::new(store.clone(), store, limits).unwrap();
-
-        let state = |id: &str| runner.get(id).unwrap().state;
-        assert_eq!(state("queued"), RunState::Interrupted);
-        assert_eq!(state("running"), RunState::Interrupted);
-        assert_eq!(state("finished"), RunState::Finished);
-        let retried = runner
-            .start(
-                record("other", RunState::Queued).definition,
-                "request-running".into(),
-            )
-            .unwrap();
-        assert_eq!(retried.id, "running");
+        lock(&self.inner.local).live.remove(id);
+        self.inner.wake.notify_all();
+        self.claim();
+        metrics::runs_running(lock(&self.inner.local).live.len());
+        self.changed();
     }
 }

@@ -1,6 +1,7 @@
-//! The blocking threads runs execute on, counted so that shutdown can wait
-//! for the last one.
+//! The blocking threads runs (and the runner's rounds) execute on, counted
+//! so that shutdown can wait for the last one.
 
+use std::future::Future;
 use std::sync::Arc;
 
 use tokio::runtime::Handle;
@@ -31,6 +32,12 @@ impl Pool {
             work();
             active.send_modify(|n| *n -= 1);
         });
+    }
+
+    /// Runs `task` on the runtime (not counted: it must end by itself when
+    /// the runner stops).
+    pub(super) fn spawn_task(&self, task: impl Future<Output = ()> + Send + 'static) {
+        self.handle.spawn(task);
     }
 
     /// Resolves when no thread is active.

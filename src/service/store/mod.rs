@@ -9,17 +9,18 @@ use std::sync::Arc;
 
 use crate::engine::prior::{Key, MAX_EVIDENCE, PriorTable};
 use crate::service::model::{
-    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, RunRecord,
-    SubmitOutcome,
+    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
 };
 
 mod aggregate;
 pub mod backup;
 pub mod postgres;
+pub mod runs;
 pub mod sled_store;
 
 pub use backup::{Backup, BackupFileError, BackupSummary};
 pub use postgres::PgStore;
+pub use runs::{Claimed, Enqueued, Renewal, RunInputs, RunStore};
 pub use sled_store::SledStore;
 
 /// The store a server (or `restore`) opens.
@@ -165,16 +166,6 @@ pub trait PriorStore: Send + Sync + 'static {
     fn stats(&self) -> Result<StoreStats, StoreError>;
     /// Makes everything acknowledged durable (used at shutdown).
     fn flush(&self) -> Result<(), StoreError>;
-}
-
-/// The records of learning runs, kept apart from the priors. Synchronous
-/// like [`PriorStore`]; every write is durable before it returns.
-pub trait RunStore: Send + Sync + 'static {
-    /// Writes the run's record, replacing any earlier one of its id.
-    fn put_run(&self, record: &RunRecord) -> Result<(), StoreError>;
-    fn get_run(&self, id: &str) -> Result<RunRecord, StoreError>;
-    /// Every run's record, in no particular order.
-    fn list_runs(&self) -> Result<Vec<RunRecord>, StoreError>;
 }
 
 #[cfg(test)]

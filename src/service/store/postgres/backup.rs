@@ -9,7 +9,7 @@ use sqlx::{PgPool, Row};
 
 use super::{PgStore, corrupt, domain_row, encoded, insert_domain, policy_row, upsert_evidence};
 use crate::engine::prior::Key;
-use crate::service::model::DomainName;
+use crate::service::model::{DomainName, RunRecord};
 use crate::service::store::StoreError;
 use crate::service::store::backup::{self, Backup, BackupFileError, BackupSummary, Snapshot, Tree};
 use crate::service::store::sled_store::codec::{
@@ -92,7 +92,8 @@ struct Restored {
     domains: Vec<crate::service::model::DomainRecord>,
     /// Per domain, by seq.
     policies: HashMap<DomainName, BTreeMap<u64, RestoredPolicy>>,
-    runs: Vec<(String, String)>,
+    /// Each run's record and its JSON, in key (creation) order.
+    runs: Vec<(RunRecord, String)>,
 }
 
 /// A policy's record and, if it is counted, its contributions.
@@ -141,7 +142,7 @@ fn sort(snapshot: Snapshot<sled::IVec>) -> Result<Restored, StoreError> {
                     let record = codec::decode_run(&value)?;
                     let json =
                         String::from_utf8(value.to_vec()).map_err(|e| corrupt("run record", e))?;
-                    restored.runs.push((record.id, json));
+                    restored.runs.push((record, json));
                 }
                 _ => return Err(corrupt("backup", "a record of an unknown kind")),
             }
@@ -223,12 +224,7 @@ async fn install(pool: PgPool, restored: Restored) -> Result<(), StoreError> {
             format!("policies of unknown domain {name}"),
         ));
     }
-    let (ids, records): (Vec<String>, Vec<String>) = restored.runs.into_iter().unzip();
-    sqlx::query("INSERT INTO runs (id, record) SELECT id, record::json FROM unnest($1::text[], $2::text[]) AS r(id, record)")
-        .bind(ids)
-        .bind(records)
-        .execute(&mut *tx)
-        .await?;
+    super::runs::restore_runs(&mut tx, restored.runs).await?;
     tx.commit().await?;
     Ok(())
 }

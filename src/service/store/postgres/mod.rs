@@ -22,6 +22,7 @@
 mod backup;
 mod reads;
 mod rows;
+mod runs;
 mod schema;
 
 use reads::{get_counts, list_policies, read_snapshot, snapshot};
@@ -41,11 +42,10 @@ pub use schema::SCHEMA_VERSION;
 use super::aggregate::{Aggregate, check_weight};
 use super::sled_store::codec::{self, PolicyRecord};
 use super::sled_store::contributions::{self, ContributionsWriter};
-use super::{PriorStore, RunStore, StoreError, StoreStats, check_evidence};
+use super::{PriorStore, StoreError, StoreStats, check_evidence};
 use crate::engine::prior::{Key, KeyKind, PriorTable, Pseudocount};
 use crate::service::model::{
-    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, RunRecord,
-    SubmitOutcome,
+    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
 };
 
 /// Connections each process keeps open at most.
@@ -424,48 +424,5 @@ impl PriorStore for PgStore {
     /// Every call commits before it returns: nothing is left to flush.
     fn flush(&self) -> Result<(), StoreError> {
         Ok(())
-    }
-}
-
-impl RunStore for PgStore {
-    fn put_run(&self, record: &RunRecord) -> Result<(), StoreError> {
-        let id = record.id.clone();
-        let json =
-            String::from_utf8(codec::encode_run(record)?).map_err(|e| corrupt("run record", e))?;
-        self.run(|pool| async move {
-            sqlx::query(
-                "INSERT INTO runs (id, record) VALUES ($1, $2::json) \
-                 ON CONFLICT (id) DO UPDATE SET record = EXCLUDED.record",
-            )
-            .bind(id)
-            .bind(json)
-            .execute(&pool)
-            .await?;
-            Ok(())
-        })
-    }
-
-    fn get_run(&self, id: &str) -> Result<RunRecord, StoreError> {
-        let id = id.to_owned();
-        self.run(|pool| async move {
-            let json: Option<String> =
-                sqlx::query_scalar("SELECT record::text FROM runs WHERE id = $1")
-                    .bind(&id)
-                    .fetch_optional(&pool)
-                    .await?;
-            codec::decode_run(json.ok_or(StoreError::RunNotFound(id))?.as_bytes())
-        })
-    }
-
-    fn list_runs(&self) -> Result<Vec<RunRecord>, StoreError> {
-        self.run(|pool| async move {
-            let records: Vec<String> = sqlx::query_scalar("SELECT record::text FROM runs")
-                .fetch_all(&pool)
-                .await?;
-            records
-                .iter()
-                .map(|json| codec::decode_run(json.as_bytes()))
-                .collect()
-        })
     }
 }

@@ -12,11 +12,18 @@ use sqlx::migrate::{MigrateError, Migration, MigrationSource, MigrationType, Mig
 use crate::service::store::StoreError;
 
 /// (version, description, SQL), in order.
-const MIGRATIONS: [(i64, &str, &str); 1] = [(
-    1,
-    "initial",
-    include_str!("../../../../migrations/postgres/0001_initial.sql"),
-)];
+const MIGRATIONS: [(i64, &str, &str); 2] = [
+    (
+        1,
+        "initial",
+        include_str!("../../../../migrations/postgres/0001_initial.sql"),
+    ),
+    (
+        2,
+        "run queue",
+        include_str!("../../../../migrations/postgres/0002_run_queue.sql"),
+    ),
+];
 
 /// The newest schema this build knows.
 pub const SCHEMA_VERSION: u32 = MIGRATIONS.len() as u32;

@@ -198,6 +198,11 @@ impl<'a> Reader<'a> {
         (0..count).map(|_| self.string()).collect()
     }
 
+    /// Whatever remains.
+    pub(crate) fn rest_bytes(&mut self) -> &'a [u8] {
+        std::mem::take(&mut self.bytes)
+    }
+
     /// Whatever remains, as UTF-8.
     pub(crate) fn rest_string(&mut self) -> Result<String, StoreError> {
         let bytes = std::mem::take(&mut self.bytes);

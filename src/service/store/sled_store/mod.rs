@@ -21,6 +21,7 @@ mod backup;
 pub(in crate::service::store) mod codec;
 pub(in crate::service::store) mod contributions;
 mod layout;
+mod runs;
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -34,11 +35,10 @@ use contributions::{Contributions, ContributionsWriter, Evidence};
 pub use layout::LAYOUT_VERSION;
 
 use super::aggregate::{Aggregate, check_weight};
-use super::{PriorStore, RunStore, StoreError, StoreStats, check_evidence};
+use super::{PriorStore, StoreError, StoreStats, check_evidence};
 use crate::engine::prior::{Key, PriorTable, Pseudocount};
 use crate::service::model::{
-    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, RunRecord,
-    SubmitOutcome,
+    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
 };
 
 impl From<sled::Error> for StoreError {
@@ -90,6 +90,8 @@ pub struct SledStore {
     /// other lock), exclusively by a backup while it gathers the records.
     /// Every new write path must take it, or backups may tear.
     write_gate: RwLock<()>,
+    /// The learning runs' queue (`runs.rs`).
+    runs: Mutex<runs::Queue>,
 }
 
 // Writers change the state only by whole assignments in `install`, so a
@@ -131,6 +133,7 @@ impl SledStore {
             domains.insert(name, Arc::new(domain));
         }
         Ok(SledStore {
+            runs: Mutex::new(runs::Queue::recover(&db)?),
             db,
             domains: RwLock::new(domains),
             write_gate: RwLock::default(),
@@ -510,30 +513,5 @@ impl PriorStore for SledStore {
     fn flush(&self) -> Result<(), StoreError> {
         self.db.flush()?;
         Ok(())
-    }
-}
-
-impl RunStore for SledStore {
-    fn put_run(&self, record: &RunRecord) -> Result<(), StoreError> {
-        let _writing = self.writing();
-        self.db
-            .insert(codec::run_key(&record.id), codec::encode_run(record)?)?;
-        self.flush()
-    }
-
-    fn get_run(&self, id: &str) -> Result<RunRecord, StoreError> {
-        let bytes = self
-            .db
-            .get(codec::run_key(id))?
-            .ok_or_else(|| StoreError::RunNotFound(id.to_owned()))?;
-        codec::decode_run(&bytes)
-    }
-
-    fn list_runs(&self) -> Result<Vec<RunRecord>, StoreError> {
-        self.db
-            .scan_prefix([codec::RUN])
-            .values()
-            .map(|bytes| codec::decode_run(&bytes?))
-            .collect()
     }
 }
