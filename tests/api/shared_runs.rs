@@ -38,6 +38,16 @@ async fn replicas() -> (TestApp, TestApp) {
     (a, b)
 }
 
+/// A run that lasts a minute or more: what another replica sees of it
+/// comes from checkpoints, seconds apart, and `long_spec` may be over by
+/// then. Bounded all the same (5 x 10^8 steps).
+fn longer_spec() -> RunSpec {
+    RunSpec {
+        repeats: 50,
+        ..long_spec()
+    }
+}
+
 fn uniform() -> RunSpec {
     quick_spec(prior(PriorKind::Uniform, "", ""))
 }
@@ -64,7 +74,7 @@ async fn a_run_started_on_one_replica_is_watched_to_its_end_and_cancelled_from_a
         let expected = library_curve(&quick_library_spec(run::PriorChoice::Uniform), None);
         assert_eq!(curve(&on_b), expected);
 
-        let long = start(&a, long_spec()).await;
+        let long = start(&a, longer_spec()).await;
         let watched = watch_until(&b, &long.id, |e| e.episode >= 1);
         timeout(BOUND, watched).await.unwrap();
         let cancelled = timeout(BOUND, cancel(&b, &long.id)).await.unwrap();
@@ -113,7 +123,7 @@ async fn a_request_id_retried_on_two_replicas_at_once_makes_one_run() {
 async fn a_run_queued_on_a_full_replica_is_executed_by_one_with_room() {
     on_postgres(async {
         let (a, b) = replicas().await;
-        let long = start(&a, long_spec()).await;
+        let long = start(&a, longer_spec()).await;
         let queued = start(&a, uniform()).await;
         assert_eq!(long.state(), RunState::Running);
         assert_ne!(queued.state(), RunState::Finished);
@@ -131,17 +141,18 @@ async fn a_run_queued_on_a_full_replica_is_executed_by_one_with_room() {
 async fn a_replica_stopping_interrupts_its_own_runs_and_leaves_the_queued_ones_to_the_others() {
     on_postgres(async {
         let (a, b) = replicas().await;
-        let on_a = start(&a, long_spec()).await;
-        let on_b = start(&b, long_spec()).await;
-        let queued = start(&a, uniform()).await;
+        let on_a = start(&a, longer_spec()).await;
+        let on_b = start(&b, longer_spec()).await;
+        let queued = start(&b, uniform()).await;
         assert_eq!(queued.state(), RunState::Queued);
 
-        a.stop().await;
+        // b, not a: a's server owns the database.
+        b.stop().await;
 
-        assert_eq!(get(&b, &on_a.id).await.state(), RunState::Interrupted);
-        assert_eq!(get(&b, &queued.id).await.state(), RunState::Queued);
-        cancel(&b, &on_b.id).await;
-        let done = timeout(BOUND, finish(&b, &queued.id)).await.unwrap();
+        assert_eq!(get(&a, &on_b.id).await.state(), RunState::Interrupted);
+        assert_eq!(get(&a, &queued.id).await.state(), RunState::Queued);
+        cancel(&a, &on_a.id).await;
+        let done = timeout(BOUND, finish(&a, &queued.id)).await.unwrap();
         assert_eq!(done.state(), RunState::Finished);
     })
     .await
@@ -158,7 +169,7 @@ async fn a_run_whose_replica_stopped_renewing_its_lease_is_reported_interrupted_
         })
         .await;
         let b = spawn_replica_with(&a, quick_rounds).await;
-        let run = start(&a, long_spec()).await;
+        let run = start(&a, longer_spec()).await;
         assert_eq!(run.state(), RunState::Running);
 
         let events = timeout(BOUND, watch_until(&b, &run.id, |_| false))

@@ -7,6 +7,7 @@ mod harness;
 mod kills;
 mod reads;
 mod retries;
+mod runs;
 
 // Each test crate uses part of the support modules.
 #[allow(dead_code)]

@@ -27,7 +27,7 @@ mod rounds;
 
 use std::collections::HashMap;
 use std::sync::atomic::Ordering;
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use tokio::sync::watch;
@@ -103,8 +103,6 @@ struct Inner {
     /// at start-up.
     replica: String,
     local: Mutex<Local>,
-    /// Wakes the rounds (waiting on `local`) when the runner stops.
-    wake: Condvar,
     /// Serialises claims, so that the pool never takes more than its room.
     claiming: Mutex<()>,
     /// Bumped by every change this process makes, waking its followers.
@@ -134,7 +132,6 @@ impl Runner {
                 limits,
                 replica: format!("{:016x}", rand::random::<u64>()),
                 local: Mutex::default(),
-                wake: Condvar::new(),
                 claiming: Mutex::new(()),
                 changes: watch::Sender::new(0),
             }),
@@ -150,8 +147,7 @@ impl Runner {
     /// Starts the rounds: from now on this process claims queued runs and
     /// ends those whose lease expired, until [`interrupt_all`](Self::interrupt_all).
     pub fn serve(&self) {
-        let runner = self.clone();
-        self.pool.spawn(move || runner.rounds());
+        self.pool.spawn_counted(self.clone().rounds());
     }
 
     /// Admits a run and queues it (starting it if the pool has room).
@@ -255,7 +251,6 @@ impl Runner {
                 run.interrupt.store(true, Ordering::Relaxed);
             }
         }
-        self.inner.wake.notify_all();
         if let Err(error) = self.inner.records.abandon_queued() {
             tracing::error!(%error, "cannot record the queued runs interrupted");
         }
@@ -325,7 +320,6 @@ impl Runner {
     /// Frees the place of a run that ended for the next queued run.
     fn finished(&self, id: &str) {
         lock(&self.inner.local).live.remove(id);
-        self.inner.wake.notify_all();
         self.claim();
         metrics::runs_running(lock(&self.inner.local).live.len());
         self.changed();

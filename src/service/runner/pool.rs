@@ -1,4 +1,4 @@
-//! The blocking threads runs (and the runner's rounds) execute on, counted
+//! The blocking threads runs execute on, and the runner's rounds, counted
 //! so that shutdown can wait for the last one.
 
 use std::future::Future;
@@ -40,7 +40,17 @@ impl Pool {
         self.handle.spawn(task);
     }
 
-    /// Resolves when no thread is active.
+    /// Runs `task` on the runtime, counted as active until it ends.
+    pub(super) fn spawn_counted(&self, task: impl Future<Output = ()> + Send + 'static) {
+        self.active.send_modify(|n| *n += 1);
+        let active = self.active.clone();
+        self.handle.spawn(async move {
+            task.await;
+            active.send_modify(|n| *n -= 1);
+        });
+    }
+
+    /// Resolves when no thread (or counted task) is active.
     pub(super) async fn idle(&self) {
         // The sender lives in `self`, so waiting cannot fail.
         let _ = self.active.subscribe().wait_for(|&n| n == 0).await;

@@ -1,31 +1,44 @@
-//! The runner's round, every poll interval on a thread of the pool until
+//! The runner's round, every poll interval on a task of the pool until
 //! the runner stops and its last run has ended: end the runs whose lease
 //! expired (their replica died or lost the database), renew this
 //! process's leases and learn which of its runs were cancelled elsewhere,
 //! claim queued runs while the pool has room, and report the queue.
 
-use std::sync::PoisonError;
 use std::sync::atomic::Ordering;
+
+use tokio::time::Instant;
 
 use super::Runner;
 use super::live::lock;
 use crate::service::metrics;
 
 impl Runner {
-    /// Runs rounds until stopped with nothing left executing.
-    pub(super) fn rounds(&self) {
-        let inner = &self.inner;
+    /// Runs rounds until stopped with nothing left executing. A task, not
+    /// a thread: a runtime dropped without a shutdown drops it too.
+    pub(super) async fn rounds(self) {
+        let mut changes = self.inner.changes.subscribe();
+        let mut next = Instant::now();
         loop {
-            self.round();
-            let local = lock(&inner.local);
-            let (local, _) = inner
-                .wake
-                .wait_timeout_while(local, inner.limits.poll, |local| {
-                    !(local.stopping && local.live.is_empty())
-                })
-                .unwrap_or_else(PoisonError::into_inner);
-            if local.stopping && local.live.is_empty() {
-                return;
+            {
+                let local = lock(&self.inner.local);
+                if local.stopping && local.live.is_empty() {
+                    return;
+                }
+            }
+            if Instant::now() >= next {
+                let runner = self.clone();
+                if tokio::task::spawn_blocking(move || runner.round())
+                    .await
+                    .is_err()
+                {
+                    return;
+                }
+                next = Instant::now() + self.inner.limits.poll;
+            }
+            // Woken early by changes, to see the stop.
+            tokio::select! {
+                () = tokio::time::sleep_until(next) => {}
+                _ = changes.changed() => {}
             }
         }
     }
