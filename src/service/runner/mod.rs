@@ -180,7 +180,7 @@ impl Runner {
         };
         if let Enqueued::Existing(earlier) = inner.records.enqueue(&record, &admission.inputs)? {
             return if earlier.definition == record.definition {
-                Ok(self.local_record(&earlier.id).unwrap_or(earlier))
+                Ok(self.local_record(&earlier.id).unwrap_or(*earlier))
             } else {
                 Err(RunsError::RequestConflict(record.request_id))
             };

@@ -30,7 +30,7 @@ pub enum Enqueued {
     /// The run was queued.
     New,
     /// A run of the same request id exists (nothing was queued): that one.
-    Existing(RunRecord),
+    Existing(Box<RunRecord>),
 }
 
 /// A run claimed for execution: its record (running, started) and inputs.
@@ -152,7 +152,7 @@ pub(crate) fn decode_inputs(bytes: &[u8]) -> Result<RunInputs, StoreError> {
     };
     let contribute_to = match r.u8()? {
         0 => None,
-        _ => Some(codec::decode_domain(&r.rest_bytes())?.spec),
+        _ => Some(codec::decode_domain(r.rest_bytes())?.spec),
     };
     r.finish()?;
     Ok(RunInputs {

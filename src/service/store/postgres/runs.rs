@@ -83,7 +83,7 @@ async fn enqueue(pool: PgPool, record: RunRecord, inputs: Vec<u8>) -> Result<Enq
         .bind(&request_id)
         .fetch_one(&pool)
         .await?;
-    Ok(Enqueued::Existing(placed(&row)?))
+    Ok(Enqueued::Existing(Box::new(placed(&row)?)))
 }
 
 async fn claim(

@@ -85,7 +85,7 @@ impl RunStore for SledStore {
         if let Some(id) = queue.by_request.get(&record.request_id) {
             let mut earlier = self.read_run(id)?;
             earlier.queue_position = queue.position(id).map_or(0, |p| p as u32 + 1);
-            return Ok(Enqueued::Existing(earlier));
+            return Ok(Enqueued::Existing(Box::new(earlier)));
         }
         self.put_run(record)?;
         if !record.request_id.is_empty() {
