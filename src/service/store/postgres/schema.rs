@@ -12,11 +12,16 @@ use sqlx::migrate::{MigrateError, Migration, MigrationSource, MigrationType, Mig
 use crate::service::store::StoreError;
 
 /// (version, description, SQL), in order.
-const MIGRATIONS: [(i64, &str, &str); 2] = [
+const MIGRATIONS: [(i64, &str, &str); 3] = [
     (
         1,
         "initial",
         include_str!("../../../../migrations/postgres/0001_initial.sql"),
+    ),
+    (
+        2,
+        "run queue",
+        include_str!("../../../../migrations/postgres/0002_run_queue.sql"),
     ),
     (
         3,
