@@ -8,6 +8,7 @@
 //! domain calls [`Access::authorize`] with it before anything else. Health
 //! and reflection stay open.
 
+use std::collections::HashMap;
 use std::future::Future;
 use std::pin::Pin;
 use std::sync::Arc;
@@ -18,6 +19,7 @@ use http::header::AUTHORIZATION;
 use tonic::{Request, Status};
 use tower::{Layer, Service};
 
+use super::codec::{Framed, Framing};
 use super::{Fault, call_log, codec};
 use crate::service::auth::{AuthError, Principal, Scope, Tokens};
 use crate::service::limits::RateLimiter;
@@ -219,12 +221,26 @@ fn bearer(headers: &http::HeaderMap) -> Result<&str, AuthError> {
 #[derive(Clone, Debug)]
 pub struct AccessLayer {
     gate: Arc<Gate>,
+    /// The framing each API method's request body must have, by path.
+    framings: Arc<HashMap<String, Framing>>,
 }
 
 impl AccessLayer {
-    pub fn new(gate: Gate) -> Self {
+    /// `max_message` is `--max-message-size`.
+    pub fn new(gate: Gate, max_message: usize) -> Self {
+        let framings = call_log::api_methods()
+            .into_iter()
+            .map(|(service, method, streams)| {
+                let framing = Framing {
+                    single: !streams,
+                    max_message,
+                };
+                (format!("/{service}/{method}"), framing)
+            })
+            .collect();
         AccessLayer {
             gate: Arc::new(gate),
+            framings: Arc::new(framings),
         }
     }
 }
@@ -235,6 +251,7 @@ impl<S> Layer<S> for AccessLayer {
     fn layer(&self, inner: S) -> Self::Service {
         AccessService {
             gate: self.gate.clone(),
+            framings: self.framings.clone(),
             inner,
         }
     }
@@ -243,12 +260,13 @@ impl<S> Layer<S> for AccessLayer {
 #[derive(Clone, Debug)]
 pub struct AccessService<S> {
     gate: Arc<Gate>,
+    framings: Arc<HashMap<String, Framing>>,
     inner: S,
 }
 
 impl<S, B, R> Service<http::Request<B>> for AccessService<S>
 where
-    S: Service<http::Request<B>, Response = http::Response<R>>,
+    S: Service<http::Request<Framed<B>>, Response = http::Response<R>>,
     S::Future: Send + 'static,
     S::Error: Send + 'static,
     R: Default + Send + 'static,
@@ -269,6 +287,8 @@ where
                 if let Some(access) = access {
                     request.extensions_mut().insert(access);
                 }
+                let framing = self.framings.get(&path).copied();
+                let request = request.map(|body| Framed::new(body, framing));
                 Box::pin(codec::serve(path, started, self.inner.call(request)))
             }
             Err(status) => {

@@ -104,10 +104,10 @@ fn record(call: &CallLog<'_>, error: Option<&Status>) {
     );
 }
 
-/// Every RPC whose calls this log records, as (full service name, method),
-/// read from the API's descriptors so that a new RPC is included. A method
-/// taking a request stream (`Sessions.Learn`) logs a session event instead.
-pub fn logged_methods() -> Vec<(String, String)> {
+/// Every RPC of the API, as (full service name, method, whether it takes a
+/// stream of requests), read from the API's descriptors so that a new RPC
+/// is included.
+pub fn api_methods() -> Vec<(String, String, bool)> {
     let set = match FileDescriptorSet::decode(FILE_DESCRIPTOR_SET) {
         Ok(set) => set,
         Err(error) => {
@@ -121,11 +121,20 @@ pub fn logged_methods() -> Vec<(String, String)> {
         .flat_map(|file| file.service)
         .flat_map(|service| {
             let name = format!("{API_PACKAGE}.{}", service.name());
-            service
-                .method
-                .into_iter()
-                .filter(|method| !method.client_streaming())
-                .map(move |method| (name.clone(), method.name().to_owned()))
+            service.method.into_iter().map(move |method| {
+                let streams = method.client_streaming();
+                (name.clone(), method.name().to_owned(), streams)
+            })
         })
+        .collect()
+}
+
+/// Every RPC whose calls are counted, as (full service name, method): all
+/// of the API's. A method taking a request stream (`Sessions.Learn`) logs a
+/// session event instead of a call event, and is counted when it ends.
+pub fn logged_methods() -> Vec<(String, String)> {
+    api_methods()
+        .into_iter()
+        .map(|(service, method, _)| (service, method))
         .collect()
 }

@@ -95,7 +95,7 @@ pub async fn routes(
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
     };
     Ok(server
-        .layer(AccessLayer::new(gate))
+        .layer(AccessLayer::new(gate, limit))
         .add_service(health)
         .add_service(reflection().build_v1()?)
         .add_service(reflection().build_v1alpha()?)

@@ -384,6 +384,7 @@ impl Session {
     /// The one event per session (fields in docs/operations.md).
     fn log(&self, failure: Option<&Status>) {
         let code = failure.map_or(Code::Ok, Status::code);
+        metrics::call(SERVICE, "Learn", code, self.started.elapsed());
         let learning = self.learning.as_ref();
         tracing::info!(
             target: "action_priors::session",

@@ -1,6 +1,12 @@
 //! The one place where errors become gRPC statuses, so handlers can use `?`.
+//! Besides its message, a refusal carries gRPC's richer error model in its
+//! details (`grpc-status-details-bin`) for programs to read: a
+//! `google.rpc.BadRequest` naming the field at fault, a
+//! `google.rpc.ResourceInfo` for what was not found (or exists already), a
+//! `google.rpc.PreconditionFailure` for a domain that does not fit a run.
 
-use tonic::Status;
+use tonic::{Code, Status};
+use tonic_types::{ErrorDetails, StatusExt};
 
 use super::Fault;
 use super::sessions::SessionError;
@@ -11,6 +17,27 @@ use crate::service::limits::LimitError;
 use crate::service::model::ValidationError;
 use crate::service::runner::RunsError;
 use crate::service::store::StoreError;
+
+/// The `resource_type` of a `ResourceInfo` for each kind of stored thing.
+const DOMAIN: &str = "domain";
+const POLICY: &str = "policy";
+const RUN: &str = "run";
+
+/// A refusal of `field`: "field: description", with a `BadRequest` naming it.
+fn field_status(code: Code, field: &str, description: &str) -> Status {
+    Status::with_error_details(
+        code,
+        format!("{field}: {description}"),
+        ErrorDetails::with_bad_request_violation(field, description),
+    )
+}
+
+/// A status about a stored `resource_type` named `name` (of `owner`, the
+/// domain a policy belongs to).
+fn resource_status(code: Code, message: String, resource_type: &str, name: &str, owner: &str) -> Status {
+    let details = ErrorDetails::with_resource_info(resource_type, name, owner, message.clone());
+    Status::with_error_details(code, message, details)
+}
 
 impl From<AuthError> for Status {
     fn from(error: AuthError) -> Self {
@@ -28,8 +55,9 @@ impl From<LimitError> for Status {
         match error {
             // A request too big is OUT_OF_RANGE, as tonic answers a message
             // over --max-message-size (before any handler runs).
-            LimitError::KeysPerRequest { .. } | LimitError::PolicyEntries { .. } => {
-                Status::out_of_range(message)
+            LimitError::KeysPerRequest { .. } => field_status(Code::OutOfRange, "keys", &message),
+            LimitError::PolicyEntries { .. } => {
+                field_status(Code::OutOfRange, "entries", &message)
             }
             LimitError::Rate { .. } => Status::resource_exhausted(message),
         }
@@ -38,24 +66,35 @@ impl From<LimitError> for Status {
 
 impl From<ValidationError> for Status {
     fn from(error: ValidationError) -> Self {
-        Status::invalid_argument(error.to_string())
+        field_status(Code::InvalidArgument, &error.field, &error.message)
     }
 }
 
 impl From<StoreError> for Status {
     fn from(error: StoreError) -> Self {
         let message = error.to_string();
-        match error {
-            StoreError::DomainNotFound(_)
-            | StoreError::PolicyNotFound { .. }
-            | StoreError::RunNotFound(_) => Status::not_found(message),
-            StoreError::DomainConflict(_)
-            | StoreError::PolicyConflict { .. }
-            | StoreError::PolicyRetracted { .. } => Status::already_exists(message),
-            // The domain changed under a request validated against it.
-            StoreError::InvalidSubmission(_) | StoreError::EvidenceOutOfRange { .. } => {
-                Status::invalid_argument(message)
+        match &error {
+            StoreError::DomainNotFound(name) => {
+                resource_status(Code::NotFound, message, DOMAIN, name, "")
             }
+            StoreError::PolicyNotFound { domain, policy_id } => {
+                resource_status(Code::NotFound, message, POLICY, policy_id, domain)
+            }
+            StoreError::RunNotFound(id) => resource_status(Code::NotFound, message, RUN, id, ""),
+            StoreError::DomainConflict(name) => {
+                resource_status(Code::AlreadyExists, message, DOMAIN, name, "")
+            }
+            StoreError::PolicyConflict { domain, policy_id }
+            | StoreError::PolicyRetracted { domain, policy_id } => {
+                resource_status(Code::AlreadyExists, message, POLICY, policy_id, domain)
+            }
+            // The domain changed under a request validated against it.
+            StoreError::InvalidSubmission(_) => Status::invalid_argument(message),
+            StoreError::EvidenceOutOfRange { .. } => Status::with_error_details(
+                Code::InvalidArgument,
+                message.clone(),
+                ErrorDetails::with_bad_request_violation("weight", message),
+            ),
             StoreError::Corrupt(_) => Status::data_loss(message),
             StoreError::UnsupportedLayout { .. } | StoreError::Io(_) => Status::internal(message),
         }
@@ -64,42 +103,50 @@ impl From<StoreError> for Status {
 
 impl From<LearnerError> for Status {
     fn from(error: LearnerError) -> Self {
-        Status::invalid_argument(format!("settings: {error}"))
+        ValidationError::from_learner("settings", error).into()
     }
 }
 
 /// A rejected session step, naming the field of `SessionStep` (or, for a
-/// vector step, the entry of `SessionSteps`) at fault.
+/// vector step, the entry of `SessionSteps`) at fault; a full session names
+/// its flag.
 impl From<OnlineError> for Status {
     fn from(error: OnlineError) -> Self {
-        match &error {
-            OnlineError::Key { .. } => Status::invalid_argument(format!("step.{error}")),
-            OnlineError::Reward(_) => Status::invalid_argument(format!("step.reward: {error}")),
-            OnlineError::MaskLength { .. } | OnlineError::EmptyMask => {
-                Status::invalid_argument(format!("step.allowed: {error}"))
-            }
-            OnlineError::TooManyStates(_) => {
-                Status::resource_exhausted(format!("step.state: {error} (--max-session-keys)"))
-            }
-            OnlineError::NoSuchEnvironment { .. } | OnlineError::RepeatedEnvironment(_) => {
-                Status::invalid_argument(format!("steps.environments: {error}"))
-            }
-            OnlineError::InBatch { index, source } => {
-                let column = match source.as_ref() {
-                    OnlineError::Key { field, .. } => format!("{field}s"),
-                    OnlineError::Reward(_) => "rewards".into(),
-                    OnlineError::MaskLength { .. } | OnlineError::EmptyMask => "allowed".into(),
-                    OnlineError::TooManyStates(_) => "states".into(),
-                    _ => "environments".into(),
-                };
-                let message = format!("steps.{column}[{index}]: {source}");
-                match source.as_ref() {
-                    OnlineError::TooManyStates(_) => {
-                        Status::resource_exhausted(format!("{message} (--max-session-keys)"))
-                    }
-                    _ => Status::invalid_argument(message),
-                }
-            }
+        let (field, description) = step_field(&error);
+        let full = match &error {
+            OnlineError::InBatch { source, .. } => source.as_ref(),
+            error => error,
+        };
+        match full {
+            OnlineError::TooManyStates(_) => Status::resource_exhausted(format!(
+                "{field}: {description} (--max-session-keys)"
+            )),
+            _ => field_status(Code::InvalidArgument, &field, &description),
+        }
+    }
+}
+
+/// The field of a session step at fault and what is wrong with it.
+fn step_field(error: &OnlineError) -> (String, String) {
+    match error {
+        OnlineError::Key { field, source } => (format!("step.{field}"), source.to_string()),
+        OnlineError::Reward(_) => ("step.reward".into(), error.to_string()),
+        OnlineError::MaskLength { .. } | OnlineError::EmptyMask => {
+            ("step.allowed".into(), error.to_string())
+        }
+        OnlineError::TooManyStates(_) => ("step.state".into(), error.to_string()),
+        OnlineError::NoSuchEnvironment { .. } | OnlineError::RepeatedEnvironment(_) => {
+            ("steps.environments".into(), error.to_string())
+        }
+        OnlineError::InBatch { index, source } => {
+            let column = match source.as_ref() {
+                OnlineError::Key { field, .. } => format!("{field}s"),
+                OnlineError::Reward(_) => "rewards".into(),
+                OnlineError::MaskLength { .. } | OnlineError::EmptyMask => "allowed".into(),
+                OnlineError::TooManyStates(_) => "states".into(),
+                _ => "environments".into(),
+            };
+            (format!("steps.{column}[{index}]"), source.to_string())
         }
     }
 }
@@ -111,7 +158,11 @@ impl From<SessionError> for Status {
             SessionError::NotOpen | SessionError::AlreadyOpen | SessionError::NothingToCommit => {
                 Status::failed_precondition(message)
             }
-            SessionError::EmptyRequest => Status::invalid_argument(message),
+            SessionError::EmptyRequest => Status::with_error_details(
+                Code::InvalidArgument,
+                message.clone(),
+                ErrorDetails::with_bad_request_violation("kind", message),
+            ),
             SessionError::TooManySessions(_) => Status::resource_exhausted(message),
             SessionError::Idle(_) => Status::deadline_exceeded(message),
             SessionError::ClientGone => Status::cancelled(message),
@@ -149,8 +200,26 @@ impl From<RunsError> for Status {
         match error {
             RunsError::Invalid(error) => error.into(),
             RunsError::Store(error) => error.into(),
-            RunsError::DomainNotFound { .. } => Status::not_found(error.to_string()),
-            RunsError::Precondition(_) => Status::failed_precondition(error.to_string()),
+            RunsError::DomainNotFound { field, ref name } => {
+                let message = error.to_string();
+                let mut details =
+                    ErrorDetails::with_resource_info(DOMAIN, name, "", message.clone());
+                details.add_bad_request_violation(field, format!("domain {name} not found"));
+                Status::with_error_details(Code::NotFound, message, details)
+            }
+            // The violation's subject is the request field naming the domain.
+            RunsError::Precondition {
+                ref field,
+                ref message,
+            } => Status::with_error_details(
+                Code::FailedPrecondition,
+                error.to_string(),
+                ErrorDetails::with_precondition_failure_violation(
+                    "FACTORY_DOMAIN",
+                    field,
+                    message,
+                ),
+            ),
             RunsError::RequestConflict(_) => Status::already_exists(error.to_string()),
             RunsError::ShuttingDown => Status::unavailable(error.to_string()),
         }

@@ -131,10 +131,13 @@ fn check_factory_domain(
 ) -> Result<(), RunsError> {
     let name = &record.spec.name;
     if record.spec.n_actions() != N_ACTIONS {
-        return Err(RunsError::Precondition(format!(
-            "{field}: domain {name} has {} actions, the factory has {N_ACTIONS}",
-            record.spec.n_actions()
-        )));
+        return Err(precondition(
+            field,
+            format!(
+                "domain {name} has {} actions, the factory has {N_ACTIONS}",
+                record.spec.n_actions()
+            ),
+        ));
     }
     let differing: Vec<String> = record
         .spec
@@ -146,17 +149,30 @@ fn check_factory_domain(
         .map(|(i, (stored, factory))| format!("action {i} is {stored:?}, not {factory:?}"))
         .collect();
     if !differing.is_empty() {
-        return Err(RunsError::Precondition(format!(
-            "{field}: domain {name} does not list the factory's actions {ACTION_NAMES:?} in order: {}",
-            differing.join(", ")
-        )));
+        return Err(precondition(
+            field,
+            format!(
+                "domain {name} does not list the factory's actions {ACTION_NAMES:?} in order: {}",
+                differing.join(", ")
+            ),
+        ));
     }
     if record.spec.key_scheme != scheme.name() {
-        return Err(RunsError::Precondition(format!(
-            "{field}: domain {name} has key scheme {:?}, the run uses {:?}",
-            record.spec.key_scheme,
-            scheme.name()
-        )));
+        return Err(precondition(
+            field,
+            format!(
+                "domain {name} has key scheme {:?}, the run uses {:?}",
+                record.spec.key_scheme,
+                scheme.name()
+            ),
+        ));
     }
     Ok(())
+}
+
+fn precondition(field: &str, message: String) -> RunsError {
+    RunsError::Precondition {
+        field: field.to_owned(),
+        message,
+    }
 }

@@ -51,9 +51,10 @@ impl RunLimits {
 pub enum RunsError {
     #[error(transparent)]
     Invalid(#[from] ValidationError),
-    /// The request is valid but a domain it names does not fit the run.
-    #[error("{0}")]
-    Precondition(String),
+    /// The request is valid but the domain its `field` names does not fit
+    /// the run.
+    #[error("{field}: {message}")]
+    Precondition { field: String, message: String },
     /// A domain the run names is not stored.
     #[error("{field}: domain {name} not found")]
     DomainNotFound { field: &'static str, name: String },
