@@ -514,3 +514,53 @@ mod checker {
         );
     }
 }
+
+/// docs/operations.md's table of accepted values gives each constant's value
+/// ("`NAME` = value" in a row of the table).
+#[test]
+fn the_operations_guide_states_every_limit_as_the_constants_have_it() {
+    use action_priors::engine::prior::{
+        DEFAULT_TIE_TOLERANCE, MAX_EVIDENCE, MAX_KEY_LEN, PSEUDOCOUNT_RANGE,
+    };
+    use action_priors::service::model::{
+        MAX_ACTIONS, MAX_DESCRIPTION_LEN, MAX_DOMAIN_NAME_LEN, MAX_ID_LEN, MAX_LABEL_LEN,
+        MAX_NAME_LEN, MIN_ACTIONS,
+    };
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/operations.md");
+    let guide = std::fs::read_to_string(path).unwrap();
+    let constants = [
+        ("MAX_DOMAIN_NAME_LEN", MAX_DOMAIN_NAME_LEN.to_string()),
+        ("MIN_ACTIONS", MIN_ACTIONS.to_string()),
+        ("MAX_ACTIONS", MAX_ACTIONS.to_string()),
+        ("MAX_NAME_LEN", MAX_NAME_LEN.to_string()),
+        ("MAX_KEY_LEN", MAX_KEY_LEN.to_string()),
+        ("MAX_DESCRIPTION_LEN", MAX_DESCRIPTION_LEN.to_string()),
+        ("MAX_ID_LEN", MAX_ID_LEN.to_string()),
+        ("MAX_LABEL_LEN", MAX_LABEL_LEN.to_string()),
+        (
+            "PSEUDOCOUNT_RANGE",
+            format!(
+                "{:e}..={:e}",
+                PSEUDOCOUNT_RANGE.start(),
+                PSEUDOCOUNT_RANGE.end()
+            ),
+        ),
+        ("MAX_EVIDENCE", format!("{MAX_EVIDENCE:e}")),
+        (
+            "DEFAULT_TIE_TOLERANCE",
+            format!("{DEFAULT_TIE_TOLERANCE:e}"),
+        ),
+    ];
+    for (name, value) in constants {
+        let stated = format!("`{name}` = ");
+        let rows: Vec<_> = guide
+            .lines()
+            .filter(|line| line.starts_with('|') && line.contains(&stated))
+            .collect();
+        assert!(!rows.is_empty(), "docs/operations.md states no {stated}");
+        let expected = format!("{stated}{value}");
+        for row in rows {
+            assert!(row.contains(&expected), "{row:?} does not say {expected}");
+        }
+    }
+}

@@ -55,7 +55,7 @@ async fn everything(app: &TestApp) -> Vec<(Domain, Vec<Prior>, Vec<PolicyInfo>)>
     all
 }
 
-async fn backup_bytes(app: &TestApp) -> Vec<u8> {
+pub async fn backup_bytes(app: &TestApp) -> Vec<u8> {
     let mut stream = AdminClient::new(app.channel.clone())
         .backup(BackupRequest {})
         .await

@@ -4,6 +4,7 @@ mod bad_input;
 mod concurrency;
 mod domains;
 mod durability;
+mod error_details;
 mod explore;
 mod get_priors;
 mod helpers;

@@ -1,51 +1,82 @@
-//! 10 000 seeded random and malformed requests against a running server:
-//! every one is answered with a status, none crafted to be invalid changes
-//! the store, and the server still answers health checks afterwards.
+//! 10 000 seeded random and malformed requests against a running server, to
+//! every RPC of every service (streams included, their first message or a
+//! later one malformed): every one is answered with a refusal, none with a
+//! server fault, each is logged and counted once, the store is unchanged
+//! byte for byte, and the server still answers health checks afterwards.
 
+use std::collections::{BTreeMap, HashMap};
 use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
 
+use action_priors::service::grpc::proto::runs_client::RunsClient;
+use action_priors::service::grpc::proto::session_request::Kind;
+use action_priors::service::grpc::proto::sessions_client::SessionsClient;
 use action_priors::service::grpc::proto::{
-    DeleteDomainRequest, Domain, ExploreRequest, GetPriorsRequest, Key, ListDomainsRequest,
-    ListPoliciesRequest, PolicyEntry, RetractPolicyRequest, SubmitPolicyRequest,
+    self, CancelRunRequest, DeleteDomainRequest, Domain, ExploreRequest, ExportPriorsRequest,
+    FILE_DESCRIPTOR_SET, GetDomainRequest, GetPriorsRequest, GetRunRequest, Key, LearnerSettings,
+    ListDomainsRequest, ListPoliciesRequest, ListRunsRequest, PolicyEntry, PriorChoice, PriorKind,
+    RetractPolicyRequest, RunSpec, SessionOpen, SessionRequest, SessionStep, SessionSteps,
+    SubmitPolicyRequest, TaskChoice, WatchRunRequest, task_choice,
 };
 use bytes::Bytes;
+use prost::Message;
 use rand::seq::IndexedRandom;
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use tokio::task::JoinSet;
+use tonic::transport::Channel;
 use tonic::{Code, Status};
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
+use tracing::field::{Field, Visit};
+use tracing_subscriber::layer::{Context, Layer, SubscriberExt};
 
-use crate::helpers::{GRID, TestApp, best, grid_domain, spawn_app_with_grid, weighted};
+use crate::backup::backup_bytes;
+use crate::helpers::{GRID, TestApp, best, grid_domain, spawn_app_with, weighted};
 use crate::metrics::{http_get, spawn_with_metrics};
 
 const REQUESTS: usize = 10_000;
 const IN_FLIGHT: usize = 32;
 const SEED: u64 = 0x0bad_5eed;
 
-/// What the server may answer to a well-formed but invalid request.
-const REFUSALS: [Code; 4] = [
+/// What the server may answer to a well-formed but invalid request (a
+/// stored domain unfit for a run, a session step before its open, are
+/// FAILED_PRECONDITION).
+const REFUSALS: [Code; 5] = [
     Code::InvalidArgument,
     Code::NotFound,
     Code::AlreadyExists,
     Code::OutOfRange,
+    Code::FailedPrecondition,
 ];
 
-const METHODS: [&str; 10] = [
-    "/actionpriors.v1.Domains/CreateDomain",
-    "/actionpriors.v1.Domains/GetDomain",
-    "/actionpriors.v1.Domains/ListDomains",
-    "/actionpriors.v1.Domains/DeleteDomain",
-    "/actionpriors.v1.Priors/SubmitPolicy",
-    "/actionpriors.v1.Priors/RetractPolicy",
-    "/actionpriors.v1.Priors/GetPriors",
-    "/actionpriors.v1.Priors/Explore",
-    "/actionpriors.v1.Priors/ExportPriors",
-    "/actionpriors.v1.Priors/NoSuchMethod",
-];
+/// What no request, however malformed, may be answered: the codes of
+/// server faults.
+const FAULTS: [Code; 3] = [Code::Internal, Code::Unknown, Code::DataLoss];
+
+/// A path the API does not serve.
+const NO_SUCH_METHOD: &str = "/actionpriors.v1.Priors/NoSuchMethod";
 
 type Rand = Xoshiro256PlusPlus;
+
+/// Every RPC of the API as its path (`/package.Service/Method`), from the
+/// compiled descriptors: a new RPC is fuzzed, or the test fails.
+fn api_paths() -> Vec<String> {
+    let set = prost_types::FileDescriptorSet::decode(FILE_DESCRIPTOR_SET).unwrap();
+    set.file
+        .iter()
+        .filter(|file| file.package() == "actionpriors.v1")
+        .flat_map(|file| {
+            file.service.iter().flat_map(move |service| {
+                let name = format!("/{}.{}", file.package(), service.name());
+                service
+                    .method
+                    .iter()
+                    .map(move |method| format!("{name}/{}", method.name()))
+            })
+        })
+        .collect()
+}
 
 enum Call {
     Submit(SubmitPolicyRequest),
@@ -54,10 +85,18 @@ enum Call {
     Create(Domain),
     Retract(RetractPolicyRequest),
     Delete(String),
+    GetDomain(String),
+    ListPolicies(String),
+    Export(String),
+    StartRun(Box<RunSpec>),
+    /// WatchRun, GetRun or CancelRun of an id.
+    RunId(&'static str, String),
+    /// The messages of one Learn stream, the last (at least) malformed.
+    Learn(Vec<SessionRequest>),
     /// Bytes sent as a gRPC request body over a raw HTTP/2 stream; `reset`
     /// abandons the stream half-sent instead of ending it.
     Raw {
-        path: &'static str,
+        path: String,
         body: Vec<u8>,
         reset: bool,
     },
@@ -73,9 +112,37 @@ impl Call {
             Call::Create(r) => format!("{r:?}"),
             Call::Retract(r) => format!("{r:?}"),
             Call::Delete(name) => format!("delete {name:?}"),
+            Call::GetDomain(name) => format!("get domain {name:?}"),
+            Call::ListPolicies(name) => format!("list policies {name:?}"),
+            Call::Export(name) => format!("export {name:?}"),
+            Call::StartRun(spec) => format!("{spec:?}"),
+            Call::RunId(method, id) => format!("{method} {id:?}"),
+            Call::Learn(messages) => format!("{messages:?}"),
             Call::Raw { path, reset, .. } => format!("raw {path} reset={reset}"),
         };
         text.chars().take(300).collect()
+    }
+
+    /// The path of the RPC called, and whether the call ends as a call (a
+    /// reset stream may be cut off before it is logged).
+    fn path(&self) -> (String, bool) {
+        let path = |service: &str, method: &str| format!("/actionpriors.v1.{service}/{method}");
+        let path = match self {
+            Call::Submit(_) => path("Priors", "SubmitPolicy"),
+            Call::GetPriors(_) => path("Priors", "GetPriors"),
+            Call::Explore(_) => path("Priors", "Explore"),
+            Call::Create(_) => path("Domains", "CreateDomain"),
+            Call::Retract(_) => path("Priors", "RetractPolicy"),
+            Call::Delete(_) => path("Domains", "DeleteDomain"),
+            Call::GetDomain(_) => path("Domains", "GetDomain"),
+            Call::ListPolicies(_) => path("Priors", "ListPolicies"),
+            Call::Export(_) => path("Priors", "ExportPriors"),
+            Call::StartRun(_) => path("Runs", "StartRun"),
+            Call::RunId(method, _) => path("Runs", method),
+            Call::Learn(_) => path("Sessions", "Learn"),
+            Call::Raw { path, reset, .. } => return (path.clone(), !reset),
+        };
+        (path, true)
     }
 }
 
@@ -305,26 +372,167 @@ fn raw_body(rng: &mut Rand) -> Vec<u8> {
     }
 }
 
-fn random_call(rng: &mut Rand) -> Call {
-    match rng.random_range(0..10) {
-        0 | 1 => Call::Submit(bad_submission(rng)),
-        2 => Call::GetPriors(bad_get_priors(rng)),
-        3 => Call::Explore(bad_explore(rng)),
-        4 => Call::Create(bad_domain(rng)),
-        5 => Call::Retract(RetractPolicyRequest {
+/// A run spec valid but for one defect the server refuses.
+fn bad_run_spec(rng: &mut Rand) -> RunSpec {
+    let mut spec = RunSpec {
+        environment: proto::Environment::Fixed.into(),
+        task: Some(TaskChoice {
+            kind: Some(task_choice::Kind::RandomSize(2)),
+        }),
+        episodes: 5,
+        repeats: 1,
+        step_cap: Some(100),
+        seed: rng.random(),
+        ..Default::default()
+    };
+    let stored = |domain: String| PriorChoice {
+        kind: PriorKind::Stored.into(),
+        domain,
+        key_scheme: "factory.state".into(),
+    };
+    match rng.random_range(0..8) {
+        0 => spec.episodes = 0,
+        1 => spec.repeats = *[0, 1001, u32::MAX].choose(rng).unwrap(),
+        2 => spec.step_cap = Some(0),
+        3 => {
+            let size = *[0, 10, u32::MAX].choose(rng).unwrap();
+            spec.task = Some(TaskChoice {
+                kind: Some(task_choice::Kind::RandomSize(size)),
+            });
+        }
+        // grid has 4 actions, not the factory's 6.
+        4 => spec.prior = Some(stored(GRID.into())),
+        5 => spec.prior = Some(stored(bad_name(rng))),
+        6 => spec.contribute_to = bad_name(rng),
+        _ => spec.request_id = "r".repeat(rng.random_range(257..5000)),
+    }
+    spec
+}
+
+/// A Learn stream whose first message, or a later one, is refused.
+fn bad_session(rng: &mut Rand) -> Vec<SessionRequest> {
+    let request = |kind| SessionRequest { kind: Some(kind) };
+    let open = SessionOpen {
+        domain: GRID.into(),
+        seed: Some(rng.random()),
+        ..Default::default()
+    };
+    let step = SessionStep {
+        state: Some(valid_key(rng)),
+        ..Default::default()
+    };
+    let first_bad = match rng.random_range(0..5) {
+        0 => request(Kind::Step(step.clone())),
+        1 => SessionRequest { kind: None },
+        2 => request(Kind::Open(SessionOpen {
+            domain: bad_name(rng),
+            ..open.clone()
+        })),
+        3 => request(Kind::Open(SessionOpen {
+            settings: Some(LearnerSettings {
+                gamma: Some(bad_float(rng).abs() + 1.0),
+                ..Default::default()
+            }),
+            ..open.clone()
+        })),
+        _ => request(Kind::Open(SessionOpen {
+            commit: true,
+            weight: Some(bad_float(rng)),
+            policy_id: "s".into(),
+            ..open.clone()
+        })),
+    };
+    if rng.random_bool(0.5) {
+        return vec![first_bad];
+    }
+    let later_bad = match rng.random_range(0..5) {
+        0 => request(Kind::Step(SessionStep {
+            reward: *[f64::NAN, f64::INFINITY].choose(rng).unwrap(),
+            ..step.clone()
+        })),
+        1 => request(Kind::Step(SessionStep {
+            state: rng.random_bool(0.5).then(|| bad_key(rng)),
+            ..step.clone()
+        })),
+        2 => request(Kind::Open(open.clone())),
+        3 => request(Kind::Steps(SessionSteps {
+            environments: vec![rng.random_range(1..u32::MAX)],
+            ..Default::default()
+        })),
+        _ => SessionRequest { kind: None },
+    };
+    let steps = (0..rng.random_range(0..3)).map(|_| request(Kind::Step(step.clone())));
+    std::iter::once(request(Kind::Open(open)))
+        .chain(steps)
+        .chain([later_bad])
+        .collect()
+}
+
+/// A run id no run has, or that is malformed.
+fn bad_run_id(rng: &mut Rand) -> String {
+    if rng.random_bool(0.5) {
+        format!("{:016x}", rng.random::<u64>())
+    } else {
+        bad_name(rng)
+    }
+}
+
+/// A raw body for `path`: for a method taking a request stream, possibly
+/// after a first message that is valid.
+fn raw_call(rng: &mut Rand, path: &str) -> Call {
+    let mut body = raw_body(rng);
+    if path.ends_with("/Learn") && rng.random_bool(0.5) {
+        let open = SessionRequest {
+            kind: Some(Kind::Open(SessionOpen {
+                domain: GRID.into(),
+                ..Default::default()
+            })),
+        }
+        .encode_to_vec();
+        body = [frame(0, open.len() as u32, &open), body].concat();
+    }
+    Call::Raw {
+        path: path.to_owned(),
+        body,
+        reset: rng.random_bool(0.1),
+    }
+}
+
+/// A malformed or invalid call of the RPC at `path`.
+fn random_call(rng: &mut Rand, path: &str) -> Call {
+    if path == NO_SUCH_METHOD || rng.random_bool(0.3) {
+        return raw_call(rng, path);
+    }
+    let method = path.rsplit('/').next().unwrap();
+    match method {
+        "SubmitPolicy" => Call::Submit(bad_submission(rng)),
+        "GetPriors" => Call::GetPriors(bad_get_priors(rng)),
+        "Explore" => Call::Explore(bad_explore(rng)),
+        "CreateDomain" => Call::Create(bad_domain(rng)),
+        "RetractPolicy" => Call::Retract(RetractPolicyRequest {
             domain: if rng.random_bool(0.7) {
                 GRID.into()
             } else {
                 bad_name(rng)
             },
-            policy_id: format!("never-{}", rng.random::<u32>()),
+            policy_id: if rng.random_bool(0.8) {
+                format!("never-{}", rng.random::<u32>())
+            } else {
+                String::new()
+            },
         }),
-        6 => Call::Delete(bad_name(rng)),
-        _ => Call::Raw {
-            path: METHODS.choose(rng).unwrap(),
-            body: raw_body(rng),
-            reset: rng.random_bool(0.1),
-        },
+        "DeleteDomain" => Call::Delete(bad_name(rng)),
+        "GetDomain" => Call::GetDomain(bad_name(rng)),
+        "ListPolicies" => Call::ListPolicies(bad_name(rng)),
+        "ExportPriors" => Call::Export(bad_name(rng)),
+        "StartRun" => Call::StartRun(Box::new(bad_run_spec(rng))),
+        "WatchRun" => Call::RunId("WatchRun", bad_run_id(rng)),
+        "GetRun" => Call::RunId("GetRun", bad_run_id(rng)),
+        "CancelRun" => Call::RunId("CancelRun", bad_run_id(rng)),
+        "Learn" => Call::Learn(bad_session(rng)),
+        // Requests of no fields: only their bytes can be wrong.
+        "ListDomains" | "ListRuns" | "Backup" => raw_call(rng, path),
+        _ => panic!("{path} has no malformed requests: add them to random_call"),
     }
 }
 
@@ -337,12 +545,13 @@ async fn send(app: &Clients, call: Call) -> Result<(), String> {
     };
     let mut domains = app.domains.clone();
     let mut priors = app.priors.clone();
+    let mut runs = RunsClient::new(app.channel.clone());
     match call {
         Call::Submit(r) => refused(priors.submit_policy(r).await.map(drop)),
         Call::GetPriors(r) => refused(priors.get_priors(r).await.map(drop)),
         Call::Explore(r) => refused(priors.explore(r).await.map(drop)),
         Call::Create(domain) => {
-            let request = action_priors::service::grpc::proto::CreateDomainRequest {
+            let request = proto::CreateDomainRequest {
                 domain: Some(domain),
             };
             refused(domains.create_domain(request).await.map(drop))
@@ -354,19 +563,63 @@ async fn send(app: &Clients, call: Call) -> Result<(), String> {
                 .await
                 .map(drop),
         ),
-        Call::Raw { path, body, reset } => raw(app.h2.clone(), app.addr, path, body, reset).await,
+        Call::GetDomain(name) => refused(
+            domains
+                .get_domain(GetDomainRequest { name })
+                .await
+                .map(drop),
+        ),
+        Call::ListPolicies(domain) => refused(
+            priors
+                .list_policies(ListPoliciesRequest { domain })
+                .await
+                .map(drop),
+        ),
+        Call::Export(domain) => refused(
+            priors
+                .export_priors(ExportPriorsRequest { domain })
+                .await
+                .map(drop),
+        ),
+        Call::StartRun(spec) => refused(runs.start_run(*spec).await.map(drop)),
+        Call::RunId(method, id) => refused(match method {
+            "WatchRun" => runs.watch_run(WatchRunRequest { id }).await.map(drop),
+            "GetRun" => runs.get_run(GetRunRequest { id }).await.map(drop),
+            _ => runs.cancel_run(CancelRunRequest { id }).await.map(drop),
+        }),
+        Call::Learn(messages) => refused(learn(&app.channel, messages).await),
+        Call::Raw { path, body, reset } => {
+            match raw(app.h2.clone(), app.addr, &path, body, reset).await? {
+                Some(status) if FAULTS.contains(&status.code()) => {
+                    Err(format!("{description}: {status:?}"))
+                }
+                _ => Ok(()),
+            }
+        }
     }
 }
 
+/// One Learn stream of `messages`, read to its end: its status.
+async fn learn(channel: &Channel, messages: Vec<SessionRequest>) -> Result<(), Status> {
+    let mut client = SessionsClient::new(channel.clone());
+    let mut replies = client
+        .learn(tokio_stream::iter(messages))
+        .await?
+        .into_inner();
+    while replies.message().await?.is_some() {}
+    Ok(())
+}
+
 /// One gRPC call over a bare HTTP/2 stream: the reply must carry a
-/// grpc-status (in its headers or trailers) unless the stream was reset.
+/// grpc-status (in its headers or trailers) unless the stream was reset
+/// (None).
 async fn raw(
     h2: h2::client::SendRequest<Bytes>,
     addr: SocketAddr,
     path: &str,
     body: Vec<u8>,
     reset: bool,
-) -> Result<(), String> {
+) -> Result<Option<Status>, String> {
     let request = http::Request::post(format!("http://{addr}{path}"))
         .header("content-type", "application/grpc")
         .header("te", "trailers")
@@ -380,12 +633,12 @@ async fn raw(
             .send_data(Bytes::copy_from_slice(&body[..half]), false)
             .map_err(|e| e.to_string())?;
         stream.send_reset(h2::Reason::CANCEL);
-        return Ok(());
+        return Ok(None);
     }
     stream
         .send_data(body.into(), true)
         .map_err(|e| e.to_string())?;
-    grpc_status(response).await.map(drop)
+    grpc_status(response).await.map(Some)
 }
 
 /// The status of a reply, from its headers or trailers.
@@ -409,6 +662,7 @@ async fn grpc_status(response: h2::client::ResponseFuture) -> Result<Status, Str
 #[derive(Clone)]
 struct Clients {
     addr: SocketAddr,
+    channel: Channel,
     domains: action_priors::service::grpc::proto::domains_client::DomainsClient<
         tonic::transport::Channel,
     >,
@@ -417,8 +671,9 @@ struct Clients {
     h2: h2::client::SendRequest<Bytes>,
 }
 
-/// Everything a client can see of the store.
-async fn everything(app: &TestApp) -> Vec<String> {
+/// Everything a client can see of the store: its backup (byte for byte),
+/// every domain's policies and priors, the runs.
+async fn everything(app: &TestApp) -> (Vec<u8>, Vec<String>) {
     let domains = app
         .domains
         .clone()
@@ -437,12 +692,111 @@ async fn everything(app: &TestApp) -> Vec<String> {
             .into_inner();
         all.push(format!("{:?} {policies:?}", app.state(&domain.name).await));
     }
-    all
+    let runs = RunsClient::new(app.channel.clone())
+        .list_runs(ListRunsRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    all.push(format!("{runs:?}"));
+    (backup_bytes(app).await, all)
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn ten_thousand_malformed_requests_get_statuses_and_change_nothing() {
-    let app = spawn_app_with_grid().await;
+/// How many call (or session) events were logged per RPC path, on the
+/// threads of the runtime serving one test (the recorder of metrics and the
+/// global subscriber are shared by every test of the process).
+#[derive(Clone, Default)]
+struct Events(Arc<Mutex<HashMap<String, u64>>>);
+
+impl Events {
+    fn take(&self) -> HashMap<String, u64> {
+        std::mem::take(&mut self.0.lock().unwrap())
+    }
+}
+
+impl<S: tracing::Subscriber> Layer<S> for Events {
+    fn on_event(&self, event: &tracing::Event<'_>, _: Context<'_, S>) {
+        let target = event.metadata().target();
+        let mut fields = EventFields::default();
+        match target {
+            "action_priors::call" => {}
+            "action_priors::session" => fields.method = "Learn".into(),
+            _ => return,
+        }
+        event.record(&mut fields);
+        if fields.message != "call" && fields.message != "session ended" {
+            return;
+        }
+        let path = format!("/{}/{}", fields.service, fields.method);
+        *self.0.lock().unwrap().entry(path).or_default() += 1;
+    }
+}
+
+#[derive(Default)]
+struct EventFields {
+    message: String,
+    service: String,
+    method: String,
+}
+
+impl Visit for EventFields {
+    fn record_str(&mut self, field: &Field, value: &str) {
+        match field.name() {
+            "service" => self.service = value.into(),
+            "method" => self.method = value.into(),
+            _ => {}
+        }
+    }
+
+    fn record_debug(&mut self, field: &Field, value: &dyn std::fmt::Debug) {
+        if field.name() == "message" {
+            self.message = format!("{value:?}");
+        }
+    }
+}
+
+/// The calls counted per RPC path, whatever their code.
+async fn counted(app: &TestApp) -> HashMap<String, u64> {
+    let (_, body) = http_get(app.metrics_addr.unwrap(), "/metrics").await;
+    let mut counts = HashMap::new();
+    for line in body.lines() {
+        let Some(labels) = line.strip_prefix("action_priors_calls_total{") else {
+            continue;
+        };
+        let (labels, value) = labels.split_once("} ").unwrap();
+        let label = |name: &str| {
+            let start = labels.find(&format!("{name}=\"")).unwrap() + name.len() + 2;
+            let end = start + labels[start..].find('"').unwrap();
+            labels[start..end].to_owned()
+        };
+        let path = format!("/{}/{}", label("service"), label("method"));
+        *counts.entry(path).or_default() += value.parse::<u64>().unwrap();
+    }
+    counts
+}
+
+#[test]
+fn ten_thousand_malformed_requests_to_every_rpc_are_refused_logged_once_and_change_nothing() {
+    let events = Events::default();
+    let dispatch = tracing::Dispatch::new(tracing_subscriber::registry().with(events.clone()));
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .on_thread_start(move || {
+            // For the thread's life, which ends with the runtime.
+            std::mem::forget(tracing::dispatcher::set_default(&dispatch));
+        })
+        .build()
+        .unwrap();
+    runtime.block_on(malformed_requests(events));
+}
+
+async fn malformed_requests(events: Events) {
+    let app = spawn_app_with(|settings, _| {
+        settings.metrics_listen = Some("127.0.0.1:0".parse().unwrap());
+        settings.max_sessions = IN_FLIGHT as u64;
+    })
+    .await;
+    app.create_domain(grid_domain()).await.unwrap();
     app.submit(weighted(
         "seed",
         2.0,
@@ -451,22 +805,34 @@ async fn ten_thousand_malformed_requests_get_statuses_and_change_nothing() {
     .await
     .unwrap();
     let before = everything(&app).await;
+    let counted_before = counted(&app).await;
 
     let tcp = tokio::net::TcpStream::connect(app.addr).await.unwrap();
     let (h2, connection) = h2::client::handshake(tcp).await.unwrap();
     tokio::spawn(connection);
     let clients = Clients {
         addr: app.addr,
+        channel: app.channel.clone(),
         domains: app.domains.clone(),
         priors: app.priors.clone(),
         h2,
     };
 
+    let mut paths = api_paths();
+    paths.push(NO_SUCH_METHOD.into());
     let mut rng = Rand::seed_from_u64(SEED);
+    // Per path: calls that end as calls, and calls sent.
+    let mut sent: BTreeMap<String, (u64, u64)> = BTreeMap::new();
+    events.take();
     let mut in_flight = JoinSet::new();
     let mut failures = Vec::new();
     for n in 0..REQUESTS {
-        let call = random_call(&mut rng);
+        let path = paths.choose(&mut rng).unwrap();
+        let call = random_call(&mut rng, path);
+        let (path, ends) = call.path();
+        let entry = sent.entry(path).or_default();
+        entry.0 += u64::from(ends);
+        entry.1 += 1;
         let clients = clients.clone();
         in_flight.spawn(async move { send(&clients, call).await.map_err(|e| (n, e)) });
         if in_flight.len() >= IN_FLIGHT {
@@ -486,6 +852,30 @@ async fn ten_thousand_malformed_requests_get_statuses_and_change_nothing() {
         failures.len(),
         &failures[..failures.len().min(5)]
     );
+    let logged = events.take();
+    let counted_after = counted(&app).await;
+    for (path, &(ends, all)) in &sent {
+        let logged = logged.get(path).copied().unwrap_or(0);
+        if path == NO_SUCH_METHOD {
+            assert_eq!(logged, 0, "{path}");
+            continue;
+        }
+        assert!(
+            (ends..=all).contains(&logged),
+            "{path}: {logged} logged of {ends} calls ({all} with reset streams)"
+        );
+        // Other tests of the process count too: at least ours.
+        let counted = counted_after[path] - counted_before.get(path).copied().unwrap_or(0);
+        assert!(
+            counted >= logged,
+            "{path}: {counted} counted, {logged} logged"
+        );
+    }
+    let fuzzed: Vec<_> = sent.keys().cloned().collect();
+    let mut expected = api_paths();
+    expected.push(NO_SUCH_METHOD.into());
+    expected.sort();
+    assert_eq!(fuzzed, expected, "every RPC is called");
 
     let mut health = HealthClient::new(app.channel.clone());
     let reply = health
@@ -496,7 +886,7 @@ async fn ten_thousand_malformed_requests_get_statuses_and_change_nothing() {
         .unwrap()
         .into_inner();
     assert_eq!(reply.status(), ServingStatus::Serving);
-    assert_eq!(everything(&app).await, before);
+    assert!(everything(&app).await == before, "the store changed");
 }
 
 /// The value of the calls counter of `method` (of `service`) ending InvalidArgument.

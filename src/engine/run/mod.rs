@@ -27,7 +27,9 @@ use crate::engine::domain::{
     FactoryTask, HandPrior, KeyScheme, Layout, N_ACTIONS, N_COMPONENTS, Task,
 };
 use crate::engine::learner::{LearnerConfig, LearnerError, QTable, Qsap};
-use crate::engine::prior::{Key, PriorTable, Pseudocount};
+use crate::engine::prior::{
+    Key, MAX_EVIDENCE, PSEUDOCOUNT_RANGE, PriorTable, Pseudocount, validate_weight,
+};
 use crate::engine::solver::value_iteration;
 
 /// Which factory floor.
@@ -137,16 +139,26 @@ impl RunSpec {
         if self.learner.episodes == 0 {
             return Err(invalid("episodes", "must be at least 1"));
         }
-        for (field, value) in [
-            ("hand_weight", self.hand_weight),
-            ("pseudocount", self.pseudocount),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(invalid(
-                    field,
-                    format!("must be finite and positive, got {value}"),
-                ));
-            }
+        // The ranges a stored domain and a submitted policy have.
+        if validate_weight(self.hand_weight).is_err() {
+            return Err(invalid(
+                "hand_weight",
+                format!(
+                    "must lie in (0, {MAX_EVIDENCE:e}], got {}",
+                    self.hand_weight
+                ),
+            ));
+        }
+        if !PSEUDOCOUNT_RANGE.contains(&self.pseudocount) {
+            return Err(invalid(
+                "pseudocount",
+                format!(
+                    "must lie in [{:e}, {:e}], got {}",
+                    PSEUDOCOUNT_RANGE.start(),
+                    PSEUDOCOUNT_RANGE.end(),
+                    self.pseudocount
+                ),
+            ));
         }
         Ok(())
     }

@@ -108,7 +108,12 @@ impl<B> Framed<B> {
                     self.messages, self.header[0]
                 )));
             }
-            let len = u32::from_be_bytes([self.header[1], self.header[2], self.header[3], self.header[4]]);
+            let len = u32::from_be_bytes([
+                self.header[1],
+                self.header[2],
+                self.header[3],
+                self.header[4],
+            ]);
             // A u32 always fits the usize of the platforms served.
             self.payload_left = len as usize;
             if self.payload_left > framing.max_message {

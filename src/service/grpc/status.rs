@@ -34,7 +34,13 @@ fn field_status(code: Code, field: &str, description: &str) -> Status {
 
 /// A status about a stored `resource_type` named `name` (of `owner`, the
 /// domain a policy belongs to).
-fn resource_status(code: Code, message: String, resource_type: &str, name: &str, owner: &str) -> Status {
+fn resource_status(
+    code: Code,
+    message: String,
+    resource_type: &str,
+    name: &str,
+    owner: &str,
+) -> Status {
     let details = ErrorDetails::with_resource_info(resource_type, name, owner, message.clone());
     Status::with_error_details(code, message, details)
 }
@@ -56,9 +62,7 @@ impl From<LimitError> for Status {
             // A request too big is OUT_OF_RANGE, as tonic answers a message
             // over --max-message-size (before any handler runs).
             LimitError::KeysPerRequest { .. } => field_status(Code::OutOfRange, "keys", &message),
-            LimitError::PolicyEntries { .. } => {
-                field_status(Code::OutOfRange, "entries", &message)
-            }
+            LimitError::PolicyEntries { .. } => field_status(Code::OutOfRange, "entries", &message),
             LimitError::Rate { .. } => Status::resource_exhausted(message),
         }
     }
@@ -118,9 +122,9 @@ impl From<OnlineError> for Status {
             error => error,
         };
         match full {
-            OnlineError::TooManyStates(_) => Status::resource_exhausted(format!(
-                "{field}: {description} (--max-session-keys)"
-            )),
+            OnlineError::TooManyStates(_) => {
+                Status::resource_exhausted(format!("{field}: {description} (--max-session-keys)"))
+            }
             _ => field_status(Code::InvalidArgument, &field, &description),
         }
     }
@@ -214,11 +218,7 @@ impl From<RunsError> for Status {
             } => Status::with_error_details(
                 Code::FailedPrecondition,
                 error.to_string(),
-                ErrorDetails::with_precondition_failure_violation(
-                    "FACTORY_DOMAIN",
-                    field,
-                    message,
-                ),
+                ErrorDetails::with_precondition_failure_violation("FACTORY_DOMAIN", field, message),
             ),
             RunsError::RequestConflict(_) => Status::already_exists(error.to_string()),
             RunsError::ShuttingDown => Status::unavailable(error.to_string()),

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 
 import grpc
+from google.rpc import error_details_pb2
+from grpc_status import rpc_status
 
 __all__ = [
     "ActionPriorsError",
+    "Resource",
     "AlreadyExists",
     "Cancelled",
     "DataLoss",
@@ -23,19 +27,45 @@ __all__ = [
 ]
 
 
+@dataclass(frozen=True)
+class Resource:
+    """What a ``NOT_FOUND`` or ``ALREADY_EXISTS`` is about (``google.rpc.ResourceInfo``)."""
+
+    type: str
+    """``domain``, ``policy`` or ``run``."""
+    name: str
+    """The domain's name, the policy's or run's id."""
+    owner: str = ""
+    """The domain a policy belongs to; empty otherwise."""
+
+
 class ActionPriorsError(Exception):
     """A call failed: ``code`` is the gRPC status code, ``message`` the server's text.
 
     Catch a subclass (``NotFound``, ``InvalidArgument``, ...) for one code, or
     this class for all of them. Codes without a subclass raise this class.
+
+    ``field`` is the request field at fault, as the status details name it
+    (a ``google.rpc.BadRequest`` field violation, or the subject of a
+    ``google.rpc.PreconditionFailure``), e.g. ``"weight"`` or
+    ``"entries[1].best_actions"``; None when the server named none.
+    ``resource`` is what was not found or exists already, else None.
     """
 
     code: grpc.StatusCode
 
-    def __init__(self, code: grpc.StatusCode, message: str) -> None:
+    def __init__(
+        self,
+        code: grpc.StatusCode,
+        message: str,
+        field: str | None = None,
+        resource: Resource | None = None,
+    ) -> None:
         super().__init__(f"{code.name}: {message}")
         self.code = code
         self.message = message
+        self.field = field
+        self.resource = resource
 
 
 class Cancelled(ActionPriorsError):
@@ -97,11 +127,40 @@ _BY_CODE: dict[grpc.StatusCode, type[ActionPriorsError]] = {
 }
 
 
+def _details(error: grpc.Call) -> tuple[str | None, Resource | None]:
+    """The field and resource that the ``grpc-status-details-bin`` trailer names."""
+    try:
+        status = rpc_status.from_call(error)
+    except ValueError:
+        # Details that disagree with the status line: read none.
+        return None, None
+    field: str | None = None
+    resource: Resource | None = None
+    for detail in status.details if status is not None else []:
+        if detail.Is(error_details_pb2.BadRequest.DESCRIPTOR) and field is None:
+            bad_request = error_details_pb2.BadRequest()
+            detail.Unpack(bad_request)
+            if bad_request.field_violations:
+                field = bad_request.field_violations[0].field
+        elif detail.Is(error_details_pb2.PreconditionFailure.DESCRIPTOR) and field is None:
+            failure = error_details_pb2.PreconditionFailure()
+            detail.Unpack(failure)
+            if failure.violations:
+                field = failure.violations[0].subject
+        elif detail.Is(error_details_pb2.ResourceInfo.DESCRIPTOR):
+            info = error_details_pb2.ResourceInfo()
+            detail.Unpack(info)
+            resource = Resource(info.resource_type, info.resource_name, info.owner)
+    return field, resource
+
+
 def from_rpc_error(error: grpc.RpcError) -> ActionPriorsError:
     """The exception for a failed call (``grpc.RpcError`` raised by a stub)."""
-    code = error.code() if isinstance(error, grpc.Call) else grpc.StatusCode.UNKNOWN
-    message = error.details() if isinstance(error, grpc.Call) else str(error)
-    return _BY_CODE.get(code, ActionPriorsError)(code, message or "")
+    if not isinstance(error, grpc.Call):
+        return ActionPriorsError(grpc.StatusCode.UNKNOWN, str(error))
+    code = error.code()
+    field, resource = _details(error)
+    return _BY_CODE.get(code, ActionPriorsError)(code, error.details() or "", field, resource)
 
 
 @contextmanager
