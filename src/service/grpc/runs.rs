@@ -13,6 +13,7 @@ use super::proto::{
     CancelRunRequest, GetRunRequest, ListRunsRequest, ListRunsResponse, Run, RunEvent, RunSpec,
     WatchRunRequest,
 };
+use crate::service::model::{MAX_ID_LEN, check_len};
 use crate::service::runner::{Runner, Watch};
 
 const SERVICE: &str = <RunsServer<RunsService> as NamedService>::NAME;
@@ -54,6 +55,9 @@ impl Runs for RunsService {
     ) -> Result<Response<Self::WatchRunStream>, Status> {
         let id = request.into_inner().id;
         let log = CallLog::start(SERVICE, "WatchRun", "").run(&id);
+        if let Err(error) = check_len("id", &id, MAX_ID_LEN) {
+            return log.finish(Err(error.into()));
+        }
         let runner = self.runner.clone();
         let watch_id = id.clone();
         let watch = blocking(move || Ok(runner.watch(&watch_id)?)).await;
@@ -67,6 +71,9 @@ impl Runs for RunsService {
     async fn get_run(&self, request: Request<GetRunRequest>) -> Result<Response<Run>, Status> {
         let id = request.into_inner().id;
         let log = CallLog::start(SERVICE, "GetRun", "").run(&id);
+        if let Err(error) = check_len("id", &id, MAX_ID_LEN) {
+            return log.finish(Err(error.into()));
+        }
         let runner = self.runner.clone();
         log.finish(blocking(move || Ok(runner.get(&id)?.into())).await)
     }
@@ -94,6 +101,9 @@ impl Runs for RunsService {
     ) -> Result<Response<Run>, Status> {
         let id = request.into_inner().id;
         let log = CallLog::start(SERVICE, "CancelRun", "").run(&id);
+        if let Err(error) = check_len("id", &id, MAX_ID_LEN) {
+            return log.finish(Err(error.into()));
+        }
         let runner = self.runner.clone();
         let cancel_id = id.clone();
         let stopping = blocking(move || Ok(runner.cancel(&cancel_id)?)).await;
