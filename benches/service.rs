@@ -25,8 +25,7 @@ use action_priors::service::grpc::proto::priors_server::{Priors, PriorsServer};
 use action_priors::service::grpc::proto::{
     ExploreRequest, ExploreResponse, ExportPriorsRequest, GetPriorsRequest, GetPriorsResponse, Key,
     ListPoliciesRequest, ListPoliciesResponse, PackedPriors, Prior, RetractPolicyRequest,
-    RetractPolicyResponse,
-    SubmitPolicyRequest, SubmitPolicyResponse,
+    RetractPolicyResponse, SubmitPolicyRequest, SubmitPolicyResponse,
 };
 use action_priors::service::server::Application;
 use clap::Parser;

@@ -87,7 +87,10 @@ enum Call {
     Delete(String),
     GetDomain(String),
     ListPolicies(String),
-    Export { domain: String, packed: bool },
+    Export {
+        domain: String,
+        packed: bool,
+    },
     StartRun(Box<RunSpec>),
     /// WatchRun, GetRun or CancelRun of an id.
     RunId(&'static str, String),
