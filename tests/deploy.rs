@@ -969,6 +969,7 @@ fn a_fresh_server_counts_every_rpc_that_logs_calls_from_zero_including_its_fault
         );
         assert!(exposition.contains(&count), "no {count}");
     }
-    // Learn logs a session event, never a call.
-    assert!(!exposition.contains("method=\"Learn\""));
+    // A Learn session is counted too, when it ends.
+    let learn = "action_priors_calls_total{service=\"actionpriors.v1.Sessions\",method=\"Learn\",code=\"Ok\"} 0\n";
+    assert!(exposition.contains(learn), "no {learn}");
 }

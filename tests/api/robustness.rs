@@ -785,8 +785,13 @@ async fn counted(app: &TestApp) -> HashMap<String, u64> {
     counts
 }
 
+/// Held by the tests that read the calls counters, which every test of the
+/// process shares, so that one's calls do not show in the other's counts.
+static COUNTERS: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 #[test]
 fn ten_thousand_malformed_requests_to_every_rpc_are_refused_logged_once_and_change_nothing() {
+    let _counting = COUNTERS.blocking_lock();
     let events = Events::default();
     let dispatch = tracing::Dispatch::new(tracing_subscriber::registry().with(events.clone()));
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -913,6 +918,7 @@ async fn invalid_argument_calls(app: &TestApp, service: &str, method: &str) -> u
 
 #[tokio::test]
 async fn undecodable_requests_are_invalid_argument_naming_the_message_and_counted() {
+    let _counting = COUNTERS.lock().await;
     let app = spawn_with_metrics().await;
     let tcp = tokio::net::TcpStream::connect(app.addr).await.unwrap();
     let (h2, connection) = h2::client::handshake(tcp).await.unwrap();

@@ -5,6 +5,7 @@
 //! its lease is reported interrupted by the other.
 
 use std::future::Future;
+use std::num::NonZeroUsize;
 use std::path::Path;
 use std::time::Duration;
 
@@ -64,9 +65,17 @@ const BOUND: Duration = Duration::from_secs(20);
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_run_started_on_one_replica_is_watched_to_its_end_and_cancelled_from_another() {
     on_postgres(async {
-        let (a, b) = replicas().await;
+        // Both runs started before b exists, so that a executes them.
+        let a = spawn_app_with(|settings, path| {
+            quick_rounds(settings, path);
+            settings.max_concurrent_runs = NonZeroUsize::new(2).unwrap();
+        })
+        .await;
         let quick = start(&a, uniform()).await;
+        let long = start(&a, longer_spec()).await;
         assert_eq!(quick.state(), RunState::Running);
+        assert_eq!(long.state(), RunState::Running);
+        let b = spawn_replica_with(&a, quick_rounds).await;
 
         let on_b = timeout(BOUND, finish(&b, &quick.id)).await.unwrap();
         assert_eq!(on_b.state(), RunState::Finished);
@@ -74,7 +83,6 @@ async fn a_run_started_on_one_replica_is_watched_to_its_end_and_cancelled_from_a
         let expected = library_curve(&quick_library_spec(run::PriorChoice::Uniform), None);
         assert_eq!(curve(&on_b), expected);
 
-        let long = start(&a, longer_spec()).await;
         let watched = watch_until(&b, &long.id, |e| e.episode >= 1);
         timeout(BOUND, watched).await.unwrap();
         let cancelled = timeout(BOUND, cancel(&b, &long.id)).await.unwrap();
@@ -122,10 +130,12 @@ async fn a_request_id_retried_on_two_replicas_at_once_makes_one_run() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_run_queued_on_a_full_replica_is_executed_by_one_with_room() {
     on_postgres(async {
-        let (a, b) = replicas().await;
+        // a fills its one place before b exists, so that b takes the next run.
+        let a = spawn_app_with(quick_rounds).await;
         let long = start(&a, longer_spec()).await;
-        let queued = start(&a, uniform()).await;
         assert_eq!(long.state(), RunState::Running);
+        let b = spawn_replica_with(&a, quick_rounds).await;
+        let queued = start(&a, uniform()).await;
         assert_ne!(queued.state(), RunState::Finished);
 
         let done = timeout(BOUND, finish(&a, &queued.id)).await.unwrap();
@@ -140,9 +150,14 @@ async fn a_run_queued_on_a_full_replica_is_executed_by_one_with_room() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replica_stopping_interrupts_its_own_runs_and_leaves_the_queued_ones_to_the_others() {
     on_postgres(async {
-        let (a, b) = replicas().await;
+        // One place each: a fills its own before b exists, b then runs
+        // on_b, and nobody has room for the third.
+        let a = spawn_app_with(quick_rounds).await;
         let on_a = start(&a, longer_spec()).await;
+        assert_eq!(on_a.state(), RunState::Running);
+        let b = spawn_replica_with(&a, quick_rounds).await;
         let on_b = start(&b, longer_spec()).await;
+        assert_eq!(on_b.state(), RunState::Running);
         let queued = start(&b, uniform()).await;
         assert_eq!(queued.state(), RunState::Queued);
 
