@@ -3,6 +3,9 @@
 //! only PostgreSQL has: holders other than this process, leases that
 //! expire, replicas claiming and enqueueing at once.
 
+#[macro_use]
+#[path = "support/contract.rs"]
+mod contract;
 // This crate uses part of the support module.
 #[allow(dead_code)]
 #[path = "support/postgres.rs"]
@@ -19,16 +22,11 @@ use action_priors::service::model::{RunDefinition, RunRecord, RunState};
 use action_priors::service::store::{
     Enqueued, PgStore, RunInputs, RunStore, SledStore, StoreError,
 };
+use contract::Backend;
 use test_database::TestDatabase;
 
 const LEASE: Duration = Duration::from_secs(60);
 const ME: &str = "replica-1";
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Backend {
-    Sled,
-    Postgres,
-}
 
 /// A fresh store of `backend` with what keeps it (a database, if any).
 fn store(backend: Backend) -> (Arc<dyn RunStore>, Option<TestDatabase>) {
@@ -43,26 +41,6 @@ fn store(backend: Backend) -> (Arc<dyn RunStore>, Option<TestDatabase>) {
 
 fn connect(database: &TestDatabase) -> PgStore {
     PgStore::connect(&database.url).unwrap()
-}
-
-/// Each named `fn(Backend)` once per backend.
-macro_rules! on_both {
-    ($($name:ident),* $(,)?) => {
-        mod on_sled {
-            $(#[test]
-            fn $name() {
-                super::$name(super::Backend::Sled)
-            })*
-        }
-        mod on_postgres {
-            $(#[test]
-            fn $name() {
-                if super::test_database::configured() {
-                    super::$name(super::Backend::Postgres)
-                }
-            })*
-        }
-    };
 }
 
 fn record(id: &str, request_id: &str) -> RunRecord {
@@ -227,7 +205,7 @@ fn the_inputs_a_run_was_queued_with_come_back_with_its_claim(backend: Backend) {
     assert_eq!(claimed[0].inputs, inputs);
 }
 
-on_both![
+contract![
     queued_runs_are_claimed_oldest_first_up_to_the_limit,
     a_request_id_names_one_run_and_no_request_id_names_none,
     a_cancelled_queued_run_ends_at_once_and_a_running_one_hears_it_at_renewal,

@@ -2,6 +2,9 @@
 //! fresh store (`contract!` runs a test once per backend), then what only
 //! sled (layouts) or only PostgreSQL (replicas sharing a database) has.
 
+#[macro_use]
+#[path = "support/contract.rs"]
+mod contract;
 #[path = "support/postgres.rs"]
 mod test_database;
 
@@ -16,6 +19,7 @@ use action_priors::service::store::postgres::SCHEMA_VERSION;
 use action_priors::service::store::{
     Backup, BackupFileError, PgStore, PriorStore, SledStore, StoreError, sled_store::LAYOUT_VERSION,
 };
+use contract::Backend;
 use proptest::prelude::*;
 use test_database::TestDatabase;
 
@@ -85,34 +89,6 @@ fn expected_table(
         converted.iter().map(|(w, es)| (*w, es.as_slice())),
     )
     .unwrap()
-}
-
-/// A backend every contract test runs against.
-#[derive(Clone, Copy, Debug)]
-enum Backend {
-    Sled,
-    Postgres,
-}
-
-/// Runs each named test (a `fn(Backend)`) once per backend, as
-/// `on_sled::name` and `on_postgres::name`.
-macro_rules! contract {
-    ($($name:ident),* $(,)?) => {
-        mod on_sled {
-            $(#[test]
-            fn $name() {
-                super::$name(super::Backend::Sled)
-            })*
-        }
-        mod on_postgres {
-            $(#[test]
-            fn $name() {
-                if super::test_database::configured() {
-                    super::$name(super::Backend::Postgres)
-                }
-            })*
-        }
-    };
 }
 
 trait Store: PriorStore + Backup {}
