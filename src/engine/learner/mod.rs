@@ -337,44 +337,62 @@ impl<'a> Qsap<'a> {
         let epsilon = config.epsilon.at(*episode);
         let learning_rate = config.learning_rate.at(*episode);
         *episode += 1;
-        let mut state = mdp.start();
-        let mut stats = EpisodeStats {
-            total_reward: 0.0,
-            steps: 0,
-            capped: false,
-        };
-        loop {
-            if stats.steps == config.step_cap {
-                stats.capped = true;
-                return stats;
-            }
-            let action = match &config.exploration {
-                Exploration::Paper => {
+        // One loop per strategy, so that the paper's keeps its step as tight
+        // as before guarded exploration existed.
+        match &config.exploration {
+            Exploration::Paper => {
+                episode_steps(mdp, q, rng, config, learning_rate, |q, state, rng| {
                     select_action(q, prior, state, epsilon, config.tie_break, config.draw, rng)
-                }
-                Exploration::Guarded(guard) => {
+                })
+            }
+            Exploration::Guarded(guard) => {
+                episode_steps(mdp, q, rng, config, learning_rate, |q, state, rng| {
                     guard.select_action(q, prior, state, epsilon, config, visits, rng)
-                }
-            };
-            let t = mdp.transition(state, action);
-            // Reading both ends of the successor's row of transitions starts
-            // their loads now, beside that of its Q values, rather than
-            // after the next action is chosen: the step's cache misses overlap.
-            std::hint::black_box(mdp.transition(t.next, 0).next);
-            std::hint::black_box(mdp.transition(t.next, mdp.n_actions() - 1).next);
-            let future = (!t.terminal).then_some(t.next);
-            q.update(state, action, t.reward, future, config.gamma, learning_rate);
-            stats.total_reward += t.reward;
-            stats.steps += 1;
-            state = t.next;
-            if t.terminal {
-                return stats;
+                })
             }
         }
     }
 
     pub fn into_q(self) -> QTable {
         self.q
+    }
+}
+
+/// One episode from the start state, choosing each action with `choose`.
+fn episode_steps(
+    mdp: &DenseMdp,
+    q: &mut QTable,
+    rng: &mut Xoshiro256PlusPlus,
+    config: &LearnerConfig,
+    learning_rate: f64,
+    mut choose: impl FnMut(&QTable, StateId, &mut Xoshiro256PlusPlus) -> usize,
+) -> EpisodeStats {
+    let mut state = mdp.start();
+    let mut stats = EpisodeStats {
+        total_reward: 0.0,
+        steps: 0,
+        capped: false,
+    };
+    loop {
+        if stats.steps == config.step_cap {
+            stats.capped = true;
+            return stats;
+        }
+        let action = choose(q, state, rng);
+        let t = mdp.transition(state, action);
+        // Reading both ends of the successor's row of transitions starts
+        // their loads now, beside that of its Q values, rather than
+        // after the next action is chosen: the step's cache misses overlap.
+        std::hint::black_box(mdp.transition(t.next, 0).next);
+        std::hint::black_box(mdp.transition(t.next, mdp.n_actions() - 1).next);
+        let future = (!t.terminal).then_some(t.next);
+        q.update(state, action, t.reward, future, config.gamma, learning_rate);
+        stats.total_reward += t.reward;
+        stats.steps += 1;
+        state = t.next;
+        if t.terminal {
+            return stats;
+        }
     }
 }
 
