@@ -5,16 +5,15 @@
 //! environment step of the 64-environment stream (Linux: /proc/<pid>/stat).
 
 use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use action_priors::service::grpc::proto::domains_client::DomainsClient;
 use action_priors::service::grpc::proto::session_request::Kind;
 use action_priors::service::grpc::proto::session_response::Kind as Reply;
 use action_priors::service::grpc::proto::sessions_client::SessionsClient;
 use action_priors::service::grpc::proto::{
-    CreateDomainRequest, Domain, Key, KeyKind, SessionOpen, SessionRequest, SessionResponse,
-    SessionStep, SessionSteps,
+    Key, SessionOpen, SessionRequest, SessionResponse, SessionStep, SessionSteps,
 };
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use tokio::runtime::Runtime;
@@ -22,8 +21,12 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::Streaming;
 
-const DOMAIN: &str = "bench";
-const ACTIONS: usize = 6;
+#[allow(dead_code)]
+#[path = "support/priors.rs"]
+mod priors;
+
+use priors::{DOMAIN, channel, create_domain};
+
 const ENVIRONMENTS: usize = 64;
 /// Distinct states each environment cycles through, and its episode length.
 const STATES: u64 = 1000;
@@ -32,7 +35,7 @@ const EPISODE: u64 = 50;
 /// The server binary serving on a free loopback port over a temporary store.
 struct Server {
     process: Child,
-    address: String,
+    address: SocketAddr,
     _data_dir: tempfile::TempDir,
 }
 
@@ -54,7 +57,8 @@ impl Server {
             .trim()
             .strip_prefix("listening on ")
             .unwrap()
-            .to_owned();
+            .parse()
+            .unwrap();
         Server {
             process,
             address,
@@ -88,12 +92,8 @@ struct Stream {
 }
 
 impl Stream {
-    async fn open(address: &str, environments: u32) -> Stream {
-        let channel = tonic::transport::Channel::from_shared(format!("http://{address}"))
-            .unwrap()
-            .connect()
-            .await
-            .unwrap();
+    async fn open(address: SocketAddr, environments: u32) -> Stream {
+        let channel = channel(address).await;
         let (requests, receiver) = mpsc::channel(4);
         let mut responses = SessionsClient::new(channel)
             .learn(ReceiverStream::new(receiver))
@@ -171,22 +171,6 @@ impl Stream {
     }
 }
 
-async fn create_domain(address: &str) {
-    DomainsClient::connect(format!("http://{address}"))
-        .await
-        .unwrap()
-        .create_domain(CreateDomainRequest {
-            domain: Some(Domain {
-                name: DOMAIN.into(),
-                actions: (0..ACTIONS).map(|a| format!("a{a}")).collect(),
-                key_kind: KeyKind::State as i32,
-                ..Default::default()
-            }),
-        })
-        .await
-        .unwrap();
-}
-
 fn time(rt: &Runtime, stream: &mut Stream, iters: u64, vector: bool) -> Duration {
     rt.block_on(async {
         let start = Instant::now();
@@ -207,9 +191,9 @@ fn sessions(c: &mut Criterion) {
         .build()
         .unwrap();
     let server = Server::start();
-    rt.block_on(create_domain(&server.address));
-    let mut single = rt.block_on(Stream::open(&server.address, 1));
-    let mut vector = rt.block_on(Stream::open(&server.address, ENVIRONMENTS as u32));
+    rt.block_on(async { create_domain(channel(server.address).await).await });
+    let mut single = rt.block_on(Stream::open(server.address, 1));
+    let mut vector = rt.block_on(Stream::open(server.address, ENVIRONMENTS as u32));
 
     let mut group = c.benchmark_group("session_lock_step");
     group.throughput(Throughput::Elements(1));

@@ -35,10 +35,9 @@ pub async fn channel(addr: SocketAddr) -> Channel {
         .unwrap()
 }
 
-/// Creates the `bench` domain and submits one 10,000-entry policy, so that
-/// reads find evidence; the client to go on with.
-pub async fn prepare(channel: Channel) -> PriorsClient<Channel> {
-    DomainsClient::new(channel.clone())
+/// Creates the `bench` domain: state-keyed, of `ACTIONS` actions.
+pub async fn create_domain(channel: Channel) {
+    DomainsClient::new(channel)
         .create_domain(CreateDomainRequest {
             domain: Some(Domain {
                 name: DOMAIN.into(),
@@ -49,6 +48,12 @@ pub async fn prepare(channel: Channel) -> PriorsClient<Channel> {
         })
         .await
         .unwrap();
+}
+
+/// Creates the `bench` domain and submits one 10,000-entry policy, so that
+/// reads find evidence; the client to go on with.
+pub async fn prepare(channel: Channel) -> PriorsClient<Channel> {
+    create_domain(channel.clone()).await;
     let mut client = PriorsClient::new(channel);
     client
         .submit_policy(policy("warm-up", 10_000))
