@@ -1,7 +1,8 @@
 //! The runs' queue of both store backends (`RunStore`): what both share
 //! runs once per backend (`on_sled::name`, `on_postgres::name`), then what
 //! only PostgreSQL has: holders other than this process, leases that
-//! expire, replicas claiming and enqueueing at once.
+//! expire, replicas claiming and enqueueing at once; and what only sled
+//! does: interrupt, when it opens, the runs a stopped server left.
 
 #[macro_use]
 #[path = "support/contract.rs"]
@@ -318,4 +319,46 @@ fn the_same_request_enqueued_by_replicas_at_once_makes_one_run() {
         }
         assert_eq!(connect(database).list_runs().unwrap().len(), 10);
     })
+}
+
+#[test]
+fn runs_a_stopped_server_left_queued_or_running_are_interrupted_when_the_sled_store_opens() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let store = SledStore::open(dir.path()).unwrap();
+        for id in ["a", "b", "c"] {
+            let queued =
+                store.enqueue(&record(id, &format!("request-{id}")), &RunInputs::default());
+            assert!(matches!(queued, Ok(Enqueued::New)), "{queued:?}");
+        }
+        let finished = store.claim(ME, 1, LEASE).unwrap().remove(0).record;
+        assert!(
+            store
+                .update_run(ME, &ended(finished, RunState::Finished))
+                .unwrap()
+        );
+        assert_eq!(claim(&store, 1), ["b"]);
+        assert_eq!(store.get_run("c").unwrap().queue_position, 1);
+    }
+    let store = reopen(dir.path());
+
+    assert_eq!(state(&store, "a"), RunState::Finished);
+    assert_eq!(state(&store, "b"), RunState::Interrupted);
+    assert_eq!(state(&store, "c"), RunState::Interrupted);
+    assert!(claim(&store, 3).is_empty());
+    let retried = store.enqueue(&record("a", "request-a"), &RunInputs::default());
+    assert!(matches!(retried, Ok(Enqueued::Existing(r)) if r.state == RunState::Finished));
+    let retried = store.enqueue(&record("d", "request-b"), &RunInputs::default());
+    assert!(matches!(retried, Ok(Enqueued::Existing(r)) if r.id == "b"));
+}
+
+/// sled releases its file lock a moment after the last handle is gone.
+fn reopen(dir: &std::path::Path) -> SledStore {
+    for _ in 0..100 {
+        if let Ok(store) = SledStore::open(dir) {
+            return store;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    SledStore::open(dir).unwrap()
 }

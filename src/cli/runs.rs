@@ -237,17 +237,12 @@ pub async fn run(command: RunCommand) -> Result<(), CliError> {
     Ok(())
 }
 
-/// A run state as a person reads it.
-fn state_name(state: RunState) -> &'static str {
-    match state {
-        RunState::Unspecified => "unknown",
-        RunState::Queued => "queued",
-        RunState::Running => "running",
-        RunState::Finished => "finished",
-        RunState::Cancelled => "cancelled",
-        RunState::Failed => "failed",
-        RunState::Interrupted => "interrupted",
-    }
+/// A run state as a person reads it: its proto name without the prefix.
+fn state_name(state: RunState) -> String {
+    let name = state.as_str_name();
+    name.strip_prefix("RUN_STATE_")
+        .unwrap_or(name)
+        .to_lowercase()
 }
 
 /// Follows a run with a progress bar over all its episodes; returns its final state.
