@@ -7,6 +7,7 @@ use std::sync::PoisonError;
 
 use sled::{Batch, Db, IVec};
 
+use super::durable::DurableDb;
 use super::{LAYOUT_VERSION, SledStore, layout};
 use crate::service::store::backup::{self, Backup, BackupFileError, BackupSummary, Snapshot, Tree};
 use crate::service::store::{PriorStore, StoreError};
@@ -71,6 +72,7 @@ impl SledStore {
             .path(dir)
             .open()
             .map_err(StoreError::from)?;
+        let db = DurableDb::new(db, Some(dir));
         install(&db, snapshot)?;
         let store = SledStore::from_db(db)?;
         store.flush()?;
@@ -94,13 +96,14 @@ pub(crate) fn current_records(
         .temporary(true)
         .open()
         .map_err(StoreError::from)?;
+    let db = DurableDb::new(db, None);
     install(&db, snapshot)?;
     let store = SledStore::from_db(db)?;
     Ok(gather(&store.db)?)
 }
 
 /// Replaces every record of `db` with the snapshot's, one batch per tree.
-fn install(db: &Db, snapshot: Snapshot<Vec<u8>>) -> Result<(), StoreError> {
+fn install(db: &DurableDb, snapshot: Snapshot<Vec<u8>>) -> Result<(), StoreError> {
     // Clearing rather than dropping trees: sled cannot drop its default one,
     // and an empty tree holds no record.
     for name in db.tree_names() {

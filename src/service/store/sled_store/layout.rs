@@ -12,6 +12,7 @@ use sled::{Batch, Db};
 
 use super::codec::{self, CONTRIBUTIONS, DOMAIN, META_LAYOUT, POLICY, PolicyRecord, corrupt};
 use super::contributions::ContributionsWriter;
+use super::durable::DurableDb;
 use crate::engine::prior::KeyKind;
 use crate::service::model::{DomainName, DomainRecord, DomainSpec};
 use crate::service::store::StoreError;
@@ -37,7 +38,7 @@ mod v2 {
 
 /// Brings the store to [`LAYOUT_VERSION`]: stamps an empty store, migrates an
 /// older one, refuses a newer one.
-pub(super) fn prepare(db: &Db) -> Result<(), StoreError> {
+pub(super) fn prepare(db: &DurableDb) -> Result<(), StoreError> {
     let Some(mut version) = stored_version(db)? else {
         if !db.is_empty() {
             return Err(StoreError::Corrupt(

@@ -22,6 +22,7 @@
 mod backup;
 pub(in crate::service::store) mod codec;
 pub(in crate::service::store) mod contributions;
+mod durable;
 mod layout;
 mod pending;
 mod runs;
@@ -30,6 +31,7 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError, RwLock, RwLockReadGuard};
 
+use durable::DurableDb;
 use sled::{Batch, Db};
 
 pub(crate) use backup::current_records;
@@ -97,7 +99,7 @@ impl Domain {
 }
 
 pub struct SledStore {
-    db: Db,
+    db: DurableDb,
     domains: RwLock<HashMap<DomainName, Arc<Domain>>>,
     /// Held shared by every writer for its whole call (taken before any
     /// other lock), exclusively by a backup while it gathers the records.
@@ -121,19 +123,17 @@ impl SledStore {
     /// Opens (creating if need be) the store in directory `path`, migrating
     /// an older layout forward and folding every domain's evidence.
     pub fn open(path: &Path) -> Result<SledStore, StoreError> {
-        Self::with_config(sled::Config::new().path(path))
+        let db = sled::Config::new().path(path).open()?;
+        Self::from_db(DurableDb::new(db, Some(path)))
     }
 
     /// A store in a fresh temporary directory, removed when dropped.
     pub fn temporary() -> Result<SledStore, StoreError> {
-        Self::with_config(sled::Config::new().temporary(true))
+        let db = sled::Config::new().temporary(true).open()?;
+        Self::from_db(DurableDb::new(db, None))
     }
 
-    fn with_config(config: sled::Config) -> Result<SledStore, StoreError> {
-        Self::from_db(config.open()?)
-    }
-
-    fn from_db(db: Db) -> Result<SledStore, StoreError> {
+    fn from_db(db: DurableDb) -> Result<SledStore, StoreError> {
         layout::prepare(&db)?;
         let mut domains = HashMap::new();
         for item in db.scan_prefix([DOMAIN]) {

@@ -7,9 +7,8 @@
 use std::collections::{HashMap, VecDeque};
 use std::time::Duration;
 
-use sled::Db;
-
 use super::codec::{self, RUN};
+use super::durable::DurableDb;
 use super::{SledStore, lock};
 use crate::service::model::{RunRecord, RunState};
 use crate::service::store::{Claimed, Enqueued, Renewal, RunInputs, RunStore, StoreError};
@@ -28,7 +27,7 @@ pub(super) struct Queue {
 impl Queue {
     /// Records every run the last process left unfinished as interrupted,
     /// and remembers every run's request id.
-    pub(super) fn recover(db: &Db) -> Result<Queue, StoreError> {
+    pub(super) fn recover(db: &DurableDb) -> Result<Queue, StoreError> {
         let mut queue = Queue::default();
         let mut batch = sled::Batch::default();
         for item in db.scan_prefix([RUN]).values() {
