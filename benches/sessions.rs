@@ -186,7 +186,10 @@ fn time(rt: &Runtime, stream: &mut Stream, iters: u64, vector: bool) -> Duration
 }
 
 fn sessions(c: &mut Criterion) {
-    let rt = tokio::runtime::Builder::new_multi_thread()
+    // A lock-step client has one thing to do at a time: on one thread its
+    // tasks (the call, hyper's request-body pipe, the connection) hand each
+    // message over without waking another thread.
+    let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .unwrap();

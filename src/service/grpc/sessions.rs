@@ -1,14 +1,15 @@
 //! `actionpriors.v1.Sessions`: epsilon-QSAP against environments the client
-//! steps. Each session is one task driving an [`OnlineQsap`] inline (a step
-//! takes microseconds; only the snapshot and the commit touch the store, on
-//! the blocking pool), answering through a bounded channel.
+//! steps. Each session is its own response stream: polling it reads the next
+//! request and answers it inline (a step takes microseconds; only the
+//! snapshot and the commit touch the store, on the blocking pool), so a round
+//! trip wakes no task but the stream's own.
 
+use std::pin::Pin;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use tokio::sync::mpsc::error::SendTimeoutError;
-use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc};
-use tokio_stream::wrappers::ReceiverStream;
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+use tokio_stream::Stream;
 use tonic::server::NamedService;
 use tonic::{Code, Request, Response, Status, Streaming};
 
@@ -28,10 +29,6 @@ use crate::service::model::{CommitPlan, DomainName, DomainSpec};
 use crate::service::store::{PriorStore, StoreError};
 
 const SERVICE: &str = <SessionsServer<SessionsService> as NamedService>::NAME;
-
-/// Responses a session may queue ahead of its client: enough to keep the
-/// stream busy, few enough that a client that stops reading holds little.
-const RESPONSE_BUFFER: usize = 64;
 
 /// The ways a session ends early that are not another layer's error.
 #[derive(Debug, thiserror::Error)]
@@ -90,22 +87,26 @@ impl SessionsService {
     }
 }
 
+/// A session's answers, computed as they are polled.
+type Responses = Pin<Box<dyn Stream<Item = Result<SessionResponse, Status>> + Send>>;
+
 #[tonic::async_trait]
 impl Sessions for SessionsService {
-    type LearnStream = ReceiverStream<Result<SessionResponse, Status>>;
+    type LearnStream = Responses;
 
     async fn learn(
         &self,
         request: Request<Streaming<SessionRequest>>,
     ) -> Result<Response<Self::LearnStream>, Status> {
         let access = Access::of(&request)?;
-        let (responses, receiver) = mpsc::channel(RESPONSE_BUFFER);
-        let session = Session {
+        let mut session = Session {
             id: format!("{:016x}", rand::random::<u64>()),
             access,
             store: self.store.clone(),
             limits: self.limits,
-            responses,
+            requests: request.into_inner(),
+            slot: None,
+            phase: Phase::Opening,
             started: Instant::now(),
             end: End::Error,
             learning: None,
@@ -115,8 +116,11 @@ impl Sessions for SessionsService {
             session.log(Some(&status));
             return Err(status);
         };
-        tokio::spawn(session.run(request.into_inner(), permit));
-        Ok(Response::new(ReceiverStream::new(receiver)))
+        session.slot = Some(Slot {
+            _permit: permit,
+            _open: metrics::session_opened(),
+        });
+        Ok(Response::new(Box::pin(session.responses())))
     }
 }
 
@@ -143,13 +147,32 @@ impl End {
     }
 }
 
+/// Where a session is in its protocol.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Phase {
+    Opening,
+    Open,
+    /// The last reply is out; the stream ends at its next poll.
+    Closed,
+}
+
+/// What an open session holds until it ends: its place among the open
+/// sessions and in the gauge of them.
+struct Slot {
+    _permit: OwnedSemaphorePermit,
+    _open: metrics::OpenSession,
+}
+
 struct Session {
     id: String,
     /// Who called: the domain the open names must be theirs to run on.
     access: Access,
     store: Arc<dyn PriorStore>,
     limits: SessionLimits,
-    responses: mpsc::Sender<Result<SessionResponse, Status>>,
+    requests: Streaming<SessionRequest>,
+    /// Some from the permit to the session's end (logged when taken).
+    slot: Option<Slot>,
+    phase: Phase,
     started: Instant,
     end: End,
     /// Set by the open message.
@@ -169,67 +192,79 @@ struct Learning {
 }
 
 impl Session {
-    /// Serves the stream to its end, reports a failure on it, logs the end.
-    /// The permit is held (the session counts as open) until then.
-    async fn run(mut self, mut requests: Streaming<SessionRequest>, permit: OwnedSemaphorePermit) {
-        let open_gauge = metrics::session_opened();
-        let result = self.serve(&mut requests).await;
-        self.log(result.as_ref().err());
-        if let Err(status) = result {
-            if self.end != End::ClientGone {
-                // Best effort: the client may be gone or not reading.
-                let _ = self
-                    .responses
-                    .send_timeout(Err(status), self.limits.idle_timeout)
-                    .await;
-            }
-        }
-        // Before the response stream ends (with `self`), so that a client that
-        // saw its session end can open another at once.
-        drop(permit);
-        drop(open_gauge);
+    /// The response stream: each poll serves the next request. A failure is
+    /// its last item (none when the client is gone).
+    fn responses(self) -> impl Stream<Item = Result<SessionResponse, Status>> + Send {
+        futures_util::stream::unfold(self, |mut session| async move {
+            session.slot.as_ref()?;
+            let item = match session.advance().await {
+                Ok(Some(reply)) => Ok(SessionResponse { kind: Some(reply) }),
+                Ok(None) => {
+                    session.finish(None);
+                    return None;
+                }
+                Err(status) => {
+                    session.finish(Some(&status));
+                    if session.end == End::ClientGone {
+                        return None;
+                    }
+                    Err(status)
+                }
+            };
+            Some((item, session))
+        })
     }
 
-    async fn serve(&mut self, requests: &mut Streaming<SessionRequest>) -> Result<(), Status> {
-        match self.next(requests).await? {
-            Some(Kind::Open(open)) => self.open(open).await?,
-            Some(Kind::Step(_) | Kind::Steps(_) | Kind::Close(_)) => {
-                return Err(SessionError::NotOpen.into());
-            }
-            None => {
-                self.end = End::HalfClosed;
-                return Ok(());
-            }
-        }
-        let end = loop {
-            match self.next(requests).await? {
-                Some(Kind::Step(step)) => {
-                    let reply = self.step(step)?;
-                    self.send(reply).await?;
+    /// Logs the end and frees the slot: before the stream ends, so that a
+    /// client that saw its session end can open another at once.
+    fn finish(&mut self, failure: Option<&Status>) {
+        self.log(failure);
+        self.slot = None;
+    }
+
+    /// The reply to the next request; None once the session is over.
+    async fn advance(&mut self) -> Result<Option<Reply>, Status> {
+        let reply = match self.phase {
+            Phase::Opening => match self.next().await? {
+                Some(Kind::Open(open)) => {
+                    self.phase = Phase::Open;
+                    self.open(open).await?
                 }
-                Some(Kind::Steps(steps)) => {
-                    let reply = self.steps(steps)?;
-                    self.send(reply).await?;
+                Some(Kind::Step(_) | Kind::Steps(_) | Kind::Close(_)) => {
+                    return Err(SessionError::NotOpen.into());
                 }
+                None => {
+                    self.end = End::HalfClosed;
+                    return Ok(None);
+                }
+            },
+            Phase::Open => match self.next().await? {
+                Some(Kind::Step(step)) => self.step(step)?,
+                Some(Kind::Steps(steps)) => self.steps(steps)?,
                 Some(Kind::Open(_)) => return Err(SessionError::AlreadyOpen.into()),
-                Some(Kind::Close(close)) => break (End::Closed, close.return_policy),
-                None => break (End::HalfClosed, false),
-            }
+                // Only an explicit close commits: a stream that merely ends
+                // may be a client that gave up (a cancelled call can look
+                // like a half-close).
+                Some(Kind::Close(close)) => self.close(End::Closed, close.return_policy).await?,
+                None => self.close(End::HalfClosed, false).await?,
+            },
+            Phase::Closed => return Ok(None),
         };
-        let (end, return_policy) = end;
-        // Only an explicit close commits: a stream that merely ends may be a
-        // client that gave up (a cancelled call can look like a half-close).
-        self.close(end == End::Closed, return_policy).await?;
-        self.end = end;
-        Ok(())
+        Ok(Some(reply))
     }
 
-    /// The next request's content; None once the client half-closed.
-    async fn next(
-        &mut self,
-        requests: &mut Streaming<SessionRequest>,
-    ) -> Result<Option<Kind>, Status> {
-        match tokio::time::timeout(self.limits.idle_timeout, requests.message()).await {
+    /// The next request's content; None once the client half-closed. The
+    /// wait is bounded from the poll after the last reply: a client that
+    /// stopped reading is not polled for (HTTP/2 flow control), so it is
+    /// timed out as soon as it makes room.
+    async fn next(&mut self) -> Result<Option<Kind>, Status> {
+        let waiting = Instant::now();
+        let request = tokio::time::timeout(self.limits.idle_timeout, self.requests.message()).await;
+        match request {
+            Ok(Ok(_)) if waiting.elapsed() > self.limits.idle_timeout => {
+                self.end = End::IdleTimeout;
+                Err(SessionError::Idle(self.limits.idle_timeout.as_secs()).into())
+            }
             Err(_elapsed) => {
                 self.end = End::IdleTimeout;
                 Err(SessionError::Idle(self.limits.idle_timeout.as_secs()).into())
@@ -250,27 +285,8 @@ impl Session {
         }
     }
 
-    async fn send(&mut self, reply: Reply) -> Result<(), Status> {
-        let response = SessionResponse { kind: Some(reply) };
-        match self
-            .responses
-            .send_timeout(Ok(response), self.limits.idle_timeout)
-            .await
-        {
-            Ok(()) => Ok(()),
-            Err(SendTimeoutError::Timeout(_)) => {
-                self.end = End::IdleTimeout;
-                Err(SessionError::Idle(self.limits.idle_timeout.as_secs()).into())
-            }
-            Err(SendTimeoutError::Closed(_)) => {
-                self.end = End::ClientGone;
-                Err(SessionError::ClientGone.into())
-            }
-        }
-    }
-
     /// Snapshots the domain's prior and starts the learner.
-    async fn open(&mut self, open: SessionOpen) -> Result<(), Status> {
+    async fn open(&mut self, open: SessionOpen) -> Result<Reply, Status> {
         self.access.authorize(&open.domain)?;
         let opening = convert::sessions::session_opening(open, &self.id, self.limits.max_keys)?;
         let store = self.store.clone();
@@ -294,7 +310,7 @@ impl Session {
             steps: 0,
             committed: false,
         });
-        self.send(Reply::Opened(opened)).await
+        Ok(Reply::Opened(opened))
     }
 
     fn step(&mut self, step: SessionStep) -> Result<Reply, Status> {
@@ -321,10 +337,11 @@ impl Session {
         )))
     }
 
-    /// Commits the greedy policy if the open asked for it, then says goodbye
-    /// (with the policy when asked: then a refused commit is reported, not
-    /// an error).
-    async fn close(&mut self, commit_if_asked: bool, return_policy: bool) -> Result<(), Status> {
+    /// Commits the greedy policy if the open asked for it and the session
+    /// ends by a close message, then says goodbye (with the policy when
+    /// asked: then a refused commit is reported, not an error).
+    async fn close(&mut self, end: End, return_policy: bool) -> Result<Reply, Status> {
+        let commit_if_asked = end == End::Closed;
         let learning = self.learning.as_mut().ok_or(SessionError::NotOpen)?;
         let policy = learning.learner.greedy_policy(learning.commit_rule);
         let mut commit_refused = String::new();
@@ -378,7 +395,9 @@ impl Session {
             },
             commit_refused,
         };
-        self.send(Reply::Closed(closed)).await
+        self.end = end;
+        self.phase = Phase::Closed;
+        Ok(Reply::Closed(closed))
     }
 
     /// The one event per session (fields in docs/operations.md).
@@ -402,5 +421,16 @@ impl Session {
             error = failure.map(Status::message),
             "session ended"
         );
+    }
+}
+
+/// A stream dropped before its end is a client that went away (reset the
+/// call or disconnected) while the session waited.
+impl Drop for Session {
+    fn drop(&mut self) {
+        if self.slot.is_some() {
+            self.end = End::ClientGone;
+            self.finish(Some(&SessionError::ClientGone.into()));
+        }
     }
 }
