@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use action_priors::engine::domain::{
     Action, DomainError, FactoryState, FactoryTask, HandPrior, KeyScheme, Layout, N_ACTIONS,
-    N_COMPONENTS, Status, Task, Terrain, hand_prior_counts,
+    N_COMPONENTS, RICH_FEATURES, RichFeatures, Status, Task, Terrain, hand_prior_counts,
 };
 use action_priors::engine::mdp::DenseMdp;
 use action_priors::engine::prior::Key;
@@ -511,13 +511,19 @@ fn each_key_scheme_gives_the_documented_values_at_a_hand_checked_state() {
     // B (component 2) to the west; component 2 held, component 5 to procure.
     let task = two_component_task();
     let s = task.state_id((5, 14), &[Procured, Unprocured]).unwrap();
-    let expected: [(KeyScheme, &[i64]); 6] = [
+    // Component 5's procurement point is at (17, 14), due east.
+    let expected: [(KeyScheme, &[i64]); 8] = [
         (KeyScheme::State, &[5, 14, 0, 2, 0, 0, 1, 0, 0, 0, 0]),
         (KeyScheme::CellFlag, &[5, 14, 0]),
         (KeyScheme::Phi1, &[0, 0]),
         (KeyScheme::Phi2, &[1, 0, 4, 3]),
         (KeyScheme::Phi3, &[0, 1, 0, 4, 3, 0]),
         (KeyScheme::Phi4, &[1, 1, 4, 3, 0, 4, 0, 0, 4, 0]),
+        (KeyScheme::Rich, &[0, 1, 0, 4, 3, 4, 1, 4, 0, 0, 1, 0]),
+        (
+            KeyScheme::RichSubset(RichFeatures::new([1, 9, 11]).unwrap()),
+            &[1, 0, 0],
+        ),
     ];
     for (scheme, values) in expected {
         assert_eq!(task.key(s, scheme), Key::new(values), "{scheme}");
@@ -554,7 +560,49 @@ fn every_key_has_its_schemes_length() {
         assert!(lengths.iter().all(|&n| n == scheme.feature_names().len()));
     }
     let lengths = KeyScheme::ALL.map(|scheme| scheme.feature_names().len());
-    assert_eq!(lengths, [11, 3, 2, 4, 6, 10]);
+    assert_eq!(lengths, [11, 3, 2, 4, 6, 10, 12]);
+}
+
+#[test]
+fn the_rich_key_projected_onto_phi3s_features_is_phi3() {
+    let task = two_component_task();
+    let phi3 = KeyScheme::Phi3.feature_names();
+    let indices = phi3
+        .iter()
+        .map(|name| RICH_FEATURES.iter().position(|f| f == name).unwrap());
+    let subset = KeyScheme::RichSubset(RichFeatures::new(indices).unwrap());
+    assert_eq!(subset.feature_names(), phi3);
+    assert_eq!(
+        subset.to_string(),
+        "factory.rich_subset(terrain,terrain_n,terrain_s,terrain_e,terrain_w,flag)"
+    );
+    for s in 0..task.mdp().n_states() as u32 {
+        assert_eq!(task.key(s, subset), task.key(s, KeyScheme::Phi3));
+    }
+}
+
+#[test]
+fn the_work_direction_points_to_the_procurement_then_the_assembly_station() {
+    // Component 2 (B) is procured at (12, 16) and assembled at (4, 14).
+    let task = two_component_task();
+    let work = |cell, status: &[Status]| {
+        let key = task.key(task.state_id(cell, status).unwrap(), KeyScheme::Rich);
+        key.values()[10..].to_vec()
+    };
+    assert_eq!(work((5, 14), &[Unprocured, Assembled]), [1, 1]);
+    assert_eq!(work((5, 14), &[Procured, Assembled]), [-1, 0]);
+    assert_eq!(work((4, 14), &[Procured, Assembled]), [0, 0]);
+    assert_eq!(work((5, 14), &[Assembled, Assembled]), [0, 0]);
+}
+
+#[test]
+fn rich_feature_sets_hold_one_to_twelve_known_features() {
+    assert_eq!(RichFeatures::new([]), None);
+    assert_eq!(RichFeatures::new([0, 12]), None);
+    assert_eq!(
+        RichFeatures::new([3, 1, 3]).unwrap().names(),
+        ["terrain_n", "terrain_e"]
+    );
 }
 
 #[test]

@@ -142,3 +142,23 @@ fn bad_arguments_get_a_one_line_error_exit_code_2_and_write_nothing() {
         assert!(!out.exists(), "{args:?} wrote {}", out.display());
     }
 }
+
+#[test]
+fn the_features_experiment_learns_with_the_features_the_rule_keeps() {
+    let data = quick(Figure::Features, 2);
+    assert_eq!(data, quick(Figure::Features, 1));
+    let selection = data.selection.as_ref().unwrap();
+    let analysis = &selection.analysis;
+    assert_eq!(selection.names.len(), analysis.features.len());
+    let deltas: Vec<f64> = analysis.features.iter().map(|f| f.delta).collect();
+    let mean = deltas.iter().sum::<f64>() / deltas.len() as f64;
+    assert!((analysis.threshold - mean).abs() < 1e-12);
+    for f in &analysis.features {
+        assert_eq!(f.kept, f.delta >= analysis.threshold - 1e-12, "{f:?}");
+    }
+    assert!(!analysis.kept().is_empty());
+    for method in ["uniform", "phi3", "selected", "rich"] {
+        let series = data.series(method).unwrap();
+        assert_eq!(series.points.len(), data.protocol.episodes, "{method}");
+    }
+}

@@ -1,10 +1,11 @@
 //! The command line: `serve`, `export`, `import`, `backup`, `restore`,
-//! `experiment`, `run`, `token`. A new
+//! `experiment`, `run`, `features`, `token`. A new
 //! subcommand is a new [`Command`] variant with its arguments, and an arm in
 //! [`run`].
 
 pub mod backup;
 pub mod experiment;
+pub mod features;
 pub mod runs;
 
 use std::io::{BufWriter, IsTerminal, Write};
@@ -48,6 +49,8 @@ pub enum Command {
     /// Learning runs on a server: start, watch, get, list, cancel.
     #[command(subcommand)]
     Run(runs::RunCommand),
+    /// Score a domain's observation features by the entropy of its priors.
+    Features(features::FeaturesArgs),
     /// Manage bearer tokens.
     #[command(subcommand)]
     Token(TokenCommand),
@@ -230,6 +233,7 @@ async fn run_async(log_format: Option<LogFormat>, command: Command) -> Result<()
         Command::Experiment(args) => run_experiment(args),
         Command::Token(TokenCommand::New(args)) => new_token(args),
         Command::Run(command) => runs::run(command).await,
+        Command::Features(args) => features::run(args).await,
     }
 }
 

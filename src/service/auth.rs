@@ -33,7 +33,7 @@ const MAX_TOKEN_NAME_LEN: usize = 64;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Scope {
     /// GetPriors, Explore, ExportPriors, ExportPackedPriors, ListPolicies,
-    /// GetDomain, ListDomains.
+    /// GetDomain, ListDomains, AnalyzeFeatures.
     Read,
     /// SubmitPolicy, RetractPolicy, CreateDomain, DeleteDomain.
     Write,

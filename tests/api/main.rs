@@ -6,6 +6,7 @@ mod domains;
 mod durability;
 mod error_details;
 mod explore;
+mod features;
 mod get_priors;
 mod helpers;
 mod limits;

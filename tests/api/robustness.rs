@@ -12,11 +12,11 @@ use action_priors::service::grpc::proto::runs_client::RunsClient;
 use action_priors::service::grpc::proto::session_request::Kind;
 use action_priors::service::grpc::proto::sessions_client::SessionsClient;
 use action_priors::service::grpc::proto::{
-    self, CancelRunRequest, DeleteDomainRequest, Domain, ExploreRequest, ExportPriorsRequest,
-    FILE_DESCRIPTOR_SET, GetDomainRequest, GetPriorsRequest, GetRunRequest, Key, LearnerSettings,
-    ListDomainsRequest, ListPoliciesRequest, ListRunsRequest, PolicyEntry, PriorChoice, PriorKind,
-    RetractPolicyRequest, RunSpec, SessionOpen, SessionRequest, SessionStep, SessionSteps,
-    SubmitPolicyRequest, TaskChoice, WatchRunRequest, task_choice,
+    self, AnalyzeFeaturesRequest, CancelRunRequest, DeleteDomainRequest, Domain, ExploreRequest,
+    ExportPriorsRequest, FILE_DESCRIPTOR_SET, GetDomainRequest, GetPriorsRequest, GetRunRequest,
+    Key, LearnerSettings, ListDomainsRequest, ListPoliciesRequest, ListRunsRequest, PolicyEntry,
+    PriorChoice, PriorKind, RetractPolicyRequest, RunSpec, SessionOpen, SessionRequest,
+    SessionStep, SessionSteps, SubmitPolicyRequest, TaskChoice, WatchRunRequest, task_choice,
 };
 use bytes::Bytes;
 use prost::Message;
@@ -86,6 +86,7 @@ enum Call {
     Retract(RetractPolicyRequest),
     Delete(String),
     GetDomain(String),
+    Analyze(AnalyzeFeaturesRequest),
     ListPolicies(String),
     Export {
         domain: String,
@@ -116,6 +117,7 @@ impl Call {
             Call::Retract(r) => format!("{r:?}"),
             Call::Delete(name) => format!("delete {name:?}"),
             Call::GetDomain(name) => format!("get domain {name:?}"),
+            Call::Analyze(r) => format!("{r:?}"),
             Call::ListPolicies(name) => format!("list policies {name:?}"),
             Call::Export { domain, packed } => format!("export {domain:?} packed={packed}"),
             Call::StartRun(spec) => format!("{spec:?}"),
@@ -138,6 +140,7 @@ impl Call {
             Call::Retract(_) => path("Priors", "RetractPolicy"),
             Call::Delete(_) => path("Domains", "DeleteDomain"),
             Call::GetDomain(_) => path("Domains", "GetDomain"),
+            Call::Analyze(_) => path("Domains", "AnalyzeFeatures"),
             Call::ListPolicies(_) => path("Priors", "ListPolicies"),
             Call::Export { packed: false, .. } => path("Priors", "ExportPriors"),
             Call::Export { packed: true, .. } => path("Priors", "ExportPackedPriors"),
@@ -529,6 +532,15 @@ fn random_call(rng: &mut Rand, path: &str) -> Call {
         }),
         "DeleteDomain" => Call::Delete(bad_name(rng)),
         "GetDomain" => Call::GetDomain(bad_name(rng)),
+        // grid is state-keyed: even a good threshold is refused there.
+        "AnalyzeFeatures" => Call::Analyze(AnalyzeFeaturesRequest {
+            domain: if rng.random_bool(0.5) {
+                GRID.into()
+            } else {
+                bad_name(rng)
+            },
+            threshold: rng.random_bool(0.7).then(|| bad_float(rng)),
+        }),
         "ListPolicies" => Call::ListPolicies(bad_name(rng)),
         "ExportPriors" | "ExportPackedPriors" => Call::Export {
             domain: bad_name(rng),
@@ -578,6 +590,7 @@ async fn send(app: &Clients, call: Call) -> Result<(), String> {
                 .await
                 .map(drop),
         ),
+        Call::Analyze(r) => refused(domains.analyze_features(r).await.map(drop)),
         Call::ListPolicies(domain) => refused(
             priors
                 .list_policies(ListPoliciesRequest { domain })

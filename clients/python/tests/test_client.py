@@ -11,6 +11,8 @@ from action_priors import (
     AlreadyExists,
     Client,
     Domain,
+    FailedPrecondition,
+    FeatureAnalysis,
     InvalidArgument,
     KeyKind,
     NotFound,
@@ -94,6 +96,37 @@ def test_best_actions_count_their_weight(client: Client, grid: str) -> None:
     [info] = client.list_policies(grid)
     assert (info.policy_id, info.weight, info.label, info.entry_count) == ("a", 2.0, "task a", 2)
     assert not info.retracted
+
+
+def test_features_are_analysed_from_the_evidence_and_a_state_domain_is_refused(
+    client: Client, grid: str
+) -> None:
+    sensors = client.create_domain(
+        "sensors",
+        ["left", "right"],
+        key_kind=KeyKind.OBSERVATION,
+        feature_names=["decisive", "noise"],
+    )
+    # The first feature decides the action; the second is noise.
+    result = client.submit_policy(
+        sensors.name, "a", best_actions={(0, 0): [0], (0, 1): [0], (1, 0): [1], (1, 1): [1]}
+    )
+
+    analysis = client.analyze_features(sensors.name)
+    assert isinstance(analysis, FeatureAnalysis)
+    assert analysis.domain_version == result.domain_version
+    assert analysis.entropy == 0.0
+    assert [f.name for f in analysis.features] == ["decisive", "noise"]
+    assert analysis.features[0].delta == pytest.approx(np.log(2))
+    assert analysis.features[1].delta == 0.0
+    assert analysis.threshold == pytest.approx(np.log(2) / 2)
+    assert analysis.kept == ("decisive",)
+    assert client.analyze_features(sensors.name, threshold=0.0).kept == ("decisive", "noise")
+    with pytest.raises(InvalidArgument) as raised:
+        client.analyze_features(sensors.name, threshold=-1.0)
+    assert "threshold" in raised.value.message
+    with pytest.raises(FailedPrecondition):
+        client.analyze_features(grid)
 
 
 def test_q_values_from_a_mapping_or_an_array_count_their_ties(client: Client, grid: str) -> None:

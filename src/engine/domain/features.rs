@@ -25,6 +25,53 @@ pub(super) fn flag(owed: &Owed) -> i64 {
     }
 }
 
+/// The candidate features of [`KeyScheme::Rich`], in key order.
+pub const RICH_FEATURES: [&str; 12] = [
+    "terrain",
+    "terrain_n",
+    "terrain_s",
+    "terrain_e",
+    "terrain_w",
+    "terrain_ne",
+    "terrain_nw",
+    "terrain_se",
+    "terrain_sw",
+    "flag",
+    "work_dx",
+    "work_dy",
+];
+
+/// A non-empty subset of [`RICH_FEATURES`], one bit per feature.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub struct RichFeatures(u16);
+
+impl RichFeatures {
+    /// The features at `indices` of [`RICH_FEATURES`]; None if there are
+    /// none or one is out of range.
+    pub fn new(indices: impl IntoIterator<Item = usize>) -> Option<RichFeatures> {
+        let mut bits = 0u16;
+        for i in indices {
+            if i >= RICH_FEATURES.len() {
+                return None;
+            }
+            bits |= 1 << i;
+        }
+        (bits != 0).then_some(RichFeatures(bits))
+    }
+
+    pub fn contains(self, index: usize) -> bool {
+        self.0 >> index & 1 == 1
+    }
+
+    /// The names of the features, in key order.
+    pub fn names(self) -> Vec<&'static str> {
+        (0..RICH_FEATURES.len())
+            .filter(|&i| self.contains(i))
+            .map(|i| RICH_FEATURES[i])
+            .collect()
+    }
+}
+
 /// How a state is turned into a prior key.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum KeyScheme {
@@ -34,16 +81,23 @@ pub enum KeyScheme {
     Phi2,
     Phi3,
     Phi4,
+    /// Candidates for feature selection (beyond the paper).
+    Rich,
+    /// The rich key projected onto some of its features; not a domain's
+    /// scheme, so not in [`KeyScheme::ALL`].
+    RichSubset(RichFeatures),
 }
 
 impl KeyScheme {
-    pub const ALL: [KeyScheme; 6] = [
+    /// The schemes a domain definition may name.
+    pub const ALL: [KeyScheme; 7] = [
         KeyScheme::State,
         KeyScheme::CellFlag,
         KeyScheme::Phi1,
         KeyScheme::Phi2,
         KeyScheme::Phi3,
         KeyScheme::Phi4,
+        KeyScheme::Rich,
     ];
 
     /// The scheme's name as a domain definition records it.
@@ -55,12 +109,14 @@ impl KeyScheme {
             KeyScheme::Phi2 => "factory.phi2",
             KeyScheme::Phi3 => "factory.phi3",
             KeyScheme::Phi4 => "factory.phi4",
+            KeyScheme::Rich => "factory.rich",
+            KeyScheme::RichSubset(_) => "factory.rich_subset",
         }
     }
 
     /// The name of each value of a key, in order; their number is the key's length.
-    pub fn feature_names(&self) -> &'static [&'static str] {
-        match self {
+    pub fn feature_names(&self) -> Vec<&'static str> {
+        let names: &[&str] = match self {
             KeyScheme::State => &[
                 "x", "y", "o1", "o2", "o3", "o4", "o5", "o6", "o7", "o8", "o9",
             ],
@@ -87,7 +143,10 @@ impl KeyScheme {
                 "terrain_se",
                 "flag",
             ],
-        }
+            KeyScheme::Rich => &RICH_FEATURES,
+            KeyScheme::RichSubset(features) => return features.names(),
+        };
+        names.to_vec()
     }
 
     /// State keys identify domain states; the others pool states into observations.
@@ -132,13 +191,67 @@ impl KeyScheme {
                     .flat_map(|dy| [-1, 0, 1].map(|dx| t(dx, dy)))
                     .chain([flag]),
             ),
+            KeyScheme::Rich => values.extend(rich_values(layout, (x, y), owed)),
+            KeyScheme::RichSubset(features) => values.extend(
+                rich_values(layout, (x, y), owed)
+                    .into_iter()
+                    .enumerate()
+                    .filter(|&(i, _)| features.contains(i))
+                    .map(|(_, v)| v),
+            ),
         }
     }
 }
 
+/// The values of [`RICH_FEATURES`] for the agent at `(x, y)`: the 3 x 3
+/// window's terrain, the flag, and the sign of the offset to the nearest
+/// station where work is owed (by Manhattan distance, through walls).
+fn rich_values(layout: &Layout, (x, y): (i64, i64), owed: &Owed) -> [i64; 12] {
+    let t = |dx: i64, dy: i64| layout.terrain(x + dx, y + dy).code();
+    let (dx, dy) = work_direction(layout, (x, y), owed);
+    [
+        t(0, 0),
+        t(0, 1),
+        t(0, -1),
+        t(1, 0),
+        t(-1, 0),
+        t(1, 1),
+        t(-1, 1),
+        t(1, -1),
+        t(-1, -1),
+        flag(owed),
+        dx,
+        dy,
+    ]
+}
+
+/// While something is to procure, towards the nearest procurement point of
+/// such a component, then towards the nearest assembly point of a held one;
+/// (0, 0) on it or with nothing owed. Ties go to the lower component.
+fn work_direction(layout: &Layout, (x, y): (i64, i64), owed: &Owed) -> (i64, i64) {
+    let procuring = owed.contains(&1);
+    let outstanding = if procuring { 1 } else { 2 };
+    (0..N_COMPONENTS as u8)
+        .filter(|&c| owed[c as usize] == outstanding)
+        .map(|c| {
+            if procuring {
+                layout.procure_point(c)
+            } else {
+                layout.assembly_point(c)
+            }
+        })
+        .min_by_key(|&(tx, ty)| (tx - x).abs() + (ty - y).abs())
+        .map_or((0, 0), |(tx, ty)| ((tx - x).signum(), (ty - y).signum()))
+}
+
 impl fmt::Display for KeyScheme {
+    /// The name, and a subset's features: `factory.rich_subset(terrain_n,flag)`.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
+        f.write_str(self.name())?;
+        match self {
+            KeyScheme::RichSubset(features) => write!(f, "({})", features.names().join(",")),
+            _ => Ok(()),
+        }
     }
 }
 

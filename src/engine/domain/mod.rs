@@ -28,13 +28,20 @@
 //! | [`KeyScheme::Phi2`] | `factory.phi2` | `[t(N), t(S), t(E), t(W)]` |
 //! | [`KeyScheme::Phi3`] | `factory.phi3` | `[t(cell), t(N), t(S), t(E), t(W), flag]` |
 //! | [`KeyScheme::Phi4`] | `factory.phi4` | the 3 x 3 window, then flag (10 values) |
+//! | [`KeyScheme::Rich`] | `factory.rich` | `[t(cell), t(N), t(S), t(E), t(W), t(NE), t(NW), t(SE), t(SW), flag, work_dx, work_dy]` |
+//! | [`KeyScheme::RichSubset`] | (none) | the rich values of the subset, in that order |
 //!
 //! In a state key, `o_i` is 1 if component `i` is in the task and still to be
 //! procured, 2 if it is held (procured, not yet assembled), and 0 if nothing is
 //! owed on it (not in the task, or already assembled): two tasks share a key
 //! exactly when the agent stands in the same cell with the same work
 //! outstanding. The phi4 window is row-major from the north row (`y + 1`) to
-//! the south row (`y - 1`), west to east within each row.
+//! the south row (`y - 1`), west to east within each row. `work_dx` and
+//! `work_dy` are the signs (-1, 0, 1) of the offset from the cell to the
+//! nearest station where work is owed: a procurement point of a component
+//! still to procure while there is one, else an assembly point of a held
+//! component (nearest by Manhattan distance, ties to the lower component;
+//! both 0 with nothing owed).
 
 mod features;
 mod hand;
@@ -42,7 +49,7 @@ mod layout;
 mod modified;
 mod task;
 
-pub use features::KeyScheme;
+pub use features::{KeyScheme, RICH_FEATURES, RichFeatures};
 pub use hand::{HandPrior, hand_prior_counts};
 pub use layout::Layout;
 pub use task::{FactoryState, FactoryTask, SolvedTask, Status, Task};

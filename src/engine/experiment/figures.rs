@@ -97,7 +97,11 @@ impl Context<'_> {
     /// One prior per scheme from the solved policies of `tasks`, each weighted
     /// 1: the counts eq. (5) gives, summed straight from the solutions
     /// without building each policy's entries.
-    fn learned_priors(&self, tasks: &[FactoryTask], schemes: &[KeyScheme]) -> Vec<PriorTable> {
+    pub(super) fn learned_priors(
+        &self,
+        tasks: &[FactoryTask],
+        schemes: &[KeyScheme],
+    ) -> Vec<PriorTable> {
         let mut evidence: Vec<HashMap<Key, Vec<f64>>> = vec![HashMap::new(); schemes.len()];
         // Solved in parallel, a few at a time, so that solutions never pile up.
         for chunk in tasks.chunks(2 * rayon::current_num_threads()) {
@@ -135,7 +139,10 @@ impl Context<'_> {
 }
 
 /// Learning curves per method from `(run, method) -> outcome` of one task.
-fn curves_by_method(cx: &Context, job: impl Fn(usize, usize) -> RunOutcome + Sync) -> FigureData {
+pub(super) fn curves_by_method(
+    cx: &Context,
+    job: impl Fn(usize, usize) -> RunOutcome + Sync,
+) -> FigureData {
     let methods = cx.figure.methods();
     let jobs: Vec<(usize, usize)> = (0..cx.protocol.runs)
         .flat_map(|run| (0..methods.len()).map(move |m| (run, m)))
@@ -157,6 +164,7 @@ fn curves_by_method(cx: &Context, job: impl Fn(usize, usize) -> RunOutcome + Syn
         protocol: cx.protocol,
         series,
         steps: outcomes.iter().map(|o| o.steps).sum(),
+        selection: None,
     }
 }
 
@@ -243,7 +251,38 @@ pub(super) fn lifelong(cx: &Context) -> FigureData {
         protocol: p,
         series,
         steps,
+        selection: None,
     }
+}
+
+/// The training tasks of Figure 6: `prior_tasks` random tasks, each on its
+/// own modified layout.
+pub(super) fn modified_training(cx: &Context) -> Vec<FactoryTask> {
+    let p = cx.protocol;
+    (0..p.prior_tasks as u64)
+        .map(|i| {
+            let layout = Layout::modified(cx.seed(Purpose::Layout, i));
+            let task = Task::random(p.task_size, &mut cx.rng(Purpose::TrainingTasks, i));
+            FactoryTask::new(layout.into(), task)
+        })
+        .collect()
+}
+
+/// A modified-factory run of a random task with `prior` read from `stored`.
+pub(super) fn modified_run(
+    cx: &Context,
+    run: usize,
+    prior: PriorChoice,
+    stored: Option<&PriorTable>,
+) -> RunOutcome {
+    let task = TaskChoice::Random {
+        size: cx.protocol.task_size,
+    };
+    cx.execute(
+        &cx.spec(Environment::Modified, task, prior, run),
+        stored,
+        false,
+    )
 }
 
 /// Figure 6: the modified factory, a new layout per task. Priors under the
@@ -251,7 +290,6 @@ pub(super) fn lifelong(cx: &Context) -> FigureData {
 /// `prior_tasks` training tasks, each on its own layout; every run learns a
 /// task on a fresh layout with each of them.
 pub(super) fn fig6(cx: &Context) -> FigureData {
-    let p = cx.protocol;
     let schemes = [
         KeyScheme::State,
         KeyScheme::Phi1,
@@ -259,15 +297,7 @@ pub(super) fn fig6(cx: &Context) -> FigureData {
         KeyScheme::Phi3,
         KeyScheme::Phi4,
     ];
-    let training: Vec<FactoryTask> = (0..p.prior_tasks as u64)
-        .map(|i| {
-            let layout = Layout::modified(cx.seed(Purpose::Layout, i));
-            let task = Task::random(p.task_size, &mut cx.rng(Purpose::TrainingTasks, i));
-            FactoryTask::new(layout.into(), task)
-        })
-        .collect();
-    let tables = cx.learned_priors(&training, &schemes);
-    drop(training);
+    let tables = cx.learned_priors(&modified_training(cx), &schemes);
     curves_by_method(cx, |run, method| {
         let (prior, stored) = match method {
             0 => (PriorChoice::Uniform, None),
@@ -278,11 +308,6 @@ pub(super) fn fig6(cx: &Context) -> FigureData {
                 Some(&tables[m - 1]),
             ),
         };
-        let task = TaskChoice::Random { size: p.task_size };
-        cx.execute(
-            &cx.spec(Environment::Modified, task, prior, run),
-            stored,
-            false,
-        )
+        modified_run(cx, run, prior, stored)
     })
 }

@@ -1,11 +1,13 @@
 //! The paper's experiments (Figures 2, 3, 4 and 6), reproduced on the factory
-//! domains: protocols, parallel independent runs, aggregated curves, and the
-//! CSV and plots they are written to.
+//! domains, and experiments beyond it (`features`: observation features
+//! chosen by prior entropy): protocols, parallel independent runs,
+//! aggregated curves, and the CSV and plots they are written to.
 //!
 //! Every run's randomness comes from a seed derived from the experiment seed,
 //! the figure, the run and the purpose, so results do not depend on the
 //! number of threads or the order in which runs finish.
 
+mod features;
 mod figures;
 pub mod plot;
 
@@ -14,19 +16,25 @@ use std::path::Path;
 
 use crate::engine::domain::{KeyScheme, N_COMPONENTS};
 use crate::engine::learner::{Exploration, ExplorationDraw, LearnerConfig, Schedule, TieBreak};
+use crate::engine::prior::FeatureAnalysis;
 use crate::engine::run::{Series, SolvedTasks};
 
-/// A figure of the paper.
+/// A figure of the paper, or an experiment beyond it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Figure {
     Fig2,
     Fig3,
     Fig4,
     Fig6,
+    /// Figure 6 with features chosen by prior entropy (the journal version).
+    Features,
 }
 
 impl Figure {
+    /// The paper's figures (`experiment all`).
     pub const ALL: [Figure; 4] = [Figure::Fig2, Figure::Fig3, Figure::Fig4, Figure::Fig6];
+    /// The experiments beyond the paper, run by name only.
+    pub const BEYOND: [Figure; 1] = [Figure::Features];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -34,6 +42,7 @@ impl Figure {
             Figure::Fig3 => "fig3",
             Figure::Fig4 => "fig4",
             Figure::Fig6 => "fig6",
+            Figure::Features => "features",
         }
     }
 
@@ -43,12 +52,13 @@ impl Figure {
             Figure::Fig2 => &["uniform", "learned", "expert", "incorrect"],
             Figure::Fig3 | Figure::Fig4 => &["uniform", "prior", "optimal"],
             Figure::Fig6 => &["uniform", "state", "phi1", "phi2", "phi3", "phi4"],
+            Figure::Features => &["uniform", "phi3", "selected", "rich"],
         }
     }
 
     /// Whether x is the episode (else the number of prior tasks).
     pub fn x_is_episode(self) -> bool {
-        matches!(self, Figure::Fig2 | Figure::Fig6)
+        matches!(self, Figure::Fig2 | Figure::Fig6 | Figure::Features)
     }
 
     /// The paper's protocol (factory-domain.md), or the reduced one of `--quick`.
@@ -57,11 +67,11 @@ impl Figure {
             (Figure::Fig2, false) => (15, 10_000, 35, 4),
             (Figure::Fig3, false) => (10, 1_000, 40, 1),
             (Figure::Fig4, false) => (10, 1_000, 40, 4),
-            (Figure::Fig6, false) => (10, 10_000, 80, 4),
+            (Figure::Fig6 | Figure::Features, false) => (10, 10_000, 80, 4),
             (Figure::Fig2, true) => (6, 300, 35, 4),
             (Figure::Fig3, true) => (3, 100, 8, 1),
             (Figure::Fig4, true) => (3, 100, 8, 4),
-            (Figure::Fig6, true) => (3, 300, 20, 4),
+            (Figure::Fig6 | Figure::Features, true) => (3, 300, 20, 4),
         };
         Protocol {
             runs,
@@ -78,8 +88,11 @@ impl std::str::FromStr for Figure {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Figure::ALL
             .into_iter()
+            .chain(Figure::BEYOND)
             .find(|f| f.name() == s)
-            .ok_or_else(|| format!("unknown figure {s:?} (fig2, fig3, fig4, fig6 or all)"))
+            .ok_or_else(|| {
+                format!("unknown figure {s:?} (fig2, fig3, fig4, fig6, all or features)")
+            })
     }
 }
 
@@ -231,6 +244,32 @@ pub struct FigureData {
     pub protocol: Protocol,
     pub series: Vec<Series>,
     pub steps: u64,
+    /// The features experiment's analysis of its candidate features.
+    pub selection: Option<Selection>,
+}
+
+/// Named features and their analysis.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Selection {
+    pub names: Vec<&'static str>,
+    pub analysis: FeatureAnalysis,
+}
+
+impl Selection {
+    /// `feature,entropy_without,delta,kept,entropy,threshold`, one row per
+    /// feature (the last two the same in every row).
+    pub fn write_csv(&self, out: &mut impl Write) -> std::io::Result<()> {
+        writeln!(out, "feature,entropy_without,delta,kept,entropy,threshold")?;
+        let a = &self.analysis;
+        for (name, f) in self.names.iter().zip(&a.features) {
+            writeln!(
+                out,
+                "{name},{},{},{},{},{}",
+                f.entropy_without, f.delta, f.kept, a.entropy, a.threshold
+            )?;
+        }
+        Ok(())
+    }
 }
 
 impl FigureData {
@@ -253,13 +292,23 @@ impl FigureData {
         Ok(())
     }
 
-    /// Writes `figN.csv`, `figN.svg` and `figN.png` into `dir`.
+    /// Writes `figN.csv`, `figN.svg` and `figN.png` into `dir`, and the
+    /// analysis of a selection as `figN_selection.csv`.
     pub fn write_all(&self, dir: &Path) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         let name = self.figure.name();
-        let mut csv =
-            std::io::BufWriter::new(std::fs::File::create(dir.join(format!("{name}.csv")))?);
+        let create = |file: String| -> std::io::Result<_> {
+            Ok(std::io::BufWriter::new(std::fs::File::create(
+                dir.join(file),
+            )?))
+        };
+        let mut csv = create(format!("{name}.csv"))?;
         self.write_csv(&mut csv)?;
         csv.flush()?;
+        if let Some(selection) = &self.selection {
+            let mut csv = create(format!("{name}_selection.csv"))?;
+            selection.write_csv(&mut csv)?;
+            csv.flush()?;
+        }
         plot::draw(self, &dir.join(format!("{name}.svg")))?;
         plot::draw(self, &dir.join(format!("{name}.png")))?;
         Ok(())
@@ -290,6 +339,7 @@ pub fn run_figure(
         Figure::Fig2 => figures::fig2(&context),
         Figure::Fig3 | Figure::Fig4 => figures::lifelong(&context),
         Figure::Fig6 => figures::fig6(&context),
+        Figure::Features => features::features(&context),
     }))
 }
 
@@ -297,7 +347,7 @@ pub fn run_figure(
 pub fn learning_runs(figure: Figure, protocol: &Protocol) -> u64 {
     let methods = figure.methods().len() as u64;
     match figure {
-        Figure::Fig2 | Figure::Fig6 => protocol.runs as u64 * methods,
+        Figure::Fig2 | Figure::Fig6 | Figure::Features => protocol.runs as u64 * methods,
         // "optimal" is solved, not learned.
         Figure::Fig3 | Figure::Fig4 => {
             protocol.runs as u64 * (methods - 1) * (protocol.prior_tasks as u64 + 1)

@@ -50,6 +50,10 @@ pub fn draw(data: &FigureData, path: &Path) -> Result<(), DrawError> {
             "Figure 6: modified factory, {}-component tasks, {} runs, priors from {} tasks",
             p.task_size, p.runs, p.prior_tasks
         ),
+        Figure::Features => format!(
+            "Features chosen by prior entropy: modified factory, {}-component tasks, {} runs, priors from {} tasks",
+            p.task_size, p.runs, p.prior_tasks
+        ),
     };
     let x_label = if data.figure.x_is_episode() {
         "episode"

@@ -1,16 +1,22 @@
 //! The prior mathematics of the paper: Dirichlet counts over actions per key,
 //! the utility of eq. (1), the online update of eq. (5) and the batch form of
-//! eqs. (3)-(4), mean probabilities, Dirichlet draws and entropy.
+//! eqs. (3)-(4), mean probabilities, Dirichlet draws and entropy, and the
+//! choice of observation features by prior entropy (`selection.rs`).
 //!
 //! Pure and deterministic: no I/O, no clocks; randomness only through the
 //! caller's RNG.
 
 mod dirichlet;
 mod sampling;
+mod selection;
 mod table;
 
 pub use dirichlet::sample_dirichlet;
 pub use sampling::{Explored, Sampler, SamplingError};
+pub use selection::{
+    FeatureAnalysis, FeatureScore, SelectionError, analyze_features, validate_threshold,
+    weighted_entropy,
+};
 pub use table::PriorTable;
 
 use std::ops::RangeInclusive;

@@ -57,6 +57,11 @@ const RULES: &[(&str, Scope, Target)] = &[
         Scope::Read,
         Target::Domain,
     ),
+    (
+        "/actionpriors.v1.Domains/AnalyzeFeatures",
+        Scope::Read,
+        Target::Domain,
+    ),
     // Lists only the domains the token may read.
     (
         "/actionpriors.v1.Domains/ListDomains",

@@ -9,10 +9,11 @@ use super::access::Access;
 use super::call_log::CallLog;
 use super::proto::domains_server::{Domains, DomainsServer};
 use super::proto::{
-    CreateDomainRequest, DeleteDomainRequest, DeleteDomainResponse, Domain, GetDomainRequest,
-    ListDomainsRequest, ListDomainsResponse,
+    AnalyzeFeaturesRequest, AnalyzeFeaturesResponse, CreateDomainRequest, DeleteDomainRequest,
+    DeleteDomainResponse, Domain, GetDomainRequest, ListDomainsRequest, ListDomainsResponse,
 };
 use super::{blocking, convert};
+use crate::service::model::{analyze_domain_features, feature_threshold};
 use crate::service::store::PriorStore;
 
 const SERVICE: &str = <DomainsServer<DomainsService> as NamedService>::NAME;
@@ -102,6 +103,27 @@ impl Domains for DomainsService {
                 let name = access?.domain("name", &name)?;
                 store.delete_domain(&name)?;
                 Ok(DeleteDomainResponse {})
+            })
+            .await,
+        )
+    }
+
+    async fn analyze_features(
+        &self,
+        request: Request<AnalyzeFeaturesRequest>,
+    ) -> Result<Response<AnalyzeFeaturesResponse>, Status> {
+        let access = Access::of(&request);
+        let request = request.into_inner();
+        let log = CallLog::start(SERVICE, "AnalyzeFeatures", &request.domain);
+        let store = self.store.clone();
+        log.finish(
+            blocking(move || {
+                let name = access?.domain("domain", &request.domain)?;
+                let threshold = feature_threshold(request.threshold)?;
+                // One snapshot: the evidence and the version it is at.
+                let (record, table) = store.snapshot(&name)?;
+                let analysis = analyze_domain_features(&record, &table, threshold)?;
+                Ok(convert::domains::feature_analysis(&record, analysis))
             })
             .await,
         )

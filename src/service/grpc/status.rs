@@ -3,7 +3,8 @@
 //! details (`grpc-status-details-bin`) for programs to read: a
 //! `google.rpc.BadRequest` naming the field at fault, a
 //! `google.rpc.ResourceInfo` for what was not found (or exists already), a
-//! `google.rpc.PreconditionFailure` for a domain that does not fit a run.
+//! `google.rpc.PreconditionFailure` for a domain that does not fit a run or
+//! a feature analysis.
 
 use tonic::{Code, Status};
 use tonic_types::{ErrorDetails, StatusExt};
@@ -11,10 +12,10 @@ use tonic_types::{ErrorDetails, StatusExt};
 use super::Fault;
 use super::sessions::SessionError;
 use crate::engine::learner::{LearnerError, OnlineError};
-use crate::engine::prior::{PriorError, SamplingError};
+use crate::engine::prior::{PriorError, SamplingError, SelectionError};
 use crate::service::auth::AuthError;
 use crate::service::limits::LimitError;
-use crate::service::model::ValidationError;
+use crate::service::model::{FeaturesError, ValidationError};
 use crate::service::runner::RunsError;
 use crate::service::store::StoreError;
 
@@ -222,6 +223,39 @@ impl From<RunsError> for Status {
             ),
             RunsError::RequestConflict(_) => Status::already_exists(error.to_string()),
             RunsError::ShuttingDown => Status::unavailable(error.to_string()),
+        }
+    }
+}
+
+/// A domain whose features cannot be analysed fails a precondition on the
+/// request field naming it; a bad threshold names the field.
+impl From<FeaturesError> for Status {
+    fn from(error: FeaturesError) -> Self {
+        let message = error.to_string();
+        match &error {
+            FeaturesError::Selection {
+                source: source @ SelectionError::Threshold(_),
+                ..
+            } => field_status(Code::InvalidArgument, "threshold", &source.to_string()),
+            // Submissions are checked against the features: a stored key of
+            // another length is damage.
+            FeaturesError::Selection {
+                source: SelectionError::KeyLength { .. },
+                ..
+            } => Status::data_loss(message),
+            FeaturesError::StateKeyed(_)
+            | FeaturesError::Selection {
+                source: SelectionError::NoFeatures | SelectionError::NoEvidence,
+                ..
+            } => Status::with_error_details(
+                Code::FailedPrecondition,
+                message.clone(),
+                ErrorDetails::with_precondition_failure_violation(
+                    "OBSERVATION_FEATURES",
+                    "domain",
+                    message,
+                ),
+            ),
         }
     }
 }

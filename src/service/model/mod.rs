@@ -2,12 +2,14 @@
 //! definition, a submitted policy. The gRPC layer converts its generated types
 //! into these; the store only ever sees values that passed validation.
 
+mod features;
 mod policy;
 mod runs;
 
 use serde::{Deserialize, Serialize};
 
 use crate::engine::learner::{CommitRule, LearnerError, OnlineConfig};
+pub use features::{FeaturesError, analyze_domain_features, feature_threshold};
 pub use policy::Fingerprint;
 pub use runs::{RunDefinition, RunProgress, RunRecord, RunState, TaskCurve};
 

@@ -24,6 +24,7 @@ from .errors import translated
 from .models import (
     Domain,
     Exploration,
+    FeatureAnalysis,
     KeyKind,
     KeyLike,
     LearnerSettings,
@@ -136,6 +137,16 @@ class Client:
     def delete_domain(self, name: str) -> None:
         """Deletes a domain with all its policies and counts."""
         self._call(self._domains.DeleteDomain, domains_pb2.DeleteDomainRequest(name=name))
+
+    def analyze_features(self, domain: str, threshold: float | None = None) -> FeatureAnalysis:
+        """Scores an observation-keyed domain's features by the entropy of its priors.
+
+        ``threshold`` (nats, at least 0) keeps a feature when its delta reaches
+        it; None uses the mean delta. Raises ``FailedPrecondition`` for a
+        state-keyed domain, one without feature names or without evidence.
+        """
+        request = domains_pb2.AnalyzeFeaturesRequest(domain=domain, threshold=threshold)
+        return FeatureAnalysis.from_proto(self._call(self._domains.AnalyzeFeatures, request))
 
     # Priors
 

@@ -19,6 +19,8 @@ __all__ = [
     "ExplorationStrategy",
     "Exploration",
     "Exponential",
+    "FeatureAnalysis",
+    "FeatureScore",
     "KeyKind",
     "KeyLike",
     "LearnerSettings",
@@ -96,6 +98,55 @@ class Domain:
             version=message.version,
             policy_count=message.policy_count,
             key_count=message.key_count,
+        )
+
+
+@dataclass(frozen=True)
+class FeatureScore:
+    """One feature's score in a ``FeatureAnalysis``."""
+
+    name: str
+    entropy_without: float
+    """The weighted prior entropy (nats) with the feature removed."""
+    delta: float
+    """``entropy_without`` minus the full set's entropy; never negative."""
+    kept: bool
+    """Whether ``delta`` reaches the threshold."""
+
+
+@dataclass(frozen=True)
+class FeatureAnalysis:
+    """A domain's observation features scored by the entropy of its priors
+    (``analyze_features``), from the evidence at one domain version."""
+
+    domain_version: int
+    entropy: float
+    """The count-weighted entropy (nats) of the priors over every feature."""
+    features: tuple[FeatureScore, ...]
+    """One per feature, in key order."""
+    threshold: float
+    """The threshold used: the one given, or the mean delta."""
+
+    @property
+    def kept(self) -> tuple[str, ...]:
+        """The names of the features the rule keeps."""
+        return tuple(f.name for f in self.features if f.kept)
+
+    @classmethod
+    def from_proto(cls, message: domains_pb2.AnalyzeFeaturesResponse) -> FeatureAnalysis:
+        return cls(
+            domain_version=message.version,
+            entropy=message.entropy,
+            features=tuple(
+                FeatureScore(
+                    name=f.name,
+                    entropy_without=f.entropy_without,
+                    delta=f.delta,
+                    kept=f.kept,
+                )
+                for f in message.features
+            ),
+            threshold=message.threshold,
         )
 
 

@@ -1,6 +1,6 @@
 //! `actionpriors.v1.Domains` messages to and from the model.
 
-use crate::engine::prior::KeyKind;
+use crate::engine::prior::{FeatureAnalysis, KeyKind};
 use crate::service::grpc::proto;
 use crate::service::model::{DomainRecord, DomainSpec, ValidationError};
 
@@ -47,5 +47,31 @@ impl From<DomainRecord> for proto::Domain {
             policy_count: record.policy_count,
             key_count: record.key_count,
         }
+    }
+}
+
+/// AnalyzeFeatures' answer: `analysis` of `record`'s evidence, each score
+/// named after the domain's feature.
+pub fn feature_analysis(
+    record: &DomainRecord,
+    analysis: FeatureAnalysis,
+) -> proto::AnalyzeFeaturesResponse {
+    let features = record
+        .spec
+        .feature_names
+        .iter()
+        .zip(analysis.features)
+        .map(|(name, score)| proto::FeatureScore {
+            name: name.clone(),
+            entropy_without: score.entropy_without,
+            delta: score.delta,
+            kept: score.kept,
+        })
+        .collect();
+    proto::AnalyzeFeaturesResponse {
+        version: record.version,
+        entropy: analysis.entropy,
+        features,
+        threshold: analysis.threshold,
     }
 }

@@ -62,3 +62,35 @@ class DeleteDomainRequest(_message.Message):
 class DeleteDomainResponse(_message.Message):
     __slots__ = ()
     def __init__(self) -> None: ...
+
+class AnalyzeFeaturesRequest(_message.Message):
+    __slots__ = ("domain", "threshold")
+    DOMAIN_FIELD_NUMBER: _ClassVar[int]
+    THRESHOLD_FIELD_NUMBER: _ClassVar[int]
+    domain: str
+    threshold: float
+    def __init__(self, domain: _Optional[str] = ..., threshold: _Optional[float] = ...) -> None: ...
+
+class FeatureScore(_message.Message):
+    __slots__ = ("name", "entropy_without", "delta", "kept")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    ENTROPY_WITHOUT_FIELD_NUMBER: _ClassVar[int]
+    DELTA_FIELD_NUMBER: _ClassVar[int]
+    KEPT_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    entropy_without: float
+    delta: float
+    kept: bool
+    def __init__(self, name: _Optional[str] = ..., entropy_without: _Optional[float] = ..., delta: _Optional[float] = ..., kept: _Optional[bool] = ...) -> None: ...
+
+class AnalyzeFeaturesResponse(_message.Message):
+    __slots__ = ("version", "entropy", "features", "threshold")
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    ENTROPY_FIELD_NUMBER: _ClassVar[int]
+    FEATURES_FIELD_NUMBER: _ClassVar[int]
+    THRESHOLD_FIELD_NUMBER: _ClassVar[int]
+    version: int
+    entropy: float
+    features: _containers.RepeatedCompositeFieldContainer[FeatureScore]
+    threshold: float
+    def __init__(self, version: _Optional[int] = ..., entropy: _Optional[float] = ..., features: _Optional[_Iterable[_Union[FeatureScore, _Mapping]]] = ..., threshold: _Optional[float] = ...) -> None: ...

@@ -55,6 +55,11 @@ class DomainsStub:
                 request_serializer=actionpriors_dot_v1_dot_domains__pb2.DeleteDomainRequest.SerializeToString,
                 response_deserializer=actionpriors_dot_v1_dot_domains__pb2.DeleteDomainResponse.FromString,
                 _registered_method=True)
+        self.AnalyzeFeatures = channel.unary_unary(
+                '/actionpriors.v1.Domains/AnalyzeFeatures',
+                request_serializer=actionpriors_dot_v1_dot_domains__pb2.AnalyzeFeaturesRequest.SerializeToString,
+                response_deserializer=actionpriors_dot_v1_dot_domains__pb2.AnalyzeFeaturesResponse.FromString,
+                _registered_method=True)
 
 
 class DomainsServicer:
@@ -89,6 +94,21 @@ class DomainsServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def AnalyzeFeatures(self, request, context):
+        """Scores an observation-keyed domain's features by the entropy of its
+        priors at one domain version (the journal version of the paper): the
+        count-weighted entropy H = sum_j P(phi_j) H[P(a | phi_j)] over the keys
+        holding evidence, in nats, with P(a | phi_j) the key's evidence
+        normalised and P(phi_j) its share of all evidence (the pseudocount left
+        out); the same with each feature removed (keys projected onto the
+        others, the evidence of merging keys summed); and the features kept by
+        the rule delta >= threshold. A state-keyed domain, one without
+        feature_names or one without evidence is FAILED_PRECONDITION.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_DomainsServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -111,6 +131,11 @@ def add_DomainsServicer_to_server(servicer, server):
                     servicer.DeleteDomain,
                     request_deserializer=actionpriors_dot_v1_dot_domains__pb2.DeleteDomainRequest.FromString,
                     response_serializer=actionpriors_dot_v1_dot_domains__pb2.DeleteDomainResponse.SerializeToString,
+            ),
+            'AnalyzeFeatures': grpc.unary_unary_rpc_method_handler(
+                    servicer.AnalyzeFeatures,
+                    request_deserializer=actionpriors_dot_v1_dot_domains__pb2.AnalyzeFeaturesRequest.FromString,
+                    response_serializer=actionpriors_dot_v1_dot_domains__pb2.AnalyzeFeaturesResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -222,6 +247,33 @@ class Domains:
             '/actionpriors.v1.Domains/DeleteDomain',
             actionpriors_dot_v1_dot_domains__pb2.DeleteDomainRequest.SerializeToString,
             actionpriors_dot_v1_dot_domains__pb2.DeleteDomainResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def AnalyzeFeatures(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/actionpriors.v1.Domains/AnalyzeFeatures',
+            actionpriors_dot_v1_dot_domains__pb2.AnalyzeFeaturesRequest.SerializeToString,
+            actionpriors_dot_v1_dot_domains__pb2.AnalyzeFeaturesResponse.FromString,
             options,
             channel_credentials,
             insecure,
