@@ -275,8 +275,10 @@ mod tests {
             );
             prop::collection::vec(entry, 1..30).prop_map(move |entries| {
                 let mut entries = entries;
-                // At least one count, so the table holds evidence.
-                entries[0].1[0] += 1.0;
+                // A count in the last entry, which no repeated key replaces,
+                // so the table holds evidence.
+                let last = entries.len() - 1;
+                entries[last].1[0] += 1.0;
                 (table(n_actions, entries), n_features)
             })
         })
