@@ -41,6 +41,25 @@ fn the_same_seed_gives_identical_curves_whatever_the_threads() {
 }
 
 #[test]
+fn the_demonstrations_experiment_learns_with_each_prior_the_same_whatever_the_threads() {
+    let data = quick(Figure::Demos, 2);
+    let methods: Vec<&str> = data.series.iter().map(|s| s.method.as_str()).collect();
+    assert_eq!(methods, Figure::Demos.methods());
+    for series in &data.series {
+        assert_eq!(
+            series.points.len(),
+            data.protocol.episodes,
+            "{}",
+            series.method
+        );
+        assert_eq!(series.points[0].runs, data.protocol.runs);
+    }
+    assert_eq!(data.protocol.prior_tasks, 40);
+    assert_ne!(data.series("demos0"), data.series("policies"));
+    assert_eq!(data, quick(Figure::Demos, 1));
+}
+
+#[test]
 fn a_learned_prior_beats_uniform_exploration_early_in_fig2() {
     let data = quick(Figure::Fig2, 2);
     let early = data.protocol.episodes / 10;

@@ -1,4 +1,5 @@
-//! `action-priors experiment`: the paper's figures, written as CSV, SVG and PNG.
+//! `action-priors experiment`: the paper's figures (and the experiments
+//! beyond them), written as CSV, SVG and PNG.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -11,9 +12,10 @@ use crate::engine::learner::{Exploration, ExplorationDraw, Schedule, TieBreak};
 
 #[derive(Debug, clap::Args)]
 pub struct ExperimentArgs {
-    /// fig2, fig3, fig4, fig6 or all.
+    /// fig2, fig3, fig4, fig6 or all (the paper's four), or demos (priors from
+    /// demonstrations, beyond the paper).
     pub figure: String,
-    /// Directory for figN.csv, figN.svg and figN.png (created if missing).
+    /// Directory for NAME.csv, NAME.svg and NAME.png (created if missing).
     #[arg(long)]
     pub out: PathBuf,
     /// Independent runs per point [default: the paper's, per figure].

@@ -15,6 +15,8 @@ pub enum LimitError {
     KeysPerRequest { count: usize, limit: usize },
     #[error("{count} policy entries; --max-policy-entries allows {limit}")]
     PolicyEntries { count: usize, limit: usize },
+    #[error("{count} trajectory steps; --max-policy-entries allows {limit}")]
+    TrajectorySteps { count: usize, limit: usize },
     #[error(
         "token {principal:?} is over --rate-limit-per-second ({per_second} calls/s, burst {burst})"
     )]
@@ -48,6 +50,11 @@ impl RequestLimits {
     pub fn policy_entries(&self, count: usize) -> Result<(), LimitError> {
         check(count, self.max_policy_entries)
             .map_err(|limit| LimitError::PolicyEntries { count, limit })
+    }
+
+    pub fn trajectory_steps(&self, count: usize) -> Result<(), LimitError> {
+        check(count, self.max_policy_entries)
+            .map_err(|limit| LimitError::TrajectorySteps { count, limit })
     }
 }
 

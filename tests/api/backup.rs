@@ -34,7 +34,7 @@ fn other_domain() -> Domain {
 
 /// Everything a client can see of the store: each domain's record, priors
 /// and policies.
-async fn everything(app: &TestApp) -> Vec<(Domain, Vec<Prior>, Vec<PolicyInfo>)> {
+pub(crate) async fn everything(app: &TestApp) -> Vec<(Domain, Vec<Prior>, Vec<PolicyInfo>)> {
     let domains = app
         .domains
         .clone()
@@ -69,7 +69,7 @@ pub async fn backup_bytes(app: &TestApp) -> Vec<u8> {
 }
 
 /// Runs the binary off the runtime's thread, which serves the test's server.
-async fn cli(args: &[&str]) -> std::process::Output {
+pub(crate) async fn cli(args: &[&str]) -> std::process::Output {
     let mut command = Command::new(env!("CARGO_BIN_EXE_action-priors"));
     command.args(args);
     tokio::task::spawn_blocking(move || command.output().expect("the binary runs"))
@@ -77,7 +77,7 @@ async fn cli(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
-fn path(path: &Path) -> &str {
+pub(crate) fn path(path: &Path) -> &str {
     path.to_str().unwrap()
 }
 

@@ -15,7 +15,7 @@ use tonic_types::StatusExt;
 use crate::helpers::{GRID, best, key, policy, spawn_app_with, spawn_app_with_grid, weighted};
 
 /// The fields a status's `BadRequest` names.
-fn violated_fields(status: &Status) -> Vec<String> {
+pub(crate) fn violated_fields(status: &Status) -> Vec<String> {
     let request = status
         .get_details_bad_request()
         .unwrap_or_else(|| panic!("no BadRequest in {status:?}"));

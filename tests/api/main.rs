@@ -18,6 +18,7 @@ mod sessions;
 mod shared_runs;
 mod submit;
 mod tls;
+mod trajectories;
 mod transfer;
 
 // Each test crate uses part of the support module.

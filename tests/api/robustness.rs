@@ -16,7 +16,8 @@ use action_priors::service::grpc::proto::{
     FILE_DESCRIPTOR_SET, GetDomainRequest, GetPriorsRequest, GetRunRequest, Key, LearnerSettings,
     ListDomainsRequest, ListPoliciesRequest, ListRunsRequest, PolicyEntry, PriorChoice, PriorKind,
     RetractPolicyRequest, RunSpec, SessionOpen, SessionRequest, SessionStep, SessionSteps,
-    SubmitPolicyRequest, TaskChoice, WatchRunRequest, task_choice,
+    SubmitPolicyRequest, SubmitTrajectoryRequest, TaskChoice, TrajectoryStep, WatchRunRequest,
+    task_choice,
 };
 use bytes::Bytes;
 use prost::Message;
@@ -80,6 +81,7 @@ fn api_paths() -> Vec<String> {
 
 enum Call {
     Submit(SubmitPolicyRequest),
+    Demonstrate(SubmitTrajectoryRequest),
     GetPriors(GetPriorsRequest),
     Explore(ExploreRequest),
     Create(Domain),
@@ -110,6 +112,7 @@ impl Call {
     fn describe(&self) -> String {
         let text = match self {
             Call::Submit(r) => format!("{r:?}"),
+            Call::Demonstrate(r) => format!("{r:?}"),
             Call::GetPriors(r) => format!("{r:?}"),
             Call::Explore(r) => format!("{r:?}"),
             Call::Create(r) => format!("{r:?}"),
@@ -132,6 +135,7 @@ impl Call {
         let path = |service: &str, method: &str| format!("/actionpriors.v1.{service}/{method}");
         let path = match self {
             Call::Submit(_) => path("Priors", "SubmitPolicy"),
+            Call::Demonstrate(_) => path("Priors", "SubmitTrajectory"),
             Call::GetPriors(_) => path("Priors", "GetPriors"),
             Call::Explore(_) => path("Priors", "Explore"),
             Call::Create(_) => path("Domains", "CreateDomain"),
@@ -266,6 +270,36 @@ fn bad_submission(rng: &mut Rand) -> SubmitPolicyRequest {
                 .unwrap();
         }
         9 => entry.key = Some(bad_key(rng)),
+        _ => request.domain = bad_name(rng),
+    }
+    request
+}
+
+/// A trajectory in grid with valid steps but for one defect.
+fn bad_trajectory(rng: &mut Rand) -> SubmitTrajectoryRequest {
+    let steps = (0..rng.random_range(1..20))
+        .map(|_| TrajectoryStep {
+            key: Some(valid_key(rng)),
+            action: rng.random_range(0..4),
+        })
+        .collect();
+    let mut request = SubmitTrajectoryRequest {
+        domain: GRID.into(),
+        trajectory_id: format!("fuzz-{}", rng.random::<u32>()),
+        weight: None,
+        label: String::new(),
+        steps,
+        normalisation: rng.random_range(0..3),
+    };
+    let i = rng.random_range(0..request.steps.len());
+    match rng.random_range(0..8) {
+        0 => request.trajectory_id.clear(),
+        1 => request.weight = Some(bad_float(rng)),
+        2 => request.steps.clear(),
+        3 => request.steps[i].action = rng.random_range(4..=u32::MAX),
+        4 => request.steps[i].key = rng.random_bool(0.5).then(|| bad_key(rng)),
+        5 => request.normalisation = rng.random_range(3..=i32::MAX),
+        6 => request.label = "l".repeat(1025),
         _ => request.domain = bad_name(rng),
     }
     request
@@ -512,6 +546,7 @@ fn random_call(rng: &mut Rand, path: &str) -> Call {
     let method = path.rsplit('/').next().unwrap();
     match method {
         "SubmitPolicy" => Call::Submit(bad_submission(rng)),
+        "SubmitTrajectory" => Call::Demonstrate(bad_trajectory(rng)),
         "GetPriors" => Call::GetPriors(bad_get_priors(rng)),
         "Explore" => Call::Explore(bad_explore(rng)),
         "CreateDomain" => Call::Create(bad_domain(rng)),
@@ -557,6 +592,7 @@ async fn send(app: &Clients, call: Call) -> Result<(), String> {
     let mut runs = RunsClient::new(app.channel.clone());
     match call {
         Call::Submit(r) => refused(priors.submit_policy(r).await.map(drop)),
+        Call::Demonstrate(r) => refused(priors.submit_trajectory(r).await.map(drop)),
         Call::GetPriors(r) => refused(priors.get_priors(r).await.map(drop)),
         Call::Explore(r) => refused(priors.explore(r).await.map(drop)),
         Call::Create(domain) => {

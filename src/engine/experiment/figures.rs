@@ -29,11 +29,12 @@ pub(super) struct Context<'a> {
 
 /// What a seed is for, so that streams never overlap.
 #[derive(Clone, Copy)]
-enum Purpose {
+pub(super) enum Purpose {
     TrainingTasks = 1,
     TestTask = 2,
     Learning = 3,
     Layout = 4,
+    Demonstration = 5,
 }
 
 impl Context<'_> {
@@ -44,7 +45,7 @@ impl Context<'_> {
         )
     }
 
-    fn rng(&self, purpose: Purpose, index: u64) -> Xoshiro256PlusPlus {
+    pub(super) fn rng(&self, purpose: Purpose, index: u64) -> Xoshiro256PlusPlus {
         Xoshiro256PlusPlus::seed_from_u64(self.seed(purpose, index))
     }
 
@@ -97,8 +98,12 @@ impl Context<'_> {
     /// One prior per scheme from the solved policies of `tasks`, each weighted
     /// 1: the counts eq. (5) gives, summed straight from the solutions
     /// without building each policy's entries.
-    fn learned_priors(&self, tasks: &[FactoryTask], schemes: &[KeyScheme]) -> Vec<PriorTable> {
-        let mut evidence: Vec<HashMap<Key, Vec<f64>>> = vec![HashMap::new(); schemes.len()];
+    pub(super) fn learned_priors(
+        &self,
+        tasks: &[FactoryTask],
+        schemes: &[KeyScheme],
+    ) -> Vec<PriorTable> {
+        let mut evidence: Vec<Evidence> = vec![Evidence::new(); schemes.len()];
         // Solved in parallel, a few at a time, so that solutions never pile up.
         for chunk in tasks.chunks(2 * rayon::current_num_threads()) {
             let solved: Vec<_> = chunk
@@ -111,31 +116,46 @@ impl Context<'_> {
                 .for_each(|(evidence, &scheme)| {
                     for (task, solved) in chunk.iter().zip(&solved) {
                         task.for_each_solved_entry(solved, scheme, |key, best| {
-                            match evidence.get_mut(key) {
-                                Some(counts) => apply_update(counts, best, 1.0),
-                                None => {
-                                    let mut counts = vec![0.0; N_ACTIONS];
-                                    apply_update(&mut counts, best, 1.0);
-                                    evidence.insert(key.clone(), counts);
-                                }
-                            }
+                            count(evidence, key, best);
                         });
                     }
                 });
         }
-        let pseudocount = Pseudocount::Uniform(self.settings.pseudocount);
         evidence
             .into_iter()
-            .map(|evidence| {
-                PriorTable::from_evidence(N_ACTIONS, &pseudocount, evidence, tasks.len() as u64)
-                    .expect("pseudocount validated with the settings")
-            })
+            .map(|evidence| self.table(evidence, tasks.len()))
             .collect()
+    }
+
+    /// The prior of `policies` policies' `evidence`, on the settings'
+    /// pseudocount.
+    pub(super) fn table(&self, evidence: Evidence, policies: usize) -> PriorTable {
+        let pseudocount = Pseudocount::Uniform(self.settings.pseudocount);
+        PriorTable::from_evidence(N_ACTIONS, &pseudocount, evidence, policies as u64)
+            .expect("pseudocount validated with the settings")
+    }
+}
+
+/// Summed weights per key and action, before the pseudocount.
+pub(super) type Evidence = HashMap<Key, Vec<f64>>;
+
+/// Eq. (5) with weight 1: `best` at `key`, each counted once.
+pub(super) fn count(evidence: &mut Evidence, key: &Key, best: &[usize]) {
+    match evidence.get_mut(key) {
+        Some(counts) => apply_update(counts, best, 1.0),
+        None => {
+            let mut counts = vec![0.0; N_ACTIONS];
+            apply_update(&mut counts, best, 1.0);
+            evidence.insert(key.clone(), counts);
+        }
     }
 }
 
 /// Learning curves per method from `(run, method) -> outcome` of one task.
-fn curves_by_method(cx: &Context, job: impl Fn(usize, usize) -> RunOutcome + Sync) -> FigureData {
+pub(super) fn curves_by_method(
+    cx: &Context,
+    job: impl Fn(usize, usize) -> RunOutcome + Sync,
+) -> FigureData {
     let methods = cx.figure.methods();
     let jobs: Vec<(usize, usize)> = (0..cx.protocol.runs)
         .flat_map(|run| (0..methods.len()).map(move |m| (run, m)))
@@ -165,12 +185,7 @@ fn curves_by_method(cx: &Context, job: impl Fn(usize, usize) -> RunOutcome + Syn
 /// weighted as that many policies. Each run draws a new test task; its methods
 /// share the test task and the learning seed.
 pub(super) fn fig2(cx: &Context) -> FigureData {
-    let layout = Layout::fixed();
-    let p = cx.protocol;
-    let mut rng = cx.rng(Purpose::TrainingTasks, 0);
-    let training: Vec<FactoryTask> = (0..p.prior_tasks)
-        .map(|_| FactoryTask::new(layout.clone(), Task::random(p.task_size, &mut rng)))
-        .collect();
+    let training = cx.fixed_training_tasks();
     let scheme = cx.settings.key_scheme;
     let learned = cx.learned_priors(&training, &[scheme]).remove(0);
     let priors = [
@@ -180,14 +195,43 @@ pub(super) fn fig2(cx: &Context) -> FigureData {
         PriorChoice::Incorrect,
     ];
     curves_by_method(cx, |run, method| {
-        let test_task = Task::random(p.task_size, &mut cx.rng(Purpose::TestTask, run as u64));
+        cx.fixed_test_run(run, priors[method], Some(&learned))
+    })
+}
+
+impl Context<'_> {
+    /// Figure 2's training tasks: `prior_tasks` random tasks on the fixed
+    /// factory.
+    pub(super) fn fixed_training_tasks(&self) -> Vec<FactoryTask> {
+        let layout = Layout::fixed();
+        let mut rng = self.rng(Purpose::TrainingTasks, 0);
+        (0..self.protocol.prior_tasks)
+            .map(|_| {
+                FactoryTask::new(
+                    layout.clone(),
+                    Task::random(self.protocol.task_size, &mut rng),
+                )
+            })
+            .collect()
+    }
+
+    /// Run `run` of Figure 2's protocol: learning the run's own random test
+    /// task on the fixed factory with `prior`.
+    pub(super) fn fixed_test_run(
+        &self,
+        run: usize,
+        prior: PriorChoice,
+        stored: Option<&PriorTable>,
+    ) -> RunOutcome {
+        let size = self.protocol.task_size;
+        let test_task = Task::random(size, &mut self.rng(Purpose::TestTask, run as u64));
         let task = TaskChoice::Components(test_task.components().to_vec());
-        cx.execute(
-            &cx.spec(Environment::Fixed, task, priors[method], run),
-            Some(&learned),
+        self.execute(
+            &self.spec(Environment::Fixed, task, prior, run),
+            stored,
             false,
         )
-    })
+    }
 }
 
 /// Figures 3 and 4: a sequence of `prior_tasks + 1` random tasks; task n is

@@ -1,11 +1,13 @@
 //! The paper's experiments (Figures 2, 3, 4 and 6), reproduced on the factory
-//! domains: protocols, parallel independent runs, aggregated curves, and the
-//! CSV and plots they are written to.
+//! domains, and experiments beyond them (priors from demonstrations):
+//! protocols, parallel independent runs, aggregated curves, and the CSV and
+//! plots they are written to.
 //!
 //! Every run's randomness comes from a seed derived from the experiment seed,
 //! the figure, the run and the purpose, so results do not depend on the
 //! number of threads or the order in which runs finish.
 
+pub mod demos;
 mod figures;
 pub mod plot;
 
@@ -16,17 +18,22 @@ use crate::engine::domain::{KeyScheme, N_COMPONENTS};
 use crate::engine::learner::{Exploration, ExplorationDraw, LearnerConfig, Schedule, TieBreak};
 use crate::engine::run::{Series, SolvedTasks};
 
-/// A figure of the paper.
+/// A figure of the paper, or an experiment beyond it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Figure {
     Fig2,
     Fig3,
     Fig4,
     Fig6,
+    /// Priors from demonstrations on Figure 2's protocol (issue 14).
+    Demos,
 }
 
 impl Figure {
+    /// The paper's figures: what `experiment all` runs.
     pub const ALL: [Figure; 4] = [Figure::Fig2, Figure::Fig3, Figure::Fig4, Figure::Fig6];
+    /// The experiments beyond the paper, run only by name.
+    pub const BEYOND: [Figure; 1] = [Figure::Demos];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -34,6 +41,7 @@ impl Figure {
             Figure::Fig3 => "fig3",
             Figure::Fig4 => "fig4",
             Figure::Fig6 => "fig6",
+            Figure::Demos => "demos",
         }
     }
 
@@ -43,12 +51,16 @@ impl Figure {
             Figure::Fig2 => &["uniform", "learned", "expert", "incorrect"],
             Figure::Fig3 | Figure::Fig4 => &["uniform", "prior", "optimal"],
             Figure::Fig6 => &["uniform", "state", "phi1", "phi2", "phi3", "phi4"],
+            // One demonstration method per entry of `demos::NOISE_LEVELS`.
+            Figure::Demos => &[
+                "uniform", "policies", "demos0", "demos0.1", "demos0.3", "demos0.5",
+            ],
         }
     }
 
     /// Whether x is the episode (else the number of prior tasks).
     pub fn x_is_episode(self) -> bool {
-        matches!(self, Figure::Fig2 | Figure::Fig6)
+        matches!(self, Figure::Fig2 | Figure::Fig6 | Figure::Demos)
     }
 
     /// The paper's protocol (factory-domain.md), or the reduced one of `--quick`.
@@ -62,6 +74,9 @@ impl Figure {
             (Figure::Fig3, true) => (3, 100, 8, 1),
             (Figure::Fig4, true) => (3, 100, 8, 4),
             (Figure::Fig6, true) => (3, 300, 20, 4),
+            // Figure 2's protocol with 40 training tasks, as issue 14 asks.
+            (Figure::Demos, false) => (15, 10_000, 40, 4),
+            (Figure::Demos, true) => (3, 300, 40, 4),
         };
         Protocol {
             runs,
@@ -78,8 +93,9 @@ impl std::str::FromStr for Figure {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Figure::ALL
             .into_iter()
+            .chain(Figure::BEYOND)
             .find(|f| f.name() == s)
-            .ok_or_else(|| format!("unknown figure {s:?} (fig2, fig3, fig4, fig6 or all)"))
+            .ok_or_else(|| format!("unknown figure {s:?} (fig2, fig3, fig4, fig6, demos or all)"))
     }
 }
 
@@ -290,6 +306,7 @@ pub fn run_figure(
         Figure::Fig2 => figures::fig2(&context),
         Figure::Fig3 | Figure::Fig4 => figures::lifelong(&context),
         Figure::Fig6 => figures::fig6(&context),
+        Figure::Demos => demos::demos(&context),
     }))
 }
 
@@ -297,7 +314,7 @@ pub fn run_figure(
 pub fn learning_runs(figure: Figure, protocol: &Protocol) -> u64 {
     let methods = figure.methods().len() as u64;
     match figure {
-        Figure::Fig2 | Figure::Fig6 => protocol.runs as u64 * methods,
+        Figure::Fig2 | Figure::Fig6 | Figure::Demos => protocol.runs as u64 * methods,
         // "optimal" is solved, not learned.
         Figure::Fig3 | Figure::Fig4 => {
             protocol.runs as u64 * (methods - 1) * (protocol.prior_tasks as u64 + 1)

@@ -50,6 +50,10 @@ pub fn draw(data: &FigureData, path: &Path) -> Result<(), DrawError> {
             "Figure 6: modified factory, {}-component tasks, {} runs, priors from {} tasks",
             p.task_size, p.runs, p.prior_tasks
         ),
+        Figure::Demos => format!(
+            "Priors from {} demonstrations or policies: fixed factory, {}-component tasks, {} runs",
+            p.prior_tasks, p.task_size, p.runs
+        ),
     };
     let x_label = if data.figure.x_is_episode() {
         "episode"

@@ -69,6 +69,11 @@ const RULES: &[(&str, Scope, Target)] = &[
         Target::Domain,
     ),
     (
+        "/actionpriors.v1.Priors/SubmitTrajectory",
+        Scope::Write,
+        Target::Domain,
+    ),
+    (
         "/actionpriors.v1.Priors/RetractPolicy",
         Scope::Write,
         Target::Domain,

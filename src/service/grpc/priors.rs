@@ -11,7 +11,7 @@ use super::proto::priors_server::{Priors, PriorsServer};
 use super::proto::{
     ExploreRequest, ExploreResponse, ExportPriorsRequest, GetPriorsRequest, GetPriorsResponse,
     ListPoliciesRequest, ListPoliciesResponse, PackedPriors, Prior, RetractPolicyRequest,
-    RetractPolicyResponse, SubmitPolicyRequest, SubmitPolicyResponse,
+    RetractPolicyResponse, SubmitPolicyRequest, SubmitPolicyResponse, SubmitTrajectoryRequest,
 };
 use super::{blocking, convert};
 use crate::engine::prior::{Explored, PriorTable, Sampler, SamplingError};
@@ -51,11 +51,30 @@ impl Priors for PriorsService {
                 let spec = store.get_domain(&name)?.spec;
                 let outcome =
                     store.submit_policy(convert::priors::submission(name, request, &spec)?)?;
-                Ok(SubmitPolicyResponse {
-                    domain_version: outcome.domain_version,
-                    entries_applied: outcome.entries_applied,
-                    duplicate: outcome.duplicate,
-                })
+                Ok(submitted(outcome))
+            })
+            .await,
+        )
+    }
+
+    async fn submit_trajectory(
+        &self,
+        request: Request<SubmitTrajectoryRequest>,
+    ) -> Result<Response<SubmitPolicyResponse>, Status> {
+        let access = Access::of(&request);
+        let request = request.into_inner();
+        let log = CallLog::start(SERVICE, "SubmitTrajectory", &request.domain)
+            .entries(request.steps.len());
+        let store = self.store.clone();
+        let limits = self.limits;
+        log.finish(
+            blocking(move || {
+                let name = access?.domain("domain", &request.domain)?;
+                limits.trajectory_steps(request.steps.len())?;
+                let spec = store.get_domain(&name)?.spec;
+                let outcome =
+                    store.submit_policy(convert::priors::trajectory(name, request, &spec)?)?;
+                Ok(submitted(outcome))
             })
             .await,
         )
@@ -215,6 +234,14 @@ impl Priors for PriorsService {
             (table.key_count(), blocks)
         })
         .await
+    }
+}
+
+fn submitted(outcome: model::SubmitOutcome) -> SubmitPolicyResponse {
+    SubmitPolicyResponse {
+        domain_version: outcome.domain_version,
+        entries_applied: outcome.entries_applied,
+        duplicate: outcome.duplicate,
     }
 }
 

@@ -63,6 +63,7 @@ impl From<LimitError> for Status {
             // over --max-message-size (before any handler runs).
             LimitError::KeysPerRequest { .. } => field_status(Code::OutOfRange, "keys", &message),
             LimitError::PolicyEntries { .. } => field_status(Code::OutOfRange, "entries", &message),
+            LimitError::TrajectorySteps { .. } => field_status(Code::OutOfRange, "steps", &message),
             LimitError::Rate { .. } => Status::resource_exhausted(message),
         }
     }

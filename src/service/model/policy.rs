@@ -9,8 +9,10 @@ use crate::engine::prior::{DEFAULT_TIE_TOLERANCE, Key, normalise_best_actions, v
 
 /// SHA-256 over a canonical encoding of what a SubmitPolicy request counts:
 /// the weight and the tie tolerance after defaulting, then every entry as
-/// sent (Q values by their bits). Each sequence is length-prefixed so that
-/// no two requests share an encoding.
+/// sent (Q values by their bits); or of what a SubmitTrajectory request
+/// counts, under its own prefix so that no trajectory is taken for a policy:
+/// the weight after defaulting, the normalisation, then every step. Each
+/// sequence is length-prefixed so that no two requests share an encoding.
 pub struct Fingerprint {
     hasher: Sha256,
     /// The encoding not yet hashed: one update per few kilobytes rather
@@ -23,15 +25,34 @@ const FINGERPRINT_CHUNK: usize = 4096;
 
 impl Fingerprint {
     pub fn new(weight: f64, tolerance: f64, entries: usize) -> Self {
-        let mut fingerprint = Fingerprint {
-            hasher: Sha256::new(),
-            pending: Vec::with_capacity(2 * FINGERPRINT_CHUNK),
-        };
-        fingerprint.put(b"actionpriors.v1.SubmitPolicy\0");
+        let mut fingerprint = Fingerprint::with_prefix(b"actionpriors.v1.SubmitPolicy\0");
         fingerprint.put(&weight.to_bits().to_le_bytes());
         fingerprint.put(&tolerance.to_bits().to_le_bytes());
         fingerprint.put(&(entries as u64).to_le_bytes());
         fingerprint
+    }
+
+    /// A trajectory's, `normalisation` its code in the request.
+    pub fn trajectory(weight: f64, normalisation: i32, steps: usize) -> Self {
+        let mut fingerprint = Fingerprint::with_prefix(b"actionpriors.v1.SubmitTrajectory\0");
+        fingerprint.put(&weight.to_bits().to_le_bytes());
+        fingerprint.put(&normalisation.to_le_bytes());
+        fingerprint.put(&(steps as u64).to_le_bytes());
+        fingerprint
+    }
+
+    fn with_prefix(prefix: &[u8]) -> Self {
+        let mut fingerprint = Fingerprint {
+            hasher: Sha256::new(),
+            pending: Vec::with_capacity(2 * FINGERPRINT_CHUNK),
+        };
+        fingerprint.put(prefix);
+        fingerprint
+    }
+
+    /// One step of a trajectory.
+    pub fn step(&mut self, key: &[i64], action: u32) {
+        self.entry(key, &[action], &[]);
     }
 
     pub fn entry(&mut self, key: &[i64], best_actions: &[u32], q_values: &[f64]) {

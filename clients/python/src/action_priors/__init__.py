@@ -46,6 +46,7 @@ from .models import (
     Schedule,
     SubmitResult,
     TieBreak,
+    TrajectoryNormalisation,
 )
 from .runs import CurvePoint, Run, RunEvent, RunState, TaskCurve
 from .session import (
@@ -99,6 +100,7 @@ __all__ = [
     "SubmitResult",
     "TaskCurve",
     "TieBreak",
+    "TrajectoryNormalisation",
     "Unauthenticated",
     "Unavailable",
     "VectorSession",

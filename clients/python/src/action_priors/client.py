@@ -31,6 +31,7 @@ from .models import (
     PriorArrays,
     Priors,
     SubmitResult,
+    TrajectoryNormalisation,
     key_rows,
     key_to_proto,
 )
@@ -184,6 +185,50 @@ class Client:
             tie_tolerance=tie_tolerance,
         )
         response = self._call(self._priors.SubmitPolicy, request)
+        return SubmitResult(response.domain_version, response.entries_applied, response.duplicate)
+
+    def submit_trajectory(
+        self,
+        domain: str,
+        trajectory_id: str,
+        keys: Sequence[KeyLike] | npt.ArrayLike,
+        actions: Sequence[int] | npt.ArrayLike,
+        *,
+        weight: float | None = None,
+        label: str = "",
+        normalisation: TrajectoryNormalisation = TrajectoryNormalisation.PER_OCCURRENCE,
+    ) -> SubmitResult:
+        """Counts a demonstration into the domain's priors, durably, wholly or not at all.
+
+        Step i took ``actions[i]`` at ``keys[i]``: ``keys`` a sequence of keys
+        or an array (one int per key, or one row per key), ``actions`` one
+        action index per key. Each step adds ``weight`` (default 1) to its
+        action's count at its key, or with ``TrajectoryNormalisation.SPREAD``
+        weight / steps.
+
+        The trajectory is kept as a policy of one entry per step:
+        ``trajectory_id`` shares the policy ids' namespace (a retry with the
+        same content returns the first result with ``duplicate=True``, other
+        content raises ``AlreadyExists``), ``retract_policy`` removes it and
+        ``list_policies`` lists it.
+        """
+        key_list = list(keys)
+        action_list = np.asarray(actions).reshape(-1).tolist()
+        if len(key_list) != len(action_list):
+            raise ValueError(f"{len(key_list)} keys but {len(action_list)} actions")
+        steps = [
+            priors_pb2.TrajectoryStep(key=key_to_proto(k), action=int(a))
+            for k, a in zip(key_list, action_list)
+        ]
+        request = priors_pb2.SubmitTrajectoryRequest(
+            domain=domain,
+            trajectory_id=trajectory_id,
+            weight=weight,
+            label=label,
+            steps=steps,
+            normalisation=int(normalisation),
+        )
+        response = self._call(self._priors.SubmitTrajectory, request)
         return SubmitResult(response.domain_version, response.entries_applied, response.duplicate)
 
     def retract_policy(self, domain: str, policy_id: str) -> int:

@@ -101,7 +101,7 @@ class Domain:
 
 @dataclass(frozen=True)
 class SubmitResult:
-    """The outcome of ``submit_policy``."""
+    """The outcome of ``submit_policy`` or ``submit_trajectory``."""
 
     domain_version: int
     entries_applied: int
@@ -293,6 +293,15 @@ def _schedule_to_proto(schedule: Schedule) -> learning_pb2.Schedule:
             return learning_pb2.Schedule(constant=value)
         case _:
             return learning_pb2.Schedule(constant=float(schedule))
+
+
+class TrajectoryNormalisation(enum.IntEnum):
+    """How ``submit_trajectory`` shares a trajectory's weight among its steps."""
+
+    PER_OCCURRENCE = priors_pb2.TRAJECTORY_NORMALISATION_PER_OCCURRENCE
+    """Each step counts the whole weight (the default)."""
+    SPREAD = priors_pb2.TRAJECTORY_NORMALISATION_SPREAD
+    """Each step counts weight / steps: the trajectory counts weight in all."""
 
 
 class TieBreak(enum.IntEnum):

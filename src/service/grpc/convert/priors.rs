@@ -117,6 +117,69 @@ fn fingerprint(entries: &[proto::PolicyEntry], weight: f64, tolerance: f64) -> [
     fingerprint.finish()
 }
 
+/// A SubmitTrajectory request checked against its domain, as the policy
+/// it is kept as: one entry (key, [action]) per step, each counting the
+/// weight or, spread, its share.
+pub fn trajectory(
+    domain: DomainName,
+    request: proto::SubmitTrajectoryRequest,
+    spec: &DomainSpec,
+) -> Result<PolicySubmission, ValidationError> {
+    policy_id("trajectory_id", &request.trajectory_id)?;
+    check_len("label", &request.label, MAX_LABEL_LEN)?;
+    let weight = validate_weight(request.weight.unwrap_or(1.0))
+        .map_err(|e| ValidationError::from_prior("weight", e))?;
+    if request.steps.is_empty() {
+        return Err(ValidationError::new(
+            "steps",
+            "a trajectory needs at least one step",
+        ));
+    }
+    use proto::TrajectoryNormalisation::{PerOccurrence, Spread, Unspecified};
+    // Unspecified is per occurrence, and fingerprinted as such.
+    let (normalisation, step_weight) =
+        match proto::TrajectoryNormalisation::try_from(request.normalisation) {
+            Ok(Unspecified | PerOccurrence) => (PerOccurrence, weight),
+            Ok(Spread) => {
+                let share = validate_weight(weight / request.steps.len() as f64).map_err(|e| {
+                    ValidationError::new("weight", format!("spread over the steps: {e}"))
+                })?;
+                (Spread, share)
+            }
+            Err(_) => {
+                return Err(ValidationError::new(
+                    "normalisation",
+                    format!("{} is not a TrajectoryNormalisation", request.normalisation),
+                ));
+            }
+        };
+    let mut fingerprint =
+        Fingerprint::trajectory(weight, normalisation as i32, request.steps.len());
+    let n_actions = spec.n_actions();
+    let entries = request
+        .steps
+        .into_iter()
+        .enumerate()
+        .map(|(i, step)| {
+            let key = step.key.unwrap_or_default().values;
+            fingerprint.step(&key, step.action);
+            let key = checked_key(Key(key), spec, || format!("steps[{i}].key"))?;
+            let best_actions = normalise_best_actions(&[step.action as usize], n_actions)
+                .map_err(|e| ValidationError::from_prior(format!("steps[{i}].action"), e))?;
+            Ok(PolicyEntry { key, best_actions })
+        })
+        .collect::<Result<_, ValidationError>>()?;
+    Ok(PolicySubmission {
+        domain,
+        policy_id: request.trajectory_id,
+        weight: step_weight,
+        label: request.label,
+        entries,
+        fingerprint: fingerprint.finish(),
+        earlier_fingerprint: None,
+    })
+}
+
 impl From<PolicyInfo> for proto::PolicyInfo {
     fn from(info: PolicyInfo) -> Self {
         proto::PolicyInfo {
@@ -393,5 +456,70 @@ mod tests {
         let submitted = submit(request(vec![entry(vec![0, 2], vec![])])).unwrap();
         assert_eq!(greedy.fingerprint, submitted.fingerprint);
         assert_eq!(greedy.entries, submitted.entries);
+    }
+
+    fn trajectory_request(
+        steps: &[(i64, u32)],
+        normalisation: proto::TrajectoryNormalisation,
+    ) -> proto::SubmitTrajectoryRequest {
+        proto::SubmitTrajectoryRequest {
+            domain: "grid".into(),
+            trajectory_id: "p1".into(),
+            weight: Some(3.0),
+            steps: steps
+                .iter()
+                .map(|&(k, action)| proto::TrajectoryStep {
+                    key: Some(proto::Key { values: vec![k, 0] }),
+                    action,
+                })
+                .collect(),
+            normalisation: normalisation as i32,
+            ..Default::default()
+        }
+    }
+
+    fn demonstrated(
+        request: proto::SubmitTrajectoryRequest,
+    ) -> Result<PolicySubmission, ValidationError> {
+        trajectory(
+            DomainName::parse("domain", "grid").unwrap(),
+            request,
+            &spec(),
+        )
+    }
+
+    #[test]
+    fn a_trajectory_is_never_the_policy_of_the_same_entries_and_its_normalisation_counts() {
+        use proto::TrajectoryNormalisation::{PerOccurrence, Spread, Unspecified};
+        let steps = [(1, 0), (1, 0)];
+        let per_step = demonstrated(trajectory_request(&steps, Unspecified)).unwrap();
+        let mut policy = request(vec![entry(vec![0], vec![]), entry(vec![0], vec![])]);
+        policy.weight = Some(3.0);
+        let policy = submit(policy).unwrap();
+        assert_eq!(per_step.entries, policy.entries);
+        assert_ne!(per_step.fingerprint, policy.fingerprint);
+
+        let explicit = demonstrated(trajectory_request(&steps, PerOccurrence)).unwrap();
+        let spread = demonstrated(trajectory_request(&steps, Spread)).unwrap();
+        assert_eq!(
+            (per_step.weight, explicit.weight, spread.weight),
+            (3.0, 3.0, 1.5)
+        );
+        assert_eq!(per_step.fingerprint, explicit.fingerprint);
+        assert_ne!(explicit.fingerprint, spread.fingerprint);
+    }
+
+    #[test]
+    fn a_trajectory_refusal_names_the_step_at_fault() {
+        use proto::TrajectoryNormalisation::Unspecified;
+        let error = demonstrated(trajectory_request(&[(1, 0), (2, 3)], Unspecified)).unwrap_err();
+        assert_eq!(error.field, "steps[1].action");
+        let mut unknown = trajectory_request(&[(1, 0)], Unspecified);
+        unknown.normalisation = 7;
+        assert_eq!(demonstrated(unknown).unwrap_err().field, "normalisation");
+        let mut tiny =
+            trajectory_request(&[(1, 0), (1, 1)], proto::TrajectoryNormalisation::Spread);
+        tiny.weight = Some(f64::from_bits(1));
+        assert_eq!(demonstrated(tiny).unwrap_err().field, "weight");
     }
 }

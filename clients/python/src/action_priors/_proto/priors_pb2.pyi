@@ -3,12 +3,22 @@ import datetime
 from . import types_pb2 as _types_pb2
 from google.protobuf import timestamp_pb2 as _timestamp_pb2
 from google.protobuf.internal import containers as _containers
+from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
 from google.protobuf import descriptor as _descriptor
 from google.protobuf import message as _message
 from collections.abc import Iterable as _Iterable, Mapping as _Mapping
 from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 
 DESCRIPTOR: _descriptor.FileDescriptor
+
+class TrajectoryNormalisation(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    TRAJECTORY_NORMALISATION_UNSPECIFIED: _ClassVar[TrajectoryNormalisation]
+    TRAJECTORY_NORMALISATION_PER_OCCURRENCE: _ClassVar[TrajectoryNormalisation]
+    TRAJECTORY_NORMALISATION_SPREAD: _ClassVar[TrajectoryNormalisation]
+TRAJECTORY_NORMALISATION_UNSPECIFIED: TrajectoryNormalisation
+TRAJECTORY_NORMALISATION_PER_OCCURRENCE: TrajectoryNormalisation
+TRAJECTORY_NORMALISATION_SPREAD: TrajectoryNormalisation
 
 class PolicyEntry(_message.Message):
     __slots__ = ("key", "best_actions", "q_values")
@@ -35,6 +45,30 @@ class SubmitPolicyRequest(_message.Message):
     entries: _containers.RepeatedCompositeFieldContainer[PolicyEntry]
     tie_tolerance: float
     def __init__(self, domain: _Optional[str] = ..., policy_id: _Optional[str] = ..., weight: _Optional[float] = ..., label: _Optional[str] = ..., entries: _Optional[_Iterable[_Union[PolicyEntry, _Mapping]]] = ..., tie_tolerance: _Optional[float] = ...) -> None: ...
+
+class TrajectoryStep(_message.Message):
+    __slots__ = ("key", "action")
+    KEY_FIELD_NUMBER: _ClassVar[int]
+    ACTION_FIELD_NUMBER: _ClassVar[int]
+    key: _types_pb2.Key
+    action: int
+    def __init__(self, key: _Optional[_Union[_types_pb2.Key, _Mapping]] = ..., action: _Optional[int] = ...) -> None: ...
+
+class SubmitTrajectoryRequest(_message.Message):
+    __slots__ = ("domain", "trajectory_id", "weight", "label", "steps", "normalisation")
+    DOMAIN_FIELD_NUMBER: _ClassVar[int]
+    TRAJECTORY_ID_FIELD_NUMBER: _ClassVar[int]
+    WEIGHT_FIELD_NUMBER: _ClassVar[int]
+    LABEL_FIELD_NUMBER: _ClassVar[int]
+    STEPS_FIELD_NUMBER: _ClassVar[int]
+    NORMALISATION_FIELD_NUMBER: _ClassVar[int]
+    domain: str
+    trajectory_id: str
+    weight: float
+    label: str
+    steps: _containers.RepeatedCompositeFieldContainer[TrajectoryStep]
+    normalisation: TrajectoryNormalisation
+    def __init__(self, domain: _Optional[str] = ..., trajectory_id: _Optional[str] = ..., weight: _Optional[float] = ..., label: _Optional[str] = ..., steps: _Optional[_Iterable[_Union[TrajectoryStep, _Mapping]]] = ..., normalisation: _Optional[_Union[TrajectoryNormalisation, str]] = ...) -> None: ...
 
 class SubmitPolicyResponse(_message.Message):
     __slots__ = ("domain_version", "entries_applied", "duplicate")

@@ -41,6 +41,11 @@ class PriorsStub:
                 request_serializer=actionpriors_dot_v1_dot_priors__pb2.SubmitPolicyRequest.SerializeToString,
                 response_deserializer=actionpriors_dot_v1_dot_priors__pb2.SubmitPolicyResponse.FromString,
                 _registered_method=True)
+        self.SubmitTrajectory = channel.unary_unary(
+                '/actionpriors.v1.Priors/SubmitTrajectory',
+                request_serializer=actionpriors_dot_v1_dot_priors__pb2.SubmitTrajectoryRequest.SerializeToString,
+                response_deserializer=actionpriors_dot_v1_dot_priors__pb2.SubmitPolicyResponse.FromString,
+                _registered_method=True)
         self.RetractPolicy = channel.unary_unary(
                 '/actionpriors.v1.Priors/RetractPolicy',
                 request_serializer=actionpriors_dot_v1_dot_priors__pb2.RetractPolicyRequest.SerializeToString,
@@ -80,6 +85,17 @@ class PriorsServicer:
     def SubmitPolicy(self, request, context):
         """Counts a solved policy into its domain's priors (eq. 5), wholly or not at
         all, durably before replying. policy_id makes it idempotent.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def SubmitTrajectory(self, request, context):
+        """Counts a demonstration (a person's, a logged agent's) into its domain's
+        priors: each step adds weight to alpha_key(action), wholly or not at
+        all, durably before replying. It is kept as a policy with one entry per
+        step: trajectory_id shares policy_id's namespace, and RetractPolicy,
+        ListPolicies, the exports and backups treat it as one.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -134,6 +150,11 @@ def add_PriorsServicer_to_server(servicer, server):
             'SubmitPolicy': grpc.unary_unary_rpc_method_handler(
                     servicer.SubmitPolicy,
                     request_deserializer=actionpriors_dot_v1_dot_priors__pb2.SubmitPolicyRequest.FromString,
+                    response_serializer=actionpriors_dot_v1_dot_priors__pb2.SubmitPolicyResponse.SerializeToString,
+            ),
+            'SubmitTrajectory': grpc.unary_unary_rpc_method_handler(
+                    servicer.SubmitTrajectory,
+                    request_deserializer=actionpriors_dot_v1_dot_priors__pb2.SubmitTrajectoryRequest.FromString,
                     response_serializer=actionpriors_dot_v1_dot_priors__pb2.SubmitPolicyResponse.SerializeToString,
             ),
             'RetractPolicy': grpc.unary_unary_rpc_method_handler(
@@ -194,6 +215,33 @@ class Priors:
             target,
             '/actionpriors.v1.Priors/SubmitPolicy',
             actionpriors_dot_v1_dot_priors__pb2.SubmitPolicyRequest.SerializeToString,
+            actionpriors_dot_v1_dot_priors__pb2.SubmitPolicyResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def SubmitTrajectory(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/actionpriors.v1.Priors/SubmitTrajectory',
+            actionpriors_dot_v1_dot_priors__pb2.SubmitTrajectoryRequest.SerializeToString,
             actionpriors_dot_v1_dot_priors__pb2.SubmitPolicyResponse.FromString,
             options,
             channel_credentials,
