@@ -25,7 +25,7 @@ use action_priors::service::grpc::proto::priors_server::{Priors, PriorsServer};
 use action_priors::service::grpc::proto::{
     ExploreRequest, ExploreResponse, ExportPriorsRequest, GetPriorsRequest, GetPriorsResponse, Key,
     ListPoliciesRequest, ListPoliciesResponse, PackedPriors, Prior, RetractPolicyRequest,
-    RetractPolicyResponse, SubmitPolicyRequest, SubmitPolicyResponse,
+    RetractPolicyResponse, SubmitPolicyRequest, SubmitPolicyResponse, SubmitTrajectoryRequest,
 };
 use action_priors::service::server::Application;
 use clap::Parser;
@@ -67,6 +67,13 @@ impl Priors for Echo {
             entries_applied: entries,
             duplicate: false,
         }))
+    }
+
+    async fn submit_trajectory(
+        &self,
+        _: Request<SubmitTrajectoryRequest>,
+    ) -> Result<Response<SubmitPolicyResponse>, Status> {
+        Err(Status::unimplemented("echo"))
     }
 
     async fn retract_policy(
