@@ -69,7 +69,7 @@ pub async fn backup_bytes(app: &TestApp) -> Vec<u8> {
 }
 
 /// Runs the binary off the runtime's thread, which serves the test's server.
-pub(crate) async fn cli(args: &[&str]) -> std::process::Output {
+async fn cli(args: &[&str]) -> std::process::Output {
     let mut command = Command::new(env!("CARGO_BIN_EXE_action-priors"));
     command.args(args);
     tokio::task::spawn_blocking(move || command.output().expect("the binary runs"))
@@ -77,8 +77,22 @@ pub(crate) async fn cli(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
-pub(crate) fn path(path: &Path) -> &str {
+fn path(path: &Path) -> &str {
     path.to_str().unwrap()
+}
+
+/// A server over a fresh store of the test's backend restored from a backup
+/// of `app`, both through the command line, as an operator would.
+pub(crate) async fn backed_up_and_restored(app: &TestApp) -> TestApp {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("store.backup");
+    let backed_up = cli(&["backup", "--server", &app.url(), "--out", path(&file)]).await;
+    assert!(backed_up.status.success(), "{backed_up:?}");
+    let restored = StorePlace::new();
+    let [store_flag, store] = restored.args();
+    let done = cli(&["restore", &store_flag, &store, path(&file)]).await;
+    assert!(done.status.success(), "{done:?}");
+    spawn_app_in(restored).await
 }
 
 #[tokio::test]
@@ -169,17 +183,7 @@ contract! {
         app.submit(other).await.unwrap();
         let before = everything(&app).await;
 
-        // Through the command line, as an operator would.
-        let dir = tempfile::tempdir().unwrap();
-        let file = dir.path().join("store.backup");
-        let backed_up = cli(&["backup", "--server", &app.url(), "--out", path(&file)]).await;
-        assert!(backed_up.status.success(), "{backed_up:?}");
-        let restored = StorePlace::new();
-        let [store_flag, store] = restored.args();
-        let done = cli(&["restore", &store_flag, &store, path(&file)]).await;
-        assert!(done.status.success(), "{done:?}");
-
-        let app = spawn_app_in(restored).await;
+        let app = backed_up_and_restored(&app).await;
         assert_eq!(everything(&app).await, before);
         // The restored store goes on from where the backup left it.
         let outcome = app

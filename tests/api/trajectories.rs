@@ -8,11 +8,10 @@ use action_priors::service::grpc::proto::{
 };
 use tonic::{Code, Status};
 
-use crate::backup::{cli, everything, path};
+use crate::backup::{backed_up_and_restored, everything};
 use crate::error_details::violated_fields;
 use crate::helpers::{
-    GRID, StorePlace, TestApp, best, contract, key, policy, spawn_app_in, spawn_app_with,
-    spawn_app_with_grid, weighted,
+    GRID, TestApp, best, contract, key, policy, spawn_app_with, spawn_app_with_grid, weighted,
 };
 
 /// A demonstration in `grid` of `(key, action)` steps, weighted `weight`.
@@ -153,15 +152,7 @@ contract! {
         assert_eq!(evidence, [[0.0, 4.0, 0.0, 0.0], [0.0, 0.0, 0.0, 2.0]]);
 
         let before = everything(&app).await;
-        let dir = tempfile::tempdir().unwrap();
-        let file = dir.path().join("store.backup");
-        let backed_up = cli(&["backup", "--server", &app.url(), "--out", path(&file)]).await;
-        assert!(backed_up.status.success(), "{backed_up:?}");
-        let restored = StorePlace::new();
-        let [store_flag, store] = restored.args();
-        let done = cli(&["restore", &store_flag, &store, path(&file)]).await;
-        assert!(done.status.success(), "{done:?}");
-        let app = spawn_app_in(restored).await;
+        let app = backed_up_and_restored(&app).await;
         assert_eq!(everything(&app).await, before);
         let retry = demonstrate(&app, trajectory("t", 2.0, &STEPS)).await.unwrap();
         assert!(retry.duplicate);

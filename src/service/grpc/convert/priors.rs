@@ -469,7 +469,7 @@ mod tests {
             steps: steps
                 .iter()
                 .map(|&(k, action)| proto::TrajectoryStep {
-                    key: Some(proto::Key { values: vec![k, 0] }),
+                    key: Some(proto::Key { values: vec![k, 2] }),
                     action,
                 })
                 .collect(),
