@@ -12,11 +12,12 @@ use crate::engine::learner::{Exploration, ExplorationDraw, Schedule, TieBreak};
 
 #[derive(Debug, clap::Args)]
 pub struct ExperimentArgs {
-    /// fig2, fig3, fig4, fig6 or all (the paper's), or features (feature
-    /// selection by prior entropy, beyond the paper).
+    /// fig2, fig3, fig4, fig6 or all (the paper's four), or, beyond the
+    /// paper, demos (priors from demonstrations) or features (feature
+    /// selection by prior entropy).
     pub figure: String,
-    /// Directory for figN.csv, figN.svg and figN.png (created if missing),
-    /// and features_selection.csv.
+    /// Directory for NAME.csv, NAME.svg and NAME.png (created if missing),
+    /// and features_selection.csv for features.
     #[arg(long)]
     pub out: PathBuf,
     /// Independent runs per point [default: the paper's, per figure].

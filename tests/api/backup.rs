@@ -34,7 +34,7 @@ fn other_domain() -> Domain {
 
 /// Everything a client can see of the store: each domain's record, priors
 /// and policies.
-async fn everything(app: &TestApp) -> Vec<(Domain, Vec<Prior>, Vec<PolicyInfo>)> {
+pub(crate) async fn everything(app: &TestApp) -> Vec<(Domain, Vec<Prior>, Vec<PolicyInfo>)> {
     let domains = app
         .domains
         .clone()
@@ -79,6 +79,20 @@ async fn cli(args: &[&str]) -> std::process::Output {
 
 fn path(path: &Path) -> &str {
     path.to_str().unwrap()
+}
+
+/// A server over a fresh store of the test's backend restored from a backup
+/// of `app`, both through the command line, as an operator would.
+pub(crate) async fn backed_up_and_restored(app: &TestApp) -> TestApp {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("store.backup");
+    let backed_up = cli(&["backup", "--server", &app.url(), "--out", path(&file)]).await;
+    assert!(backed_up.status.success(), "{backed_up:?}");
+    let restored = StorePlace::new();
+    let [store_flag, store] = restored.args();
+    let done = cli(&["restore", &store_flag, &store, path(&file)]).await;
+    assert!(done.status.success(), "{done:?}");
+    spawn_app_in(restored).await
 }
 
 #[tokio::test]
@@ -169,17 +183,7 @@ contract! {
         app.submit(other).await.unwrap();
         let before = everything(&app).await;
 
-        // Through the command line, as an operator would.
-        let dir = tempfile::tempdir().unwrap();
-        let file = dir.path().join("store.backup");
-        let backed_up = cli(&["backup", "--server", &app.url(), "--out", path(&file)]).await;
-        assert!(backed_up.status.success(), "{backed_up:?}");
-        let restored = StorePlace::new();
-        let [store_flag, store] = restored.args();
-        let done = cli(&["restore", &store_flag, &store, path(&file)]).await;
-        assert!(done.status.success(), "{done:?}");
-
-        let app = spawn_app_in(restored).await;
+        let app = backed_up_and_restored(&app).await;
         assert_eq!(everything(&app).await, before);
         // The restored store goes on from where the backup left it.
         let outcome = app

@@ -1,12 +1,14 @@
 //! The paper's experiments (Figures 2, 3, 4 and 6), reproduced on the factory
-//! domains, and experiments beyond it (`features`: observation features
-//! chosen by prior entropy): protocols, parallel independent runs,
-//! aggregated curves, and the CSV and plots they are written to.
+//! domains, and experiments beyond it (`demos`: priors from
+//! demonstrations; `features`: observation features chosen by prior
+//! entropy): protocols, parallel independent runs, aggregated curves, and
+//! the CSV and plots they are written to.
 //!
 //! Every run's randomness comes from a seed derived from the experiment seed,
 //! the figure, the run and the purpose, so results do not depend on the
 //! number of threads or the order in which runs finish.
 
+pub mod demos;
 mod features;
 mod figures;
 pub mod plot;
@@ -28,13 +30,15 @@ pub enum Figure {
     Fig6,
     /// Figure 6 with features chosen by prior entropy (the journal version).
     Features,
+    /// Priors from demonstrations on Figure 2's protocol (issue 14).
+    Demos,
 }
 
 impl Figure {
-    /// The paper's figures (`experiment all`).
+    /// The paper's figures: what `experiment all` runs.
     pub const ALL: [Figure; 4] = [Figure::Fig2, Figure::Fig3, Figure::Fig4, Figure::Fig6];
-    /// The experiments beyond the paper, run by name only.
-    pub const BEYOND: [Figure; 1] = [Figure::Features];
+    /// The experiments beyond the paper, run only by name.
+    pub const BEYOND: [Figure; 2] = [Figure::Demos, Figure::Features];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -43,6 +47,7 @@ impl Figure {
             Figure::Fig4 => "fig4",
             Figure::Fig6 => "fig6",
             Figure::Features => "features",
+            Figure::Demos => "demos",
         }
     }
 
@@ -53,12 +58,19 @@ impl Figure {
             Figure::Fig3 | Figure::Fig4 => &["uniform", "prior", "optimal"],
             Figure::Fig6 => &["uniform", "state", "phi1", "phi2", "phi3", "phi4"],
             Figure::Features => &["uniform", "phi3", "selected", "rich"],
+            // One demonstration method per entry of `demos::NOISE_LEVELS`.
+            Figure::Demos => &[
+                "uniform", "policies", "demos0", "demos0.1", "demos0.3", "demos0.5",
+            ],
         }
     }
 
     /// Whether x is the episode (else the number of prior tasks).
     pub fn x_is_episode(self) -> bool {
-        matches!(self, Figure::Fig2 | Figure::Fig6 | Figure::Features)
+        matches!(
+            self,
+            Figure::Fig2 | Figure::Fig6 | Figure::Features | Figure::Demos
+        )
     }
 
     /// The paper's protocol (factory-domain.md), or the reduced one of `--quick`.
@@ -72,6 +84,9 @@ impl Figure {
             (Figure::Fig3, true) => (3, 100, 8, 1),
             (Figure::Fig4, true) => (3, 100, 8, 4),
             (Figure::Fig6 | Figure::Features, true) => (3, 300, 20, 4),
+            // Figure 2's protocol with 40 training tasks, as issue 14 asks.
+            (Figure::Demos, false) => (15, 10_000, 40, 4),
+            (Figure::Demos, true) => (3, 300, 40, 4),
         };
         Protocol {
             runs,
@@ -91,7 +106,7 @@ impl std::str::FromStr for Figure {
             .chain(Figure::BEYOND)
             .find(|f| f.name() == s)
             .ok_or_else(|| {
-                format!("unknown figure {s:?} (fig2, fig3, fig4, fig6, all or features)")
+                format!("unknown figure {s:?} (fig2, fig3, fig4, fig6, all, demos or features)")
             })
     }
 }
@@ -340,6 +355,7 @@ pub fn run_figure(
         Figure::Fig3 | Figure::Fig4 => figures::lifelong(&context),
         Figure::Fig6 => figures::fig6(&context),
         Figure::Features => features::features(&context),
+        Figure::Demos => demos::demos(&context),
     }))
 }
 
@@ -347,7 +363,9 @@ pub fn run_figure(
 pub fn learning_runs(figure: Figure, protocol: &Protocol) -> u64 {
     let methods = figure.methods().len() as u64;
     match figure {
-        Figure::Fig2 | Figure::Fig6 | Figure::Features => protocol.runs as u64 * methods,
+        Figure::Fig2 | Figure::Fig6 | Figure::Features | Figure::Demos => {
+            protocol.runs as u64 * methods
+        }
         // "optimal" is solved, not learned.
         Figure::Fig3 | Figure::Fig4 => {
             protocol.runs as u64 * (methods - 1) * (protocol.prior_tasks as u64 + 1)

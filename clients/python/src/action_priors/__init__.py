@@ -48,6 +48,7 @@ from .models import (
     Schedule,
     SubmitResult,
     TieBreak,
+    TrajectoryNormalisation,
 )
 from .runs import CurvePoint, Run, RunEvent, RunState, TaskCurve
 from .session import (
@@ -103,6 +104,7 @@ __all__ = [
     "SubmitResult",
     "TaskCurve",
     "TieBreak",
+    "TrajectoryNormalisation",
     "Unauthenticated",
     "Unavailable",
     "VectorSession",
