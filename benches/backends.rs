@@ -1,6 +1,7 @@
 //! The store backends side by side in one run: sled (one server) and
 //! PostgreSQL with one and with two replicas (in-process servers over one
-//! database), on GetPriors of 1 and 1,000 keys, Explore and durable
+//! database), each with its prior cache (reads after the first are hits
+//! while no write moves the version) and without (every key fetched), on GetPriors of 1 and 1,000 keys, Explore and durable
 //! SubmitPolicy of 10,000 entries, each with 1 and with 64 clients (each
 //! over its own connection, waiting for each answer, spread evenly over the
 //! replicas).
@@ -24,6 +25,7 @@ use std::time::Duration;
 use action_priors::service::grpc::proto::GetPriorsRequest;
 use action_priors::service::grpc::proto::priors_client::PriorsClient;
 use action_priors::service::server::Application;
+use action_priors::service::store::DEFAULT_PRIOR_CACHE_KEYS;
 use clap::Parser;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use priors::{
@@ -52,12 +54,12 @@ struct Target {
 }
 
 /// `replicas` servers over the store of `store_args`; their addresses.
-async fn serve(store_args: [&str; 2], replicas: usize) -> Vec<SocketAddr> {
+async fn serve(store_args: &[&str], replicas: usize) -> Vec<SocketAddr> {
     let mut addrs = Vec::with_capacity(replicas);
     for _ in 0..replicas {
         let args = ["serve", "--listen", "127.0.0.1:0"]
             .into_iter()
-            .chain(store_args);
+            .chain(store_args.iter().copied());
         let Serve { settings } = Serve::parse_from(args);
         let app = Application::build(settings).await.unwrap();
         addrs.push(app.local_addr());
@@ -66,10 +68,20 @@ async fn serve(store_args: [&str; 2], replicas: usize) -> Vec<SocketAddr> {
     addrs
 }
 
-async fn target(name: &'static str, store: Store, replicas: usize) -> Target {
+/// A target of `replicas` servers; `cache_keys` is their prior cache's
+/// size over PostgreSQL.
+async fn target(name: &'static str, store: Store, replicas: usize, cache_keys: &str) -> Target {
     let addrs = match &store {
-        Store::Dir(dir) => serve(["--data-dir", dir.path().to_str().unwrap()], replicas).await,
-        Store::Database(database) => serve(["--database-url", &database.url], replicas).await,
+        Store::Dir(dir) => serve(&["--data-dir", dir.path().to_str().unwrap()], replicas).await,
+        Store::Database(database) => {
+            let args = [
+                "--database-url",
+                &database.url,
+                "--prior-cache-keys",
+                cache_keys,
+            ];
+            serve(&args, replicas).await
+        }
     };
     prepare(channel(addrs[0]).await).await;
     let most = CLIENTS.into_iter().max().unwrap();
@@ -85,7 +97,8 @@ async fn target(name: &'static str, store: Store, replicas: usize) -> Target {
 }
 
 async fn targets() -> Vec<Target> {
-    let mut targets = vec![target("sled", Store::Dir(tempfile::tempdir().unwrap()), 1).await];
+    let sled = Store::Dir(tempfile::tempdir().unwrap());
+    let mut targets = vec![target("sled", sled, 1, "").await];
     if std::env::var_os(URL_VARIABLE).is_none() {
         eprintln!(
             "the PostgreSQL arms are SKIPPED: {URL_VARIABLE} is not set; start a throwaway \
@@ -93,9 +106,15 @@ async fn targets() -> Vec<Target> {
         );
         return targets;
     }
-    for (name, replicas) in [("postgres_1_replica", 1), ("postgres_2_replicas", 2)] {
+    let default_cache = DEFAULT_PRIOR_CACHE_KEYS.to_string();
+    for (name, replicas, cache_keys) in [
+        ("postgres_1_replica", 1, &default_cache[..]),
+        ("postgres_1_replica_no_cache", 1, "0"),
+        ("postgres_2_replicas", 2, &default_cache),
+        ("postgres_2_replicas_no_cache", 2, "0"),
+    ] {
         let database = Store::Database(TestDatabase::create());
-        targets.push(target(name, database, replicas).await);
+        targets.push(target(name, database, replicas, cache_keys).await);
     }
     targets
 }

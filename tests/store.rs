@@ -871,6 +871,75 @@ fn postgres_replicas_read_each_others_writes_and_count_a_concurrent_retry_once()
 }
 
 #[test]
+fn postgres_cached_reads_follow_what_another_replica_writes_retracts_and_recreates() {
+    let Some((_database, a, b)) = replicas() else {
+        return;
+    };
+    a.create_domain(spec("d", 2, 1.0)).unwrap();
+    let keys = [Key::new([1]), Key::new([2])];
+    let read = |store: &PgStore| {
+        let (version, counts) = store.get_counts(&name("d"), &keys).unwrap();
+        let counts: Vec<_> = counts.into_iter().map(|c| (c.counts, c.observed)).collect();
+        (version, counts)
+    };
+    let unobserved = vec![(vec![1.0, 1.0], false); 2];
+    assert_eq!(read(&b), (0, unobserved.clone()));
+    a.submit_policy(policy("d", "p", 2.0, &entries(&[(&[1], &[1])])))
+        .unwrap();
+    let counted = vec![(vec![1.0, 3.0], true), (vec![1.0, 1.0], false)];
+    assert_eq!(read(&b), (1, counted.clone()));
+    assert_eq!(read(&b), (1, counted));
+    a.retract_policy(&name("d"), "p").unwrap();
+    assert_eq!(read(&b), (2, unobserved.clone()));
+    a.delete_domain(&name("d")).unwrap();
+    assert!(matches!(
+        b.get_counts(&name("d"), &keys),
+        Err(StoreError::DomainNotFound(_))
+    ));
+    // Created again, the domain starts over at version 0 with other counts.
+    a.create_domain(spec("d", 2, 0.5)).unwrap();
+    assert_eq!(read(&b), (0, vec![(vec![0.5, 0.5], false); 2]));
+}
+
+#[test]
+fn postgres_cached_reads_answer_at_one_version_while_another_replica_writes() {
+    let Some((database, a, _)) = replicas() else {
+        return;
+    };
+    // A cache smaller than what is read, so that it also starts over.
+    let b = PgStore::connect_with_cache(&database.url, 25).unwrap();
+    const KEYS: i64 = 40;
+    const WRITES: u64 = 20;
+    a.create_domain(spec("d", 2, 1.0)).unwrap();
+    // Every policy counts action 0 at every key: at version v, 1 + v there.
+    let all: Vec<(Vec<i64>, Vec<usize>)> = (0..KEYS).map(|k| (vec![k], vec![0])).collect();
+    let keys: Vec<Key> = (0..KEYS).map(|k| Key::new([k])).collect();
+    std::thread::scope(|scope| {
+        scope.spawn(|| {
+            for i in 0..WRITES {
+                a.submit_policy(policy("d", &format!("p{i}"), 1.0, &all))
+                    .unwrap();
+            }
+        });
+        let mut last = 0;
+        while last < WRITES {
+            // Overlapping windows: answers mix cached and fetched keys.
+            for start in [0, 10, 20] {
+                let (version, counts) = b.get_counts(&name("d"), &keys[start..start + 20]).unwrap();
+                assert!(version >= last, "version {version} after {last}");
+                last = version;
+                for c in counts {
+                    assert_eq!(
+                        (c.counts, c.observed),
+                        (vec![1.0 + version as f64, 1.0], version > 0)
+                    );
+                }
+            }
+        }
+    });
+}
+
+#[test]
 fn postgres_refuses_a_schema_newer_than_it_knows() {
     if !test_database::configured() {
         return;

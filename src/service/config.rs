@@ -6,7 +6,7 @@ use std::net::SocketAddr;
 use std::num::{NonZeroU32, NonZeroUsize};
 use std::path::PathBuf;
 
-use crate::service::store::StoreLocation;
+use crate::service::store::{DEFAULT_PRIOR_CACHE_KEYS, StoreLocation};
 
 /// 16 MiB: room for a policy of about 100 000 entries.
 pub const DEFAULT_MAX_MESSAGE_SIZE: usize = 16 * 1024 * 1024;
@@ -42,6 +42,11 @@ pub struct ServeSettings {
     /// shared by every replica given the same URL; not with --data-dir.
     #[arg(long, env = "ACTION_PRIORS_DATABASE_URL", conflicts_with = "data_dir")]
     pub database_url: Option<String>,
+    /// Keys of priors each replica keeps in memory over PostgreSQL (about
+    /// 100 bytes plus 8 per action each), served while the domain's version
+    /// stays the one they were read at; 0 turns the cache off.
+    #[arg(long, env = "ACTION_PRIORS_PRIOR_CACHE_KEYS", default_value_t = DEFAULT_PRIOR_CACHE_KEYS)]
+    pub prior_cache_keys: usize,
     /// Largest message, in bytes, each service decodes or encodes.
     #[arg(long, env = "ACTION_PRIORS_MAX_MESSAGE_SIZE", default_value_t = DEFAULT_MAX_MESSAGE_SIZE)]
     pub max_message_size: usize,
@@ -124,6 +129,7 @@ impl ServeSettings {
             listen,
             data_dir,
             database_url: None,
+            prior_cache_keys: DEFAULT_PRIOR_CACHE_KEYS,
             max_message_size: DEFAULT_MAX_MESSAGE_SIZE,
             shutdown_grace_secs: DEFAULT_SHUTDOWN_GRACE_SECS,
             tokens_file: None,

@@ -39,6 +39,7 @@ const RUNS_RUNNING: &str = "action_priors_runs_running";
 const RUNS_FINISHED: &str = "action_priors_runs_finished_total";
 const RUN_LEASE_EXPIRIES: &str = "action_priors_run_lease_expiries_total";
 const SESSIONS_OPEN: &str = "action_priors_sessions_open";
+const PRIOR_CACHE_KEYS: &str = "action_priors_prior_cache_keys_total";
 
 /// The codes the server-fault alerts watch, registered at zero for every
 /// method beside `Ok`.
@@ -126,6 +127,14 @@ fn register_at_zero(methods: &[(String, String)]) {
         "Runs whose replica's lease expired before the run ended."
     );
     ::metrics::counter!(RUN_LEASE_EXPIRIES).increment(0);
+    ::metrics::describe_counter!(
+        PRIOR_CACHE_KEYS,
+        Unit::Count,
+        "Keys read by GetPriors on PostgreSQL, by whether the replica's prior cache held them."
+    );
+    for result in ["hit", "miss"] {
+        ::metrics::counter!(PRIOR_CACHE_KEYS, "result" => result).increment(0);
+    }
 }
 
 fn calls(service: &str, method: &str, code: Code) -> ::metrics::Counter {
@@ -177,6 +186,12 @@ pub fn run_finished(outcome: &'static str) {
 /// records the run as ended.
 pub fn run_lease_expired() {
     ::metrics::counter!(RUN_LEASE_EXPIRIES).increment(1);
+}
+
+/// Keys a read served from the replica's prior cache, and keys it fetched.
+pub fn prior_cache(hits: u64, misses: u64) {
+    ::metrics::counter!(PRIOR_CACHE_KEYS, "result" => "hit").increment(hits);
+    ::metrics::counter!(PRIOR_CACHE_KEYS, "result" => "miss").increment(misses);
 }
 
 /// Counts a session as open until the guard is dropped, however the session

@@ -99,9 +99,11 @@ impl Application {
         // Start-up and shut-down serve no calls, so blocking on the store's
         // disk there stalls nothing.
         let location = settings.store();
-        let stores = Stores::open(&location).map_err(|source| ServerError::OpenStore {
-            location: location.to_string(),
-            source,
+        let stores = Stores::open(&location, settings.prior_cache_keys).map_err(|source| {
+            ServerError::OpenStore {
+                location: location.to_string(),
+                source,
+            }
         })?;
         let store = stores.priors.clone();
         let runner = Runner::new(

@@ -1,7 +1,7 @@
 //! What one replica acknowledges, the other serves at once.
 
 use action_priors::service::grpc::proto::{
-    GetDomainRequest, GetPriorsRequest, ListPoliciesRequest,
+    GetDomainRequest, GetPriorsRequest, GetPriorsResponse, ListPoliciesRequest,
 };
 
 use crate::harness::Cluster;
@@ -65,4 +65,42 @@ async fn a_policy_acknowledged_by_one_replica_is_read_by_the_other_at_its_versio
         let expected: Vec<String> = (0..=i).map(|j| format!("p{j}")).collect();
         assert_eq!(ids, expected);
     }
+}
+
+#[tokio::test]
+async fn a_read_the_other_replica_serves_from_its_cache_follows_the_next_acknowledged_write() {
+    let Some(cluster) = Cluster::start(2, &[]).await else {
+        return;
+    };
+    cluster[0].create_domain(grid_domain()).await;
+    let (mut writer, mut reader) = (cluster[0].priors().await, cluster[1].priors().await);
+    let request = GetPriorsRequest {
+        domain: GRID.into(),
+        keys: vec![key(&[0]), key(&[1]), key(&[2])],
+        ..Default::default()
+    };
+    let counts = |reply: tonic::Response<GetPriorsResponse>| {
+        let reply = reply.into_inner();
+        let counts: Vec<Vec<f64>> = reply.priors.into_iter().map(|p| p.counts).collect();
+        (reply.domain_version, counts)
+    };
+    // The second read is served from the reader's cache.
+    let first = counts(reader.get_priors(request.clone()).await.unwrap());
+    assert_eq!(
+        counts(reader.get_priors(request.clone()).await.unwrap()),
+        first
+    );
+    assert_eq!(first, (0, vec![vec![1.0; 4]; 3]));
+
+    let ack = writer
+        .submit_policy(weighted("p", 2.0, vec![best(&[1], &[3])]))
+        .await
+        .unwrap()
+        .into_inner();
+    let (version, read) = counts(reader.get_priors(request).await.unwrap());
+    assert_eq!(version, ack.domain_version);
+    assert_eq!(
+        read,
+        vec![vec![1.0; 4], vec![1.0, 1.0, 1.0, 3.0], vec![1.0; 4]]
+    );
 }

@@ -19,7 +19,7 @@ pub mod runs;
 pub mod sled_store;
 
 pub use backup::{Backup, BackupFileError, BackupSummary};
-pub use postgres::PgStore;
+pub use postgres::{DEFAULT_PRIOR_CACHE_KEYS, PgStore};
 pub use runs::{Claimed, Enqueued, Renewal, RunInputs, RunStore};
 pub use sled_store::SledStore;
 
@@ -65,12 +65,16 @@ impl Stores {
         }
     }
 
-    /// Opens (creating or migrating as need be) the store at `location`.
-    /// Blocks until it is ready.
-    pub fn open(location: &StoreLocation) -> Result<Self, StoreError> {
+    /// Opens (creating or migrating as need be) the store at `location`,
+    /// with a prior cache of `prior_cache_keys` keys on PostgreSQL (sled
+    /// reads its own memory). Blocks until it is ready.
+    pub fn open(location: &StoreLocation, prior_cache_keys: usize) -> Result<Self, StoreError> {
         Ok(match location {
             StoreLocation::Sled(dir) => Stores::new(Arc::new(SledStore::open(dir)?)),
-            StoreLocation::Postgres(url) => Stores::new(Arc::new(PgStore::connect(url)?)),
+            StoreLocation::Postgres(url) => Stores::new(Arc::new(PgStore::connect_with_cache(
+                url,
+                prior_cache_keys,
+            )?)),
         })
     }
 }

@@ -20,6 +20,7 @@
 //! channel (never on a runtime), so it may be called from anywhere.
 
 mod backup;
+mod cache;
 mod reads;
 mod rows;
 mod runs;
@@ -30,7 +31,7 @@ use rows::*;
 
 use std::collections::HashMap;
 use std::future::Future;
-use std::sync::mpsc;
+use std::sync::{Arc, mpsc};
 use std::time::Duration;
 
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgRow};
@@ -48,6 +49,9 @@ use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
 };
 
+/// Keys a replica's prior cache holds by default, over all domains.
+pub const DEFAULT_PRIOR_CACHE_KEYS: usize = 100_000;
+
 /// Connections each process keeps open at most.
 const MAX_CONNECTIONS: u32 = 16;
 
@@ -62,14 +66,21 @@ impl From<sqlx::Error> for StoreError {
 
 pub struct PgStore {
     pool: PgPool,
+    cache: Arc<cache::PriorCache>,
     /// Some until dropped.
     runtime: Option<Runtime>,
 }
 
 impl PgStore {
     /// Connects to the database at `url` (`postgres://user:password@host/db`)
-    /// and migrates its schema forward, refusing a newer one.
+    /// and migrates its schema forward, refusing a newer one; with a prior
+    /// cache of [`DEFAULT_PRIOR_CACHE_KEYS`].
     pub fn connect(url: &str) -> Result<PgStore, StoreError> {
+        PgStore::connect_with_cache(url, DEFAULT_PRIOR_CACHE_KEYS)
+    }
+
+    /// [`PgStore::connect`] with a prior cache of `cache_keys` keys (0: none).
+    pub fn connect_with_cache(url: &str, cache_keys: usize) -> Result<PgStore, StoreError> {
         // The URL may hold a password: errors never repeat it.
         let options: PgConnectOptions = url
             .parse()
@@ -90,6 +101,7 @@ impl PgStore {
         })?;
         Ok(PgStore {
             pool,
+            cache: Arc::new(cache::PriorCache::new(cache_keys)),
             runtime: Some(runtime),
         })
     }
@@ -164,6 +176,14 @@ async fn create_domain(pool: PgPool, spec: DomainSpec) -> Result<(DomainRecord, 
     )))
 }
 
+/// Keys whose evidence a submission writes, and their counts (`n_actions`
+/// a key, in the keys' order).
+#[derive(Default)]
+struct Written {
+    keys: Vec<Vec<u8>>,
+    counts: Vec<f64>,
+}
+
 async fn submit_policy(
     pool: PgPool,
     policy: PolicySubmission,
@@ -196,25 +216,26 @@ async fn submit_policy(
     }
 
     let mut contributions = ContributionsWriter::new(policy.weight, aggregate.keys.len());
-    let mut touched = Vec::with_capacity(keys.len());
-    let mut counts = Vec::with_capacity(keys.len() * n_actions);
+    // The keys holding evidence already, and the new ones, with their counts.
+    let (mut updated, mut inserted) = (Written::default(), Written::default());
     let mut buf = Vec::new();
     aggregate.for_each_key(&mut buf, |key, hits| {
         contributions.push(key, hits);
         let encoded_key = encoded(key);
-        let start = counts.len();
-        match existing.get(&encoded_key) {
-            Some(evidence) => counts.extend_from_slice(evidence),
-            None => {
-                record.key_count += 1;
-                counts.resize(start + n_actions, 0.0);
-            }
-        }
-        contributions::add_hits(&mut counts[start..], policy.weight, hits.iter().copied())?;
-        check_evidence(key.values(), &counts[start..])?;
-        touched.push(encoded_key);
+        let (written, evidence) = match existing.get(&encoded_key) {
+            Some(evidence) => (&mut updated, &evidence[..]),
+            None => (&mut inserted, &[][..]),
+        };
+        let start = written.counts.len();
+        written.counts.extend_from_slice(evidence);
+        written.counts.resize(start + n_actions, 0.0);
+        let counts = &mut written.counts[start..];
+        contributions::add_hits(counts, policy.weight, hits.iter().copied())?;
+        check_evidence(key.values(), counts)?;
+        written.keys.push(encoded_key);
         Ok(())
     })?;
+    record.key_count += inserted.keys.len() as u64;
 
     let stored = PolicyRecord::submitted(record.version + 1, &policy);
     sqlx::query(
@@ -233,7 +254,22 @@ async fn submit_policy(
     .bind(contributions.finish())
     .execute(&mut *tx)
     .await?;
-    upsert_evidence(&mut tx, domain_id, &touched, &counts, n_actions).await?;
+    update_evidence(
+        &mut tx,
+        domain_id,
+        &updated.keys,
+        &updated.counts,
+        n_actions,
+    )
+    .await?;
+    insert_evidence(
+        &mut tx,
+        domain_id,
+        &inserted.keys,
+        &inserted.counts,
+        n_actions,
+    )
+    .await?;
     record.version = stored.seq;
     record.policy_count += 1;
     update_domain(&mut tx, domain_id, &record).await?;
@@ -319,7 +355,8 @@ async fn retract_policy(
         .bind(&gone)
         .execute(&mut *tx)
         .await?;
-    upsert_evidence(&mut tx, domain_id, &kept, &counts, n_actions).await?;
+    // Every touched key held this policy's evidence: it exists.
+    update_evidence(&mut tx, domain_id, &kept, &counts, n_actions).await?;
     sqlx::query(
         "UPDATE policies SET retracted = true, contributions = NULL \
          WHERE domain_id = $1 AND seq = $2",
@@ -395,7 +432,8 @@ impl PriorStore for PgStore {
         keys: &[Key],
     ) -> Result<(u64, Vec<KeyCounts>), StoreError> {
         let (domain, keys) = (domain.clone(), keys.to_vec());
-        self.run(|pool| get_counts(pool, domain, keys))
+        let cache = self.cache.clone();
+        self.run(|pool| get_counts(pool, cache, domain, keys))
     }
 
     fn snapshot(&self, domain: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError> {

@@ -106,30 +106,67 @@ pub(super) async fn insert_domain(
         .ok_or_else(|| StoreError::DomainConflict(spec.name.to_string()))
 }
 
-/// Writes the evidence of many keys in one statement: `counts` holds
-/// `n_actions` values per key, in the keys' order.
-pub(super) async fn upsert_evidence(
+/// Inserts the evidence of keys holding none yet, in one statement:
+/// `counts` holds `n_actions` values per key, in the keys' order.
+pub(super) async fn insert_evidence(
     conn: &mut PgConnection,
     domain_id: i64,
     keys: &[Vec<u8>],
     counts: &[f64],
     n_actions: usize,
 ) -> Result<(), StoreError> {
+    write_evidence(
+        conn,
+        "INSERT INTO evidence (domain_id, key, counts) \
+         SELECT $1, k.key, ($3::float8[])[((k.i - 1) * $4 + 1)::int : (k.i * $4)::int] \
+         FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i)",
+        (domain_id, keys, counts, n_actions),
+    )
+    .await
+}
+
+/// Replaces the evidence of keys holding some, as [`insert_evidence`]
+/// writes it. Under the domain's lock, so the keys are known to exist: a
+/// plain update writes half the WAL records of an upsert (no speculative
+/// insertion) and, on pages with room, no index entry.
+pub(super) async fn update_evidence(
+    conn: &mut PgConnection,
+    domain_id: i64,
+    keys: &[Vec<u8>],
+    counts: &[f64],
+    n_actions: usize,
+) -> Result<(), StoreError> {
+    write_evidence(
+        conn,
+        "UPDATE evidence e SET counts = ($3::float8[])[((k.i - 1) * $4 + 1)::int : (k.i * $4)::int] \
+         FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i) \
+         WHERE e.domain_id = $1 AND e.key = k.key",
+        (domain_id, keys, counts, n_actions),
+    )
+    .await
+}
+
+async fn write_evidence(
+    conn: &mut PgConnection,
+    sql: &str,
+    (domain_id, keys, counts, n_actions): (i64, &[Vec<u8>], &[f64], usize),
+) -> Result<(), StoreError> {
     if keys.is_empty() {
         return Ok(());
     }
-    sqlx::query(
-        "INSERT INTO evidence (domain_id, key, counts) \
-         SELECT $1, k.key, ($3::float8[])[((k.i - 1) * $4 + 1)::int : (k.i * $4)::int] \
-         FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i) \
-         ON CONFLICT (domain_id, key) DO UPDATE SET counts = EXCLUDED.counts",
-    )
-    .bind(domain_id)
-    .bind(keys)
-    .bind(counts)
-    .bind(n_actions as i64)
-    .execute(conn)
-    .await?;
+    let written = sqlx::query(sql)
+        .bind(domain_id)
+        .bind(keys)
+        .bind(counts)
+        .bind(n_actions as i64)
+        .execute(conn)
+        .await?;
+    if written.rows_affected() != keys.len() as u64 {
+        return Err(corrupt(
+            "evidence",
+            format!("{} of {} keys written", written.rows_affected(), keys.len()),
+        ));
+    }
     Ok(())
 }
 
