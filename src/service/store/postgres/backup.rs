@@ -7,7 +7,9 @@ use std::io::{Read, Write};
 
 use sqlx::{PgPool, Row};
 
-use super::{PgStore, corrupt, domain_row, encoded, insert_domain, insert_evidence, policy_row};
+use super::{
+    EvidenceWrite, PgStore, corrupt, domain_row, encoded, insert_domain, policy_row, write_evidence,
+};
 use crate::engine::prior::Key;
 use crate::service::model::{DomainName, RunRecord};
 use crate::service::store::StoreError;
@@ -215,7 +217,15 @@ async fn install(pool: PgPool, restored: Restored) -> Result<(), StoreError> {
                 .map(|(key, _)| encoded(&Key(key.to_vec())))
                 .collect();
             let counts: Vec<f64> = chunk.iter().flat_map(|(_, c)| c.iter().copied()).collect();
-            insert_evidence(&mut tx, domain_id, &keys, &counts, n_actions).await?;
+            write_evidence(
+                &mut tx,
+                EvidenceWrite::Insert,
+                domain_id,
+                &keys,
+                &counts,
+                n_actions,
+            )
+            .await?;
         }
     }
     if let Some(name) = policies.keys().next() {

@@ -254,16 +254,18 @@ async fn submit_policy(
     .bind(contributions.finish())
     .execute(&mut *tx)
     .await?;
-    update_evidence(
+    write_evidence(
         &mut tx,
+        EvidenceWrite::Update,
         domain_id,
         &updated.keys,
         &updated.counts,
         n_actions,
     )
     .await?;
-    insert_evidence(
+    write_evidence(
         &mut tx,
+        EvidenceWrite::Insert,
         domain_id,
         &inserted.keys,
         &inserted.counts,
@@ -356,7 +358,15 @@ async fn retract_policy(
         .execute(&mut *tx)
         .await?;
     // Every touched key held this policy's evidence: it exists.
-    update_evidence(&mut tx, domain_id, &kept, &counts, n_actions).await?;
+    write_evidence(
+        &mut tx,
+        EvidenceWrite::Update,
+        domain_id,
+        &kept,
+        &counts,
+        n_actions,
+    )
+    .await?;
     sqlx::query(
         "UPDATE policies SET retracted = true, contributions = NULL \
          WHERE domain_id = $1 AND seq = $2",

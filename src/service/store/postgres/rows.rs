@@ -106,54 +106,42 @@ pub(super) async fn insert_domain(
         .ok_or_else(|| StoreError::DomainConflict(spec.name.to_string()))
 }
 
-/// Inserts the evidence of keys holding none yet, in one statement:
-/// `counts` holds `n_actions` values per key, in the keys' order.
-pub(super) async fn insert_evidence(
+/// How [`write_evidence`] writes a key's evidence.
+pub(super) enum EvidenceWrite {
+    /// For keys holding none yet.
+    Insert,
+    /// For keys holding some, known to exist under the domain's lock: a
+    /// plain update writes half the WAL records of an upsert (no
+    /// speculative insertion) and, on pages with room, no index entry.
+    Update,
+}
+
+/// Writes the evidence of many keys in one statement: `counts` holds
+/// `n_actions` values per key, in the keys' order.
+pub(super) async fn write_evidence(
     conn: &mut PgConnection,
+    how: EvidenceWrite,
     domain_id: i64,
     keys: &[Vec<u8>],
     counts: &[f64],
     n_actions: usize,
-) -> Result<(), StoreError> {
-    write_evidence(
-        conn,
-        "INSERT INTO evidence (domain_id, key, counts) \
-         SELECT $1, k.key, ($3::float8[])[((k.i - 1) * $4 + 1)::int : (k.i * $4)::int] \
-         FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i)",
-        (domain_id, keys, counts, n_actions),
-    )
-    .await
-}
-
-/// Replaces the evidence of keys holding some, as [`insert_evidence`]
-/// writes it. Under the domain's lock, so the keys are known to exist: a
-/// plain update writes half the WAL records of an upsert (no speculative
-/// insertion) and, on pages with room, no index entry.
-pub(super) async fn update_evidence(
-    conn: &mut PgConnection,
-    domain_id: i64,
-    keys: &[Vec<u8>],
-    counts: &[f64],
-    n_actions: usize,
-) -> Result<(), StoreError> {
-    write_evidence(
-        conn,
-        "UPDATE evidence e SET counts = ($3::float8[])[((k.i - 1) * $4 + 1)::int : (k.i * $4)::int] \
-         FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i) \
-         WHERE e.domain_id = $1 AND e.key = k.key",
-        (domain_id, keys, counts, n_actions),
-    )
-    .await
-}
-
-async fn write_evidence(
-    conn: &mut PgConnection,
-    sql: &str,
-    (domain_id, keys, counts, n_actions): (i64, &[Vec<u8>], &[f64], usize),
 ) -> Result<(), StoreError> {
     if keys.is_empty() {
         return Ok(());
     }
+    let sql = match how {
+        EvidenceWrite::Insert => {
+            "INSERT INTO evidence (domain_id, key, counts) \
+             SELECT $1, k.key, ($3::float8[])[((k.i - 1) * $4 + 1)::int : (k.i * $4)::int] \
+             FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i)"
+        }
+        EvidenceWrite::Update => {
+            "UPDATE evidence e \
+             SET counts = ($3::float8[])[((k.i - 1) * $4 + 1)::int : (k.i * $4)::int] \
+             FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i) \
+             WHERE e.domain_id = $1 AND e.key = k.key"
+        }
+    };
     let written = sqlx::query(sql)
         .bind(domain_id)
         .bind(keys)
