@@ -106,10 +106,21 @@ pub(super) async fn insert_domain(
         .ok_or_else(|| StoreError::DomainConflict(spec.name.to_string()))
 }
 
+/// How [`write_evidence`] writes a key's evidence.
+pub(super) enum EvidenceWrite {
+    /// For keys holding none yet.
+    Insert,
+    /// For keys holding some, known to exist under the domain's lock: a
+    /// plain update writes half the WAL records of an upsert (no
+    /// speculative insertion) and, on pages with room, no index entry.
+    Update,
+}
+
 /// Writes the evidence of many keys in one statement: `counts` holds
 /// `n_actions` values per key, in the keys' order.
-pub(super) async fn upsert_evidence(
+pub(super) async fn write_evidence(
     conn: &mut PgConnection,
+    how: EvidenceWrite,
     domain_id: i64,
     keys: &[Vec<u8>],
     counts: &[f64],
@@ -118,18 +129,32 @@ pub(super) async fn upsert_evidence(
     if keys.is_empty() {
         return Ok(());
     }
-    sqlx::query(
-        "INSERT INTO evidence (domain_id, key, counts) \
-         SELECT $1, k.key, ($3::float8[])[((k.i - 1) * $4 + 1)::int : (k.i * $4)::int] \
-         FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i) \
-         ON CONFLICT (domain_id, key) DO UPDATE SET counts = EXCLUDED.counts",
-    )
-    .bind(domain_id)
-    .bind(keys)
-    .bind(counts)
-    .bind(n_actions as i64)
-    .execute(conn)
-    .await?;
+    let sql = match how {
+        EvidenceWrite::Insert => {
+            "INSERT INTO evidence (domain_id, key, counts) \
+             SELECT $1, k.key, ($3::float8[])[((k.i - 1) * $4 + 1)::int : (k.i * $4)::int] \
+             FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i)"
+        }
+        EvidenceWrite::Update => {
+            "UPDATE evidence e \
+             SET counts = ($3::float8[])[((k.i - 1) * $4 + 1)::int : (k.i * $4)::int] \
+             FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i) \
+             WHERE e.domain_id = $1 AND e.key = k.key"
+        }
+    };
+    let written = sqlx::query(sql)
+        .bind(domain_id)
+        .bind(keys)
+        .bind(counts)
+        .bind(n_actions as i64)
+        .execute(conn)
+        .await?;
+    if written.rows_affected() != keys.len() as u64 {
+        return Err(corrupt(
+            "evidence",
+            format!("{} of {} keys written", written.rows_affected(), keys.len()),
+        ));
+    }
     Ok(())
 }
 
