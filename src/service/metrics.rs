@@ -163,6 +163,8 @@ fn store(stats: &StoreStats) {
     ::metrics::gauge!(STORE_KEYS).set(stats.keys as f64);
     ::metrics::gauge!(STORE_POLICIES).set(stats.policies as f64);
     ::metrics::gauge!(STORE_BYTES).set(stats.bytes_on_disk as f64);
+    ::metrics::counter!(PRIOR_CACHE_KEYS, "result" => "hit").absolute(stats.prior_cache_hits);
+    ::metrics::counter!(PRIOR_CACHE_KEYS, "result" => "miss").absolute(stats.prior_cache_misses);
 }
 
 /// Runs waiting to start, as the runs queue counts them now.
@@ -186,12 +188,6 @@ pub fn run_finished(outcome: &'static str) {
 /// records the run as ended.
 pub fn run_lease_expired() {
     ::metrics::counter!(RUN_LEASE_EXPIRIES).increment(1);
-}
-
-/// Keys a read served from the replica's prior cache, and keys it fetched.
-pub fn prior_cache(hits: u64, misses: u64) {
-    ::metrics::counter!(PRIOR_CACHE_KEYS, "result" => "hit").increment(hits);
-    ::metrics::counter!(PRIOR_CACHE_KEYS, "result" => "miss").increment(misses);
 }
 
 /// Counts a session as open until the guard is dropped, however the session

@@ -86,6 +86,10 @@ pub struct StoreStats {
     pub keys: u64,
     pub policies: u64,
     pub bytes_on_disk: u64,
+    /// Keys this process's prior cache answered, and fetched, since it
+    /// started (PostgreSQL only).
+    pub prior_cache_hits: u64,
+    pub prior_cache_misses: u64,
 }
 
 #[derive(Debug, thiserror::Error)]

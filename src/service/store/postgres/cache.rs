@@ -10,6 +10,7 @@
 //! keys over all domains; when full it starts over.
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 
 /// A domain's identity at one version: ids grow with every creation and
@@ -22,6 +23,8 @@ pub(super) type Evidence = Option<Arc<[f64]>>;
 pub(super) struct PriorCache {
     capacity: usize,
     inner: Mutex<Inner>,
+    hits: AtomicU64,
+    misses: AtomicU64,
 }
 
 #[derive(Default)]
@@ -42,7 +45,23 @@ impl PriorCache {
         PriorCache {
             capacity,
             inner: Mutex::default(),
+            hits: AtomicU64::new(0),
+            misses: AtomicU64::new(0),
         }
+    }
+
+    /// Counts a read's keys served from the cache and fetched.
+    pub(super) fn count(&self, hits: usize, misses: usize) {
+        self.hits.fetch_add(hits as u64, Ordering::Relaxed);
+        self.misses.fetch_add(misses as u64, Ordering::Relaxed);
+    }
+
+    /// Keys served from the cache and fetched, since it was made.
+    pub(super) fn counts(&self) -> (u64, u64) {
+        (
+            self.hits.load(Ordering::Relaxed),
+            self.misses.load(Ordering::Relaxed),
+        )
     }
 
     fn inner(&self) -> std::sync::MutexGuard<'_, Inner> {

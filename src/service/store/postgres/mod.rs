@@ -452,6 +452,7 @@ impl PriorStore for PgStore {
     }
 
     fn stats(&self) -> Result<StoreStats, StoreError> {
+        let (prior_cache_hits, prior_cache_misses) = self.cache.counts();
         self.run(|pool| async move {
             let row = sqlx::query(
                 "SELECT count(*) AS domains, coalesce(sum(key_count), 0)::bigint AS keys, \
@@ -465,6 +466,8 @@ impl PriorStore for PgStore {
                 keys: unsigned(&row, "keys")?,
                 policies: unsigned(&row, "policies")?,
                 bytes_on_disk: unsigned(&row, "bytes")?,
+                prior_cache_hits,
+                prior_cache_misses,
             })
         })
     }

@@ -31,7 +31,7 @@ pub(super) async fn get_counts(
         missing = (0..keys.len()).collect();
         fetched = fetch(&pool, &cache, &name, &encoded, &missing).await?;
     }
-    crate::service::metrics::prior_cache((keys.len() - missing.len()) as u64, missing.len() as u64);
+    cache.count(keys.len() - missing.len(), missing.len());
     cache.store(
         name.as_str(),
         fetched.at,
