@@ -32,22 +32,20 @@ impl ExplorationPrior {
         prior
     }
 
-    /// Compiles `counts_at(state)` (alpha, pseudocount included) for every state.
+    /// Compiles the counts `counts_at(state, counts)` writes (alpha,
+    /// pseudocount included, one per action) for every state; `counts` is
+    /// one buffer reused for every state.
     pub fn from_counts(
         n_states: usize,
         n_actions: usize,
-        mut counts_at: impl FnMut(StateId) -> Vec<f64>,
+        mut counts_at: impl FnMut(StateId, &mut [f64]),
     ) -> Self {
         let mut prior = Self::empty(n_states, n_actions);
         let mut rows: HashMap<Vec<u64>, u32> = HashMap::new();
+        let mut counts = vec![0.0; n_actions];
         let mut bits = Vec::with_capacity(n_actions);
         for state in 0..n_states {
-            let counts = counts_at(state as StateId);
-            assert_eq!(
-                counts.len(),
-                n_actions,
-                "counts of state {state} have one value per action"
-            );
+            counts_at(state as StateId, &mut counts);
             bits.clear();
             bits.extend(counts.iter().map(|c| c.to_bits()));
             let row = match rows.get(bits.as_slice()) {

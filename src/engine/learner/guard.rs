@@ -319,7 +319,8 @@ mod tests {
 
     #[test]
     fn at_full_trust_the_guarded_draw_is_the_papers() {
-        let prior = ExplorationPrior::from_counts(1, 4, |_| vec![5.0, 1.0, 2.0, 1.0]);
+        let prior =
+            ExplorationPrior::from_counts(1, 4, |_, c| c.copy_from_slice(&[5.0, 1.0, 2.0, 1.0]));
         let (guard, config) = guarded(Q0);
         let mut a = Xoshiro256PlusPlus::seed_from_u64(3);
         let mut b = a.clone();
@@ -332,7 +333,8 @@ mod tests {
     #[test]
     fn a_distrusted_prior_explores_nearly_uniformly() {
         // Action 0 holds all the prior's mass and the worst tried Q value.
-        let prior = ExplorationPrior::from_counts(1, 3, |_| vec![1e6, 1e-3, 1e-3]);
+        let prior =
+            ExplorationPrior::from_counts(1, 3, |_, c| c.copy_from_slice(&[1e6, 1e-3, 1e-3]));
         let row = [-10.0, -1.0, Q0];
         let visits = 1e6;
         let w = trust(&row, prior.thetas(0), Q0, visits, PATIENCE);
@@ -355,7 +357,7 @@ mod tests {
 
     #[test]
     fn the_same_seed_explores_the_same_way() {
-        let prior = ExplorationPrior::from_counts(1, 3, |_| vec![8.0, 1.0, 1.0]);
+        let prior = ExplorationPrior::from_counts(1, 3, |_, c| c.copy_from_slice(&[8.0, 1.0, 1.0]));
         let (guard, config) = guarded(Q0);
         let config = LearnerConfig {
             draw: ExplorationDraw::Dirichlet,

@@ -47,7 +47,9 @@ fn the_learner_finds_the_shortest_path_of_a_corridor() {
 fn a_prior_that_points_the_way_costs_less_than_uniform_exploration() {
     let mdp = corridor(40);
     let uniform = ExplorationPrior::uniform(mdp.n_states(), 3);
-    let informed = ExplorationPrior::from_counts(mdp.n_states(), 3, |_| vec![20.0, 1.0, 1.0]);
+    let informed = ExplorationPrior::from_counts(mdp.n_states(), 3, |_, c| {
+        c.copy_from_slice(&[20.0, 1.0, 1.0])
+    });
     let config = LearnerConfig {
         epsilon: Schedule::Constant(1.0),
         ..LearnerConfig::paper(20)
@@ -91,7 +93,7 @@ fn breaking_from_the_observer_stops_the_run() {
 #[test]
 fn greedy_ties_are_broken_uniformly_or_by_the_prior() {
     let q = QTable::new(1, 3, 0.0);
-    let prior = ExplorationPrior::from_counts(1, 3, |_| vec![8.0, 1.0, 1.0]);
+    let prior = ExplorationPrior::from_counts(1, 3, |_, c| c.copy_from_slice(&[8.0, 1.0, 1.0]));
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
     let draws = 30_000;
     let mut uniform = [0u32; 3];

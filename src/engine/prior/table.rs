@@ -129,13 +129,21 @@ impl PriorTable {
 
     /// alpha at `key`, pseudocount included; the hyperprior when unseen.
     pub fn counts(&self, key: &Key) -> Vec<f64> {
+        let mut counts = vec![0.0; self.n_actions];
+        self.counts_into(key, &mut counts);
+        counts
+    }
+
+    /// [`PriorTable::counts`] written into `counts` (one per action), with
+    /// no allocation.
+    pub fn counts_into(&self, key: &Key, counts: &mut [f64]) {
         match self.evidence.get(key) {
-            Some(evidence) => evidence
-                .iter()
-                .zip(&self.pseudocount)
-                .map(|(e, p)| e + p)
-                .collect(),
-            None => self.pseudocount.clone(),
+            Some(evidence) => {
+                for ((c, e), p) in counts.iter_mut().zip(evidence).zip(&self.pseudocount) {
+                    *c = e + p;
+                }
+            }
+            None => counts.copy_from_slice(&self.pseudocount),
         }
     }
 

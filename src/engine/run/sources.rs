@@ -39,18 +39,21 @@ impl PriorSource<'_> {
             PriorSource::Uniform => ExplorationPrior::uniform(mdp.n_states(), mdp.n_actions()),
             PriorSource::Learned { table, scheme } => {
                 let mut key = Key(Vec::new());
-                ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state| {
+                ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state, counts| {
                     task.write_key(state, scheme, &mut key);
-                    table.counts(&key)
+                    table.counts_into(&key, counts);
                 })
             }
             PriorSource::Pooled { table, scheme } => {
                 let pooled = table.pooled(|key| scheme.pooled_key(key));
-                ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state| {
-                    let key = task.key(state, scheme);
+                let mut key = Key(Vec::new());
+                ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state, counts| {
+                    task.write_key(state, scheme, &mut key);
                     match scheme.pooled_key(&key) {
-                        Some(coarse) if !table.observed(&key) => pooled.counts(&coarse),
-                        _ => table.counts(&key),
+                        Some(coarse) if !table.observed(&key) => {
+                            pooled.counts_into(&coarse, counts);
+                        }
+                        _ => table.counts_into(&key, counts),
                     }
                 })
             }
@@ -58,10 +61,19 @@ impl PriorSource<'_> {
                 kind,
                 weight,
                 pseudocount,
-            } => ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state| {
-                let key = task.key(state, KeyScheme::State);
-                hand_prior_counts(task.layout(), kind, &key, weight, pseudocount)
-            }),
+            } => {
+                let mut key = Key(Vec::new());
+                ExplorationPrior::from_counts(mdp.n_states(), mdp.n_actions(), |state, counts| {
+                    task.write_key(state, KeyScheme::State, &mut key);
+                    counts.copy_from_slice(&hand_prior_counts(
+                        task.layout(),
+                        kind,
+                        &key,
+                        weight,
+                        pseudocount,
+                    ));
+                })
+            }
         }
     }
 }
