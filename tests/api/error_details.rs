@@ -189,3 +189,26 @@ async fn a_bad_session_step_names_its_field_in_a_bad_request() {
     assert_eq!(status.code(), Code::InvalidArgument);
     assert_eq!(violated_fields(&status), ["step.reward"]);
 }
+
+#[tokio::test]
+async fn a_session_message_out_of_order_is_a_precondition_failure_on_the_session_state() {
+    let app = spawn_app_with_grid().await;
+    let step = Kind::Step(SessionStep {
+        state: Some(key(&[0])),
+        ..Default::default()
+    });
+    let mut replies = SessionsClient::new(app.channel.clone())
+        .learn(tokio_stream::iter([SessionRequest { kind: Some(step) }]))
+        .await
+        .unwrap()
+        .into_inner();
+    let status = replies.message().await.expect_err("a step before the open");
+    assert_eq!(status.code(), Code::FailedPrecondition);
+    let failure = status.get_details_precondition_failure().unwrap();
+    let violations: Vec<_> = failure
+        .violations
+        .iter()
+        .map(|v| (v.r#type.as_str(), v.subject.as_str()))
+        .collect();
+    assert_eq!(violations, [("SESSION_STATE", "request.kind")]);
+}

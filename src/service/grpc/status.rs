@@ -4,7 +4,7 @@
 //! `google.rpc.BadRequest` naming the field at fault, a
 //! `google.rpc.ResourceInfo` for what was not found (or exists already), a
 //! `google.rpc.PreconditionFailure` for a domain that does not fit a run or
-//! a feature analysis.
+//! a feature analysis, and for a session message out of order.
 
 use tonic::{Code, Status};
 use tonic_types::{ErrorDetails, StatusExt};
@@ -157,13 +157,25 @@ fn step_field(error: &OnlineError) -> (String, String) {
     }
 }
 
+/// A session message out of order, or a commit with nothing to commit: a
+/// `PreconditionFailure` of type `SESSION_STATE` on the field that asked.
+fn session_state(message: String, subject: &str) -> Status {
+    let details = ErrorDetails::with_precondition_failure_violation(
+        "SESSION_STATE",
+        subject,
+        message.clone(),
+    );
+    Status::with_error_details(Code::FailedPrecondition, message, details)
+}
+
 impl From<SessionError> for Status {
     fn from(error: SessionError) -> Self {
         let message = error.to_string();
         match error {
-            SessionError::NotOpen | SessionError::AlreadyOpen | SessionError::NothingToCommit => {
-                Status::failed_precondition(message)
+            SessionError::NotOpen | SessionError::AlreadyOpen => {
+                session_state(message, "request.kind")
             }
+            SessionError::NothingToCommit => session_state(message, "open.commit_rule"),
             SessionError::EmptyRequest => Status::with_error_details(
                 Code::InvalidArgument,
                 message.clone(),
