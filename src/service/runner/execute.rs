@@ -64,15 +64,22 @@ impl Runner {
                 record.tasks = outcome.tasks.into_iter().map(TaskCurve::from).collect();
             }
         });
-        let record = run.record();
         match ended {
-            Ok(true) => metrics::run_finished(record.state.as_str()),
-            Ok(false) => tracing::warn!(
-                id,
-                "run lost: another replica recorded it interrupted after this one's lease expired"
-            ),
+            Ok(true) => metrics::run_finished(run.record().state.as_str()),
+            Ok(false) => {
+                tracing::warn!(
+                    id,
+                    "run lost: another replica recorded it interrupted after this one's lease expired"
+                );
+                // Watchers here see the run as the store has it.
+                match store.get_run(&id) {
+                    Ok(stored) => run.update(|record| *record = stored),
+                    Err(error) => tracing::error!(id, %error, "cannot read a lost run's record"),
+                }
+            }
             Err(error) => tracing::error!(id, %error, "cannot record the end of a run"),
         }
+        let record = run.record();
         let seconds = started.elapsed().as_secs_f64();
         tracing::info!(
             target: "action_priors::runs",

@@ -86,20 +86,29 @@ impl LiveRun {
         drop(self.apply(change));
     }
 
-    /// Updates, then writes the record under the same lock as `holder`.
-    /// False when the store says `holder` holds the run no more: then the
-    /// run is asked to stop, and nothing more of it is written.
+    /// Writes the changed record as `holder`, under the record's lock, and
+    /// then lets watchers see it. False when the store says `holder` holds
+    /// the run no more: then nothing changes here (watchers never see what
+    /// the store refused), the run is asked to stop, and nothing more of it
+    /// is written. A write that fails still changes the record here: this
+    /// process knows how its run went.
     pub(super) fn persist(
         &self,
         store: &dyn RunStore,
         holder: &str,
         change: impl FnOnce(&mut RunRecord),
     ) -> Result<bool, StoreError> {
-        let held = store.update_run(holder, &self.apply(change))?;
-        if !held {
+        let mut record = lock(&self.record);
+        let mut changed = record.clone();
+        change(&mut changed);
+        let held = store.update_run(holder, &changed);
+        if let Ok(false) = held {
             self.interrupt.store(true, Ordering::Relaxed);
+        } else {
+            *record = changed;
+            self.events.send_replace(record.progress(now_ms()));
         }
-        Ok(held)
+        held
     }
 
     fn apply(&self, change: impl FnOnce(&mut RunRecord)) -> MutexGuard<'_, RunRecord> {
