@@ -17,7 +17,8 @@ use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
 use action_priors::service::model::{DomainName, DomainSpec, PolicyEntry, PolicySubmission};
 use action_priors::service::store::postgres::SCHEMA_VERSION;
 use action_priors::service::store::{
-    Backup, BackupFileError, PgStore, PriorStore, SledStore, StoreError, sled_store::LAYOUT_VERSION,
+    Backup, BackupFileError, PgStore, PriorStore, SledStore, StoreError, sled_config,
+    sled_store::LAYOUT_VERSION,
 };
 use contract::Backend;
 use proptest::prelude::*;
@@ -179,7 +180,7 @@ fn open_store(path: &Path) -> Result<SledStore, StoreError> {
 
 /// The store's sled database itself, for writing fixtures and inspecting.
 fn open_raw(path: &Path) -> sled::Db {
-    retry_while_locked(|| sled::open(path)).unwrap()
+    retry_while_locked(|| sled_config(path).unwrap().open()).unwrap()
 }
 
 fn counts_at(store: &dyn Store, domain: &str, key: &[i64]) -> (Vec<f64>, bool) {

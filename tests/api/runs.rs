@@ -268,7 +268,13 @@ async fn a_run_over_grpc_gives_exactly_the_curve_of_the_library_run() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cancelling_a_run_in_the_middle_keeps_its_partial_curve() {
     let app = spawn_app().await;
-    let run = start(&app, long_spec()).await;
+    // Repeats slow it without adding points: 50,000 converged episodes alone
+    // can end before the cancel arrives.
+    let spec = RunSpec {
+        repeats: 20,
+        ..long_spec()
+    };
+    let run = start(&app, spec).await;
     watch_until(&app, &run.id, |e| e.episode >= 5).await;
 
     let cancelled = cancel(&app, &run.id).await;

@@ -183,9 +183,10 @@ async fn a_run_whose_replica_stopped_renewing_its_lease_is_reported_interrupted_
             settings.run_poll_ms = 3_600_000;
         })
         .await;
-        let b = spawn_replica_with(&a, quick_rounds).await;
         let run = start(&a, longer_spec()).await;
         assert_eq!(run.state(), RunState::Running);
+        // Only now: a replica polling already could claim the run first.
+        let b = spawn_replica_with(&a, quick_rounds).await;
 
         let events = timeout(BOUND, watch_until(&b, &run.id, |_| false))
             .await

@@ -21,7 +21,7 @@ pub mod sled_store;
 pub use backup::{Backup, BackupFileError, BackupSummary};
 pub use postgres::{DEFAULT_PRIOR_CACHE_KEYS, PgStore};
 pub use runs::{Claimed, Enqueued, Renewal, RunInputs, RunStore};
-pub use sled_store::SledStore;
+pub use sled_store::{SledStore, sled_config};
 
 /// The store a server (or `restore`) opens.
 #[derive(Clone, Debug, PartialEq, Eq)]

@@ -7,7 +7,7 @@ use std::sync::PoisonError;
 
 use sled::{Batch, Db, IVec};
 
-use super::durable::DurableDb;
+use super::durable::{self, DurableDb};
 use super::{LAYOUT_VERSION, SledStore, layout};
 use crate::service::store::backup::{self, Backup, BackupFileError, BackupSummary, Snapshot, Tree};
 use crate::service::store::{PriorStore, StoreError};
@@ -68,10 +68,7 @@ impl SledStore {
                 supported: LAYOUT_VERSION,
             });
         }
-        let db = sled::Config::new()
-            .path(dir)
-            .open()
-            .map_err(StoreError::from)?;
+        let db = durable::config(dir)?.open().map_err(StoreError::from)?;
         let db = DurableDb::new(db, Some(dir));
         install(&db, snapshot)?;
         let store = SledStore::from_db(db)?;

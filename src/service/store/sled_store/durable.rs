@@ -8,6 +8,11 @@
 //! flushes after applying its batch, and sled has written a batch's blobs
 //! when the apply returns, so when a flush returns, every blob of the log
 //! up to that writer's batch is on disk.
+//!
+//! Those syncs cost a large submit a third of its time, so a new store
+//! keeps values of up to 2 MiB out of blobs: its segments are 8 MiB
+//! ([`config`]). sled refuses to open a store with another segment size
+//! than it was made with, so an existing store keeps its own.
 
 use std::collections::HashSet;
 use std::ffi::OsString;
@@ -21,6 +26,31 @@ use sled::Db;
 
 use super::lock;
 use crate::service::store::StoreError;
+
+/// Segments of a store made from now on: values up to a quarter of this
+/// (2 MiB: a contributions record of some 80,000 keys) stay in the log.
+const NEW_STORE_SEGMENT_SIZE: usize = 8 << 20;
+
+/// The configuration that opens the store in `dir`: its own segment size if
+/// it exists, [`NEW_STORE_SEGMENT_SIZE`] if it is new. Also for tools and
+/// tests that read a store's sled records directly.
+pub fn config(dir: &Path) -> Result<sled::Config, StoreError> {
+    let segment_size = match std::fs::read(dir.join("conf")) {
+        Ok(conf) => stored_segment_size(&conf)?,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => NEW_STORE_SEGMENT_SIZE,
+        Err(e) => return Err(StoreError::Io(format!("reading {}: {e}", dir.display()))),
+    };
+    Ok(sled::Config::new().path(dir).segment_size(segment_size))
+}
+
+/// The `segment_size: N` line of sled's `conf` file (text lines, then a
+/// 4-byte checksum that sled checks itself).
+fn stored_segment_size(conf: &[u8]) -> Result<usize, StoreError> {
+    conf.split(|&b| b == b'\n')
+        .find_map(|line| line.strip_prefix(b"segment_size: "))
+        .and_then(|value| std::str::from_utf8(value).ok()?.parse().ok())
+        .ok_or_else(|| StoreError::Corrupt("sled's conf file names no segment size".into()))
+}
 
 /// A sled database whose `flush` makes large values durable too. Functions
 /// that flush take a `&DurableDb`: through a `&Db` they would reach sled's
@@ -114,6 +144,25 @@ mod tests {
         db.insert(b"larger", vec![3u8; 512 * 1024]).unwrap();
         assert_eq!(db.flush().unwrap(), 1);
         assert_eq!(db.get(b"large").unwrap().unwrap().len(), 256 * 1024);
+    }
+
+    #[test]
+    fn a_new_store_keeps_large_values_in_its_log_and_an_existing_one_its_segment_size() {
+        let dir = tempfile::tempdir().unwrap();
+        let db = DurableDb::new(
+            config(dir.path()).unwrap().open().unwrap(),
+            Some(dir.path()),
+        );
+        db.insert(b"large", vec![2u8; 1 << 20]).unwrap();
+        assert_eq!(db.flush().unwrap(), 0);
+        drop(db);
+
+        let old = tempfile::tempdir().unwrap();
+        drop(sled::Config::new().path(old.path()).open().unwrap());
+        let reopened = config(old.path()).unwrap().open().unwrap();
+        let db = DurableDb::new(reopened, Some(old.path()));
+        db.insert(b"large", vec![2u8; 256 * 1024]).unwrap();
+        assert_eq!(db.flush().unwrap(), 1);
     }
 
     #[test]

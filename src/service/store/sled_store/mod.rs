@@ -37,6 +37,7 @@ use sled::{Batch, Db};
 pub(crate) use backup::current_records;
 use codec::{CONTRIBUTIONS, DOMAIN, DOMAIN_DATA_TAGS, POLICY, POLICY_ID, PolicyRecord};
 use contributions::{Contributions, ContributionsWriter, Evidence};
+pub use durable::config as sled_config;
 pub use layout::LAYOUT_VERSION;
 use pending::{Change, Pending};
 
@@ -123,7 +124,7 @@ impl SledStore {
     /// Opens (creating if need be) the store in directory `path`, migrating
     /// an older layout forward and folding every domain's evidence.
     pub fn open(path: &Path) -> Result<SledStore, StoreError> {
-        let db = sled::Config::new().path(path).open()?;
+        let db = durable::config(path)?.open()?;
         Self::from_db(DurableDb::new(db, Some(path)))
     }
 
