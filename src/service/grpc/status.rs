@@ -33,6 +33,14 @@ fn field_status(code: Code, field: &str, description: &str) -> Status {
     )
 }
 
+/// FAILED_PRECONDITION with a `PreconditionFailure` of one violation of
+/// `kind` on `subject` (the request field at fault), described as
+/// `description`.
+fn precondition_status(kind: &str, subject: &str, description: &str, message: String) -> Status {
+    let details = ErrorDetails::with_precondition_failure_violation(kind, subject, description);
+    Status::with_error_details(Code::FailedPrecondition, message, details)
+}
+
 /// A status about a stored `resource_type` named `name` (of `owner`, the
 /// domain a policy belongs to).
 fn resource_status(
@@ -157,25 +165,20 @@ fn step_field(error: &OnlineError) -> (String, String) {
     }
 }
 
-/// A session message out of order, or a commit with nothing to commit: a
-/// `PreconditionFailure` of type `SESSION_STATE` on the field that asked.
-fn session_state(message: String, subject: &str) -> Status {
-    let details = ErrorDetails::with_precondition_failure_violation(
-        "SESSION_STATE",
-        subject,
-        message.clone(),
-    );
-    Status::with_error_details(Code::FailedPrecondition, message, details)
-}
-
 impl From<SessionError> for Status {
     fn from(error: SessionError) -> Self {
         let message = error.to_string();
         match error {
+            // A session message out of order, or a commit with nothing to commit.
             SessionError::NotOpen | SessionError::AlreadyOpen => {
-                session_state(message, "request.kind")
+                precondition_status("SESSION_STATE", "request.kind", &message, message.clone())
             }
-            SessionError::NothingToCommit => session_state(message, "open.commit_rule"),
+            SessionError::NothingToCommit => precondition_status(
+                "SESSION_STATE",
+                "open.commit_rule",
+                &message,
+                message.clone(),
+            ),
             SessionError::EmptyRequest => Status::with_error_details(
                 Code::InvalidArgument,
                 message.clone(),
@@ -229,11 +232,7 @@ impl From<RunsError> for Status {
             RunsError::Precondition {
                 ref field,
                 ref message,
-            } => Status::with_error_details(
-                Code::FailedPrecondition,
-                error.to_string(),
-                ErrorDetails::with_precondition_failure_violation("FACTORY_DOMAIN", field, message),
-            ),
+            } => precondition_status("FACTORY_DOMAIN", field, message, error.to_string()),
             RunsError::RequestConflict(_) => Status::already_exists(error.to_string()),
             RunsError::ShuttingDown => Status::unavailable(error.to_string()),
         }
@@ -260,15 +259,7 @@ impl From<FeaturesError> for Status {
             | FeaturesError::Selection {
                 source: SelectionError::NoFeatures | SelectionError::NoEvidence,
                 ..
-            } => Status::with_error_details(
-                Code::FailedPrecondition,
-                message.clone(),
-                ErrorDetails::with_precondition_failure_violation(
-                    "OBSERVATION_FEATURES",
-                    "domain",
-                    message,
-                ),
-            ),
+            } => precondition_status("OBSERVATION_FEATURES", "domain", &message, message.clone()),
         }
     }
 }
