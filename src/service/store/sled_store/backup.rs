@@ -7,7 +7,7 @@ use std::sync::PoisonError;
 
 use sled::{Batch, Db, IVec};
 
-use super::durable::{self, DurableDb};
+use super::durable::DurableDb;
 use super::{LAYOUT_VERSION, SledStore, layout};
 use crate::service::store::backup::{self, Backup, BackupFileError, BackupSummary, Snapshot, Tree};
 use crate::service::store::{PriorStore, StoreError};
@@ -68,8 +68,7 @@ impl SledStore {
                 supported: LAYOUT_VERSION,
             });
         }
-        let db = durable::config(dir)?.open().map_err(StoreError::from)?;
-        let db = DurableDb::new(db, Some(dir));
+        let db = DurableDb::open(dir)?;
         install(&db, snapshot)?;
         let store = SledStore::from_db(db)?;
         store.flush()?;
@@ -89,11 +88,7 @@ pub(crate) fn current_records(
             supported: LAYOUT_VERSION,
         });
     }
-    let db = sled::Config::new()
-        .temporary(true)
-        .open()
-        .map_err(StoreError::from)?;
-    let db = DurableDb::new(db, None);
+    let db = DurableDb::temporary()?;
     install(&db, snapshot)?;
     let store = SledStore::from_db(db)?;
     Ok(gather(&store.db)?)

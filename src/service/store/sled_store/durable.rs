@@ -64,8 +64,18 @@ pub(super) struct DurableDb {
 }
 
 impl DurableDb {
+    /// Opens (creating if need be) the store's database in directory `dir`.
+    pub(super) fn open(dir: &Path) -> Result<Self, StoreError> {
+        Ok(Self::new(config(dir)?.open()?, Some(dir)))
+    }
+
+    /// A database in a fresh temporary directory: nothing to keep.
+    pub(super) fn temporary() -> Result<Self, StoreError> {
+        Ok(Self::new(sled::Config::new().temporary(true).open()?, None))
+    }
+
     /// `db` opened in directory `dir`, or temporary (nothing to keep) if none.
-    pub(super) fn new(db: Db, dir: Option<&Path>) -> Self {
+    fn new(db: Db, dir: Option<&Path>) -> Self {
         DurableDb {
             db,
             blobs: dir.map(|dir| dir.join("blobs")),

@@ -124,14 +124,12 @@ impl SledStore {
     /// Opens (creating if need be) the store in directory `path`, migrating
     /// an older layout forward and folding every domain's evidence.
     pub fn open(path: &Path) -> Result<SledStore, StoreError> {
-        let db = durable::config(path)?.open()?;
-        Self::from_db(DurableDb::new(db, Some(path)))
+        Self::from_db(DurableDb::open(path)?)
     }
 
     /// A store in a fresh temporary directory, removed when dropped.
     pub fn temporary() -> Result<SledStore, StoreError> {
-        let db = sled::Config::new().temporary(true).open()?;
-        Self::from_db(DurableDb::new(db, None))
+        Self::from_db(DurableDb::temporary()?)
     }
 
     fn from_db(db: DurableDb) -> Result<SledStore, StoreError> {
