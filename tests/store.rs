@@ -410,6 +410,90 @@ fn concurrent_writers_lose_no_updates(backend: Backend) {
     assert_eq!(table, expected_table(4, 1.0, &all));
 }
 
+/// Every policy sent twice at once, and two that cannot both fit: each
+/// policy counts once, and a refusal leaves no trace of its own policy,
+/// however the store groups concurrent writers.
+fn concurrent_submissions_count_each_policy_once_and_refuse_only_their_own(backend: Backend) {
+    const POLICIES: usize = 16;
+    let store = backend.store_with("d", 2, 1.0);
+    let light = |i: usize| {
+        let es = entries(&[(&[1], &[i % 2]), (&[2 + i as i64], &[0])]);
+        policy("d", &format!("p{i}"), 0.5, &es)
+    };
+    // Either fits alone at key [9]; both would pass MAX_EVIDENCE (1e15).
+    let heavy = |i: usize| {
+        policy(
+            "d",
+            &format!("h{i}"),
+            6e14,
+            &entries(&[(&[9], &[0]), (&[1], &[1])]),
+        )
+    };
+    let sends: Vec<PolicySubmission> = (0..POLICIES)
+        .flat_map(|i| [light(i), light(i)])
+        .chain([heavy(0), heavy(1)])
+        .collect();
+    let start = std::sync::Barrier::new(sends.len());
+    let outcomes: Vec<_> = std::thread::scope(|scope| {
+        let threads: Vec<_> = sends
+            .into_iter()
+            .map(|send| {
+                let (store, start) = (&store, &start);
+                scope.spawn(move || {
+                    start.wait();
+                    store.submit_policy(send)
+                })
+            })
+            .collect();
+        threads.into_iter().map(|t| t.join().unwrap()).collect()
+    });
+
+    let mut versions = Vec::new();
+    for pair in outcomes[..2 * POLICIES].chunks(2) {
+        let (a, b) = (pair[0].as_ref().unwrap(), pair[1].as_ref().unwrap());
+        assert!(a.duplicate != b.duplicate, "one of {a:?} and {b:?} counted");
+        assert_eq!(a.domain_version, b.domain_version);
+        versions.push(a.domain_version);
+    }
+    let heavies = &outcomes[2 * POLICIES..];
+    let counted_heavy = heavies
+        .iter()
+        .position(Result::is_ok)
+        .expect("one heavy fits");
+    let refused = &heavies[1 - counted_heavy];
+    assert!(
+        matches!(refused, Err(StoreError::EvidenceOutOfRange { key, action: 0 }) if key == &[9]),
+        "{refused:?}"
+    );
+    versions.push(heavies[counted_heavy].as_ref().unwrap().domain_version);
+    versions.sort_unstable();
+    let n = POLICIES as u64 + 1;
+    assert_eq!(versions, (1..=n).collect::<Vec<_>>());
+
+    let (record, table) = store.snapshot(&name("d")).unwrap();
+    assert_eq!((record.version, record.policy_count), (n, n));
+    let listed = store.list_policies(&name("d")).unwrap();
+    assert_eq!(listed.len() as u64, n);
+    assert!(
+        !listed
+            .iter()
+            .any(|p| p.policy_id == format!("h{}", 1 - counted_heavy))
+    );
+    // Halves and 6e14 sum exactly in any order.
+    let counted: Vec<_> = (0..POLICIES)
+        .map(light)
+        .chain([heavy(counted_heavy)])
+        .map(|p| {
+            let es = p
+                .entries
+                .iter()
+                .map(|e| (e.key.values().to_vec(), e.best_actions.clone()));
+            (p.weight, es.collect())
+        })
+        .collect();
+    assert_eq!(table, expected_table(2, 1.0, &counted));
+}
+
 #[test]
 fn a_newer_layout_refuses_to_open() {
     let dir = tempfile::tempdir().unwrap();
@@ -824,6 +908,7 @@ contract![
     creating_a_domain_again_returns_it_unless_the_definition_differs,
     everything_survives_a_restart,
     concurrent_writers_lose_no_updates,
+    concurrent_submissions_count_each_policy_once_and_refuse_only_their_own,
     delete_domain_removes_all_its_data,
     stats_count_domains_keys_and_policies,
     the_store_always_equals_the_batch_form_of_its_counted_policies,

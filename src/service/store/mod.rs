@@ -92,7 +92,7 @@ pub struct StoreStats {
     pub prior_cache_misses: u64,
 }
 
-#[derive(Debug, thiserror::Error)]
+#[derive(Clone, Debug, thiserror::Error)]
 pub enum StoreError {
     #[error("domain {0} not found")]
     DomainNotFound(String),

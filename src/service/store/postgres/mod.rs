@@ -7,8 +7,9 @@
 //! for bit.
 //!
 //! Concurrency: every writer of a domain first locks the domain's row
-//! (`SELECT ... FOR UPDATE`), which serialises writers across replicas, and
-//! reads the policy index only then, in a new statement that sees what the
+//! (`SELECT ... FOR UPDATE`), which serialises writers across replicas
+//! (within a replica, concurrent submissions share one transaction:
+//! `submits.rs`), and reads the policy index only then, in a new statement that sees what the
 //! previous holder committed: a retry arriving at two replicas at once
 //! counts once (the unique index on the policy id is the backstop). Readers
 //! use one statement, or one REPEATABLE READ transaction, so they see one
@@ -25,6 +26,7 @@ mod reads;
 mod rows;
 mod runs;
 mod schema;
+mod submits;
 
 use reads::{get_counts, list_policies, read_snapshot, snapshot};
 use rows::*;
@@ -40,9 +42,8 @@ use tokio::runtime::Runtime;
 
 pub use schema::SCHEMA_VERSION;
 
-use super::aggregate::{Aggregate, check_weight};
 use super::sled_store::codec::{self, PolicyRecord};
-use super::sled_store::contributions::{self, ContributionsWriter};
+use super::sled_store::contributions;
 use super::{PriorStore, StoreError, StoreStats, check_evidence};
 use crate::engine::prior::{Key, KeyKind, PriorTable, Pseudocount};
 use crate::service::model::{
@@ -67,6 +68,7 @@ impl From<sqlx::Error> for StoreError {
 pub struct PgStore {
     pool: PgPool,
     cache: Arc<cache::PriorCache>,
+    submits: Arc<submits::SubmitQueues>,
     /// Some until dropped.
     runtime: Option<Runtime>,
 }
@@ -102,6 +104,7 @@ impl PgStore {
         Ok(PgStore {
             pool,
             cache: Arc::new(cache::PriorCache::new(cache_keys)),
+            submits: Arc::default(),
             runtime: Some(runtime),
         })
     }
@@ -140,9 +143,11 @@ fn on<T: Send + 'static>(
     runtime.spawn(async move {
         let _ = done.send(work.await);
     });
-    result
-        .recv()
-        .map_err(|_| StoreError::Io("the store's call was abandoned".into()))?
+    result.recv().map_err(|_| abandoned())?
+}
+
+fn abandoned() -> StoreError {
+    StoreError::Io("the store's call was abandoned".into())
 }
 
 async fn create_domain(pool: PgPool, spec: DomainSpec) -> Result<(DomainRecord, bool), StoreError> {
@@ -174,109 +179,6 @@ async fn create_domain(pool: PgPool, spec: DomainSpec) -> Result<(DomainRecord, 
         "domain {} kept being created and deleted concurrently",
         record.spec.name
     )))
-}
-
-/// Keys whose evidence a submission writes, and their counts (`n_actions`
-/// a key, in the keys' order).
-#[derive(Default)]
-struct Written {
-    keys: Vec<Vec<u8>>,
-    counts: Vec<f64>,
-}
-
-async fn submit_policy(
-    pool: PgPool,
-    policy: PolicySubmission,
-) -> Result<SubmitOutcome, StoreError> {
-    let name = &policy.domain;
-    let mut tx = pool.begin().await?;
-    let (domain_id, mut record) = fetch_domain(&mut tx, name, true).await?;
-    // Read after the lock: a concurrent first submission has committed.
-    if let Some(stored) = find_policy(&mut tx, domain_id, &policy.policy_id).await? {
-        return stored.resubmitted(policy);
-    }
-    check_weight(policy.weight)?;
-    let n_actions = record.spec.n_actions();
-    let aggregate = Aggregate::new(&policy.entries, n_actions)?;
-    let keys: Vec<Vec<u8>> = aggregate.keys.iter().map(|key| encoded(key)).collect();
-    let rows =
-        sqlx::query("SELECT key, counts FROM evidence WHERE domain_id = $1 AND key = ANY($2)")
-            .bind(domain_id)
-            .bind(&keys)
-            .fetch_all(&mut *tx)
-            .await?;
-    let mut existing = HashMap::with_capacity(rows.len());
-    for row in &rows {
-        let key: Vec<u8> = row.try_get("key")?;
-        let counts: Vec<f64> = row.try_get("counts")?;
-        if counts.len() != n_actions {
-            return Err(corrupt("evidence", format!("{} counts", counts.len())));
-        }
-        existing.insert(key, counts);
-    }
-
-    let mut contributions = ContributionsWriter::new(policy.weight, aggregate.keys.len());
-    // The keys holding evidence already, and the new ones, with their counts.
-    let (mut updated, mut inserted) = (Written::default(), Written::default());
-    let mut buf = Vec::new();
-    aggregate.for_each_key(&mut buf, |key, hits| {
-        contributions.push(key, hits);
-        let encoded_key = encoded(key);
-        let (written, evidence) = match existing.get(&encoded_key) {
-            Some(evidence) => (&mut updated, &evidence[..]),
-            None => (&mut inserted, &[][..]),
-        };
-        let start = written.counts.len();
-        written.counts.extend_from_slice(evidence);
-        written.counts.resize(start + n_actions, 0.0);
-        let counts = &mut written.counts[start..];
-        contributions::add_hits(counts, policy.weight, hits.iter().copied())?;
-        check_evidence(key.values(), counts)?;
-        written.keys.push(encoded_key);
-        Ok(())
-    })?;
-    record.key_count += inserted.keys.len() as u64;
-
-    let stored = PolicyRecord::submitted(record.version + 1, &policy);
-    sqlx::query(
-        "INSERT INTO policies (domain_id, seq, policy_id, weight, label, fingerprint, \
-         entry_count, submitted_at_ms, retracted, contributions) \
-         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, false, $9)",
-    )
-    .bind(domain_id)
-    .bind(signed(stored.seq))
-    .bind(&stored.policy_id)
-    .bind(stored.weight)
-    .bind(&stored.label)
-    .bind(&stored.fingerprint[..])
-    .bind(signed(stored.entry_count))
-    .bind(signed(stored.submitted_at_ms))
-    .bind(contributions.finish())
-    .execute(&mut *tx)
-    .await?;
-    write_evidence(
-        &mut tx,
-        EvidenceWrite::Update,
-        domain_id,
-        &updated.keys,
-        &updated.counts,
-        n_actions,
-    )
-    .await?;
-    write_evidence(
-        &mut tx,
-        EvidenceWrite::Insert,
-        domain_id,
-        &inserted.keys,
-        &inserted.counts,
-        n_actions,
-    )
-    .await?;
-    record.version = stored.seq;
-    record.policy_count += 1;
-    update_domain(&mut tx, domain_id, &record).await?;
-    tx.commit().await?;
-    Ok(stored.first_outcome())
 }
 
 async fn retract_policy(
@@ -423,7 +325,26 @@ impl PriorStore for PgStore {
     }
 
     fn submit_policy(&self, policy: PolicySubmission) -> Result<SubmitOutcome, StoreError> {
-        self.run(|pool| submit_policy(pool, policy))
+        let name = policy.domain.clone();
+        let (domain_id, n_actions) = self.run(|pool| async move {
+            let mut conn = pool.acquire().await?;
+            let (id, record) = fetch_domain(&mut conn, &name, false).await?;
+            Ok((id, record.spec.n_actions()))
+        })?;
+        // Grouped and encoded here, on the caller's thread, outside the
+        // domain's lock.
+        let prepared = submits::Prepared::new(policy, domain_id, n_actions)?;
+        let (reply, outcome) = mpsc::sync_channel(1);
+        let domain = prepared.domain().clone();
+        if self.submits.push(prepared, reply) {
+            let runtime = self.runtime.as_ref().expect("present until dropped");
+            runtime.spawn(submits::lead(
+                self.pool.clone(),
+                self.submits.clone(),
+                domain,
+            ));
+        }
+        outcome.recv().map_err(|_| abandoned())?
     }
 
     fn retract_policy(&self, domain: &DomainName, policy_id: &str) -> Result<u64, StoreError> {

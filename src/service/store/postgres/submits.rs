@@ -1,0 +1,431 @@
+//! Submissions by group commit: each policy is grouped and encoded on its
+//! caller's thread, then the policies waiting for one domain are counted
+//! together, in seq order, in one transaction.
+//!
+//! Writers of a domain take turns on its row lock whatever they do, and a
+//! 10,000-key policy spends most of its turn rewriting evidence rows. In one
+//! transaction, concurrent policies over the same keys rewrite each row once,
+//! so 64 concurrent writers cost little more than one. Each policy is still
+//! its own: its own seq, idempotency and refusal (a policy the batch refuses
+//! leaves no trace), and the counts are those of one transaction per policy,
+//! bit for bit, since they are folded in the same order.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, mpsc};
+
+use sqlx::{PgPool, Postgres, Row, Transaction};
+
+use super::rows::*;
+use super::{StoreError, check_evidence};
+use crate::service::model::{DomainName, PolicySubmission, SubmitOutcome};
+use crate::service::store::aggregate::{Aggregate, check_weight};
+use crate::service::store::sled_store::codec::{PolicyRecord, whole_key};
+use crate::service::store::sled_store::contributions::{
+    self, Contributions, ContributionsWriter, FoldHasher,
+};
+
+/// Policies one transaction counts at most.
+const MAX_BATCH_POLICIES: usize = 64;
+
+/// Entries one transaction counts at most, unless one policy alone has more.
+const MAX_BATCH_ENTRIES: usize = 1 << 20;
+
+/// A policy ready to count: checked against its domain's actions, and its
+/// contributions (sled's `B` record) encoded.
+pub(super) struct Prepared {
+    policy: PolicySubmission,
+    /// The domain's id when it was prepared: if the domain was created
+    /// again since, the policy is prepared again for the new one.
+    domain_id: i64,
+    contributions: Vec<u8>,
+}
+
+impl Prepared {
+    pub(super) fn new(
+        policy: PolicySubmission,
+        domain_id: i64,
+        n_actions: usize,
+    ) -> Result<Prepared, StoreError> {
+        check_weight(policy.weight)?;
+        let aggregate = Aggregate::new(&policy.entries, n_actions)?;
+        let mut writer = ContributionsWriter::new(policy.weight, aggregate.keys.len());
+        aggregate.for_each_key(&mut Vec::new(), |key, hits| {
+            writer.push(key, hits);
+            Ok(())
+        })?;
+        let contributions = writer.finish();
+        Ok(Prepared {
+            policy,
+            domain_id,
+            contributions,
+        })
+    }
+
+    pub(super) fn domain(&self) -> &DomainName {
+        &self.policy.domain
+    }
+}
+
+type Reply = mpsc::SyncSender<Result<SubmitOutcome, StoreError>>;
+
+/// The policies waiting for each domain, and whether a task is counting
+/// them (the domain's leader).
+#[derive(Default)]
+pub(super) struct SubmitQueues {
+    domains: Mutex<HashMap<DomainName, Vec<(Prepared, Reply)>>>,
+}
+
+impl SubmitQueues {
+    /// Queues a policy; true when no leader counts the domain's policies, so
+    /// the caller must start one ([`lead`]).
+    pub(super) fn push(&self, prepared: Prepared, reply: Reply) -> bool {
+        let mut domains = self.domains.lock().expect("no panic while locked");
+        let mut started = false;
+        domains
+            .entry(prepared.policy.domain.clone())
+            .or_insert_with(|| {
+                started = true;
+                Vec::new()
+            })
+            .push((prepared, reply));
+        started
+    }
+
+    /// The next batch of a domain's waiting policies, oldest first; none
+    /// (and the domain has no leader any more) when nothing waits.
+    fn next_batch(&self, domain: &DomainName) -> Option<Vec<(Prepared, Reply)>> {
+        let mut domains = self.domains.lock().expect("no panic while locked");
+        let waiting = domains.get_mut(domain)?;
+        if waiting.is_empty() {
+            domains.remove(domain);
+            return None;
+        }
+        let mut entries = 0;
+        let taken = waiting
+            .iter()
+            .take(MAX_BATCH_POLICIES)
+            .enumerate()
+            .take_while(|(i, (prepared, _))| {
+                entries += prepared.policy.entries.len();
+                *i == 0 || entries <= MAX_BATCH_ENTRIES
+            })
+            .count();
+        Some(waiting.drain(..taken).collect())
+    }
+}
+
+/// Counts a domain's waiting policies, batch after batch, until none waits.
+pub(super) async fn lead(pool: PgPool, queues: Arc<SubmitQueues>, domain: DomainName) {
+    let _abdication = Abdication {
+        queues: &queues,
+        domain: &domain,
+    };
+    while let Some(batch) = queues.next_batch(&domain) {
+        let (batch, replies): (Vec<_>, Vec<_>) = batch.into_iter().unzip();
+        match count_batch(&pool, &domain, batch).await {
+            Ok(outcomes) => {
+                for (reply, outcome) in replies.into_iter().zip(outcomes) {
+                    let _ = reply.send(outcome);
+                }
+            }
+            Err(error) => {
+                for reply in replies {
+                    let _ = reply.send(Err(error.clone()));
+                }
+            }
+        }
+    }
+}
+
+/// A leader that panics drops the domain's waiting policies, whose callers
+/// then learn that nothing was counted, so that the next policy starts a
+/// new leader instead of waiting for this one.
+struct Abdication<'a> {
+    queues: &'a SubmitQueues,
+    domain: &'a DomainName,
+}
+
+impl Drop for Abdication<'_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            if let Ok(mut domains) = self.queues.domains.lock() {
+                domains.remove(self.domain);
+            }
+        }
+    }
+}
+
+/// Counts a batch in one transaction under the domain's lock: each policy's
+/// outcome, in the batch's order, as if each had been counted alone in that
+/// order; an error when the transaction failed, and then nothing was counted.
+async fn count_batch(
+    pool: &PgPool,
+    domain: &DomainName,
+    batch: Vec<Prepared>,
+) -> Result<Vec<Result<SubmitOutcome, StoreError>>, StoreError> {
+    let mut tx = pool.begin().await?;
+    let (domain_id, mut record) = fetch_domain(&mut tx, domain, true).await?;
+    let n_actions = record.spec.n_actions();
+    let batch: Vec<Result<Prepared, StoreError>> = batch
+        .into_iter()
+        .map(|prepared| match prepared.domain_id == domain_id {
+            true => Ok(prepared),
+            false => Prepared::new(prepared.policy, domain_id, n_actions),
+        })
+        .collect();
+    // Read after the lock: what a concurrent first submission stored has
+    // committed.
+    let mut known = stored_policies(&mut tx, domain_id, &batch).await?;
+    let fresh = batch
+        .iter()
+        .flatten()
+        .filter(|prepared| !known.contains_key(&prepared.policy.policy_id));
+    let mut evidence = Evidence::read(&mut tx, domain_id, fresh, n_actions).await?;
+
+    let mut outcomes = Vec::with_capacity(batch.len());
+    let mut counted = Vec::new();
+    for prepared in batch {
+        let outcome = prepared.and_then(|prepared| {
+            // A policy id met again in the batch is a retry too.
+            if let Some(earlier) = known.get(&prepared.policy.policy_id) {
+                return earlier.resubmitted(prepared.policy);
+            }
+            evidence.count(&prepared.contributions)?;
+            let policy = PolicyRecord::submitted(record.version + 1, &prepared.policy);
+            record.version = policy.seq;
+            record.policy_count += 1;
+            let outcome = policy.first_outcome();
+            known.insert(policy.policy_id.clone(), policy.clone());
+            counted.push((policy, prepared.contributions));
+            Ok(outcome)
+        });
+        outcomes.push(outcome);
+    }
+    if counted.is_empty() {
+        return Ok(outcomes);
+    }
+    insert_policies(&mut tx, domain_id, counted).await?;
+    let (updated, inserted) = evidence.written();
+    record.key_count += inserted.keys.len() as u64;
+    for (how, written) in [
+        (EvidenceWrite::Update, updated),
+        (EvidenceWrite::Insert, inserted),
+    ] {
+        write_evidence(
+            &mut tx,
+            how,
+            domain_id,
+            &written.keys,
+            &written.counts,
+            n_actions,
+        )
+        .await?;
+    }
+    update_domain(&mut tx, domain_id, &record).await?;
+    tx.commit().await?;
+    Ok(outcomes)
+}
+
+/// The batch's policies already stored, by policy id.
+async fn stored_policies(
+    tx: &mut Transaction<'static, Postgres>,
+    domain_id: i64,
+    batch: &[Result<Prepared, StoreError>],
+) -> Result<HashMap<String, PolicyRecord>, StoreError> {
+    let ids: Vec<&str> = batch
+        .iter()
+        .flatten()
+        .map(|prepared| prepared.policy.policy_id.as_str())
+        .collect();
+    let sql = format!(
+        "SELECT {POLICY_COLUMNS} FROM policies WHERE domain_id = $1 AND policy_id = ANY($2)"
+    );
+    let rows = sqlx::query(&sql)
+        .bind(domain_id)
+        .bind(&ids)
+        .fetch_all(&mut **tx)
+        .await?;
+    rows.iter()
+        .map(|row| policy_row(row).map(|policy| (policy.policy_id.clone(), policy)))
+        .collect()
+}
+
+/// Inserts the counted policies' rows in one statement.
+async fn insert_policies(
+    tx: &mut Transaction<'static, Postgres>,
+    domain_id: i64,
+    counted: Vec<(PolicyRecord, Vec<u8>)>,
+) -> Result<(), StoreError> {
+    let (policies, contributions): (Vec<_>, Vec<_>) = counted.into_iter().unzip();
+    let column = |value: fn(&PolicyRecord) -> i64| policies.iter().map(value).collect::<Vec<_>>();
+    sqlx::query(
+        "INSERT INTO policies (domain_id, seq, policy_id, weight, label, fingerprint, \
+         entry_count, submitted_at_ms, retracted, contributions) \
+         SELECT $1, p.seq, p.policy_id, p.weight, p.label, p.fingerprint, p.entry_count, \
+         p.submitted_at_ms, false, p.contributions \
+         FROM unnest($2::int8[], $3::text[], $4::float8[], $5::text[], $6::bytea[], \
+         $7::int8[], $8::int8[], $9::bytea[]) \
+         AS p(seq, policy_id, weight, label, fingerprint, entry_count, submitted_at_ms, \
+         contributions)",
+    )
+    .bind(domain_id)
+    .bind(column(|policy| signed(policy.seq)))
+    .bind(
+        policies
+            .iter()
+            .map(|policy| policy.policy_id.as_str())
+            .collect::<Vec<_>>(),
+    )
+    .bind(
+        policies
+            .iter()
+            .map(|policy| policy.weight)
+            .collect::<Vec<_>>(),
+    )
+    .bind(
+        policies
+            .iter()
+            .map(|policy| policy.label.as_str())
+            .collect::<Vec<_>>(),
+    )
+    .bind(
+        policies
+            .iter()
+            .map(|policy| &policy.fingerprint[..])
+            .collect::<Vec<_>>(),
+    )
+    .bind(column(|policy| signed(policy.entry_count)))
+    .bind(column(|policy| signed(policy.submitted_at_ms)))
+    .bind(contributions)
+    .execute(&mut **tx)
+    .await?;
+    Ok(())
+}
+
+/// The evidence of every key a batch may write, as stored, then as each
+/// counted policy leaves it.
+struct Evidence {
+    n_actions: usize,
+    slots: HashMap<Vec<u8>, usize, FoldHasher>,
+    /// `n_actions` counts per slot.
+    counts: Vec<f64>,
+    stored: Vec<bool>,
+    written: Vec<bool>,
+    /// A policy's new counts until all of its keys are checked.
+    staged: Vec<(usize, usize)>,
+    staged_counts: Vec<f64>,
+}
+
+impl Evidence {
+    /// Reads the stored evidence at every key of `policies`.
+    async fn read(
+        tx: &mut Transaction<'static, Postgres>,
+        domain_id: i64,
+        policies: impl Iterator<Item = &Prepared>,
+        n_actions: usize,
+    ) -> Result<Evidence, StoreError> {
+        let mut slots = HashMap::with_hasher(FoldHasher::default());
+        let mut keys = Vec::new();
+        for prepared in policies {
+            for entry in Contributions::parse(&prepared.contributions)? {
+                let key = entry?.0;
+                if !slots.contains_key(key) {
+                    slots.insert(key.to_vec(), keys.len());
+                    keys.push(key.to_vec());
+                }
+            }
+        }
+        let mut evidence = Evidence {
+            n_actions,
+            counts: vec![0.0; keys.len() * n_actions],
+            stored: vec![false; keys.len()],
+            written: vec![false; keys.len()],
+            slots,
+            staged: Vec::new(),
+            staged_counts: Vec::new(),
+        };
+        let rows =
+            sqlx::query("SELECT key, counts FROM evidence WHERE domain_id = $1 AND key = ANY($2)")
+                .bind(domain_id)
+                .bind(&keys)
+                .fetch_all(&mut **tx)
+                .await?;
+        for row in &rows {
+            let key: Vec<u8> = row.try_get("key")?;
+            let counts: Vec<f64> = row.try_get("counts")?;
+            if counts.len() != n_actions {
+                return Err(corrupt("evidence", format!("{} counts", counts.len())));
+            }
+            let slot = evidence.slot(&key)?;
+            evidence.counts[slot * n_actions..][..n_actions].copy_from_slice(&counts);
+            evidence.stored[slot] = true;
+        }
+        Ok(evidence)
+    }
+
+    fn slot(&self, key: &[u8]) -> Result<usize, StoreError> {
+        self.slots
+            .get(key)
+            .copied()
+            .ok_or_else(|| corrupt("evidence", "a key the batch did not read"))
+    }
+
+    /// Adds a policy's contributions, or nothing when any key's evidence
+    /// would leave its range.
+    fn count(&mut self, contributions: &[u8]) -> Result<(), StoreError> {
+        let n = self.n_actions;
+        self.staged.clear();
+        self.staged_counts.clear();
+        let parsed = Contributions::parse(contributions)?;
+        let weight = parsed.weight;
+        for entry in parsed {
+            let (key, hits) = entry?;
+            let slot = self.slot(key)?;
+            let start = self.staged_counts.len();
+            self.staged_counts
+                .extend_from_slice(&self.counts[slot * n..][..n]);
+            let counts = &mut self.staged_counts[start..];
+            contributions::add_hits(counts, weight, hits.iter())?;
+            // The key's values are decoded only to name it in the refusal.
+            check_evidence(&[], counts).or_else(|_| check_evidence(&whole_key(key)?.0, counts))?;
+            self.staged.push((slot, start));
+        }
+        for &(slot, start) in &self.staged {
+            self.counts[slot * n..][..n].copy_from_slice(&self.staged_counts[start..][..n]);
+            self.written[slot] = true;
+        }
+        Ok(())
+    }
+
+    /// The keys written that held evidence already, and the new ones.
+    fn written(self) -> (Written, Written) {
+        let n = self.n_actions;
+        let mut slots: Vec<(usize, Vec<u8>)> = self
+            .slots
+            .into_iter()
+            .filter(|&(_, slot)| self.written[slot])
+            .map(|(key, slot)| (slot, key))
+            .collect();
+        slots.sort_unstable_by_key(|&(slot, _)| slot);
+        let (mut updated, mut inserted) = (Written::default(), Written::default());
+        for (slot, key) in slots {
+            let written = match self.stored[slot] {
+                true => &mut updated,
+                false => &mut inserted,
+            };
+            written.keys.push(key);
+            written
+                .counts
+                .extend_from_slice(&self.counts[slot * n..][..n]);
+        }
+        (updated, inserted)
+    }
+}
+
+/// Keys whose evidence a batch writes, and their counts (`n_actions` a key,
+/// in the keys' order).
+#[derive(Default)]
+struct Written {
+    keys: Vec<Vec<u8>>,
+    counts: Vec<f64>,
+}
