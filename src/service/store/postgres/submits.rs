@@ -68,8 +68,8 @@ impl Prepared {
 
 type Reply = mpsc::SyncSender<Result<SubmitOutcome, StoreError>>;
 
-/// The policies waiting for each domain, and whether a task is counting
-/// them (the domain's leader).
+/// The policies waiting for each domain. A domain has an entry exactly while
+/// a task, its leader, counts them.
 #[derive(Default)]
 pub(super) struct SubmitQueues {
     domains: Mutex<HashMap<DomainName, Vec<(Prepared, Reply)>>>,
