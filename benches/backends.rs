@@ -164,7 +164,8 @@ fn backends(c: &mut Criterion) {
 }
 
 /// Every target in one criterion group: `call` from the first `clients`
-/// clients in a closed loop.
+/// clients in a closed loop. An iteration is one call from each client, so
+/// that all of them are busy however few iterations a slow call gets.
 fn compare<F, Fut>(
     c: &mut Criterion,
     rt: &Runtime,
@@ -178,14 +179,15 @@ fn compare<F, Fut>(
     Fut: Future<Output = ()> + Send + 'static,
 {
     let mut group = c.benchmark_group(group_name);
-    group.throughput(Throughput::Elements(elements_per_call));
+    group.throughput(Throughput::Elements(elements_per_call * clients as u64));
     group.sample_size(10);
     group.warm_up_time(Duration::from_secs(1));
     group.measurement_time(Duration::from_secs(3));
     for target in targets {
         let clients = &target.clients[..clients];
         group.bench_function(target.name, |b| {
-            b.iter_custom(|iters| rt.block_on(closed_loop(clients, iters, &call)).0)
+            let calls = |iters| iters * clients.len() as u64;
+            b.iter_custom(|iters| rt.block_on(closed_loop(clients, calls(iters), &call)).0)
         });
     }
     group.finish();
