@@ -1,7 +1,7 @@
 //! `actionpriors.v1.Sessions`: a client steps its environment, the server
 //! learns.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use action_priors::engine::domain::{Action, FactoryTask, KeyScheme, Layout, Task};
 use action_priors::engine::mdp::StateId;
@@ -17,6 +17,7 @@ use action_priors::service::grpc::proto::{
 };
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
+use tonic::transport::{Channel, Endpoint};
 use tonic::{Code, Status, Streaming};
 
 use crate::helpers::{TestApp, best, grid_domain, key, policy, spawn_app_with};
@@ -29,8 +30,12 @@ struct Client {
 
 impl Client {
     async fn start(app: &TestApp) -> Result<Client, Status> {
+        Client::start_on(app.channel.clone()).await
+    }
+
+    async fn start_on(channel: Channel) -> Result<Client, Status> {
         let (requests, receiver) = mpsc::channel(16);
-        let responses = SessionsClient::new(app.channel.clone())
+        let responses = SessionsClient::new(channel)
             .learn(ReceiverStream::new(receiver))
             .await?
             .into_inner();
@@ -572,6 +577,79 @@ async fn an_idle_session_ends_with_deadline_exceeded() {
         client.reply().await,
         Code::DeadlineExceeded,
         "--session-idle-timeout-secs",
+    );
+}
+
+/// Steps of 256 environments with pmfs (about 9 KiB a reply): more than
+/// HTTP/2's default 64 KiB stream window holds unread.
+const STALLED_STEPS: usize = 16;
+
+#[tokio::test]
+async fn a_client_that_stops_reading_its_replies_frees_its_session_within_the_idle_timeout() {
+    let timeout = Duration::from_secs(1);
+    let app = spawn_app_with_plane(|settings| {
+        settings.max_sessions = 1;
+        settings.session_idle_timeout_secs = timeout.as_secs();
+    })
+    .await;
+    // Its own connection, with HTTP/2's default stream window (not
+    // hyper's 2 MiB), so that a few unread replies fill it.
+    let channel = Endpoint::from_shared(app.url())
+        .unwrap()
+        .initial_stream_window_size(65_535)
+        .connect()
+        .await
+        .unwrap();
+    let mut stalled = Client::start_on(channel).await.unwrap();
+    let opening = SessionOpen {
+        environments: 256,
+        ..open(PLANE)
+    };
+    stalled.call(Kind::Open(opening)).await.unwrap();
+    let steps = SessionSteps {
+        with_pmfs: true,
+        ..plane_steps(&[0; 256], &[])
+    };
+    for _ in 0..STALLED_STEPS {
+        let request = SessionRequest {
+            kind: Some(Kind::Steps(steps.clone())),
+        };
+        stalled.requests.send(request).await.unwrap();
+    }
+    let stopped = Instant::now();
+    let refused = Client::start(&app).await.err().expect("the slot is taken");
+    assert_eq!(refused.code(), Code::ResourceExhausted);
+
+    // The server read its last request at the latest when it stopped
+    // answering (soon after the sends): the timeout runs from then, plus a
+    // second for scheduling.
+    let bound = timeout + Duration::from_secs(1);
+    loop {
+        if Client::start(&app).await.is_ok() {
+            break;
+        }
+        assert!(
+            stopped.elapsed() < bound,
+            "the stalled session still holds the only slot after {bound:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+
+    // Reading again, it gets the replies computed before the session ended
+    // (fewer than it asked for: the server stopped at the full window), then
+    // the end.
+    let mut answered = 0;
+    let end = loop {
+        match stalled.reply().await {
+            Ok(_) => answered += 1,
+            Err(status) => break status,
+        }
+    };
+    assert!(answered < STALLED_STEPS, "answered all {answered} requests");
+    assert_eq!(end.code(), Code::DeadlineExceeded, "{end:?}");
+    assert!(
+        end.message().contains("--session-idle-timeout-secs"),
+        "{end:?}"
     );
 }
 

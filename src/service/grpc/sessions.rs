@@ -2,13 +2,15 @@
 //! steps. Each session is its own response stream: polling it reads the next
 //! request and answers it inline (a step takes microseconds; only the
 //! snapshot and the commit touch the store, on the blocking pool), so a round
-//! trip wakes no task but the stream's own.
+//! trip wakes no task but the stream's own. A watchdog task per session ends
+//! it after the idle timeout also when the stream is not polled.
 
 use std::pin::Pin;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
-use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+use tokio::sync::{Notify, OwnedSemaphorePermit, Semaphore};
+use tokio::task::JoinHandle;
 use tokio_stream::Stream;
 use tonic::server::NamedService;
 use tonic::{Code, Request, Response, Status, Streaming};
@@ -99,27 +101,36 @@ impl Sessions for SessionsService {
         request: Request<Streaming<SessionRequest>>,
     ) -> Result<Response<Self::LearnStream>, Status> {
         let access = Access::of(&request)?;
-        let mut session = Session {
+        let shared = Arc::new(Shared {
             id: format!("{:016x}", rand::random::<u64>()),
+            started: Instant::now(),
+            state: Mutex::default(),
+            idle: Notify::new(),
+        });
+        let Ok(permit) = self.open.clone().try_acquire_owned() else {
+            let status = Status::from(SessionError::TooManySessions(self.limits.max_sessions));
+            shared.log(None, End::Error, Some(&status));
+            return Err(status);
+        };
+        {
+            let mut state = shared.lock();
+            state.slot = Some(Slot {
+                _permit: permit,
+                _open: metrics::session_opened(),
+            });
+            state.active = Some(shared.started);
+        }
+        let session = Session {
             access,
             store: self.store.clone(),
             limits: self.limits,
             requests: request.into_inner(),
-            slot: None,
             phase: Phase::Opening,
-            started: Instant::now(),
+            ended: false,
             end: End::Error,
-            learning: None,
+            watchdog: tokio::spawn(watch(shared.clone(), self.limits.idle_timeout)),
+            shared,
         };
-        let Ok(permit) = self.open.clone().try_acquire_owned() else {
-            let status = Status::from(SessionError::TooManySessions(self.limits.max_sessions));
-            session.log(Some(&status));
-            return Err(status);
-        };
-        session.slot = Some(Slot {
-            _permit: permit,
-            _open: metrics::session_opened(),
-        });
         Ok(Response::new(Box::pin(session.responses())))
     }
 }
@@ -152,8 +163,6 @@ impl End {
 enum Phase {
     Opening,
     Open,
-    /// The last reply is out; the stream ends at its next poll.
-    Closed,
 }
 
 /// What an open session holds until it ends: its place among the open
@@ -163,20 +172,26 @@ struct Slot {
     _open: metrics::OpenSession,
 }
 
-struct Session {
+/// What a session's stream and its watchdog share. The session ends once,
+/// by whichever of them comes first.
+struct Shared {
     id: String,
-    /// Who called: the domain the open names must be theirs to run on.
-    access: Access,
-    store: Arc<dyn PriorStore>,
-    limits: SessionLimits,
-    requests: Streaming<SessionRequest>,
-    /// Some from the permit to the session's end (logged when taken).
-    slot: Option<Slot>,
-    phase: Phase,
     started: Instant,
-    end: End,
-    /// Set by the open message.
+    state: Mutex<State>,
+    /// Wakes a stream waiting for a request: the watchdog ended its session.
+    idle: Notify,
+}
+
+#[derive(Default)]
+struct State {
+    /// Some from the permit to the session's end.
+    slot: Option<Slot>,
+    /// Set by the open message, dropped at the end (also when the stream
+    /// itself lives on: a stalled client's).
     learning: Option<Learning>,
+    /// When the client last gave the session work (a request, or the
+    /// store's answer to it); None while the store works for it.
+    active: Option<Instant>,
 }
 
 /// An open session's state.
@@ -191,20 +206,103 @@ struct Learning {
     committed: bool,
 }
 
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, State> {
+        // Whoever panicked holding the lock left whole values in it.
+        self.state.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// Logs the end and frees the slot, the first time only: before the
+    /// stream ends, so that a client that saw its session end can open
+    /// another at once.
+    fn finish(&self, state: &mut State, end: End, failure: Option<&Status>) {
+        if state.slot.is_some() {
+            self.log(state.learning.as_ref(), end, failure);
+            state.slot = None;
+            state.learning = None;
+        }
+    }
+
+    /// The one event per session (fields in docs/operations.md).
+    fn log(&self, learning: Option<&Learning>, end: End, failure: Option<&Status>) {
+        let code = failure.map_or(Code::Ok, Status::code);
+        metrics::call(SERVICE, "Learn", code, self.started.elapsed());
+        tracing::info!(
+            target: "action_priors::session",
+            service = SERVICE,
+            session_id = self.id,
+            domain = learning.map_or("", |l| l.domain.as_str()),
+            steps = learning.map_or(0, |l| l.steps),
+            episodes = learning.map_or(0, |l| l.learner.episodes_done()),
+            states = learning.map_or(0, |l| l.learner.state_count()),
+            committed = learning.is_some_and(|l| l.committed),
+            seconds = self.started.elapsed().as_secs_f64(),
+            end = end.as_str(),
+            code = ?code,
+            grpc_code = code as i32,
+            error = failure.map(Status::message),
+            "session ended"
+        );
+    }
+}
+
+fn idle(timeout: Duration) -> Status {
+    SessionError::Idle(timeout.as_secs()).into()
+}
+
+/// Ends the session once its client has given it no work for the idle
+/// timeout, whether or not its stream is polled: a client that stops
+/// reading its replies stops the polls too (HTTP/2 flow control).
+async fn watch(shared: Arc<Shared>, timeout: Duration) {
+    loop {
+        let deadline = {
+            let mut state = shared.lock();
+            match state.active {
+                _ if state.slot.is_none() => return,
+                Some(active) if active.elapsed() >= timeout => {
+                    shared.finish(&mut state, End::IdleTimeout, Some(&idle(timeout)));
+                    shared.idle.notify_one();
+                    return;
+                }
+                Some(active) => active + timeout,
+                None => Instant::now() + timeout,
+            }
+        };
+        tokio::time::sleep_until(deadline.into()).await;
+    }
+}
+
+struct Session {
+    /// Who called: the domain the open names must be theirs to run on.
+    access: Access,
+    store: Arc<dyn PriorStore>,
+    limits: SessionLimits,
+    requests: Streaming<SessionRequest>,
+    phase: Phase,
+    /// The last item is out: the stream ends at its next poll.
+    ended: bool,
+    /// How the session ends if the request at hand fails.
+    end: End,
+    shared: Arc<Shared>,
+    watchdog: JoinHandle<()>,
+}
+
 impl Session {
     /// The response stream: each poll serves the next request. A failure is
     /// its last item (none when the client is gone).
     fn responses(self) -> impl Stream<Item = Result<SessionResponse, Status>> + Send {
         futures_util::stream::unfold(self, |mut session| async move {
-            session.slot.as_ref()?;
+            if session.ended {
+                return None;
+            }
             let item = match session.advance().await {
                 Ok(Some(reply)) => Ok(SessionResponse { kind: Some(reply) }),
                 Ok(None) => {
-                    session.finish(None);
+                    session.finish(End::HalfClosed, None);
                     return None;
                 }
                 Err(status) => {
-                    session.finish(Some(&status));
+                    session.finish(session.end, Some(&status));
                     if session.end == End::ClientGone {
                         return None;
                     }
@@ -215,70 +313,65 @@ impl Session {
         })
     }
 
-    /// Logs the end and frees the slot: before the stream ends, so that a
-    /// client that saw its session end can open another at once.
-    fn finish(&mut self, failure: Option<&Status>) {
-        self.log(failure);
-        self.slot = None;
+    fn finish(&mut self, end: End, failure: Option<&Status>) {
+        self.ended = true;
+        self.shared.finish(&mut self.shared.lock(), end, failure);
     }
 
-    /// The reply to the next request; None once the session is over.
+    /// The reply to the next request; None when the client half-closed
+    /// before the open.
     async fn advance(&mut self) -> Result<Option<Reply>, Status> {
-        let reply = match self.phase {
-            Phase::Opening => match self.next().await? {
-                Some(Kind::Open(open)) => {
-                    self.phase = Phase::Open;
-                    self.open(open).await?
-                }
-                Some(Kind::Step(_) | Kind::Steps(_) | Kind::Close(_)) => {
-                    return Err(SessionError::NotOpen.into());
-                }
-                None => {
-                    self.end = End::HalfClosed;
-                    return Ok(None);
-                }
-            },
-            Phase::Open => match self.next().await? {
-                Some(Kind::Step(step)) => self.step(step)?,
-                Some(Kind::Steps(steps)) => self.steps(steps)?,
-                Some(Kind::Open(_)) => return Err(SessionError::AlreadyOpen.into()),
-                // Only an explicit close commits: a stream that merely ends
-                // may be a client that gave up (a cancelled call can look
-                // like a half-close).
-                Some(Kind::Close(close)) => self.close(End::Closed, close.return_policy).await?,
-                None => self.close(End::HalfClosed, false).await?,
-            },
-            Phase::Closed => return Ok(None),
+        let request = self.next().await?;
+        let reply = match (self.phase, request) {
+            (Phase::Opening, Some(Kind::Open(open))) => {
+                self.phase = Phase::Open;
+                self.open(open).await?
+            }
+            (Phase::Opening, Some(Kind::Step(_) | Kind::Steps(_) | Kind::Close(_))) => {
+                return Err(SessionError::NotOpen.into());
+            }
+            (Phase::Opening, None) => return Ok(None),
+            (Phase::Open, Some(Kind::Step(step))) => self.step(step)?,
+            (Phase::Open, Some(Kind::Steps(steps))) => self.steps(steps)?,
+            (Phase::Open, Some(Kind::Open(_))) => return Err(SessionError::AlreadyOpen.into()),
+            // Only an explicit close commits: a stream that merely ends may
+            // be a client that gave up (a cancelled call can look like a
+            // half-close).
+            (Phase::Open, Some(Kind::Close(close))) => {
+                self.close(End::Closed, close.return_policy).await?
+            }
+            (Phase::Open, None) => self.close(End::HalfClosed, false).await?,
         };
         Ok(Some(reply))
     }
 
     /// The next request's content; None once the client half-closed. The
-    /// wait is bounded from the poll after the last reply: a client that
-    /// stopped reading is not polled for (HTTP/2 flow control), so it is
-    /// timed out as soon as it makes room.
+    /// watchdog bounds the wait, also when the client stopped reading and
+    /// so this is not polled.
     async fn next(&mut self) -> Result<Option<Kind>, Status> {
-        let waiting = Instant::now();
-        let request = tokio::time::timeout(self.limits.idle_timeout, self.requests.message()).await;
+        let request = tokio::select! {
+            biased;
+            () = self.shared.idle.notified() => None,
+            request = self.requests.message() => Some(request),
+        };
+        let mut state = self.shared.lock();
+        // The watchdog may have ended the session as the request came.
+        let Some(request) = request.filter(|_| state.slot.is_some()) else {
+            self.end = End::IdleTimeout;
+            return Err(idle(self.limits.idle_timeout));
+        };
+        state.active = Some(Instant::now());
         match request {
-            Ok(Ok(_)) if waiting.elapsed() > self.limits.idle_timeout => {
-                self.end = End::IdleTimeout;
-                Err(SessionError::Idle(self.limits.idle_timeout.as_secs()).into())
-            }
-            Err(_elapsed) => {
-                self.end = End::IdleTimeout;
-                Err(SessionError::Idle(self.limits.idle_timeout.as_secs()).into())
-            }
             // A request that does not decode (the codec's refusal) is
             // answered; any other stream error means the client is gone.
-            Ok(Err(status)) => {
+            Err(status) => {
                 if status.code() != Code::InvalidArgument {
                     self.end = End::ClientGone;
                 }
                 Err(status)
             }
-            Ok(Ok(None)) => Ok(None),
-            Ok(Ok(Some(request))) => request
+            Ok(None) => Ok(None),
+            Ok(Some(request)) => request
                 .kind
                 .map(Some)
                 .ok_or_else(|| SessionError::EmptyRequest.into()),
@@ -288,20 +381,24 @@ impl Session {
     /// Snapshots the domain's prior and starts the learner.
     async fn open(&mut self, open: SessionOpen) -> Result<Reply, Status> {
         self.access.authorize(&open.domain)?;
-        let opening = convert::sessions::session_opening(open, &self.id, self.limits.max_keys)?;
+        let opening =
+            convert::sessions::session_opening(open, &self.shared.id, self.limits.max_keys)?;
         let store = self.store.clone();
         let domain = opening.domain.clone();
+        self.shared.lock().active = None;
         let (record, prior) = blocking(move || Ok(store.snapshot(&domain)?)).await?;
         let seed = opening.seed.unwrap_or_else(rand::random);
         let learner =
             OnlineQsap::vector(opening.config, Arc::new(prior), seed, opening.environments)?;
         let opened = SessionOpened {
-            session_id: self.id.clone(),
+            session_id: self.shared.id.clone(),
             domain_version: record.version,
             actions: record.spec.actions.clone(),
             seed,
         };
-        self.learning = Some(Learning {
+        let mut state = self.shared.lock();
+        state.active = Some(Instant::now());
+        state.learning = Some(Learning {
             domain: opening.domain,
             spec: record.spec,
             learner,
@@ -314,7 +411,8 @@ impl Session {
     }
 
     fn step(&mut self, step: SessionStep) -> Result<Reply, Status> {
-        let learning = self.learning.as_mut().ok_or(SessionError::NotOpen)?;
+        let mut state = self.shared.lock();
+        let learning = state.learning.as_mut().ok_or(SessionError::NotOpen)?;
         let observation = convert::sessions::observation(step, &learning.spec)?;
         let decision = learning.learner.step(observation)?;
         learning.steps += 1;
@@ -323,7 +421,8 @@ impl Session {
     }
 
     fn steps(&mut self, steps: SessionSteps) -> Result<Reply, Status> {
-        let learning = self.learning.as_mut().ok_or(SessionError::NotOpen)?;
+        let mut state = self.shared.lock();
+        let learning = state.learning.as_mut().ok_or(SessionError::NotOpen)?;
         let with_pmfs = steps.with_pmfs;
         let batch = convert::sessions::batch(steps, &learning.spec)?;
         let decisions = learning.learner.step_batch(&batch)?;
@@ -339,25 +438,29 @@ impl Session {
 
     /// Commits the greedy policy if the open asked for it and the session
     /// ends by a close message, then says goodbye (with the policy when
-    /// asked: then a refused commit is reported, not an error).
+    /// asked: then a refused commit is reported, not an error) and ends.
     async fn close(&mut self, end: End, return_policy: bool) -> Result<Reply, Status> {
         let commit_if_asked = end == End::Closed;
-        let learning = self.learning.as_mut().ok_or(SessionError::NotOpen)?;
-        let policy = learning.learner.greedy_policy(learning.commit_rule);
+        let (policy, plan, domain, spec) = {
+            let state = self.shared.lock();
+            let learning = state.learning.as_ref().ok_or(SessionError::NotOpen)?;
+            (
+                learning.learner.greedy_policy(learning.commit_rule),
+                learning.commit.clone().filter(|_| commit_if_asked),
+                learning.domain.clone(),
+                learning.spec.clone(),
+            )
+        };
         let mut commit_refused = String::new();
-        let commit = match learning.commit.clone().filter(|_| commit_if_asked) {
+        let commit = match plan {
             None => None,
             Some(plan) => {
                 if policy.is_empty() {
                     return Err(SessionError::NothingToCommit.into());
                 }
                 let policy_id = plan.policy_id.clone();
-                let (store, domain, spec, policy) = (
-                    self.store.clone(),
-                    learning.domain.clone(),
-                    learning.spec.clone(),
-                    policy.clone(),
-                );
+                let (store, policy) = (self.store.clone(), policy.clone());
+                self.shared.lock().active = None;
                 let outcome = blocking(move || {
                     let submission =
                         convert::sessions::commit_submission(domain, plan, policy, &spec)?;
@@ -365,15 +468,12 @@ impl Session {
                 })
                 .await?;
                 match outcome {
-                    Ok(outcome) => {
-                        learning.committed = true;
-                        Some(SessionCommit {
-                            policy_id,
-                            domain_version: outcome.domain_version,
-                            entries_applied: outcome.entries_applied,
-                            duplicate: outcome.duplicate,
-                        })
-                    }
+                    Ok(outcome) => Some(SessionCommit {
+                        policy_id,
+                        domain_version: outcome.domain_version,
+                        entries_applied: outcome.entries_applied,
+                        duplicate: outcome.duplicate,
+                    }),
                     Err(error @ StoreError::PolicyConflict { .. }) if return_policy => {
                         commit_refused = error.to_string();
                         None
@@ -382,8 +482,11 @@ impl Session {
                 }
             }
         };
+        let mut state = self.shared.lock();
+        let learning = state.learning.as_mut().ok_or(SessionError::NotOpen)?;
+        learning.committed = commit.is_some();
         let closed = SessionClosed {
-            session_id: self.id.clone(),
+            session_id: self.shared.id.clone(),
             steps: learning.steps,
             episodes: learning.learner.episodes_done() as u64,
             states: learning.learner.state_count() as u64,
@@ -395,32 +498,9 @@ impl Session {
             },
             commit_refused,
         };
-        self.end = end;
-        self.phase = Phase::Closed;
+        self.shared.finish(&mut state, end, None);
+        self.ended = true;
         Ok(Reply::Closed(closed))
-    }
-
-    /// The one event per session (fields in docs/operations.md).
-    fn log(&self, failure: Option<&Status>) {
-        let code = failure.map_or(Code::Ok, Status::code);
-        metrics::call(SERVICE, "Learn", code, self.started.elapsed());
-        let learning = self.learning.as_ref();
-        tracing::info!(
-            target: "action_priors::session",
-            service = SERVICE,
-            session_id = self.id,
-            domain = learning.map_or("", |l| l.domain.as_str()),
-            steps = learning.map_or(0, |l| l.steps),
-            episodes = learning.map_or(0, |l| l.learner.episodes_done()),
-            states = learning.map_or(0, |l| l.learner.state_count()),
-            committed = learning.is_some_and(|l| l.committed),
-            seconds = self.started.elapsed().as_secs_f64(),
-            end = self.end.as_str(),
-            code = ?code,
-            grpc_code = code as i32,
-            error = failure.map(Status::message),
-            "session ended"
-        );
     }
 }
 
@@ -428,9 +508,9 @@ impl Session {
 /// call or disconnected) while the session waited.
 impl Drop for Session {
     fn drop(&mut self) {
-        if self.slot.is_some() {
-            self.end = End::ClientGone;
-            self.finish(Some(&SessionError::ClientGone.into()));
-        }
+        self.watchdog.abort();
+        let gone = Status::from(SessionError::ClientGone);
+        self.shared
+            .finish(&mut self.shared.lock(), End::ClientGone, Some(&gone));
     }
 }
