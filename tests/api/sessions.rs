@@ -580,6 +580,18 @@ async fn an_idle_session_ends_with_deadline_exceeded() {
     );
 }
 
+#[tokio::test]
+async fn a_session_that_steps_within_its_idle_timeout_outlives_it() {
+    let app = spawn_app_with_plane(|settings| settings.session_idle_timeout_secs = 1).await;
+    let (mut client, _) = Client::open(&app, open(PLANE)).await;
+    // Two seconds in all, never more than 0.4 s without a request.
+    for _ in 0..5 {
+        tokio::time::sleep(Duration::from_millis(400)).await;
+        client.step(step(&[0, 0])).await.unwrap();
+    }
+    assert_eq!(client.close().await.steps, 5);
+}
+
 /// Steps of 256 environments with pmfs (about 9 KiB a reply): more than
 /// HTTP/2's default 64 KiB stream window holds unread.
 const STALLED_STEPS: usize = 16;

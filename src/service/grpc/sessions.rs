@@ -255,7 +255,7 @@ fn idle(timeout: Duration) -> Status {
 /// reading its replies stops the polls too (HTTP/2 flow control).
 async fn watch(shared: Arc<Shared>, timeout: Duration) {
     loop {
-        let deadline = {
+        let since = {
             let mut state = shared.lock();
             match state.active {
                 _ if state.slot.is_none() => return,
@@ -264,9 +264,14 @@ async fn watch(shared: Arc<Shared>, timeout: Duration) {
                     shared.idle.notify_one();
                     return;
                 }
-                Some(active) => active + timeout,
-                None => Instant::now() + timeout,
+                Some(active) => active,
+                // The store works for the client: not idle before it is done.
+                None => Instant::now(),
             }
+        };
+        // A timeout beyond the clock's range never ends a session.
+        let Some(deadline) = since.checked_add(timeout) else {
+            return;
         };
         tokio::time::sleep_until(deadline.into()).await;
     }
