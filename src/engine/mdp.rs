@@ -29,10 +29,6 @@ pub struct DenseMdp {
     terminal: Vec<bool>,
 }
 
-/// The most actions an MDP may have: the learner holds a state's tied-best
-/// actions as one bit each in a `u64`.
-pub const MAX_ACTIONS: usize = 64;
-
 const TERMINAL_BIT: u64 = 1 << 32;
 const REWARD_SHIFT: u32 = 33;
 
@@ -47,10 +43,7 @@ impl DenseMdp {
         terminal: Vec<bool>,
     ) -> Self {
         let n_states = terminal.len();
-        assert!(
-            (1..=MAX_ACTIONS).contains(&n_actions),
-            "an MDP has 1 to {MAX_ACTIONS} actions"
-        );
+        assert!(n_actions > 0, "an MDP needs at least one action");
         assert_eq!(
             next.len(),
             n_states * n_actions,

@@ -120,13 +120,6 @@ impl ExplorationPrior {
         &self.cumulative_theta[start..start + self.n_actions]
     }
 
-    /// The first cumulative mean at `state`: what the learner reads to start
-    /// loading the row of a state it is about to enter.
-    #[inline]
-    pub(super) fn first_cumulative(&self, state: StateId) -> f64 {
-        self.cumulative_theta[self.start(state)]
-    }
-
     /// a ~ Cat(theta_state). Drawing theta ~ Dir(alpha) first gives the same
     /// marginal distribution (see the prior tests), so this is the fast path.
     #[inline]

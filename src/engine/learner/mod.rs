@@ -221,34 +221,9 @@ pub fn select_action<R: Rng>(
 /// The largest of `row`, finite values assumed (no NaN handling on the step path).
 #[inline]
 fn row_max(row: &[f64]) -> f64 {
-    // Keeping the leftmost of equal values makes this associative, so pairs
-    // reduced first give the scan's value with a shorter dependency chain.
-    let pick = |m: f64, v: f64| if v > m { v } else { m };
-    row.chunks(2)
-        .map(|pair| pair.iter().copied().fold(f64::NEG_INFINITY, pick))
-        .fold(f64::NEG_INFINITY, pick)
-}
-
-/// The actions of `row` equal to `max`, one bit each (the MDP has at most
-/// 64 actions): independent compares, then a popcount and a trailing-zero
-/// count instead of passes over the row.
-#[inline]
-fn tied_actions(row: &[f64], max: f64) -> u64 {
     row.iter()
-        .enumerate()
-        .fold(0, |mask, (a, &v)| mask | u64::from(v == max) << a)
-}
-
-/// The actions whose bits `mask` sets, ascending.
-#[inline]
-fn actions_of(mut mask: u64) -> impl Iterator<Item = usize> {
-    std::iter::from_fn(move || {
-        (mask != 0).then(|| {
-            let a = mask.trailing_zeros() as usize;
-            mask &= mask - 1;
-            a
-        })
-    })
+        .copied()
+        .fold(f64::NEG_INFINITY, |m, v| if v > m { v } else { m })
 }
 
 /// The action with the highest Q value; ties broken as `tie_break` says.
@@ -260,26 +235,27 @@ fn greedy<R: Rng>(
     tie_break: TieBreak,
     rng: &mut R,
 ) -> usize {
-    let tied = tied_actions(row, row_max(row));
-    let ties = tied.count_ones();
+    let max = row_max(row);
+    let ties = row.iter().filter(|&&v| v == max).count();
+    let tied = || (0..row.len()).filter(move |&a| row[a] == max);
     if ties == 1 {
-        return tied.trailing_zeros() as usize;
+        return tied().next().unwrap_or(0);
     }
     match tie_break {
         TieBreak::Uniform => {
-            let pick = rng.random_range(0..ties);
-            actions_of(tied).nth(pick as usize).unwrap_or(0)
+            let pick = rng.random_range(0..ties as u32);
+            tied().nth(pick as usize).unwrap_or(0)
         }
         TieBreak::Prior => {
-            let mass: f64 = actions_of(tied).map(|a| prior.theta(state, a)).sum();
+            let mass: f64 = tied().map(|a| prior.theta(state, a)).sum();
             let mut u = rng.random::<f64>() * mass;
-            for a in actions_of(tied) {
+            for a in tied() {
                 u -= prior.theta(state, a);
                 if u < 0.0 {
                     return a;
                 }
             }
-            actions_of(tied).next().unwrap_or(0)
+            tied().next().unwrap_or(0)
         }
     }
 }
@@ -364,26 +340,16 @@ impl<'a> Qsap<'a> {
         // One loop per strategy, so that the paper's keeps its step as tight
         // as before guarded exploration existed.
         match &config.exploration {
-            Exploration::Paper => episode_steps(
-                mdp,
-                prior,
-                q,
-                rng,
-                config,
-                learning_rate,
-                |q, state, rng| {
+            Exploration::Paper => {
+                episode_steps(mdp, q, rng, config, learning_rate, |q, state, rng| {
                     select_action(q, prior, state, epsilon, config.tie_break, config.draw, rng)
-                },
-            ),
-            Exploration::Guarded(guard) => episode_steps(
-                mdp,
-                prior,
-                q,
-                rng,
-                config,
-                learning_rate,
-                |q, state, rng| guard.select_action(q, prior, state, epsilon, config, visits, rng),
-            ),
+                })
+            }
+            Exploration::Guarded(guard) => {
+                episode_steps(mdp, q, rng, config, learning_rate, |q, state, rng| {
+                    guard.select_action(q, prior, state, epsilon, config, visits, rng)
+                })
+            }
         }
     }
 
@@ -395,7 +361,6 @@ impl<'a> Qsap<'a> {
 /// One episode from the start state, choosing each action with `choose`.
 fn episode_steps(
     mdp: &DenseMdp,
-    prior: &ExplorationPrior,
     q: &mut QTable,
     rng: &mut Xoshiro256PlusPlus,
     config: &LearnerConfig,
@@ -415,13 +380,11 @@ fn episode_steps(
         }
         let action = choose(q, state, rng);
         let t = mdp.transition(state, action);
-        // Reading both ends of the successor's row of transitions, and its
-        // prior row, starts their loads now, beside that of its Q values,
-        // rather than after the next action is chosen: the step's cache
-        // misses overlap.
+        // Reading both ends of the successor's row of transitions starts
+        // their loads now, beside that of its Q values, rather than
+        // after the next action is chosen: the step's cache misses overlap.
         std::hint::black_box(mdp.transition(t.next, 0).next);
         std::hint::black_box(mdp.transition(t.next, mdp.n_actions() - 1).next);
-        std::hint::black_box(prior.first_cumulative(t.next));
         let future = (!t.terminal).then_some(t.next);
         q.update(state, action, t.reward, future, config.gamma, learning_rate);
         stats.total_reward += t.reward;
