@@ -111,6 +111,7 @@ impl From<StoreError> for Status {
             ),
             StoreError::Corrupt(_) => Status::data_loss(message),
             StoreError::UnsupportedLayout { .. } | StoreError::Io(_) => Status::internal(message),
+            StoreError::Unavailable(_) => Status::unavailable(message),
         }
     }
 }
@@ -299,6 +300,10 @@ mod tests {
             ),
             (StoreError::Corrupt("bad".into()), Code::DataLoss),
             (StoreError::Io("disk".into()), Code::Internal),
+            (
+                StoreError::Unavailable("failover".into()),
+                Code::Unavailable,
+            ),
         ];
         for (error, code) in cases {
             assert_eq!(Status::from(error).code(), code);

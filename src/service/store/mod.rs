@@ -125,6 +125,12 @@ pub enum StoreError {
     Corrupt(String),
     #[error("store i/o failed: {0}")]
     Io(String),
+    /// The database cannot be reached or cannot take the work now (a
+    /// restart or failover, every connection busy, a conflict it resolved
+    /// by refusing): the same request may be retried, and a retried policy
+    /// counts once.
+    #[error("store unavailable, retry: {0}")]
+    Unavailable(String),
 }
 
 /// Refuses `evidence` (at `key`, after a submission was added) when any

@@ -61,8 +61,28 @@ const FOLD_PAGE: i64 = 512;
 
 impl From<sqlx::Error> for StoreError {
     fn from(error: sqlx::Error) -> Self {
-        StoreError::Io(format!("database: {error}"))
+        let transient = match &error {
+            sqlx::Error::PoolTimedOut | sqlx::Error::PoolClosed | sqlx::Error::Io(_) => true,
+            sqlx::Error::Database(error) => error.code().is_some_and(|code| transient(&code)),
+            _ => false,
+        };
+        let message = format!("database: {error}");
+        match transient {
+            true => StoreError::Unavailable(message),
+            false => StoreError::Io(message),
+        }
     }
+}
+
+/// SQLSTATEs that say "not now" rather than "never": connection exceptions
+/// (class 08), serialisation failures and deadlocks, a server shutting down
+/// or starting, too many connections.
+fn transient(sqlstate: &str) -> bool {
+    sqlstate.starts_with("08")
+        || matches!(
+            sqlstate,
+            "40001" | "40P01" | "57P01" | "57P02" | "57P03" | "53300"
+        )
 }
 
 pub struct PgStore {
@@ -396,5 +416,26 @@ impl PriorStore for PgStore {
     /// Every call commits before it returns: nothing is left to flush.
     fn flush(&self) -> Result<(), StoreError> {
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_busy_or_unreachable_database_is_unavailable_and_other_failures_are_not() {
+        let refused = std::io::Error::from(std::io::ErrorKind::ConnectionRefused);
+        for error in [sqlx::Error::PoolTimedOut, sqlx::Error::Io(refused)] {
+            assert!(matches!(error.into(), StoreError::Unavailable(_)));
+        }
+        assert!(matches!(sqlx::Error::RowNotFound.into(), StoreError::Io(_)));
+        for sqlstate in ["08006", "40001", "40P01", "57P01", "53300"] {
+            assert!(transient(sqlstate), "{sqlstate}");
+        }
+        // A unique violation or a missing table is no better on retry.
+        for sqlstate in ["23505", "42P01"] {
+            assert!(!transient(sqlstate), "{sqlstate}");
+        }
     }
 }
