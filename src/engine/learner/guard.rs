@@ -1,10 +1,11 @@
 //! Guarded exploration, beyond the paper: an exploratory step trusts a
-//! state's prior less the more often the learner has acted there without
-//! its Q values confirming the prior, the rest of the mass going to uniform;
-//! and, on the fixed factory, a state key no policy has seen is read by the
-//! coarser key that pools its cell (`run` compiles that). Before the first
-//! success Q values cannot tell a wrong prior from a right one (every step
-//! costs alike), so what bounds a trap is the visits it takes.
+//! state's prior less the more often the learner has acted there, or the
+//! longer it has gone without reaching a terminal state, unless its Q values
+//! confirm the prior, the rest of the mass going to uniform; and, on the
+//! fixed factory, a state key no policy has seen is read by the coarser key
+//! that pools its cell (`run` compiles that). Before the first success Q
+//! values cannot tell a wrong prior from a right one (every step costs
+//! alike), so what bounds a trap is the steps it takes.
 
 use std::fmt;
 use std::str::FromStr;
@@ -18,6 +19,10 @@ use crate::engine::mdp::StateId;
 /// Visits to a state after which an unconfirmed prior keeps half its weight
 /// there (chosen by measurement, docs/results.md).
 pub const DEFAULT_PATIENCE: f64 = 20.0;
+
+/// Steps without reaching a terminal state after which an unconfirmed prior
+/// keeps half its weight (chosen by measurement, docs/results.md).
+pub const DEFAULT_LAPSE: f64 = 1000.0;
 
 /// Agreement below this is rounding in theta, not evidence.
 const ROUNDING: f64 = 1e-9;
@@ -40,6 +45,20 @@ pub struct Guard {
     /// Read a key no policy has seen by the coarser key pooling its states,
     /// where the domain has one (the fixed factory's state key).
     pub pool: bool,
+    /// Steps since the learner last reached a terminal state after which an
+    /// unconfirmed prior keeps half its weight; None never counts them.
+    /// Absent from records made before it.
+    #[serde(default)]
+    pub lapse: Option<f64>,
+}
+
+/// What the trust of a state's prior is counted from.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Counts {
+    /// Actions chosen at the state before this one.
+    pub visits: u64,
+    /// Actions chosen since the learner last reached a terminal state.
+    pub lapse: u64,
 }
 
 impl Exploration {
@@ -47,16 +66,31 @@ impl Exploration {
     pub const TRUST: Exploration = Exploration::Guarded(Guard {
         patience: Some(DEFAULT_PATIENCE),
         pool: false,
+        lapse: None,
     });
     /// Pooling alone.
     pub const POOLED: Exploration = Exploration::Guarded(Guard {
         patience: None,
         pool: true,
+        lapse: None,
     });
-    /// Both: the strategy docs/results.md recommends.
+    /// Trust and pooling.
     pub const GUARDED: Exploration = Exploration::Guarded(Guard {
         patience: Some(DEFAULT_PATIENCE),
         pool: true,
+        lapse: None,
+    });
+    /// Trust counted by the steps since the last success, alone.
+    pub const LAPSE: Exploration = Exploration::Guarded(Guard {
+        patience: None,
+        pool: false,
+        lapse: Some(DEFAULT_LAPSE),
+    });
+    /// Pooling and trust counted by the steps since the last success.
+    pub const WATCHFUL: Exploration = Exploration::Guarded(Guard {
+        patience: None,
+        pool: true,
+        lapse: Some(DEFAULT_LAPSE),
     });
 
     /// Whether unseen state keys are read by their pooled key.
@@ -76,29 +110,31 @@ impl Exploration {
     }
 
     pub fn validate(&self) -> Result<(), LearnerError> {
-        match *self {
-            Exploration::Guarded(Guard {
-                patience: Some(patience),
-                ..
-            }) if !(patience.is_finite() && patience > 0.0) => {
-                Err(LearnerError::InvalidPatience(patience))
+        let Exploration::Guarded(Guard {
+            patience, lapse, ..
+        }) = *self
+        else {
+            return Ok(());
+        };
+        for p in [patience, lapse].into_iter().flatten() {
+            if !(p.is_finite() && p > 0.0) {
+                return Err(LearnerError::InvalidPatience(p));
             }
-            _ => Ok(()),
         }
+        Ok(())
     }
 
     /// Mixes theta (a pmf over the actions) in place with uniform by the
-    /// trust left to the prior at a state with Q values `q`, acted in
-    /// `visits` times; the paper leaves it as it is.
-    pub fn mix(&self, theta: &mut [f64], q: &[f64], initial_q: f64, visits: u64) {
-        let Exploration::Guarded(Guard {
-            patience: Some(patience),
-            ..
-        }) = *self
-        else {
+    /// trust left to the prior at a state with Q values `q`; the paper
+    /// leaves it as it is.
+    pub fn mix(&self, theta: &mut [f64], q: &[f64], initial_q: f64, counts: Counts) {
+        let Exploration::Guarded(guard) = *self else {
             return;
         };
-        let w = trust(q, theta.iter().copied(), initial_q, visits as f64, patience);
+        if !guard.distrusts() {
+            return;
+        }
+        let w = guard.weight(q, || theta.iter().copied(), initial_q, counts);
         let share = (1.0 - w) / theta.len() as f64;
         for t in theta.iter_mut() {
             *t = w * *t + share;
@@ -106,20 +142,24 @@ impl Exploration {
     }
 }
 
+/// Whether theta is uniform up to rounding: nothing to distrust.
+fn flat(theta: impl IntoIterator<Item = f64>) -> bool {
+    let (least, most) = theta
+        .into_iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, m), t| {
+            (l.min(t), m.max(t))
+        });
+    most - least <= ROUNDING
+}
+
 /// The weight the prior keeps at a state (the rest goes to uniform): the
-/// larger of how far the state's Q values confirm it and
-/// `patience / (patience + visits)`. Confirmation compares, over the actions
-/// tried (whose Q left `initial_q`: an untried action's optimistic value is
-/// no evidence), the prior's expectation of their Q with their plain mean: 1
-/// once it lies half their spread above, 0 at or below it. A flat prior has
-/// nothing to distrust and keeps weight 1.
-pub fn trust(
-    q: &[f64],
-    theta: impl IntoIterator<Item = f64>,
-    initial_q: f64,
-    visits: f64,
-    patience: f64,
-) -> f64 {
+/// larger of how far the state's Q values confirm it and `decay`, what the
+/// counts leave it ([`Guard::decay`]). Confirmation compares, over the
+/// actions tried (whose Q left `initial_q`: an untried action's optimistic
+/// value is no evidence), the prior's expectation of their Q with their plain
+/// mean: 1 once it lies half their spread above, 0 at or below it. A flat
+/// prior has nothing to distrust and keeps weight 1.
+pub fn trust(q: &[f64], theta: impl IntoIterator<Item = f64>, initial_q: f64, decay: f64) -> f64 {
     let (mut tried, mut sum, mut mass, mut weighted) = (0usize, 0.0, 0.0, 0.0);
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     let (mut least, mut most) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -138,7 +178,6 @@ pub fn trust(
     if most - least <= ROUNDING {
         return 1.0;
     }
-    let decay = patience / (patience + visits);
     if tried < 2 || hi <= lo || mass <= 0.0 {
         return decay;
     }
@@ -147,8 +186,37 @@ pub fn trust(
 }
 
 impl Guard {
+    /// Whether any count lowers the prior's weight.
+    fn distrusts(&self) -> bool {
+        self.patience.is_some() || self.lapse.is_some()
+    }
+
+    /// The weight the prior keeps at a state: its [`trust`] there, the
+    /// patience P leaving an unconfirmed prior `P / (P + visits)`, times
+    /// `L / (L + lapse)` for the lapse L. The lapse is not local: Q values
+    /// that favour the prior's actions over walls at every state do not
+    /// show that it leads to the goal, so they cannot override it.
+    pub fn weight<T: IntoIterator<Item = f64>>(
+        &self,
+        q: &[f64],
+        theta: impl Fn() -> T,
+        initial_q: f64,
+        counts: Counts,
+    ) -> f64 {
+        if flat(theta()) {
+            return 1.0;
+        }
+        let decay = |scale: Option<f64>, n: u64| scale.map_or(1.0, |s| s / (s + n as f64));
+        let local = match self.patience {
+            Some(_) => trust(q, theta(), initial_q, decay(self.patience, counts.visits)),
+            None => 1.0,
+        };
+        local * decay(self.lapse, counts.lapse)
+    }
+
     /// Line 5 of Algorithm 1 with the exploratory draw guarded; `visits`
-    /// counts the actions chosen at each state.
+    /// counts the actions chosen at each state, `lapse` those since the last
+    /// terminal state (the caller resets it there).
     #[inline]
     #[allow(clippy::too_many_arguments)]
     pub(super) fn select_action<R: Rng>(
@@ -159,6 +227,7 @@ impl Guard {
         epsilon: f64,
         config: &LearnerConfig,
         visits: &mut [u32],
+        lapse: &mut u64,
         rng: &mut R,
     ) -> usize {
         let row = q.row(state);
@@ -166,8 +235,13 @@ impl Guard {
             *v = v.saturating_add(1);
             *v - 1
         });
+        let counts = Counts {
+            visits: u64::from(seen),
+            lapse: *lapse,
+        };
+        *lapse += 1;
         if rng.random::<f64>() < epsilon {
-            return self.explore(row, prior, state, config, f64::from(seen), rng);
+            return self.explore(row, prior, state, config, counts, rng);
         }
         greedy(row, prior, state, config.tie_break, rng)
     }
@@ -181,12 +255,14 @@ impl Guard {
         prior: &ExplorationPrior,
         state: StateId,
         config: &LearnerConfig,
-        visits: f64,
+        counts: Counts,
         rng: &mut R,
     ) -> usize {
-        let w = self.patience.map_or(1.0, |patience| {
-            trust(row, prior.thetas(state), config.initial_q, visits, patience)
-        });
+        let w = if self.distrusts() {
+            self.weight(row, || prior.thetas(state), config.initial_q, counts)
+        } else {
+            1.0
+        };
         let n = prior.n_actions();
         let uniform = |u: f64| ((u * n as f64) as usize).min(n - 1);
         match config.draw {
@@ -211,54 +287,82 @@ impl Guard {
 
 impl fmt::Display for Exploration {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match *self {
-            Exploration::Paper => f.write_str("paper"),
-            Exploration::Guarded(Guard { patience, pool }) => {
-                let name = match (patience, pool) {
-                    (Some(_), true) => "guarded",
-                    (Some(_), false) => "trust",
-                    (None, _) => "pooled",
-                };
-                match patience {
-                    Some(p) if p != DEFAULT_PATIENCE => write!(f, "{name}:{p}"),
-                    _ => f.write_str(name),
-                }
+        let Exploration::Guarded(Guard {
+            patience,
+            pool,
+            lapse,
+        }) = *self
+        else {
+            return f.write_str("paper");
+        };
+        let scale = |p: f64, default: f64| {
+            if p == default {
+                String::new()
+            } else {
+                format!(":{p}")
             }
+        };
+        // The two recommended combinations print by their own names.
+        match (patience, pool, lapse) {
+            (Some(p), true, None) => return write!(f, "guarded{}", scale(p, DEFAULT_PATIENCE)),
+            (None, true, Some(l)) => return write!(f, "watchful{}", scale(l, DEFAULT_LAPSE)),
+            _ => {}
         }
+        let parts: Vec<String> = [
+            pool.then(|| "pooled".to_string()),
+            patience.map(|p| format!("trust{}", scale(p, DEFAULT_PATIENCE))),
+            lapse.map(|l| format!("lapse{}", scale(l, DEFAULT_LAPSE))),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        f.write_str(&parts.join("+"))
     }
 }
 
 impl FromStr for Exploration {
     type Err = String;
 
-    /// `paper`, `trust[:PATIENCE]`, `pooled` or `guarded[:PATIENCE]`.
+    /// `paper`, or parts joined by `+`: `pooled`, `trust[:PATIENCE]`,
+    /// `lapse[:STEPS]`; `guarded[:PATIENCE]` is `pooled+trust[:PATIENCE]`,
+    /// `watchful[:STEPS]` is `pooled+lapse[:STEPS]`.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let (name, patience) = match s.split_once(':') {
-            Some((name, value)) => {
-                let value: f64 = value
-                    .parse()
-                    .map_err(|e| format!("patience {value:?}: {e}"))?;
-                (name, Some(value))
+        if s == "paper" {
+            return Ok(Exploration::Paper);
+        }
+        let usage = || {
+            format!(
+                "{s:?} is not an exploration: use paper, or pooled, trust[:PATIENCE], lapse[:STEPS], \
+                 guarded[:PATIENCE] or watchful[:STEPS] joined by +"
+            )
+        };
+        let mut guard = Guard {
+            patience: None,
+            pool: false,
+            lapse: None,
+        };
+        for part in s.split('+') {
+            let (name, value) = match part.split_once(':') {
+                Some((name, value)) => {
+                    let value: f64 = value
+                        .parse()
+                        .map_err(|e| format!("{name} {value:?}: {e}"))?;
+                    (name, Some(value))
+                }
+                None => (part, None),
+            };
+            let patience = || Some(value.unwrap_or(DEFAULT_PATIENCE));
+            let lapse = || Some(value.unwrap_or(DEFAULT_LAPSE));
+            match (name, value) {
+                ("pooled", None) => guard.pool = true,
+                ("trust", _) => guard.patience = patience(),
+                ("lapse", _) => guard.lapse = lapse(),
+                ("guarded", _) => (guard.pool, guard.patience) = (true, patience()),
+                ("watchful", _) => (guard.pool, guard.lapse) = (true, lapse()),
+                _ => return Err(usage()),
             }
-            None => (s, None),
-        };
-        let with = |pool| {
-            Exploration::Guarded(Guard {
-                patience: Some(patience.unwrap_or(DEFAULT_PATIENCE)),
-                pool,
-            })
-        };
-        let exploration = match (name, patience) {
-            ("paper", None) => Exploration::Paper,
-            ("pooled", None) => Exploration::POOLED,
-            ("trust", _) => with(false),
-            ("guarded", _) => with(true),
-            _ => {
-                return Err(format!(
-                    "{s:?} is not an exploration: use paper, trust[:PATIENCE], pooled or guarded[:PATIENCE]"
-                ));
-            }
-        };
+        }
+        let exploration = Exploration::Guarded(guard);
         exploration.validate().map_err(|e| e.to_string())?;
         Ok(exploration)
     }
@@ -270,15 +374,31 @@ mod tests {
     use rand::SeedableRng;
     use rand_xoshiro::Xoshiro256PlusPlus;
 
+    use std::sync::Arc;
+
+    use super::super::{OnlineConfig, OnlineQsap, Qsap, TieBreak};
     use super::*;
+    use crate::engine::learner::{Observation, Schedule};
+    use crate::engine::mdp::DenseMdp;
+    use crate::engine::prior::{Key, PriorTable, Pseudocount};
 
     const Q0: f64 = 0.0;
     const PATIENCE: f64 = DEFAULT_PATIENCE;
+
+    /// What the per-state patience leaves after `visits`.
+    fn after(visits: f64) -> f64 {
+        PATIENCE / (PATIENCE + visits)
+    }
+
+    fn visited(visits: u64) -> Counts {
+        Counts { visits, lapse: 0 }
+    }
 
     fn guarded(initial_q: f64) -> (Guard, LearnerConfig) {
         let guard = Guard {
             patience: Some(PATIENCE),
             pool: false,
+            lapse: None,
         };
         let config = LearnerConfig {
             initial_q,
@@ -291,8 +411,8 @@ mod tests {
     #[test]
     fn an_unvisited_state_trusts_its_prior_wholly() {
         let theta = [0.9, 0.05, 0.05];
-        assert_eq!(trust(&[Q0, Q0, Q0], theta, Q0, 0.0, PATIENCE), 1.0);
-        assert_eq!(trust(&[-5.0, Q0, Q0], theta, Q0, 0.0, PATIENCE), 1.0);
+        assert_eq!(trust(&[Q0, Q0, Q0], theta, Q0, after(0.0)), 1.0);
+        assert_eq!(trust(&[-5.0, Q0, Q0], theta, Q0, after(0.0)), 1.0);
     }
 
     #[test]
@@ -301,20 +421,115 @@ mod tests {
         let theta = [0.9, 0.05, 0.05];
         let weights: Vec<f64> = [0.0, 5.0, 20.0, 100.0, 1000.0]
             .iter()
-            .map(|&visits| trust(&[-3.0, -1.0, Q0], theta, Q0, visits, PATIENCE))
+            .map(|&visits| trust(&[-3.0, -1.0, Q0], theta, Q0, after(visits)))
             .collect();
         assert!(weights.windows(2).all(|w| w[1] < w[0]), "{weights:?}");
         assert_eq!(weights[2], 0.5, "half at the patience");
         assert!(weights[4] < 0.02, "{weights:?}");
         // Where Q confirms the prior, it keeps its weight however often visited.
-        assert_eq!(trust(&[-1.0, -6.0, -6.0], theta, Q0, 1000.0, PATIENCE), 1.0);
+        assert_eq!(trust(&[-1.0, -6.0, -6.0], theta, Q0, after(1000.0)), 1.0);
+    }
+
+    #[test]
+    fn the_counts_lower_the_weight_hyperbolically_and_multiply() {
+        let guard = Guard {
+            patience: Some(20.0),
+            pool: false,
+            lapse: Some(1000.0),
+        };
+        // Untried Q values: only the counts move the weight.
+        let weight = |guard: &Guard, visits, lapse| {
+            guard.weight(&[Q0; 2], || [0.9, 0.1], Q0, Counts { visits, lapse })
+        };
+        let decay = |visits, lapse| weight(&guard, visits, lapse);
+        assert_eq!(decay(0, 0), 1.0);
+        assert_eq!(decay(20, 0), 0.5);
+        assert_eq!(decay(0, 1000), 0.5);
+        assert_eq!(decay(60, 3000), 0.25 * 0.25);
+        let lapse_only = Guard {
+            patience: None,
+            ..guard
+        };
+        assert_eq!(weight(&lapse_only, 1_000_000, 4000), 0.2);
+        // A flat prior keeps its weight.
+        let counts = Counts {
+            visits: 9,
+            lapse: 9,
+        };
+        assert_eq!(guard.weight(&[Q0; 2], || [0.5, 0.5], Q0, counts), 1.0);
+    }
+
+    #[test]
+    fn a_learner_that_keeps_missing_the_goal_stops_trusting_its_prior() {
+        // A chain 0 -> 1 -> 2 -> 3 (terminal): action 0 moves on, action 1
+        // stays. The prior all but forbids moving on.
+        let next = vec![1, 0, 2, 1, 3, 2, 3, 3];
+        let mdp = DenseMdp::new(2, 0, next, vec![-1.0; 8], vec![false, false, false, true]);
+        let prior = ExplorationPrior::from_counts(4, 2, |_, c| c.copy_from_slice(&[1e-9, 1.0]));
+        let first_episode = |exploration| {
+            let config = LearnerConfig {
+                epsilon: Schedule::Constant(1.0),
+                step_cap: 5_000,
+                exploration,
+                ..LearnerConfig::paper(1)
+            };
+            Qsap::new(&mdp, &prior, &config, 7).unwrap().run_episode()
+        };
+        // The paper's learner follows the prior and stays at the start.
+        assert!(first_episode(Exploration::Paper).capped);
+        // Counting the lapse, it falls back on uniform and reaches the end.
+        let lapsed = first_episode(Exploration::LAPSE);
+        assert!(!lapsed.capped, "{lapsed:?}");
+    }
+
+    #[test]
+    fn the_lapse_lowers_a_sessions_trust_step_by_step_and_a_terminal_state_restores_it() {
+        // theta = (0.75, 0.25) at every key; rewards 0 leave Q at its
+        // initial value, so only the lapse L = 1 moves the weight:
+        // w = 1 / (1 + steps since the last terminal state).
+        let prior = PriorTable::new(2, &Pseudocount::PerAction(vec![3.0, 1.0])).unwrap();
+        let config = OnlineConfig {
+            epsilon: Schedule::Constant(1.0),
+            learning_rate: Schedule::Constant(0.5),
+            gamma: 0.9,
+            initial_q: Q0,
+            tie_break: TieBreak::Uniform,
+            draw: ExplorationDraw::Mean,
+            exploration: "lapse:1".parse().unwrap(),
+            max_states: 10,
+        };
+        let mut learner = OnlineQsap::new(config, Arc::new(prior), 3).unwrap();
+        let mut step = |state: i64, terminal| {
+            let observation = Observation {
+                state: Key::new([state]),
+                observation: None,
+                reward: 0.0,
+                terminal,
+                truncated: false,
+                allowed: None,
+            };
+            learner.step(observation).unwrap().pmf
+        };
+        let mixed = |w: f64| vec![w * 0.75 + (1.0 - w) / 2.0, w * 0.25 + (1.0 - w) / 2.0];
+        for (lapse, state) in [(0.0, 0), (1.0, 1), (2.0, 0)] {
+            let pmf = step(state, false);
+            let expected = mixed(1.0 / (1.0 + lapse));
+            assert!(
+                pmf.iter()
+                    .zip(&expected)
+                    .all(|(p, e)| (p - e).abs() < 1e-12),
+                "after {lapse} steps: {pmf:?} against {expected:?}"
+            );
+        }
+        assert!(step(2, true).is_empty());
+        assert_eq!(step(0, false), mixed(1.0));
     }
 
     #[test]
     fn a_uniform_prior_is_never_distrusted() {
         let prior = ExplorationPrior::uniform(1, 6);
         let q = [-3.0, -1.0, -7.5, -0.25, -100.0, -2.0];
-        assert_eq!(trust(&q, prior.thetas(0), Q0, 1e6, PATIENCE), 1.0);
+        assert_eq!(trust(&q, prior.thetas(0), Q0, after(1e6)), 1.0);
     }
 
     #[test]
@@ -325,7 +540,7 @@ mod tests {
         let mut a = Xoshiro256PlusPlus::seed_from_u64(3);
         let mut b = a.clone();
         for _ in 0..1000 {
-            let action = guard.explore(&[Q0; 4], &prior, 0, &config, 0.0, &mut a);
+            let action = guard.explore(&[Q0; 4], &prior, 0, &config, visited(0), &mut a);
             assert_eq!(action, prior.sample_from_mean(0, &mut b));
         }
     }
@@ -336,15 +551,15 @@ mod tests {
         let prior =
             ExplorationPrior::from_counts(1, 3, |_, c| c.copy_from_slice(&[1e6, 1e-3, 1e-3]));
         let row = [-10.0, -1.0, Q0];
-        let visits = 1e6;
-        let w = trust(&row, prior.thetas(0), Q0, visits, PATIENCE);
+        let visits = 1_000_000;
+        let w = trust(&row, prior.thetas(0), Q0, after(visits as f64));
         assert!(w < 1e-4, "{w}");
         let (guard, config) = guarded(Q0);
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
         let mut counts = [0u32; 3];
         let n = 30_000;
         for _ in 0..n {
-            counts[guard.explore(&row, &prior, 0, &config, visits, &mut rng)] += 1;
+            counts[guard.explore(&row, &prior, 0, &config, visited(visits), &mut rng)] += 1;
         }
         // Binomial(n, 1/3): sd 82, so 5 sd is 410.
         for c in counts {
@@ -367,7 +582,7 @@ mod tests {
         let actions = |seed| {
             let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
             (0..200)
-                .map(|_| guard.explore(&row, &prior, 0, &config, 50.0, &mut rng))
+                .map(|_| guard.explore(&row, &prior, 0, &config, visited(50), &mut rng))
                 .collect::<Vec<_>>()
         };
         assert_eq!(actions(9), actions(9));
@@ -383,11 +598,21 @@ mod tests {
             "guarded",
             "trust:5",
             "guarded:40",
+            "lapse",
+            "watchful",
+            "lapse:300",
+            "watchful:250",
+            "pooled+trust+lapse",
+            "trust:5+lapse:50",
         ] {
             let exploration: Exploration = name.parse().unwrap();
             assert_eq!(exploration.to_string(), name);
         }
+        assert_eq!("pooled+lapse".parse(), Ok(Exploration::WATCHFUL));
+        assert_eq!("pooled+trust".parse(), Ok(Exploration::GUARDED));
         assert!("guarded:0".parse::<Exploration>().is_err());
+        assert!("lapse:-1".parse::<Exploration>().is_err());
+        assert!("paper+lapse".parse::<Exploration>().is_err());
         assert!("pooled:2".parse::<Exploration>().is_err());
         assert!("careful".parse::<Exploration>().is_err());
     }
@@ -410,8 +635,8 @@ mod tests {
         ) {
             let total: f64 = counts.iter().sum();
             let mut theta: Vec<f64> = counts.iter().map(|c| c / total).collect();
-            let guard = Guard { patience: Some(patience), pool: false };
-            Exploration::Guarded(guard).mix(&mut theta, &q, Q0, visits);
+            let guard = Guard { patience: Some(patience), pool: false, lapse: Some(patience) };
+            Exploration::Guarded(guard).mix(&mut theta, &q, Q0, Counts { visits, lapse: visits / 2 });
             prop_assert!(theta.iter().all(|&p| (0.0..=1.0).contains(&p)));
             prop_assert!((theta.iter().sum::<f64>() - 1.0).abs() < 1e-12);
         }
@@ -422,8 +647,8 @@ mod tests {
             visits in 0.0..1e6f64,
             more in 0.0..1e6f64,
         ) {
-            let w = trust(&q, counts.iter().copied(), Q0, visits, PATIENCE);
-            let later = trust(&q, counts.iter().copied(), Q0, visits + more, PATIENCE);
+            let w = trust(&q, counts.iter().copied(), Q0, after(visits));
+            let later = trust(&q, counts.iter().copied(), Q0, after(visits + more));
             prop_assert!((0.0..=1.0).contains(&w));
             prop_assert!(later <= w);
         }
@@ -450,11 +675,11 @@ mod tests {
             // Within the other tried actions' range, so that their spread
             // stays the scale: past it the spread moves too.
             prop_assume!(floor.is_finite() && (floor..=ceiling).contains(&before[favourite]));
-            let mut after = before.clone();
-            after[favourite] = (before[favourite] - drop).max(floor);
-            prop_assume!(after[favourite] != Q0);
-            let w = |q: &[f64]| trust(q, counts.iter().copied(), Q0, visits, PATIENCE);
-            prop_assert!(w(&after) <= w(&before) + 1e-9);
+            let mut lowered = before.clone();
+            lowered[favourite] = (before[favourite] - drop).max(floor);
+            prop_assume!(lowered[favourite] != Q0);
+            let w = |q: &[f64]| trust(q, counts.iter().copied(), Q0, after(visits));
+            prop_assert!(w(&lowered) <= w(&before) + 1e-9);
         }
     }
 }

@@ -10,7 +10,7 @@ mod online;
 mod schedule;
 
 pub use exploration::ExplorationPrior;
-pub use guard::{DEFAULT_PATIENCE, Exploration, Guard, trust};
+pub use guard::{Counts, DEFAULT_LAPSE, DEFAULT_PATIENCE, Exploration, Guard, trust};
 pub use online::{CommitRule, Decision, Observation, OnlineConfig, OnlineError, OnlineQsap};
 pub use schedule::Schedule;
 
@@ -284,6 +284,8 @@ pub struct Qsap<'a> {
     episode: usize,
     /// Actions chosen at each state, where guarded exploration needs them.
     visits: Vec<u32>,
+    /// Actions chosen since the last terminal state, where guarded exploration needs them.
+    lapse: u64,
 }
 
 impl<'a> Qsap<'a> {
@@ -310,6 +312,7 @@ impl<'a> Qsap<'a> {
             q: QTable::new(mdp.n_states(), mdp.n_actions(), config.initial_q),
             episode: 0,
             visits: vec![0; config.exploration.counts_visits() as usize * mdp.n_states()],
+            lapse: 0,
         })
     }
 
@@ -333,6 +336,7 @@ impl<'a> Qsap<'a> {
             q,
             episode,
             visits,
+            lapse,
         } = self;
         let epsilon = config.epsilon.at(*episode);
         let learning_rate = config.learning_rate.at(*episode);
@@ -346,9 +350,14 @@ impl<'a> Qsap<'a> {
                 })
             }
             Exploration::Guarded(guard) => {
-                episode_steps(mdp, q, rng, config, learning_rate, |q, state, rng| {
-                    guard.select_action(q, prior, state, epsilon, config, visits, rng)
-                })
+                let stats = episode_steps(mdp, q, rng, config, learning_rate, |q, state, rng| {
+                    guard.select_action(q, prior, state, epsilon, config, visits, lapse, rng)
+                });
+                // A success restores the prior's trust.
+                if !stats.capped {
+                    *lapse = 0;
+                }
+                stats
             }
         }
     }

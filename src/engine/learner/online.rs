@@ -10,7 +10,9 @@ use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use super::{EpisodeStats, Exploration, ExplorationDraw, LearnerError, QTable, Schedule, TieBreak};
+use super::{
+    Counts, EpisodeStats, Exploration, ExplorationDraw, LearnerError, QTable, Schedule, TieBreak,
+};
 use crate::engine::mdp::StateId;
 use crate::engine::prior::{Key, PriorError, PriorTable, sample_dirichlet};
 
@@ -152,6 +154,8 @@ pub struct OnlineQsap {
     /// How many times an action was chosen at each state: terminal states
     /// never are, and have no policy to commit.
     visits: Vec<u64>,
+    /// Actions chosen since any environment last reached a terminal state.
+    lapse: u64,
     environments: Vec<Environment>,
     /// Episodes ended by any environment: the schedules' clock.
     episode: usize,
@@ -185,6 +189,7 @@ impl OnlineQsap {
             states: HashMap::new(),
             observations: Vec::new(),
             visits: Vec::new(),
+            lapse: 0,
             environments: vec![Environment::new(); environments.max(1)],
             episode: 0,
         })
@@ -273,6 +278,10 @@ impl OnlineQsap {
             env.current.total_reward += step.reward;
             env.current.steps += 1;
         }
+        if step.terminal {
+            // A success restores the prior's trust.
+            self.lapse = 0;
+        }
         if ends {
             let mut finished = std::mem::replace(&mut env.current, Environment::new().current);
             finished.capped = !step.terminal;
@@ -285,6 +294,7 @@ impl OnlineQsap {
         }
         let pmf = self.pmf(state, step.allowed.as_deref());
         self.visits[state as usize] += 1;
+        self.lapse += 1;
         let action = draw(&pmf, &mut self.rng);
         self.environments[environment].previous = Some((state, action));
         Decision {
@@ -361,10 +371,13 @@ impl OnlineQsap {
             ExplorationDraw::Dirichlet => theta = sample_dirichlet(&theta, &mut self.rng),
         }
         let row = self.q.row(state);
-        let visits = self.visits[state as usize];
+        let counts = Counts {
+            visits: self.visits[state as usize],
+            lapse: self.lapse,
+        };
         self.config
             .exploration
-            .mix(&mut theta, row, self.config.initial_q, visits);
+            .mix(&mut theta, row, self.config.initial_q, counts);
         restrict(&mut theta, is_allowed);
         let max = (0..row.len())
             .filter(|&a| is_allowed(a))

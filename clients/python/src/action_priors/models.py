@@ -380,6 +380,10 @@ class ExplorationStrategy(enum.IntEnum):
     """Unseen fixed-factory state keys read by their (cell, flag) key; in sessions as PAPER."""
     GUARDED = learning_pb2.EXPLORATION_GUARDED
     """TRUST and POOLED together."""
+    LAPSE = learning_pb2.EXPLORATION_LAPSE
+    """The prior mixed with uniform as the steps since the last terminal state grow."""
+    WATCHFUL = learning_pb2.EXPLORATION_WATCHFUL
+    """LAPSE and POOLED together."""
 
 
 @dataclass(frozen=True)

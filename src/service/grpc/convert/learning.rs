@@ -154,6 +154,8 @@ fn exploration(field: &str, value: i32) -> Result<Exploration, ValidationError> 
         Ok(proto::Exploration::Trust) => Ok(Exploration::TRUST),
         Ok(proto::Exploration::Pooled) => Ok(Exploration::POOLED),
         Ok(proto::Exploration::Guarded) => Ok(Exploration::GUARDED),
+        Ok(proto::Exploration::Lapse) => Ok(Exploration::LAPSE),
+        Ok(proto::Exploration::Watchful) => Ok(Exploration::WATCHFUL),
         Err(_) => Err(ValidationError::new(
             format!("{field}.exploration"),
             format!("{value} is not an Exploration"),
@@ -165,6 +167,14 @@ fn exploration(field: &str, value: i32) -> Result<Exploration, ValidationError> 
 pub fn proto_exploration(exploration: Exploration) -> proto::Exploration {
     match exploration {
         Exploration::Paper => proto::Exploration::Paper,
+        Exploration::Guarded(Guard {
+            lapse: Some(_),
+            pool,
+            ..
+        }) => match pool {
+            true => proto::Exploration::Watchful,
+            false => proto::Exploration::Lapse,
+        },
         Exploration::Guarded(Guard { patience: None, .. }) => proto::Exploration::Pooled,
         Exploration::Guarded(Guard { pool: false, .. }) => proto::Exploration::Trust,
         Exploration::Guarded(Guard { pool: true, .. }) => proto::Exploration::Guarded,
@@ -275,6 +285,8 @@ mod tests {
             proto::Exploration::Trust,
             proto::Exploration::Pooled,
             proto::Exploration::Guarded,
+            proto::Exploration::Lapse,
+            proto::Exploration::Watchful,
         ] {
             let settings = proto::LearnerSettings {
                 exploration: kind.into(),

@@ -25,6 +25,8 @@ class Exploration(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     EXPLORATION_TRUST: _ClassVar[Exploration]
     EXPLORATION_POOLED: _ClassVar[Exploration]
     EXPLORATION_GUARDED: _ClassVar[Exploration]
+    EXPLORATION_LAPSE: _ClassVar[Exploration]
+    EXPLORATION_WATCHFUL: _ClassVar[Exploration]
 TIE_BREAK_UNSPECIFIED: TieBreak
 TIE_BREAK_UNIFORM: TieBreak
 TIE_BREAK_PRIOR: TieBreak
@@ -36,6 +38,8 @@ EXPLORATION_PAPER: Exploration
 EXPLORATION_TRUST: Exploration
 EXPLORATION_POOLED: Exploration
 EXPLORATION_GUARDED: Exploration
+EXPLORATION_LAPSE: Exploration
+EXPLORATION_WATCHFUL: Exploration
 
 class LearnerSettings(_message.Message):
     __slots__ = ("epsilon", "learning_rate", "gamma", "initial_q", "tie_break", "draw", "exploration")
