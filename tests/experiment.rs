@@ -26,11 +26,54 @@ fn quick_with(figure: Figure, threads: usize, exploration: Exploration) -> Figur
 
 #[test]
 fn guarded_exploration_is_deterministic_and_leaves_the_uniform_arm_as_the_papers() {
-    let guarded = quick_with(Figure::Fig2, 1, Exploration::GUARDED);
-    assert_eq!(guarded, quick_with(Figure::Fig2, 2, Exploration::GUARDED));
     let paper = quick(Figure::Fig2, 2);
-    assert_eq!(paper.series("uniform"), guarded.series("uniform"));
-    assert_ne!(paper.series("learned"), guarded.series("learned"));
+    for exploration in [Exploration::GUARDED, Exploration::WATCHFUL] {
+        let guarded = quick_with(Figure::Fig2, 1, exploration);
+        assert_eq!(
+            guarded,
+            quick_with(Figure::Fig2, 2, exploration),
+            "{exploration}"
+        );
+        assert_eq!(
+            paper.series("uniform"),
+            guarded.series("uniform"),
+            "{exploration}"
+        );
+        assert_ne!(
+            paper.series("learned"),
+            guarded.series("learned"),
+            "{exploration}"
+        );
+    }
+}
+
+/// How much higher `better`'s early mean is than `worse`'s, and the margin
+/// it must clear: two standard errors of the difference of the early means,
+/// from the runs' own spread (the mean per-episode standard deviation).
+fn early_gain(better: &run::Series, worse: &run::Series, early: usize, runs: usize) -> (f64, f64) {
+    let spread =
+        |s: &run::Series| s.points[..early].iter().map(|p| p.std).sum::<f64>() / early as f64;
+    let margin = 2.0 * ((spread(better).powi(2) + spread(worse).powi(2)) / runs as f64).sqrt();
+    (
+        better.mean_of_first(early) - worse.mean_of_first(early),
+        margin,
+    )
+}
+
+#[test]
+fn the_lapse_makes_the_incorrect_prior_of_fig2_less_costly_early() {
+    let paper = quick(Figure::Fig2, 2);
+    let watchful = quick_with(Figure::Fig2, 2, Exploration::WATCHFUL);
+    let (gain, margin) = early_gain(
+        watchful.series("incorrect").unwrap(),
+        paper.series("incorrect").unwrap(),
+        paper.protocol.episodes / 10,
+        paper.protocol.runs,
+    );
+    assert!(
+        gain > margin,
+        "watchful - paper = {gain:.0}, margin {margin:.0}"
+    );
 }
 
 #[test]
@@ -62,16 +105,12 @@ fn the_demonstrations_experiment_learns_with_each_prior_the_same_whatever_the_th
 #[test]
 fn a_learned_prior_beats_uniform_exploration_early_in_fig2() {
     let data = quick(Figure::Fig2, 2);
-    let early = data.protocol.episodes / 10;
-    let uniform = data.series("uniform").unwrap();
-    let learned = data.series("learned").unwrap();
-    // The margin is two standard errors of the difference of the early means,
-    // from the runs' own spread (the mean per-episode standard deviation).
-    let spread =
-        |s: &run::Series| s.points[..early].iter().map(|p| p.std).sum::<f64>() / early as f64;
-    let runs = data.protocol.runs as f64;
-    let margin = 2.0 * ((spread(uniform).powi(2) + spread(learned).powi(2)) / runs).sqrt();
-    let gain = learned.mean_of_first(early) - uniform.mean_of_first(early);
+    let (gain, margin) = early_gain(
+        data.series("learned").unwrap(),
+        data.series("uniform").unwrap(),
+        data.protocol.episodes / 10,
+        data.protocol.runs,
+    );
     assert!(
         gain > margin,
         "learned - uniform = {gain:.0}, margin {margin:.0}"

@@ -68,7 +68,8 @@ pub struct ExperimentArgs {
     #[arg(long, default_value = "mean", value_parser = parse_draw)]
     pub draw: ExplorationDraw,
     /// How exploratory steps use the prior: paper (epsilon-QSAP), or beyond
-    /// the paper trust[:DISTRUST], pooled or guarded[:DISTRUST] (both).
+    /// the paper parts joined by +: pooled, trust[:PATIENCE], lapse[:STEPS];
+    /// guarded[:PATIENCE] is pooled+trust, watchful[:STEPS] pooled+lapse.
     #[arg(long, default_value = "paper")]
     pub exploration: Exploration,
 }

@@ -73,7 +73,7 @@ pub struct StartArgs {
     /// Steps after which an episode is cut [default: 100000].
     #[arg(long)]
     pub step_cap: Option<u64>,
-    /// paper (epsilon-QSAP), or beyond the paper trust, pooled or guarded.
+    /// paper (epsilon-QSAP), or beyond the paper trust, pooled, guarded, lapse or watchful.
     #[arg(long, default_value = "paper", value_parser = parse_exploration)]
     pub exploration: proto::Exploration,
     #[arg(long, default_value_t = 0)]

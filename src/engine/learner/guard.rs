@@ -22,7 +22,7 @@ pub const DEFAULT_PATIENCE: f64 = 20.0;
 
 /// Steps without reaching a terminal state after which an unconfirmed prior
 /// keeps half its weight (chosen by measurement, docs/results.md).
-pub const DEFAULT_LAPSE: f64 = 1000.0;
+pub const DEFAULT_LAPSE: f64 = 3000.0;
 
 /// Agreement below this is rounding in theta, not evidence.
 const ROUNDING: f64 = 1e-9;
