@@ -47,33 +47,28 @@ fn guarded_exploration_is_deterministic_and_leaves_the_uniform_arm_as_the_papers
     }
 }
 
-/// How much higher `better`'s early mean is than `worse`'s, and the margin
-/// it must clear: two standard errors of the difference of the early means,
-/// from the runs' own spread (the mean per-episode standard deviation).
-fn early_gain(better: &run::Series, worse: &run::Series, early: usize, runs: usize) -> (f64, f64) {
+/// Asserts that method `better` of `with` has a higher early mean (the
+/// first 10% of episodes) than method `worse` of `than`, by more than two
+/// standard errors of the difference, from the runs' own spread (the mean
+/// per-episode standard deviation).
+fn assert_higher_early((with, better): (&FigureData, &str), (than, worse): (&FigureData, &str)) {
+    let early = with.protocol.episodes / 10;
+    let (b, w) = (with.series(better).unwrap(), than.series(worse).unwrap());
     let spread =
         |s: &run::Series| s.points[..early].iter().map(|p| p.std).sum::<f64>() / early as f64;
-    let margin = 2.0 * ((spread(better).powi(2) + spread(worse).powi(2)) / runs as f64).sqrt();
-    (
-        better.mean_of_first(early) - worse.mean_of_first(early),
-        margin,
-    )
+    let margin = 2.0 * ((spread(b).powi(2) + spread(w).powi(2)) / with.protocol.runs as f64).sqrt();
+    let gain = b.mean_of_first(early) - w.mean_of_first(early);
+    assert!(
+        gain > margin,
+        "{better} - {worse} = {gain:.0}, margin {margin:.0}"
+    );
 }
 
 #[test]
 fn the_lapse_makes_the_incorrect_prior_of_fig2_less_costly_early() {
     let paper = quick(Figure::Fig2, 2);
     let watchful = quick_with(Figure::Fig2, 2, Exploration::WATCHFUL);
-    let (gain, margin) = early_gain(
-        watchful.series("incorrect").unwrap(),
-        paper.series("incorrect").unwrap(),
-        paper.protocol.episodes / 10,
-        paper.protocol.runs,
-    );
-    assert!(
-        gain > margin,
-        "watchful - paper = {gain:.0}, margin {margin:.0}"
-    );
+    assert_higher_early((&watchful, "incorrect"), (&paper, "incorrect"));
 }
 
 #[test]
@@ -105,16 +100,7 @@ fn the_demonstrations_experiment_learns_with_each_prior_the_same_whatever_the_th
 #[test]
 fn a_learned_prior_beats_uniform_exploration_early_in_fig2() {
     let data = quick(Figure::Fig2, 2);
-    let (gain, margin) = early_gain(
-        data.series("learned").unwrap(),
-        data.series("uniform").unwrap(),
-        data.protocol.episodes / 10,
-        data.protocol.runs,
-    );
-    assert!(
-        gain > margin,
-        "learned - uniform = {gain:.0}, margin {margin:.0}"
-    );
+    assert_higher_early((&data, "learned"), (&data, "uniform"));
 }
 
 #[test]
