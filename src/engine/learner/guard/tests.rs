@@ -1,0 +1,310 @@
+use std::sync::Arc;
+
+use proptest::prelude::*;
+use rand::SeedableRng;
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+use super::*;
+use crate::engine::learner::{Observation, OnlineConfig, OnlineQsap, Qsap, Schedule, TieBreak};
+use crate::engine::mdp::DenseMdp;
+use crate::engine::prior::{Key, PriorTable, Pseudocount};
+
+const Q0: f64 = 0.0;
+const PATIENCE: f64 = DEFAULT_PATIENCE;
+
+/// What the per-state patience leaves after `visits`.
+fn after(visits: f64) -> f64 {
+    PATIENCE / (PATIENCE + visits)
+}
+
+fn visited(visits: u64) -> Counts {
+    Counts { visits, lapse: 0 }
+}
+
+fn guarded(initial_q: f64) -> (Guard, LearnerConfig) {
+    let guard = Guard {
+        patience: Some(PATIENCE),
+        pool: false,
+        lapse: None,
+    };
+    let config = LearnerConfig {
+        initial_q,
+        exploration: Exploration::Guarded(guard),
+        ..LearnerConfig::paper(10)
+    };
+    (guard, config)
+}
+
+#[test]
+fn an_unvisited_state_trusts_its_prior_wholly() {
+    let theta = [0.9, 0.05, 0.05];
+    assert_eq!(trust(&[Q0, Q0, Q0], theta, Q0, after(0.0)), 1.0);
+    assert_eq!(trust(&[-5.0, Q0, Q0], theta, Q0, after(0.0)), 1.0);
+}
+
+#[test]
+fn a_wrong_priors_weight_falls_with_the_visits_its_q_values_do_not_confirm() {
+    // The prior favours action 0; the learner's Q of it sinks below action 1's.
+    let theta = [0.9, 0.05, 0.05];
+    let weights: Vec<f64> = [0.0, 5.0, 20.0, 100.0, 1000.0]
+        .iter()
+        .map(|&visits| trust(&[-3.0, -1.0, Q0], theta, Q0, after(visits)))
+        .collect();
+    assert!(weights.windows(2).all(|w| w[1] < w[0]), "{weights:?}");
+    assert_eq!(weights[2], 0.5, "half at the patience");
+    assert!(weights[4] < 0.02, "{weights:?}");
+    // Where Q confirms the prior, it keeps its weight however often visited.
+    assert_eq!(trust(&[-1.0, -6.0, -6.0], theta, Q0, after(1000.0)), 1.0);
+}
+
+#[test]
+fn the_counts_lower_the_weight_hyperbolically_and_multiply() {
+    let guard = Guard {
+        patience: Some(20.0),
+        pool: false,
+        lapse: Some(1000.0),
+    };
+    // Untried Q values: only the counts move the weight.
+    let weight = |guard: &Guard, visits, lapse| {
+        guard.weight(&[Q0; 2], || [0.9, 0.1], Q0, Counts { visits, lapse })
+    };
+    let decay = |visits, lapse| weight(&guard, visits, lapse);
+    assert_eq!(decay(0, 0), 1.0);
+    assert_eq!(decay(20, 0), 0.5);
+    assert_eq!(decay(0, 1000), 0.5);
+    assert_eq!(decay(60, 3000), 0.25 * 0.25);
+    let lapse_only = Guard {
+        patience: None,
+        ..guard
+    };
+    assert_eq!(weight(&lapse_only, 1_000_000, 4000), 0.2);
+    // A flat prior keeps its weight.
+    let counts = Counts {
+        visits: 9,
+        lapse: 9,
+    };
+    assert_eq!(guard.weight(&[Q0; 2], || [0.5, 0.5], Q0, counts), 1.0);
+}
+
+#[test]
+fn a_learner_that_keeps_missing_the_goal_stops_trusting_its_prior() {
+    // A chain 0 -> 1 -> 2 -> 3 (terminal): action 0 moves on, action 1
+    // stays. The prior all but forbids moving on.
+    let next = vec![1, 0, 2, 1, 3, 2, 3, 3];
+    let mdp = DenseMdp::new(2, 0, next, vec![-1.0; 8], vec![false, false, false, true]);
+    let prior = ExplorationPrior::from_counts(4, 2, |_, c| c.copy_from_slice(&[1e-9, 1.0]));
+    let first_episode = |exploration| {
+        let config = LearnerConfig {
+            epsilon: Schedule::Constant(1.0),
+            step_cap: 5_000,
+            exploration,
+            ..LearnerConfig::paper(1)
+        };
+        Qsap::new(&mdp, &prior, &config, 7).unwrap().run_episode()
+    };
+    // The paper's learner follows the prior and stays at the start.
+    assert!(first_episode(Exploration::Paper).capped);
+    // Counting the lapse, it falls back on uniform and reaches the end.
+    let lapsed = first_episode(Exploration::LAPSE);
+    assert!(!lapsed.capped, "{lapsed:?}");
+}
+
+#[test]
+fn the_lapse_lowers_a_sessions_trust_step_by_step_and_a_terminal_state_restores_it() {
+    // theta = (0.75, 0.25) at every key; rewards 0 leave Q at its
+    // initial value, so only the lapse L = 1 moves the weight:
+    // w = 1 / (1 + steps since the last terminal state).
+    let prior = PriorTable::new(2, &Pseudocount::PerAction(vec![3.0, 1.0])).unwrap();
+    let config = OnlineConfig {
+        epsilon: Schedule::Constant(1.0),
+        learning_rate: Schedule::Constant(0.5),
+        gamma: 0.9,
+        initial_q: Q0,
+        tie_break: TieBreak::Uniform,
+        draw: ExplorationDraw::Mean,
+        exploration: "lapse:1".parse().unwrap(),
+        max_states: 10,
+    };
+    let mut learner = OnlineQsap::new(config, Arc::new(prior), 3).unwrap();
+    let mut step = |state: i64, terminal| {
+        let observation = Observation {
+            state: Key::new([state]),
+            observation: None,
+            reward: 0.0,
+            terminal,
+            truncated: false,
+            allowed: None,
+        };
+        learner.step(observation).unwrap().pmf
+    };
+    let mixed = |w: f64| vec![w * 0.75 + (1.0 - w) / 2.0, w * 0.25 + (1.0 - w) / 2.0];
+    for (lapse, state) in [(0.0, 0), (1.0, 1), (2.0, 0)] {
+        let pmf = step(state, false);
+        let expected = mixed(1.0 / (1.0 + lapse));
+        assert!(
+            pmf.iter()
+                .zip(&expected)
+                .all(|(p, e)| (p - e).abs() < 1e-12),
+            "after {lapse} steps: {pmf:?} against {expected:?}"
+        );
+    }
+    assert!(step(2, true).is_empty());
+    assert_eq!(step(0, false), mixed(1.0));
+}
+
+#[test]
+fn a_uniform_prior_is_never_distrusted() {
+    let prior = ExplorationPrior::uniform(1, 6);
+    let q = [-3.0, -1.0, -7.5, -0.25, -100.0, -2.0];
+    assert_eq!(trust(&q, prior.thetas(0), Q0, after(1e6)), 1.0);
+}
+
+#[test]
+fn at_full_trust_the_guarded_draw_is_the_papers() {
+    let prior =
+        ExplorationPrior::from_counts(1, 4, |_, c| c.copy_from_slice(&[5.0, 1.0, 2.0, 1.0]));
+    let (guard, config) = guarded(Q0);
+    let mut a = Xoshiro256PlusPlus::seed_from_u64(3);
+    let mut b = a.clone();
+    for _ in 0..1000 {
+        let action = guard.explore(&[Q0; 4], &prior, 0, &config, visited(0), &mut a);
+        assert_eq!(action, prior.sample_from_mean(0, &mut b));
+    }
+}
+
+#[test]
+fn a_distrusted_prior_explores_nearly_uniformly() {
+    // Action 0 holds all the prior's mass and the worst tried Q value.
+    let prior = ExplorationPrior::from_counts(1, 3, |_, c| c.copy_from_slice(&[1e6, 1e-3, 1e-3]));
+    let row = [-10.0, -1.0, Q0];
+    let visits = 1_000_000;
+    let w = trust(&row, prior.thetas(0), Q0, after(visits as f64));
+    assert!(w < 1e-4, "{w}");
+    let (guard, config) = guarded(Q0);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+    let mut counts = [0u32; 3];
+    let n = 30_000;
+    for _ in 0..n {
+        counts[guard.explore(&row, &prior, 0, &config, visited(visits), &mut rng)] += 1;
+    }
+    // Binomial(n, 1/3): sd 82, so 5 sd is 410.
+    for c in counts {
+        assert!(
+            (f64::from(c) - f64::from(n) / 3.0).abs() < 410.0,
+            "{counts:?}"
+        );
+    }
+}
+
+#[test]
+fn the_same_seed_explores_the_same_way() {
+    let prior = ExplorationPrior::from_counts(1, 3, |_, c| c.copy_from_slice(&[8.0, 1.0, 1.0]));
+    let (guard, config) = guarded(Q0);
+    let config = LearnerConfig {
+        draw: ExplorationDraw::Dirichlet,
+        ..config
+    };
+    let row = [-4.0, -1.0, Q0];
+    let actions = |seed| {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+        (0..200)
+            .map(|_| guard.explore(&row, &prior, 0, &config, visited(50), &mut rng))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(actions(9), actions(9));
+    assert_ne!(actions(9), actions(10));
+}
+
+#[test]
+fn names_parse_and_print_back() {
+    for name in [
+        "paper",
+        "trust",
+        "pooled",
+        "guarded",
+        "trust:5",
+        "guarded:40",
+        "lapse",
+        "watchful",
+        "lapse:300",
+        "watchful:250",
+        "pooled+trust+lapse",
+        "trust:5+lapse:50",
+    ] {
+        let exploration: Exploration = name.parse().unwrap();
+        assert_eq!(exploration.to_string(), name);
+    }
+    assert_eq!("pooled+lapse".parse(), Ok(Exploration::WATCHFUL));
+    assert_eq!("pooled+trust".parse(), Ok(Exploration::GUARDED));
+    assert!("guarded:0".parse::<Exploration>().is_err());
+    assert!("lapse:-1".parse::<Exploration>().is_err());
+    assert!("paper+lapse".parse::<Exploration>().is_err());
+    assert!("pooled:2".parse::<Exploration>().is_err());
+    assert!("careful".parse::<Exploration>().is_err());
+}
+
+fn pmf_and_q() -> impl Strategy<Value = (Vec<f64>, Vec<f64>)> {
+    (2usize..8).prop_flat_map(|n| {
+        (
+            prop::collection::vec(1e-3..1e3f64, n),
+            prop::collection::vec(prop_oneof![Just(Q0), -1e3..1e3f64], n),
+        )
+    })
+}
+
+proptest! {
+    #[test]
+    fn the_mixed_distribution_stays_on_the_simplex(
+        (counts, q) in pmf_and_q(),
+        visits in 0u64..1_000_000,
+        patience in 1e-3..1e3f64,
+    ) {
+        let total: f64 = counts.iter().sum();
+        let mut theta: Vec<f64> = counts.iter().map(|c| c / total).collect();
+        let guard = Guard { patience: Some(patience), pool: false, lapse: Some(patience) };
+        Exploration::Guarded(guard).mix(&mut theta, &q, Q0, Counts { visits, lapse: visits / 2 });
+        prop_assert!(theta.iter().all(|&p| (0.0..=1.0).contains(&p)));
+        prop_assert!((theta.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn trust_lies_in_the_unit_interval_and_never_rises_with_visits(
+        (counts, q) in pmf_and_q(),
+        visits in 0.0..1e6f64,
+        more in 0.0..1e6f64,
+    ) {
+        let w = trust(&q, counts.iter().copied(), Q0, after(visits));
+        let later = trust(&q, counts.iter().copied(), Q0, after(visits + more));
+        prop_assert!((0.0..=1.0).contains(&w));
+        prop_assert!(later <= w);
+    }
+
+    #[test]
+    fn lowering_the_q_of_the_priors_favourite_never_raises_trust(
+        (counts, q) in pmf_and_q(),
+        drop in 0.0..100.0f64,
+        visits in 0.0..1e4f64,
+    ) {
+        let favourite = (0..counts.len())
+            .max_by(|&a, &b| counts[a].total_cmp(&counts[b]))
+            .unwrap();
+        let mut before = q.clone();
+        if before[favourite] == Q0 {
+            before[favourite] = -1.0;
+        }
+        let others: Vec<f64> = (0..q.len())
+            .filter(|&a| a != favourite && q[a] != Q0)
+            .map(|a| q[a])
+            .collect();
+        let floor = others.iter().copied().fold(f64::INFINITY, f64::min);
+        let ceiling = others.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        // Within the other tried actions' range, so that their spread
+        // stays the scale: past it the spread moves too.
+        prop_assume!(floor.is_finite() && (floor..=ceiling).contains(&before[favourite]));
+        let mut lowered = before.clone();
+        lowered[favourite] = (before[favourite] - drop).max(floor);
+        prop_assume!(lowered[favourite] != Q0);
+        let w = |q: &[f64]| trust(q, counts.iter().copied(), Q0, after(visits));
+        prop_assert!(w(&lowered) <= w(&before) + 1e-9);
+    }
+}
