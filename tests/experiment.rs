@@ -26,11 +26,49 @@ fn quick_with(figure: Figure, threads: usize, exploration: Exploration) -> Figur
 
 #[test]
 fn guarded_exploration_is_deterministic_and_leaves_the_uniform_arm_as_the_papers() {
-    let guarded = quick_with(Figure::Fig2, 1, Exploration::GUARDED);
-    assert_eq!(guarded, quick_with(Figure::Fig2, 2, Exploration::GUARDED));
     let paper = quick(Figure::Fig2, 2);
-    assert_eq!(paper.series("uniform"), guarded.series("uniform"));
-    assert_ne!(paper.series("learned"), guarded.series("learned"));
+    for exploration in [Exploration::GUARDED, Exploration::WATCHFUL] {
+        let guarded = quick_with(Figure::Fig2, 1, exploration);
+        assert_eq!(
+            guarded,
+            quick_with(Figure::Fig2, 2, exploration),
+            "{exploration}"
+        );
+        assert_eq!(
+            paper.series("uniform"),
+            guarded.series("uniform"),
+            "{exploration}"
+        );
+        assert_ne!(
+            paper.series("learned"),
+            guarded.series("learned"),
+            "{exploration}"
+        );
+    }
+}
+
+/// Asserts that method `better` of `with` has a higher early mean (the
+/// first 10% of episodes) than method `worse` of `than`, by more than two
+/// standard errors of the difference, from the runs' own spread (the mean
+/// per-episode standard deviation).
+fn assert_higher_early((with, better): (&FigureData, &str), (than, worse): (&FigureData, &str)) {
+    let early = with.protocol.episodes / 10;
+    let (b, w) = (with.series(better).unwrap(), than.series(worse).unwrap());
+    let spread =
+        |s: &run::Series| s.points[..early].iter().map(|p| p.std).sum::<f64>() / early as f64;
+    let margin = 2.0 * ((spread(b).powi(2) + spread(w).powi(2)) / with.protocol.runs as f64).sqrt();
+    let gain = b.mean_of_first(early) - w.mean_of_first(early);
+    assert!(
+        gain > margin,
+        "{better} - {worse} = {gain:.0}, margin {margin:.0}"
+    );
+}
+
+#[test]
+fn the_lapse_makes_the_incorrect_prior_of_fig2_less_costly_early() {
+    let paper = quick(Figure::Fig2, 2);
+    let watchful = quick_with(Figure::Fig2, 2, Exploration::WATCHFUL);
+    assert_higher_early((&watchful, "incorrect"), (&paper, "incorrect"));
 }
 
 #[test]
@@ -62,20 +100,7 @@ fn the_demonstrations_experiment_learns_with_each_prior_the_same_whatever_the_th
 #[test]
 fn a_learned_prior_beats_uniform_exploration_early_in_fig2() {
     let data = quick(Figure::Fig2, 2);
-    let early = data.protocol.episodes / 10;
-    let uniform = data.series("uniform").unwrap();
-    let learned = data.series("learned").unwrap();
-    // The margin is two standard errors of the difference of the early means,
-    // from the runs' own spread (the mean per-episode standard deviation).
-    let spread =
-        |s: &run::Series| s.points[..early].iter().map(|p| p.std).sum::<f64>() / early as f64;
-    let runs = data.protocol.runs as f64;
-    let margin = 2.0 * ((spread(uniform).powi(2) + spread(learned).powi(2)) / runs).sqrt();
-    let gain = learned.mean_of_first(early) - uniform.mean_of_first(early);
-    assert!(
-        gain > margin,
-        "learned - uniform = {gain:.0}, margin {margin:.0}"
-    );
+    assert_higher_early((&data, "learned"), (&data, "uniform"));
 }
 
 #[test]

@@ -1,0 +1,372 @@
+//! Guarded exploration, beyond the paper: an exploratory step trusts a
+//! state's prior less the more often the learner has acted there, or the
+//! longer it has gone without reaching a terminal state, unless its Q values
+//! confirm the prior, the rest of the mass going to uniform; and, on the
+//! fixed factory, a state key no policy has seen is read by the coarser key
+//! that pools its cell (`run` compiles that). Before the first success Q
+//! values cannot tell a wrong prior from a right one (every step costs
+//! alike), so what bounds a trap is the steps it takes.
+
+use std::fmt;
+use std::str::FromStr;
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use super::{ExplorationDraw, ExplorationPrior, LearnerConfig, LearnerError, QTable, greedy};
+use crate::engine::mdp::StateId;
+
+/// Visits to a state after which an unconfirmed prior keeps half its weight
+/// there (chosen by measurement, docs/results.md).
+pub const DEFAULT_PATIENCE: f64 = 20.0;
+
+/// Steps without reaching a terminal state after which an unconfirmed prior
+/// keeps half its weight (chosen by measurement, docs/results.md).
+pub const DEFAULT_LAPSE: f64 = 3000.0;
+
+/// Agreement below this is rounding in theta, not evidence.
+const ROUNDING: f64 = 1e-9;
+
+/// How an exploratory step uses the prior.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum Exploration {
+    /// epsilon-QSAP: a ~ theta (the paper's Algorithm 1).
+    #[default]
+    Paper,
+    Guarded(Guard),
+}
+
+/// The parts of guarded exploration; each can be switched off for the ablation.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Guard {
+    /// Visits to a state after which an unconfirmed prior keeps half its
+    /// weight there; None never distrusts it.
+    pub patience: Option<f64>,
+    /// Read a key no policy has seen by the coarser key pooling its states,
+    /// where the domain has one (the fixed factory's state key).
+    pub pool: bool,
+    /// Steps since the learner last reached a terminal state after which an
+    /// unconfirmed prior keeps half its weight; None never counts them.
+    /// Absent from records made before it.
+    #[serde(default)]
+    pub lapse: Option<f64>,
+}
+
+/// What the trust of a state's prior is counted from.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Counts {
+    /// Actions chosen at the state before this one.
+    pub visits: u64,
+    /// Actions chosen since the learner last reached a terminal state.
+    pub lapse: u64,
+}
+
+impl Exploration {
+    /// Trust alone.
+    pub const TRUST: Exploration = Exploration::Guarded(Guard {
+        patience: Some(DEFAULT_PATIENCE),
+        pool: false,
+        lapse: None,
+    });
+    /// Pooling alone.
+    pub const POOLED: Exploration = Exploration::Guarded(Guard {
+        patience: None,
+        pool: true,
+        lapse: None,
+    });
+    /// Trust and pooling.
+    pub const GUARDED: Exploration = Exploration::Guarded(Guard {
+        patience: Some(DEFAULT_PATIENCE),
+        pool: true,
+        lapse: None,
+    });
+    /// Trust counted by the steps since the last success, alone.
+    pub const LAPSE: Exploration = Exploration::Guarded(Guard {
+        patience: None,
+        pool: false,
+        lapse: Some(DEFAULT_LAPSE),
+    });
+    /// Pooling and trust counted by the steps since the last success.
+    pub const WATCHFUL: Exploration = Exploration::Guarded(Guard {
+        patience: None,
+        pool: true,
+        lapse: Some(DEFAULT_LAPSE),
+    });
+
+    /// Whether unseen state keys are read by their pooled key.
+    pub fn pools(&self) -> bool {
+        matches!(self, Exploration::Guarded(Guard { pool: true, .. }))
+    }
+
+    /// Whether the learner must count its visits to each state.
+    pub fn counts_visits(&self) -> bool {
+        matches!(
+            self,
+            Exploration::Guarded(Guard {
+                patience: Some(_),
+                ..
+            })
+        )
+    }
+
+    pub fn validate(&self) -> Result<(), LearnerError> {
+        let Exploration::Guarded(Guard {
+            patience, lapse, ..
+        }) = *self
+        else {
+            return Ok(());
+        };
+        for p in [patience, lapse].into_iter().flatten() {
+            if !(p.is_finite() && p > 0.0) {
+                return Err(LearnerError::InvalidPatience(p));
+            }
+        }
+        Ok(())
+    }
+
+    /// Mixes theta (a pmf over the actions) in place with uniform by the
+    /// trust left to the prior at a state with Q values `q`; the paper
+    /// leaves it as it is.
+    pub fn mix(&self, theta: &mut [f64], q: &[f64], initial_q: f64, counts: Counts) {
+        let Exploration::Guarded(guard) = *self else {
+            return;
+        };
+        if !guard.distrusts() {
+            return;
+        }
+        let w = guard.weight(q, || theta.iter().copied(), initial_q, counts);
+        let share = (1.0 - w) / theta.len() as f64;
+        for t in theta.iter_mut() {
+            *t = w * *t + share;
+        }
+    }
+}
+
+/// Whether theta is uniform up to rounding: nothing to distrust.
+fn flat(theta: impl IntoIterator<Item = f64>) -> bool {
+    let (least, most) = theta
+        .into_iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, m), t| {
+            (l.min(t), m.max(t))
+        });
+    most - least <= ROUNDING
+}
+
+/// The weight the prior keeps at a state (the rest goes to uniform): the
+/// larger of how far the state's Q values confirm it and `decay`, what the
+/// counts leave it ([`Guard::decay`]). Confirmation compares, over the
+/// actions tried (whose Q left `initial_q`: an untried action's optimistic
+/// value is no evidence), the prior's expectation of their Q with their plain
+/// mean: 1 once it lies half their spread above, 0 at or below it. A flat
+/// prior has nothing to distrust and keeps weight 1.
+pub fn trust(q: &[f64], theta: impl IntoIterator<Item = f64>, initial_q: f64, decay: f64) -> f64 {
+    let (mut tried, mut sum, mut mass, mut weighted) = (0usize, 0.0, 0.0, 0.0);
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let (mut least, mut most) = (f64::INFINITY, f64::NEG_INFINITY);
+    for (&v, t) in q.iter().zip(theta) {
+        least = least.min(t);
+        most = most.max(t);
+        if v != initial_q {
+            tried += 1;
+            sum += v;
+            mass += t;
+            weighted += t * v;
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+    }
+    if most - least <= ROUNDING {
+        return 1.0;
+    }
+    if tried < 2 || hi <= lo || mass <= 0.0 {
+        return decay;
+    }
+    let agreement = (weighted / mass - sum / tried as f64) / (hi - lo);
+    (2.0 * agreement).clamp(0.0, 1.0).max(decay)
+}
+
+impl Guard {
+    /// Whether any count lowers the prior's weight.
+    fn distrusts(&self) -> bool {
+        self.patience.is_some() || self.lapse.is_some()
+    }
+
+    /// The weight the prior keeps at a state: its [`trust`] there, the
+    /// patience P leaving an unconfirmed prior `P / (P + visits)`, times
+    /// `L / (L + lapse)` for the lapse L. The lapse is not local: Q values
+    /// that favour the prior's actions over walls at every state do not
+    /// show that it leads to the goal, so they cannot override it.
+    pub fn weight<T: IntoIterator<Item = f64>>(
+        &self,
+        q: &[f64],
+        theta: impl Fn() -> T,
+        initial_q: f64,
+        counts: Counts,
+    ) -> f64 {
+        if flat(theta()) {
+            return 1.0;
+        }
+        let decay = |scale: Option<f64>, n: u64| scale.map_or(1.0, |s| s / (s + n as f64));
+        let local = match self.patience {
+            Some(_) => trust(q, theta(), initial_q, decay(self.patience, counts.visits)),
+            None => 1.0,
+        };
+        local * decay(self.lapse, counts.lapse)
+    }
+
+    /// Line 5 of Algorithm 1 with the exploratory draw guarded; `visits`
+    /// counts the actions chosen at each state, `lapse` those since the last
+    /// terminal state (the caller resets it there).
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn select_action<R: Rng>(
+        &self,
+        q: &QTable,
+        prior: &ExplorationPrior,
+        state: StateId,
+        epsilon: f64,
+        config: &LearnerConfig,
+        visits: &mut [u32],
+        lapse: &mut u64,
+        rng: &mut R,
+    ) -> usize {
+        let row = q.row(state);
+        let seen = visits.get_mut(state as usize).map_or(0, |v| {
+            *v = v.saturating_add(1);
+            *v - 1
+        });
+        let counts = Counts {
+            visits: u64::from(seen),
+            lapse: *lapse,
+        };
+        *lapse += 1;
+        if rng.random::<f64>() < epsilon {
+            return self.explore(row, prior, state, config, counts, rng);
+        }
+        greedy(row, prior, state, config.tie_break, rng)
+    }
+
+    /// a ~ w theta + (1 - w) uniform. The mean draw spends one number, as
+    /// the paper's does, so that at full trust it takes the same action.
+    #[inline]
+    fn explore<R: Rng>(
+        &self,
+        row: &[f64],
+        prior: &ExplorationPrior,
+        state: StateId,
+        config: &LearnerConfig,
+        counts: Counts,
+        rng: &mut R,
+    ) -> usize {
+        let w = if self.distrusts() {
+            self.weight(row, || prior.thetas(state), config.initial_q, counts)
+        } else {
+            1.0
+        };
+        let n = prior.n_actions();
+        let uniform = |u: f64| ((u * n as f64) as usize).min(n - 1);
+        match config.draw {
+            ExplorationDraw::Mean => {
+                let u: f64 = rng.random();
+                if u < w {
+                    prior.action_at(state, u / w)
+                } else {
+                    uniform((u - w) / (1.0 - w))
+                }
+            }
+            ExplorationDraw::Dirichlet => {
+                if w >= 1.0 || rng.random::<f64>() < w {
+                    prior.sample_through_dirichlet(state, rng)
+                } else {
+                    uniform(rng.random())
+                }
+            }
+        }
+    }
+}
+
+impl fmt::Display for Exploration {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let Exploration::Guarded(Guard {
+            patience,
+            pool,
+            lapse,
+        }) = *self
+        else {
+            return f.write_str("paper");
+        };
+        let scale = |p: f64, default: f64| {
+            if p == default {
+                String::new()
+            } else {
+                format!(":{p}")
+            }
+        };
+        // The two recommended combinations print by their own names.
+        match (patience, pool, lapse) {
+            (Some(p), true, None) => return write!(f, "guarded{}", scale(p, DEFAULT_PATIENCE)),
+            (None, true, Some(l)) => return write!(f, "watchful{}", scale(l, DEFAULT_LAPSE)),
+            _ => {}
+        }
+        let parts: Vec<String> = [
+            pool.then(|| "pooled".to_string()),
+            patience.map(|p| format!("trust{}", scale(p, DEFAULT_PATIENCE))),
+            lapse.map(|l| format!("lapse{}", scale(l, DEFAULT_LAPSE))),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        f.write_str(&parts.join("+"))
+    }
+}
+
+impl FromStr for Exploration {
+    type Err = String;
+
+    /// `paper`, or parts joined by `+`: `pooled`, `trust[:PATIENCE]`,
+    /// `lapse[:STEPS]`; `guarded[:PATIENCE]` is `pooled+trust[:PATIENCE]`,
+    /// `watchful[:STEPS]` is `pooled+lapse[:STEPS]`.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "paper" {
+            return Ok(Exploration::Paper);
+        }
+        let usage = || {
+            format!(
+                "{s:?} is not an exploration: use paper, or pooled, trust[:PATIENCE], lapse[:STEPS], \
+                 guarded[:PATIENCE] or watchful[:STEPS] joined by +"
+            )
+        };
+        let mut guard = Guard {
+            patience: None,
+            pool: false,
+            lapse: None,
+        };
+        for part in s.split('+') {
+            let (name, value) = match part.split_once(':') {
+                Some((name, value)) => {
+                    let value: f64 = value
+                        .parse()
+                        .map_err(|e| format!("{name} {value:?}: {e}"))?;
+                    (name, Some(value))
+                }
+                None => (part, None),
+            };
+            let patience = || Some(value.unwrap_or(DEFAULT_PATIENCE));
+            let lapse = || Some(value.unwrap_or(DEFAULT_LAPSE));
+            match (name, value) {
+                ("pooled", None) => guard.pool = true,
+                ("trust", _) => guard.patience = patience(),
+                ("lapse", _) => guard.lapse = lapse(),
+                ("guarded", _) => (guard.pool, guard.patience) = (true, patience()),
+                ("watchful", _) => (guard.pool, guard.lapse) = (true, lapse()),
+                _ => return Err(usage()),
+            }
+        }
+        let exploration = Exploration::Guarded(guard);
+        exploration.validate().map_err(|e| e.to_string())?;
+        Ok(exploration)
+    }
+}
+
+#[cfg(test)]
+mod tests;
