@@ -105,7 +105,8 @@ class DataLoss(ActionPriorsError):
 
 
 class Unavailable(ActionPriorsError):
-    """UNAVAILABLE: the server cannot be reached."""
+    """UNAVAILABLE: the server, or its database, cannot be reached or take
+    the call now; retrying later is safe (a retried policy counts once)."""
 
 
 class Unauthenticated(ActionPriorsError):
