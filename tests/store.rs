@@ -956,6 +956,36 @@ fn postgres_replicas_read_each_others_writes_and_count_a_concurrent_retry_once()
     }
 }
 
+/// A replica's writer reuses the evidence its last write left in its cache
+/// only while no other replica has written since.
+#[test]
+fn postgres_a_replica_counts_on_top_of_what_another_wrote_since_its_own_last_write() {
+    let Some((database, a, b)) = replicas() else {
+        return;
+    };
+    a.create_domain(spec("d", 2, 1.0)).unwrap();
+    let sent = [("a1", 0), ("b1", 1), ("a2", 1), ("a3", 0)];
+    let policies: Vec<_> = sent
+        .iter()
+        .map(|&(_, action)| (0.5, entries(&[(&[1], &[action]), (&[2], &[0])])))
+        .collect();
+    for (&(id, _), (weight, es)) in sent.iter().zip(&policies) {
+        let replica = if id.starts_with('a') { &a } else { &b };
+        replica.submit_policy(policy("d", id, *weight, es)).unwrap();
+    }
+    let expected = expected_table(2, 1.0, &policies);
+    let uncached = PgStore::connect_with_cache(&database.url, 0).unwrap();
+    for store in [&a, &b, &uncached] {
+        assert_eq!(store.snapshot(&name("d")).unwrap().1, expected);
+        for key in [1, 2] {
+            assert_eq!(
+                counts_at(store, "d", &[key]),
+                counts_at(&uncached, "d", &[key])
+            );
+        }
+    }
+}
+
 #[test]
 fn postgres_cached_reads_follow_what_another_replica_writes_retracts_and_recreates() {
     let Some((_database, a, b)) = replicas() else {

@@ -358,11 +358,8 @@ impl PriorStore for PgStore {
         let domain = prepared.domain().clone();
         if self.submits.push(prepared, reply) {
             let runtime = self.runtime.as_ref().expect("present until dropped");
-            runtime.spawn(submits::lead(
-                self.pool.clone(),
-                self.submits.clone(),
-                domain,
-            ));
+            let (pool, cache) = (self.pool.clone(), self.cache.clone());
+            runtime.spawn(submits::lead(pool, cache, self.submits.clone(), domain));
         }
         outcome.recv().map_err(|_| abandoned())?
     }

@@ -15,6 +15,7 @@ use std::sync::{Arc, Mutex, mpsc};
 
 use sqlx::{PgPool, Postgres, Row, Transaction};
 
+use super::cache::{At, PriorCache};
 use super::rows::*;
 use super::{StoreError, check_evidence};
 use crate::service::model::{DomainName, PolicySubmission, SubmitOutcome};
@@ -115,14 +116,19 @@ impl SubmitQueues {
 }
 
 /// Counts a domain's waiting policies, batch after batch, until none waits.
-pub(super) async fn lead(pool: PgPool, queues: Arc<SubmitQueues>, domain: DomainName) {
+pub(super) async fn lead(
+    pool: PgPool,
+    cache: Arc<PriorCache>,
+    queues: Arc<SubmitQueues>,
+    domain: DomainName,
+) {
     let _abdication = Abdication {
         queues: &queues,
         domain: &domain,
     };
     while let Some(batch) = queues.next_batch(&domain) {
         let (batch, replies): (Vec<_>, Vec<_>) = batch.into_iter().unzip();
-        match count_batch(&pool, &domain, batch).await {
+        match count_batch(&pool, &cache, &domain, batch).await {
             Ok(outcomes) => {
                 for (reply, outcome) in replies.into_iter().zip(outcomes) {
                     let _ = reply.send(outcome);
@@ -160,6 +166,7 @@ impl Drop for Abdication<'_> {
 /// order; an error when the transaction failed, and then nothing was counted.
 async fn count_batch(
     pool: &PgPool,
+    cache: &PriorCache,
     domain: &DomainName,
     batch: Vec<Prepared>,
 ) -> Result<Vec<Result<SubmitOutcome, StoreError>>, StoreError> {
@@ -180,7 +187,8 @@ async fn count_batch(
         .iter()
         .flatten()
         .filter(|prepared| !known.contains_key(&prepared.policy.policy_id));
-    let mut evidence = Evidence::read(&mut tx, domain_id, fresh, n_actions).await?;
+    let at = (domain_id, record.version);
+    let mut evidence = Evidence::read(&mut tx, cache, domain, at, fresh, n_actions).await?;
 
     let mut outcomes = Vec::with_capacity(batch.len());
     let mut counted = Vec::new();
@@ -208,8 +216,8 @@ async fn count_batch(
     let (updated, inserted) = evidence.written();
     record.key_count += inserted.keys.len() as u64;
     for (how, written) in [
-        (EvidenceWrite::Update, updated),
-        (EvidenceWrite::Insert, inserted),
+        (EvidenceWrite::Update, &updated),
+        (EvidenceWrite::Insert, &inserted),
     ] {
         write_evidence(
             &mut tx,
@@ -223,6 +231,24 @@ async fn count_batch(
     }
     update_domain(&mut tx, domain_id, &record).await?;
     tx.commit().await?;
+    // What the keys hold at the new version: the next batch, or a read,
+    // need not fetch them while no other writer moves the version.
+    let written: Vec<_> = [updated, inserted]
+        .iter()
+        .flat_map(|written| {
+            let counts = written.counts.chunks_exact(n_actions);
+            written
+                .keys
+                .iter()
+                .cloned()
+                .zip(counts.map(|c| Some(c.into())))
+        })
+        .collect();
+    cache.store(
+        domain.as_str(),
+        (domain_id, record.version),
+        written.into_iter(),
+    );
     Ok(outcomes)
 }
 
@@ -317,10 +343,14 @@ struct Evidence {
 }
 
 impl Evidence {
-    /// Reads the stored evidence at every key of `policies`.
+    /// Reads the stored evidence at every key of `policies`, from the cache
+    /// where it holds the domain at `at` (the version under the lock), else
+    /// from the database.
     async fn read(
         tx: &mut Transaction<'static, Postgres>,
-        domain_id: i64,
+        cache: &PriorCache,
+        domain: &DomainName,
+        at: At,
         policies: impl Iterator<Item = &Prepared>,
         n_actions: usize,
     ) -> Result<Evidence, StoreError> {
@@ -344,10 +374,25 @@ impl Evidence {
             staged: Vec::new(),
             staged_counts: Vec::new(),
         };
+        let (held, cached) = cache.lookup(domain.as_str(), &keys);
+        let mut missing = Vec::new();
+        for ((slot, key), cached) in keys.into_iter().enumerate().zip(cached) {
+            match cached.filter(|_| held == Some(at)) {
+                Some(None) => {}
+                Some(Some(counts)) if counts.len() == n_actions => {
+                    evidence.counts[slot * n_actions..][..n_actions].copy_from_slice(&counts);
+                    evidence.stored[slot] = true;
+                }
+                _ => missing.push(key),
+            }
+        }
+        if missing.is_empty() {
+            return Ok(evidence);
+        }
         let rows =
             sqlx::query("SELECT key, counts FROM evidence WHERE domain_id = $1 AND key = ANY($2)")
-                .bind(domain_id)
-                .bind(&keys)
+                .bind(at.0)
+                .bind(&missing)
                 .fetch_all(&mut **tx)
                 .await?;
         for row in &rows {
