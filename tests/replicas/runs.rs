@@ -109,25 +109,34 @@ async fn a_replica_killed_while_running_a_run_leaves_the_other_to_report_it_inte
     let Some(mut cluster) = Cluster::start(2, &ARGS).await else {
         return;
     };
-    // The other replica's one place is taken, so the victim runs its own.
-    let survivor = start(&cluster[1]).await;
-    let victim = start(&cluster[0]).await;
-    assert_eq!(victim.state(), RunState::Running);
-    watch_until(&cluster[1], &victim.id, |e| e.episode >= 1).await;
+    // Each replica has one place, so each runs one of the two, whichever
+    // claims first.
+    let started = [start(&cluster[1]).await, start(&cluster[0]).await];
+    for run in &started {
+        let running = watch_until(&cluster[1], &run.id, |e| e.episode >= 1);
+        timeout(BOUND, running).await.unwrap();
+    }
 
     cluster[0].kill();
 
-    // Within the lease and a round or two of the kill.
+    // The killed replica's run ends first, within the lease and a round or
+    // two of the kill.
     let within = Duration::from_secs(LEASE_SECS + 2);
-    let last = timeout(within, watch_until(&cluster[1], &victim.id, ended))
+    let first_end = async {
+        tokio::select! {
+            last = watch_until(&cluster[1], &started[0].id, ended) => (0, last),
+            last = watch_until(&cluster[1], &started[1].id, ended) => (1, last),
+        }
+    };
+    let (victim, last) = timeout(within, first_end)
         .await
-        .expect("the run is reported ended within the lease");
+        .expect("a run is reported ended within the lease");
     assert_eq!(last.state(), RunState::Interrupted);
-    let interrupted = get(&cluster[1], &victim.id).await;
+    let interrupted = get(&cluster[1], &started[victim].id).await;
     assert_eq!(interrupted.state(), RunState::Interrupted);
     assert!(!interrupted.tasks[0].points.is_empty());
     assert_eq!(
-        get(&cluster[1], &survivor.id).await.state(),
+        get(&cluster[1], &started[1 - victim].id).await.state(),
         RunState::Running
     );
 }
