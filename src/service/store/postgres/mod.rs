@@ -9,9 +9,10 @@
 //! Concurrency: every writer of a domain first locks the domain's row
 //! (`SELECT ... FOR UPDATE`), which serialises writers across replicas
 //! (within a replica, concurrent submissions share one transaction:
-//! `submits.rs`), and reads the policy index only then, in a new statement that sees what the
-//! previous holder committed: a retry arriving at two replicas at once
-//! counts once (the unique index on the policy id is the backstop). Readers
+//! `submits.rs`), and reads the policy index only then, in a new statement
+//! that sees what the previous holder committed: a retry arriving at two
+//! replicas at once counts once (the unique index on the policy id is the
+//! backstop). Readers
 //! use one statement, or one REPEATABLE READ transaction, so they see one
 //! domain version. Durability: every call returns after its transaction has
 //! committed.

@@ -233,17 +233,11 @@ async fn count_batch(
     tx.commit().await?;
     // What the keys hold at the new version: the next batch, or a read,
     // need not fetch them while no other writer moves the version.
-    let written: Vec<_> = [updated, inserted]
-        .iter()
-        .flat_map(|written| {
-            let counts = written.counts.chunks_exact(n_actions);
-            written
-                .keys
-                .iter()
-                .cloned()
-                .zip(counts.map(|c| Some(c.into())))
-        })
-        .collect();
+    let mut written = Vec::with_capacity(updated.keys.len() + inserted.keys.len());
+    for Written { keys, counts } in [updated, inserted] {
+        let counts = counts.chunks_exact(n_actions).map(|c| Some(c.into()));
+        written.extend(keys.into_iter().zip(counts));
+    }
     cache.store(
         domain.as_str(),
         (domain_id, record.version),
@@ -283,7 +277,9 @@ async fn insert_policies(
     counted: Vec<(PolicyRecord, Vec<u8>)>,
 ) -> Result<(), StoreError> {
     let (policies, contributions): (Vec<_>, Vec<_>) = counted.into_iter().unzip();
-    let column = |value: fn(&PolicyRecord) -> i64| policies.iter().map(value).collect::<Vec<_>>();
+    fn column<'a, T>(policies: &'a [PolicyRecord], value: fn(&'a PolicyRecord) -> T) -> Vec<T> {
+        policies.iter().map(value).collect()
+    }
     sqlx::query(
         "INSERT INTO policies (domain_id, seq, policy_id, weight, label, fingerprint, \
          entry_count, submitted_at_ms, retracted, contributions) \
@@ -295,33 +291,13 @@ async fn insert_policies(
          contributions)",
     )
     .bind(domain_id)
-    .bind(column(|policy| signed(policy.seq)))
-    .bind(
-        policies
-            .iter()
-            .map(|policy| policy.policy_id.as_str())
-            .collect::<Vec<_>>(),
-    )
-    .bind(
-        policies
-            .iter()
-            .map(|policy| policy.weight)
-            .collect::<Vec<_>>(),
-    )
-    .bind(
-        policies
-            .iter()
-            .map(|policy| policy.label.as_str())
-            .collect::<Vec<_>>(),
-    )
-    .bind(
-        policies
-            .iter()
-            .map(|policy| &policy.fingerprint[..])
-            .collect::<Vec<_>>(),
-    )
-    .bind(column(|policy| signed(policy.entry_count)))
-    .bind(column(|policy| signed(policy.submitted_at_ms)))
+    .bind(column(&policies, |policy| signed(policy.seq)))
+    .bind(column(&policies, |policy| policy.policy_id.as_str()))
+    .bind(column(&policies, |policy| policy.weight))
+    .bind(column(&policies, |policy| policy.label.as_str()))
+    .bind(column(&policies, |policy| &policy.fingerprint[..]))
+    .bind(column(&policies, |policy| signed(policy.entry_count)))
+    .bind(column(&policies, |policy| signed(policy.submitted_at_ms)))
     .bind(contributions)
     .execute(&mut **tx)
     .await?;
@@ -332,7 +308,9 @@ async fn insert_policies(
 /// counted policy leaves it.
 struct Evidence {
     n_actions: usize,
+    /// Each key's slot, and the keys by slot.
     slots: HashMap<Vec<u8>, usize, FoldHasher>,
+    keys: Vec<Vec<u8>>,
     /// `n_actions` counts per slot.
     counts: Vec<f64>,
     stored: Vec<bool>,
@@ -371,24 +349,26 @@ impl Evidence {
             stored: vec![false; keys.len()],
             written: vec![false; keys.len()],
             slots,
+            keys,
             staged: Vec::new(),
             staged_counts: Vec::new(),
         };
-        let (held, cached) = cache.lookup(domain.as_str(), &keys);
+        let (held, cached) = cache.lookup(domain.as_str(), &evidence.keys);
         let mut missing = Vec::new();
-        for ((slot, key), cached) in keys.into_iter().enumerate().zip(cached) {
+        for (slot, cached) in cached.into_iter().enumerate() {
             match cached.filter(|_| held == Some(at)) {
                 Some(None) => {}
-                Some(Some(counts)) if counts.len() == n_actions => {
-                    evidence.counts[slot * n_actions..][..n_actions].copy_from_slice(&counts);
-                    evidence.stored[slot] = true;
-                }
-                _ => missing.push(key),
+                Some(Some(counts)) if counts.len() == n_actions => evidence.hold(slot, &counts),
+                _ => missing.push(slot),
             }
         }
         if missing.is_empty() {
             return Ok(evidence);
         }
+        let missing: Vec<&[u8]> = missing
+            .iter()
+            .map(|&slot| &evidence.keys[slot][..])
+            .collect();
         let rows =
             sqlx::query("SELECT key, counts FROM evidence WHERE domain_id = $1 AND key = ANY($2)")
                 .bind(at.0)
@@ -402,10 +382,16 @@ impl Evidence {
                 return Err(corrupt("evidence", format!("{} counts", counts.len())));
             }
             let slot = evidence.slot(&key)?;
-            evidence.counts[slot * n_actions..][..n_actions].copy_from_slice(&counts);
-            evidence.stored[slot] = true;
+            evidence.hold(slot, &counts);
         }
         Ok(evidence)
+    }
+
+    /// The evidence stored at a slot's key.
+    fn hold(&mut self, slot: usize, counts: &[f64]) {
+        let n = self.n_actions;
+        self.counts[slot * n..][..n].copy_from_slice(counts);
+        self.stored[slot] = true;
     }
 
     fn slot(&self, key: &[u8]) -> Result<usize, StoreError> {
@@ -445,15 +431,11 @@ impl Evidence {
     /// The keys written that held evidence already, and the new ones.
     fn written(self) -> (Written, Written) {
         let n = self.n_actions;
-        let mut slots: Vec<(usize, Vec<u8>)> = self
-            .slots
-            .into_iter()
-            .filter(|&(_, slot)| self.written[slot])
-            .map(|(key, slot)| (slot, key))
-            .collect();
-        slots.sort_unstable_by_key(|&(slot, _)| slot);
         let (mut updated, mut inserted) = (Written::default(), Written::default());
-        for (slot, key) in slots {
+        for (slot, key) in self.keys.into_iter().enumerate() {
+            if !self.written[slot] {
+                continue;
+            }
             let written = match self.stored[slot] {
                 true => &mut updated,
                 false => &mut inserted,
