@@ -1,25 +1,31 @@
 //! Sessions on loopback, lock-step (each reply awaited before the next
 //! request): one environment per message (`SessionStep`) next to 64 per
 //! message (`SessionSteps`), measured in the same run against the release
-//! server binary in its own process; then the server's CPU time per
-//! environment step of the 64-environment stream (Linux: /proc/<pid>/stat).
+//! server binary in its own process; beside them a bare tonic echo of the
+//! 64-environment messages, which learns nothing (the floor of a lock-step
+//! round trip on this machine); then the server's CPU time per environment
+//! step of the 64-environment stream (Linux: /proc/<pid>/stat).
 
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
+use std::pin::Pin;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use action_priors::service::grpc::proto::session_request::Kind;
 use action_priors::service::grpc::proto::session_response::Kind as Reply;
 use action_priors::service::grpc::proto::sessions_client::SessionsClient;
+use action_priors::service::grpc::proto::sessions_server::{Sessions, SessionsServer};
 use action_priors::service::grpc::proto::{
-    Key, SessionOpen, SessionRequest, SessionResponse, SessionStep, SessionSteps,
+    Key, SessionActions, SessionOpen, SessionOpened, SessionRequest, SessionResponse, SessionStep,
+    SessionSteps,
 };
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use futures_util::StreamExt;
 use tokio::runtime::Runtime;
 use tokio::sync::mpsc;
-use tokio_stream::wrappers::ReceiverStream;
-use tonic::Streaming;
+use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
+use tonic::{Request, Response, Status, Streaming};
 
 #[allow(dead_code)]
 #[path = "support/priors.rs"]
@@ -82,6 +88,55 @@ impl Drop for Server {
         let _ = self.process.kill();
         let _ = self.process.wait();
     }
+}
+
+/// Answers each request of a `Learn` stream at once with a reply of the
+/// session's shape (an action per environment), learning nothing.
+struct Echo;
+
+type EchoStream = Pin<Box<dyn futures_util::Stream<Item = Result<SessionResponse, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl Sessions for Echo {
+    type LearnStream = EchoStream;
+
+    async fn learn(
+        &self,
+        request: Request<Streaming<SessionRequest>>,
+    ) -> Result<Response<EchoStream>, Status> {
+        let replies = request.into_inner().map(|request| {
+            let kind = match request?.kind {
+                Some(Kind::Steps(steps)) => Reply::Actions(SessionActions {
+                    actions: vec![0; steps.rewards.len() / 8],
+                    ..Default::default()
+                }),
+                _ => Reply::Opened(SessionOpened::default()),
+            };
+            Ok(SessionResponse { kind: Some(kind) })
+        });
+        Ok(Response::new(Box::pin(replies)))
+    }
+}
+
+/// The echo served on a free loopback port by a runtime of its own, with as
+/// many workers as the server binary's.
+fn start_echo() -> SocketAddr {
+    let (sender, receiver) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let runtime = tokio::runtime::Runtime::new().unwrap();
+        runtime.block_on(async {
+            let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+            sender.send(listener.local_addr().unwrap()).unwrap();
+            let incoming = TcpListenerStream::new(listener)
+                .map(|stream| stream.inspect(|s| s.set_nodelay(true).unwrap()));
+            tonic::transport::Server::builder()
+                .add_service(SessionsServer::new(Echo))
+                .serve_with_incoming(incoming)
+                .await
+                .unwrap();
+        });
+    });
+    receiver.recv().unwrap()
 }
 
 /// An open session stepped lock-step, with each environment's position.
@@ -197,6 +252,7 @@ fn sessions(c: &mut Criterion) {
     rt.block_on(async { create_domain(channel(server.address).await).await });
     let mut single = rt.block_on(Stream::open(server.address, 1));
     let mut vector = rt.block_on(Stream::open(server.address, ENVIRONMENTS as u32));
+    let mut echo = rt.block_on(Stream::open(start_echo(), ENVIRONMENTS as u32));
 
     let mut group = c.benchmark_group("session_lock_step");
     group.throughput(Throughput::Elements(1));
@@ -206,6 +262,9 @@ fn sessions(c: &mut Criterion) {
     group.throughput(Throughput::Elements(ENVIRONMENTS as u64));
     group.bench_function("64_environments_per_message", |b| {
         b.iter_custom(|iters| time(&rt, &mut vector, iters, true))
+    });
+    group.bench_function("64_environments_per_message_bare_echo", |b| {
+        b.iter_custom(|iters| time(&rt, &mut echo, iters, true))
     });
     group.finish();
 
