@@ -68,8 +68,9 @@ pub struct ExperimentArgs {
     #[arg(long, default_value = "mean", value_parser = parse_draw)]
     pub draw: ExplorationDraw,
     /// How exploratory steps use the prior: paper (epsilon-QSAP), or beyond
-    /// the paper parts joined by +: pooled, trust[:PATIENCE], lapse[:STEPS];
-    /// guarded[:PATIENCE] is pooled+trust, watchful[:STEPS] pooled+lapse.
+    /// the paper parts joined by +: pooled, trust[:PATIENCE], lapse[:STEPS],
+    /// fade[:STEPS]; guarded[:PATIENCE] is pooled+trust, watchful[:STEPS]
+    /// pooled+lapse, wary[:STEPS] pooled+fade.
     #[arg(long, default_value = "paper")]
     pub exploration: Exploration,
 }

@@ -73,7 +73,7 @@ pub struct StartArgs {
     /// Steps after which an episode is cut [default: 100000].
     #[arg(long)]
     pub step_cap: Option<u64>,
-    /// paper (epsilon-QSAP), or beyond the paper trust, pooled, guarded, lapse or watchful.
+    /// paper (epsilon-QSAP), or beyond the paper trust, pooled, guarded, lapse, watchful, fade or wary.
     #[arg(long, default_value = "paper", value_parser = parse_exploration)]
     pub exploration: proto::Exploration,
     #[arg(long, default_value_t = 0)]
@@ -122,7 +122,9 @@ fn parse_environment(s: &str) -> Result<proto::Environment, String> {
 fn parse_exploration(s: &str) -> Result<proto::Exploration, String> {
     proto::Exploration::from_str_name(&format!("EXPLORATION_{}", s.to_uppercase()))
         .filter(|e| *e != proto::Exploration::Unspecified)
-        .ok_or_else(|| format!("{s:?} is not paper, trust, pooled or guarded"))
+        .ok_or_else(|| {
+            format!("{s:?} is not paper, trust, pooled, guarded, lapse, watchful, fade or wary")
+        })
 }
 
 fn parse_prior(s: &str) -> Result<proto::PriorChoice, String> {

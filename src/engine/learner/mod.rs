@@ -10,7 +10,7 @@ mod online;
 mod schedule;
 
 pub use exploration::ExplorationPrior;
-pub use guard::{Counts, DEFAULT_LAPSE, DEFAULT_PATIENCE, Exploration, Guard, trust};
+pub use guard::{Counts, DEFAULT_LAPSE, DEFAULT_PATIENCE, Decay, Exploration, Guard, trust};
 pub use online::{CommitRule, Decision, Observation, OnlineConfig, OnlineError, OnlineQsap};
 pub use schedule::Schedule;
 

@@ -384,7 +384,8 @@ impl OnlineQsap {
             .map(|a| row[a])
             .fold(f64::NEG_INFINITY, f64::max);
         let is_greedy = |a: usize| is_allowed(a) && row[a] == max;
-        let weight = |a: usize, theta: &[f64]| match self.config.tie_break {
+        let tie_break = self.config.exploration.tie_break(self.config.tie_break);
+        let weight = |a: usize, theta: &[f64]| match tie_break {
             TieBreak::Uniform => 1.0,
             TieBreak::Prior => theta[a],
         };

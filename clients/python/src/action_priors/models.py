@@ -384,6 +384,10 @@ class ExplorationStrategy(enum.IntEnum):
     """The prior mixed with uniform as the steps since the last terminal state grow."""
     WATCHFUL = learning_pb2.EXPLORATION_WATCHFUL
     """LAPSE and POOLED together."""
+    FADE = learning_pb2.EXPLORATION_FADE
+    """LAPSE faded exponentially: the prior's weight exp(-steps / 3,000) since the last terminal state."""
+    WARY = learning_pb2.EXPLORATION_WARY
+    """FADE and POOLED together, and greedy ties drawn by the prior (TieBreak.PRIOR)."""
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,12 @@
 //! fixed factory, a state key no policy has seen is read by the coarser key
 //! that pools its cell (`run` compiles that). Before the first success Q
 //! values cannot tell a wrong prior from a right one (every step costs
-//! alike), so what bounds a trap is the steps it takes.
+//! alike), so what bounds a trap is the steps it takes. The lapse lowers
+//! the weight hyperbolically or, faded, exponentially: a wrong prior that
+//! keeps a few percent of its weight still drifts the walk towards its trap.
+//! Greedy steps may also break their ties by the prior: with optimistic
+//! initial Q values a tried action falls below its untried siblings, so a
+//! wrong prior there only orders the first tries.
 
 use std::fmt;
 use std::str::FromStr;
@@ -13,7 +18,9 @@ use std::str::FromStr;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use super::{ExplorationDraw, ExplorationPrior, LearnerConfig, LearnerError, QTable, greedy};
+use super::{
+    ExplorationDraw, ExplorationPrior, LearnerConfig, LearnerError, QTable, TieBreak, greedy,
+};
 use crate::engine::mdp::StateId;
 
 /// Visits to a state after which an unconfirmed prior keeps half its weight
@@ -50,6 +57,33 @@ pub struct Guard {
     /// Absent from records made before it.
     #[serde(default)]
     pub lapse: Option<f64>,
+    /// How the lapse lowers the weight; absent from records made before it.
+    #[serde(default)]
+    pub decay: Decay,
+    /// Greedy ties drawn in proportion to the prior, whatever the learner's
+    /// own tie-break; absent from records made before it.
+    #[serde(default)]
+    pub ties: bool,
+}
+
+/// How the lapse L lowers the prior's weight after m steps without a success.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Decay {
+    /// L / (L + m): half at L, a tenth at 9 L.
+    #[default]
+    Hyperbolic,
+    /// exp(-m / L): a third at L, under 1% past 5 L.
+    Exponential,
+}
+
+impl Decay {
+    fn at(self, scale: f64, steps: u64) -> f64 {
+        let m = steps as f64;
+        match self {
+            Decay::Hyperbolic => scale / (scale + m),
+            Decay::Exponential => (-m / scale).exp(),
+        }
+    }
 }
 
 /// What the trust of a state's prior is counted from.
@@ -67,35 +101,70 @@ impl Exploration {
         patience: Some(DEFAULT_PATIENCE),
         pool: false,
         lapse: None,
+        decay: Decay::Hyperbolic,
+        ties: false,
     });
     /// Pooling alone.
     pub const POOLED: Exploration = Exploration::Guarded(Guard {
         patience: None,
         pool: true,
         lapse: None,
+        decay: Decay::Hyperbolic,
+        ties: false,
     });
     /// Trust and pooling.
     pub const GUARDED: Exploration = Exploration::Guarded(Guard {
         patience: Some(DEFAULT_PATIENCE),
         pool: true,
         lapse: None,
+        decay: Decay::Hyperbolic,
+        ties: false,
     });
     /// Trust counted by the steps since the last success, alone.
     pub const LAPSE: Exploration = Exploration::Guarded(Guard {
         patience: None,
         pool: false,
         lapse: Some(DEFAULT_LAPSE),
+        decay: Decay::Hyperbolic,
+        ties: false,
     });
     /// Pooling and trust counted by the steps since the last success.
     pub const WATCHFUL: Exploration = Exploration::Guarded(Guard {
         patience: None,
         pool: true,
         lapse: Some(DEFAULT_LAPSE),
+        decay: Decay::Hyperbolic,
+        ties: false,
+    });
+    /// The lapse faded exponentially, alone.
+    pub const FADE: Exploration = Exploration::Guarded(Guard {
+        patience: None,
+        pool: false,
+        lapse: Some(DEFAULT_LAPSE),
+        decay: Decay::Exponential,
+        ties: false,
+    });
+    /// Pooling, the lapse faded exponentially and greedy ties by the prior.
+    pub const WARY: Exploration = Exploration::Guarded(Guard {
+        patience: None,
+        pool: true,
+        lapse: Some(DEFAULT_LAPSE),
+        decay: Decay::Exponential,
+        ties: true,
     });
 
     /// Whether unseen state keys are read by their pooled key.
     pub fn pools(&self) -> bool {
         matches!(self, Exploration::Guarded(Guard { pool: true, .. }))
+    }
+
+    /// How greedy steps break ties: by the prior where the strategy says so,
+    /// else as `configured`.
+    pub fn tie_break(&self, configured: TieBreak) -> TieBreak {
+        match self {
+            Exploration::Guarded(Guard { ties: true, .. }) => TieBreak::Prior,
+            _ => configured,
+        }
     }
 
     /// Whether the learner must count its visits to each state.
@@ -193,7 +262,8 @@ impl Guard {
 
     /// The weight the prior keeps at a state: its [`trust`] there, the
     /// patience P leaving an unconfirmed prior `P / (P + visits)`, times
-    /// `L / (L + lapse)` for the lapse L. The lapse is not local: Q values
+    /// what the lapse L leaves after `lapse` steps ([`Decay`]). The lapse is
+    /// not local: Q values
     /// that favour the prior's actions over walls at every state do not
     /// show that it leads to the goal, so they cannot override it.
     pub fn weight<T: IntoIterator<Item = f64>>(
@@ -206,12 +276,16 @@ impl Guard {
         if flat(theta()) {
             return 1.0;
         }
-        let decay = |scale: Option<f64>, n: u64| scale.map_or(1.0, |s| s / (s + n as f64));
         let local = match self.patience {
-            Some(_) => trust(q, theta(), initial_q, decay(self.patience, counts.visits)),
+            Some(p) => trust(
+                q,
+                theta(),
+                initial_q,
+                Decay::Hyperbolic.at(p, counts.visits),
+            ),
             None => 1.0,
         };
-        local * decay(self.lapse, counts.lapse)
+        local * self.lapse.map_or(1.0, |l| self.decay.at(l, counts.lapse))
     }
 
     /// Line 5 of Algorithm 1 with the exploratory draw guarded; `visits`
@@ -243,7 +317,12 @@ impl Guard {
         if rng.random::<f64>() < epsilon {
             return self.explore(row, prior, state, config, counts, rng);
         }
-        greedy(row, prior, state, config.tie_break, rng)
+        let tie_break = if self.ties {
+            TieBreak::Prior
+        } else {
+            config.tie_break
+        };
+        greedy(row, prior, state, tie_break, rng)
     }
 
     /// a ~ w theta + (1 - w) uniform. The mean draw spends one number, as
@@ -291,6 +370,8 @@ impl fmt::Display for Exploration {
             patience,
             pool,
             lapse,
+            decay,
+            ties,
         }) = *self
         else {
             return f.write_str("paper");
@@ -302,16 +383,28 @@ impl fmt::Display for Exploration {
                 format!(":{p}")
             }
         };
-        // The two recommended combinations print by their own names.
-        match (patience, pool, lapse) {
-            (Some(p), true, None) => return write!(f, "guarded{}", scale(p, DEFAULT_PATIENCE)),
-            (None, true, Some(l)) => return write!(f, "watchful{}", scale(l, DEFAULT_LAPSE)),
+        // The recommended combinations print by their own names.
+        match (patience, pool, lapse, decay, ties) {
+            (Some(p), true, None, _, false) => {
+                return write!(f, "guarded{}", scale(p, DEFAULT_PATIENCE));
+            }
+            (None, true, Some(l), Decay::Hyperbolic, false) => {
+                return write!(f, "watchful{}", scale(l, DEFAULT_LAPSE));
+            }
+            (None, true, Some(l), Decay::Exponential, true) => {
+                return write!(f, "wary{}", scale(l, DEFAULT_LAPSE));
+            }
             _ => {}
         }
+        let lapsed = match decay {
+            Decay::Hyperbolic => "lapse",
+            Decay::Exponential => "fade",
+        };
         let parts: Vec<String> = [
             pool.then(|| "pooled".to_string()),
             patience.map(|p| format!("trust{}", scale(p, DEFAULT_PATIENCE))),
-            lapse.map(|l| format!("lapse{}", scale(l, DEFAULT_LAPSE))),
+            lapse.map(|l| format!("{lapsed}{}", scale(l, DEFAULT_LAPSE))),
+            ties.then(|| "ties".to_string()),
         ]
         .into_iter()
         .flatten()
@@ -324,8 +417,10 @@ impl FromStr for Exploration {
     type Err = String;
 
     /// `paper`, or parts joined by `+`: `pooled`, `trust[:PATIENCE]`,
-    /// `lapse[:STEPS]`; `guarded[:PATIENCE]` is `pooled+trust[:PATIENCE]`,
-    /// `watchful[:STEPS]` is `pooled+lapse[:STEPS]`.
+    /// `lapse[:STEPS]` or `fade[:STEPS]` (the lapse faded exponentially),
+    /// `ties` (greedy ties by the prior); `guarded[:PATIENCE]` is
+    /// `pooled+trust[:PATIENCE]`, `watchful[:STEPS]` is
+    /// `pooled+lapse[:STEPS]`, `wary[:STEPS]` is `pooled+fade[:STEPS]+ties`.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         if s == "paper" {
             return Ok(Exploration::Paper);
@@ -333,13 +428,15 @@ impl FromStr for Exploration {
         let usage = || {
             format!(
                 "{s:?} is not an exploration: use paper, or pooled, trust[:PATIENCE], lapse[:STEPS], \
-                 guarded[:PATIENCE] or watchful[:STEPS] joined by +"
+                 fade[:STEPS], ties, guarded[:PATIENCE], watchful[:STEPS] or wary[:STEPS] joined by +"
             )
         };
         let mut guard = Guard {
             patience: None,
             pool: false,
             lapse: None,
+            decay: Decay::Hyperbolic,
+            ties: false,
         };
         for part in s.split('+') {
             let (name, value) = match part.split_once(':') {
@@ -355,10 +452,18 @@ impl FromStr for Exploration {
             let lapse = || Some(value.unwrap_or(DEFAULT_LAPSE));
             match (name, value) {
                 ("pooled", None) => guard.pool = true,
+                ("ties", None) => guard.ties = true,
                 ("trust", _) => guard.patience = patience(),
-                ("lapse", _) => guard.lapse = lapse(),
+                ("lapse", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Hyperbolic),
+                ("fade", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Exponential),
                 ("guarded", _) => (guard.pool, guard.patience) = (true, patience()),
-                ("watchful", _) => (guard.pool, guard.lapse) = (true, lapse()),
+                ("watchful", _) => {
+                    (guard.pool, guard.lapse, guard.decay) = (true, lapse(), Decay::Hyperbolic)
+                }
+                ("wary", _) => {
+                    (guard.pool, guard.lapse, guard.decay) = (true, lapse(), Decay::Exponential);
+                    guard.ties = true;
+                }
                 _ => return Err(usage()),
             }
         }

@@ -26,6 +26,8 @@ fn guarded(initial_q: f64) -> (Guard, LearnerConfig) {
         patience: Some(PATIENCE),
         pool: false,
         lapse: None,
+        decay: Decay::Hyperbolic,
+        ties: false,
     };
     let config = LearnerConfig {
         initial_q,
@@ -63,6 +65,8 @@ fn the_counts_lower_the_weight_hyperbolically_and_multiply() {
         patience: Some(20.0),
         pool: false,
         lapse: Some(1000.0),
+        decay: Decay::Hyperbolic,
+        ties: false,
     };
     // Untried Q values: only the counts move the weight.
     let weight = |guard: &Guard, visits, lapse| {
@@ -84,6 +88,81 @@ fn the_counts_lower_the_weight_hyperbolically_and_multiply() {
         lapse: 9,
     };
     assert_eq!(guard.weight(&[Q0; 2], || [0.5, 0.5], Q0, counts), 1.0);
+}
+
+/// The lapse L = 3,000 alone, lowering the weight by `decay`.
+fn lapsed(decay: Decay) -> Guard {
+    Guard {
+        patience: None,
+        pool: false,
+        lapse: Some(DEFAULT_LAPSE),
+        decay,
+        ties: false,
+    }
+}
+
+#[test]
+fn the_faded_lapse_lowers_the_weight_exponentially() {
+    let weight = |decay, theta: [f64; 2], lapse| {
+        lapsed(decay).weight(&[Q0; 2], || theta, Q0, Counts { visits: 0, lapse })
+    };
+    let faded = |lapse| weight(Decay::Exponential, [0.9, 0.1], lapse);
+    assert_eq!(faded(0), 1.0);
+    assert_eq!(faded(3000), (-1.0f64).exp());
+    assert_eq!(faded(15_000), (-5.0f64).exp());
+    // The hyperbolic lapse still leaves a sixth at 5 L.
+    assert_eq!(weight(Decay::Hyperbolic, [0.9, 0.1], 15_000), 1.0 / 6.0);
+    // A flat prior keeps its weight.
+    assert_eq!(weight(Decay::Exponential, [0.5, 0.5], 15_000), 1.0);
+}
+
+/// Steps of the first episode on a corridor of `length` cells whose prior
+/// pushes back towards the start, fully exploratory.
+fn steps_to_escape(decay: Decay, length: u32, seed: u64) -> u64 {
+    // Action 0 moves on, action 1 moves back (staying at the start).
+    let n = length as usize + 1;
+    let next: Vec<u32> = (0..n as u32)
+        .flat_map(|s| [(s + 1).min(length), s.saturating_sub(1)])
+        .collect();
+    let terminal: Vec<bool> = (0..n).map(|s| s == length as usize).collect();
+    let mdp = DenseMdp::new(2, 0, next, vec![-1.0; 2 * n], terminal);
+    let prior = ExplorationPrior::from_counts(n, 2, |_, c| c.copy_from_slice(&[1.0, 19.0]));
+    let config = LearnerConfig {
+        epsilon: Schedule::Constant(1.0),
+        exploration: Exploration::Guarded(Guard {
+            lapse: Some(100.0),
+            ..lapsed(decay)
+        }),
+        ..LearnerConfig::paper(1)
+    };
+    Qsap::new(&mdp, &prior, &config, seed)
+        .unwrap()
+        .run_episode()
+        .steps
+}
+
+#[test]
+fn a_faded_lapse_frees_a_trapped_walk_sooner_than_a_hyperbolic_one() {
+    // With L = 100 the faded weight is below 1% after 500 steps; the
+    // hyperbolic one keeps 1/6 at 500 and 1/21 at 2,000, a drift back
+    // that a 20-cell corridor magnifies.
+    let runs = 200;
+    let stats = |decay| {
+        let steps: Vec<f64> = (0..runs)
+            .map(|seed| steps_to_escape(decay, 20, seed) as f64)
+            .collect();
+        let mean = steps.iter().sum::<f64>() / runs as f64;
+        let var = steps.iter().map(|s| (s - mean).powi(2)).sum::<f64>() / (runs - 1) as f64;
+        (mean, (var / runs as f64).sqrt())
+    };
+    let (faded, faded_se) = stats(Decay::Exponential);
+    let (hyperbolic, hyperbolic_se) = stats(Decay::Hyperbolic);
+    // Four standard errors of the difference.
+    let margin = 4.0 * (faded_se.powi(2) + hyperbolic_se.powi(2)).sqrt();
+    assert!(
+        hyperbolic - faded > margin,
+        "faded {faded:.0}, hyperbolic {hyperbolic:.0}, margin {margin:.0}"
+    );
 }
 
 #[test]
@@ -150,6 +229,71 @@ fn the_lapse_lowers_a_sessions_trust_step_by_step_and_a_terminal_state_restores_
     }
     assert!(step(2, true).is_empty());
     assert_eq!(step(0, false), mixed(1.0));
+}
+
+/// The first pmf of a session over two actions, theta (0.75, 0.25), all
+/// greedy (epsilon 0) and every Q value tied.
+fn first_greedy_pmf(exploration: Exploration) -> Vec<f64> {
+    let prior = PriorTable::new(2, &Pseudocount::PerAction(vec![3.0, 1.0])).unwrap();
+    let config = OnlineConfig {
+        epsilon: Schedule::Constant(0.0),
+        learning_rate: Schedule::Constant(0.5),
+        gamma: 0.9,
+        initial_q: Q0,
+        tie_break: TieBreak::Uniform,
+        draw: ExplorationDraw::Mean,
+        exploration,
+        max_states: 10,
+    };
+    let mut learner = OnlineQsap::new(config, Arc::new(prior), 3).unwrap();
+    let observation = Observation {
+        state: Key::new([0]),
+        observation: None,
+        reward: 0.0,
+        terminal: false,
+        truncated: false,
+        allowed: None,
+    };
+    learner.step(observation).unwrap().pmf
+}
+
+#[test]
+fn a_wary_greedy_step_breaks_its_ties_by_the_prior() {
+    assert_eq!(first_greedy_pmf(Exploration::WARY), vec![0.75, 0.25]);
+    assert_eq!(first_greedy_pmf(Exploration::FADE), vec![0.5, 0.5]);
+    assert_eq!(
+        Exploration::WARY.tie_break(TieBreak::Uniform),
+        TieBreak::Prior
+    );
+    assert_eq!(
+        Exploration::WATCHFUL.tie_break(TieBreak::Uniform),
+        TieBreak::Uniform
+    );
+    // The fixed-MDP learner: every Q tied, the prior all on action 1.
+    let prior = ExplorationPrior::from_counts(1, 3, |_, c| c.copy_from_slice(&[1e-9, 1.0, 1e-9]));
+    let config = LearnerConfig {
+        epsilon: Schedule::Constant(0.0),
+        ..LearnerConfig::paper(1)
+    };
+    let Exploration::Guarded(wary) = Exploration::WARY else {
+        unreachable!("wary is guarded")
+    };
+    let q = QTable::new(1, 3, Q0);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+    let (mut visits, mut lapse) = (vec![0; 1], 0);
+    for _ in 0..100 {
+        let action = wary.select_action(
+            &q,
+            &prior,
+            0,
+            0.0,
+            &config,
+            &mut visits,
+            &mut lapse,
+            &mut rng,
+        );
+        assert_eq!(action, 1);
+    }
 }
 
 #[test]
@@ -230,11 +374,23 @@ fn names_parse_and_print_back() {
         "watchful:250",
         "pooled+trust+lapse",
         "trust:5+lapse:50",
+        "fade",
+        "wary",
+        "fade:500",
+        "wary:1000",
+        "trust+fade",
+        "pooled+trust+fade:20",
+        "pooled+fade",
+        "ties",
+        "lapse+ties",
     ] {
         let exploration: Exploration = name.parse().unwrap();
         assert_eq!(exploration.to_string(), name);
     }
     assert_eq!("pooled+lapse".parse(), Ok(Exploration::WATCHFUL));
+    assert_eq!("pooled+fade+ties".parse(), Ok(Exploration::WARY));
+    assert_eq!("fade".parse(), Ok(Exploration::FADE));
+    assert!("wary:0".parse::<Exploration>().is_err());
     assert_eq!("pooled+trust".parse(), Ok(Exploration::GUARDED));
     assert!("guarded:0".parse::<Exploration>().is_err());
     assert!("lapse:-1".parse::<Exploration>().is_err());
@@ -261,7 +417,13 @@ proptest! {
     ) {
         let total: f64 = counts.iter().sum();
         let mut theta: Vec<f64> = counts.iter().map(|c| c / total).collect();
-        let guard = Guard { patience: Some(patience), pool: false, lapse: Some(patience) };
+        let guard = Guard {
+            patience: Some(patience),
+            pool: false,
+            lapse: Some(patience),
+            decay: Decay::Hyperbolic,
+            ties: false,
+        };
         Exploration::Guarded(guard).mix(&mut theta, &q, Q0, Counts { visits, lapse: visits / 2 });
         prop_assert!(theta.iter().all(|&p| (0.0..=1.0).contains(&p)));
         prop_assert!((theta.iter().sum::<f64>() - 1.0).abs() < 1e-12);

@@ -1,8 +1,8 @@
 //! `LearnerSettings` (learning.proto), shared by runs and sessions.
 
 use crate::engine::learner::{
-    DEFAULT_STEP_CAP, Exploration, ExplorationDraw, Guard, LearnerConfig, OnlineConfig, Schedule,
-    TieBreak,
+    DEFAULT_STEP_CAP, Decay, Exploration, ExplorationDraw, Guard, LearnerConfig, OnlineConfig,
+    Schedule, TieBreak,
 };
 use crate::service::grpc::proto;
 use crate::service::model::ValidationError;
@@ -156,6 +156,8 @@ fn exploration(field: &str, value: i32) -> Result<Exploration, ValidationError> 
         Ok(proto::Exploration::Guarded) => Ok(Exploration::GUARDED),
         Ok(proto::Exploration::Lapse) => Ok(Exploration::LAPSE),
         Ok(proto::Exploration::Watchful) => Ok(Exploration::WATCHFUL),
+        Ok(proto::Exploration::Fade) => Ok(Exploration::FADE),
+        Ok(proto::Exploration::Wary) => Ok(Exploration::WARY),
         Err(_) => Err(ValidationError::new(
             format!("{field}.exploration"),
             format!("{value} is not an Exploration"),
@@ -170,10 +172,13 @@ pub fn proto_exploration(exploration: Exploration) -> proto::Exploration {
         Exploration::Guarded(Guard {
             lapse: Some(_),
             pool,
+            decay,
             ..
-        }) => match pool {
-            true => proto::Exploration::Watchful,
-            false => proto::Exploration::Lapse,
+        }) => match (pool, decay) {
+            (true, Decay::Hyperbolic) => proto::Exploration::Watchful,
+            (false, Decay::Hyperbolic) => proto::Exploration::Lapse,
+            (true, Decay::Exponential) => proto::Exploration::Wary,
+            (false, Decay::Exponential) => proto::Exploration::Fade,
         },
         Exploration::Guarded(Guard { patience: None, .. }) => proto::Exploration::Pooled,
         Exploration::Guarded(Guard { pool: false, .. }) => proto::Exploration::Trust,
@@ -287,6 +292,8 @@ mod tests {
             proto::Exploration::Guarded,
             proto::Exploration::Lapse,
             proto::Exploration::Watchful,
+            proto::Exploration::Fade,
+            proto::Exploration::Wary,
         ] {
             let settings = proto::LearnerSettings {
                 exploration: kind.into(),

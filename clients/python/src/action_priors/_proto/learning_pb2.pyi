@@ -27,6 +27,8 @@ class Exploration(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     EXPLORATION_GUARDED: _ClassVar[Exploration]
     EXPLORATION_LAPSE: _ClassVar[Exploration]
     EXPLORATION_WATCHFUL: _ClassVar[Exploration]
+    EXPLORATION_FADE: _ClassVar[Exploration]
+    EXPLORATION_WARY: _ClassVar[Exploration]
 TIE_BREAK_UNSPECIFIED: TieBreak
 TIE_BREAK_UNIFORM: TieBreak
 TIE_BREAK_PRIOR: TieBreak
@@ -40,6 +42,8 @@ EXPLORATION_POOLED: Exploration
 EXPLORATION_GUARDED: Exploration
 EXPLORATION_LAPSE: Exploration
 EXPLORATION_WATCHFUL: Exploration
+EXPLORATION_FADE: Exploration
+EXPLORATION_WARY: Exploration
 
 class LearnerSettings(_message.Message):
     __slots__ = ("epsilon", "learning_rate", "gamma", "initial_q", "tie_break", "draw", "exploration")
