@@ -27,7 +27,11 @@ fn quick_with(figure: Figure, threads: usize, exploration: Exploration) -> Figur
 #[test]
 fn guarded_exploration_is_deterministic_and_leaves_the_uniform_arm_as_the_papers() {
     let paper = quick(Figure::Fig2, 2);
-    for exploration in [Exploration::GUARDED, Exploration::WATCHFUL] {
+    for exploration in [
+        Exploration::GUARDED,
+        Exploration::WATCHFUL,
+        Exploration::WARY,
+    ] {
         let guarded = quick_with(Figure::Fig2, 1, exploration);
         assert_eq!(
             guarded,
