@@ -188,23 +188,28 @@ fn a_learner_that_keeps_missing_the_goal_stops_trusting_its_prior() {
     assert!(!lapsed.capped, "{lapsed:?}");
 }
 
-#[test]
-fn the_lapse_lowers_a_sessions_trust_step_by_step_and_a_terminal_state_restores_it() {
-    // theta = (0.75, 0.25) at every key; rewards 0 leave Q at its
-    // initial value, so only the lapse L = 1 moves the weight:
-    // w = 1 / (1 + steps since the last terminal state).
+/// A session over two actions with theta (0.75, 0.25) at every key and a
+/// constant `epsilon`.
+fn session(epsilon: f64, exploration: Exploration) -> OnlineQsap {
     let prior = PriorTable::new(2, &Pseudocount::PerAction(vec![3.0, 1.0])).unwrap();
     let config = OnlineConfig {
-        epsilon: Schedule::Constant(1.0),
+        epsilon: Schedule::Constant(epsilon),
         learning_rate: Schedule::Constant(0.5),
         gamma: 0.9,
         initial_q: Q0,
         tie_break: TieBreak::Uniform,
         draw: ExplorationDraw::Mean,
-        exploration: "lapse:1".parse().unwrap(),
+        exploration,
         max_states: 10,
     };
-    let mut learner = OnlineQsap::new(config, Arc::new(prior), 3).unwrap();
+    OnlineQsap::new(config, Arc::new(prior), 3).unwrap()
+}
+
+#[test]
+fn the_lapse_lowers_a_sessions_trust_step_by_step_and_a_terminal_state_restores_it() {
+    // Rewards 0 leave Q at its initial value, so only the lapse L = 1
+    // moves the weight: w = 1 / (1 + steps since the last terminal state).
+    let mut learner = session(1.0, "lapse:1".parse().unwrap());
     let mut step = |state: i64, terminal| {
         let observation = Observation {
             state: Key::new([state]),
@@ -231,21 +236,9 @@ fn the_lapse_lowers_a_sessions_trust_step_by_step_and_a_terminal_state_restores_
     assert_eq!(step(0, false), mixed(1.0));
 }
 
-/// The first pmf of a session over two actions, theta (0.75, 0.25), all
-/// greedy (epsilon 0) and every Q value tied.
+/// The first pmf of a [`session`], all greedy (epsilon 0) and every Q value tied.
 fn first_greedy_pmf(exploration: Exploration) -> Vec<f64> {
-    let prior = PriorTable::new(2, &Pseudocount::PerAction(vec![3.0, 1.0])).unwrap();
-    let config = OnlineConfig {
-        epsilon: Schedule::Constant(0.0),
-        learning_rate: Schedule::Constant(0.5),
-        gamma: 0.9,
-        initial_q: Q0,
-        tie_break: TieBreak::Uniform,
-        draw: ExplorationDraw::Mean,
-        exploration,
-        max_states: 10,
-    };
-    let mut learner = OnlineQsap::new(config, Arc::new(prior), 3).unwrap();
+    let mut learner = session(0.0, exploration);
     let observation = Observation {
         state: Key::new([0]),
         observation: None,
