@@ -12,7 +12,7 @@ use sqlx::migrate::{MigrateError, Migration, MigrationSource, MigrationType, Mig
 use crate::service::store::StoreError;
 
 /// (version, description, SQL), in order.
-const MIGRATIONS: [(i64, &str, &str); 3] = [
+const MIGRATIONS: [(i64, &str, &str); 4] = [
     (
         1,
         "initial",
@@ -27,6 +27,11 @@ const MIGRATIONS: [(i64, &str, &str); 3] = [
         3,
         "evidence fillfactor",
         include_str!("../../../../migrations/postgres/0003_evidence_fillfactor.sql"),
+    ),
+    (
+        4,
+        "contributions lz4",
+        include_str!("../../../../migrations/postgres/0004_contributions_lz4.sql"),
     ),
 ];
 
