@@ -13,6 +13,8 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 
+use crate::service::store::sled_store::contributions::FoldHasher;
+
 /// A domain's identity at one version: ids grow with every creation and
 /// versions with every write, so a larger pair is a later state.
 pub(super) type At = (i64, u64);
@@ -36,7 +38,9 @@ struct Inner {
 
 struct Domain {
     at: At,
-    evidence: HashMap<Vec<u8>, Evidence>,
+    /// foldhash rather than SipHash: a 10,000-key submission looks up and
+    /// stores every key here.
+    evidence: HashMap<Vec<u8>, Evidence, FoldHasher>,
 }
 
 impl PriorCache {
@@ -114,7 +118,7 @@ impl PriorCache {
         let Inner { len, domains } = &mut *inner;
         let cached = domains.entry(domain.to_owned()).or_insert_with(|| Domain {
             at,
-            evidence: HashMap::new(),
+            evidence: HashMap::default(),
         });
         for (key, evidence) in found.take(room) {
             if cached.evidence.insert(key, evidence).is_none() {

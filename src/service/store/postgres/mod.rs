@@ -34,7 +34,7 @@ use rows::*;
 
 use std::collections::HashMap;
 use std::future::Future;
-use std::sync::{Arc, mpsc};
+use std::sync::{Arc, Mutex, PoisonError, mpsc};
 use std::time::Duration;
 
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgRow};
@@ -86,9 +86,17 @@ fn transient(sqlstate: &str) -> bool {
         )
 }
 
+/// Domains whose id and number of actions a replica keeps at most.
+const KNOWN_DOMAINS: usize = 4096;
+
 pub struct PgStore {
     pool: PgPool,
     cache: Arc<cache::PriorCache>,
+    /// Each domain's id and number of actions when last read, so that a
+    /// submission after `get_domain` (as every handler does) is prepared
+    /// without reading the domain again: the id is checked under the
+    /// domain's lock, and a domain created again is prepared again there.
+    known: Mutex<HashMap<DomainName, (i64, usize)>>,
     submits: Arc<submits::SubmitQueues>,
     /// Some until dropped.
     runtime: Option<Runtime>,
@@ -125,9 +133,33 @@ impl PgStore {
         Ok(PgStore {
             pool,
             cache: Arc::new(cache::PriorCache::new(cache_keys)),
+            known: Mutex::default(),
             submits: Arc::default(),
             runtime: Some(runtime),
         })
+    }
+
+    /// Reads a domain, remembering its id and number of actions.
+    fn fetch_domain(&self, name: &DomainName) -> Result<(i64, DomainRecord), StoreError> {
+        let owned = name.clone();
+        let fetched = self.run(|pool| async move {
+            let mut conn = pool.acquire().await?;
+            fetch_domain(&mut conn, &owned, false).await
+        });
+        let mut known = self.known.lock().unwrap_or_else(PoisonError::into_inner);
+        match &fetched {
+            Ok((id, record)) => {
+                if known.len() >= KNOWN_DOMAINS && !known.contains_key(name) {
+                    known.clear();
+                }
+                known.insert(name.clone(), (*id, record.spec.n_actions()));
+            }
+            Err(StoreError::DomainNotFound(_)) => {
+                known.remove(name);
+            }
+            Err(_) => {}
+        }
+        fetched
     }
 
     /// Runs `work` on the store's runtime and waits for its result.
@@ -311,11 +343,7 @@ impl PriorStore for PgStore {
     }
 
     fn get_domain(&self, name: &DomainName) -> Result<DomainRecord, StoreError> {
-        let name = name.clone();
-        self.run(|pool| async move {
-            let mut conn = pool.acquire().await?;
-            Ok(fetch_domain(&mut conn, &name, false).await?.1)
-        })
+        Ok(self.fetch_domain(name)?.1)
     }
 
     fn list_domains(&self) -> Result<Vec<DomainRecord>, StoreError> {
@@ -346,15 +374,25 @@ impl PriorStore for PgStore {
     }
 
     fn submit_policy(&self, policy: PolicySubmission) -> Result<SubmitOutcome, StoreError> {
-        let name = policy.domain.clone();
-        let (domain_id, n_actions) = self.run(|pool| async move {
-            let mut conn = pool.acquire().await?;
-            let (id, record) = fetch_domain(&mut conn, &name, false).await?;
-            Ok((id, record.spec.n_actions()))
-        })?;
+        let known = self
+            .known
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .get(&policy.domain)
+            .copied();
         // Grouped and encoded here, on the caller's thread, outside the
-        // domain's lock.
-        let prepared = submits::Prepared::new(policy, domain_id, n_actions)?;
+        // domain's lock. A domain known here may have been created again
+        // since, with actions that allow what the old ones refused: only
+        // its current actions may refuse.
+        let encoded = known.map(|(id, n_actions)| (id, submits::encode(&policy, n_actions)));
+        let (domain_id, contributions) = match encoded {
+            Some((id, Ok(contributions))) => (id, contributions),
+            _ => {
+                let (id, record) = self.fetch_domain(&policy.domain)?;
+                (id, submits::encode(&policy, record.spec.n_actions())?)
+            }
+        };
+        let prepared = submits::Prepared::encoded(policy, domain_id, contributions);
         let (reply, outcome) = mpsc::sync_channel(1);
         let domain = prepared.domain().clone();
         if self.submits.push(prepared, reply) {

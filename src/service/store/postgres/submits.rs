@@ -15,7 +15,7 @@ use std::sync::{Arc, Mutex, mpsc};
 
 use sqlx::{PgPool, Postgres, Row, Transaction};
 
-use super::cache::{At, PriorCache};
+use super::cache::{self, At, PriorCache};
 use super::rows::*;
 use super::{StoreError, check_evidence};
 use crate::service::model::{DomainName, PolicySubmission, SubmitOutcome};
@@ -47,24 +47,39 @@ impl Prepared {
         domain_id: i64,
         n_actions: usize,
     ) -> Result<Prepared, StoreError> {
-        check_weight(policy.weight)?;
-        let aggregate = Aggregate::new(&policy.entries, n_actions)?;
-        let mut writer = ContributionsWriter::new(policy.weight, aggregate.keys.len());
-        aggregate.for_each_key(&mut Vec::new(), |key, hits| {
-            writer.push(key, hits);
-            Ok(())
-        })?;
-        let contributions = writer.finish();
-        Ok(Prepared {
+        let contributions = encode(&policy, n_actions)?;
+        Ok(Prepared::encoded(policy, domain_id, contributions))
+    }
+
+    /// A policy whose contributions [`encode`] made for the domain's
+    /// actions.
+    pub(super) fn encoded(
+        policy: PolicySubmission,
+        domain_id: i64,
+        contributions: Vec<u8>,
+    ) -> Prepared {
+        Prepared {
             policy,
             domain_id,
             contributions,
-        })
+        }
     }
 
     pub(super) fn domain(&self) -> &DomainName {
         &self.policy.domain
     }
+}
+
+/// A policy's contributions over `n_actions` actions, checked.
+pub(super) fn encode(policy: &PolicySubmission, n_actions: usize) -> Result<Vec<u8>, StoreError> {
+    check_weight(policy.weight)?;
+    let aggregate = Aggregate::new(&policy.entries, n_actions)?;
+    let mut writer = ContributionsWriter::new(policy.weight, aggregate.keys.len());
+    aggregate.for_each_key(&mut Vec::new(), |key, hits| {
+        writer.push(key, hits);
+        Ok(())
+    })?;
+    Ok(writer.finish())
 }
 
 type Reply = mpsc::SyncSender<Result<SubmitOutcome, StoreError>>;
@@ -129,9 +144,14 @@ pub(super) async fn lead(
     while let Some(batch) = queues.next_batch(&domain) {
         let (batch, replies): (Vec<_>, Vec<_>) = batch.into_iter().unzip();
         match count_batch(&pool, &cache, &domain, batch).await {
-            Ok(outcomes) => {
+            Ok((outcomes, written)) => {
                 for (reply, outcome) in replies.into_iter().zip(outcomes) {
                     let _ = reply.send(outcome);
+                }
+                // After the replies: the domain's next submission waits
+                // for this leader (or comes after it), so it finds them.
+                if let Some((at, written)) = written {
+                    cache.store(domain.as_str(), at, written.into_iter());
                 }
             }
             Err(error) => {
@@ -161,15 +181,19 @@ impl Drop for Abdication<'_> {
     }
 }
 
+/// What the keys a committed batch wrote hold at the version it made.
+type Written = (At, Vec<(Vec<u8>, cache::Evidence)>);
+
 /// Counts a batch in one transaction under the domain's lock: each policy's
 /// outcome, in the batch's order, as if each had been counted alone in that
-/// order; an error when the transaction failed, and then nothing was counted.
+/// order, and what it wrote unless it wrote nothing; an error when the
+/// transaction failed, and then nothing was counted.
 async fn count_batch(
     pool: &PgPool,
     cache: &PriorCache,
     domain: &DomainName,
     batch: Vec<Prepared>,
-) -> Result<Vec<Result<SubmitOutcome, StoreError>>, StoreError> {
+) -> Result<(Vec<Result<SubmitOutcome, StoreError>>, Option<Written>), StoreError> {
     let mut tx = pool.begin().await?;
     let (domain_id, mut record) = fetch_domain(&mut tx, domain, true).await?;
     let n_actions = record.spec.n_actions();
@@ -210,7 +234,7 @@ async fn count_batch(
         outcomes.push(outcome);
     }
     if counted.is_empty() {
-        return Ok(outcomes);
+        return Ok((outcomes, None));
     }
     insert_policies(&mut tx, domain_id, counted).await?;
     let (updated, inserted) = evidence.written();
@@ -234,16 +258,11 @@ async fn count_batch(
     // What the keys hold at the new version: the next batch, or a read,
     // need not fetch them while no other writer moves the version.
     let mut written = Vec::with_capacity(updated.keys.len() + inserted.keys.len());
-    for Written { keys, counts } in [updated, inserted] {
+    for Keys { keys, counts } in [updated, inserted] {
         let counts = counts.chunks_exact(n_actions).map(|c| Some(c.into()));
         written.extend(keys.into_iter().zip(counts));
     }
-    cache.store(
-        domain.as_str(),
-        (domain_id, record.version),
-        written.into_iter(),
-    );
-    Ok(outcomes)
+    Ok((outcomes, Some(((domain_id, record.version), written))))
 }
 
 /// The batch's policies already stored, by policy id.
@@ -429,9 +448,9 @@ impl Evidence {
     }
 
     /// The keys written that held evidence already, and the new ones.
-    fn written(self) -> (Written, Written) {
+    fn written(self) -> (Keys, Keys) {
         let n = self.n_actions;
-        let (mut updated, mut inserted) = (Written::default(), Written::default());
+        let (mut updated, mut inserted) = (Keys::default(), Keys::default());
         for (slot, key) in self.keys.into_iter().enumerate() {
             if !self.written[slot] {
                 continue;
@@ -452,7 +471,7 @@ impl Evidence {
 /// Keys whose evidence a batch writes, and their counts (`n_actions` a key,
 /// in the keys' order).
 #[derive(Default)]
-struct Written {
+struct Keys {
     keys: Vec<Vec<u8>>,
     counts: Vec<f64>,
 }
