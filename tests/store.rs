@@ -986,6 +986,30 @@ fn postgres_a_replica_counts_on_top_of_what_another_wrote_since_its_own_last_wri
     }
 }
 
+/// A replica prepares a submission with the domain it last read: one
+/// created again since by another replica, with more actions or the same,
+/// is counted as itself.
+#[test]
+fn postgres_a_replica_counts_on_a_domain_another_created_again_since_it_last_read_it() {
+    let Some((_database, a, b)) = replicas() else {
+        return;
+    };
+    for n_actions in [3, 2] {
+        a.create_domain(spec("d", 2, 1.0)).unwrap();
+        b.get_domain(&name("d")).unwrap();
+        a.delete_domain(&name("d")).unwrap();
+        a.create_domain(spec("d", n_actions, 1.0)).unwrap();
+        let counted = (1.0, entries(&[(&[1], &[n_actions - 1])]));
+        let outcome = b
+            .submit_policy(policy("d", "p", counted.0, &counted.1))
+            .unwrap();
+        assert_eq!(outcome.domain_version, 1);
+        let expected = expected_table(n_actions, 1.0, &[counted]);
+        assert_eq!(a.snapshot(&name("d")).unwrap().1, expected);
+        a.delete_domain(&name("d")).unwrap();
+    }
+}
+
 #[test]
 fn postgres_cached_reads_follow_what_another_replica_writes_retracts_and_recreates() {
     let Some((_database, a, b)) = replicas() else {
