@@ -74,17 +74,17 @@ impl PriorCache {
 
     /// The version the domain's entries were read at, and the entry of each
     /// key (`None` where the cache has none).
-    pub(super) fn lookup(
+    pub(super) fn lookup<K: AsRef<[u8]>>(
         &self,
         domain: &str,
-        keys: &[Vec<u8>],
+        keys: &[K],
     ) -> (Option<At>, Vec<Option<Evidence>>) {
         let inner = self.inner();
         match inner.domains.get(domain) {
             Some(cached) => (
                 Some(cached.at),
                 keys.iter()
-                    .map(|key| cached.evidence.get(key).cloned())
+                    .map(|key| cached.evidence.get(key.as_ref()).cloned())
                     .collect(),
             ),
             None => (None, vec![None; keys.len()]),

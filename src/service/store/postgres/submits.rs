@@ -327,9 +327,8 @@ async fn insert_policies(
 /// counted policy leaves it.
 struct Evidence {
     n_actions: usize,
-    /// Each key's slot, and the keys by slot.
+    /// Each key's slot; the map holds the batch's only copy of its keys.
     slots: HashMap<Vec<u8>, usize, FoldHasher>,
-    keys: Vec<Vec<u8>>,
     /// `n_actions` counts per slot.
     counts: Vec<f64>,
     stored: Vec<bool>,
@@ -352,48 +351,52 @@ impl Evidence {
         n_actions: usize,
     ) -> Result<Evidence, StoreError> {
         let mut slots = HashMap::with_hasher(FoldHasher::default());
-        let mut keys = Vec::new();
         for prepared in policies {
             for entry in Contributions::parse(&prepared.contributions)? {
                 let key = entry?.0;
                 if !slots.contains_key(key) {
-                    slots.insert(key.to_vec(), keys.len());
-                    keys.push(key.to_vec());
+                    slots.insert(key.to_vec(), slots.len());
                 }
             }
         }
         let mut evidence = Evidence {
             n_actions,
-            counts: vec![0.0; keys.len() * n_actions],
-            stored: vec![false; keys.len()],
-            written: vec![false; keys.len()],
+            counts: vec![0.0; slots.len() * n_actions],
+            stored: vec![false; slots.len()],
+            written: vec![false; slots.len()],
             slots,
-            keys,
             staged: Vec::new(),
             staged_counts: Vec::new(),
         };
-        let (held, cached) = cache.lookup(domain.as_str(), &evidence.keys);
+        let mut keys = vec![&[][..]; evidence.slots.len()];
+        for (key, &slot) in &evidence.slots {
+            keys[slot] = &key[..];
+        }
+        let (held, cached) = cache.lookup(domain.as_str(), &keys);
+        let mut found = Vec::new();
         let mut missing = Vec::new();
         for (slot, cached) in cached.into_iter().enumerate() {
             match cached.filter(|_| held == Some(at)) {
                 Some(None) => {}
-                Some(Some(counts)) if counts.len() == n_actions => evidence.hold(slot, &counts),
-                _ => missing.push(slot),
+                Some(Some(counts)) if counts.len() == n_actions => found.push((slot, counts)),
+                _ => missing.push(keys[slot]),
             }
         }
-        if missing.is_empty() {
-            return Ok(evidence);
-        }
-        let missing: Vec<&[u8]> = missing
-            .iter()
-            .map(|&slot| &evidence.keys[slot][..])
-            .collect();
-        let rows =
-            sqlx::query("SELECT key, counts FROM evidence WHERE domain_id = $1 AND key = ANY($2)")
+        let rows = match missing.is_empty() {
+            true => Vec::new(),
+            false => {
+                sqlx::query(
+                    "SELECT key, counts FROM evidence WHERE domain_id = $1 AND key = ANY($2)",
+                )
                 .bind(at.0)
                 .bind(&missing)
                 .fetch_all(&mut **tx)
-                .await?;
+                .await?
+            }
+        };
+        for (slot, counts) in found {
+            evidence.hold(slot, &counts);
+        }
         for row in &rows {
             let key: Vec<u8> = row.try_get("key")?;
             let counts: Vec<f64> = row.try_get("counts")?;
@@ -451,7 +454,11 @@ impl Evidence {
     fn written(self) -> (Keys, Keys) {
         let n = self.n_actions;
         let (mut updated, mut inserted) = (Keys::default(), Keys::default());
-        for (slot, key) in self.keys.into_iter().enumerate() {
+        let mut keys = vec![Vec::new(); self.slots.len()];
+        for (key, slot) in self.slots {
+            keys[slot] = key;
+        }
+        for (slot, key) in keys.into_iter().enumerate() {
             if !self.written[slot] {
                 continue;
             }
