@@ -135,29 +135,36 @@ impl Priors for PriorsService {
                 let name = access?.domain("domain", &request.domain)?;
                 limits.keys(convert::priors::key_count(&request))?;
                 let spec = store.get_domain(&name)?.spec;
-                let keys = convert::priors::requested_keys(&mut request, &spec)?;
-                let (domain_version, counts) = store.get_counts(&name, &keys)?;
-                let samples = match request.dirichlet_sample {
-                    true => {
-                        let mut sampler = Sampler::new(request.seed.unwrap_or_else(rand::random));
-                        let samples = counts.iter().map(|c| sampler.dirichlet(&c.counts));
-                        Some(samples.collect::<Result<Vec<_>, SamplingError>>()?)
-                    }
-                    false => None,
-                };
+                let sampler = request
+                    .dirichlet_sample
+                    .then(|| Sampler::new(request.seed.unwrap_or_else(rand::random)));
                 if request.packed {
-                    let packed = convert::priors::packed_priors(
-                        domain_version,
+                    let (keys, column) = convert::priors::requested_key_rows(&mut request, &spec)?;
+                    let mut answer = convert::priors::PackedAnswer::new(
+                        &keys,
+                        column,
                         spec.n_actions(),
-                        &counts,
-                        samples.as_deref(),
+                        sampler,
                     );
+                    let domain_version =
+                        store.visit_counts(&name, &keys, &mut |counts, observed| {
+                            answer.push(counts, observed)
+                        })?;
                     return Ok(GetPriorsResponse {
                         domain_version,
                         priors: Vec::new(),
-                        packed: Some(packed),
+                        packed: Some(answer.finish(domain_version)?),
                     });
                 }
+                let keys = convert::priors::requested_keys(&mut request, &spec)?;
+                let (domain_version, counts) = store.get_counts(&name, &keys)?;
+                let samples = match sampler {
+                    Some(mut sampler) => {
+                        let samples = counts.iter().map(|c| sampler.dirichlet(&c.counts));
+                        Some(samples.collect::<Result<Vec<_>, SamplingError>>()?)
+                    }
+                    None => None,
+                };
                 let mut samples = samples.into_iter().flatten();
                 let priors = counts
                     .into_iter()

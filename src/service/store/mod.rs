@@ -148,6 +148,43 @@ pub fn check_evidence(key: &[i64], evidence: &[f64]) -> Result<(), StoreError> {
     }
 }
 
+/// Keys of one width laid out one after another, as a packed read sends
+/// them.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct KeyRows {
+    values: Vec<i64>,
+    width: usize,
+}
+
+impl KeyRows {
+    /// None unless `values` holds whole keys of `width` values (a width of
+    /// 0 only for no keys).
+    pub fn new(values: Vec<i64>, width: usize) -> Option<Self> {
+        let whole = match width {
+            0 => values.is_empty(),
+            width => values.len() % width == 0,
+        };
+        whole.then_some(KeyRows { values, width })
+    }
+
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    pub fn len(&self) -> usize {
+        self.values.len().checked_div(self.width).unwrap_or(0)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+
+    /// Each key's values, in order.
+    pub fn iter(&self) -> std::slice::ChunksExact<'_, i64> {
+        self.values.chunks_exact(self.width.max(1))
+    }
+}
+
 /// Every operation is synchronous and may block on the disk: async callers
 /// run them on a blocking thread.
 pub trait PriorStore: Send + Sync + 'static {
@@ -174,6 +211,22 @@ pub trait PriorStore: Send + Sync + 'static {
         domain: &DomainName,
         keys: &[Key],
     ) -> Result<(u64, Vec<KeyCounts>), StoreError>;
+    /// The counts at each of `keys`, in order, read at one domain version
+    /// (returned): `visit(counts, observed)` once per key. A backend that
+    /// reads its own memory does it without an allocation per key.
+    fn visit_counts(
+        &self,
+        domain: &DomainName,
+        keys: &KeyRows,
+        visit: &mut dyn FnMut(&[f64], bool),
+    ) -> Result<u64, StoreError> {
+        let keys: Vec<Key> = keys.iter().map(Key::from).collect();
+        let (version, counts) = self.get_counts(domain, &keys)?;
+        for counts in &counts {
+            visit(&counts.counts, counts.observed);
+        }
+        Ok(version)
+    }
     /// The whole prior of a domain at one version, for export and for runs.
     fn snapshot(&self, domain: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError>;
 

@@ -90,7 +90,25 @@ pub(super) fn column<const SIZE: usize>(
 
 /// Appends `values` to a little-endian float64 column.
 pub(super) fn push_f64s(column: &mut Vec<u8>, values: &[f64]) {
-    column.extend(values.iter().flat_map(|v| v.to_le_bytes()));
+    push_le(column, values, f64::to_le_bytes);
+}
+
+/// Appends `values` to a little-endian int64 column.
+pub(super) fn push_i64s(column: &mut Vec<u8>, values: &[i64]) {
+    push_le(column, values, i64::to_le_bytes);
+}
+
+/// Appends `values` as `bytes` encodes each, reserving once (an iterator
+/// of bytes would check the capacity per byte).
+fn push_le<T: Copy, const SIZE: usize>(
+    column: &mut Vec<u8>,
+    values: &[T],
+    bytes: fn(T) -> [u8; SIZE],
+) {
+    column.reserve(SIZE * values.len());
+    for &value in values {
+        column.extend_from_slice(&bytes(value));
+    }
 }
 
 /// Milliseconds since the Unix epoch as a Timestamp.

@@ -1,16 +1,17 @@
 //! `actionpriors.v1.Priors` messages to and from the model: submissions (with
 //! their tied-best actions and idempotency fingerprint), priors and policies.
 
-use super::{checked_key, checked_keys, column, push_f64s, timestamp};
+use super::{checked_key, checked_keys, column, push_f64s, push_i64s, timestamp};
 use crate::engine::prior::{
-    DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, best_actions_from_q, mean,
-    normalise_best_actions, validate_weight,
+    DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, Sampler, SamplingError,
+    best_actions_from_q, mean, normalise_best_actions, validate_weight,
 };
 use crate::service::grpc::proto;
 use crate::service::model::{
     DomainName, DomainSpec, Fingerprint, KeyCounts, MAX_LABEL_LEN, PolicyEntry, PolicyInfo,
     PolicySubmission, ValidationError, check_len, policy_id,
 };
+use crate::service::store::KeyRows;
 
 impl From<Key> for proto::Key {
     fn from(key: Key) -> Self {
@@ -216,64 +217,132 @@ pub fn key_count(request: &proto::GetPriorsRequest) -> usize {
     }
 }
 
-/// GetPriors' keys, from `keys` or the `packed_keys` column, each checked
-/// against the domain; a packed answer needs keys of one width.
+/// GetPriors' keys for an answer per key, from `keys` or the
+/// `packed_keys` column, each checked against the domain.
 pub fn requested_keys(
     request: &mut proto::GetPriorsRequest,
     spec: &DomainSpec,
 ) -> Result<Vec<Key>, ValidationError> {
-    let keys = if request.key_width == 0 && request.packed_keys.is_empty() {
-        let keys = std::mem::take(&mut request.keys).into_iter();
-        checked_keys(keys.map(|k| Key(k.values)), spec, |i| format!("keys[{i}]"))?
-    } else {
-        if !request.keys.is_empty() {
-            return Err(ValidationError::new(
-                "keys",
-                "give keys or packed_keys, not both",
-            ));
-        }
-        let width = request.key_width as usize;
-        if width == 0 {
-            return Err(ValidationError::new(
-                "key_width",
-                "must be given with packed_keys",
-            ));
-        }
-        let n = request.packed_keys.len() / (8 * width);
-        let values = column::<8>("packed_keys", &request.packed_keys, width, Some(n))?;
-        let keys = values
-            .chunks_exact(width)
-            .map(|key| Key(key.iter().map(|v| i64::from_le_bytes(*v)).collect()));
-        checked_keys(keys, spec, |i| format!("packed_keys[{i}]"))?
-    };
-    if request.packed && keys.iter().any(|k| k.0.len() != keys[0].0.len()) {
-        return Err(ValidationError::new(
-            "keys",
-            "a packed answer needs keys of one width",
-        ));
+    if sends_key_list(request) {
+        return listed_keys(request, spec);
     }
-    Ok(keys)
+    let rows = packed_key_rows(request)?;
+    let keys = rows.iter().map(Key::from);
+    checked_keys(keys, spec, |i| format!("packed_keys[{i}]"))
 }
 
-/// Priors as one packed block, `samples` (if drawn) one row per key.
-pub fn packed_priors(
-    domain_version: u64,
-    n_actions: usize,
-    counts: &[KeyCounts],
-    samples: Option<&[Vec<f64>]>,
-) -> proto::PackedPriors {
-    let key_width = counts.first().map_or(0, |c| c.key.0.len());
-    let mut block = PackedBlock::new(domain_version, n_actions, key_width, counts.len());
-    for counts in counts {
-        block.push(&counts.key, &counts.counts, counts.observed);
+/// GetPriors' keys for a packed answer, checked against the domain: one
+/// width, and the column of their bytes to send back.
+pub fn requested_key_rows(
+    request: &mut proto::GetPriorsRequest,
+    spec: &DomainSpec,
+) -> Result<(KeyRows, Vec<u8>), ValidationError> {
+    let one_width = || ValidationError::new("keys", "a packed answer needs keys of one width");
+    if sends_key_list(request) {
+        let keys = listed_keys(request, spec)?;
+        let width = keys.first().map_or(0, |k| k.0.len());
+        if keys.iter().any(|k| k.0.len() != width) {
+            return Err(one_width());
+        }
+        let values: Vec<i64> = keys.into_iter().flat_map(|k| k.0).collect();
+        let mut column = Vec::with_capacity(8 * values.len());
+        push_i64s(&mut column, &values);
+        let rows = KeyRows::new(values, width).ok_or_else(one_width)?;
+        return Ok((rows, column));
     }
-    if let Some(samples) = samples {
-        block.0.samples.reserve(8 * n_actions * samples.len());
-        for sample in samples {
-            push_f64s(&mut block.0.samples, sample);
+    let rows = packed_key_rows(request)?;
+    // Every key has the same width, so the first stands for all.
+    if let Some(first) = rows.iter().next() {
+        checked_key(Key::from(first), spec, || "packed_keys[0]".to_owned())?;
+    }
+    Ok((rows, std::mem::take(&mut request.packed_keys)))
+}
+
+/// Whether the request names its keys one message each (or none at all).
+fn sends_key_list(request: &proto::GetPriorsRequest) -> bool {
+    request.key_width == 0 && request.packed_keys.is_empty()
+}
+
+fn listed_keys(
+    request: &mut proto::GetPriorsRequest,
+    spec: &DomainSpec,
+) -> Result<Vec<Key>, ValidationError> {
+    let keys = std::mem::take(&mut request.keys).into_iter();
+    checked_keys(keys.map(|k| Key(k.values)), spec, |i| format!("keys[{i}]"))
+}
+
+/// The `packed_keys` column as rows of `key_width` values.
+fn packed_key_rows(request: &proto::GetPriorsRequest) -> Result<KeyRows, ValidationError> {
+    if !request.keys.is_empty() {
+        return Err(ValidationError::new(
+            "keys",
+            "give keys or packed_keys, not both",
+        ));
+    }
+    let width = request.key_width as usize;
+    if width == 0 {
+        return Err(ValidationError::new(
+            "key_width",
+            "must be given with packed_keys",
+        ));
+    }
+    let n = request.packed_keys.len() / (8 * width);
+    let values = column::<8>("packed_keys", &request.packed_keys, width, Some(n))?;
+    let values = values.iter().map(|v| i64::from_le_bytes(*v)).collect();
+    Ok(KeyRows::new(values, width).expect("the column holds whole rows"))
+}
+
+/// A packed GetPriors answer, filled one key at a time in the order of its
+/// keys, with a Dirichlet draw per key when a sampler is given.
+pub struct PackedAnswer {
+    block: PackedBlock,
+    sampler: Option<Sampler>,
+    failed: Option<SamplingError>,
+}
+
+impl PackedAnswer {
+    /// For `keys`, whose bytes (`column`) the answer sends back.
+    pub fn new(
+        keys: &KeyRows,
+        column: Vec<u8>,
+        n_actions: usize,
+        sampler: Option<Sampler>,
+    ) -> Self {
+        let mut block = PackedBlock::new(0, n_actions, keys.width(), 0);
+        block.0.keys = column;
+        block.0.counts.reserve_exact(8 * n_actions * keys.len());
+        block.0.observed.reserve_exact(keys.len());
+        if sampler.is_some() {
+            block.0.samples.reserve_exact(8 * n_actions * keys.len());
+        }
+        PackedAnswer {
+            block,
+            sampler,
+            failed: None,
         }
     }
-    block.0
+
+    /// The next key's counts.
+    pub fn push(&mut self, counts: &[f64], observed: bool) {
+        self.block.push_counts(counts, observed);
+        if let (Some(sampler), None) = (&mut self.sampler, &self.failed) {
+            match sampler.dirichlet(counts) {
+                Ok(sample) => push_f64s(&mut self.block.0.samples, &sample),
+                Err(error) => self.failed = Some(error),
+            }
+        }
+    }
+
+    /// The block, read at `domain_version`, or the first draw that failed.
+    pub fn finish(self, domain_version: u64) -> Result<proto::PackedPriors, SamplingError> {
+        match self.failed {
+            Some(error) => Err(error),
+            None => Ok(proto::PackedPriors {
+                domain_version,
+                ..self.block.0
+            }),
+        }
+    }
 }
 
 /// A [`proto::PackedPriors`] being filled one key at a time.
@@ -294,12 +363,13 @@ impl PackedBlock {
     }
 
     fn push(&mut self, key: &Key, counts: &[f64], observed: bool) {
-        let block = &mut self.0;
-        block
-            .keys
-            .extend(key.0.iter().flat_map(|v| v.to_le_bytes()));
-        push_f64s(&mut block.counts, counts);
-        block.observed.push(u8::from(observed));
+        push_i64s(&mut self.0.keys, &key.0);
+        self.push_counts(counts, observed);
+    }
+
+    fn push_counts(&mut self, counts: &[f64], observed: bool) {
+        push_f64s(&mut self.0.counts, counts);
+        self.0.observed.push(u8::from(observed));
     }
 }
 

@@ -42,7 +42,7 @@ pub use layout::LAYOUT_VERSION;
 use pending::{Change, Pending};
 
 use super::aggregate::{Aggregate, check_weight};
-use super::{PriorStore, StoreError, StoreStats, check_evidence};
+use super::{KeyRows, PriorStore, StoreError, StoreStats, check_evidence};
 use crate::engine::prior::{Key, PriorTable, Pseudocount};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
@@ -61,6 +61,26 @@ impl From<sled::Error> for StoreError {
 struct DomainState {
     record: DomainRecord,
     evidence: Evidence,
+}
+
+impl DomainState {
+    /// Writes the counts at `key` (its evidence plus the pseudocount) into
+    /// `counts`, one per action; whether the key holds evidence.
+    fn counts_at(&self, key: &[i64], counts: &mut [f64]) -> bool {
+        let alpha0 = self.record.spec.pseudocount;
+        match self.evidence.get(key) {
+            Some(evidence) => {
+                for (count, evidence) in counts.iter_mut().zip(evidence.iter()) {
+                    *count = evidence + alpha0;
+                }
+                true
+            }
+            None => {
+                counts.fill(alpha0);
+                false
+            }
+        }
+    }
 }
 
 /// One domain name. Entries are never removed from the store's map, so a
@@ -494,23 +514,37 @@ impl PriorStore for SledStore {
         let domain = self.domain(name)?;
         let state = domain.read();
         let state = state.as_ref().ok_or_else(|| not_found(name))?;
-        let alpha0 = state.record.spec.pseudocount;
         let n_actions = state.record.spec.n_actions();
         let counts = keys
             .iter()
             .map(|key| {
-                let stored = state.evidence.get(key.values());
+                let mut counts = vec![0.0; n_actions];
+                let observed = state.counts_at(key.values(), &mut counts);
                 KeyCounts {
                     key: key.clone(),
-                    counts: match stored {
-                        Some(evidence) => evidence.iter().map(|e| e + alpha0).collect(),
-                        None => vec![alpha0; n_actions],
-                    },
-                    observed: stored.is_some(),
+                    counts,
+                    observed,
                 }
             })
             .collect();
         Ok((state.record.version, counts))
+    }
+
+    fn visit_counts(
+        &self,
+        name: &DomainName,
+        keys: &KeyRows,
+        visit: &mut dyn FnMut(&[f64], bool),
+    ) -> Result<u64, StoreError> {
+        let domain = self.domain(name)?;
+        let state = domain.read();
+        let state = state.as_ref().ok_or_else(|| not_found(name))?;
+        let mut counts = vec![0.0; state.record.spec.n_actions()];
+        for key in keys.iter() {
+            let observed = state.counts_at(key, &mut counts);
+            visit(&counts, observed);
+        }
+        Ok(state.record.version)
     }
 
     fn snapshot(&self, name: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError> {
