@@ -17,7 +17,7 @@ use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
 use action_priors::service::model::{DomainName, DomainSpec, PolicyEntry, PolicySubmission};
 use action_priors::service::store::postgres::SCHEMA_VERSION;
 use action_priors::service::store::{
-    Backup, BackupFileError, PgStore, PriorStore, SledStore, StoreError, sled_config,
+    Backup, BackupFileError, KeyRows, PgStore, PriorStore, SledStore, StoreError, sled_config,
     sled_store::LAYOUT_VERSION,
 };
 use contract::Backend;
@@ -227,6 +227,61 @@ fn get_counts_reads_each_key_in_order_at_one_version(backend: Backend) {
         ]
     );
     assert_eq!(counts[1].counts, vec![1.0, 2.0]);
+}
+
+/// What `visit_counts` hands out for `keys` (rows of `width` values): the
+/// version, and per key its counts and whether it is observed.
+fn visited(store: &dyn Store, values: Vec<i64>, width: usize) -> (u64, Vec<(Vec<f64>, bool)>) {
+    let rows = KeyRows::new(values, width).unwrap();
+    let mut visited = Vec::new();
+    let version = store
+        .visit_counts(&name("d"), &rows, &mut |counts, observed| {
+            visited.push((counts.to_vec(), observed))
+        })
+        .unwrap();
+    (version, visited)
+}
+
+fn visit_counts_hands_out_each_key_in_order_as_get_counts_reads_it(backend: Backend) {
+    let store = backend.store_with("d", 2, 0.5);
+    let es = entries(&[(&[-5, 7], &[1]), (&[3, 3], &[0, 1])]);
+    store.submit_policy(policy("d", "a", 2.0, &es)).unwrap();
+    let values = vec![9, 9, -5, 7, 3, 3, -5, 7];
+    let keys: Vec<Key> = values.chunks(2).map(Key::from).collect();
+    let (version, counts) = store.get_counts(&name("d"), &keys).unwrap();
+    let read: Vec<_> = counts.into_iter().map(|c| (c.counts, c.observed)).collect();
+    assert_eq!(visited(&*store, values, 2), (version, read));
+    assert_eq!(visited(&*store, Vec::new(), 0), (1, Vec::new()));
+}
+
+/// A reader visiting many keys while a writer submits sees each answer at
+/// one version, never older than the last it saw.
+fn visit_counts_reads_one_version_while_a_writer_submits(backend: Backend) {
+    const KEYS: i64 = 40;
+    const WRITES: u64 = 20;
+    let store = backend.store_with("d", 2, 1.0);
+    // Every policy counts action 0 at every key: at version v, 1 + v there.
+    let all: Vec<Entry> = (0..KEYS).map(|k| (vec![k], vec![0])).collect();
+    std::thread::scope(|scope| {
+        scope.spawn(|| {
+            for i in 0..WRITES {
+                store
+                    .submit_policy(policy("d", &format!("p{i}"), 1.0, &all))
+                    .unwrap();
+            }
+        });
+        let mut last = 0;
+        while last < WRITES {
+            let (version, counts) = visited(&*store, (0..KEYS).collect(), 1);
+            assert!(version >= last, "version {version} after {last}");
+            last = version;
+            let expected = (vec![1.0 + version as f64, 1.0], version > 0);
+            assert!(
+                counts.iter().all(|c| *c == expected),
+                "{counts:?} at {version}"
+            );
+        }
+    });
 }
 
 fn a_duplicate_submit_counts_nothing_and_returns_the_first_outcome(backend: Backend) {
@@ -898,6 +953,8 @@ fn the_store_always_equals_the_batch_form_of_its_counted_policies(backend: Backe
 contract![
     counts_equal_the_pseudocount_plus_the_summed_weights_of_tied_best_entries,
     get_counts_reads_each_key_in_order_at_one_version,
+    visit_counts_hands_out_each_key_in_order_as_get_counts_reads_it,
+    visit_counts_reads_one_version_while_a_writer_submits,
     a_duplicate_submit_counts_nothing_and_returns_the_first_outcome,
     the_same_id_with_other_content_conflicts,
     retract_restores_the_counts_exactly,

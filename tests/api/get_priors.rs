@@ -187,6 +187,23 @@ contract! {
     }
 
     #[tokio::test]
+    async fn a_packed_read_after_a_submit_sees_it_at_the_new_version() {
+        let app = spawn_app_with_half_pseudocount().await;
+        let keys = [4, 2, 1, 1];
+        let before = get_packed(&app, 2, &keys, None).await.unwrap();
+        app.submit(weighted("b", 1.0, vec![best(&[1, 1], &[2])]))
+            .await
+            .unwrap();
+        let after = get_packed(&app, 2, &keys, None).await.unwrap();
+
+        assert_eq!((before.domain_version, after.domain_version), (1, 2));
+        assert_eq!((before.observed, after.observed), (vec![1, 0], vec![1, 1]));
+        let seen = [3.5, 0.5, 0.5, 3.5];
+        assert_eq!(f64s(&before.counts), [seen, [0.5; 4]].concat());
+        assert_eq!(f64s(&after.counts), [seen, [0.5, 0.5, 1.5, 0.5]].concat());
+    }
+
+    #[tokio::test]
     async fn packed_keys_that_do_not_make_whole_keys_are_invalid_naming_the_field() {
         let app = spawn_app_with_half_pseudocount().await;
         let bytes = |n: usize| GetPriorsRequest {
