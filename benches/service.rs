@@ -31,6 +31,7 @@ use action_priors::service::server::Application;
 use clap::Parser;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use tokio::runtime::Runtime;
+use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Channel, Server};
 use tonic::{Request, Response, Status};
 
@@ -176,10 +177,12 @@ async fn start() -> Servers {
 
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let echo_addr = listener.local_addr().unwrap();
-    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+    // As the service sets it: the builder's `tcp_nodelay` reaches only
+    // listeners tonic binds itself, so the echo's connections waited on
+    // Nagle's algorithm.
+    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
     tokio::spawn(
         Server::builder()
-            .tcp_nodelay(true)
             .add_service(PriorsServer::new(Echo))
             .serve_with_incoming(incoming),
     );

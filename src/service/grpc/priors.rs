@@ -129,8 +129,10 @@ impl Priors for PriorsService {
             .keys(convert::priors::key_count(&request));
         let store = self.store.clone();
         let limits = self.limits;
+        let small =
+            !request.dirichlet_sample && convert::priors::key_count(&request) <= IN_PLACE_KEYS;
         log.finish(
-            blocking(move || {
+            self.read(small, move || {
                 let mut request = request;
                 let name = access?.domain("domain", &request.domain)?;
                 limits.keys(convert::priors::key_count(&request))?;
@@ -192,7 +194,7 @@ impl Priors for PriorsService {
         let log = CallLog::start(SERVICE, "Explore", &request.domain).keys(1);
         let store = self.store.clone();
         log.finish(
-            blocking(move || {
+            self.read(true, move || {
                 let name = access?.domain("domain", &request.domain)?;
                 let spec = store.get_domain(&name)?.spec;
                 let key = convert::key("key", request.key, &spec)?;
@@ -255,7 +257,25 @@ fn submitted(outcome: model::SubmitOutcome) -> SubmitPolicyResponse {
 /// A server stream of messages already built.
 type Messages<T> = tokio_stream::Iter<std::vec::IntoIter<Result<T, Status>>>;
 
+/// Keys a read without draws answers in place when the store reads only its
+/// own memory: handing it to the blocking pool (a thread woken, then the
+/// call's task) costs more than looking up that many keys.
+const IN_PLACE_KEYS: usize = 1024;
+
 impl PriorsService {
+    /// Runs `read` in place when it is `small` and the store's reads never
+    /// wait on I/O, else on the blocking pool.
+    async fn read<T: Send + 'static>(
+        &self,
+        small: bool,
+        read: impl FnOnce() -> Result<T, Status> + Send + 'static,
+    ) -> Result<T, Status> {
+        match small && !self.store.reads_wait() {
+            true => read(),
+            false => blocking(read).await,
+        }
+    }
+
     /// An export of a domain's snapshot as the messages `convert` makes of
     /// it (and the count of keys they hold).
     async fn export<T: Send + 'static>(

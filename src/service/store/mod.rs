@@ -227,6 +227,13 @@ pub trait PriorStore: Send + Sync + 'static {
         }
         Ok(version)
     }
+    /// Whether a read (`get_domain`, `get_counts`, `visit_counts`) may wait
+    /// on I/O. A store that reads only its own memory says no, and the
+    /// server then answers small reads in place instead of on a blocking
+    /// thread.
+    fn reads_wait(&self) -> bool {
+        true
+    }
     /// The whole prior of a domain at one version, for export and for runs.
     fn snapshot(&self, domain: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError>;
 

@@ -547,6 +547,12 @@ impl PriorStore for SledStore {
         Ok(state.record.version)
     }
 
+    /// Reads take only the domain's state lock, which a writer holds just
+    /// to install what it has flushed.
+    fn reads_wait(&self) -> bool {
+        false
+    }
+
     fn snapshot(&self, name: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError> {
         let domain = self.domain(name)?;
         let state = domain.read();
