@@ -129,35 +129,44 @@ impl Priors for PriorsService {
             .keys(convert::priors::key_count(&request));
         let store = self.store.clone();
         let limits = self.limits;
+        let small =
+            !request.dirichlet_sample && convert::priors::key_count(&request) <= IN_PLACE_KEYS;
         log.finish(
-            blocking(move || {
+            self.read(small, move || {
                 let mut request = request;
                 let name = access?.domain("domain", &request.domain)?;
                 limits.keys(convert::priors::key_count(&request))?;
                 let spec = store.get_domain(&name)?.spec;
-                let keys = convert::priors::requested_keys(&mut request, &spec)?;
-                let (domain_version, counts) = store.get_counts(&name, &keys)?;
-                let samples = match request.dirichlet_sample {
-                    true => {
-                        let mut sampler = Sampler::new(request.seed.unwrap_or_else(rand::random));
-                        let samples = counts.iter().map(|c| sampler.dirichlet(&c.counts));
-                        Some(samples.collect::<Result<Vec<_>, SamplingError>>()?)
-                    }
-                    false => None,
-                };
+                let sampler = request
+                    .dirichlet_sample
+                    .then(|| Sampler::new(request.seed.unwrap_or_else(rand::random)));
                 if request.packed {
-                    let packed = convert::priors::packed_priors(
-                        domain_version,
+                    let (keys, column) = convert::priors::requested_key_rows(&mut request, &spec)?;
+                    let mut answer = convert::priors::PackedAnswer::new(
+                        &keys,
+                        column,
                         spec.n_actions(),
-                        &counts,
-                        samples.as_deref(),
+                        sampler,
                     );
+                    let domain_version =
+                        store.visit_counts(&name, &keys, &mut |counts, observed| {
+                            answer.push(counts, observed)
+                        })?;
                     return Ok(GetPriorsResponse {
                         domain_version,
                         priors: Vec::new(),
-                        packed: Some(packed),
+                        packed: Some(answer.finish(domain_version)?),
                     });
                 }
+                let keys = convert::priors::requested_keys(&mut request, &spec)?;
+                let (domain_version, counts) = store.get_counts(&name, &keys)?;
+                let samples = match sampler {
+                    Some(mut sampler) => {
+                        let samples = counts.iter().map(|c| sampler.dirichlet(&c.counts));
+                        Some(samples.collect::<Result<Vec<_>, SamplingError>>()?)
+                    }
+                    None => None,
+                };
                 let mut samples = samples.into_iter().flatten();
                 let priors = counts
                     .into_iter()
@@ -185,7 +194,7 @@ impl Priors for PriorsService {
         let log = CallLog::start(SERVICE, "Explore", &request.domain).keys(1);
         let store = self.store.clone();
         log.finish(
-            blocking(move || {
+            self.read(true, move || {
                 let name = access?.domain("domain", &request.domain)?;
                 let spec = store.get_domain(&name)?.spec;
                 let key = convert::key("key", request.key, &spec)?;
@@ -248,7 +257,25 @@ fn submitted(outcome: model::SubmitOutcome) -> SubmitPolicyResponse {
 /// A server stream of messages already built.
 type Messages<T> = tokio_stream::Iter<std::vec::IntoIter<Result<T, Status>>>;
 
+/// Keys a read without draws answers in place when the store reads only its
+/// own memory: handing it to the blocking pool (a thread woken, then the
+/// call's task) costs more than looking up that many keys.
+const IN_PLACE_KEYS: usize = 1024;
+
 impl PriorsService {
+    /// Runs `read` in place when it is `small` and the store's reads never
+    /// wait on I/O, else on the blocking pool.
+    async fn read<T: Send + 'static>(
+        &self,
+        small: bool,
+        read: impl FnOnce() -> Result<T, Status> + Send + 'static,
+    ) -> Result<T, Status> {
+        match small && !self.store.reads_wait() {
+            true => read(),
+            false => blocking(read).await,
+        }
+    }
+
     /// An export of a domain's snapshot as the messages `convert` makes of
     /// it (and the count of keys they hold).
     async fn export<T: Send + 'static>(
