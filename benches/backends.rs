@@ -29,8 +29,8 @@ use action_priors::service::store::DEFAULT_PRIOR_CACHE_KEYS;
 use clap::Parser;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use priors::{
-    DOMAIN, Serve, channel, closed_loop, explore, get_priors, key, one_key, prepare, runtime,
-    submit,
+    DOMAIN, Serve, channel, closed_loop, explore, get_priors, key, one_key, packed_keys, prepare,
+    runtime, submit,
 };
 use tokio::runtime::Runtime;
 use tonic::transport::Channel;
@@ -148,6 +148,16 @@ fn backends(c: &mut Criterion) {
             1000,
             clients,
             many_keys,
+        );
+        let packed = get_priors(&packed_keys(1000));
+        compare(
+            c,
+            &rt,
+            &targets,
+            &group("get_priors_1000_keys_packed"),
+            1000,
+            clients,
+            packed,
         );
         compare(c, &rt, &targets, &group("explore"), 1, clients, explore);
         let submit = submit(10_000);

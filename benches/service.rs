@@ -258,17 +258,6 @@ fn service_calls(c: &mut Criterion) {
         IN_FLIGHT,
         get_priors(&many_keys),
     );
-    // The same keys as one packed column, answered as one packed block.
-    let packed_keys = GetPriorsRequest {
-        domain: DOMAIN.into(),
-        packed: true,
-        key_width: 2,
-        packed_keys: (0..1000)
-            .flat_map(|i| key(i).values)
-            .flat_map(i64::to_le_bytes)
-            .collect(),
-        ..Default::default()
-    };
     compare(
         c,
         &rt,
@@ -276,7 +265,7 @@ fn service_calls(c: &mut Criterion) {
         "get_priors_1000_keys_packed",
         1000,
         IN_FLIGHT,
-        get_priors(&packed_keys),
+        get_priors(&packed_keys(1000)),
     );
     compare(c, &rt, &targets, "explore", 1, IN_FLIGHT, explore);
     // Durable submits, one at a time: each is flushed to disk before it returns.

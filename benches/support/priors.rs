@@ -98,6 +98,20 @@ pub fn one_key() -> GetPriorsRequest {
     }
 }
 
+/// The first `n` keys as one packed column, to be answered as one packed block.
+pub fn packed_keys(n: usize) -> GetPriorsRequest {
+    GetPriorsRequest {
+        domain: DOMAIN.into(),
+        packed: true,
+        key_width: 2,
+        packed_keys: (0..n)
+            .flat_map(|i| key(i).values)
+            .flat_map(i64::to_le_bytes)
+            .collect(),
+        ..Default::default()
+    }
+}
+
 pub fn explore_request() -> ExploreRequest {
     ExploreRequest {
         domain: DOMAIN.into(),
