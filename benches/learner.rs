@@ -1,6 +1,7 @@
 //! Environment steps per second of epsilon-QSAP on the fixed factory with a
 //! 4-component task, one thread, for the uniform, state and phi3 priors, next
-//! to a plain epsilon-greedy Q-learner with no prior measured in the same run.
+//! to a plain epsilon-greedy Q-learner with no prior measured in the same run
+//! (first-index argmax, and ties broken at random as epsilon-QSAP breaks them).
 //! Then the set-up of one learning run beside the run itself: compiling the
 //! task, solving it, and compiling a state prior, each against 300 episodes
 //! of learning with that prior.
@@ -24,9 +25,11 @@ fn config() -> LearnerConfig {
     LearnerConfig::paper(EPISODES)
 }
 
-/// Textbook epsilon-greedy Q-learning: uniform exploration, first-index argmax,
-/// no prior table. The baseline the prior-guided learner is compared with.
-fn plain_q_learning(mdp: &DenseMdp, config: &LearnerConfig, seed: u64) -> u64 {
+/// Textbook epsilon-greedy Q-learning: uniform exploration, no prior table,
+/// the greedy action the first of the best (`random_ties` false) or one of
+/// them at random, which epsilon-QSAP does. The baseline the prior-guided
+/// learner is compared with.
+fn plain_q_learning(mdp: &DenseMdp, config: &LearnerConfig, seed: u64, random_ties: bool) -> u64 {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
     let mut q = QTable::new(mdp.n_states(), mdp.n_actions(), config.initial_q);
     let mut steps = 0;
@@ -38,7 +41,18 @@ fn plain_q_learning(mdp: &DenseMdp, config: &LearnerConfig, seed: u64) -> u64 {
                 rng.random_range(0..mdp.n_actions())
             } else {
                 let row = q.row(state);
-                (1..row.len()).fold(0, |best, a| if row[a] > row[best] { a } else { best })
+                let first =
+                    (1..row.len()).fold(0, |best, a| if row[a] > row[best] { a } else { best });
+                let ties = row.iter().filter(|&&v| v == row[first]).count();
+                if random_ties && ties > 1 {
+                    let pick = rng.random_range(0..ties);
+                    (0..row.len())
+                        .filter(|&a| row[a] == row[first])
+                        .nth(pick)
+                        .unwrap_or(first)
+                } else {
+                    first
+                }
             };
             let (next, reward) = mdp.step(state, action);
             let terminal = mdp.is_terminal(next);
@@ -69,11 +83,16 @@ fn learner_steps(c: &mut Criterion) {
 
     let mut group = c.benchmark_group("env_steps_fixed_factory_4_components");
     group.sample_size(10);
-    let baseline_steps = plain_q_learning(task.mdp(), &config, SEED);
-    group.throughput(Throughput::Elements(baseline_steps));
-    group.bench_function("plain_q_learning", |b| {
-        b.iter(|| plain_q_learning(task.mdp(), &config, SEED))
-    });
+    for (name, random_ties) in [
+        ("plain_q_learning", false),
+        ("plain_q_learning_random_ties", true),
+    ] {
+        let steps = plain_q_learning(task.mdp(), &config, SEED, random_ties);
+        group.throughput(Throughput::Elements(steps));
+        group.bench_function(name, |b| {
+            b.iter(|| plain_q_learning(task.mdp(), &config, SEED, random_ties))
+        });
+    }
 
     let sources = [
         ("qsap_uniform", PriorSource::Uniform),
