@@ -43,8 +43,12 @@ fn plain_q_learning(mdp: &DenseMdp, config: &LearnerConfig, seed: u64, random_ti
                 let row = q.row(state);
                 let first =
                     (1..row.len()).fold(0, |best, a| if row[a] > row[best] { a } else { best });
-                let ties = row.iter().filter(|&&v| v == row[first]).count();
-                if random_ties && ties > 1 {
+                // The first-index baseline counts no ties.
+                let ties = match random_ties {
+                    true => row.iter().filter(|&&v| v == row[first]).count(),
+                    false => 1,
+                };
+                if ties > 1 {
                     let pick = rng.random_range(0..ties);
                     (0..row.len())
                         .filter(|&a| row[a] == row[first])

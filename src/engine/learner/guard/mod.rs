@@ -162,8 +162,8 @@ impl Exploration {
     /// else as `configured`.
     pub fn tie_break(&self, configured: TieBreak) -> TieBreak {
         match self {
-            Exploration::Guarded(Guard { ties: true, .. }) => TieBreak::Prior,
-            _ => configured,
+            Exploration::Guarded(guard) => guard.tie_break(configured),
+            Exploration::Paper => configured,
         }
     }
 
@@ -200,9 +200,6 @@ impl Exploration {
         let Exploration::Guarded(guard) = *self else {
             return;
         };
-        if !guard.distrusts() {
-            return;
-        }
         let w = guard.weight(q, || theta.iter().copied(), initial_q, counts);
         let share = (1.0 - w) / theta.len() as f64;
         for t in theta.iter_mut() {
@@ -260,10 +257,19 @@ impl Guard {
         self.patience.is_some() || self.lapse.is_some()
     }
 
+    /// How greedy steps break ties: by the prior where this guard says so,
+    /// else as `configured`.
+    fn tie_break(&self, configured: TieBreak) -> TieBreak {
+        match self.ties {
+            true => TieBreak::Prior,
+            false => configured,
+        }
+    }
+
     /// The weight the prior keeps at a state: its [`trust`] there, the
     /// patience P leaving an unconfirmed prior `P / (P + visits)`, times
-    /// what the lapse L leaves after `lapse` steps ([`Decay`]). The lapse is
-    /// not local: Q values
+    /// what the lapse L leaves after `lapse` steps ([`Decay`]); 1 for a guard
+    /// that counts neither. The lapse is not local: Q values
     /// that favour the prior's actions over walls at every state do not
     /// show that it leads to the goal, so they cannot override it.
     pub fn weight<T: IntoIterator<Item = f64>>(
@@ -273,7 +279,7 @@ impl Guard {
         initial_q: f64,
         counts: Counts,
     ) -> f64 {
-        if flat(theta()) {
+        if !self.distrusts() || flat(theta()) {
             return 1.0;
         }
         let local = match self.patience {
@@ -317,12 +323,7 @@ impl Guard {
         if rng.random::<f64>() < epsilon {
             return self.explore(row, prior, state, config, counts, rng);
         }
-        let tie_break = if self.ties {
-            TieBreak::Prior
-        } else {
-            config.tie_break
-        };
-        greedy(row, prior, state, tie_break, rng)
+        greedy(row, prior, state, self.tie_break(config.tie_break), rng)
     }
 
     /// a ~ w theta + (1 - w) uniform. The mean draw spends one number, as
@@ -337,11 +338,7 @@ impl Guard {
         counts: Counts,
         rng: &mut R,
     ) -> usize {
-        let w = if self.distrusts() {
-            self.weight(row, || prior.thetas(state), config.initial_q, counts)
-        } else {
-            1.0
-        };
+        let w = self.weight(row, || prior.thetas(state), config.initial_q, counts);
         let n = prior.n_actions();
         let uniform = |u: f64| ((u * n as f64) as usize).min(n - 1);
         match config.draw {
