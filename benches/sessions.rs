@@ -3,8 +3,10 @@
 //! message (`SessionSteps`), measured in the same run against the release
 //! server binary in its own process; beside them a bare tonic echo of the
 //! 64-environment messages, which learns nothing (the floor of a lock-step
-//! round trip on this machine); then the server's CPU time per environment
-//! step of the 64-environment stream (Linux: /proc/<pid>/stat).
+//! round trip on this machine), served both in the bench process and, like
+//! the server, in a process of its own (this bench binary run again); then
+//! the server's CPU time per environment step of the 64-environment stream
+//! (Linux: /proc/<pid>/stat).
 
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
@@ -20,7 +22,7 @@ use action_priors::service::grpc::proto::{
     Key, SessionActions, SessionOpen, SessionOpened, SessionRequest, SessionResponse, SessionStep,
     SessionSteps,
 };
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_group};
 use futures_util::StreamExt;
 use tokio::runtime::Runtime;
 use tokio::sync::mpsc;
@@ -38,7 +40,12 @@ const ENVIRONMENTS: usize = 64;
 const STATES: u64 = 1000;
 const EPISODE: u64 = 50;
 
-/// The server binary serving on a free loopback port over a temporary store.
+/// Set in the environment of this bench binary run again as the echo's
+/// process.
+const ECHO_PROCESS: &str = "ACTION_PRIORS_BENCH_ECHO_PROCESS";
+
+/// A process serving on a free loopback port: the server binary over a
+/// temporary store, or the echo.
 struct Server {
     process: Child,
     address: SocketAddr,
@@ -48,9 +55,22 @@ struct Server {
 impl Server {
     fn start() -> Server {
         let data_dir = tempfile::tempdir().unwrap();
-        let mut process = Command::new(env!("CARGO_BIN_EXE_action-priors"))
+        let mut command = Command::new(env!("CARGO_BIN_EXE_action-priors"));
+        command
             .args(["serve", "--listen", "127.0.0.1:0", "--data-dir"])
-            .arg(data_dir.path())
+            .arg(data_dir.path());
+        Server::spawn(command, data_dir)
+    }
+
+    fn start_echo() -> Server {
+        let mut command = Command::new(std::env::current_exe().unwrap());
+        command.env(ECHO_PROCESS, "1");
+        Server::spawn(command, tempfile::tempdir().unwrap())
+    }
+
+    /// Runs `command` until it prints the address it listens on.
+    fn spawn(mut command: Command, data_dir: tempfile::TempDir) -> Server {
+        let mut process = command
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
@@ -119,23 +139,26 @@ impl Sessions for Echo {
 }
 
 /// The echo served on a free loopback port by a runtime of its own, with as
-/// many workers as the server binary's.
-fn start_echo() -> SocketAddr {
-    let (sender, receiver) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        let runtime = tokio::runtime::Runtime::new().unwrap();
-        runtime.block_on(async {
-            let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-            sender.send(listener.local_addr().unwrap()).unwrap();
-            let incoming = TcpListenerStream::new(listener)
-                .map(|stream| stream.inspect(|s| s.set_nodelay(true).unwrap()));
-            tonic::transport::Server::builder()
-                .add_service(SessionsServer::new(Echo))
-                .serve_with_incoming(incoming)
-                .await
-                .unwrap();
-        });
+/// many workers as the server binary's; `bound` learns the port.
+fn serve_echo(bound: impl FnOnce(SocketAddr)) {
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    runtime.block_on(async {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        bound(listener.local_addr().unwrap());
+        let incoming = TcpListenerStream::new(listener)
+            .map(|stream| stream.inspect(|s| s.set_nodelay(true).unwrap()));
+        tonic::transport::Server::builder()
+            .add_service(SessionsServer::new(Echo))
+            .serve_with_incoming(incoming)
+            .await
+            .unwrap();
     });
+}
+
+/// The echo on threads of the bench process.
+fn start_echo_in_process() -> SocketAddr {
+    let (sender, receiver) = std::sync::mpsc::channel();
+    std::thread::spawn(move || serve_echo(|address| sender.send(address).unwrap()));
     receiver.recv().unwrap()
 }
 
@@ -252,7 +275,9 @@ fn sessions(c: &mut Criterion) {
     rt.block_on(async { create_domain(channel(server.address).await).await });
     let mut single = rt.block_on(Stream::open(server.address, 1));
     let mut vector = rt.block_on(Stream::open(server.address, ENVIRONMENTS as u32));
-    let mut echo = rt.block_on(Stream::open(start_echo(), ENVIRONMENTS as u32));
+    let mut echo = rt.block_on(Stream::open(start_echo_in_process(), ENVIRONMENTS as u32));
+    let echo_process = Server::start_echo();
+    let mut echo_apart = rt.block_on(Stream::open(echo_process.address, ENVIRONMENTS as u32));
 
     let mut group = c.benchmark_group("session_lock_step");
     group.throughput(Throughput::Elements(1));
@@ -266,22 +291,42 @@ fn sessions(c: &mut Criterion) {
     group.bench_function("64_environments_per_message_bare_echo", |b| {
         b.iter_custom(|iters| time(&rt, &mut echo, iters, true))
     });
+    group.bench_function("64_environments_per_message_bare_echo_own_process", |b| {
+        b.iter_custom(|iters| time(&rt, &mut echo_apart, iters, true))
+    });
     group.finish();
 
     // Long enough for the kernel's 10 ms CPU-time ticks to be precise to 1%.
     let batches = 100_000;
-    let before = server.cpu_time();
-    let wall = time(&rt, &mut vector, batches, true);
-    let cpu = server.cpu_time() - before;
-    let steps = batches as f64 * ENVIRONMENTS as f64;
-    eprintln!(
-        "session_lock_step/64_environments_per_message: server CPU {:.3} us per environment step \
-         ({:.0} environment steps/s over {:.1} s)",
-        cpu.as_secs_f64() * 1e6 / steps,
-        steps / wall.as_secs_f64(),
-        wall.as_secs_f64()
-    );
+    for (name, process, stream) in [
+        ("64_environments_per_message", &server, &mut vector),
+        (
+            "64_environments_per_message_bare_echo_own_process",
+            &echo_process,
+            &mut echo_apart,
+        ),
+    ] {
+        let before = process.cpu_time();
+        let wall = time(&rt, stream, batches, true);
+        let cpu = process.cpu_time() - before;
+        let steps = batches as f64 * ENVIRONMENTS as f64;
+        eprintln!(
+            "session_lock_step/{name}: serving process's CPU {:.3} us per environment step \
+             ({:.0} environment steps/s over {:.1} s)",
+            cpu.as_secs_f64() * 1e6 / steps,
+            steps / wall.as_secs_f64(),
+            wall.as_secs_f64()
+        );
+    }
 }
 
 criterion_group!(benches, sessions);
-criterion_main!(benches);
+
+fn main() {
+    if std::env::var_os(ECHO_PROCESS).is_some() {
+        serve_echo(|address| println!("listening on {address}"));
+        return;
+    }
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}
