@@ -15,10 +15,8 @@ use crate::engine::prior::{mean, sample_dirichlet};
 /// however many states there are.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ExplorationPrior {
-    n_states: usize,
     n_actions: usize,
-    /// The row of each state; empty when every state has row 0, so that a
-    /// uniform prior's step reads no index.
+    /// The row of each state.
     row_of: Vec<u32>,
     /// alpha of each distinct row.
     alpha: Vec<f64>,
@@ -30,6 +28,7 @@ impl ExplorationPrior {
     pub fn uniform(n_states: usize, n_actions: usize) -> Self {
         let mut prior = Self::empty(n_states, n_actions);
         prior.push_row(&vec![1.0; n_actions]);
+        prior.row_of.resize(n_states, 0);
         prior
     }
 
@@ -42,7 +41,6 @@ impl ExplorationPrior {
         mut counts_at: impl FnMut(StateId, &mut [f64]),
     ) -> Self {
         let mut prior = Self::empty(n_states, n_actions);
-        prior.row_of.reserve(n_states);
         let mut rows: HashMap<Vec<u64>, u32> = HashMap::new();
         let mut counts = vec![0.0; n_actions];
         let mut bits = Vec::with_capacity(n_actions);
@@ -60,17 +58,13 @@ impl ExplorationPrior {
             };
             prior.row_of.push(row);
         }
-        if rows.len() == 1 {
-            prior.row_of = Vec::new();
-        }
         prior
     }
 
     fn empty(n_states: usize, n_actions: usize) -> Self {
         ExplorationPrior {
-            n_states,
             n_actions,
-            row_of: Vec::new(),
+            row_of: Vec::with_capacity(n_states),
             alpha: Vec::new(),
             cumulative_theta: Vec::new(),
         }
@@ -89,7 +83,7 @@ impl ExplorationPrior {
     }
 
     pub fn n_states(&self) -> usize {
-        self.n_states
+        self.row_of.len()
     }
 
     pub fn n_actions(&self) -> usize {
@@ -98,11 +92,7 @@ impl ExplorationPrior {
 
     #[inline]
     fn start(&self, state: StateId) -> usize {
-        if self.row_of.is_empty() {
-            0
-        } else {
-            self.row_of[state as usize] as usize * self.n_actions
-        }
+        self.row_of[state as usize] as usize * self.n_actions
     }
 
     /// alpha at `state`.

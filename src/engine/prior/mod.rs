@@ -17,7 +17,7 @@ pub use selection::{
     FeatureAnalysis, FeatureScore, SelectionError, analyze_features, validate_threshold,
     weighted_entropy,
 };
-pub use table::{EntrySink, PriorTable};
+pub use table::PriorTable;
 
 use std::ops::RangeInclusive;
 

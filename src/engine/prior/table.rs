@@ -12,10 +12,6 @@ use super::{
 /// Dirichlet counts per key: alpha_s(a) = alpha0(a) + sum of policy weights
 /// for which a was tied-best at s. Hashed with foldhash: keys are short
 /// integer tuples, and compiling a prior looks up every state of a task.
-/// What [`PriorTable::add_policy_from`] hands a policy's entries to: a
-/// key and its tied-best actions at a time.
-pub type EntrySink<'a> = &'a mut dyn FnMut(&Key, &[usize]);
-
 #[derive(Clone, Debug, PartialEq)]
 pub struct PriorTable {
     n_actions: usize,
@@ -100,33 +96,6 @@ impl PriorTable {
         for (key, best) in checked {
             self.apply(key, &best, weight);
         }
-        self.policies += 1;
-        Ok(())
-    }
-
-    /// [`PriorTable::add_policy`] for a policy whose entries `entries` hands
-    /// one at a time to its argument (each key with its tied-best actions),
-    /// so that no list of them is built. It is called twice, to check every
-    /// entry and then to count them, so that the policy is still applied
-    /// wholly or not at all.
-    pub fn add_policy_from(
-        &mut self,
-        entries: impl Fn(EntrySink),
-        weight: f64,
-    ) -> Result<(), PriorError> {
-        let weight = validate_weight(weight)?;
-        let mut checked = Ok(());
-        entries(&mut |_, best| {
-            if checked.is_ok() {
-                checked = self.normalised(best).map(drop);
-            }
-        });
-        checked?;
-        entries(&mut |key, best| {
-            if let Ok(best) = self.normalised(best) {
-                self.apply(key, &best, weight);
-            }
-        });
         self.policies += 1;
         Ok(())
     }

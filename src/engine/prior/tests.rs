@@ -247,29 +247,8 @@ fn a_policy_with_one_bad_entry_counts_nothing() {
     let mut table = PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(1.0)).unwrap();
     let entries = vec![(Key::new(vec![0]), vec![1]), (Key::new(vec![1]), vec![99])];
     assert!(table.add_policy(&entries, 1.0).is_err());
-    assert!(table.add_policy_from(one_by_one(&entries), 1.0).is_err());
     assert_eq!(table.key_count(), 0);
     assert_eq!(table.policy_count(), 0);
-}
-
-/// `entries` handed out one at a time, as [`PriorTable::add_policy_from`] takes them.
-fn one_by_one(entries: &[(Key, Vec<usize>)]) -> impl Fn(EntrySink) + '_ {
-    |f| entries.iter().for_each(|(key, best)| f(key, best))
-}
-
-proptest! {
-    #[test]
-    fn a_policy_counted_entry_by_entry_equals_the_listed_one(
-        policies in prop::collection::vec(policy(), 1..5),
-    ) {
-        let mut listed = PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(1.0)).unwrap();
-        let mut counted = listed.clone();
-        for (weight, entries) in &policies {
-            listed.add_policy(entries, *weight).unwrap();
-            counted.add_policy_from(one_by_one(entries), *weight).unwrap();
-        }
-        prop_assert_eq!(listed, counted);
-    }
 }
 
 #[test]

@@ -416,19 +416,16 @@ pub fn execute_with(
         }
         if spec.lifelong {
             for (repeat, table) in accumulated.iter_mut().enumerate() {
-                let table = table.to_mut();
-                let added = match spec.accumulate {
-                    // Counted straight from the solution: a task has tens of
-                    // thousands of states, each entry an allocation otherwise.
-                    Accumulate::Solved => table.add_policy_from(
-                        |entry| {
-                            tasks[repeat].for_each_solved_entry(&solutions[repeat], scheme, entry)
-                        },
-                        1.0,
-                    ),
-                    Accumulate::Learned => table.add_policy(&policies.repeat(repeat), 1.0),
+                let entries = match spec.accumulate {
+                    Accumulate::Solved => {
+                        tasks[repeat].solved_policy_entries(&solutions[repeat], scheme)
+                    }
+                    Accumulate::Learned => policies.repeat(repeat),
                 };
-                added.expect("policies of the factory are valid");
+                table
+                    .to_mut()
+                    .add_policy(&entries, 1.0)
+                    .expect("policies of the factory are valid");
             }
         }
     }
