@@ -223,15 +223,13 @@ fn flat(theta: impl IntoIterator<Item = f64>) -> bool {
 /// counts leave it ([`Guard::decay`]). Confirmation compares, over the
 /// actions tried (whose Q left `initial_q`: an untried action's optimistic
 /// value is no evidence), the prior's expectation of their Q with their plain
-/// mean: 1 once it lies half their spread above, 0 at or below it. A flat
-/// prior has nothing to distrust and keeps weight 1.
+/// mean: 1 once it lies half their spread above, 0 at or below it. The
+/// caller keeps a flat prior whole ([`Guard::weight`]): it has nothing to
+/// distrust.
 pub fn trust(q: &[f64], theta: impl IntoIterator<Item = f64>, initial_q: f64, decay: f64) -> f64 {
     let (mut tried, mut sum, mut mass, mut weighted) = (0usize, 0.0, 0.0, 0.0);
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    let (mut least, mut most) = (f64::INFINITY, f64::NEG_INFINITY);
     for (&v, t) in q.iter().zip(theta) {
-        least = least.min(t);
-        most = most.max(t);
         if v != initial_q {
             tried += 1;
             sum += v;
@@ -240,9 +238,6 @@ pub fn trust(q: &[f64], theta: impl IntoIterator<Item = f64>, initial_q: f64, de
             lo = lo.min(v);
             hi = hi.max(v);
         }
-    }
-    if most - least <= ROUNDING {
-        return 1.0;
     }
     if tried < 2 || hi <= lo || mass <= 0.0 {
         return decay;

@@ -293,7 +293,12 @@ fn a_wary_greedy_step_breaks_its_ties_by_the_prior() {
 fn a_uniform_prior_is_never_distrusted() {
     let prior = ExplorationPrior::uniform(1, 6);
     let q = [-3.0, -1.0, -7.5, -0.25, -100.0, -2.0];
-    assert_eq!(trust(&q, prior.thetas(0), Q0, after(1e6)), 1.0);
+    let (guard, _) = guarded(Q0);
+    let counts = Counts {
+        visits: 1_000_000,
+        lapse: 0,
+    };
+    assert_eq!(guard.weight(&q, || prior.thetas(0), Q0, counts), 1.0);
 }
 
 #[test]
