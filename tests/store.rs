@@ -14,11 +14,13 @@ use std::sync::Arc;
 
 use action_priors::engine::prior::KeyKind;
 use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
-use action_priors::service::model::{DomainName, DomainSpec, PolicyEntry, PolicySubmission};
+use action_priors::service::model::{
+    DomainName, DomainSpec, PolicyEntry, PolicySubmission, ValidationError,
+};
 use action_priors::service::store::postgres::SCHEMA_VERSION;
 use action_priors::service::store::{
-    Backup, BackupFileError, KeyRows, PgStore, PriorStore, SledStore, StoreError, sled_config,
-    sled_store::LAYOUT_VERSION,
+    Backup, BackupFileError, CountsReader, KeyRows, PgStore, PriorStore, ReadKeys, SledStore,
+    StoreError, sled_config, sled_store::LAYOUT_VERSION,
 };
 use contract::Backend;
 use proptest::prelude::*;
@@ -282,6 +284,71 @@ fn visit_counts_reads_one_version_while_a_writer_submits(backend: Backend) {
             );
         }
     });
+}
+
+/// A reader that accepts a domain of `accepts` actions only, noting the
+/// number of actions of each definition it is shown and each key's counts.
+struct Reader {
+    accepts: usize,
+    shown: Vec<usize>,
+    found: Vec<(Vec<f64>, bool)>,
+}
+
+impl Reader {
+    fn accepting(accepts: usize) -> Self {
+        Reader {
+            accepts,
+            shown: Vec::new(),
+            found: Vec::new(),
+        }
+    }
+}
+
+impl CountsReader for Reader {
+    fn check(&mut self, spec: &DomainSpec) -> Result<(), ValidationError> {
+        self.shown.push(spec.n_actions());
+        match spec.n_actions() == self.accepts {
+            true => Ok(()),
+            false => Err(ValidationError::new("keys", spec.n_actions())),
+        }
+    }
+
+    fn visit(&mut self, counts: &[f64], observed: bool) {
+        self.found.push((counts.to_vec(), observed));
+    }
+}
+
+fn read_counts_checks_the_definition_then_reads_as_get_counts_or_reads_nothing(backend: Backend) {
+    let store = backend.store_with("d", 3, 0.5);
+    let es = entries(&[(&[-5, 7], &[1]), (&[3], &[0, 2])]);
+    store.submit_policy(policy("d", "a", 2.0, &es)).unwrap();
+    let keys = [Key::new([3]), Key::new([9]), Key::new([-5, 7])];
+    let (version, counts) = store.get_counts(&name("d"), &keys).unwrap();
+    let expected: Vec<_> = counts.into_iter().map(|c| (c.counts, c.observed)).collect();
+
+    let mut reader = Reader::accepting(3);
+    let read = store.read_counts(&name("d"), ReadKeys::Listed(&keys), &mut reader);
+    assert_eq!(read.unwrap(), Ok(version));
+    assert_eq!((reader.shown, reader.found), (vec![3], expected.clone()));
+    let rows = KeyRows::new(vec![3, 9], 1).unwrap();
+    let mut reader = Reader::accepting(3);
+    let read = store.read_counts(&name("d"), ReadKeys::Rows(&rows), &mut reader);
+    assert_eq!(read.unwrap(), Ok(version));
+    assert_eq!(reader.found, expected[..2]);
+
+    let mut refusing = Reader::accepting(2);
+    let read = store.read_counts(&name("d"), ReadKeys::Listed(&keys), &mut refusing);
+    assert_eq!(read.unwrap(), Err(ValidationError::new("keys", 3)));
+    assert!(refusing.found.is_empty());
+    // Not found, whatever the reader would say, also once read before.
+    store.delete_domain(&name("d")).unwrap();
+    for domain in ["d", "never"] {
+        let read = store.read_counts(&name(domain), ReadKeys::Listed(&keys), &mut refusing);
+        assert!(
+            matches!(read, Err(StoreError::DomainNotFound(_))),
+            "{read:?}"
+        );
+    }
 }
 
 fn a_duplicate_submit_counts_nothing_and_returns_the_first_outcome(backend: Backend) {
@@ -955,6 +1022,7 @@ contract![
     get_counts_reads_each_key_in_order_at_one_version,
     visit_counts_hands_out_each_key_in_order_as_get_counts_reads_it,
     visit_counts_reads_one_version_while_a_writer_submits,
+    read_counts_checks_the_definition_then_reads_as_get_counts_or_reads_nothing,
     a_duplicate_submit_counts_nothing_and_returns_the_first_outcome,
     the_same_id_with_other_content_conflicts,
     retract_restores_the_counts_exactly,
@@ -1096,6 +1164,53 @@ fn postgres_cached_reads_follow_what_another_replica_writes_retracts_and_recreat
     // Created again, the domain starts over at version 0 with other counts.
     a.create_domain(spec("d", 2, 0.5)).unwrap();
     assert_eq!(read(&b), (0, vec![(vec![0.5, 0.5], false); 2]));
+}
+
+/// A replica checks a read against the definition it remembers, and
+/// against the new one when the statement finds the domain created again
+/// by another replica; a refusal by a remembered definition stands only if
+/// the domain is unchanged.
+#[test]
+fn postgres_a_replica_checks_a_read_against_a_domain_another_created_again() {
+    let Some((_database, a, b)) = replicas() else {
+        return;
+    };
+    let keys = [Key::new([1])];
+    let read = |store: &PgStore, accepts| {
+        let mut reader = Reader::accepting(accepts);
+        let read = store.read_counts(&name("d"), ReadKeys::Listed(&keys), &mut reader);
+        (read.unwrap(), reader.shown, reader.found)
+    };
+    a.create_domain(spec("d", 2, 1.0)).unwrap();
+    assert_eq!(read(&b, 2), (Ok(0), vec![2], vec![(vec![1.0; 2], false)]));
+    a.delete_domain(&name("d")).unwrap();
+    a.create_domain(spec("d", 3, 0.5)).unwrap();
+    a.submit_policy(policy("d", "p", 1.0, &entries(&[(&[1], &[2])])))
+        .unwrap();
+    // Accepted as remembered, then shown the domain the statement found.
+    let counted = vec![(vec![0.5, 0.5, 1.5], true)];
+    assert_eq!(read(&b, 3), (Ok(1), vec![2, 3], counted.clone()));
+    assert_eq!(read(&b, 3), (Ok(1), vec![3], counted));
+    a.delete_domain(&name("d")).unwrap();
+    a.create_domain(spec("d", 2, 1.0)).unwrap();
+    // Accepted as remembered, then refused by the domain found.
+    let refused = Err(ValidationError::new("keys", 2));
+    assert_eq!(read(&b, 3), (refused.clone(), vec![3, 2], vec![]));
+    // Refused as remembered, and the domain read again is the same.
+    assert_eq!(read(&b, 3), (refused, vec![2], vec![]));
+    a.delete_domain(&name("d")).unwrap();
+    a.create_domain(spec("d", 3, 1.0)).unwrap();
+    // Refused as remembered, accepted by the domain read again.
+    let unobserved = vec![(vec![1.0; 3], false)];
+    assert_eq!(read(&b, 3), (Ok(0), vec![2, 3], unobserved));
+    // Deleted since: not found, whatever the reader says.
+    a.delete_domain(&name("d")).unwrap();
+    let mut refusing = Reader::accepting(2);
+    let read = b.read_counts(&name("d"), ReadKeys::Listed(&keys), &mut refusing);
+    assert!(
+        matches!(read, Err(StoreError::DomainNotFound(_))),
+        "{read:?}"
+    );
 }
 
 #[test]

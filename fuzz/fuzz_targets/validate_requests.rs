@@ -43,7 +43,7 @@ fuzz_target!(|data: &[u8]| {
         2 => {
             if let Ok(mut request) = GetPriorsRequest::decode(bytes) {
                 let _ = DomainName::parse("domain", &request.domain);
-                let _ = validation::requested_keys(&mut request, spec);
+                let _ = validation::requested_keys(&mut request).check(spec);
             }
         }
         _ => {

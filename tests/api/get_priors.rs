@@ -1,5 +1,6 @@
 use action_priors::service::grpc::proto::{
-    Domain, ExportPriorsRequest, GetPriorsRequest, GetPriorsResponse, Key, PackedPriors,
+    DeleteDomainRequest, Domain, ExploreRequest, ExportPriorsRequest, GetPriorsRequest,
+    GetPriorsResponse, Key, PackedPriors,
 };
 use tonic::Code;
 
@@ -152,6 +153,62 @@ contract! {
         let status = app.priors.clone().get_priors(request).await.unwrap_err();
         assert_eq!(status.code(), Code::InvalidArgument);
         assert!(status.message().contains("keys[1]"), "{status:?}");
+    }
+
+    #[tokio::test]
+    async fn reads_check_keys_against_the_domain_as_created_again_and_find_no_deleted_one() {
+        let app = spawn_app().await;
+        app.create_domain(grid_domain()).await.unwrap();
+        get_priors(&app, vec![key(&[1])], None).await;
+        let delete = || DeleteDomainRequest { name: GRID.into() };
+        app.domains.clone().delete_domain(delete()).await.unwrap();
+        app.create_domain(Domain {
+            feature_names: vec!["x".into(), "y".into()],
+            ..grid_domain()
+        })
+        .await
+        .unwrap();
+        let one_value = || GetPriorsRequest {
+            domain: GRID.into(),
+            keys: vec![key(&[1])],
+            ..Default::default()
+        };
+        let explore = || ExploreRequest {
+            domain: GRID.into(),
+            key: Some(key(&[1])),
+            ..Default::default()
+        };
+        let packed = GetPriorsRequest {
+            packed: true,
+            ..one_value()
+        };
+        let mut priors = app.priors.clone();
+        for (status, field) in [
+            (priors.get_priors(one_value()).await.unwrap_err(), "keys[0]"),
+            (priors.get_priors(packed.clone()).await.unwrap_err(), "keys[0]"),
+            (priors.explore(explore()).await.unwrap_err(), "key"),
+        ] {
+            assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+            assert!(status.message().starts_with(field), "{status:?}");
+        }
+        let two_values = get_priors(&app, vec![key(&[1, 2])], None).await;
+        assert_eq!(two_values.priors[0].counts, [1.0; 4]);
+
+        app.domains.clone().delete_domain(delete()).await.unwrap();
+        let half_a_key = GetPriorsRequest {
+            keys: Vec::new(),
+            key_width: 2,
+            packed_keys: vec![0; 8],
+            ..one_value()
+        };
+        for status in [
+            priors.get_priors(one_value()).await.unwrap_err(),
+            priors.get_priors(packed).await.unwrap_err(),
+            priors.get_priors(half_a_key).await.unwrap_err(),
+            priors.explore(explore()).await.unwrap_err(),
+        ] {
+            assert_eq!(status.code(), Code::NotFound, "{status:?}");
+        }
     }
 
     #[tokio::test]

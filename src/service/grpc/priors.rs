@@ -16,8 +16,8 @@ use super::proto::{
 use super::{blocking, convert};
 use crate::engine::prior::{Explored, PriorTable, Sampler, SamplingError};
 use crate::service::limits::RequestLimits;
-use crate::service::model;
-use crate::service::store::PriorStore;
+use crate::service::model::{self, DomainSpec, KeyCounts, ValidationError};
+use crate::service::store::{CountsReader, PriorStore, ReadKeys};
 
 const SERVICE: &str = <PriorsServer<PriorsService> as NamedService>::NAME;
 
@@ -136,30 +136,44 @@ impl Priors for PriorsService {
                 let mut request = request;
                 let name = access?.domain("domain", &request.domain)?;
                 limits.keys(convert::priors::key_count(&request))?;
-                let spec = store.get_domain(&name)?.spec;
                 let sampler = request
                     .dirichlet_sample
                     .then(|| Sampler::new(request.seed.unwrap_or_else(rand::random)));
                 if request.packed {
-                    let (keys, column) = convert::priors::requested_key_rows(&mut request, &spec)?;
-                    let mut answer = convert::priors::PackedAnswer::new(
-                        &keys,
+                    let (requested, column) = convert::priors::requested_key_rows(&mut request);
+                    let mut read = PackedRead {
+                        requested: &requested,
+                        n_actions: 0,
                         column,
-                        spec.n_actions(),
                         sampler,
-                    );
-                    let domain_version =
-                        store.visit_counts(&name, &keys, &mut |counts, observed| {
-                            answer.push(counts, observed)
-                        })?;
+                        answer: None,
+                    };
+                    let keys = ReadKeys::Rows(&requested.rows);
+                    let domain_version = store.read_counts(&name, keys, &mut read)??;
                     return Ok(GetPriorsResponse {
                         domain_version,
                         priors: Vec::new(),
-                        packed: Some(answer.finish(domain_version)?),
+                        packed: Some(read.finish(domain_version)?),
                     });
                 }
-                let keys = convert::priors::requested_keys(&mut request, &spec)?;
-                let (domain_version, counts) = store.get_counts(&name, &keys)?;
+                let requested = convert::priors::requested_keys(&mut request);
+                let mut read = Collected::new(
+                    |spec: &DomainSpec| requested.check(spec),
+                    requested.keys.len(),
+                );
+                let keys = ReadKeys::Listed(&requested.keys);
+                let domain_version = store.read_counts(&name, keys, &mut read)??;
+                let found = read.found;
+                let counts: Vec<KeyCounts> = requested
+                    .keys
+                    .into_iter()
+                    .zip(found)
+                    .map(|(key, (counts, observed))| KeyCounts {
+                        key,
+                        counts,
+                        observed,
+                    })
+                    .collect();
                 let samples = match sampler {
                     Some(mut sampler) => {
                         let samples = counts.iter().map(|c| sampler.dirichlet(&c.counts));
@@ -196,10 +210,11 @@ impl Priors for PriorsService {
         log.finish(
             self.read(true, move || {
                 let name = access?.domain("domain", &request.domain)?;
-                let spec = store.get_domain(&name)?.spec;
-                let key = convert::key("key", request.key, &spec)?;
-                let (domain_version, counts) = store.get_counts(&name, &[key])?;
-                let counts = counts.first().map_or(&[][..], |c| c.counts.as_slice());
+                let key = convert::unchecked_key(request.key);
+                let mut read = Collected::new(|spec: &DomainSpec| spec.check_key("key", &key), 1);
+                let keys = ReadKeys::Listed(std::slice::from_ref(&key));
+                let domain_version = store.read_counts(&name, keys, &mut read)??;
+                let counts = read.found.first().map_or(&[][..], |(c, _)| c.as_slice());
                 let q_values = (!request.q_values.is_empty()).then_some(&request.q_values[..]);
                 let Explored { pmf, action } =
                     Sampler::new(request.seed.unwrap_or_else(rand::random)).explore(
@@ -251,6 +266,78 @@ fn submitted(outcome: model::SubmitOutcome) -> SubmitPolicyResponse {
         domain_version: outcome.domain_version,
         entries_applied: outcome.entries_applied,
         duplicate: outcome.duplicate,
+    }
+}
+
+/// A read that checks the domain's definition with `check` and keeps each
+/// key's counts and whether it is observed.
+struct Collected<C> {
+    check: C,
+    found: Vec<(Vec<f64>, bool)>,
+}
+
+impl<C: FnMut(&DomainSpec) -> Result<(), ValidationError>> Collected<C> {
+    fn new(check: C, keys: usize) -> Self {
+        Collected {
+            check,
+            found: Vec::with_capacity(keys),
+        }
+    }
+}
+
+impl<C: FnMut(&DomainSpec) -> Result<(), ValidationError>> CountsReader for Collected<C> {
+    fn check(&mut self, spec: &DomainSpec) -> Result<(), ValidationError> {
+        (self.check)(spec)
+    }
+
+    fn visit(&mut self, counts: &[f64], observed: bool) {
+        self.found.push((counts.to_vec(), observed));
+    }
+}
+
+/// A read filling a packed answer, which is started at the first key (or
+/// at the end, for no keys): only then is the domain's definition final.
+struct PackedRead<'a> {
+    requested: &'a convert::priors::RequestedRows,
+    n_actions: usize,
+    column: Vec<u8>,
+    sampler: Option<Sampler>,
+    answer: Option<convert::priors::PackedAnswer>,
+}
+
+impl PackedRead<'_> {
+    fn start(&mut self) -> convert::priors::PackedAnswer {
+        convert::priors::PackedAnswer::new(
+            &self.requested.rows,
+            std::mem::take(&mut self.column),
+            self.n_actions,
+            self.sampler.take(),
+        )
+    }
+
+    fn finish(mut self, version: u64) -> Result<PackedPriors, SamplingError> {
+        let answer = match self.answer.take() {
+            Some(answer) => answer,
+            None => self.start(),
+        };
+        answer.finish(version)
+    }
+}
+
+impl CountsReader for PackedRead<'_> {
+    fn check(&mut self, spec: &DomainSpec) -> Result<(), ValidationError> {
+        self.requested.check(spec)?;
+        self.n_actions = spec.n_actions();
+        Ok(())
+    }
+
+    fn visit(&mut self, counts: &[f64], observed: bool) {
+        if self.answer.is_none() {
+            self.answer = Some(self.start());
+        }
+        if let Some(answer) = &mut self.answer {
+            answer.push(counts, observed);
+        }
     }
 }
 

@@ -10,6 +10,7 @@ use std::sync::Arc;
 use crate::engine::prior::{Key, MAX_EVIDENCE, PriorTable};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
+    ValidationError,
 };
 
 mod aggregate;
@@ -183,7 +184,57 @@ impl KeyRows {
     pub fn iter(&self) -> std::slice::ChunksExact<'_, i64> {
         self.values.chunks_exact(self.width.max(1))
     }
+
+    /// The values of key `i`.
+    fn get(&self, i: usize) -> &[i64] {
+        &self.values[i * self.width..(i + 1) * self.width]
+    }
 }
+
+/// The keys of one read, in order: listed one by one, or rows of one width.
+#[derive(Clone, Copy, Debug)]
+pub enum ReadKeys<'a> {
+    Listed(&'a [Key]),
+    Rows(&'a KeyRows),
+}
+
+impl<'a> ReadKeys<'a> {
+    pub fn len(self) -> usize {
+        match self {
+            ReadKeys::Listed(keys) => keys.len(),
+            ReadKeys::Rows(rows) => rows.len(),
+        }
+    }
+
+    pub fn is_empty(self) -> bool {
+        self.len() == 0
+    }
+
+    /// Each key's values, in order.
+    pub fn iter(self) -> impl ExactSizeIterator<Item = &'a [i64]> {
+        (0..self.len()).map(move |i| match self {
+            ReadKeys::Listed(keys) => keys[i].values(),
+            ReadKeys::Rows(rows) => rows.get(i),
+        })
+    }
+}
+
+/// What a request's read does with what the store finds: the domain's
+/// definition first, then each key's counts.
+pub trait CountsReader {
+    /// Sees the domain's definition before any count is read, and may
+    /// refuse the read, which then reads nothing. A store may call it again
+    /// with a later definition (the domain was created again meanwhile):
+    /// the last call decides.
+    fn check(&mut self, spec: &DomainSpec) -> Result<(), ValidationError>;
+    /// The counts at the next key and whether it is observed, in the order
+    /// of the keys, once the last `check` has accepted.
+    fn visit(&mut self, counts: &[f64], observed: bool);
+}
+
+/// The answer to a read its reader may refuse: the store's failure, or
+/// the reader's refusal, or the value.
+pub type Checked<T> = Result<Result<T, ValidationError>, StoreError>;
 
 /// Every operation is synchronous and may block on the disk: async callers
 /// run them on a blocking thread.
@@ -227,7 +278,36 @@ pub trait PriorStore: Send + Sync + 'static {
         }
         Ok(version)
     }
-    /// Whether a read (`get_domain`, `get_counts`, `visit_counts`) may wait
+    /// A request's read: `reader` checks the domain's definition, then
+    /// visits the counts at each of `keys`, in order, read at one domain
+    /// version (returned). A domain not found is that, whatever the reader
+    /// would have said. A backend that remembers definitions answers with
+    /// one read of the domain's version.
+    fn read_counts(
+        &self,
+        domain: &DomainName,
+        keys: ReadKeys<'_>,
+        reader: &mut dyn CountsReader,
+    ) -> Checked<u64> {
+        let spec = self.get_domain(domain)?.spec;
+        if let Err(refused) = reader.check(&spec) {
+            return Ok(Err(refused));
+        }
+        let mut visit = |counts: &[f64], observed| reader.visit(counts, observed);
+        let version = match keys {
+            ReadKeys::Rows(rows) => self.visit_counts(domain, rows, &mut visit)?,
+            ReadKeys::Listed(keys) => {
+                let (version, counts) = self.get_counts(domain, keys)?;
+                for counts in &counts {
+                    visit(&counts.counts, counts.observed);
+                }
+                version
+            }
+        };
+        Ok(Ok(version))
+    }
+    /// Whether a read (`get_domain`, `get_counts`, `visit_counts`,
+    /// `read_counts`) may wait
     /// on I/O. A store that reads only its own memory says no, and the
     /// server then answers small reads in place instead of on a blocking
     /// thread.

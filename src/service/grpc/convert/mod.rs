@@ -19,36 +19,37 @@ pub fn key(
     key: Option<proto::Key>,
     spec: &DomainSpec,
 ) -> Result<Key, ValidationError> {
-    let key = Key(key.unwrap_or_default().values);
+    let key = unchecked_key(key);
     spec.check_key(field, &key)?;
     Ok(key)
 }
 
-/// A key checked against its domain, `field` naming it in an error
+/// A key before its domain checks it; a missing key is an empty one.
+pub fn unchecked_key(key: Option<proto::Key>) -> Key {
+    Key(key.unwrap_or_default().values)
+}
+
+/// Checks a key against its domain, `field` naming it in an error
 /// (formatted only then: a bulk request checks thousands).
+pub(super) fn check_key(
+    key: &Key,
+    spec: &DomainSpec,
+    field: impl FnOnce() -> String,
+) -> Result<(), ValidationError> {
+    spec.check_key("", key).map_err(|error| ValidationError {
+        field: field(),
+        ..error
+    })
+}
+
+/// A key checked against its domain, as [`check_key`].
 pub(super) fn checked_key(
     key: Key,
     spec: &DomainSpec,
     field: impl FnOnce() -> String,
 ) -> Result<Key, ValidationError> {
-    match spec.check_key("", &key) {
-        Ok(()) => Ok(key),
-        Err(error) => Err(ValidationError {
-            field: field(),
-            ..error
-        }),
-    }
-}
-
-/// Keys, each checked against the domain; `field(i)` names the i-th.
-pub(super) fn checked_keys(
-    keys: impl Iterator<Item = Key>,
-    spec: &DomainSpec,
-    field: impl Fn(usize) -> String,
-) -> Result<Vec<Key>, ValidationError> {
-    keys.enumerate()
-        .map(|(i, key)| checked_key(key, spec, || field(i)))
-        .collect()
+    check_key(&key, spec, field)?;
+    Ok(key)
 }
 
 /// A little-endian column of `SIZE`-byte values (a numpy array's bytes),

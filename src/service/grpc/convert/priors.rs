@@ -1,7 +1,7 @@
 //! `actionpriors.v1.Priors` messages to and from the model: submissions (with
 //! their tied-best actions and idempotency fingerprint), priors and policies.
 
-use super::{checked_key, checked_keys, column, push_f64s, push_i64s, timestamp};
+use super::{check_key, checked_key, column, push_f64s, push_i64s, timestamp};
 use crate::engine::prior::{
     DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, Sampler, SamplingError,
     best_actions_from_q, mean, normalise_best_actions, validate_weight,
@@ -217,45 +217,130 @@ pub fn key_count(request: &proto::GetPriorsRequest) -> usize {
     }
 }
 
-/// GetPriors' keys for an answer per key, from `keys` or the
-/// `packed_keys` column, each checked against the domain.
-pub fn requested_keys(
-    request: &mut proto::GetPriorsRequest,
-    spec: &DomainSpec,
-) -> Result<Vec<Key>, ValidationError> {
+/// GetPriors' keys for an answer per key, from `keys` or the `packed_keys`
+/// column, decoded but not yet checked: [`RequestedKeys::check`] checks
+/// them once the domain's definition is known (so that an unknown domain
+/// is reported as such, whatever is wrong with the keys).
+pub fn requested_keys(request: &mut proto::GetPriorsRequest) -> RequestedKeys {
     if sends_key_list(request) {
-        return listed_keys(request, spec);
+        return listed_keys(request);
     }
-    let rows = packed_key_rows(request)?;
-    let keys = rows.iter().map(Key::from);
-    checked_keys(keys, spec, |i| format!("packed_keys[{i}]"))
+    match packed_key_rows(request) {
+        Ok(rows) => RequestedKeys {
+            keys: rows.iter().map(Key::from).collect(),
+            field: "packed_keys",
+            refused: None,
+        },
+        Err(refused) => RequestedKeys::refused(refused),
+    }
 }
 
-/// GetPriors' keys for a packed answer, checked against the domain: one
-/// width, and the column of their bytes to send back.
-pub fn requested_key_rows(
-    request: &mut proto::GetPriorsRequest,
-    spec: &DomainSpec,
-) -> Result<(KeyRows, Vec<u8>), ValidationError> {
-    let one_width = || ValidationError::new("keys", "a packed answer needs keys of one width");
-    if sends_key_list(request) {
-        let keys = listed_keys(request, spec)?;
-        let width = keys.first().map_or(0, |k| k.0.len());
-        if keys.iter().any(|k| k.0.len() != width) {
-            return Err(one_width());
+/// A GetPriors request's keys, one by one, and what checks them.
+#[derive(Debug)]
+pub struct RequestedKeys {
+    pub keys: Vec<Key>,
+    /// The field that named them, for an error about one.
+    field: &'static str,
+    /// Why the request's keys cannot be read, once its domain is found.
+    refused: Option<ValidationError>,
+}
+
+impl RequestedKeys {
+    fn refused(refused: ValidationError) -> Self {
+        RequestedKeys {
+            keys: Vec::new(),
+            field: "keys",
+            refused: Some(refused),
         }
-        let values: Vec<i64> = keys.into_iter().flat_map(|k| k.0).collect();
+    }
+
+    /// Each key checked against the domain, in order.
+    pub fn check(&self, spec: &DomainSpec) -> Result<(), ValidationError> {
+        if let Some(refused) = &self.refused {
+            return Err(refused.clone());
+        }
+        for (i, key) in self.keys.iter().enumerate() {
+            check_key(key, spec, || format!("{}[{i}]", self.field))?;
+        }
+        Ok(())
+    }
+}
+
+/// GetPriors' keys for a packed answer, decoded but not yet checked (as
+/// [`requested_keys`]), and the column of their bytes to send back.
+pub fn requested_key_rows(request: &mut proto::GetPriorsRequest) -> (RequestedRows, Vec<u8>) {
+    if sends_key_list(request) {
+        let listed = listed_keys(request);
+        let width = listed.keys.first().map_or(0, |k| k.0.len());
+        if listed.keys.iter().any(|k| k.0.len() != width) {
+            let rows = RequestedRows {
+                rows: KeyRows::default(),
+                check: RowsCheck::Mixed(listed),
+            };
+            return (rows, Vec::new());
+        }
+        let first = listed.keys.first().cloned();
+        let values: Vec<i64> = listed.keys.into_iter().flat_map(|k| k.0).collect();
         let mut column = Vec::with_capacity(8 * values.len());
         push_i64s(&mut column, &values);
-        let rows = KeyRows::new(values, width).ok_or_else(one_width)?;
-        return Ok((rows, column));
+        let rows = RequestedRows {
+            rows: KeyRows::new(values, width).expect("keys of one width are whole rows"),
+            check: RowsCheck::First(first, "keys[0]"),
+        };
+        return (rows, column);
     }
-    let rows = packed_key_rows(request)?;
-    // Every key has the same width, so the first stands for all.
-    if let Some(first) = rows.iter().next() {
-        checked_key(Key::from(first), spec, || "packed_keys[0]".to_owned())?;
+    match packed_key_rows(request) {
+        Ok(rows) => {
+            let first = rows.iter().next().map(Key::from);
+            let rows = RequestedRows {
+                rows,
+                check: RowsCheck::First(first, "packed_keys[0]"),
+            };
+            (rows, std::mem::take(&mut request.packed_keys))
+        }
+        Err(refused) => {
+            let rows = RequestedRows {
+                rows: KeyRows::default(),
+                check: RowsCheck::Refused(refused),
+            };
+            (rows, Vec::new())
+        }
     }
-    Ok((rows, std::mem::take(&mut request.packed_keys)))
+}
+
+/// A GetPriors request's keys as rows of one width, and what checks them.
+#[derive(Debug)]
+pub struct RequestedRows {
+    pub rows: KeyRows,
+    check: RowsCheck,
+}
+
+#[derive(Debug)]
+enum RowsCheck {
+    /// Every key has the same width, so the first (if any), named so,
+    /// stands for all (an empty one too, which holds no values).
+    First(Option<Key>, &'static str),
+    /// Listed keys of more than one width: each is checked, then refused.
+    Mixed(RequestedKeys),
+    /// Why the request's keys cannot be read, once its domain is found.
+    Refused(ValidationError),
+}
+
+impl RequestedRows {
+    pub fn check(&self, spec: &DomainSpec) -> Result<(), ValidationError> {
+        match &self.check {
+            RowsCheck::First(Some(first), field) => check_key(first, spec, || (*field).to_owned()),
+            RowsCheck::First(None, _) => Ok(()),
+            RowsCheck::Mixed(keys) => {
+                keys.check(spec)?;
+                Err(ValidationError::new(
+                    "keys",
+                    "a packed answer needs keys of one width",
+                ))
+            }
+            RowsCheck::Refused(refused) => Err(refused.clone()),
+        }
+    }
 }
 
 /// Whether the request names its keys one message each (or none at all).
@@ -263,12 +348,13 @@ fn sends_key_list(request: &proto::GetPriorsRequest) -> bool {
     request.key_width == 0 && request.packed_keys.is_empty()
 }
 
-fn listed_keys(
-    request: &mut proto::GetPriorsRequest,
-    spec: &DomainSpec,
-) -> Result<Vec<Key>, ValidationError> {
+fn listed_keys(request: &mut proto::GetPriorsRequest) -> RequestedKeys {
     let keys = std::mem::take(&mut request.keys).into_iter();
-    checked_keys(keys.map(|k| Key(k.values)), spec, |i| format!("keys[{i}]"))
+    RequestedKeys {
+        keys: keys.map(|k| Key(k.values)).collect(),
+        field: "keys",
+        refused: None,
+    }
 }
 
 /// The `packed_keys` column as rows of `key_width` values.

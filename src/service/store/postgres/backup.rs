@@ -10,7 +10,6 @@ use sqlx::{PgPool, Row};
 use super::{
     EvidenceWrite, PgStore, corrupt, domain_row, encoded, insert_domain, policy_row, write_evidence,
 };
-use crate::engine::prior::Key;
 use crate::service::model::{DomainName, RunRecord};
 use crate::service::store::StoreError;
 use crate::service::store::backup::{self, Backup, BackupFileError, BackupSummary, Snapshot, Tree};
@@ -212,10 +211,7 @@ async fn install(pool: PgPool, restored: Restored) -> Result<(), StoreError> {
         }
         let evidence: Vec<_> = fold.evidence.into_iter().collect();
         for chunk in evidence.chunks(RESTORE_BATCH) {
-            let keys: Vec<Vec<u8>> = chunk
-                .iter()
-                .map(|(key, _)| encoded(&Key(key.to_vec())))
-                .collect();
+            let keys: Vec<Vec<u8>> = chunk.iter().map(|(key, _)| encoded(key)).collect();
             let counts: Vec<f64> = chunk.iter().flat_map(|(_, c)| c.iter().copied()).collect();
             write_evidence(
                 &mut tx,

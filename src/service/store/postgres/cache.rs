@@ -13,7 +13,7 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 
-use crate::service::store::sled_store::contributions::FoldHasher;
+use foldhash::fast::RandomState as FoldHasher;
 
 /// A domain's identity at one version: ids grow with every creation and
 /// versions with every write, so a larger pair is a later state.

@@ -29,7 +29,7 @@ mod runs;
 mod schema;
 mod submits;
 
-use reads::{get_counts, list_policies, read_snapshot, snapshot};
+use reads::{list_policies, read_snapshot, snapshot};
 use rows::*;
 
 use std::collections::HashMap;
@@ -45,7 +45,9 @@ pub use schema::SCHEMA_VERSION;
 
 use super::sled_store::codec::{self, PolicyRecord};
 use super::sled_store::contributions;
-use super::{PriorStore, StoreError, StoreStats, check_evidence};
+use super::{
+    Checked, CountsReader, KeyRows, PriorStore, ReadKeys, StoreError, StoreStats, check_evidence,
+};
 use crate::engine::prior::{Key, KeyKind, PriorTable, Pseudocount};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
@@ -86,17 +88,22 @@ fn transient(sqlstate: &str) -> bool {
         )
 }
 
-/// Domains whose id and number of actions a replica keeps at most.
+/// Domains whose id and definition a replica keeps at most.
 const KNOWN_DOMAINS: usize = 4096;
+
+/// Each domain's id and definition, by name.
+type Known = HashMap<DomainName, (i64, Arc<DomainSpec>)>;
 
 pub struct PgStore {
     pool: PgPool,
     cache: Arc<cache::PriorCache>,
-    /// Each domain's id and number of actions when last read, so that a
+    /// Each domain's id and definition when last read, so that a
     /// submission after `get_domain` (as every handler does) is prepared
-    /// without reading the domain again: the id is checked under the
-    /// domain's lock, and a domain created again is prepared again there.
-    known: Mutex<HashMap<DomainName, (i64, usize)>>,
+    /// without reading the domain again (the id is checked under the
+    /// domain's lock, and a domain created again is prepared again there),
+    /// and a read checks its keys without reading it (the id its statement
+    /// returns confirms the definition: `reads.rs`).
+    known: Mutex<Known>,
     submits: Arc<submits::SubmitQueues>,
     /// Some until dropped.
     runtime: Option<Runtime>,
@@ -139,27 +146,46 @@ impl PgStore {
         })
     }
 
-    /// Reads a domain, remembering its id and number of actions.
+    /// Reads a domain, remembering its id and definition.
     fn fetch_domain(&self, name: &DomainName) -> Result<(i64, DomainRecord), StoreError> {
         let owned = name.clone();
         let fetched = self.run(|pool| async move {
             let mut conn = pool.acquire().await?;
             fetch_domain(&mut conn, &owned, false).await
         });
-        let mut known = self.known.lock().unwrap_or_else(PoisonError::into_inner);
         match &fetched {
             Ok((id, record)) => {
+                let mut known = self.known();
                 if known.len() >= KNOWN_DOMAINS && !known.contains_key(name) {
                     known.clear();
                 }
-                known.insert(name.clone(), (*id, record.spec.n_actions()));
+                known.insert(name.clone(), (*id, Arc::new(record.spec.clone())));
             }
-            Err(StoreError::DomainNotFound(_)) => {
-                known.remove(name);
-            }
+            Err(StoreError::DomainNotFound(_)) => self.forget(name),
             Err(_) => {}
         }
         fetched
+    }
+
+    /// The domain's id and definition, read now.
+    fn definition(&self, name: &DomainName) -> Result<(i64, Arc<DomainSpec>), StoreError> {
+        let (id, record) = self.fetch_domain(name)?;
+        Ok((id, Arc::new(record.spec)))
+    }
+
+    /// The domain's id and definition when this replica last read them.
+    fn remembered(&self, name: &DomainName) -> Option<(i64, Arc<DomainSpec>)> {
+        self.known().get(name).cloned()
+    }
+
+    /// Drops what this replica holds of a domain it did not find.
+    fn forget(&self, name: &DomainName) {
+        self.known().remove(name);
+        self.cache.forget(name.as_str());
+    }
+
+    fn known(&self) -> std::sync::MutexGuard<'_, Known> {
+        self.known.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
     /// Runs `work` on the store's runtime and waits for its result.
@@ -359,8 +385,8 @@ impl PriorStore for PgStore {
         Ok(records)
     }
 
-    fn delete_domain(&self, name: &DomainName) -> Result<(), StoreError> {
-        let name = name.clone();
+    fn delete_domain(&self, domain: &DomainName) -> Result<(), StoreError> {
+        let name = domain.clone();
         self.run(|pool| async move {
             let deleted = sqlx::query("DELETE FROM domains WHERE name = $1")
                 .bind(name.as_str())
@@ -370,21 +396,18 @@ impl PriorStore for PgStore {
                 return Err(not_found(&name));
             }
             Ok(())
-        })
+        })?;
+        self.forget(domain);
+        Ok(())
     }
 
     fn submit_policy(&self, policy: PolicySubmission) -> Result<SubmitOutcome, StoreError> {
-        let known = self
-            .known
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .get(&policy.domain)
-            .copied();
+        let known = self.remembered(&policy.domain);
         // Grouped and encoded here, on the caller's thread, outside the
         // domain's lock. A domain known here may have been created again
         // since, with actions that allow what the old ones refused: only
         // its current actions may refuse.
-        let encoded = known.map(|(id, n_actions)| (id, submits::encode(&policy, n_actions)));
+        let encoded = known.map(|(id, spec)| (id, submits::encode(&policy, spec.n_actions())));
         let (domain_id, contributions) = match encoded {
             Some((id, Ok(contributions))) => (id, contributions),
             _ => {
@@ -418,9 +441,45 @@ impl PriorStore for PgStore {
         domain: &DomainName,
         keys: &[Key],
     ) -> Result<(u64, Vec<KeyCounts>), StoreError> {
-        let (domain, keys) = (domain.clone(), keys.to_vec());
-        let cache = self.cache.clone();
-        self.run(|pool| get_counts(pool, cache, domain, keys))
+        let read = self.read_unchecked(domain, ReadKeys::Listed(keys))?;
+        let mut counts = Vec::with_capacity(keys.len());
+        let mut keys = keys.iter();
+        read.visit(&mut |values, observed| {
+            counts.extend(keys.next().map(|key| KeyCounts {
+                key: key.clone(),
+                counts: values.to_vec(),
+                observed,
+            }))
+        });
+        Ok((read.version, counts))
+    }
+
+    fn visit_counts(
+        &self,
+        domain: &DomainName,
+        keys: &KeyRows,
+        visit: &mut dyn FnMut(&[f64], bool),
+    ) -> Result<u64, StoreError> {
+        let read = self.read_unchecked(domain, ReadKeys::Rows(keys))?;
+        read.visit(visit);
+        Ok(read.version)
+    }
+
+    fn read_counts(
+        &self,
+        domain: &DomainName,
+        keys: ReadKeys<'_>,
+        reader: &mut dyn CountsReader,
+    ) -> Checked<u64> {
+        Ok(
+            match self.read(domain, keys, &mut |spec| reader.check(spec))? {
+                Ok(read) => {
+                    read.visit(&mut |counts, observed| reader.visit(counts, observed));
+                    Ok(read.version)
+                }
+                Err(refused) => Err(refused),
+            },
+        )
     }
 
     fn snapshot(&self, domain: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError> {

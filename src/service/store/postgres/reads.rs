@@ -1,110 +1,245 @@
 //! The read paths: counts at keys, whole snapshots, policies; each at one
 //! domain version.
 
-use super::cache::{At, Evidence, PriorCache};
+use std::convert::Infallible;
+
+use super::cache::{At, Evidence};
 use super::*;
 
-/// A domain's version with the evidence at some of its keys, read in one
-/// statement, so at one snapshot.
+/// Attempts of a read whose domain is created again while it reads.
+const READ_ATTEMPTS: usize = 3;
+
+/// A read's answer: the domain's version, its definition and the evidence at
+/// each key asked for, in order.
+pub(super) struct Read {
+    pub(super) version: u64,
+    pub(super) spec: Arc<DomainSpec>,
+    pub(super) evidence: Vec<Evidence>,
+}
+
+impl Read {
+    /// Each key's counts (its evidence plus the pseudocount) and whether it
+    /// is observed, in order.
+    pub(super) fn visit(&self, visit: &mut dyn FnMut(&[f64], bool)) {
+        let alpha0 = self.spec.pseudocount;
+        let mut counts = vec![alpha0; self.spec.n_actions()];
+        for evidence in &self.evidence {
+            match evidence {
+                Some(evidence) => {
+                    for (count, e) in counts.iter_mut().zip(evidence.iter()) {
+                        *count = e + alpha0;
+                    }
+                    visit(&counts, true);
+                }
+                None => {
+                    counts.fill(alpha0);
+                    visit(&counts, false);
+                }
+            }
+        }
+    }
+}
+
+/// Keys encoded as the evidence table stores them, one after another in
+/// one buffer (not an allocation per key).
+struct Encoded {
+    bytes: Vec<u8>,
+    ends: Vec<usize>,
+}
+
+impl Encoded {
+    fn new<'k>(keys: impl ExactSizeIterator<Item = &'k [i64]>) -> Encoded {
+        let mut encoded = Encoded {
+            bytes: Vec::new(),
+            ends: Vec::with_capacity(keys.len()),
+        };
+        for key in keys {
+            // A key too long to be stored encodes as nothing, which matches
+            // no row.
+            codec::push_key(&mut encoded.bytes, key);
+            encoded.ends.push(encoded.bytes.len());
+        }
+        encoded
+    }
+
+    fn get(&self, i: usize) -> &[u8] {
+        let start = i.checked_sub(1).map_or(0, |i| self.ends[i]);
+        &self.bytes[start..self.ends[i]]
+    }
+
+    fn all(&self) -> Vec<&[u8]> {
+        (0..self.ends.len()).map(|i| self.get(i)).collect()
+    }
+
+    /// The keys of `which`, in that order.
+    fn only(&self, which: &[usize]) -> Encoded {
+        let mut only = Encoded {
+            bytes: Vec::new(),
+            ends: Vec::with_capacity(which.len()),
+        };
+        for &i in which {
+            only.bytes.extend_from_slice(self.get(i));
+            only.ends.push(only.bytes.len());
+        }
+        only
+    }
+}
+
+/// What one statement found: the domain's identity at its version, and per
+/// key asked for that holds evidence, packed (see [`fetch`]).
 struct Fetched {
     at: At,
-    alpha0: f64,
-    n_actions: usize,
-    /// In the order of the keys asked for.
-    evidence: Vec<Evidence>,
+    found: Option<Vec<u8>>,
 }
 
-/// The counts at `keys` at the domain's current version: what the cache
-/// holds at that version, the rest from the database.
-pub(super) async fn get_counts(
-    pool: PgPool,
-    cache: Arc<PriorCache>,
-    name: DomainName,
-    keys: Vec<Key>,
-) -> Result<(u64, Vec<KeyCounts>), StoreError> {
-    let encoded: Vec<Vec<u8>> = keys.iter().map(encoded).collect();
-    let (held_at, mut entries) = cache.lookup(name.as_str(), &encoded);
-    let mut missing: Vec<usize> = (0..keys.len()).filter(|&i| entries[i].is_none()).collect();
-    let mut fetched = fetch(&pool, &cache, &name, &encoded, &missing).await?;
-    if held_at != Some(fetched.at) && missing.len() < keys.len() {
-        // The version moved since the entries were read: none may be used.
-        missing = (0..keys.len()).collect();
-        fetched = fetch(&pool, &cache, &name, &encoded, &missing).await?;
-    }
-    cache.count(keys.len() - missing.len(), missing.len());
-    cache.store(
-        name.as_str(),
-        fetched.at,
-        missing
-            .iter()
-            .zip(&fetched.evidence)
-            .map(|(&i, evidence)| (encoded[i].clone(), evidence.clone())),
-    );
-    for (i, evidence) in missing.into_iter().zip(fetched.evidence) {
-        entries[i] = Some(evidence);
-    }
-    let (alpha0, n_actions) = (fetched.alpha0, fetched.n_actions);
-    let counts = keys
-        .into_iter()
-        .zip(entries)
-        .map(|(key, entry)| {
-            let evidence = entry.expect("every key is cached or fetched");
-            KeyCounts {
-                key,
-                observed: evidence.is_some(),
-                counts: match evidence {
-                    Some(evidence) => evidence.iter().map(|e| e + alpha0).collect(),
-                    None => vec![alpha0; n_actions],
-                },
+impl PgStore {
+    /// The counts at `keys` at the domain's current version, after `check`
+    /// accepted the domain's definition: one statement, and one hop to the
+    /// store's runtime, when this replica remembers the domain (as it does
+    /// after any read or write of it). A remembered definition is confirmed
+    /// by the domain id the statement returns; a refusal by it stands only
+    /// once the domain is read again and found unchanged, so that a domain
+    /// not found (or created again) is answered as such.
+    pub(super) fn read<E>(
+        &self,
+        name: &DomainName,
+        keys: ReadKeys<'_>,
+        check: &mut dyn FnMut(&DomainSpec) -> Result<(), E>,
+    ) -> Result<Result<Read, E>, StoreError> {
+        let mut definition = self.remembered(name).map(|known| (known, false));
+        for _ in 0..READ_ATTEMPTS {
+            let ((id, spec), current) = match definition.take() {
+                Some(definition) => definition,
+                None => (self.definition(name)?, true),
+            };
+            if let Err(refused) = check(&spec) {
+                if current {
+                    return Ok(Err(refused));
+                }
+                let now = self.definition(name)?;
+                if now.0 == id {
+                    return Ok(Err(refused));
+                }
+                definition = Some((now, true));
+                continue;
             }
-        })
-        .collect();
-    Ok((fetched.at.1, counts))
+            if let Some((version, evidence)) = self.evidence(name, keys, id, spec.n_actions())? {
+                return Ok(Ok(Read {
+                    version,
+                    spec,
+                    evidence,
+                }));
+            }
+        }
+        Err(StoreError::Unavailable(format!(
+            "domain {name} was created again during each of {READ_ATTEMPTS} attempts to read it"
+        )))
+    }
+
+    /// A read whose keys need no check.
+    pub(super) fn read_unchecked(
+        &self,
+        name: &DomainName,
+        keys: ReadKeys<'_>,
+    ) -> Result<Read, StoreError> {
+        let Ok(read) = self.read(name, keys, &mut |_| Ok::<(), Infallible>(()))?;
+        Ok(read)
+    }
+
+    /// The version and the evidence at `keys` of the domain whose id is
+    /// `id` (None when the name is now another domain's): what the cache
+    /// holds at that version, the rest from the database; with every key
+    /// held, the statement reads the version alone.
+    fn evidence(
+        &self,
+        name: &DomainName,
+        keys: ReadKeys<'_>,
+        id: i64,
+        n_actions: usize,
+    ) -> Result<Option<(u64, Vec<Evidence>)>, StoreError> {
+        let encoded = Encoded::new(keys.iter());
+        let (held_at, mut entries) = self.cache.lookup(name.as_str(), &encoded.all());
+        let mut missing: Vec<usize> = (0..keys.len()).filter(|&i| entries[i].is_none()).collect();
+        let mut fetched = self.fetch(name, encoded.only(&missing))?;
+        if fetched.at.0 == id && held_at != Some(fetched.at) && missing.len() < keys.len() {
+            // The version moved since the entries were read: none may be used.
+            missing = (0..keys.len()).collect();
+            fetched = self.fetch(name, encoded.only(&missing))?;
+        }
+        if fetched.at.0 != id {
+            return Ok(None);
+        }
+        let mut evidence = vec![None; missing.len()];
+        unpack(
+            fetched.found.as_deref().unwrap_or_default(),
+            n_actions,
+            &mut evidence,
+        )?;
+        self.cache.count(keys.len() - missing.len(), missing.len());
+        self.cache.store(
+            name.as_str(),
+            fetched.at,
+            missing
+                .iter()
+                .zip(&evidence)
+                .map(|(&i, evidence)| (encoded.get(i).to_vec(), evidence.clone())),
+        );
+        for (i, evidence) in missing.into_iter().zip(evidence) {
+            entries[i] = Some(evidence);
+        }
+        // Every entry the cache lacked was fetched.
+        Ok(Some((
+            fetched.at.1,
+            entries.into_iter().map(Option::flatten).collect(),
+        )))
+    }
+
+    /// One statement: the domain's id and version, with the evidence at
+    /// `keys` packed by the server into one value (per key holding evidence,
+    /// its ordinal then its counts as `array_send` writes them); with no
+    /// keys, the id and version alone, binding nothing but the name.
+    fn fetch(&self, name: &DomainName, keys: Encoded) -> Result<Fetched, StoreError> {
+        let owned = name.clone();
+        let fetched = self.run(|pool| async move {
+            let row = match keys.ends.is_empty() {
+                true => {
+                    sqlx::query("SELECT id, version, NULL::bytea AS found FROM domains WHERE name = $1")
+                        .bind(owned.as_str())
+                        .fetch_optional(&pool)
+                        .await?
+                }
+                false => {
+                    let slices = keys.all();
+                    sqlx::query(
+                        "SELECT d.id, d.version, \
+                         (SELECT string_agg(int4send(k.i::int4) || array_send(e.counts), ''::bytea) \
+                          FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i) \
+                          JOIN evidence e ON e.domain_id = d.id AND e.key = k.key) AS found \
+                         FROM domains d WHERE d.name = $1",
+                    )
+                    .bind(owned.as_str())
+                    .bind(&slices)
+                    .fetch_optional(&pool)
+                    .await?
+                }
+            };
+            let Some(row) = row else {
+                return Err(not_found(&owned));
+            };
+            Ok(Fetched {
+                at: (row.try_get("id")?, unsigned(&row, "version")?),
+                found: row.try_get("found")?,
+            })
+        });
+        if let Err(StoreError::DomainNotFound(_)) = fetched {
+            self.forget(name);
+        }
+        fetched
+    }
 }
 
-/// The domain's version with the evidence at `encoded[i]` for each `i` of
-/// `wanted`, packed by the server into one value: per key holding evidence,
-/// its ordinal then its counts as `array_send` writes them.
-async fn fetch(
-    pool: &PgPool,
-    cache: &PriorCache,
-    name: &DomainName,
-    encoded: &[Vec<u8>],
-    wanted: &[usize],
-) -> Result<Fetched, StoreError> {
-    let keys: Vec<&[u8]> = wanted.iter().map(|&i| &encoded[i][..]).collect();
-    let row = sqlx::query(
-        "SELECT d.id, d.version, d.pseudocount, cardinality(d.actions) AS n_actions, \
-         (SELECT string_agg(int4send(k.i::int4) || array_send(e.counts), ''::bytea) \
-          FROM unnest($2::bytea[]) WITH ORDINALITY AS k(key, i) \
-          JOIN evidence e ON e.domain_id = d.id AND e.key = k.key) AS found \
-         FROM domains d WHERE d.name = $1",
-    )
-    .bind(name.as_str())
-    .bind(&keys)
-    .fetch_optional(pool)
-    .await?;
-    let Some(row) = row else {
-        cache.forget(name.as_str());
-        return Err(not_found(name));
-    };
-    let n_actions = row.try_get::<i32, _>("n_actions")? as usize;
-    let mut evidence = vec![None; wanted.len()];
-    let found: Option<Vec<u8>> = row.try_get("found")?;
-    unpack(
-        found.as_deref().unwrap_or_default(),
-        n_actions,
-        &mut evidence,
-    )?;
-    Ok(Fetched {
-        at: (row.try_get("id")?, unsigned(&row, "version")?),
-        alpha0: row.try_get("pseudocount")?,
-        n_actions,
-        evidence,
-    })
-}
-
-/// Reads `fetch`'s packed value into `evidence`, by ordinal (from 1).
+/// Reads [`PgStore::fetch`]'s packed value into `evidence`, by ordinal
+/// (from 1).
 fn unpack(
     mut packed: &[u8],
     n_actions: usize,

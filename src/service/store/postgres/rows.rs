@@ -20,8 +20,8 @@ pub(super) fn signed(value: u64) -> i64 {
     i64::try_from(value).unwrap_or(i64::MAX)
 }
 
-pub(super) fn encoded(key: &Key) -> Vec<u8> {
-    let mut bytes = Vec::with_capacity(1 + 8 * key.0.len());
+pub(super) fn encoded(key: &[i64]) -> Vec<u8> {
+    let mut bytes = Vec::with_capacity(1 + 8 * key.len());
     // A key too long to be stored encodes as nothing, which matches no row.
     codec::push_key(&mut bytes, key);
     bytes

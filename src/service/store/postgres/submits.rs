@@ -21,9 +21,8 @@ use super::{StoreError, check_evidence};
 use crate::service::model::{DomainName, PolicySubmission, SubmitOutcome};
 use crate::service::store::aggregate::{Aggregate, check_weight};
 use crate::service::store::sled_store::codec::{PolicyRecord, whole_key};
-use crate::service::store::sled_store::contributions::{
-    self, Contributions, ContributionsWriter, FoldHasher,
-};
+use crate::service::store::sled_store::contributions::{self, Contributions, ContributionsWriter};
+use foldhash::fast::RandomState as FoldHasher;
 
 /// Policies one transaction counts at most.
 const MAX_BATCH_POLICIES: usize = 64;

@@ -84,12 +84,12 @@ pub(crate) fn domain_prefix(tag: u8, name: &DomainName) -> Vec<u8> {
 /// Appends a key: its length as one byte, then each value big-endian with the
 /// sign bit flipped. Returns false (appending nothing) for a key too long to
 /// be stored, which therefore cannot be present.
-pub(crate) fn push_key(buf: &mut Vec<u8>, key: &Key) -> bool {
-    let Ok(len) = u8::try_from(key.0.len()) else {
+pub(crate) fn push_key(buf: &mut Vec<u8>, key: &[i64]) -> bool {
+    let Ok(len) = u8::try_from(key.len()) else {
         return false;
     };
     buf.push(len);
-    for &value in &key.0 {
+    for &value in key {
         buf.extend_from_slice(&((value as u64) ^ (1 << 63)).to_be_bytes());
     }
     true
@@ -449,7 +449,7 @@ mod tests {
             .iter()
             .map(|k| {
                 let mut buf = Vec::new();
-                assert!(push_key(&mut buf, k));
+                assert!(push_key(&mut buf, k.values()));
                 buf
             })
             .collect();
