@@ -351,6 +351,27 @@ fn read_counts_checks_the_definition_then_reads_as_get_counts_or_reads_nothing(b
     }
 }
 
+/// Awaited on a runtime of the caller's (not the store's), a read answers
+/// as the same read waited for.
+fn read_counts_async_answers_as_read_counts(backend: Backend) {
+    let store = backend.store_with("d", 3, 0.5);
+    let es = entries(&[(&[1], &[1]), (&[2], &[0, 2])]);
+    store.submit_policy(policy("d", "a", 2.0, &es)).unwrap();
+    let keys = [Key::new([2]), Key::new([5]), Key::new([1])];
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .build()
+        .unwrap();
+    for (domain, accepts) in [("d", 3), ("d", 2), ("never", 3)] {
+        let (mut waited, mut awaited) = (Reader::accepting(accepts), Reader::accepting(accepts));
+        let domain = name(domain);
+        let read = store.read_counts(&domain, ReadKeys::Listed(&keys), &mut waited);
+        let reading = store.read_counts_async(&domain, ReadKeys::Listed(&keys), &mut awaited);
+        let answer = runtime.block_on(reading);
+        assert_eq!(format!("{answer:?}"), format!("{read:?}"));
+        assert_eq!(awaited.found, waited.found);
+    }
+}
+
 fn a_duplicate_submit_counts_nothing_and_returns_the_first_outcome(backend: Backend) {
     let store = backend.store_with("d", 2, 1.0);
     let a = entries(&[(&[1], &[0])]);
@@ -1023,6 +1044,7 @@ contract![
     visit_counts_hands_out_each_key_in_order_as_get_counts_reads_it,
     visit_counts_reads_one_version_while_a_writer_submits,
     read_counts_checks_the_definition_then_reads_as_get_counts_or_reads_nothing,
+    read_counts_async_answers_as_read_counts,
     a_duplicate_submit_counts_nothing_and_returns_the_first_outcome,
     the_same_id_with_other_content_conflicts,
     retract_restores_the_counts_exactly,

@@ -1,5 +1,6 @@
 //! `actionpriors.v1.Priors`.
 
+use std::future::Future;
 use std::sync::Arc;
 
 use tonic::server::NamedService;
@@ -132,7 +133,7 @@ impl Priors for PriorsService {
         let small =
             !request.dirichlet_sample && convert::priors::key_count(&request) <= IN_PLACE_KEYS;
         log.finish(
-            self.read(small, move || {
+            read(small, async move {
                 let mut request = request;
                 let name = access?.domain("domain", &request.domain)?;
                 limits.keys(convert::priors::key_count(&request))?;
@@ -149,7 +150,7 @@ impl Priors for PriorsService {
                         answer: None,
                     };
                     let keys = ReadKeys::Rows(&requested.rows);
-                    let domain_version = store.read_counts(&name, keys, &mut read)??;
+                    let domain_version = store.read_counts_async(&name, keys, &mut read).await??;
                     return Ok(GetPriorsResponse {
                         domain_version,
                         priors: Vec::new(),
@@ -162,7 +163,7 @@ impl Priors for PriorsService {
                     requested.keys.len(),
                 );
                 let keys = ReadKeys::Listed(&requested.keys);
-                let domain_version = store.read_counts(&name, keys, &mut read)??;
+                let domain_version = store.read_counts_async(&name, keys, &mut read).await??;
                 let found = read.found;
                 let counts: Vec<KeyCounts> = requested
                     .keys
@@ -208,12 +209,12 @@ impl Priors for PriorsService {
         let log = CallLog::start(SERVICE, "Explore", &request.domain).keys(1);
         let store = self.store.clone();
         log.finish(
-            self.read(true, move || {
+            read(true, async move {
                 let name = access?.domain("domain", &request.domain)?;
                 let key = convert::unchecked_key(request.key);
                 let mut read = Collected::new(|spec: &DomainSpec| spec.check_key("key", &key), 1);
                 let keys = ReadKeys::Listed(std::slice::from_ref(&key));
-                let domain_version = store.read_counts(&name, keys, &mut read)??;
+                let domain_version = store.read_counts_async(&name, keys, &mut read).await??;
                 let counts = read.found.first().map_or(&[][..], |(c, _)| c.as_slice());
                 let q_values = (!request.q_values.is_empty()).then_some(&request.q_values[..]);
                 let Explored { pmf, action } =
@@ -344,25 +345,27 @@ impl CountsReader for PackedRead<'_> {
 /// A server stream of messages already built.
 type Messages<T> = tokio_stream::Iter<std::vec::IntoIter<Result<T, Status>>>;
 
-/// Keys a read without draws answers in place when the store reads only its
-/// own memory: handing it to the blocking pool (a thread woken, then the
-/// call's task) costs more than looking up that many keys.
+/// Keys a read without draws answers in place, on the call's task:
+/// handing it to the blocking pool (a thread woken, then the call's task)
+/// costs more than answering that many keys.
 const IN_PLACE_KEYS: usize = 1024;
 
-impl PriorsService {
-    /// Runs `read` in place when it is `small` and the store's reads never
-    /// wait on I/O, else on the blocking pool.
-    async fn read<T: Send + 'static>(
-        &self,
-        small: bool,
-        read: impl FnOnce() -> Result<T, Status> + Send + 'static,
-    ) -> Result<T, Status> {
-        match small && !self.store.reads_wait() {
-            true => read(),
-            false => blocking(read).await,
+/// Runs `read` in place when it is `small` (a store whose reads wait on I/O
+/// awaits them there, holding no thread), else on the blocking pool.
+async fn read<T: Send + 'static>(
+    small: bool,
+    read: impl Future<Output = Result<T, Status>> + Send + 'static,
+) -> Result<T, Status> {
+    match small {
+        true => read.await,
+        false => {
+            let runtime = tokio::runtime::Handle::current();
+            blocking(move || runtime.block_on(read)).await
         }
     }
+}
 
+impl PriorsService {
     /// An export of a domain's snapshot as the messages `convert` makes of
     /// it (and the count of keys they hold).
     async fn export<T: Send + 'static>(

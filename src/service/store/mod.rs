@@ -4,7 +4,9 @@
 //! implementation, [`postgres::PgStore`] the one any number of replicas
 //! share. Both keep the same records, so a backup moves between them.
 
+use std::future::Future;
 use std::path::PathBuf;
+use std::pin::Pin;
 use std::sync::Arc;
 
 use crate::engine::prior::{Key, MAX_EVIDENCE, PriorTable};
@@ -236,8 +238,11 @@ pub trait CountsReader {
 /// the reader's refusal, or the value.
 pub type Checked<T> = Result<Result<T, ValidationError>, StoreError>;
 
-/// Every operation is synchronous and may block on the disk: async callers
-/// run them on a blocking thread.
+/// [`PriorStore::read_counts_async`]'s answer, to await.
+pub type Reading<'a> = Pin<Box<dyn Future<Output = Checked<u64>> + Send + 'a>>;
+
+/// Every operation but `read_counts_async` is synchronous and may block on
+/// the disk: async callers run them on a blocking thread.
 pub trait PriorStore: Send + Sync + 'static {
     /// Creates a domain, or returns the existing one when its definition is the
     /// same (`false` in the second field then).
@@ -270,49 +275,27 @@ pub trait PriorStore: Send + Sync + 'static {
         domain: &DomainName,
         keys: &KeyRows,
         visit: &mut dyn FnMut(&[f64], bool),
-    ) -> Result<u64, StoreError> {
-        let keys: Vec<Key> = keys.iter().map(Key::from).collect();
-        let (version, counts) = self.get_counts(domain, &keys)?;
-        for counts in &counts {
-            visit(&counts.counts, counts.observed);
-        }
-        Ok(version)
-    }
+    ) -> Result<u64, StoreError>;
     /// A request's read: `reader` checks the domain's definition, then
     /// visits the counts at each of `keys`, in order, read at one domain
     /// version (returned). A domain not found is that, whatever the reader
-    /// would have said. A backend that remembers definitions answers with
-    /// one read of the domain's version.
+    /// would have said.
     fn read_counts(
         &self,
         domain: &DomainName,
         keys: ReadKeys<'_>,
         reader: &mut dyn CountsReader,
-    ) -> Checked<u64> {
-        let spec = self.get_domain(domain)?.spec;
-        if let Err(refused) = reader.check(&spec) {
-            return Ok(Err(refused));
-        }
-        let mut visit = |counts: &[f64], observed| reader.visit(counts, observed);
-        let version = match keys {
-            ReadKeys::Rows(rows) => self.visit_counts(domain, rows, &mut visit)?,
-            ReadKeys::Listed(keys) => {
-                let (version, counts) = self.get_counts(domain, keys)?;
-                for counts in &counts {
-                    visit(&counts.counts, counts.observed);
-                }
-                version
-            }
-        };
-        Ok(Ok(version))
-    }
-    /// Whether a read (`get_domain`, `get_counts`, `visit_counts`,
-    /// `read_counts`) may wait
-    /// on I/O. A store that reads only its own memory says no, and the
-    /// server then answers small reads in place instead of on a blocking
-    /// thread.
-    fn reads_wait(&self) -> bool {
-        true
+    ) -> Checked<u64>;
+    /// [`PriorStore::read_counts`] for an async caller. A store whose
+    /// reads wait on I/O awaits it without holding the caller's thread; the
+    /// default answers in place, for a store that reads its own memory.
+    fn read_counts_async<'a>(
+        &'a self,
+        domain: &'a DomainName,
+        keys: ReadKeys<'a>,
+        reader: &'a mut (dyn CountsReader + Send),
+    ) -> Reading<'a> {
+        Box::pin(std::future::ready(self.read_counts(domain, keys, reader)))
     }
     /// The whole prior of a domain at one version, for export and for runs.
     fn snapshot(&self, domain: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError>;

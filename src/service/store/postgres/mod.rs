@@ -34,7 +34,9 @@ use rows::*;
 
 use std::collections::HashMap;
 use std::future::Future;
+use std::pin::pin;
 use std::sync::{Arc, Mutex, PoisonError, mpsc};
+use std::task::{Context, Poll, Wake, Waker};
 use std::time::Duration;
 
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgRow};
@@ -46,7 +48,8 @@ pub use schema::SCHEMA_VERSION;
 use super::sled_store::codec::{self, PolicyRecord};
 use super::sled_store::contributions;
 use super::{
-    Checked, CountsReader, KeyRows, PriorStore, ReadKeys, StoreError, StoreStats, check_evidence,
+    Checked, CountsReader, KeyRows, PriorStore, ReadKeys, Reading, StoreError, StoreStats,
+    check_evidence,
 };
 use crate::engine::prior::{Key, KeyKind, PriorTable, Pseudocount};
 use crate::service::model::{
@@ -149,11 +152,23 @@ impl PgStore {
     /// Reads a domain, remembering its id and definition.
     fn fetch_domain(&self, name: &DomainName) -> Result<(i64, DomainRecord), StoreError> {
         let owned = name.clone();
-        let fetched = self.run(|pool| async move {
-            let mut conn = pool.acquire().await?;
-            fetch_domain(&mut conn, &owned, false).await
-        });
-        match &fetched {
+        let fetched = self.run(|pool| read_domain(pool, owned));
+        self.note(name, &fetched);
+        fetched
+    }
+
+    /// The domain's id and definition, read now (and remembered).
+    async fn definition(&self, name: &DomainName) -> Result<(i64, Arc<DomainSpec>), StoreError> {
+        let owned = name.clone();
+        let fetched = self.spawned(|pool| read_domain(pool, owned)).await;
+        self.note(name, &fetched);
+        let (id, record) = fetched?;
+        Ok((id, Arc::new(record.spec)))
+    }
+
+    /// Remembers what a read of the domain found.
+    fn note(&self, name: &DomainName, fetched: &Result<(i64, DomainRecord), StoreError>) {
+        match fetched {
             Ok((id, record)) => {
                 let mut known = self.known();
                 if known.len() >= KNOWN_DOMAINS && !known.contains_key(name) {
@@ -164,13 +179,6 @@ impl PgStore {
             Err(StoreError::DomainNotFound(_)) => self.forget(name),
             Err(_) => {}
         }
-        fetched
-    }
-
-    /// The domain's id and definition, read now.
-    fn definition(&self, name: &DomainName) -> Result<(i64, Arc<DomainSpec>), StoreError> {
-        let (id, record) = self.fetch_domain(name)?;
-        Ok((id, Arc::new(record.spec)))
     }
 
     /// The domain's id and definition when this replica last read them.
@@ -188,6 +196,18 @@ impl PgStore {
         self.known.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
+    /// Runs `work` on the store's runtime, for an async caller to await
+    /// (from any runtime, or none).
+    async fn spawned<T, F>(&self, work: impl FnOnce(PgPool) -> F) -> Result<T, StoreError>
+    where
+        T: Send + 'static,
+        F: Future<Output = Result<T, StoreError>> + Send + 'static,
+    {
+        let runtime = self.runtime.as_ref().expect("present until dropped");
+        let done = runtime.spawn(work(self.pool.clone()));
+        done.await.map_err(|_| abandoned())?
+    }
+
     /// Runs `work` on the store's runtime and waits for its result.
     fn run<T, F>(&self, work: impl FnOnce(PgPool) -> F) -> Result<T, StoreError>
     where
@@ -196,6 +216,25 @@ impl PgStore {
     {
         let runtime = self.runtime.as_ref().expect("present until dropped");
         on(runtime, work(self.pool.clone()))
+    }
+}
+
+impl PgStore {
+    async fn read_into<R: CountsReader + ?Sized>(
+        &self,
+        domain: &DomainName,
+        keys: ReadKeys<'_>,
+        reader: &mut R,
+    ) -> Checked<u64> {
+        Ok(
+            match self.read(domain, keys, |spec| reader.check(spec)).await? {
+                Ok(read) => {
+                    read.visit(&mut |counts, observed| reader.visit(counts, observed));
+                    Ok(read.version)
+                }
+                Err(refused) => Err(refused),
+            },
+        )
     }
 }
 
@@ -223,6 +262,32 @@ fn on<T: Send + 'static>(
         let _ = done.send(work.await);
     });
     result.recv().map_err(|_| abandoned())?
+}
+
+/// Waits for `future` on the calling thread, which it parks meanwhile
+/// (the store's sync calls, whose futures wait on the store's runtime).
+fn block_on<F: Future>(future: F) -> F::Output {
+    struct Unpark(std::thread::Thread);
+    impl Wake for Unpark {
+        fn wake(self: Arc<Self>) {
+            self.0.unpark();
+        }
+    }
+    let waker = Waker::from(Arc::new(Unpark(std::thread::current())));
+    let mut context = Context::from_waker(&waker);
+    let mut future = pin!(future);
+    loop {
+        match future.as_mut().poll(&mut context) {
+            Poll::Ready(output) => return output,
+            // A wake-up may come early (or have come already): poll again.
+            Poll::Pending => std::thread::park(),
+        }
+    }
+}
+
+async fn read_domain(pool: PgPool, name: DomainName) -> Result<(i64, DomainRecord), StoreError> {
+    let mut conn = pool.acquire().await?;
+    fetch_domain(&mut conn, &name, false).await
 }
 
 fn abandoned() -> StoreError {
@@ -471,15 +536,17 @@ impl PriorStore for PgStore {
         keys: ReadKeys<'_>,
         reader: &mut dyn CountsReader,
     ) -> Checked<u64> {
-        Ok(
-            match self.read(domain, keys, &mut |spec| reader.check(spec))? {
-                Ok(read) => {
-                    read.visit(&mut |counts, observed| reader.visit(counts, observed));
-                    Ok(read.version)
-                }
-                Err(refused) => Err(refused),
-            },
-        )
+        block_on(self.read_into(domain, keys, reader))
+    }
+
+    /// Awaits the statement without holding a thread of the caller's.
+    fn read_counts_async<'a>(
+        &'a self,
+        domain: &'a DomainName,
+        keys: ReadKeys<'a>,
+        reader: &'a mut (dyn CountsReader + Send),
+    ) -> Reading<'a> {
+        Box::pin(self.read_into(domain, keys, reader))
     }
 
     fn snapshot(&self, domain: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError> {

@@ -94,36 +94,37 @@ struct Fetched {
 
 impl PgStore {
     /// The counts at `keys` at the domain's current version, after `check`
-    /// accepted the domain's definition: one statement, and one hop to the
-    /// store's runtime, when this replica remembers the domain (as it does
-    /// after any read or write of it). A remembered definition is confirmed
-    /// by the domain id the statement returns; a refusal by it stands only
-    /// once the domain is read again and found unchanged, so that a domain
-    /// not found (or created again) is answered as such.
-    pub(super) fn read<E>(
+    /// accepted the domain's definition: one statement on the store's
+    /// runtime when this replica remembers the domain (as it does after any
+    /// read or write of it). A remembered definition is confirmed by the
+    /// domain id the statement returns; a refusal by it stands only once the
+    /// domain is read again and found unchanged, so that a domain not found
+    /// (or created again) is answered as such.
+    pub(super) async fn read<E>(
         &self,
         name: &DomainName,
         keys: ReadKeys<'_>,
-        check: &mut dyn FnMut(&DomainSpec) -> Result<(), E>,
+        mut check: impl FnMut(&DomainSpec) -> Result<(), E>,
     ) -> Result<Result<Read, E>, StoreError> {
         let mut definition = self.remembered(name).map(|known| (known, false));
         for _ in 0..READ_ATTEMPTS {
             let ((id, spec), current) = match definition.take() {
                 Some(definition) => definition,
-                None => (self.definition(name)?, true),
+                None => (self.definition(name).await?, true),
             };
             if let Err(refused) = check(&spec) {
                 if current {
                     return Ok(Err(refused));
                 }
-                let now = self.definition(name)?;
+                let now = self.definition(name).await?;
                 if now.0 == id {
                     return Ok(Err(refused));
                 }
                 definition = Some((now, true));
                 continue;
             }
-            if let Some((version, evidence)) = self.evidence(name, keys, id, spec.n_actions())? {
+            let evidence = self.evidence(name, keys, id, spec.n_actions()).await?;
+            if let Some((version, evidence)) = evidence {
                 return Ok(Ok(Read {
                     version,
                     spec,
@@ -136,13 +137,13 @@ impl PgStore {
         )))
     }
 
-    /// A read whose keys need no check.
+    /// A read whose keys need no check, waiting for it.
     pub(super) fn read_unchecked(
         &self,
         name: &DomainName,
         keys: ReadKeys<'_>,
     ) -> Result<Read, StoreError> {
-        let Ok(read) = self.read(name, keys, &mut |_| Ok::<(), Infallible>(()))?;
+        let Ok(read) = block_on(self.read(name, keys, |_| Ok::<(), Infallible>(())))?;
         Ok(read)
     }
 
@@ -150,7 +151,7 @@ impl PgStore {
     /// `id` (None when the name is now another domain's): what the cache
     /// holds at that version, the rest from the database; with every key
     /// held, the statement reads the version alone.
-    fn evidence(
+    async fn evidence(
         &self,
         name: &DomainName,
         keys: ReadKeys<'_>,
@@ -160,11 +161,11 @@ impl PgStore {
         let encoded = Encoded::new(keys.iter());
         let (held_at, mut entries) = self.cache.lookup(name.as_str(), &encoded.all());
         let mut missing: Vec<usize> = (0..keys.len()).filter(|&i| entries[i].is_none()).collect();
-        let mut fetched = self.fetch(name, encoded.only(&missing))?;
+        let mut fetched = self.fetch(name, encoded.only(&missing)).await?;
         if fetched.at.0 == id && held_at != Some(fetched.at) && missing.len() < keys.len() {
             // The version moved since the entries were read: none may be used.
             missing = (0..keys.len()).collect();
-            fetched = self.fetch(name, encoded.only(&missing))?;
+            fetched = self.fetch(name, encoded.only(&missing)).await?;
         }
         if fetched.at.0 != id {
             return Ok(None);
@@ -198,9 +199,9 @@ impl PgStore {
     /// `keys` packed by the server into one value (per key holding evidence,
     /// its ordinal then its counts as `array_send` writes them); with no
     /// keys, the id and version alone, binding nothing but the name.
-    fn fetch(&self, name: &DomainName, keys: Encoded) -> Result<Fetched, StoreError> {
+    async fn fetch(&self, name: &DomainName, keys: Encoded) -> Result<Fetched, StoreError> {
         let owned = name.clone();
-        let fetched = self.run(|pool| async move {
+        let fetched = self.spawned(|pool| async move {
             let row = match keys.ends.is_empty() {
                 true => {
                     sqlx::query("SELECT id, version, NULL::bytea AS found FROM domains WHERE name = $1")
@@ -230,7 +231,8 @@ impl PgStore {
                 at: (row.try_get("id")?, unsigned(&row, "version")?),
                 found: row.try_get("found")?,
             })
-        });
+        })
+        .await;
         if let Err(StoreError::DomainNotFound(_)) = fetched {
             self.forget(name);
         }

@@ -42,7 +42,9 @@ pub use layout::LAYOUT_VERSION;
 use pending::{Change, Pending};
 
 use super::aggregate::{Aggregate, check_weight};
-use super::{KeyRows, PriorStore, StoreError, StoreStats, check_evidence};
+use super::{
+    Checked, CountsReader, KeyRows, PriorStore, ReadKeys, StoreError, StoreStats, check_evidence,
+};
 use crate::engine::prior::{Key, PriorTable, Pseudocount};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
@@ -66,6 +68,16 @@ struct DomainState {
 impl DomainState {
     /// Writes the counts at `key` (its evidence plus the pseudocount) into
     /// `counts`, one per action; whether the key holds evidence.
+    /// `visit(counts, observed)` for each key, in order; the version.
+    fn visit(&self, keys: ReadKeys<'_>, visit: &mut dyn FnMut(&[f64], bool)) -> u64 {
+        let mut counts = vec![0.0; self.record.spec.n_actions()];
+        for key in keys.iter() {
+            let observed = self.counts_at(key, &mut counts);
+            visit(&counts, observed);
+        }
+        self.record.version
+    }
+
     fn counts_at(&self, key: &[i64], counts: &mut [f64]) -> bool {
         let alpha0 = self.record.spec.pseudocount;
         match self.evidence.get(key) {
@@ -539,18 +551,25 @@ impl PriorStore for SledStore {
         let domain = self.domain(name)?;
         let state = domain.read();
         let state = state.as_ref().ok_or_else(|| not_found(name))?;
-        let mut counts = vec![0.0; state.record.spec.n_actions()];
-        for key in keys.iter() {
-            let observed = state.counts_at(key, &mut counts);
-            visit(&counts, observed);
-        }
-        Ok(state.record.version)
+        Ok(state.visit(ReadKeys::Rows(keys), visit))
     }
 
-    /// Reads take only the domain's state lock, which a writer holds just
-    /// to install what it has flushed.
-    fn reads_wait(&self) -> bool {
-        false
+    /// Under the domain's state lock, as `visit_counts`.
+    fn read_counts(
+        &self,
+        name: &DomainName,
+        keys: ReadKeys<'_>,
+        reader: &mut dyn CountsReader,
+    ) -> Checked<u64> {
+        let domain = self.domain(name)?;
+        let state = domain.read();
+        let state = state.as_ref().ok_or_else(|| not_found(name))?;
+        if let Err(refused) = reader.check(&state.record.spec) {
+            return Ok(Err(refused));
+        }
+        Ok(Ok(state.visit(keys, &mut |counts, observed| {
+            reader.visit(counts, observed)
+        })))
     }
 
     fn snapshot(&self, name: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError> {
