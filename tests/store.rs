@@ -231,20 +231,17 @@ fn get_counts_reads_each_key_in_order_at_one_version(backend: Backend) {
     assert_eq!(counts[1].counts, vec![1.0, 2.0]);
 }
 
-/// What `visit_counts` hands out for `keys` (rows of `width` values): the
-/// version, and per key its counts and whether it is observed.
+/// What a read of `keys` (rows of `width` values) in a domain of 2 actions
+/// hands out: the version, and per key its counts and whether it is
+/// observed.
 fn visited(store: &dyn Store, values: Vec<i64>, width: usize) -> (u64, Vec<(Vec<f64>, bool)>) {
     let rows = KeyRows::new(values, width).unwrap();
-    let mut visited = Vec::new();
-    let version = store
-        .visit_counts(&name("d"), &rows, &mut |counts, observed| {
-            visited.push((counts.to_vec(), observed))
-        })
-        .unwrap();
-    (version, visited)
+    let mut reader = Reader::accepting(2);
+    let read = store.read_counts(&name("d"), ReadKeys::Rows(&rows), &mut reader);
+    (read.unwrap().unwrap(), reader.found)
 }
 
-fn visit_counts_hands_out_each_key_in_order_as_get_counts_reads_it(backend: Backend) {
+fn a_read_of_rows_hands_out_each_key_in_order_as_get_counts_reads_it(backend: Backend) {
     let store = backend.store_with("d", 2, 0.5);
     let es = entries(&[(&[-5, 7], &[1]), (&[3, 3], &[0, 1])]);
     store.submit_policy(policy("d", "a", 2.0, &es)).unwrap();
@@ -258,7 +255,7 @@ fn visit_counts_hands_out_each_key_in_order_as_get_counts_reads_it(backend: Back
 
 /// A reader visiting many keys while a writer submits sees each answer at
 /// one version, never older than the last it saw.
-fn visit_counts_reads_one_version_while_a_writer_submits(backend: Backend) {
+fn a_read_of_rows_sees_one_version_while_a_writer_submits(backend: Backend) {
     const KEYS: i64 = 40;
     const WRITES: u64 = 20;
     let store = backend.store_with("d", 2, 1.0);
@@ -1041,8 +1038,8 @@ fn the_store_always_equals_the_batch_form_of_its_counted_policies(backend: Backe
 contract![
     counts_equal_the_pseudocount_plus_the_summed_weights_of_tied_best_entries,
     get_counts_reads_each_key_in_order_at_one_version,
-    visit_counts_hands_out_each_key_in_order_as_get_counts_reads_it,
-    visit_counts_reads_one_version_while_a_writer_submits,
+    a_read_of_rows_hands_out_each_key_in_order_as_get_counts_reads_it,
+    a_read_of_rows_sees_one_version_while_a_writer_submits,
     read_counts_checks_the_definition_then_reads_as_get_counts_or_reads_nothing,
     read_counts_async_answers_as_read_counts,
     a_duplicate_submit_counts_nothing_and_returns_the_first_outcome,

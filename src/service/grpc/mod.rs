@@ -33,7 +33,8 @@ pub use sessions::{SessionLimits, SessionsService};
 pub mod validation {
     pub use super::convert::domains::domain_spec;
     pub use super::convert::key;
-    pub use super::convert::priors::{requested_keys, submission};
+    pub use super::convert::priors::submission;
+    pub use super::convert::read_keys::requested_keys;
 }
 
 /// The generated `actionpriors.v1` types, servers and clients.

@@ -127,21 +127,21 @@ impl Priors for PriorsService {
         let access = Access::of(&request);
         let request = request.into_inner();
         let log = CallLog::start(SERVICE, "GetPriors", &request.domain)
-            .keys(convert::priors::key_count(&request));
+            .keys(convert::read_keys::key_count(&request));
         let store = self.store.clone();
         let limits = self.limits;
         let small =
-            !request.dirichlet_sample && convert::priors::key_count(&request) <= IN_PLACE_KEYS;
+            !request.dirichlet_sample && convert::read_keys::key_count(&request) <= IN_PLACE_KEYS;
         log.finish(
             read(small, async move {
                 let mut request = request;
                 let name = access?.domain("domain", &request.domain)?;
-                limits.keys(convert::priors::key_count(&request))?;
+                limits.keys(convert::read_keys::key_count(&request))?;
                 let sampler = request
                     .dirichlet_sample
                     .then(|| Sampler::new(request.seed.unwrap_or_else(rand::random)));
                 if request.packed {
-                    let (requested, column) = convert::priors::requested_key_rows(&mut request);
+                    let (requested, column) = convert::read_keys::requested_key_rows(&mut request);
                     let mut read = PackedRead {
                         requested: &requested,
                         n_actions: 0,
@@ -157,7 +157,7 @@ impl Priors for PriorsService {
                         packed: Some(read.finish(domain_version)?),
                     });
                 }
-                let requested = convert::priors::requested_keys(&mut request);
+                let requested = convert::read_keys::requested_keys(&mut request);
                 let mut read = Collected::new(
                     |spec: &DomainSpec| requested.check(spec),
                     requested.keys.len(),
@@ -299,7 +299,7 @@ impl<C: FnMut(&DomainSpec) -> Result<(), ValidationError>> CountsReader for Coll
 /// A read filling a packed answer, which is started at the first key (or
 /// at the end, for no keys): only then is the domain's definition final.
 struct PackedRead<'a> {
-    requested: &'a convert::priors::RequestedRows,
+    requested: &'a convert::read_keys::RequestedRows,
     n_actions: usize,
     column: Vec<u8>,
     sampler: Option<Sampler>,

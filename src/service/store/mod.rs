@@ -267,15 +267,6 @@ pub trait PriorStore: Send + Sync + 'static {
         domain: &DomainName,
         keys: &[Key],
     ) -> Result<(u64, Vec<KeyCounts>), StoreError>;
-    /// The counts at each of `keys`, in order, read at one domain version
-    /// (returned): `visit(counts, observed)` once per key. A backend that
-    /// reads its own memory does it without an allocation per key.
-    fn visit_counts(
-        &self,
-        domain: &DomainName,
-        keys: &KeyRows,
-        visit: &mut dyn FnMut(&[f64], bool),
-    ) -> Result<u64, StoreError>;
     /// A request's read: `reader` checks the domain's definition, then
     /// visits the counts at each of `keys`, in order, read at one domain
     /// version (returned). A domain not found is that, whatever the reader

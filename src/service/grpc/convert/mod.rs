@@ -6,6 +6,7 @@
 pub mod domains;
 mod learning;
 pub mod priors;
+pub mod read_keys;
 pub mod runs;
 pub mod sessions;
 

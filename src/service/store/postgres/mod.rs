@@ -18,8 +18,10 @@
 //! committed.
 //!
 //! The trait is synchronous: the store owns a small runtime for its pool
-//! and hands every call's work to it, blocking the calling thread on a
-//! channel (never on a runtime), so it may be called from anywhere.
+//! and hands every call's work to it, blocking the calling thread (on a
+//! channel, or parked for a read; never on a runtime), so it may be called
+//! from anywhere. `read_counts_async` awaits the same work instead, holding
+//! no thread of the caller's.
 
 mod backup;
 mod cache;
@@ -48,8 +50,7 @@ pub use schema::SCHEMA_VERSION;
 use super::sled_store::codec::{self, PolicyRecord};
 use super::sled_store::contributions;
 use super::{
-    Checked, CountsReader, KeyRows, PriorStore, ReadKeys, Reading, StoreError, StoreStats,
-    check_evidence,
+    Checked, CountsReader, PriorStore, ReadKeys, Reading, StoreError, StoreStats, check_evidence,
 };
 use crate::engine::prior::{Key, KeyKind, PriorTable, Pseudocount};
 use crate::service::model::{
@@ -216,25 +217,6 @@ impl PgStore {
     {
         let runtime = self.runtime.as_ref().expect("present until dropped");
         on(runtime, work(self.pool.clone()))
-    }
-}
-
-impl PgStore {
-    async fn read_into<R: CountsReader + ?Sized>(
-        &self,
-        domain: &DomainName,
-        keys: ReadKeys<'_>,
-        reader: &mut R,
-    ) -> Checked<u64> {
-        Ok(
-            match self.read(domain, keys, |spec| reader.check(spec)).await? {
-                Ok(read) => {
-                    read.visit(&mut |counts, observed| reader.visit(counts, observed));
-                    Ok(read.version)
-                }
-                Err(refused) => Err(refused),
-            },
-        )
     }
 }
 
@@ -517,17 +499,6 @@ impl PriorStore for PgStore {
             }))
         });
         Ok((read.version, counts))
-    }
-
-    fn visit_counts(
-        &self,
-        domain: &DomainName,
-        keys: &KeyRows,
-        visit: &mut dyn FnMut(&[f64], bool),
-    ) -> Result<u64, StoreError> {
-        let read = self.read_unchecked(domain, ReadKeys::Rows(keys))?;
-        read.visit(visit);
-        Ok(read.version)
     }
 
     fn read_counts(

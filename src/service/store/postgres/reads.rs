@@ -137,6 +137,24 @@ impl PgStore {
         )))
     }
 
+    /// [`PgStore::read`] for a [`CountsReader`], which then visits each key.
+    pub(super) async fn read_into<R: CountsReader + ?Sized>(
+        &self,
+        domain: &DomainName,
+        keys: ReadKeys<'_>,
+        reader: &mut R,
+    ) -> Checked<u64> {
+        Ok(
+            match self.read(domain, keys, |spec| reader.check(spec)).await? {
+                Ok(read) => {
+                    read.visit(&mut |counts, observed| reader.visit(counts, observed));
+                    Ok(read.version)
+                }
+                Err(refused) => Err(refused),
+            },
+        )
+    }
+
     /// A read whose keys need no check, waiting for it.
     pub(super) fn read_unchecked(
         &self,

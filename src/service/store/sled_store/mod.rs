@@ -42,9 +42,7 @@ pub use layout::LAYOUT_VERSION;
 use pending::{Change, Pending};
 
 use super::aggregate::{Aggregate, check_weight};
-use super::{
-    Checked, CountsReader, KeyRows, PriorStore, ReadKeys, StoreError, StoreStats, check_evidence,
-};
+use super::{Checked, CountsReader, PriorStore, ReadKeys, StoreError, StoreStats, check_evidence};
 use crate::engine::prior::{Key, PriorTable, Pseudocount};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
@@ -542,19 +540,8 @@ impl PriorStore for SledStore {
         Ok((state.record.version, counts))
     }
 
-    fn visit_counts(
-        &self,
-        name: &DomainName,
-        keys: &KeyRows,
-        visit: &mut dyn FnMut(&[f64], bool),
-    ) -> Result<u64, StoreError> {
-        let domain = self.domain(name)?;
-        let state = domain.read();
-        let state = state.as_ref().ok_or_else(|| not_found(name))?;
-        Ok(state.visit(ReadKeys::Rows(keys), visit))
-    }
-
-    /// Under the domain's state lock, as `visit_counts`.
+    /// Under the domain's state lock, which a writer holds just to install
+    /// what it has flushed: a read never waits on I/O.
     fn read_counts(
         &self,
         name: &DomainName,
