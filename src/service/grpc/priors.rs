@@ -1,5 +1,6 @@
 //! `actionpriors.v1.Priors`.
 
+use std::future::Future;
 use std::sync::Arc;
 
 use tonic::server::NamedService;
@@ -16,8 +17,8 @@ use super::proto::{
 use super::{blocking, convert};
 use crate::engine::prior::{Explored, PriorTable, Sampler, SamplingError};
 use crate::service::limits::RequestLimits;
-use crate::service::model;
-use crate::service::store::PriorStore;
+use crate::service::model::{self, DomainSpec, KeyCounts, ValidationError};
+use crate::service::store::{CountsReader, PriorStore, ReadKeys};
 
 const SERVICE: &str = <PriorsServer<PriorsService> as NamedService>::NAME;
 
@@ -126,40 +127,54 @@ impl Priors for PriorsService {
         let access = Access::of(&request);
         let request = request.into_inner();
         let log = CallLog::start(SERVICE, "GetPriors", &request.domain)
-            .keys(convert::priors::key_count(&request));
+            .keys(convert::read_keys::key_count(&request));
         let store = self.store.clone();
         let limits = self.limits;
         let small =
-            !request.dirichlet_sample && convert::priors::key_count(&request) <= IN_PLACE_KEYS;
+            !request.dirichlet_sample && convert::read_keys::key_count(&request) <= IN_PLACE_KEYS;
         log.finish(
-            self.read(small, move || {
+            read(small, async move {
                 let mut request = request;
                 let name = access?.domain("domain", &request.domain)?;
-                limits.keys(convert::priors::key_count(&request))?;
-                let spec = store.get_domain(&name)?.spec;
+                limits.keys(convert::read_keys::key_count(&request))?;
                 let sampler = request
                     .dirichlet_sample
                     .then(|| Sampler::new(request.seed.unwrap_or_else(rand::random)));
                 if request.packed {
-                    let (keys, column) = convert::priors::requested_key_rows(&mut request, &spec)?;
-                    let mut answer = convert::priors::PackedAnswer::new(
-                        &keys,
+                    let (requested, column) = convert::read_keys::requested_key_rows(&mut request);
+                    let mut read = PackedRead {
+                        requested: &requested,
+                        n_actions: 0,
                         column,
-                        spec.n_actions(),
                         sampler,
-                    );
-                    let domain_version =
-                        store.visit_counts(&name, &keys, &mut |counts, observed| {
-                            answer.push(counts, observed)
-                        })?;
+                        answer: None,
+                    };
+                    let keys = ReadKeys::Rows(&requested.rows);
+                    let domain_version = store.read_counts_async(&name, keys, &mut read).await??;
                     return Ok(GetPriorsResponse {
                         domain_version,
                         priors: Vec::new(),
-                        packed: Some(answer.finish(domain_version)?),
+                        packed: Some(read.finish(domain_version)?),
                     });
                 }
-                let keys = convert::priors::requested_keys(&mut request, &spec)?;
-                let (domain_version, counts) = store.get_counts(&name, &keys)?;
+                let requested = convert::read_keys::requested_keys(&mut request);
+                let mut read = Collected::new(
+                    |spec: &DomainSpec| requested.check(spec),
+                    requested.keys.len(),
+                );
+                let keys = ReadKeys::Listed(&requested.keys);
+                let domain_version = store.read_counts_async(&name, keys, &mut read).await??;
+                let found = read.found;
+                let counts: Vec<KeyCounts> = requested
+                    .keys
+                    .into_iter()
+                    .zip(found)
+                    .map(|(key, (counts, observed))| KeyCounts {
+                        key,
+                        counts,
+                        observed,
+                    })
+                    .collect();
                 let samples = match sampler {
                     Some(mut sampler) => {
                         let samples = counts.iter().map(|c| sampler.dirichlet(&c.counts));
@@ -194,12 +209,13 @@ impl Priors for PriorsService {
         let log = CallLog::start(SERVICE, "Explore", &request.domain).keys(1);
         let store = self.store.clone();
         log.finish(
-            self.read(true, move || {
+            read(true, async move {
                 let name = access?.domain("domain", &request.domain)?;
-                let spec = store.get_domain(&name)?.spec;
-                let key = convert::key("key", request.key, &spec)?;
-                let (domain_version, counts) = store.get_counts(&name, &[key])?;
-                let counts = counts.first().map_or(&[][..], |c| c.counts.as_slice());
+                let key = convert::unchecked_key(request.key);
+                let mut read = Collected::new(|spec: &DomainSpec| spec.check_key("key", &key), 1);
+                let keys = ReadKeys::Listed(std::slice::from_ref(&key));
+                let domain_version = store.read_counts_async(&name, keys, &mut read).await??;
+                let counts = read.found.first().map_or(&[][..], |(c, _)| c.as_slice());
                 let q_values = (!request.q_values.is_empty()).then_some(&request.q_values[..]);
                 let Explored { pmf, action } =
                     Sampler::new(request.seed.unwrap_or_else(rand::random)).explore(
@@ -254,28 +270,102 @@ fn submitted(outcome: model::SubmitOutcome) -> SubmitPolicyResponse {
     }
 }
 
+/// A read that checks the domain's definition with `check` and keeps each
+/// key's counts and whether it is observed.
+struct Collected<C> {
+    check: C,
+    found: Vec<(Vec<f64>, bool)>,
+}
+
+impl<C: FnMut(&DomainSpec) -> Result<(), ValidationError>> Collected<C> {
+    fn new(check: C, keys: usize) -> Self {
+        Collected {
+            check,
+            found: Vec::with_capacity(keys),
+        }
+    }
+}
+
+impl<C: FnMut(&DomainSpec) -> Result<(), ValidationError>> CountsReader for Collected<C> {
+    fn check(&mut self, spec: &DomainSpec) -> Result<(), ValidationError> {
+        (self.check)(spec)
+    }
+
+    fn visit(&mut self, counts: &[f64], observed: bool) {
+        self.found.push((counts.to_vec(), observed));
+    }
+}
+
+/// A read filling a packed answer, which is started at the first key (or
+/// at the end, for no keys): only then is the domain's definition final.
+struct PackedRead<'a> {
+    requested: &'a convert::read_keys::RequestedRows,
+    n_actions: usize,
+    column: Vec<u8>,
+    sampler: Option<Sampler>,
+    answer: Option<convert::priors::PackedAnswer>,
+}
+
+impl PackedRead<'_> {
+    fn start(&mut self) -> convert::priors::PackedAnswer {
+        convert::priors::PackedAnswer::new(
+            &self.requested.rows,
+            std::mem::take(&mut self.column),
+            self.n_actions,
+            self.sampler.take(),
+        )
+    }
+
+    fn finish(mut self, version: u64) -> Result<PackedPriors, SamplingError> {
+        let answer = match self.answer.take() {
+            Some(answer) => answer,
+            None => self.start(),
+        };
+        answer.finish(version)
+    }
+}
+
+impl CountsReader for PackedRead<'_> {
+    fn check(&mut self, spec: &DomainSpec) -> Result<(), ValidationError> {
+        self.requested.check(spec)?;
+        self.n_actions = spec.n_actions();
+        Ok(())
+    }
+
+    fn visit(&mut self, counts: &[f64], observed: bool) {
+        if self.answer.is_none() {
+            self.answer = Some(self.start());
+        }
+        if let Some(answer) = &mut self.answer {
+            answer.push(counts, observed);
+        }
+    }
+}
+
 /// A server stream of messages already built.
 type Messages<T> = tokio_stream::Iter<std::vec::IntoIter<Result<T, Status>>>;
 
-/// Keys a read without draws answers in place when the store reads only its
-/// own memory: handing it to the blocking pool (a thread woken, then the
-/// call's task) costs more than looking up that many keys.
+/// Keys a read without draws answers in place, on the call's task:
+/// handing it to the blocking pool (a thread woken, then the call's task)
+/// costs more than answering that many keys.
 const IN_PLACE_KEYS: usize = 1024;
 
-impl PriorsService {
-    /// Runs `read` in place when it is `small` and the store's reads never
-    /// wait on I/O, else on the blocking pool.
-    async fn read<T: Send + 'static>(
-        &self,
-        small: bool,
-        read: impl FnOnce() -> Result<T, Status> + Send + 'static,
-    ) -> Result<T, Status> {
-        match small && !self.store.reads_wait() {
-            true => read(),
-            false => blocking(read).await,
+/// Runs `read` in place when it is `small` (a store whose reads wait on I/O
+/// awaits them there, holding no thread), else on the blocking pool.
+async fn read<T: Send + 'static>(
+    small: bool,
+    read: impl Future<Output = Result<T, Status>> + Send + 'static,
+) -> Result<T, Status> {
+    match small {
+        true => read.await,
+        false => {
+            let runtime = tokio::runtime::Handle::current();
+            blocking(move || runtime.block_on(read)).await
         }
     }
+}
 
+impl PriorsService {
     /// An export of a domain's snapshot as the messages `convert` makes of
     /// it (and the count of keys they hold).
     async fn export<T: Send + 'static>(

@@ -4,12 +4,15 @@
 //! implementation, [`postgres::PgStore`] the one any number of replicas
 //! share. Both keep the same records, so a backup moves between them.
 
+use std::future::Future;
 use std::path::PathBuf;
+use std::pin::Pin;
 use std::sync::Arc;
 
 use crate::engine::prior::{Key, MAX_EVIDENCE, PriorTable};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
+    ValidationError,
 };
 
 mod aggregate;
@@ -183,10 +186,63 @@ impl KeyRows {
     pub fn iter(&self) -> std::slice::ChunksExact<'_, i64> {
         self.values.chunks_exact(self.width.max(1))
     }
+
+    /// The values of key `i`.
+    fn get(&self, i: usize) -> &[i64] {
+        &self.values[i * self.width..(i + 1) * self.width]
+    }
 }
 
-/// Every operation is synchronous and may block on the disk: async callers
-/// run them on a blocking thread.
+/// The keys of one read, in order: listed one by one, or rows of one width.
+#[derive(Clone, Copy, Debug)]
+pub enum ReadKeys<'a> {
+    Listed(&'a [Key]),
+    Rows(&'a KeyRows),
+}
+
+impl<'a> ReadKeys<'a> {
+    pub fn len(self) -> usize {
+        match self {
+            ReadKeys::Listed(keys) => keys.len(),
+            ReadKeys::Rows(rows) => rows.len(),
+        }
+    }
+
+    pub fn is_empty(self) -> bool {
+        self.len() == 0
+    }
+
+    /// Each key's values, in order.
+    pub fn iter(self) -> impl ExactSizeIterator<Item = &'a [i64]> {
+        (0..self.len()).map(move |i| match self {
+            ReadKeys::Listed(keys) => keys[i].values(),
+            ReadKeys::Rows(rows) => rows.get(i),
+        })
+    }
+}
+
+/// What a request's read does with what the store finds: the domain's
+/// definition first, then each key's counts.
+pub trait CountsReader {
+    /// Sees the domain's definition before any count is read, and may
+    /// refuse the read, which then reads nothing. A store may call it again
+    /// with a later definition (the domain was created again meanwhile):
+    /// the last call decides.
+    fn check(&mut self, spec: &DomainSpec) -> Result<(), ValidationError>;
+    /// The counts at the next key and whether it is observed, in the order
+    /// of the keys, once the last `check` has accepted.
+    fn visit(&mut self, counts: &[f64], observed: bool);
+}
+
+/// The answer to a read its reader may refuse: the store's failure, or
+/// the reader's refusal, or the value.
+pub type Checked<T> = Result<Result<T, ValidationError>, StoreError>;
+
+/// [`PriorStore::read_counts_async`]'s answer, to await.
+pub type Reading<'a> = Pin<Box<dyn Future<Output = Checked<u64>> + Send + 'a>>;
+
+/// Every operation but `read_counts_async` is synchronous and may block on
+/// the disk: async callers run them on a blocking thread.
 pub trait PriorStore: Send + Sync + 'static {
     /// Creates a domain, or returns the existing one when its definition is the
     /// same (`false` in the second field then).
@@ -211,28 +267,26 @@ pub trait PriorStore: Send + Sync + 'static {
         domain: &DomainName,
         keys: &[Key],
     ) -> Result<(u64, Vec<KeyCounts>), StoreError>;
-    /// The counts at each of `keys`, in order, read at one domain version
-    /// (returned): `visit(counts, observed)` once per key. A backend that
-    /// reads its own memory does it without an allocation per key.
-    fn visit_counts(
+    /// A request's read: `reader` checks the domain's definition, then
+    /// visits the counts at each of `keys`, in order, read at one domain
+    /// version (returned). A domain not found is that, whatever the reader
+    /// would have said.
+    fn read_counts(
         &self,
         domain: &DomainName,
-        keys: &KeyRows,
-        visit: &mut dyn FnMut(&[f64], bool),
-    ) -> Result<u64, StoreError> {
-        let keys: Vec<Key> = keys.iter().map(Key::from).collect();
-        let (version, counts) = self.get_counts(domain, &keys)?;
-        for counts in &counts {
-            visit(&counts.counts, counts.observed);
-        }
-        Ok(version)
-    }
-    /// Whether a read (`get_domain`, `get_counts`, `visit_counts`) may wait
-    /// on I/O. A store that reads only its own memory says no, and the
-    /// server then answers small reads in place instead of on a blocking
-    /// thread.
-    fn reads_wait(&self) -> bool {
-        true
+        keys: ReadKeys<'_>,
+        reader: &mut dyn CountsReader,
+    ) -> Checked<u64>;
+    /// [`PriorStore::read_counts`] for an async caller. A store whose
+    /// reads wait on I/O awaits it without holding the caller's thread; the
+    /// default answers in place, for a store that reads its own memory.
+    fn read_counts_async<'a>(
+        &'a self,
+        domain: &'a DomainName,
+        keys: ReadKeys<'a>,
+        reader: &'a mut (dyn CountsReader + Send),
+    ) -> Reading<'a> {
+        Box::pin(std::future::ready(self.read_counts(domain, keys, reader)))
     }
     /// The whole prior of a domain at one version, for export and for runs.
     fn snapshot(&self, domain: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError>;

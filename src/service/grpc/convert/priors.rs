@@ -1,7 +1,7 @@
 //! `actionpriors.v1.Priors` messages to and from the model: submissions (with
 //! their tied-best actions and idempotency fingerprint), priors and policies.
 
-use super::{checked_key, checked_keys, column, push_f64s, push_i64s, timestamp};
+use super::{checked_key, push_f64s, push_i64s, timestamp};
 use crate::engine::prior::{
     DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, Sampler, SamplingError,
     best_actions_from_q, mean, normalise_best_actions, validate_weight,
@@ -206,90 +206,6 @@ impl From<KeyCounts> for proto::Prior {
             evidence: Vec::new(),
         }
     }
-}
-
-/// How many keys a GetPriors request names, before they are decoded (for
-/// the limit on keys per request).
-pub fn key_count(request: &proto::GetPriorsRequest) -> usize {
-    match request.key_width {
-        0 => request.keys.len(),
-        width => request.packed_keys.len() / (8 * width as usize),
-    }
-}
-
-/// GetPriors' keys for an answer per key, from `keys` or the
-/// `packed_keys` column, each checked against the domain.
-pub fn requested_keys(
-    request: &mut proto::GetPriorsRequest,
-    spec: &DomainSpec,
-) -> Result<Vec<Key>, ValidationError> {
-    if sends_key_list(request) {
-        return listed_keys(request, spec);
-    }
-    let rows = packed_key_rows(request)?;
-    let keys = rows.iter().map(Key::from);
-    checked_keys(keys, spec, |i| format!("packed_keys[{i}]"))
-}
-
-/// GetPriors' keys for a packed answer, checked against the domain: one
-/// width, and the column of their bytes to send back.
-pub fn requested_key_rows(
-    request: &mut proto::GetPriorsRequest,
-    spec: &DomainSpec,
-) -> Result<(KeyRows, Vec<u8>), ValidationError> {
-    let one_width = || ValidationError::new("keys", "a packed answer needs keys of one width");
-    if sends_key_list(request) {
-        let keys = listed_keys(request, spec)?;
-        let width = keys.first().map_or(0, |k| k.0.len());
-        if keys.iter().any(|k| k.0.len() != width) {
-            return Err(one_width());
-        }
-        let values: Vec<i64> = keys.into_iter().flat_map(|k| k.0).collect();
-        let mut column = Vec::with_capacity(8 * values.len());
-        push_i64s(&mut column, &values);
-        let rows = KeyRows::new(values, width).ok_or_else(one_width)?;
-        return Ok((rows, column));
-    }
-    let rows = packed_key_rows(request)?;
-    // Every key has the same width, so the first stands for all.
-    if let Some(first) = rows.iter().next() {
-        checked_key(Key::from(first), spec, || "packed_keys[0]".to_owned())?;
-    }
-    Ok((rows, std::mem::take(&mut request.packed_keys)))
-}
-
-/// Whether the request names its keys one message each (or none at all).
-fn sends_key_list(request: &proto::GetPriorsRequest) -> bool {
-    request.key_width == 0 && request.packed_keys.is_empty()
-}
-
-fn listed_keys(
-    request: &mut proto::GetPriorsRequest,
-    spec: &DomainSpec,
-) -> Result<Vec<Key>, ValidationError> {
-    let keys = std::mem::take(&mut request.keys).into_iter();
-    checked_keys(keys.map(|k| Key(k.values)), spec, |i| format!("keys[{i}]"))
-}
-
-/// The `packed_keys` column as rows of `key_width` values.
-fn packed_key_rows(request: &proto::GetPriorsRequest) -> Result<KeyRows, ValidationError> {
-    if !request.keys.is_empty() {
-        return Err(ValidationError::new(
-            "keys",
-            "give keys or packed_keys, not both",
-        ));
-    }
-    let width = request.key_width as usize;
-    if width == 0 {
-        return Err(ValidationError::new(
-            "key_width",
-            "must be given with packed_keys",
-        ));
-    }
-    let n = request.packed_keys.len() / (8 * width);
-    let values = column::<8>("packed_keys", &request.packed_keys, width, Some(n))?;
-    let values = values.iter().map(|v| i64::from_le_bytes(*v)).collect();
-    Ok(KeyRows::new(values, width).expect("the column holds whole rows"))
 }
 
 /// A packed GetPriors answer, filled one key at a time in the order of its

@@ -18,8 +18,10 @@
 //! committed.
 //!
 //! The trait is synchronous: the store owns a small runtime for its pool
-//! and hands every call's work to it, blocking the calling thread on a
-//! channel (never on a runtime), so it may be called from anywhere.
+//! and hands every call's work to it, blocking the calling thread (on a
+//! channel, or parked for a read; never on a runtime), so it may be called
+//! from anywhere. `read_counts_async` awaits the same work instead, holding
+//! no thread of the caller's.
 
 mod backup;
 mod cache;
@@ -29,12 +31,14 @@ mod runs;
 mod schema;
 mod submits;
 
-use reads::{get_counts, list_policies, read_snapshot, snapshot};
+use reads::{list_policies, read_snapshot, snapshot};
 use rows::*;
 
 use std::collections::HashMap;
 use std::future::Future;
+use std::pin::pin;
 use std::sync::{Arc, Mutex, PoisonError, mpsc};
+use std::task::{Context, Poll, Wake, Waker};
 use std::time::Duration;
 
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgRow};
@@ -45,7 +49,9 @@ pub use schema::SCHEMA_VERSION;
 
 use super::sled_store::codec::{self, PolicyRecord};
 use super::sled_store::contributions;
-use super::{PriorStore, StoreError, StoreStats, check_evidence};
+use super::{
+    Checked, CountsReader, PriorStore, ReadKeys, Reading, StoreError, StoreStats, check_evidence,
+};
 use crate::engine::prior::{Key, KeyKind, PriorTable, Pseudocount};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
@@ -86,17 +92,22 @@ fn transient(sqlstate: &str) -> bool {
         )
 }
 
-/// Domains whose id and number of actions a replica keeps at most.
+/// Domains whose id and definition a replica keeps at most.
 const KNOWN_DOMAINS: usize = 4096;
+
+/// Each domain's id and definition, by name.
+type Known = HashMap<DomainName, (i64, Arc<DomainSpec>)>;
 
 pub struct PgStore {
     pool: PgPool,
     cache: Arc<cache::PriorCache>,
-    /// Each domain's id and number of actions when last read, so that a
+    /// Each domain's id and definition when last read, so that a
     /// submission after `get_domain` (as every handler does) is prepared
-    /// without reading the domain again: the id is checked under the
-    /// domain's lock, and a domain created again is prepared again there.
-    known: Mutex<HashMap<DomainName, (i64, usize)>>,
+    /// without reading the domain again (the id is checked under the
+    /// domain's lock, and a domain created again is prepared again there),
+    /// and a read checks its keys without reading it (the id its statement
+    /// returns confirms the definition: `reads.rs`).
+    known: Mutex<Known>,
     submits: Arc<submits::SubmitQueues>,
     /// Some until dropped.
     runtime: Option<Runtime>,
@@ -139,27 +150,63 @@ impl PgStore {
         })
     }
 
-    /// Reads a domain, remembering its id and number of actions.
+    /// Reads a domain, remembering its id and definition.
     fn fetch_domain(&self, name: &DomainName) -> Result<(i64, DomainRecord), StoreError> {
         let owned = name.clone();
-        let fetched = self.run(|pool| async move {
-            let mut conn = pool.acquire().await?;
-            fetch_domain(&mut conn, &owned, false).await
-        });
-        let mut known = self.known.lock().unwrap_or_else(PoisonError::into_inner);
-        match &fetched {
+        let fetched = self.run(|pool| read_domain(pool, owned));
+        self.note(name, &fetched);
+        fetched
+    }
+
+    /// The domain's id and definition, read now (and remembered).
+    async fn definition(&self, name: &DomainName) -> Result<(i64, Arc<DomainSpec>), StoreError> {
+        let owned = name.clone();
+        let fetched = self.spawned(|pool| read_domain(pool, owned)).await;
+        self.note(name, &fetched);
+        let (id, record) = fetched?;
+        Ok((id, Arc::new(record.spec)))
+    }
+
+    /// Remembers what a read of the domain found.
+    fn note(&self, name: &DomainName, fetched: &Result<(i64, DomainRecord), StoreError>) {
+        match fetched {
             Ok((id, record)) => {
+                let mut known = self.known();
                 if known.len() >= KNOWN_DOMAINS && !known.contains_key(name) {
                     known.clear();
                 }
-                known.insert(name.clone(), (*id, record.spec.n_actions()));
+                known.insert(name.clone(), (*id, Arc::new(record.spec.clone())));
             }
-            Err(StoreError::DomainNotFound(_)) => {
-                known.remove(name);
-            }
+            Err(StoreError::DomainNotFound(_)) => self.forget(name),
             Err(_) => {}
         }
-        fetched
+    }
+
+    /// The domain's id and definition when this replica last read them.
+    fn remembered(&self, name: &DomainName) -> Option<(i64, Arc<DomainSpec>)> {
+        self.known().get(name).cloned()
+    }
+
+    /// Drops what this replica holds of a domain it did not find.
+    fn forget(&self, name: &DomainName) {
+        self.known().remove(name);
+        self.cache.forget(name.as_str());
+    }
+
+    fn known(&self) -> std::sync::MutexGuard<'_, Known> {
+        self.known.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// Runs `work` on the store's runtime, for an async caller to await
+    /// (from any runtime, or none).
+    async fn spawned<T, F>(&self, work: impl FnOnce(PgPool) -> F) -> Result<T, StoreError>
+    where
+        T: Send + 'static,
+        F: Future<Output = Result<T, StoreError>> + Send + 'static,
+    {
+        let runtime = self.runtime.as_ref().expect("present until dropped");
+        let done = runtime.spawn(work(self.pool.clone()));
+        done.await.map_err(|_| abandoned())?
     }
 
     /// Runs `work` on the store's runtime and waits for its result.
@@ -197,6 +244,32 @@ fn on<T: Send + 'static>(
         let _ = done.send(work.await);
     });
     result.recv().map_err(|_| abandoned())?
+}
+
+/// Waits for `future` on the calling thread, which it parks meanwhile
+/// (the store's sync calls, whose futures wait on the store's runtime).
+fn block_on<F: Future>(future: F) -> F::Output {
+    struct Unpark(std::thread::Thread);
+    impl Wake for Unpark {
+        fn wake(self: Arc<Self>) {
+            self.0.unpark();
+        }
+    }
+    let waker = Waker::from(Arc::new(Unpark(std::thread::current())));
+    let mut context = Context::from_waker(&waker);
+    let mut future = pin!(future);
+    loop {
+        match future.as_mut().poll(&mut context) {
+            Poll::Ready(output) => return output,
+            // A wake-up may come early (or have come already): poll again.
+            Poll::Pending => std::thread::park(),
+        }
+    }
+}
+
+async fn read_domain(pool: PgPool, name: DomainName) -> Result<(i64, DomainRecord), StoreError> {
+    let mut conn = pool.acquire().await?;
+    fetch_domain(&mut conn, &name, false).await
 }
 
 fn abandoned() -> StoreError {
@@ -359,8 +432,8 @@ impl PriorStore for PgStore {
         Ok(records)
     }
 
-    fn delete_domain(&self, name: &DomainName) -> Result<(), StoreError> {
-        let name = name.clone();
+    fn delete_domain(&self, domain: &DomainName) -> Result<(), StoreError> {
+        let name = domain.clone();
         self.run(|pool| async move {
             let deleted = sqlx::query("DELETE FROM domains WHERE name = $1")
                 .bind(name.as_str())
@@ -370,21 +443,18 @@ impl PriorStore for PgStore {
                 return Err(not_found(&name));
             }
             Ok(())
-        })
+        })?;
+        self.forget(domain);
+        Ok(())
     }
 
     fn submit_policy(&self, policy: PolicySubmission) -> Result<SubmitOutcome, StoreError> {
-        let known = self
-            .known
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .get(&policy.domain)
-            .copied();
+        let known = self.remembered(&policy.domain);
         // Grouped and encoded here, on the caller's thread, outside the
         // domain's lock. A domain known here may have been created again
         // since, with actions that allow what the old ones refused: only
         // its current actions may refuse.
-        let encoded = known.map(|(id, n_actions)| (id, submits::encode(&policy, n_actions)));
+        let encoded = known.map(|(id, spec)| (id, submits::encode(&policy, spec.n_actions())));
         let (domain_id, contributions) = match encoded {
             Some((id, Ok(contributions))) => (id, contributions),
             _ => {
@@ -418,9 +488,36 @@ impl PriorStore for PgStore {
         domain: &DomainName,
         keys: &[Key],
     ) -> Result<(u64, Vec<KeyCounts>), StoreError> {
-        let (domain, keys) = (domain.clone(), keys.to_vec());
-        let cache = self.cache.clone();
-        self.run(|pool| get_counts(pool, cache, domain, keys))
+        let read = self.read_unchecked(domain, ReadKeys::Listed(keys))?;
+        let mut counts = Vec::with_capacity(keys.len());
+        let mut keys = keys.iter();
+        read.visit(&mut |values, observed| {
+            counts.extend(keys.next().map(|key| KeyCounts {
+                key: key.clone(),
+                counts: values.to_vec(),
+                observed,
+            }))
+        });
+        Ok((read.version, counts))
+    }
+
+    fn read_counts(
+        &self,
+        domain: &DomainName,
+        keys: ReadKeys<'_>,
+        reader: &mut dyn CountsReader,
+    ) -> Checked<u64> {
+        block_on(self.read_into(domain, keys, reader))
+    }
+
+    /// Awaits the statement without holding a thread of the caller's.
+    fn read_counts_async<'a>(
+        &'a self,
+        domain: &'a DomainName,
+        keys: ReadKeys<'a>,
+        reader: &'a mut (dyn CountsReader + Send),
+    ) -> Reading<'a> {
+        Box::pin(self.read_into(domain, keys, reader))
     }
 
     fn snapshot(&self, domain: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError> {
