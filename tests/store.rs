@@ -5,6 +5,8 @@
 #[macro_use]
 #[path = "support/contract.rs"]
 mod contract;
+#[path = "support/counts.rs"]
+mod counts;
 #[path = "support/postgres.rs"]
 mod test_database;
 
@@ -23,6 +25,7 @@ use action_priors::service::store::{
     StoreError, sled_config, sled_store::LAYOUT_VERSION,
 };
 use contract::Backend;
+use counts::get_counts;
 use proptest::prelude::*;
 use test_database::TestDatabase;
 
@@ -186,7 +189,7 @@ fn open_raw(path: &Path) -> sled::Db {
 }
 
 fn counts_at(store: &dyn Store, domain: &str, key: &[i64]) -> (Vec<f64>, bool) {
-    let (_, mut counts) = store.get_counts(&name(domain), &[Key::new(key)]).unwrap();
+    let (_, mut counts) = get_counts(store, &name(domain), &[Key::new(key)]).unwrap();
     let counts = counts.pop().unwrap();
     (counts.counts, counts.observed)
 }
@@ -217,7 +220,7 @@ fn get_counts_reads_each_key_in_order_at_one_version(backend: Backend) {
         .submit_policy(policy("d", "a", 1.0, &entries(&[(&[-5, 7], &[1])])))
         .unwrap();
     let keys = [Key::new([9]), Key::new([-5, 7]), Key::new([-5])];
-    let (version, counts) = store.get_counts(&name("d"), &keys).unwrap();
+    let (version, counts) = get_counts(&*store, &name("d"), &keys).unwrap();
     assert_eq!(version, 1);
     let observed: Vec<_> = counts.iter().map(|c| (c.key.clone(), c.observed)).collect();
     assert_eq!(
@@ -247,7 +250,7 @@ fn a_read_of_rows_hands_out_each_key_in_order_as_get_counts_reads_it(backend: Ba
     store.submit_policy(policy("d", "a", 2.0, &es)).unwrap();
     let values = vec![9, 9, -5, 7, 3, 3, -5, 7];
     let keys: Vec<Key> = values.chunks(2).map(Key::from).collect();
-    let (version, counts) = store.get_counts(&name("d"), &keys).unwrap();
+    let (version, counts) = get_counts(&*store, &name("d"), &keys).unwrap();
     let read: Vec<_> = counts.into_iter().map(|c| (c.counts, c.observed)).collect();
     assert_eq!(visited(&*store, values, 2), (version, read));
     assert_eq!(visited(&*store, Vec::new(), 0), (1, Vec::new()));
@@ -320,7 +323,7 @@ fn read_counts_checks_the_definition_then_reads_as_get_counts_or_reads_nothing(b
     let es = entries(&[(&[-5, 7], &[1]), (&[3], &[0, 2])]);
     store.submit_policy(policy("d", "a", 2.0, &es)).unwrap();
     let keys = [Key::new([3]), Key::new([9]), Key::new([-5, 7])];
-    let (version, counts) = store.get_counts(&name("d"), &keys).unwrap();
+    let (version, counts) = get_counts(&*store, &name("d"), &keys).unwrap();
     let expected: Vec<_> = counts.into_iter().map(|c| (c.counts, c.observed)).collect();
 
     let mut reader = Reader::accepting(3);
@@ -534,7 +537,7 @@ fn concurrent_writers_lose_no_updates(backend: Backend) {
                     store
                         .submit_policy(policy("d", &format!("{t}-{i}"), w, &es))
                         .unwrap();
-                    let (_, counts) = store.get_counts(&name("d"), &[Key::new([0])]).unwrap();
+                    let (_, counts) = get_counts(&**store, &name("d"), &[Key::new([0])]).unwrap();
                     assert!(counts[0].observed);
                 }
             });
@@ -1162,7 +1165,7 @@ fn postgres_cached_reads_follow_what_another_replica_writes_retracts_and_recreat
     a.create_domain(spec("d", 2, 1.0)).unwrap();
     let keys = [Key::new([1]), Key::new([2])];
     let read = |store: &PgStore| {
-        let (version, counts) = store.get_counts(&name("d"), &keys).unwrap();
+        let (version, counts) = get_counts(store, &name("d"), &keys).unwrap();
         let counts: Vec<_> = counts.into_iter().map(|c| (c.counts, c.observed)).collect();
         (version, counts)
     };
@@ -1177,7 +1180,7 @@ fn postgres_cached_reads_follow_what_another_replica_writes_retracts_and_recreat
     assert_eq!(read(&b), (2, unobserved.clone()));
     a.delete_domain(&name("d")).unwrap();
     assert!(matches!(
-        b.get_counts(&name("d"), &keys),
+        get_counts(&b, &name("d"), &keys),
         Err(StoreError::DomainNotFound(_))
     ));
     // Created again, the domain starts over at version 0 with other counts.
@@ -1256,7 +1259,8 @@ fn postgres_cached_reads_answer_at_one_version_while_another_replica_writes() {
         while last < WRITES {
             // Overlapping windows: answers mix cached and fetched keys.
             for start in [0, 10, 20] {
-                let (version, counts) = b.get_counts(&name("d"), &keys[start..start + 20]).unwrap();
+                let (version, counts) =
+                    get_counts(&b, &name("d"), &keys[start..start + 20]).unwrap();
                 assert!(version >= last, "version {version} after {last}");
                 last = version;
                 for c in counts {
@@ -1317,7 +1321,7 @@ fn fill_awkwardly(store: &dyn Store) {
 }
 
 fn bits(store: &dyn Store, domain: &str, keys: &[Key]) -> (u64, Vec<(Vec<u64>, bool)>) {
-    let (version, counts) = store.get_counts(&name(domain), keys).unwrap();
+    let (version, counts) = get_counts(store, &name(domain), keys).unwrap();
     let bits = counts
         .into_iter()
         .map(|c| (c.counts.iter().map(|x| x.to_bits()).collect(), c.observed))

@@ -15,6 +15,7 @@ use action_priors::service::grpc::proto::{
 use action_priors::service::model::DomainName;
 use action_priors::service::store::{BackupFileError, PriorStore, SledStore};
 
+use crate::counts::get_counts;
 use crate::helpers::StorePlace;
 use crate::helpers::{
     GRID, TestApp, best, connect, contract, grid_domain, policy, q, spawn_app_in,
@@ -143,10 +144,10 @@ fn assert_consistent(store: &SledStore, name: &DomainName, per_client: &BTreeMap
         }
     }
     assert_eq!(record.key_count, own.len() as u64 + u64::from(policies > 0));
-    let (_, counts) = store.get_counts(name, &[Key::new(vec![-1])]).unwrap();
+    let (_, counts) = get_counts(store, name, &[Key::new(vec![-1])]).unwrap();
     assert_eq!(counts[0].counts, shared);
     let keys: Vec<Key> = own.iter().map(|(k, _)| k.clone()).collect();
-    let (_, counts) = store.get_counts(name, &keys).unwrap();
+    let (_, counts) = get_counts(store, name, &keys).unwrap();
     for ((_, weight), counts) in own.iter().zip(counts) {
         assert_eq!(counts.counts, [1.0, 1.0, 1.0, 1.0 + weight]);
     }

@@ -32,3 +32,6 @@ mod serve;
 
 #[path = "../support/requests.rs"]
 mod requests;
+
+#[path = "../support/counts.rs"]
+mod counts;

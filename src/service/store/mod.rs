@@ -11,7 +11,7 @@ use std::sync::Arc;
 
 use crate::engine::prior::{Key, MAX_EVIDENCE, PriorTable};
 use crate::service::model::{
-    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
+    DomainName, DomainRecord, DomainSpec, PolicyInfo, PolicySubmission, SubmitOutcome,
     ValidationError,
 };
 
@@ -261,12 +261,6 @@ pub trait PriorStore: Send + Sync + 'static {
     fn retract_policy(&self, domain: &DomainName, policy_id: &str) -> Result<u64, StoreError>;
     fn list_policies(&self, domain: &DomainName) -> Result<Vec<PolicyInfo>, StoreError>;
 
-    /// The counts at each key (in order), read at one domain version.
-    fn get_counts(
-        &self,
-        domain: &DomainName,
-        keys: &[Key],
-    ) -> Result<(u64, Vec<KeyCounts>), StoreError>;
     /// A request's read: `reader` checks the domain's definition, then
     /// visits the counts at each of `keys`, in order, read at one domain
     /// version (returned). A domain not found is that, whatever the reader

@@ -54,7 +54,7 @@ use super::{
 };
 use crate::engine::prior::{Key, KeyKind, PriorTable, Pseudocount};
 use crate::service::model::{
-    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
+    DomainName, DomainRecord, DomainSpec, PolicyInfo, PolicySubmission, SubmitOutcome,
 };
 
 /// Keys a replica's prior cache holds by default, over all domains.
@@ -481,24 +481,6 @@ impl PriorStore for PgStore {
     fn list_policies(&self, domain: &DomainName) -> Result<Vec<PolicyInfo>, StoreError> {
         let domain = domain.clone();
         self.run(|pool| list_policies(pool, domain))
-    }
-
-    fn get_counts(
-        &self,
-        domain: &DomainName,
-        keys: &[Key],
-    ) -> Result<(u64, Vec<KeyCounts>), StoreError> {
-        let read = self.read_unchecked(domain, ReadKeys::Listed(keys))?;
-        let mut counts = Vec::with_capacity(keys.len());
-        let mut keys = keys.iter();
-        read.visit(&mut |values, observed| {
-            counts.extend(keys.next().map(|key| KeyCounts {
-                key: key.clone(),
-                counts: values.to_vec(),
-                observed,
-            }))
-        });
-        Ok((read.version, counts))
     }
 
     fn read_counts(

@@ -1,8 +1,6 @@
 //! The read paths: counts at keys, whole snapshots, policies; each at one
 //! domain version.
 
-use std::convert::Infallible;
-
 use super::cache::{At, Evidence};
 use super::*;
 
@@ -153,16 +151,6 @@ impl PgStore {
                 Err(refused) => Err(refused),
             },
         )
-    }
-
-    /// A read whose keys need no check, waiting for it.
-    pub(super) fn read_unchecked(
-        &self,
-        name: &DomainName,
-        keys: ReadKeys<'_>,
-    ) -> Result<Read, StoreError> {
-        let Ok(read) = block_on(self.read(name, keys, |_| Ok::<(), Infallible>(())))?;
-        Ok(read)
     }
 
     /// The version and the evidence at `keys` of the domain whose id is

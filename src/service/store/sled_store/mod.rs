@@ -45,7 +45,7 @@ use super::aggregate::{Aggregate, check_weight};
 use super::{Checked, CountsReader, PriorStore, ReadKeys, StoreError, StoreStats, check_evidence};
 use crate::engine::prior::{Key, PriorTable, Pseudocount};
 use crate::service::model::{
-    DomainName, DomainRecord, DomainSpec, KeyCounts, PolicyInfo, PolicySubmission, SubmitOutcome,
+    DomainName, DomainRecord, DomainSpec, PolicyInfo, PolicySubmission, SubmitOutcome,
 };
 
 impl From<sled::Error> for StoreError {
@@ -514,30 +514,6 @@ impl PriorStore for SledStore {
             policies.push(PolicyRecord::decode(seq, &value)?.info());
         }
         Ok(policies)
-    }
-
-    fn get_counts(
-        &self,
-        name: &DomainName,
-        keys: &[Key],
-    ) -> Result<(u64, Vec<KeyCounts>), StoreError> {
-        let domain = self.domain(name)?;
-        let state = domain.read();
-        let state = state.as_ref().ok_or_else(|| not_found(name))?;
-        let n_actions = state.record.spec.n_actions();
-        let counts = keys
-            .iter()
-            .map(|key| {
-                let mut counts = vec![0.0; n_actions];
-                let observed = state.counts_at(key.values(), &mut counts);
-                KeyCounts {
-                    key: key.clone(),
-                    counts,
-                    observed,
-                }
-            })
-            .collect();
-        Ok((state.record.version, counts))
     }
 
     /// Under the domain's state lock, which a writer holds just to install
