@@ -18,9 +18,9 @@
 //! committed.
 //!
 //! The trait is synchronous: the store owns a small runtime for its pool
-//! and hands every call's work to it, blocking the calling thread (on a
-//! channel, or parked for a read; never on a runtime), so it may be called
-//! from anywhere. `read_counts_async` awaits the same work instead, holding
+//! and hands every call's work to it, parking the calling thread until it
+//! is done (never blocking on a runtime), so it may be called from
+//! anywhere. `read_counts_async` awaits the same work instead, holding
 //! no thread of the caller's.
 
 mod backup;
@@ -151,19 +151,21 @@ impl PgStore {
     }
 
     /// Reads a domain, remembering its id and definition.
-    fn fetch_domain(&self, name: &DomainName) -> Result<(i64, DomainRecord), StoreError> {
+    async fn read_domain(&self, name: &DomainName) -> Result<(i64, DomainRecord), StoreError> {
         let owned = name.clone();
-        let fetched = self.run(|pool| read_domain(pool, owned));
+        let fetched = self.spawned(|pool| read_domain(pool, owned)).await;
         self.note(name, &fetched);
         fetched
     }
 
+    /// [`PgStore::read_domain`], waiting for it.
+    fn fetch_domain(&self, name: &DomainName) -> Result<(i64, DomainRecord), StoreError> {
+        block_on(self.read_domain(name))
+    }
+
     /// The domain's id and definition, read now (and remembered).
     async fn definition(&self, name: &DomainName) -> Result<(i64, Arc<DomainSpec>), StoreError> {
-        let owned = name.clone();
-        let fetched = self.spawned(|pool| read_domain(pool, owned)).await;
-        self.note(name, &fetched);
-        let (id, record) = fetched?;
+        let (id, record) = self.read_domain(name).await?;
         Ok((id, Arc::new(record.spec)))
     }
 
@@ -239,15 +241,11 @@ fn on<T: Send + 'static>(
     runtime: &Runtime,
     work: impl Future<Output = Result<T, StoreError>> + Send + 'static,
 ) -> Result<T, StoreError> {
-    let (done, result) = mpsc::sync_channel(1);
-    runtime.spawn(async move {
-        let _ = done.send(work.await);
-    });
-    result.recv().map_err(|_| abandoned())?
+    block_on(runtime.spawn(work)).map_err(|_| abandoned())?
 }
 
 /// Waits for `future` on the calling thread, which it parks meanwhile
-/// (the store's sync calls, whose futures wait on the store's runtime).
+/// (the store's sync calls, whose work runs on the store's runtime).
 fn block_on<F: Future>(future: F) -> F::Output {
     struct Unpark(std::thread::Thread);
     impl Wake for Unpark {

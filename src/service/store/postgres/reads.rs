@@ -7,32 +7,22 @@ use super::*;
 /// Attempts of a read whose domain is created again while it reads.
 const READ_ATTEMPTS: usize = 3;
 
-/// A read's answer: the domain's version, its definition and the evidence at
-/// each key asked for, in order.
-pub(super) struct Read {
-    pub(super) version: u64,
-    pub(super) spec: Arc<DomainSpec>,
-    pub(super) evidence: Vec<Evidence>,
-}
-
-impl Read {
-    /// Each key's counts (its evidence plus the pseudocount) and whether it
-    /// is observed, in order.
-    pub(super) fn visit(&self, visit: &mut dyn FnMut(&[f64], bool)) {
-        let alpha0 = self.spec.pseudocount;
-        let mut counts = vec![alpha0; self.spec.n_actions()];
-        for evidence in &self.evidence {
-            match evidence {
-                Some(evidence) => {
-                    for (count, e) in counts.iter_mut().zip(evidence.iter()) {
-                        *count = e + alpha0;
-                    }
-                    visit(&counts, true);
+/// Hands `reader` each key's counts (its evidence plus the pseudocount)
+/// and whether it is observed, in order.
+fn visit<R: CountsReader + ?Sized>(spec: &DomainSpec, evidence: &[Evidence], reader: &mut R) {
+    let alpha0 = spec.pseudocount;
+    let mut counts = vec![alpha0; spec.n_actions()];
+    for evidence in evidence {
+        match evidence {
+            Some(evidence) => {
+                for (count, e) in counts.iter_mut().zip(evidence.iter()) {
+                    *count = e + alpha0;
                 }
-                None => {
-                    counts.fill(alpha0);
-                    visit(&counts, false);
-                }
+                reader.visit(&counts, true);
+            }
+            None => {
+                counts.fill(alpha0);
+                reader.visit(&counts, false);
             }
         }
     }
@@ -91,26 +81,27 @@ struct Fetched {
 }
 
 impl PgStore {
-    /// The counts at `keys` at the domain's current version, after `check`
-    /// accepted the domain's definition: one statement on the store's
+    /// The counts at `keys` at the domain's current version, visited by
+    /// `reader` once it accepted the domain's definition (the version is
+    /// returned): one statement on the store's
     /// runtime when this replica remembers the domain (as it does after any
     /// read or write of it). A remembered definition is confirmed by the
     /// domain id the statement returns; a refusal by it stands only once the
     /// domain is read again and found unchanged, so that a domain not found
     /// (or created again) is answered as such.
-    pub(super) async fn read<E>(
+    pub(super) async fn read_into<R: CountsReader + ?Sized>(
         &self,
         name: &DomainName,
         keys: ReadKeys<'_>,
-        mut check: impl FnMut(&DomainSpec) -> Result<(), E>,
-    ) -> Result<Result<Read, E>, StoreError> {
+        reader: &mut R,
+    ) -> Checked<u64> {
         let mut definition = self.remembered(name).map(|known| (known, false));
         for _ in 0..READ_ATTEMPTS {
             let ((id, spec), current) = match definition.take() {
                 Some(definition) => definition,
                 None => (self.definition(name).await?, true),
             };
-            if let Err(refused) = check(&spec) {
+            if let Err(refused) = reader.check(&spec) {
                 if current {
                     return Ok(Err(refused));
                 }
@@ -123,34 +114,13 @@ impl PgStore {
             }
             let evidence = self.evidence(name, keys, id, spec.n_actions()).await?;
             if let Some((version, evidence)) = evidence {
-                return Ok(Ok(Read {
-                    version,
-                    spec,
-                    evidence,
-                }));
+                visit(&spec, &evidence, reader);
+                return Ok(Ok(version));
             }
         }
         Err(StoreError::Unavailable(format!(
             "domain {name} was created again during each of {READ_ATTEMPTS} attempts to read it"
         )))
-    }
-
-    /// [`PgStore::read`] for a [`CountsReader`], which then visits each key.
-    pub(super) async fn read_into<R: CountsReader + ?Sized>(
-        &self,
-        domain: &DomainName,
-        keys: ReadKeys<'_>,
-        reader: &mut R,
-    ) -> Checked<u64> {
-        Ok(
-            match self.read(domain, keys, |spec| reader.check(spec)).await? {
-                Ok(read) => {
-                    read.visit(&mut |counts, observed| reader.visit(counts, observed));
-                    Ok(read.version)
-                }
-                Err(refused) => Err(refused),
-            },
-        )
     }
 
     /// The version and the evidence at `keys` of the domain whose id is
