@@ -64,18 +64,19 @@ struct DomainState {
 }
 
 impl DomainState {
-    /// Writes the counts at `key` (its evidence plus the pseudocount) into
-    /// `counts`, one per action; whether the key holds evidence.
-    /// `visit(counts, observed)` for each key, in order; the version.
-    fn visit(&self, keys: ReadKeys<'_>, visit: &mut dyn FnMut(&[f64], bool)) -> u64 {
+    /// Hands `reader` each key's counts and whether it is observed, in
+    /// order; the version.
+    fn visit(&self, keys: ReadKeys<'_>, reader: &mut dyn CountsReader) -> u64 {
         let mut counts = vec![0.0; self.record.spec.n_actions()];
         for key in keys.iter() {
             let observed = self.counts_at(key, &mut counts);
-            visit(&counts, observed);
+            reader.visit(&counts, observed);
         }
         self.record.version
     }
 
+    /// Writes the counts at `key` (its evidence plus the pseudocount) into
+    /// `counts`, one per action; whether the key holds evidence.
     fn counts_at(&self, key: &[i64], counts: &mut [f64]) -> bool {
         let alpha0 = self.record.spec.pseudocount;
         match self.evidence.get(key) {
@@ -530,9 +531,7 @@ impl PriorStore for SledStore {
         if let Err(refused) = reader.check(&state.record.spec) {
             return Ok(Err(refused));
         }
-        Ok(Ok(state.visit(keys, &mut |counts, observed| {
-            reader.visit(counts, observed)
-        })))
+        Ok(Ok(state.visit(keys, reader)))
     }
 
     fn snapshot(&self, name: &DomainName) -> Result<(DomainRecord, PriorTable), StoreError> {
