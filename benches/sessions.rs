@@ -49,7 +49,8 @@ const ECHO_PROCESS: &str = "ACTION_PRIORS_BENCH_ECHO_PROCESS";
 struct Server {
     process: Child,
     address: SocketAddr,
-    _data_dir: tempfile::TempDir,
+    /// The server's store; the echo keeps none.
+    _data_dir: Option<tempfile::TempDir>,
 }
 
 impl Server {
@@ -59,17 +60,17 @@ impl Server {
         command
             .args(["serve", "--listen", "127.0.0.1:0", "--data-dir"])
             .arg(data_dir.path());
-        Server::spawn(command, data_dir)
+        Server::spawn(command, Some(data_dir))
     }
 
     fn start_echo() -> Server {
         let mut command = Command::new(std::env::current_exe().unwrap());
         command.env(ECHO_PROCESS, "1");
-        Server::spawn(command, tempfile::tempdir().unwrap())
+        Server::spawn(command, None)
     }
 
     /// Runs `command` until it prints the address it listens on.
-    fn spawn(mut command: Command, data_dir: tempfile::TempDir) -> Server {
+    fn spawn(mut command: Command, data_dir: Option<tempfile::TempDir>) -> Server {
         let mut process = command
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
