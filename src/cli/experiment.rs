@@ -69,8 +69,9 @@ pub struct ExperimentArgs {
     pub draw: ExplorationDraw,
     /// How exploratory steps use the prior: paper (epsilon-QSAP), or beyond
     /// the paper parts joined by +: pooled, trust[:PATIENCE], lapse[:STEPS],
-    /// fade[:STEPS]; guarded[:PATIENCE] is pooled+trust, watchful[:STEPS]
-    /// pooled+lapse, wary[:STEPS] pooled+fade.
+    /// fade[:STEPS], ties, shaped[:BETA] (initial Q shaped by the prior);
+    /// guarded[:PATIENCE] is pooled+trust, watchful[:STEPS] pooled+lapse,
+    /// wary[:STEPS] pooled+fade+ties.
     #[arg(long, default_value = "paper")]
     pub exploration: Exploration,
 }

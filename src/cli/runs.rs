@@ -73,7 +73,8 @@ pub struct StartArgs {
     /// Steps after which an episode is cut [default: 100000].
     #[arg(long)]
     pub step_cap: Option<u64>,
-    /// paper (epsilon-QSAP), or beyond the paper trust, pooled, guarded, lapse, watchful, fade or wary.
+    /// paper (epsilon-QSAP), or beyond the paper trust, pooled, guarded, lapse, watchful, fade,
+    /// wary, shaped or wary+shaped.
     #[arg(long, default_value = "paper", value_parser = parse_exploration)]
     pub exploration: proto::Exploration,
     #[arg(long, default_value_t = 0)]
@@ -120,10 +121,14 @@ fn parse_environment(s: &str) -> Result<proto::Environment, String> {
 }
 
 fn parse_exploration(s: &str) -> Result<proto::Exploration, String> {
-    proto::Exploration::from_str_name(&format!("EXPLORATION_{}", s.to_uppercase()))
+    let name = s.to_uppercase().replace('+', "_");
+    proto::Exploration::from_str_name(&format!("EXPLORATION_{name}"))
         .filter(|e| *e != proto::Exploration::Unspecified)
         .ok_or_else(|| {
-            format!("{s:?} is not paper, trust, pooled, guarded, lapse, watchful, fade or wary")
+            format!(
+                "{s:?} is not paper, trust, pooled, guarded, lapse, watchful, fade, wary, shaped \
+                 or wary+shaped"
+            )
         })
 }
 

@@ -163,6 +163,23 @@ def test_a_guarded_session_stops_trusting_a_prior_its_q_values_contradict(
     assert last_pmf(ExplorationStrategy.GUARDED) == pytest.approx(expected)
 
 
+def test_a_shaped_sessions_first_greedy_step_follows_the_prior(client: Client) -> None:
+    client.create_domain("shaped", ["favoured", "left", "right"])
+    client.submit_policy("shaped", "hint", best_actions={(0,): [0]}, weight=50.0)
+
+    def first_pmf(strategy: ExplorationStrategy) -> np.ndarray:
+        settings = LearnerSettings(epsilon=Constant(0.0), exploration=strategy)
+        with client.session("shaped", settings=settings, seed=4) as session:
+            session.act((0,), 0.0)
+            assert session.pmf is not None
+            return session.pmf
+
+    # Q starts tied under the paper; shaped, the others start 3 ln(1/51) below.
+    assert first_pmf(ExplorationStrategy.PAPER) == pytest.approx([1 / 3] * 3)
+    assert first_pmf(ExplorationStrategy.SHAPED) == pytest.approx([1.0, 0.0, 0.0])
+    assert first_pmf(ExplorationStrategy.WARY_SHAPED) == pytest.approx([1.0, 0.0, 0.0])
+
+
 def test_committing_a_session_that_saw_nothing_is_refused(client: Client, corridor: str) -> None:
     with pytest.raises(FailedPrecondition):
         with client.session(corridor, seed=1, commit=True):

@@ -10,7 +10,9 @@ mod online;
 mod schedule;
 
 pub use exploration::ExplorationPrior;
-pub use guard::{Counts, DEFAULT_LAPSE, DEFAULT_PATIENCE, Decay, Exploration, Guard, trust};
+pub use guard::{
+    Counts, DEFAULT_LAPSE, DEFAULT_PATIENCE, DEFAULT_SHAPING, Decay, Exploration, Guard, trust,
+};
 pub use online::{CommitRule, Decision, Observation, OnlineConfig, OnlineError, OnlineQsap};
 pub use schedule::Schedule;
 
@@ -40,6 +42,10 @@ pub enum LearnerError {
     InvalidInitialQ(f64),
     #[error("patience must be finite and positive, got {0}")]
     InvalidPatience(f64),
+    #[error("the shaping beta must be finite and positive, got {0}")]
+    InvalidShaping(f64),
+    #[error("trust cannot be combined with shaping: it tells an untried action by its initial Q")]
+    ShapedTrust,
     #[error(
         "the prior covers {prior} states and {prior_actions} actions, the MDP {mdp} and {mdp_actions}"
     )]
@@ -153,6 +159,11 @@ impl QTable {
     pub fn row(&self, state: StateId) -> &[f64] {
         let start = state as usize * self.n_actions;
         &self.values[start..start + self.n_actions]
+    }
+
+    fn row_mut(&mut self, state: StateId) -> &mut [f64] {
+        let start = state as usize * self.n_actions;
+        &mut self.values[start..start + self.n_actions]
     }
 
     #[inline]
@@ -304,12 +315,16 @@ impl<'a> Qsap<'a> {
                 mdp_actions: mdp.n_actions(),
             });
         }
+        let mut q = QTable::new(mdp.n_states(), mdp.n_actions(), config.initial_q);
+        config
+            .exploration
+            .shape_table(&mut q, prior, config.initial_q);
         Ok(Qsap {
             mdp,
             prior,
             config,
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
-            q: QTable::new(mdp.n_states(), mdp.n_actions(), config.initial_q),
+            q,
             episode: 0,
             visits: vec![0; config.exploration.counts_visits() as usize * mdp.n_states()],
             lapse: 0,

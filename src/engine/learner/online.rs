@@ -351,6 +351,13 @@ impl OnlineQsap {
         let id = self.states.len() as StateId;
         self.states.insert(state.clone(), id);
         self.q.grow(self.states.len(), self.config.initial_q);
+        if self.config.exploration.shapes() {
+            let alpha = self.prior.counts(observation);
+            let row = self.q.row_mut(id);
+            self.config
+                .exploration
+                .shape_row(row, &alpha, self.config.initial_q);
+        }
         self.observations.push(observation.clone());
         self.visits.push(0);
         id

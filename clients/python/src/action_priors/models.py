@@ -388,6 +388,10 @@ class ExplorationStrategy(enum.IntEnum):
     """LAPSE faded exponentially: the prior's weight exp(-steps / 3,000) since the last terminal state."""
     WARY = learning_pb2.EXPLORATION_WARY
     """FADE and POOLED together, and greedy ties drawn by the prior (TieBreak.PRIOR)."""
+    SHAPED = learning_pb2.EXPLORATION_SHAPED
+    """PAPER with each state's initial Q shaped by its prior: initial_q + 3 ln(theta / max theta)."""
+    WARY_SHAPED = learning_pb2.EXPLORATION_WARY_SHAPED
+    """WARY and SHAPED together."""
 
 
 @dataclass(frozen=True)

@@ -10,13 +10,18 @@
 //! keeps a few percent of its weight still drifts the walk towards its trap.
 //! Greedy steps may also break their ties by the prior: with optimistic
 //! initial Q values a tried action falls below its untried siblings, so a
-//! wrong prior there only orders the first tries.
+//! wrong prior there only orders the first tries. Initial Q values may be
+//! shaped by the prior (`shape.rs`), so that greedy steps follow it too.
 
 use std::fmt;
 use std::str::FromStr;
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
+
+mod shape;
+
+pub use shape::DEFAULT_SHAPING;
 
 use super::{
     ExplorationDraw, ExplorationPrior, LearnerConfig, LearnerError, QTable, TieBreak, greedy,
@@ -64,6 +69,11 @@ pub struct Guard {
     /// own tie-break; absent from records made before it.
     #[serde(default)]
     pub ties: bool,
+    /// Initial Q values shaped by the prior with this beta
+    /// (`q0 + beta ln(alpha / max alpha)`); None leaves them at q0. Absent
+    /// from records made before it.
+    #[serde(default)]
+    pub shape: Option<f64>,
 }
 
 /// How the lapse L lowers the prior's weight after m steps without a success.
@@ -103,6 +113,7 @@ impl Exploration {
         lapse: None,
         decay: Decay::Hyperbolic,
         ties: false,
+        shape: None,
     });
     /// Pooling alone.
     pub const POOLED: Exploration = Exploration::Guarded(Guard {
@@ -111,6 +122,7 @@ impl Exploration {
         lapse: None,
         decay: Decay::Hyperbolic,
         ties: false,
+        shape: None,
     });
     /// Trust and pooling.
     pub const GUARDED: Exploration = Exploration::Guarded(Guard {
@@ -119,6 +131,7 @@ impl Exploration {
         lapse: None,
         decay: Decay::Hyperbolic,
         ties: false,
+        shape: None,
     });
     /// Trust counted by the steps since the last success, alone.
     pub const LAPSE: Exploration = Exploration::Guarded(Guard {
@@ -127,6 +140,7 @@ impl Exploration {
         lapse: Some(DEFAULT_LAPSE),
         decay: Decay::Hyperbolic,
         ties: false,
+        shape: None,
     });
     /// Pooling and trust counted by the steps since the last success.
     pub const WATCHFUL: Exploration = Exploration::Guarded(Guard {
@@ -135,6 +149,7 @@ impl Exploration {
         lapse: Some(DEFAULT_LAPSE),
         decay: Decay::Hyperbolic,
         ties: false,
+        shape: None,
     });
     /// The lapse faded exponentially, alone.
     pub const FADE: Exploration = Exploration::Guarded(Guard {
@@ -143,6 +158,7 @@ impl Exploration {
         lapse: Some(DEFAULT_LAPSE),
         decay: Decay::Exponential,
         ties: false,
+        shape: None,
     });
     /// Pooling, the lapse faded exponentially and greedy ties by the prior.
     pub const WARY: Exploration = Exploration::Guarded(Guard {
@@ -151,6 +167,25 @@ impl Exploration {
         lapse: Some(DEFAULT_LAPSE),
         decay: Decay::Exponential,
         ties: true,
+        shape: None,
+    });
+    /// The paper's exploration with initial Q values shaped by the prior.
+    pub const SHAPED: Exploration = Exploration::Guarded(Guard {
+        patience: None,
+        pool: false,
+        lapse: None,
+        decay: Decay::Hyperbolic,
+        ties: false,
+        shape: Some(DEFAULT_SHAPING),
+    });
+    /// Wary with initial Q values shaped by the prior.
+    pub const WARY_SHAPED: Exploration = Exploration::Guarded(Guard {
+        patience: None,
+        pool: true,
+        lapse: Some(DEFAULT_LAPSE),
+        decay: Decay::Exponential,
+        ties: true,
+        shape: Some(DEFAULT_SHAPING),
     });
 
     /// Whether unseen state keys are read by their pooled key.
@@ -180,7 +215,10 @@ impl Exploration {
 
     pub fn validate(&self) -> Result<(), LearnerError> {
         let Exploration::Guarded(Guard {
-            patience, lapse, ..
+            patience,
+            lapse,
+            shape,
+            ..
         }) = *self
         else {
             return Ok(());
@@ -190,7 +228,42 @@ impl Exploration {
                 return Err(LearnerError::InvalidPatience(p));
             }
         }
-        Ok(())
+        match (shape, patience) {
+            (Some(beta), _) if !(beta.is_finite() && beta > 0.0) => {
+                Err(LearnerError::InvalidShaping(beta))
+            }
+            (Some(_), Some(_)) => Err(LearnerError::ShapedTrust),
+            _ => Ok(()),
+        }
+    }
+
+    /// Whether new Q rows are shaped by the prior.
+    pub fn shapes(&self) -> bool {
+        self.beta().is_some()
+    }
+
+    fn beta(&self) -> Option<f64> {
+        match self {
+            Exploration::Guarded(guard) => guard.shape,
+            Exploration::Paper => None,
+        }
+    }
+
+    /// The initial Q values of a state whose prior counts are `alpha`,
+    /// written into `row` (which holds `initial_q`) where the strategy
+    /// shapes them.
+    pub fn shape_row(&self, row: &mut [f64], alpha: &[f64], initial_q: f64) {
+        if let Some(beta) = self.beta() {
+            shape::shape_row(row, alpha, initial_q, beta);
+        }
+    }
+
+    /// Every row of a new table `q` (which holds `initial_q`) shaped by
+    /// its state's prior, where the strategy shapes them.
+    pub(super) fn shape_table(&self, q: &mut QTable, prior: &ExplorationPrior, initial_q: f64) {
+        if let Some(beta) = self.beta() {
+            shape::shape_table(q, prior, initial_q, beta);
+        }
     }
 
     /// Mixes theta (a pmf over the actions) in place with uniform by the
@@ -364,6 +437,7 @@ impl fmt::Display for Exploration {
             lapse,
             decay,
             ties,
+            shape,
         }) = *self
         else {
             return f.write_str("paper");
@@ -375,29 +449,34 @@ impl fmt::Display for Exploration {
                 format!(":{p}")
             }
         };
+        let shaped = shape.map(|b| format!("shaped{}", scale(b, DEFAULT_SHAPING)));
         // The recommended combinations print by their own names.
-        match (patience, pool, lapse, decay, ties) {
+        let named = match (patience, pool, lapse, decay, ties) {
             (Some(p), true, None, _, false) => {
-                return write!(f, "guarded{}", scale(p, DEFAULT_PATIENCE));
+                Some(format!("guarded{}", scale(p, DEFAULT_PATIENCE)))
             }
             (None, true, Some(l), Decay::Hyperbolic, false) => {
-                return write!(f, "watchful{}", scale(l, DEFAULT_LAPSE));
+                Some(format!("watchful{}", scale(l, DEFAULT_LAPSE)))
             }
             (None, true, Some(l), Decay::Exponential, true) => {
-                return write!(f, "wary{}", scale(l, DEFAULT_LAPSE));
+                Some(format!("wary{}", scale(l, DEFAULT_LAPSE)))
             }
-            _ => {}
-        }
+            _ => None,
+        };
         let lapsed = match decay {
             Decay::Hyperbolic => "lapse",
             Decay::Exponential => "fade",
         };
-        let parts: Vec<String> = [
-            pool.then(|| "pooled".to_string()),
-            patience.map(|p| format!("trust{}", scale(p, DEFAULT_PATIENCE))),
-            lapse.map(|l| format!("{lapsed}{}", scale(l, DEFAULT_LAPSE))),
-            ties.then(|| "ties".to_string()),
-        ]
+        let parts: Vec<String> = match named {
+            Some(named) => vec![Some(named), shaped],
+            None => vec![
+                pool.then(|| "pooled".to_string()),
+                patience.map(|p| format!("trust{}", scale(p, DEFAULT_PATIENCE))),
+                lapse.map(|l| format!("{lapsed}{}", scale(l, DEFAULT_LAPSE))),
+                ties.then(|| "ties".to_string()),
+                shaped,
+            ],
+        }
         .into_iter()
         .flatten()
         .collect();
@@ -410,7 +489,8 @@ impl FromStr for Exploration {
 
     /// `paper`, or parts joined by `+`: `pooled`, `trust[:PATIENCE]`,
     /// `lapse[:STEPS]` or `fade[:STEPS]` (the lapse faded exponentially),
-    /// `ties` (greedy ties by the prior); `guarded[:PATIENCE]` is
+    /// `ties` (greedy ties by the prior), `shaped[:BETA]` (initial Q shaped by
+    /// the prior); `guarded[:PATIENCE]` is
     /// `pooled+trust[:PATIENCE]`, `watchful[:STEPS]` is
     /// `pooled+lapse[:STEPS]`, `wary[:STEPS]` is `pooled+fade[:STEPS]+ties`.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
@@ -420,7 +500,8 @@ impl FromStr for Exploration {
         let usage = || {
             format!(
                 "{s:?} is not an exploration: use paper, or pooled, trust[:PATIENCE], lapse[:STEPS], \
-                 fade[:STEPS], ties, guarded[:PATIENCE], watchful[:STEPS] or wary[:STEPS] joined by +"
+                 fade[:STEPS], ties, shaped[:BETA], guarded[:PATIENCE], watchful[:STEPS] or wary[:STEPS] \
+                 joined by +"
             )
         };
         let mut guard = Guard {
@@ -429,6 +510,7 @@ impl FromStr for Exploration {
             lapse: None,
             decay: Decay::Hyperbolic,
             ties: false,
+            shape: None,
         };
         for part in s.split('+') {
             let (name, value) = match part.split_once(':') {
@@ -445,6 +527,7 @@ impl FromStr for Exploration {
             match (name, value) {
                 ("pooled", None) => guard.pool = true,
                 ("ties", None) => guard.ties = true,
+                ("shaped", _) => guard.shape = Some(value.unwrap_or(DEFAULT_SHAPING)),
                 ("trust", _) => guard.patience = patience(),
                 ("lapse", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Hyperbolic),
                 ("fade", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Exponential),

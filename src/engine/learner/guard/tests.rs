@@ -28,6 +28,7 @@ fn guarded(initial_q: f64) -> (Guard, LearnerConfig) {
         lapse: None,
         decay: Decay::Hyperbolic,
         ties: false,
+        shape: None,
     };
     let config = LearnerConfig {
         initial_q,
@@ -67,6 +68,7 @@ fn the_counts_lower_the_weight_hyperbolically_and_multiply() {
         lapse: Some(1000.0),
         decay: Decay::Hyperbolic,
         ties: false,
+        shape: None,
     };
     // Untried Q values: only the counts move the weight.
     let weight = |guard: &Guard, visits, lapse| {
@@ -98,6 +100,7 @@ fn lapsed(decay: Decay) -> Guard {
         lapse: Some(DEFAULT_LAPSE),
         decay,
         ties: false,
+        shape: None,
     }
 }
 
@@ -290,6 +293,52 @@ fn a_wary_greedy_step_breaks_its_ties_by_the_prior() {
 }
 
 #[test]
+fn a_shaped_learner_starts_from_q0_plus_beta_times_the_log_of_the_priors_share() {
+    // State 0's prior favours action 1 four to one; state 1's is flat.
+    let prior = ExplorationPrior::from_counts(2, 2, |state, c| {
+        c.copy_from_slice(&[[1.0, 4.0], [2.0, 2.0]][state as usize])
+    });
+    let mdp = DenseMdp::new(2, 0, vec![1, 1, 1, 1], vec![-1.0; 4], vec![false, true]);
+    let initial = |exploration| {
+        let config = LearnerConfig {
+            initial_q: 0.5,
+            exploration,
+            ..LearnerConfig::paper(1)
+        };
+        let learner = Qsap::new(&mdp, &prior, &config, 1).unwrap();
+        [learner.q().row(0).to_vec(), learner.q().row(1).to_vec()]
+    };
+    // beta 2: 0.5 + 2 ln(1/4) = 0.5 - 2.772589 at the unfavoured action.
+    let [shaped, flat] = initial("shaped:2".parse().unwrap());
+    assert!((shaped[0] - (0.5 - 2.772589)).abs() < 1e-6, "{shaped:?}");
+    assert_eq!((shaped[1], flat), (0.5, vec![0.5, 0.5]));
+    assert_eq!(initial(Exploration::Paper), [vec![0.5; 2], vec![0.5; 2]]);
+}
+
+#[test]
+fn a_sessions_new_state_starts_from_q_shaped_by_its_observations_prior() {
+    let first_q = |exploration| {
+        let mut learner = session(1.0, exploration);
+        let observation = Observation {
+            state: Key::new([0]),
+            observation: None,
+            reward: 0.0,
+            terminal: false,
+            truncated: false,
+            allowed: None,
+        };
+        learner.step(observation).unwrap();
+        learner.q_values(&Key::new([0])).unwrap().to_vec()
+    };
+    // theta (0.75, 0.25): beta 3 ln(1/3) = -3.295837 at action 1.
+    let q = first_q(Exploration::SHAPED);
+    assert_eq!(q[0], Q0);
+    assert!((q[1] - (Q0 - 3.295837)).abs() < 1e-6, "{q:?}");
+    // The paper's session starts every row at q0.
+    assert_eq!(first_q(Exploration::Paper), [Q0, Q0]);
+}
+
+#[test]
 fn a_uniform_prior_is_never_distrusted() {
     let prior = ExplorationPrior::uniform(1, 6);
     let q = [-3.0, -1.0, -7.5, -0.25, -100.0, -2.0];
@@ -381,6 +430,13 @@ fn names_parse_and_print_back() {
         "pooled+fade",
         "ties",
         "lapse+ties",
+        "shaped",
+        "shaped:0.5",
+        "wary+shaped",
+        "watchful:500+shaped:10",
+        "pooled+shaped",
+        "wary:2000+shaped",
+        "pooled+fade+shaped",
     ] {
         let exploration: Exploration = name.parse().unwrap();
         assert_eq!(exploration.to_string(), name);
@@ -388,6 +444,14 @@ fn names_parse_and_print_back() {
     assert_eq!("pooled+lapse".parse(), Ok(Exploration::WATCHFUL));
     assert_eq!("pooled+fade+ties".parse(), Ok(Exploration::WARY));
     assert_eq!("fade".parse(), Ok(Exploration::FADE));
+    assert_eq!("shaped".parse(), Ok(Exploration::SHAPED));
+    assert_eq!(
+        "ties+shaped+pooled+fade".parse(),
+        Ok(Exploration::WARY_SHAPED)
+    );
+    assert!("shaped:0".parse::<Exploration>().is_err());
+    assert!("shaped:inf".parse::<Exploration>().is_err());
+    assert!("guarded+shaped".parse::<Exploration>().is_err());
     assert!("wary:0".parse::<Exploration>().is_err());
     assert_eq!("pooled+trust".parse(), Ok(Exploration::GUARDED));
     assert!("guarded:0".parse::<Exploration>().is_err());
@@ -421,6 +485,7 @@ proptest! {
             lapse: Some(patience),
             decay: Decay::Hyperbolic,
             ties: false,
+            shape: None,
         };
         Exploration::Guarded(guard).mix(&mut theta, &q, Q0, Counts { visits, lapse: visits / 2 });
         prop_assert!(theta.iter().all(|&p| (0.0..=1.0).contains(&p)));

@@ -158,6 +158,8 @@ fn exploration(field: &str, value: i32) -> Result<Exploration, ValidationError> 
         Ok(proto::Exploration::Watchful) => Ok(Exploration::WATCHFUL),
         Ok(proto::Exploration::Fade) => Ok(Exploration::FADE),
         Ok(proto::Exploration::Wary) => Ok(Exploration::WARY),
+        Ok(proto::Exploration::Shaped) => Ok(Exploration::SHAPED),
+        Ok(proto::Exploration::WaryShaped) => Ok(Exploration::WARY_SHAPED),
         Err(_) => Err(ValidationError::new(
             format!("{field}.exploration"),
             format!("{value} is not an Exploration"),
@@ -169,6 +171,14 @@ fn exploration(field: &str, value: i32) -> Result<Exploration, ValidationError> 
 pub fn proto_exploration(exploration: Exploration) -> proto::Exploration {
     match exploration {
         Exploration::Paper => proto::Exploration::Paper,
+        Exploration::Guarded(Guard {
+            shape: Some(_),
+            lapse,
+            ..
+        }) => match lapse {
+            Some(_) => proto::Exploration::WaryShaped,
+            None => proto::Exploration::Shaped,
+        },
         Exploration::Guarded(Guard {
             lapse: Some(_),
             pool,
@@ -272,7 +282,7 @@ mod tests {
             ),
             (
                 proto::LearnerSettings {
-                    exploration: 9,
+                    exploration: 99,
                     ..Default::default()
                 },
                 "open.settings.exploration",
@@ -294,6 +304,8 @@ mod tests {
             proto::Exploration::Watchful,
             proto::Exploration::Fade,
             proto::Exploration::Wary,
+            proto::Exploration::Shaped,
+            proto::Exploration::WaryShaped,
         ] {
             let settings = proto::LearnerSettings {
                 exploration: kind.into(),
