@@ -33,6 +33,7 @@ fn guarded_exploration_is_deterministic_and_leaves_the_uniform_arm_as_the_papers
         Exploration::WARY,
         Exploration::SHAPED,
         Exploration::WARY_SHAPED,
+        Exploration::WARY_BACKED_SHAPED,
     ] {
         let guarded = quick_with(Figure::Fig2, 1, exploration);
         assert_eq!(

@@ -69,7 +69,9 @@ pub struct ExperimentArgs {
     pub draw: ExplorationDraw,
     /// How exploratory steps use the prior: paper (epsilon-QSAP), or beyond
     /// the paper parts joined by +: pooled, trust[:PATIENCE], lapse[:STEPS],
-    /// fade[:STEPS], ties, shaped[:BETA] (initial Q shaped by the prior);
+    /// fade[:STEPS], ties, shaped[:BETA] (initial Q shaped by the prior),
+    /// backed[:EVIDENCE] (the lapse L (1 + e / EVIDENCE) at a state whose
+    /// prior holds e counts beyond its smallest);
     /// guarded[:PATIENCE] is pooled+trust, watchful[:STEPS] pooled+lapse,
     /// wary[:STEPS] pooled+fade+ties.
     #[arg(long, default_value = "paper")]

@@ -178,6 +178,7 @@ def test_a_shaped_sessions_first_greedy_step_follows_the_prior(client: Client) -
     assert first_pmf(ExplorationStrategy.PAPER) == pytest.approx([1 / 3] * 3)
     assert first_pmf(ExplorationStrategy.SHAPED) == pytest.approx([1.0, 0.0, 0.0])
     assert first_pmf(ExplorationStrategy.WARY_SHAPED) == pytest.approx([1.0, 0.0, 0.0])
+    assert first_pmf(ExplorationStrategy.WARY_BACKED_SHAPED) == pytest.approx([1.0, 0.0, 0.0])
 
 
 def test_committing_a_session_that_saw_nothing_is_refused(client: Client, corridor: str) -> None:

@@ -370,6 +370,7 @@ impl OnlineQsap {
     fn pmf(&mut self, state: StateId, allowed: Option<&[bool]>) -> Vec<f64> {
         let is_allowed = |a: usize| allowed.is_none_or(|mask| mask[a]);
         let mut theta = self.prior.counts(&self.observations[state as usize]);
+        let evidence = self.config.exploration.evidence(&theta);
         match self.config.draw {
             ExplorationDraw::Mean => {
                 let total: f64 = theta.iter().sum();
@@ -381,6 +382,7 @@ impl OnlineQsap {
         let counts = Counts {
             visits: self.visits[state as usize],
             lapse: self.lapse,
+            evidence,
         };
         self.config
             .exploration

@@ -392,6 +392,8 @@ class ExplorationStrategy(enum.IntEnum):
     """PAPER with each state's initial Q shaped by its prior: initial_q + 3 ln(theta / max theta)."""
     WARY_SHAPED = learning_pb2.EXPLORATION_WARY_SHAPED
     """WARY and SHAPED together."""
+    WARY_BACKED_SHAPED = learning_pb2.EXPLORATION_WARY_BACKED_SHAPED
+    """WARY_SHAPED with each state's lapse 3,000 (1 + e / 100) steps, e its prior's counts beyond the smallest."""
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,9 @@
 //! Greedy steps may also break their ties by the prior: with optimistic
 //! initial Q values a tried action falls below its untried siblings, so a
 //! wrong prior there only orders the first tries. Initial Q values may be
-//! shaped by the prior (`shape.rs`), so that greedy steps follow it too.
+//! shaped by the prior (`shape.rs`), so that greedy steps follow it too,
+//! and the lapse backed by a state's evidence, so that a prior many
+//! policies agree on fades slower than a sparse one.
 
 use std::fmt;
 use std::str::FromStr;
@@ -35,6 +37,10 @@ pub const DEFAULT_PATIENCE: f64 = 20.0;
 /// Steps without reaching a terminal state after which an unconfirmed prior
 /// keeps half its weight (chosen by measurement, docs/results.md).
 pub const DEFAULT_LAPSE: f64 = 3000.0;
+
+/// Evidence beyond a prior's flat part at which its lapse is twice L
+/// (chosen by measurement, docs/results.md).
+pub const DEFAULT_BACKING: f64 = 100.0;
 
 /// Agreement below this is rounding in theta, not evidence.
 const ROUNDING: f64 = 1e-9;
@@ -74,6 +80,12 @@ pub struct Guard {
     /// from records made before it.
     #[serde(default)]
     pub shape: Option<f64>,
+    /// Evidence at which a state's lapse is twice L: at a state whose prior
+    /// holds e counts beyond its flat part the lapse is L (1 + e / backing),
+    /// so that a prior many policies agree on fades slower than a sparse
+    /// one; None keeps L everywhere. Absent from records made before it.
+    #[serde(default)]
+    pub backing: Option<f64>,
 }
 
 /// How the lapse L lowers the prior's weight after m steps without a success.
@@ -103,6 +115,16 @@ pub struct Counts {
     pub visits: u64,
     /// Actions chosen since the learner last reached a terminal state.
     pub lapse: u64,
+    /// The state's prior counts beyond their flat part ([`evidence`]),
+    /// where the lapse is backed by them.
+    pub evidence: f64,
+}
+
+/// The counts of a prior row beyond its flat part, `sum(alpha - min alpha)`:
+/// the evidence that tells its actions apart.
+pub fn evidence(alpha: &[f64]) -> f64 {
+    let least = alpha.iter().copied().fold(f64::INFINITY, f64::min);
+    alpha.iter().map(|a| a - least).sum()
 }
 
 impl Exploration {
@@ -114,6 +136,7 @@ impl Exploration {
         decay: Decay::Hyperbolic,
         ties: false,
         shape: None,
+        backing: None,
     });
     /// Pooling alone.
     pub const POOLED: Exploration = Exploration::Guarded(Guard {
@@ -123,6 +146,7 @@ impl Exploration {
         decay: Decay::Hyperbolic,
         ties: false,
         shape: None,
+        backing: None,
     });
     /// Trust and pooling.
     pub const GUARDED: Exploration = Exploration::Guarded(Guard {
@@ -132,6 +156,7 @@ impl Exploration {
         decay: Decay::Hyperbolic,
         ties: false,
         shape: None,
+        backing: None,
     });
     /// Trust counted by the steps since the last success, alone.
     pub const LAPSE: Exploration = Exploration::Guarded(Guard {
@@ -141,6 +166,7 @@ impl Exploration {
         decay: Decay::Hyperbolic,
         ties: false,
         shape: None,
+        backing: None,
     });
     /// Pooling and trust counted by the steps since the last success.
     pub const WATCHFUL: Exploration = Exploration::Guarded(Guard {
@@ -150,6 +176,7 @@ impl Exploration {
         decay: Decay::Hyperbolic,
         ties: false,
         shape: None,
+        backing: None,
     });
     /// The lapse faded exponentially, alone.
     pub const FADE: Exploration = Exploration::Guarded(Guard {
@@ -159,6 +186,7 @@ impl Exploration {
         decay: Decay::Exponential,
         ties: false,
         shape: None,
+        backing: None,
     });
     /// Pooling, the lapse faded exponentially and greedy ties by the prior.
     pub const WARY: Exploration = Exploration::Guarded(Guard {
@@ -168,6 +196,7 @@ impl Exploration {
         decay: Decay::Exponential,
         ties: true,
         shape: None,
+        backing: None,
     });
     /// The paper's exploration with initial Q values shaped by the prior.
     pub const SHAPED: Exploration = Exploration::Guarded(Guard {
@@ -177,6 +206,7 @@ impl Exploration {
         decay: Decay::Hyperbolic,
         ties: false,
         shape: Some(DEFAULT_SHAPING),
+        backing: None,
     });
     /// Wary with initial Q values shaped by the prior.
     pub const WARY_SHAPED: Exploration = Exploration::Guarded(Guard {
@@ -186,6 +216,17 @@ impl Exploration {
         decay: Decay::Exponential,
         ties: true,
         shape: Some(DEFAULT_SHAPING),
+        backing: None,
+    });
+    /// Wary shaped, its lapse backed by each state's evidence.
+    pub const WARY_BACKED_SHAPED: Exploration = Exploration::Guarded(Guard {
+        patience: None,
+        pool: true,
+        lapse: Some(DEFAULT_LAPSE),
+        decay: Decay::Exponential,
+        ties: true,
+        shape: Some(DEFAULT_SHAPING),
+        backing: Some(DEFAULT_BACKING),
     });
 
     /// Whether unseen state keys are read by their pooled key.
@@ -218,12 +259,13 @@ impl Exploration {
             patience,
             lapse,
             shape,
+            backing,
             ..
         }) = *self
         else {
             return Ok(());
         };
-        for p in [patience, lapse].into_iter().flatten() {
+        for p in [patience, lapse, backing].into_iter().flatten() {
             if !(p.is_finite() && p > 0.0) {
                 return Err(LearnerError::InvalidPatience(p));
             }
@@ -234,6 +276,15 @@ impl Exploration {
             }
             (Some(_), Some(_)) => Err(LearnerError::ShapedTrust),
             _ => Ok(()),
+        }
+    }
+
+    /// The [`evidence`] of a state's prior counts `alpha` where the strategy
+    /// backs its lapse by it, else 0.
+    pub fn evidence(&self, alpha: &[f64]) -> f64 {
+        match self {
+            Exploration::Guarded(guard) => guard.evidence(alpha),
+            Exploration::Paper => 0.0,
         }
     }
 
@@ -325,6 +376,12 @@ impl Guard {
         self.patience.is_some() || self.lapse.is_some()
     }
 
+    /// The [`evidence`] of prior counts `alpha` where this guard backs its
+    /// lapse by it, else 0 (not worth counting).
+    fn evidence(&self, alpha: &[f64]) -> f64 {
+        self.backing.map_or(0.0, |_| evidence(alpha))
+    }
+
     /// How greedy steps break ties: by the prior where this guard says so,
     /// else as `configured`.
     fn tie_break(&self, configured: TieBreak) -> TieBreak {
@@ -359,7 +416,14 @@ impl Guard {
             ),
             None => 1.0,
         };
-        local * self.lapse.map_or(1.0, |l| self.decay.at(l, counts.lapse))
+        let backed = |l: f64| match self.backing {
+            Some(b) => l * (1.0 + counts.evidence / b),
+            None => l,
+        };
+        local
+            * self
+                .lapse
+                .map_or(1.0, |l| self.decay.at(backed(l), counts.lapse))
     }
 
     /// Line 5 of Algorithm 1 with the exploratory draw guarded; `visits`
@@ -386,6 +450,7 @@ impl Guard {
         let counts = Counts {
             visits: u64::from(seen),
             lapse: *lapse,
+            evidence: self.evidence(prior.counts(state)),
         };
         *lapse += 1;
         if rng.random::<f64>() < epsilon {
@@ -438,6 +503,7 @@ impl fmt::Display for Exploration {
             decay,
             ties,
             shape,
+            backing,
         }) = *self
         else {
             return f.write_str("paper");
@@ -449,6 +515,7 @@ impl fmt::Display for Exploration {
                 format!(":{p}")
             }
         };
+        let backed = backing.map(|b| format!("backed{}", scale(b, DEFAULT_BACKING)));
         let shaped = shape.map(|b| format!("shaped{}", scale(b, DEFAULT_SHAPING)));
         // The recommended combinations print by their own names.
         let named = match (patience, pool, lapse, decay, ties) {
@@ -468,12 +535,13 @@ impl fmt::Display for Exploration {
             Decay::Exponential => "fade",
         };
         let parts: Vec<String> = match named {
-            Some(named) => vec![Some(named), shaped],
+            Some(named) => vec![Some(named), backed, shaped],
             None => vec![
                 pool.then(|| "pooled".to_string()),
                 patience.map(|p| format!("trust{}", scale(p, DEFAULT_PATIENCE))),
                 lapse.map(|l| format!("{lapsed}{}", scale(l, DEFAULT_LAPSE))),
                 ties.then(|| "ties".to_string()),
+                backed,
                 shaped,
             ],
         }
@@ -490,7 +558,8 @@ impl FromStr for Exploration {
     /// `paper`, or parts joined by `+`: `pooled`, `trust[:PATIENCE]`,
     /// `lapse[:STEPS]` or `fade[:STEPS]` (the lapse faded exponentially),
     /// `ties` (greedy ties by the prior), `shaped[:BETA]` (initial Q shaped by
-    /// the prior); `guarded[:PATIENCE]` is
+    /// the prior), `backed[:EVIDENCE]` (the lapse backed by each state's
+    /// evidence; only with a lapse); `guarded[:PATIENCE]` is
     /// `pooled+trust[:PATIENCE]`, `watchful[:STEPS]` is
     /// `pooled+lapse[:STEPS]`, `wary[:STEPS]` is `pooled+fade[:STEPS]+ties`.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
@@ -500,8 +569,8 @@ impl FromStr for Exploration {
         let usage = || {
             format!(
                 "{s:?} is not an exploration: use paper, or pooled, trust[:PATIENCE], lapse[:STEPS], \
-                 fade[:STEPS], ties, shaped[:BETA], guarded[:PATIENCE], watchful[:STEPS] or wary[:STEPS] \
-                 joined by +"
+                 fade[:STEPS], ties, shaped[:BETA], backed[:EVIDENCE], guarded[:PATIENCE], \
+                 watchful[:STEPS] or wary[:STEPS] joined by +"
             )
         };
         let mut guard = Guard {
@@ -511,6 +580,7 @@ impl FromStr for Exploration {
             decay: Decay::Hyperbolic,
             ties: false,
             shape: None,
+            backing: None,
         };
         for part in s.split('+') {
             let (name, value) = match part.split_once(':') {
@@ -528,6 +598,7 @@ impl FromStr for Exploration {
                 ("pooled", None) => guard.pool = true,
                 ("ties", None) => guard.ties = true,
                 ("shaped", _) => guard.shape = Some(value.unwrap_or(DEFAULT_SHAPING)),
+                ("backed", _) => guard.backing = Some(value.unwrap_or(DEFAULT_BACKING)),
                 ("trust", _) => guard.patience = patience(),
                 ("lapse", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Hyperbolic),
                 ("fade", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Exponential),
@@ -541,6 +612,11 @@ impl FromStr for Exploration {
                 }
                 _ => return Err(usage()),
             }
+        }
+        if guard.backing.is_some() && guard.lapse.is_none() {
+            return Err(format!(
+                "{s:?}: backed scales the lapse, so join it to lapse, fade, watchful or wary"
+            ));
         }
         let exploration = Exploration::Guarded(guard);
         exploration.validate().map_err(|e| e.to_string())?;

@@ -18,7 +18,11 @@ fn after(visits: f64) -> f64 {
 }
 
 fn visited(visits: u64) -> Counts {
-    Counts { visits, lapse: 0 }
+    Counts {
+        visits,
+        lapse: 0,
+        evidence: 0.0,
+    }
 }
 
 fn guarded(initial_q: f64) -> (Guard, LearnerConfig) {
@@ -29,6 +33,7 @@ fn guarded(initial_q: f64) -> (Guard, LearnerConfig) {
         decay: Decay::Hyperbolic,
         ties: false,
         shape: None,
+        backing: None,
     };
     let config = LearnerConfig {
         initial_q,
@@ -69,10 +74,20 @@ fn the_counts_lower_the_weight_hyperbolically_and_multiply() {
         decay: Decay::Hyperbolic,
         ties: false,
         shape: None,
+        backing: None,
     };
     // Untried Q values: only the counts move the weight.
     let weight = |guard: &Guard, visits, lapse| {
-        guard.weight(&[Q0; 2], || [0.9, 0.1], Q0, Counts { visits, lapse })
+        guard.weight(
+            &[Q0; 2],
+            || [0.9, 0.1],
+            Q0,
+            Counts {
+                visits,
+                lapse,
+                evidence: 0.0,
+            },
+        )
     };
     let decay = |visits, lapse| weight(&guard, visits, lapse);
     assert_eq!(decay(0, 0), 1.0);
@@ -88,6 +103,7 @@ fn the_counts_lower_the_weight_hyperbolically_and_multiply() {
     let counts = Counts {
         visits: 9,
         lapse: 9,
+        evidence: 0.0,
     };
     assert_eq!(guard.weight(&[Q0; 2], || [0.5, 0.5], Q0, counts), 1.0);
 }
@@ -101,13 +117,23 @@ fn lapsed(decay: Decay) -> Guard {
         decay,
         ties: false,
         shape: None,
+        backing: None,
     }
 }
 
 #[test]
 fn the_faded_lapse_lowers_the_weight_exponentially() {
     let weight = |decay, theta: [f64; 2], lapse| {
-        lapsed(decay).weight(&[Q0; 2], || theta, Q0, Counts { visits: 0, lapse })
+        lapsed(decay).weight(
+            &[Q0; 2],
+            || theta,
+            Q0,
+            Counts {
+                visits: 0,
+                lapse,
+                evidence: 0.0,
+            },
+        )
     };
     let faded = |lapse| weight(Decay::Exponential, [0.9, 0.1], lapse);
     assert_eq!(faded(0), 1.0);
@@ -117,6 +143,40 @@ fn the_faded_lapse_lowers_the_weight_exponentially() {
     assert_eq!(weight(Decay::Hyperbolic, [0.9, 0.1], 15_000), 1.0 / 6.0);
     // A flat prior keeps its weight.
     assert_eq!(weight(Decay::Exponential, [0.5, 0.5], 15_000), 1.0);
+}
+
+#[test]
+fn evidence_is_what_a_rows_counts_hold_beyond_their_smallest() {
+    assert_eq!(evidence(&[1.0, 4.0, 2.0]), 4.0);
+    // A pseudocount added to every action is no evidence.
+    assert_eq!(evidence(&[11.0, 14.0, 12.0]), 4.0);
+    assert_eq!(evidence(&[7.0, 7.0]), 0.0);
+}
+
+/// What a faded lapse L = 3,000 backed by `backing` leaves after `lapse`
+/// steps at a state whose prior holds `evidence`.
+fn backed_weight(backing: Option<f64>, lapse: u64, evidence: f64) -> f64 {
+    let guard = Guard {
+        backing,
+        ..lapsed(Decay::Exponential)
+    };
+    let counts = Counts {
+        visits: 0,
+        lapse,
+        evidence,
+    };
+    guard.weight(&[Q0; 2], || [0.9, 0.1], Q0, counts)
+}
+
+#[test]
+fn a_backed_lapse_lasts_longer_where_more_evidence_backs_the_prior() {
+    // The lapse is L (1 + e / 100): L at no evidence, 2 L at 100, 4 L at 300.
+    let backed = |evidence| backed_weight(Some(100.0), 3000, evidence);
+    assert_eq!(backed(0.0), (-1.0f64).exp());
+    assert_eq!(backed(100.0), (-0.5f64).exp());
+    assert_eq!(backed(300.0), (-0.25f64).exp());
+    // Unbacked, evidence changes nothing.
+    assert_eq!(backed_weight(None, 3000, 300.0), (-1.0f64).exp());
 }
 
 /// Steps of the first episode on a corridor of `length` cells whose prior
@@ -239,6 +299,33 @@ fn the_lapse_lowers_a_sessions_trust_step_by_step_and_a_terminal_state_restores_
     assert_eq!(step(0, false), mixed(1.0));
 }
 
+#[test]
+fn a_sessions_lapse_is_backed_by_its_observations_evidence() {
+    // theta (0.75, 0.25) from counts (3, 1): evidence 2, so backed:2 makes
+    // the lapse L = 1 twice as long, w = 2 / (2 + 1) after one step.
+    let mut learner = session(1.0, "lapse:1+backed:2".parse().unwrap());
+    let mut pmf = Vec::new();
+    for state in [0, 1] {
+        let observation = Observation {
+            state: Key::new([state]),
+            observation: None,
+            reward: 0.0,
+            terminal: false,
+            truncated: false,
+            allowed: None,
+        };
+        pmf = learner.step(observation).unwrap().pmf;
+    }
+    let w = 2.0 / 3.0;
+    let expected = [w * 0.75 + (1.0 - w) / 2.0, w * 0.25 + (1.0 - w) / 2.0];
+    assert!(
+        pmf.iter()
+            .zip(&expected)
+            .all(|(p, e)| (p - e).abs() < 1e-12),
+        "{pmf:?} against {expected:?}"
+    );
+}
+
 /// The first pmf of a [`session`], all greedy (epsilon 0) and every Q value tied.
 fn first_greedy_pmf(exploration: Exploration) -> Vec<f64> {
     let mut learner = session(0.0, exploration);
@@ -346,6 +433,7 @@ fn a_uniform_prior_is_never_distrusted() {
     let counts = Counts {
         visits: 1_000_000,
         lapse: 0,
+        evidence: 0.0,
     };
     assert_eq!(guard.weight(&q, || prior.thetas(0), Q0, counts), 1.0);
 }
@@ -437,6 +525,11 @@ fn names_parse_and_print_back() {
         "pooled+shaped",
         "wary:2000+shaped",
         "pooled+fade+shaped",
+        "wary+backed+shaped",
+        "wary+backed:30",
+        "wary:10000+backed:30+shaped",
+        "lapse+backed",
+        "pooled+fade+backed:5",
     ] {
         let exploration: Exploration = name.parse().unwrap();
         assert_eq!(exploration.to_string(), name);
@@ -449,6 +542,13 @@ fn names_parse_and_print_back() {
         "ties+shaped+pooled+fade".parse(),
         Ok(Exploration::WARY_SHAPED)
     );
+    assert_eq!(
+        "pooled+fade:3000+ties+backed:100+shaped".parse(),
+        Ok(Exploration::WARY_BACKED_SHAPED)
+    );
+    assert!("backed".parse::<Exploration>().is_err());
+    assert!("shaped+backed".parse::<Exploration>().is_err());
+    assert!("wary+backed:0".parse::<Exploration>().is_err());
     assert!("shaped:0".parse::<Exploration>().is_err());
     assert!("shaped:inf".parse::<Exploration>().is_err());
     assert!("guarded+shaped".parse::<Exploration>().is_err());
@@ -486,10 +586,28 @@ proptest! {
             decay: Decay::Hyperbolic,
             ties: false,
             shape: None,
+            backing: None,
         };
-        Exploration::Guarded(guard).mix(&mut theta, &q, Q0, Counts { visits, lapse: visits / 2 });
+        Exploration::Guarded(guard).mix(&mut theta, &q, Q0, Counts {
+            visits,
+            lapse: visits / 2,
+            evidence: 0.0,
+        });
         prop_assert!(theta.iter().all(|&p| (0.0..=1.0).contains(&p)));
         prop_assert!((theta.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn backing_never_lowers_the_priors_weight_nor_does_more_evidence(
+        lapse in 0u64..1_000_000,
+        evidence in 0.0..1e4f64,
+        more in 0.0..1e4f64,
+        backing in 1e-3..1e3f64,
+    ) {
+        let w = backed_weight(Some(backing), lapse, evidence);
+        prop_assert!((0.0..=1.0).contains(&w));
+        prop_assert!(backed_weight(None, lapse, evidence) <= w);
+        prop_assert!(w <= backed_weight(Some(backing), lapse, evidence + more));
     }
 
     #[test]

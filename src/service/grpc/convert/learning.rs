@@ -160,6 +160,7 @@ fn exploration(field: &str, value: i32) -> Result<Exploration, ValidationError> 
         Ok(proto::Exploration::Wary) => Ok(Exploration::WARY),
         Ok(proto::Exploration::Shaped) => Ok(Exploration::SHAPED),
         Ok(proto::Exploration::WaryShaped) => Ok(Exploration::WARY_SHAPED),
+        Ok(proto::Exploration::WaryBackedShaped) => Ok(Exploration::WARY_BACKED_SHAPED),
         Err(_) => Err(ValidationError::new(
             format!("{field}.exploration"),
             format!("{value} is not an Exploration"),
@@ -174,10 +175,12 @@ pub fn proto_exploration(exploration: Exploration) -> proto::Exploration {
         Exploration::Guarded(Guard {
             shape: Some(_),
             lapse,
+            backing,
             ..
-        }) => match lapse {
-            Some(_) => proto::Exploration::WaryShaped,
-            None => proto::Exploration::Shaped,
+        }) => match (lapse, backing) {
+            (Some(_), Some(_)) => proto::Exploration::WaryBackedShaped,
+            (Some(_), None) => proto::Exploration::WaryShaped,
+            (None, _) => proto::Exploration::Shaped,
         },
         Exploration::Guarded(Guard {
             lapse: Some(_),
@@ -306,6 +309,7 @@ mod tests {
             proto::Exploration::Wary,
             proto::Exploration::Shaped,
             proto::Exploration::WaryShaped,
+            proto::Exploration::WaryBackedShaped,
         ] {
             let settings = proto::LearnerSettings {
                 exploration: kind.into(),
