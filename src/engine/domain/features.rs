@@ -157,6 +157,28 @@ impl KeyScheme {
         }
     }
 
+    /// How many key groups the scheme's keys fall in, where a key is the
+    /// agent's cell and a group of what is owed ([`KeyScheme::group`]): on
+    /// one layout such a key has the dense index `group * open_cells +
+    /// cell`, found with no key built. None for the other schemes.
+    pub fn groups(self) -> Option<usize> {
+        match self {
+            KeyScheme::State => Some(3usize.pow(N_COMPONENTS as u32)),
+            KeyScheme::CellFlag => Some(3),
+            _ => None,
+        }
+    }
+
+    /// The group of `owed` (below [`KeyScheme::groups`]): its digits in base
+    /// 3 for the state key, the flag for the cell-flag key.
+    pub(super) fn group(self, owed: &Owed) -> Option<u32> {
+        match self {
+            KeyScheme::State => Some(owed.iter().rev().fold(0, |acc, &o| acc * 3 + o as u32)),
+            KeyScheme::CellFlag => Some(flag(owed) as u32),
+            _ => None,
+        }
+    }
+
     /// The (cell, flag) key that pools a state key's states, for guarded
     /// exploration's backoff; None for the schemes that are already pooled,
     /// or a key of another length.

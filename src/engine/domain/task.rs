@@ -167,6 +167,20 @@ impl FactoryTask {
     /// [`FactoryTask::key`] written over `key`, reusing its allocation.
     pub fn write_key(&self, state: StateId, scheme: KeyScheme, key: &mut Key) {
         let (cell, digits) = self.split(state);
+        scheme.write_key(&self.layout, cell, &self.owed(digits), key);
+    }
+
+    /// The key group ([`KeyScheme::group`]) of each combination of statuses,
+    /// in the order of state ids within a cell: state `s` has the key of
+    /// group `groups[s % groups.len()]` at open cell `s / groups.len()`.
+    /// None for the schemes without groups.
+    pub fn key_groups(&self, scheme: KeyScheme) -> Option<Vec<u32>> {
+        (0..self.combinations)
+            .map(|digits| scheme.group(&self.owed(digits)))
+            .collect()
+    }
+
+    fn owed(&self, digits: u32) -> Owed {
         let mut owed: Owed = [0; N_COMPONENTS];
         for (&component, status) in self.task.components().iter().zip(self.statuses(digits)) {
             owed[component as usize] = match status {
@@ -175,7 +189,7 @@ impl FactoryTask {
                 Status::Assembled => 0,
             };
         }
-        scheme.write_key(&self.layout, cell, &owed, key);
+        owed
     }
 
     /// Every non-terminal state's key under `scheme` with its tied-best
@@ -274,8 +288,13 @@ impl SolvedTask {
         self.best_actions_iter(state).collect()
     }
 
+    /// The tied-best actions at `state` as one bit per action.
+    pub fn best_mask(&self, state: StateId) -> u8 {
+        self.best[state as usize]
+    }
+
     fn best_actions_iter(&self, state: StateId) -> impl Iterator<Item = usize> + use<> {
-        let mask = self.best[state as usize];
+        let mask = self.best_mask(state);
         (0..Action::ALL.len()).filter(move |&a| mask & 1 << a != 0)
     }
 }

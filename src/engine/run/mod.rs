@@ -7,6 +7,7 @@
 //! that progress can be reported as a mean and spread over repeats.
 //! Deterministic given the spec and the stored prior.
 
+mod dense;
 mod seed;
 mod solved;
 mod sources;
@@ -16,6 +17,8 @@ pub use seed::derive_seed;
 pub use solved::SolvedTasks;
 pub use sources::PriorSource;
 pub use stats::{Point, Series, mean_and_std};
+
+use dense::DenseEvidence;
 
 use std::borrow::Cow;
 use std::ops::ControlFlow;
@@ -297,7 +300,7 @@ pub fn execute_with(
     let solver = solving.shared.unwrap_or(&own);
     let accumulate_solved = spec.lifelong && spec.accumulate == Accumulate::Solved;
     let base = base_prior(spec, stored)?;
-    let mut accumulated: Vec<Cow<PriorTable>> = vec![base; spec.repeats];
+    let mut accumulated: Vec<Accumulated> = vec![Accumulated::new(spec, base); spec.repeats];
     let fixed = Layout::fixed();
     let mut outcome = RunOutcome {
         tasks: Vec::new(),
@@ -332,7 +335,10 @@ pub fn execute_with(
         let priors: Vec<_> = tasks
             .iter()
             .zip(&accumulated)
-            .map(|(task, table)| source(spec, table).compile(task))
+            .map(|(task, accumulated)| match accumulated {
+                Accumulated::Table(table) => source(spec, table).compile(task),
+                Accumulated::Dense(evidence) => evidence.compile(task),
+            })
             .collect();
         let mut learners = tasks
             .iter()
@@ -415,7 +421,14 @@ pub fn execute_with(
             break;
         }
         if spec.lifelong {
-            for (repeat, table) in accumulated.iter_mut().enumerate() {
+            for (repeat, accumulated) in accumulated.iter_mut().enumerate() {
+                let table = match accumulated {
+                    Accumulated::Dense(evidence) => {
+                        evidence.add_solved(&tasks[repeat], &solutions[repeat]);
+                        continue;
+                    }
+                    Accumulated::Table(table) => table,
+                };
                 let entries = match spec.accumulate {
                     Accumulate::Solved => {
                         tasks[repeat].solved_policy_entries(&solutions[repeat], scheme)
@@ -430,6 +443,37 @@ pub fn execute_with(
         }
     }
     Ok(outcome)
+}
+
+/// A repeat's prior, with the policies its lifelong run has added.
+#[derive(Clone)]
+enum Accumulated<'a> {
+    Table(Cow<'a, PriorTable>),
+    /// The table's counts held densely, where they can be: a lifelong run
+    /// of solved policies on the fixed floor, read straight from a table
+    /// that starts with no evidence, under a scheme with key groups.
+    Dense(DenseEvidence),
+}
+
+impl<'a> Accumulated<'a> {
+    fn new(spec: &RunSpec, base: Cow<'a, PriorTable>) -> Self {
+        let scheme = spec.scheme();
+        let dense = spec.lifelong
+            && spec.accumulate == Accumulate::Solved
+            && spec.environment == Environment::Fixed
+            && base.key_count() == 0
+            && matches!(source(spec, &base), PriorSource::Learned { .. });
+        match scheme.groups() {
+            Some(groups) if dense => Accumulated::Dense(DenseEvidence::new(
+                scheme,
+                groups,
+                Layout::fixed().open_cells(),
+                base.n_actions(),
+                base.pseudocount(),
+            )),
+            _ => Accumulated::Table(base),
+        }
+    }
 }
 
 /// The prior every repeat starts from: the stored snapshot, which must be
