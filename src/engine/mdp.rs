@@ -20,17 +20,19 @@ pub struct Transition {
 pub struct DenseMdp {
     n_actions: usize,
     start: StateId,
-    /// Each transition in 8 bytes, so that the learner's working set stays
-    /// in the second-level cache: the successor in the low 32 bits, whether
-    /// it is terminal in bit 32, the index of its reward in `rewards` above.
-    transitions: Vec<u64>,
+    /// Each transition in 4 bytes, so that the learner's working set stays
+    /// in the second-level cache: the successor in the low 27 bits, whether
+    /// it is terminal in bit 27, the index of its reward in `rewards` above.
+    transitions: Vec<u32>,
     /// The distinct rewards (a domain has a handful).
     rewards: Vec<f64>,
     terminal: Vec<bool>,
 }
 
-const TERMINAL_BIT: u64 = 1 << 32;
-const REWARD_SHIFT: u32 = 33;
+const TERMINAL_BIT: u32 = 1 << 27;
+const REWARD_SHIFT: u32 = 28;
+/// The most states a [`DenseMdp`] holds (a factory task has at most 5.8M).
+const MAX_STATES: usize = TERMINAL_BIT as usize;
 
 impl DenseMdp {
     /// `next` and `reward` hold `terminal.len() * n_actions` entries; a
@@ -55,6 +57,7 @@ impl DenseMdp {
             "reward has one entry per state and action"
         );
         assert!((start as usize) < n_states, "start state out of range");
+        assert!(n_states <= MAX_STATES, "at most {MAX_STATES} states");
         assert!(
             next.iter().all(|&s| (s as usize) < n_states),
             "every successor is a state of the MDP"
@@ -68,10 +71,10 @@ impl DenseMdp {
             .map(|(&next, &reward)| {
                 let index = *index_of.entry(reward.to_bits()).or_insert_with(|| {
                     rewards.push(reward);
-                    rewards.len() as u64 - 1
+                    rewards.len() as u32 - 1
                 });
                 assert!(
-                    index < 1 << (64 - REWARD_SHIFT),
+                    index < 1 << (32 - REWARD_SHIFT),
                     "too many distinct rewards"
                 );
                 let terminal = if terminal[next as usize] {
@@ -79,7 +82,7 @@ impl DenseMdp {
                 } else {
                     0
                 };
-                u64::from(next) | terminal | index << REWARD_SHIFT
+                next | terminal | index << REWARD_SHIFT
             })
             .collect();
         DenseMdp {
@@ -118,7 +121,7 @@ impl DenseMdp {
         let packed = self.transitions[state as usize * self.n_actions + action];
         Transition {
             reward: self.rewards[(packed >> REWARD_SHIFT) as usize],
-            next: packed as StateId,
+            next: packed & (TERMINAL_BIT - 1),
             terminal: packed & TERMINAL_BIT != 0,
         }
     }
