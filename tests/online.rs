@@ -440,3 +440,87 @@ fn a_guarded_session_stops_trusting_a_prior_its_q_values_contradict() {
         assert!((p - e).abs() < 1e-12, "{guarded:?} against {expected:?}");
     }
 }
+
+/// A fixed walk of 8 environments over 60 state keys whose prior keys (by
+/// observation for even environments, pooled by ten and drifting so that a
+/// known state's observation changes) have evidence, with masks, rewards,
+/// terminated and truncated steps; every decision and the final Q values,
+/// folded into a 64-bit FNV-1a digest of their bits.
+fn walk_digest(draw: ExplorationDraw, exploration: Exploration) -> (Vec<Option<usize>>, u64) {
+    let policy: Vec<(Key, Vec<usize>)> = (0..10)
+        .map(|o| (Key::new(vec![o]), vec![o as usize % 4]))
+        .collect();
+    let prior =
+        PriorTable::from_policies(4, &Pseudocount::Uniform(1.0), [(3.0, &policy[..])]).unwrap();
+    let config = OnlineConfig {
+        draw,
+        exploration,
+        tie_break: TieBreak::Prior,
+        ..config()
+    };
+    let mut learner = OnlineQsap::vector(config, Arc::new(prior), 11, 8).unwrap();
+    let mut digest = 0xcbf2_9ce4_8422_2325_u64;
+    let mut fold = |bits: u64| digest = (digest ^ bits).wrapping_mul(0x0100_0000_01b3);
+    let mut first_actions = Vec::new();
+    let mut x = 7_u64;
+    for clock in 0..400_i64 {
+        let steps: Vec<(usize, Observation)> = (0..8)
+            .map(|e| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                let s = (x % 60) as i64;
+                let observation = (e % 2 == 0).then(|| Key::new(vec![(s + clock / 100) % 10]));
+                let allowed = (x % 5 == 0).then(|| vec![true, false, true, false]);
+                let step = Observation {
+                    state: Key::new(vec![s, s / 3]),
+                    observation,
+                    reward: -((x % 7) as f64) / 2.0,
+                    terminal: x % 13 == 0,
+                    truncated: x % 17 == 0,
+                    allowed,
+                };
+                // Environments in a different order each message.
+                ((e + clock as usize) % 8, step)
+            })
+            .collect();
+        for decision in learner.step_batch(&steps).unwrap() {
+            if clock == 0 {
+                first_actions.push(decision.action);
+            }
+            fold(decision.action.map_or(u64::MAX, |a| a as u64));
+            decision.pmf.iter().for_each(|p| fold(p.to_bits()));
+            if let Some(episode) = decision.finished_episode {
+                fold(episode.total_reward.to_bits());
+                fold(episode.steps);
+                fold(u64::from(episode.capped));
+            }
+        }
+    }
+    for s in 0..60 {
+        if let Some(q) = learner.q_values(&Key::new(vec![s, s / 3])) {
+            q.iter().for_each(|v| fold(v.to_bits()));
+        }
+    }
+    (first_actions, digest)
+}
+
+#[test]
+fn a_fixed_walk_makes_the_same_actions_pmfs_and_q_values_bit_for_bit_as_it_always_did() {
+    let pinned = [
+        (ExplorationDraw::Mean, Exploration::Paper),
+        (ExplorationDraw::Dirichlet, Exploration::Paper),
+        (ExplorationDraw::Mean, Exploration::GUARDED),
+    ]
+    .map(|(draw, exploration)| walk_digest(draw, exploration));
+    // A negative entry: the step ended its environment's episode.
+    let first = |actions: [i8; 8]| actions.map(|a| usize::try_from(a).ok()).to_vec();
+    assert_eq!(
+        pinned,
+        [
+            (first([3, 3, 3, 2, 0, 2, -1, 0]), 0xf17e_c8db_02d6_f783),
+            (first([3, 3, 0, 1, 0, 2, -1, 2]), 0xec9c_77fd_85df_9b8a),
+            (first([3, 3, 3, 2, 0, 2, -1, 0]), 0x42f1_cab9_c061_6629),
+        ]
+    );
+}

@@ -37,6 +37,12 @@ pub mod validation {
     pub use super::convert::read_keys::requested_keys;
 }
 
+/// The conversions of a vector session's every message, public for their
+/// bench (`benches/online.rs`).
+pub mod session_path {
+    pub use super::convert::sessions::{actions_response, batch};
+}
+
 /// The generated `actionpriors.v1` types, servers and clients.
 pub mod proto {
     tonic::include_proto!("actionpriors.v1");
