@@ -277,13 +277,13 @@ fn each_environment_of_a_vector_learner_keeps_its_own_episode() {
     let mut learner = OnlineQsap::vector(config(), uniform_prior(2), 5, 2).unwrap();
     // Environment 1 starts one step behind environment 0.
     learner
-        .step_batch(&[(0, step(Key::new(vec![0]), 0.0, false))])
+        .step_batch(&[(0, step(Key::new(vec![0]), 0.0, false))], true)
         .unwrap();
     for position in [[1, 0], [2, 1]] {
-        let decisions = learner.step_batch(&chain_batch(position)).unwrap();
+        let decisions = learner.step_batch(&chain_batch(position), true).unwrap();
         assert_eq!(decisions.len(), 2);
     }
-    let decisions = learner.step_batch(&chain_batch([0, 2])).unwrap();
+    let decisions = learner.step_batch(&chain_batch([0, 2]), true).unwrap();
     let ended: Vec<_> = decisions.iter().map(|d| d.finished_episode).collect();
     assert!(ended[0].is_none() && decisions[0].action.is_some());
     let episode = ended[1].expect("environment 1 reached the end");
@@ -299,7 +299,7 @@ fn the_same_batches_with_the_same_seed_make_the_same_decisions() {
         (0..200)
             .flat_map(|i| {
                 learner
-                    .step_batch(&chain_batch([i % 3, (i + 1) % 3]))
+                    .step_batch(&chain_batch([i % 3, (i + 1) % 3]), true)
                     .unwrap()
             })
             .collect::<Vec<Decision>>()
@@ -317,7 +317,10 @@ fn one_environment_stepped_in_batches_of_one_is_the_single_environment_learner()
     let mut batched = OnlineQsap::vector(config(), uniform_prior(3), 4, 1).unwrap();
     for observation in observations {
         let alone = single.step(observation.clone()).unwrap();
-        assert_eq!(batched.step_batch(&[(0, observation)]).unwrap(), [alone]);
+        assert_eq!(
+            batched.step_batch(&[(0, observation)], true).unwrap(),
+            [alone]
+        );
     }
 }
 
@@ -345,7 +348,7 @@ fn a_batch_with_a_bad_step_is_rejected_whole_naming_the_step() {
         ),
     ];
     for (batch, bad) in cases {
-        match learner.step_batch(&batch) {
+        match learner.step_batch(&batch, true) {
             Err(OnlineError::InBatch { index, .. }) => assert_eq!(index, bad),
             Ok(_) => assert_eq!(bad, usize::MAX, "only the last batch is good"),
             Err(other) => panic!("{other:?}"),
@@ -358,7 +361,7 @@ fn a_batch_with_a_bad_step_is_rejected_whole_naming_the_step() {
         (1, step(Key::new(vec![2]), 0.0, false)),
     ];
     assert!(matches!(
-        learner.step_batch(&two_new),
+        learner.step_batch(&two_new, true),
         Err(OnlineError::InBatch { index: 1, source }) if *source == OnlineError::TooManyStates(2)
     ));
     assert_eq!(learner.state_count(), 1);
@@ -445,7 +448,8 @@ fn a_guarded_session_stops_trusting_a_prior_its_q_values_contradict() {
 /// observation for even environments, pooled by ten and drifting so that a
 /// known state's observation changes) have evidence, with masks, rewards,
 /// terminated and truncated steps; every decision and the final Q values,
-/// folded into a 64-bit FNV-1a digest of their bits.
+/// folded into a 64-bit FNV-1a digest of their bits; the same actions from
+/// a twin learner asked for no pmfs.
 fn walk_digest(draw: ExplorationDraw, exploration: Exploration) -> (Vec<Option<usize>>, u64) {
     let policy: Vec<(Key, Vec<usize>)> = (0..10)
         .map(|o| (Key::new(vec![o]), vec![o as usize % 4]))
@@ -458,7 +462,10 @@ fn walk_digest(draw: ExplorationDraw, exploration: Exploration) -> (Vec<Option<u
         tie_break: TieBreak::Prior,
         ..config()
     };
-    let mut learner = OnlineQsap::vector(config, Arc::new(prior), 11, 8).unwrap();
+    let prior = Arc::new(prior);
+    let mut learner = OnlineQsap::vector(config.clone(), prior.clone(), 11, 8).unwrap();
+    // Asked for no pmfs, the same seed draws the same actions.
+    let mut unasked = OnlineQsap::vector(config, prior, 11, 8).unwrap();
     let mut digest = 0xcbf2_9ce4_8422_2325_u64;
     let mut fold = |bits: u64| digest = (digest ^ bits).wrapping_mul(0x0100_0000_01b3);
     let mut first_actions = Vec::new();
@@ -484,7 +491,14 @@ fn walk_digest(draw: ExplorationDraw, exploration: Exploration) -> (Vec<Option<u
                 ((e + clock as usize) % 8, step)
             })
             .collect();
-        for decision in learner.step_batch(&steps).unwrap() {
+        let decisions = learner.step_batch(&steps, true).unwrap();
+        let without_pmfs = unasked.step_batch(&steps, false).unwrap();
+        for (decision, unasked) in decisions.into_iter().zip(without_pmfs) {
+            assert_eq!(
+                (decision.action, decision.finished_episode),
+                (unasked.action, unasked.finished_episode)
+            );
+            assert!(unasked.pmf.is_empty());
             if clock == 0 {
                 first_actions.push(decision.action);
             }

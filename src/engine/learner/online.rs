@@ -5,7 +5,7 @@
 
 use std::sync::Arc;
 
-use foldhash::{HashMap, HashMapExt, HashSet, HashSetExt};
+use foldhash::{HashMap, HashMapExt, HashSet};
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
@@ -70,7 +70,8 @@ pub struct Observation {
 pub struct Decision {
     /// The action to take; None when the step ended the episode.
     pub action: Option<usize>,
-    /// The distribution the action was drawn from (empty when the episode ended).
+    /// The distribution the action was drawn from (empty when the episode
+    /// ended, or when the batch did not ask for pmfs).
     pub pmf: Vec<f64>,
     /// The episode that this step ended, if it did.
     pub finished_episode: Option<EpisodeStats>,
@@ -127,6 +128,8 @@ impl CommitRule {
 struct Environment {
     previous: Option<(StateId, usize)>,
     current: EpisodeStats,
+    /// The last batch that stepped it: a repeat within a batch is refused.
+    batch: u64,
 }
 
 impl Environment {
@@ -138,6 +141,7 @@ impl Environment {
                 steps: 0,
                 capped: false,
             },
+            batch: 0,
         }
     }
 }
@@ -151,6 +155,10 @@ pub struct OnlineQsap {
     states: HashMap<Key, StateId>,
     /// The prior key each state was last seen with, for the committed policy.
     observations: Vec<Key>,
+    /// alpha at each state's prior key, `n_actions` per state: the prior is
+    /// a snapshot, so one lookup when a state is new or its key changes
+    /// serves all its steps.
+    alpha: Vec<f64>,
     /// How many times an action was chosen at each state: terminal states
     /// never are, and have no policy to commit.
     visits: Vec<u64>,
@@ -159,6 +167,15 @@ pub struct OnlineQsap {
     environments: Vec<Environment>,
     /// Episodes ended by any environment: the schedules' clock.
     episode: usize,
+    /// The schedules at `episode`.
+    epsilon: f64,
+    learning_rate: f64,
+    /// Batches stepped, for [`Environment::batch`].
+    batches: u64,
+    /// Reused by every batch: each step's state id where it was known
+    /// before the batch, and the pmf being built.
+    known: Vec<Option<StateId>>,
+    theta: Vec<f64>,
 }
 
 impl OnlineQsap {
@@ -183,15 +200,21 @@ impl OnlineQsap {
         let n_actions = prior.n_actions();
         Ok(OnlineQsap {
             q: QTable::new(0, n_actions, config.initial_q),
+            epsilon: config.epsilon.at(0),
+            learning_rate: config.learning_rate.at(0),
             config,
             prior,
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
             states: HashMap::new(),
             observations: Vec::new(),
+            alpha: Vec::new(),
             visits: Vec::new(),
             lapse: 0,
             environments: vec![Environment::new(); environments.max(1)],
             episode: 0,
+            batches: 0,
+            known: Vec::new(),
+            theta: vec![0.0; n_actions],
         })
     }
 
@@ -215,54 +238,103 @@ impl OnlineQsap {
     /// action. A rejected step changes nothing.
     pub fn step(&mut self, step: Observation) -> Result<Decision, OnlineError> {
         self.check(&step)?;
-        if !self.states.contains_key(&step.state) {
+        let known = self.states.get(&step.state).copied();
+        if known.is_none() {
             self.room_for(1)?;
         }
-        Ok(self.apply(0, &step))
+        Ok(self.apply(0, &step, known, true))
     }
 
     /// One step of each of several environments (distinct indices), applied
     /// in the order given: the same batches in the same order with the same
-    /// seed make the same decisions. A batch with any rejected step changes
-    /// nothing; the error names the step.
+    /// seed make the same decisions, with or without `pmfs` (each decision's
+    /// distribution). A batch with any rejected step changes nothing; the
+    /// error names the step.
     pub fn step_batch(
         &mut self,
         steps: &[(usize, Observation)],
+        pmfs: bool,
     ) -> Result<Vec<Decision>, OnlineError> {
-        let mut seen = vec![false; self.environments.len()];
-        let mut new_states = HashSet::new();
+        self.batches += 1;
+        let mut known = std::mem::take(&mut self.known);
+        known.clear();
+        let checked = self.check_batch(steps, &mut known);
+        let decisions = checked.map(|()| {
+            steps
+                .iter()
+                .zip(&known)
+                .map(|((environment, step), &id)| self.apply(*environment, step, id, pmfs))
+                .collect()
+        });
+        self.known = known;
+        decisions
+    }
+
+    /// Checks every step of a batch, and that the Q table has room for its
+    /// new states, noting in `known` each step's state id if it had one.
+    fn check_batch(
+        &mut self,
+        steps: &[(usize, Observation)],
+        known: &mut Vec<Option<StateId>>,
+    ) -> Result<(), OnlineError> {
+        let count = self.environments.len();
+        // Steps of states new to the table, a repeat counted again: while
+        // that fits, the distinct ones need not be told apart.
+        let mut unknown = 0;
+        let mut new_states: Option<HashSet<&Key>> = None;
         for (index, (environment, step)) in steps.iter().enumerate() {
             let in_batch = |source| OnlineError::InBatch {
                 index,
                 source: Box::new(source),
             };
-            let slot = seen
+            let env = self
+                .environments
                 .get_mut(*environment)
                 .ok_or(OnlineError::NoSuchEnvironment {
                     index: *environment,
-                    count: self.environments.len(),
+                    count,
                 })
                 .map_err(in_batch)?;
-            if std::mem::replace(slot, true) {
+            if std::mem::replace(&mut env.batch, self.batches) == self.batches {
                 return Err(in_batch(OnlineError::RepeatedEnvironment(*environment)));
             }
             self.check(step).map_err(in_batch)?;
-            if !self.states.contains_key(&step.state) && new_states.insert(&step.state) {
-                self.room_for(new_states.len()).map_err(in_batch)?;
+            let id = self.states.get(&step.state).copied();
+            known.push(id);
+            if id.is_some() {
+                continue;
+            }
+            unknown += 1;
+            if self.states.len() + unknown > self.config.max_states {
+                let distinct = new_states.get_or_insert_with(|| {
+                    steps[..index]
+                        .iter()
+                        .zip(known.iter())
+                        .filter(|(_, id)| id.is_none())
+                        .map(|((_, step), _)| &step.state)
+                        .collect()
+                });
+                distinct.insert(&step.state);
+                self.room_for(distinct.len()).map_err(in_batch)?;
             }
         }
-        Ok(steps
-            .iter()
-            .map(|(environment, step)| self.apply(*environment, step))
-            .collect())
+        Ok(())
     }
 
-    fn apply(&mut self, environment: usize, step: &Observation) -> Decision {
+    /// `known`: the state's id, if it had one before its batch.
+    fn apply(
+        &mut self,
+        environment: usize,
+        step: &Observation,
+        known: Option<StateId>,
+        pmfs: bool,
+    ) -> Decision {
         let state = self.intern(
             &step.state,
             step.observation.as_ref().unwrap_or(&step.state),
+            known,
         );
-        let learning_rate = self.config.learning_rate.at(self.episode);
+        let learning_rate = self.learning_rate;
         let ends = step.terminal || step.truncated;
         let env = &mut self.environments[environment];
         if let Some((previous, action)) = env.previous.take() {
@@ -286,17 +358,22 @@ impl OnlineQsap {
             let mut finished = std::mem::replace(&mut env.current, Environment::new().current);
             finished.capped = !step.terminal;
             self.episode += 1;
+            self.epsilon = self.config.epsilon.at(self.episode);
+            self.learning_rate = self.config.learning_rate.at(self.episode);
             return Decision {
                 action: None,
                 pmf: Vec::new(),
                 finished_episode: Some(finished),
             };
         }
-        let pmf = self.pmf(state, step.allowed.as_deref());
+        let mut theta = std::mem::take(&mut self.theta);
+        self.pmf(state, step.allowed.as_deref(), &mut theta);
         self.visits[state as usize] += 1;
         self.lapse += 1;
-        let action = draw(&pmf, &mut self.rng);
+        let action = draw(&theta, &mut self.rng);
         self.environments[environment].previous = Some((state, action));
+        let pmf = if pmfs { theta.clone() } else { Vec::new() };
+        self.theta = theta;
         Decision {
             action: Some(action),
             pmf,
@@ -340,11 +417,16 @@ impl OnlineQsap {
         Ok(())
     }
 
-    fn intern(&mut self, state: &Key, observation: &Key) -> StateId {
-        if let Some(&id) = self.states.get(state) {
+    /// The state's id, `known` if it had one before its batch (else looked
+    /// up: an earlier step of the batch may have added it).
+    fn intern(&mut self, state: &Key, observation: &Key, known: Option<StateId>) -> StateId {
+        let n = self.n_actions();
+        if let Some(id) = known.or_else(|| self.states.get(state).copied()) {
             // Clones only when the observation of a known state changed.
             if &self.observations[id as usize] != observation {
                 self.observations[id as usize] = observation.clone();
+                let alpha = &mut self.alpha[id as usize * n..][..n];
+                self.prior.counts_into(observation, alpha);
             }
             return id;
         }
@@ -352,23 +434,32 @@ impl OnlineQsap {
         self.states.insert(state.clone(), id);
         self.q.grow(self.states.len(), self.config.initial_q);
         self.observations.push(observation.clone());
+        self.alpha.resize(self.alpha.len() + n, 0.0);
+        self.prior
+            .counts_into(observation, &mut self.alpha[id as usize * n..]);
         self.visits.push(0);
         id
     }
 
     /// Line 5 of Algorithm 1 as a distribution, over the allowed actions:
     /// (1 - epsilon) on the greedy actions, epsilon times theta. Built in
-    /// place in the prior's counts, with no other vector per step; the same
-    /// arithmetic in the same order as the mean, `restrict` and the split.
-    fn pmf(&mut self, state: StateId, allowed: Option<&[bool]>) -> Vec<f64> {
+    /// `theta` (one per action) from the state's prior counts, with no
+    /// vector per step (but the Dirichlet draw's); the same arithmetic in the
+    /// same order as the mean, `restrict` and the split.
+    fn pmf(&mut self, state: StateId, allowed: Option<&[bool]>, theta: &mut [f64]) {
         let is_allowed = |a: usize| allowed.is_none_or(|mask| mask[a]);
-        let mut theta = self.prior.counts(&self.observations[state as usize]);
+        let n = theta.len();
+        let alpha = &self.alpha[state as usize * n..][..n];
         match self.config.draw {
             ExplorationDraw::Mean => {
-                let total: f64 = theta.iter().sum();
-                theta.iter_mut().for_each(|t| *t /= total);
+                let total: f64 = alpha.iter().sum();
+                for (t, a) in theta.iter_mut().zip(alpha) {
+                    *t = a / total;
+                }
             }
-            ExplorationDraw::Dirichlet => theta = sample_dirichlet(&theta, &mut self.rng),
+            ExplorationDraw::Dirichlet => {
+                theta.copy_from_slice(&sample_dirichlet(alpha, &mut self.rng));
+            }
         }
         let row = self.q.row(state);
         let counts = Counts {
@@ -377,8 +468,8 @@ impl OnlineQsap {
         };
         self.config
             .exploration
-            .mix(&mut theta, row, self.config.initial_q, counts);
-        restrict(&mut theta, is_allowed);
+            .mix(theta, row, self.config.initial_q, counts);
+        restrict(theta, is_allowed);
         let max = (0..row.len())
             .filter(|&a| is_allowed(a))
             .map(|a| row[a])
@@ -391,17 +482,16 @@ impl OnlineQsap {
         };
         let greedy_total: f64 = (0..row.len())
             .filter(|&a| is_greedy(a))
-            .map(|a| weight(a, &theta))
+            .map(|a| weight(a, theta))
             .sum();
-        let epsilon = self.config.epsilon.at(self.episode);
+        let epsilon = self.epsilon;
         for a in 0..theta.len() {
-            let w = weight(a, &theta);
+            let w = weight(a, theta);
             theta[a] *= epsilon;
             if is_greedy(a) {
                 theta[a] += (1.0 - epsilon) * w / greedy_total;
             }
         }
-        theta
     }
 
     /// Q(s, .) at a state seen before.

@@ -38,7 +38,7 @@ pub mod validation {
 }
 
 /// The conversions of a vector session's every message, public for their
-/// bench (`benches/online.rs`).
+/// bench (`benches/session_path.rs`).
 pub mod session_path {
     pub use super::convert::sessions::{actions_response, batch};
 }

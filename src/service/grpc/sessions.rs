@@ -430,7 +430,7 @@ impl Session {
         let learning = state.learning.as_mut().ok_or(SessionError::NotOpen)?;
         let with_pmfs = steps.with_pmfs;
         let batch = convert::sessions::batch(steps, &learning.spec)?;
-        let decisions = learning.learner.step_batch(&batch)?;
+        let decisions = learning.learner.step_batch(&batch, with_pmfs)?;
         learning.steps += batch.len() as u64;
         Ok(Reply::Actions(convert::sessions::actions_response(
             decisions,

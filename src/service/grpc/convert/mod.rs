@@ -62,25 +62,30 @@ pub(super) fn column<const SIZE: usize>(
     per_row: usize,
     rows: Option<usize>,
 ) -> Result<Vec<[u8; SIZE]>, ValidationError> {
+    check_column::<SIZE>(field, bytes, per_row, rows)?;
+    Ok(bytes.chunks_exact(SIZE).map(le_bytes).collect())
+}
+
+/// The checks of [`column`] alone, for a caller that reads the bytes in
+/// place: the number of values.
+pub(super) fn check_column<const SIZE: usize>(
+    field: &str,
+    bytes: &[u8],
+    per_row: usize,
+    rows: Option<usize>,
+) -> Result<usize, ValidationError> {
     let error = |expected: String| {
         ValidationError::new(
             field,
             format!("holds {} bytes, expected {expected}", bytes.len()),
         )
     };
-    let chunks = bytes.chunks_exact(SIZE);
-    if !chunks.remainder().is_empty() {
+    if bytes.len() % SIZE != 0 {
         return Err(error(format!("a multiple of {SIZE}")));
     }
-    let values: Vec<[u8; SIZE]> = chunks
-        .map(|chunk| {
-            let mut value = [0; SIZE];
-            value.copy_from_slice(chunk);
-            value
-        })
-        .collect();
+    let values = bytes.len() / SIZE;
     if let Some(n) = rows {
-        if values.len() != n * per_row {
+        if values != n * per_row {
             return Err(error(format!(
                 "{} ({n} rows of {per_row} values of {SIZE} bytes)",
                 n * per_row * SIZE
@@ -88,6 +93,14 @@ pub(super) fn column<const SIZE: usize>(
         }
     }
     Ok(values)
+}
+
+/// One value's bytes of a column checked by [`check_column`] (a chunk of
+/// `SIZE` bytes).
+pub(super) fn le_bytes<const SIZE: usize>(chunk: &[u8]) -> [u8; SIZE] {
+    let mut value = [0; SIZE];
+    value.copy_from_slice(chunk);
+    value
 }
 
 /// Appends `values` to a little-endian float64 column.

@@ -1,6 +1,6 @@
 //! `actionpriors.v1.Sessions` messages to and from the model and the learner.
 
-use super::{column, learning, push_f64s};
+use super::{check_column, le_bytes, learning, push_f64s};
 use crate::engine::learner::{CommitRule, Decision, EpisodeStats, Observation};
 use crate::engine::prior::{Key, validate_weight};
 use crate::service::grpc::proto;
@@ -78,47 +78,52 @@ pub fn observation(
 }
 
 /// A vector step's columns as one observation per step, each with its
-/// environment; the learner checks environments, rewards and masks.
+/// environment; the learner checks environments, rewards and masks. The
+/// columns are read in place once checked: one key (two with observations)
+/// is all that is built per step.
 pub fn batch(
     steps: proto::SessionSteps,
     spec: &DomainSpec,
 ) -> Result<Vec<(usize, Observation)>, ValidationError> {
-    let rewards = column::<8>("steps.rewards", &steps.rewards, 1, None)?;
-    let n = rewards.len();
+    let n = check_column::<8>("steps.rewards", &steps.rewards, 1, None)?;
     let (state_width, observation_width) =
         (steps.state_width as usize, steps.observation_width as usize);
-    let states = column::<8>("steps.states", &steps.states, state_width, Some(n))?;
-    let observations = column::<8>(
+    check_column::<8>("steps.states", &steps.states, state_width, Some(n))?;
+    check_column::<8>(
         "steps.observations",
         &steps.observations,
         observation_width,
         Some(n),
     )?;
-    let flags = |field, bytes: &[u8], per_step| -> Result<Vec<bool>, ValidationError> {
-        if bytes.is_empty() {
-            return Ok(Vec::new());
+    let flags = |field, bytes: &[u8], per_step| -> Result<(), ValidationError> {
+        // An empty flag column is all false.
+        if !bytes.is_empty() {
+            check_column::<1>(field, bytes, per_step, Some(n))?;
         }
-        Ok(column::<1>(field, bytes, per_step, Some(n))?
-            .into_iter()
-            .map(|[b]| b != 0)
-            .collect())
+        Ok(())
     };
-    let terminated = flags("steps.terminated", &steps.terminated, 1)?;
-    let truncated = flags("steps.truncated", &steps.truncated, 1)?;
+    flags("steps.terminated", &steps.terminated, 1)?;
+    flags("steps.truncated", &steps.truncated, 1)?;
     let n_actions = spec.actions.len();
-    let allowed = flags("steps.allowed", &steps.allowed, n_actions)?;
+    flags("steps.allowed", &steps.allowed, n_actions)?;
     if !steps.environments.is_empty() && steps.environments.len() != n {
         return Err(ValidationError::new(
             "steps.environments",
             format!("holds {} values for {n} steps", steps.environments.len()),
         ));
     }
-    let int = |chunk: &[[u8; 8]]| Key(chunk.iter().map(|b| i64::from_le_bytes(*b)).collect());
+    let int = |bytes: &[u8]| {
+        Key(bytes
+            .chunks_exact(8)
+            .map(|b| i64::from_le_bytes(le_bytes(b)))
+            .collect())
+    };
+    let flag = |flags: &[u8], i: usize| flags.get(i).is_some_and(|&b| b != 0);
     (0..n)
         .map(|i| {
-            let state = int(&states[i * state_width..(i + 1) * state_width]);
+            let state = int(row(&steps.states, 8 * state_width, i));
             let observation = (observation_width > 0)
-                .then(|| int(&observations[i * observation_width..(i + 1) * observation_width]));
+                .then(|| int(row(&steps.observations, 8 * observation_width, i)));
             // The field's name with its index is formatted on a refusal
             // only: per step it cost about a tenth of the server's time.
             match &observation {
@@ -129,21 +134,29 @@ pub fn batch(
                 error.field = format!("{}[{i}]", error.field);
                 error
             })?;
-            let flag = |flags: &[bool]| flags.get(i).copied().unwrap_or(false);
             Ok((
                 steps.environments.get(i).map_or(i, |&e| e as usize),
                 Observation {
                     state,
                     observation,
-                    reward: f64::from_le_bytes(rewards[i]),
-                    terminal: flag(&terminated),
-                    truncated: flag(&truncated),
-                    allowed: (!allowed.is_empty())
-                        .then(|| allowed[i * n_actions..(i + 1) * n_actions].to_vec()),
+                    reward: f64::from_le_bytes(le_bytes(row(&steps.rewards, 8, i))),
+                    terminal: flag(&steps.terminated, i),
+                    truncated: flag(&steps.truncated, i),
+                    allowed: (!steps.allowed.is_empty()).then(|| {
+                        row(&steps.allowed, n_actions, i)
+                            .iter()
+                            .map(|&b| b != 0)
+                            .collect()
+                    }),
                 },
             ))
         })
         .collect()
+}
+
+/// Row i of a checked column of `width` bytes per row.
+fn row(bytes: &[u8], width: usize, i: usize) -> &[u8] {
+    &bytes[i * width..][..width]
 }
 
 /// The answer to a vector step: its decisions in step order. `episodes_done`
@@ -173,11 +186,11 @@ pub fn actions_response(
         let action = decision.action.map_or(-1, |a| a as i32);
         reply.actions.extend_from_slice(&action.to_le_bytes());
         if with_pmfs {
-            let pmf = match decision.action {
-                Some(_) => decision.pmf,
-                None => vec![0.0; n_actions],
-            };
-            push_f64s(&mut reply.pmfs, &pmf);
+            match decision.action {
+                Some(_) => push_f64s(&mut reply.pmfs, &decision.pmf),
+                // An ended episode's row: zeros, whose bytes are zero.
+                None => reply.pmfs.resize(reply.pmfs.len() + 8 * n_actions, 0),
+            }
         }
         if let Some(stats) = decision.finished_episode {
             reply

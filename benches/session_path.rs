@@ -114,7 +114,7 @@ fn online(c: &mut Criterion) {
     group.bench_function("step_batch_64_environments", |b| {
         b.iter(|| {
             clock = (clock + 1) % CYCLE as usize;
-            stepped.step_batch(&batches[clock]).unwrap()
+            stepped.step_batch(&batches[clock], false).unwrap()
         })
     });
 
@@ -126,7 +126,7 @@ fn online(c: &mut Criterion) {
         )
     });
 
-    let decisions: Vec<Decision> = learner().step_batch(&batches[7]).unwrap();
+    let decisions: Vec<Decision> = learner().step_batch(&batches[7], false).unwrap();
     group.bench_function("decisions_to_reply_64_environments", |b| {
         b.iter_batched(
             || decisions.clone(),
@@ -147,7 +147,7 @@ fn online(c: &mut Criterion) {
             };
             let with_pmfs = steps.with_pmfs;
             let batch = batch(steps, &spec).unwrap();
-            let decisions = learner.step_batch(&batch).unwrap();
+            let decisions = learner.step_batch(&batch, with_pmfs).unwrap();
             let actions = actions_response(
                 decisions,
                 batch.iter().map(|(environment, _)| *environment),
