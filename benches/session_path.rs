@@ -20,9 +20,11 @@ use action_priors::service::model::DomainSpec;
 use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
 use prost::Message;
 
-const ENVIRONMENTS: usize = 64;
-const STATES: u64 = 1000;
-const EPISODE: u64 = 50;
+#[path = "support/walk.rs"]
+mod walk;
+
+use walk::{ENVIRONMENTS, STATES, steps};
+
 const ACTIONS: usize = 4;
 /// Messages before the walk repeats: every key recurs, as in a long session.
 const CYCLE: u64 = STATES;
@@ -68,25 +70,6 @@ fn learner() -> OnlineQsap {
         max_states: 1_000_000,
     };
     OnlineQsap::vector(config, prior(), 1, ENVIRONMENTS).unwrap()
-}
-
-/// The message of step `clock`: environment e at key (clock + 7e) mod 1000.
-fn steps(clock: u64) -> SessionSteps {
-    let positions: Vec<(i64, bool)> = (0..ENVIRONMENTS as u64)
-        .map(|e| {
-            let t = clock + e * 7;
-            ((t % STATES) as i64, t % EPISODE == EPISODE - 1)
-        })
-        .collect();
-    SessionSteps {
-        state_width: 1,
-        states: positions.iter().flat_map(|p| p.0.to_le_bytes()).collect(),
-        rewards: (0..ENVIRONMENTS)
-            .flat_map(|_| (-1.0f64).to_le_bytes())
-            .collect(),
-        terminated: positions.iter().map(|p| u8::from(p.1)).collect(),
-        ..Default::default()
-    }
 }
 
 fn online(c: &mut Criterion) {

@@ -20,7 +20,6 @@ use action_priors::service::grpc::proto::sessions_client::SessionsClient;
 use action_priors::service::grpc::proto::sessions_server::{Sessions, SessionsServer};
 use action_priors::service::grpc::proto::{
     Key, SessionActions, SessionOpen, SessionOpened, SessionRequest, SessionResponse, SessionStep,
-    SessionSteps,
 };
 use criterion::{Criterion, Throughput, criterion_group};
 use futures_util::StreamExt;
@@ -35,10 +34,10 @@ mod priors;
 
 use priors::{DOMAIN, channel, create_domain};
 
-const ENVIRONMENTS: usize = 64;
-/// Distinct states each environment cycles through, and its episode length.
-const STATES: u64 = 1000;
-const EPISODE: u64 = 50;
+#[path = "support/walk.rs"]
+mod walk;
+
+use walk::ENVIRONMENTS;
 
 /// Set in the environment of this bench binary run again as the echo's
 /// process.
@@ -199,12 +198,6 @@ impl Stream {
         }
     }
 
-    /// Environment `e`'s state at this step, and whether its episode ends.
-    fn position(&self, e: u64) -> (i64, bool) {
-        let t = self.clock + e * 7;
-        ((t % STATES) as i64, t % EPISODE == EPISODE - 1)
-    }
-
     async fn exchange(&mut self, kind: Kind) -> Reply {
         self.clock += 1;
         self.requests
@@ -220,7 +213,7 @@ impl Stream {
     }
 
     async fn step_one(&mut self) {
-        let (state, terminal) = self.position(0);
+        let (state, terminal) = walk::position(self.clock, 0);
         let step = SessionStep {
             state: Some(Key {
                 values: vec![state],
@@ -233,17 +226,7 @@ impl Stream {
     }
 
     async fn step_many(&mut self) {
-        let positions: Vec<(i64, bool)> =
-            (0..ENVIRONMENTS as u64).map(|e| self.position(e)).collect();
-        let steps = SessionSteps {
-            state_width: 1,
-            states: positions.iter().flat_map(|p| p.0.to_le_bytes()).collect(),
-            rewards: (0..ENVIRONMENTS)
-                .flat_map(|_| (-1.0f64).to_le_bytes())
-                .collect(),
-            terminated: positions.iter().map(|p| u8::from(p.1)).collect(),
-            ..Default::default()
-        };
+        let steps = walk::steps(self.clock);
         let Reply::Actions(_) = self.exchange(Kind::Steps(steps)).await else {
             panic!("expected actions");
         };

@@ -433,17 +433,15 @@ impl OnlineQsap {
         let id = self.states.len() as StateId;
         self.states.insert(state.clone(), id);
         self.q.grow(self.states.len(), self.config.initial_q);
-        if self.config.exploration.shapes() {
-            let alpha = self.prior.counts(observation);
-            let row = self.q.row_mut(id);
-            self.config
-                .exploration
-                .shape_row(row, &alpha, self.config.initial_q);
-        }
         self.observations.push(observation.clone());
         self.alpha.resize(self.alpha.len() + n, 0.0);
-        self.prior
-            .counts_into(observation, &mut self.alpha[id as usize * n..]);
+        let alpha = &mut self.alpha[id as usize * n..];
+        self.prior.counts_into(observation, alpha);
+        if self.config.exploration.shapes() {
+            self.config
+                .exploration
+                .shape_row(self.q.row_mut(id), alpha, self.config.initial_q);
+        }
         self.visits.push(0);
         id
     }

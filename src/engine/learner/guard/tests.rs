@@ -208,22 +208,24 @@ fn session(epsilon: f64, exploration: Exploration) -> OnlineQsap {
     OnlineQsap::new(config, Arc::new(prior), 3).unwrap()
 }
 
+/// A step of a [`session`] at `state` with reward 0.
+fn at(state: i64, terminal: bool) -> Observation {
+    Observation {
+        state: Key::new([state]),
+        observation: None,
+        reward: 0.0,
+        terminal,
+        truncated: false,
+        allowed: None,
+    }
+}
+
 #[test]
 fn the_lapse_lowers_a_sessions_trust_step_by_step_and_a_terminal_state_restores_it() {
     // Rewards 0 leave Q at its initial value, so only the lapse L = 1
     // moves the weight: w = 1 / (1 + steps since the last terminal state).
     let mut learner = session(1.0, "lapse:1".parse().unwrap());
-    let mut step = |state: i64, terminal| {
-        let observation = Observation {
-            state: Key::new([state]),
-            observation: None,
-            reward: 0.0,
-            terminal,
-            truncated: false,
-            allowed: None,
-        };
-        learner.step(observation).unwrap().pmf
-    };
+    let mut step = |state: i64, terminal| learner.step(at(state, terminal)).unwrap().pmf;
     let mixed = |w: f64| vec![w * 0.75 + (1.0 - w) / 2.0, w * 0.25 + (1.0 - w) / 2.0];
     for (lapse, state) in [(0.0, 0), (1.0, 1), (2.0, 0)] {
         let pmf = step(state, false);
@@ -242,15 +244,7 @@ fn the_lapse_lowers_a_sessions_trust_step_by_step_and_a_terminal_state_restores_
 /// The first pmf of a [`session`], all greedy (epsilon 0) and every Q value tied.
 fn first_greedy_pmf(exploration: Exploration) -> Vec<f64> {
     let mut learner = session(0.0, exploration);
-    let observation = Observation {
-        state: Key::new([0]),
-        observation: None,
-        reward: 0.0,
-        terminal: false,
-        truncated: false,
-        allowed: None,
-    };
-    learner.step(observation).unwrap().pmf
+    learner.step(at(0, false)).unwrap().pmf
 }
 
 #[test]
@@ -319,15 +313,7 @@ fn a_shaped_learner_starts_from_q0_plus_beta_times_the_log_of_the_priors_share()
 fn a_sessions_new_state_starts_from_q_shaped_by_its_observations_prior() {
     let first_q = |exploration| {
         let mut learner = session(1.0, exploration);
-        let observation = Observation {
-            state: Key::new([0]),
-            observation: None,
-            reward: 0.0,
-            terminal: false,
-            truncated: false,
-            allowed: None,
-        };
-        learner.step(observation).unwrap();
+        learner.step(at(0, false)).unwrap();
         learner.q_values(&Key::new([0])).unwrap().to_vec()
     };
     // theta (0.75, 0.25): beta 3 ln(1/3) = -3.295837 at action 1.
