@@ -15,12 +15,10 @@
 //! and the lapse backed by a state's evidence, so that a prior many
 //! policies agree on fades slower than a sparse one.
 
-use std::fmt;
-use std::str::FromStr;
-
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+mod names;
 mod shape;
 
 pub use shape::DEFAULT_SHAPING;
@@ -491,136 +489,6 @@ impl Guard {
                 }
             }
         }
-    }
-}
-
-impl fmt::Display for Exploration {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let Exploration::Guarded(Guard {
-            patience,
-            pool,
-            lapse,
-            decay,
-            ties,
-            shape,
-            backing,
-        }) = *self
-        else {
-            return f.write_str("paper");
-        };
-        let scale = |p: f64, default: f64| {
-            if p == default {
-                String::new()
-            } else {
-                format!(":{p}")
-            }
-        };
-        let backed = backing.map(|b| format!("backed{}", scale(b, DEFAULT_BACKING)));
-        let shaped = shape.map(|b| format!("shaped{}", scale(b, DEFAULT_SHAPING)));
-        // The recommended combinations print by their own names.
-        let named = match (patience, pool, lapse, decay, ties) {
-            (Some(p), true, None, _, false) => {
-                Some(format!("guarded{}", scale(p, DEFAULT_PATIENCE)))
-            }
-            (None, true, Some(l), Decay::Hyperbolic, false) => {
-                Some(format!("watchful{}", scale(l, DEFAULT_LAPSE)))
-            }
-            (None, true, Some(l), Decay::Exponential, true) => {
-                Some(format!("wary{}", scale(l, DEFAULT_LAPSE)))
-            }
-            _ => None,
-        };
-        let lapsed = match decay {
-            Decay::Hyperbolic => "lapse",
-            Decay::Exponential => "fade",
-        };
-        let parts: Vec<String> = match named {
-            Some(named) => vec![Some(named), backed, shaped],
-            None => vec![
-                pool.then(|| "pooled".to_string()),
-                patience.map(|p| format!("trust{}", scale(p, DEFAULT_PATIENCE))),
-                lapse.map(|l| format!("{lapsed}{}", scale(l, DEFAULT_LAPSE))),
-                ties.then(|| "ties".to_string()),
-                backed,
-                shaped,
-            ],
-        }
-        .into_iter()
-        .flatten()
-        .collect();
-        f.write_str(&parts.join("+"))
-    }
-}
-
-impl FromStr for Exploration {
-    type Err = String;
-
-    /// `paper`, or parts joined by `+`: `pooled`, `trust[:PATIENCE]`,
-    /// `lapse[:STEPS]` or `fade[:STEPS]` (the lapse faded exponentially),
-    /// `ties` (greedy ties by the prior), `shaped[:BETA]` (initial Q shaped by
-    /// the prior), `backed[:EVIDENCE]` (the lapse backed by each state's
-    /// evidence; only with a lapse); `guarded[:PATIENCE]` is
-    /// `pooled+trust[:PATIENCE]`, `watchful[:STEPS]` is
-    /// `pooled+lapse[:STEPS]`, `wary[:STEPS]` is `pooled+fade[:STEPS]+ties`.
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        if s == "paper" {
-            return Ok(Exploration::Paper);
-        }
-        let usage = || {
-            format!(
-                "{s:?} is not an exploration: use paper, or pooled, trust[:PATIENCE], lapse[:STEPS], \
-                 fade[:STEPS], ties, shaped[:BETA], backed[:EVIDENCE], guarded[:PATIENCE], \
-                 watchful[:STEPS] or wary[:STEPS] joined by +"
-            )
-        };
-        let mut guard = Guard {
-            patience: None,
-            pool: false,
-            lapse: None,
-            decay: Decay::Hyperbolic,
-            ties: false,
-            shape: None,
-            backing: None,
-        };
-        for part in s.split('+') {
-            let (name, value) = match part.split_once(':') {
-                Some((name, value)) => {
-                    let value: f64 = value
-                        .parse()
-                        .map_err(|e| format!("{name} {value:?}: {e}"))?;
-                    (name, Some(value))
-                }
-                None => (part, None),
-            };
-            let patience = || Some(value.unwrap_or(DEFAULT_PATIENCE));
-            let lapse = || Some(value.unwrap_or(DEFAULT_LAPSE));
-            match (name, value) {
-                ("pooled", None) => guard.pool = true,
-                ("ties", None) => guard.ties = true,
-                ("shaped", _) => guard.shape = Some(value.unwrap_or(DEFAULT_SHAPING)),
-                ("backed", _) => guard.backing = Some(value.unwrap_or(DEFAULT_BACKING)),
-                ("trust", _) => guard.patience = patience(),
-                ("lapse", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Hyperbolic),
-                ("fade", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Exponential),
-                ("guarded", _) => (guard.pool, guard.patience) = (true, patience()),
-                ("watchful", _) => {
-                    (guard.pool, guard.lapse, guard.decay) = (true, lapse(), Decay::Hyperbolic)
-                }
-                ("wary", _) => {
-                    (guard.pool, guard.lapse, guard.decay) = (true, lapse(), Decay::Exponential);
-                    guard.ties = true;
-                }
-                _ => return Err(usage()),
-            }
-        }
-        if guard.backing.is_some() && guard.lapse.is_none() {
-            return Err(format!(
-                "{s:?}: backed scales the lapse, so join it to lapse, fade, watchful or wary"
-            ));
-        }
-        let exploration = Exploration::Guarded(guard);
-        exploration.validate().map_err(|e| e.to_string())?;
-        Ok(exploration)
     }
 }
 
