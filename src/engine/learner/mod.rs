@@ -40,10 +40,9 @@ pub enum LearnerError {
     ZeroStepCap,
     #[error("initial q value must be finite, got {0}")]
     InvalidInitialQ(f64),
-    #[error("patience must be finite and positive, got {0}")]
-    InvalidPatience(f64),
-    #[error("the shaping beta must be finite and positive, got {0}")]
-    InvalidShaping(f64),
+    /// A strategy part's parameter out of range, named by its part.
+    #[error("{part} must be finite and positive, got {value}")]
+    InvalidPart { part: &'static str, value: f64 },
     #[error("trust cannot be combined with shaping: it tells an untried action by its initial Q")]
     ShapedTrust,
     #[error(

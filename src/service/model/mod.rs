@@ -47,9 +47,7 @@ impl ValidationError {
             LearnerError::InvalidSchedule { .. } => "learning_rate",
             LearnerError::InvalidGamma(_) => "gamma",
             LearnerError::InvalidInitialQ(_) => "initial_q",
-            LearnerError::InvalidPatience(_)
-            | LearnerError::InvalidShaping(_)
-            | LearnerError::ShapedTrust => "exploration",
+            LearnerError::InvalidPart { .. } | LearnerError::ShapedTrust => "exploration",
             LearnerError::ZeroStepCap => return ValidationError::new("step_cap", error),
             LearnerError::PriorShape { .. } => return ValidationError::new("prior", error),
         };

@@ -263,18 +263,23 @@ impl Exploration {
         else {
             return Ok(());
         };
-        for p in [patience, lapse, backing].into_iter().flatten() {
-            if !(p.is_finite() && p > 0.0) {
-                return Err(LearnerError::InvalidPatience(p));
+        let parts = [
+            ("trust's patience", patience),
+            ("the lapse's length", lapse),
+            ("backed's evidence", backing),
+            ("shaped's beta", shape),
+        ];
+        for (part, value) in parts {
+            if let Some(value) = value
+                && !(value.is_finite() && value > 0.0)
+            {
+                return Err(LearnerError::InvalidPart { part, value });
             }
         }
-        match (shape, patience) {
-            (Some(beta), _) if !(beta.is_finite() && beta > 0.0) => {
-                Err(LearnerError::InvalidShaping(beta))
-            }
-            (Some(_), Some(_)) => Err(LearnerError::ShapedTrust),
-            _ => Ok(()),
+        if shape.is_some() && patience.is_some() {
+            return Err(LearnerError::ShapedTrust);
         }
+        Ok(())
     }
 
     /// The [`evidence`] of a state's prior counts `alpha` where the strategy

@@ -536,6 +536,19 @@ fn names_parse_and_print_back() {
     assert!("careful".parse::<Exploration>().is_err());
 }
 
+#[test]
+fn a_part_out_of_range_is_named_in_its_error() {
+    for (strategy, part) in [
+        ("wary+backed:0", "backed's evidence"),
+        ("shaped:inf", "shaped's beta"),
+        ("lapse:-1", "the lapse's length"),
+        ("guarded:0", "trust's patience"),
+    ] {
+        let error = strategy.parse::<Exploration>().unwrap_err();
+        assert!(error.contains(part), "{strategy}: {error}");
+    }
+}
+
 fn pmf_and_q() -> impl Strategy<Value = (Vec<f64>, Vec<f64>)> {
     (2usize..8).prop_flat_map(|n| {
         (
