@@ -129,102 +129,67 @@ impl Exploration {
     /// Trust alone.
     pub const TRUST: Exploration = Exploration::Guarded(Guard {
         patience: Some(DEFAULT_PATIENCE),
-        pool: false,
-        lapse: None,
-        decay: Decay::Hyperbolic,
-        ties: false,
-        shape: None,
-        backing: None,
+        ..Guard::NONE
     });
     /// Pooling alone.
     pub const POOLED: Exploration = Exploration::Guarded(Guard {
-        patience: None,
         pool: true,
-        lapse: None,
-        decay: Decay::Hyperbolic,
-        ties: false,
-        shape: None,
-        backing: None,
+        ..Guard::NONE
     });
     /// Trust and pooling.
     pub const GUARDED: Exploration = Exploration::Guarded(Guard {
         patience: Some(DEFAULT_PATIENCE),
         pool: true,
-        lapse: None,
-        decay: Decay::Hyperbolic,
-        ties: false,
-        shape: None,
-        backing: None,
+        ..Guard::NONE
     });
     /// Trust counted by the steps since the last success, alone.
     pub const LAPSE: Exploration = Exploration::Guarded(Guard {
-        patience: None,
-        pool: false,
         lapse: Some(DEFAULT_LAPSE),
-        decay: Decay::Hyperbolic,
-        ties: false,
-        shape: None,
-        backing: None,
+        ..Guard::NONE
     });
     /// Pooling and trust counted by the steps since the last success.
     pub const WATCHFUL: Exploration = Exploration::Guarded(Guard {
-        patience: None,
         pool: true,
         lapse: Some(DEFAULT_LAPSE),
-        decay: Decay::Hyperbolic,
-        ties: false,
-        shape: None,
-        backing: None,
+        ..Guard::NONE
     });
     /// The lapse faded exponentially, alone.
     pub const FADE: Exploration = Exploration::Guarded(Guard {
-        patience: None,
-        pool: false,
         lapse: Some(DEFAULT_LAPSE),
         decay: Decay::Exponential,
-        ties: false,
-        shape: None,
-        backing: None,
+        ..Guard::NONE
     });
     /// Pooling, the lapse faded exponentially and greedy ties by the prior.
     pub const WARY: Exploration = Exploration::Guarded(Guard {
-        patience: None,
         pool: true,
         lapse: Some(DEFAULT_LAPSE),
         decay: Decay::Exponential,
         ties: true,
-        shape: None,
-        backing: None,
+        ..Guard::NONE
     });
     /// The paper's exploration with initial Q values shaped by the prior.
     pub const SHAPED: Exploration = Exploration::Guarded(Guard {
-        patience: None,
-        pool: false,
-        lapse: None,
-        decay: Decay::Hyperbolic,
-        ties: false,
         shape: Some(DEFAULT_SHAPING),
-        backing: None,
+        ..Guard::NONE
     });
     /// Wary with initial Q values shaped by the prior.
     pub const WARY_SHAPED: Exploration = Exploration::Guarded(Guard {
-        patience: None,
         pool: true,
         lapse: Some(DEFAULT_LAPSE),
         decay: Decay::Exponential,
         ties: true,
         shape: Some(DEFAULT_SHAPING),
-        backing: None,
+        ..Guard::NONE
     });
     /// Wary shaped, its lapse backed by each state's evidence.
     pub const WARY_BACKED_SHAPED: Exploration = Exploration::Guarded(Guard {
-        patience: None,
         pool: true,
         lapse: Some(DEFAULT_LAPSE),
         decay: Decay::Exponential,
         ties: true,
         shape: Some(DEFAULT_SHAPING),
         backing: Some(DEFAULT_BACKING),
+        ..Guard::NONE
     });
 
     /// Whether unseen state keys are read by their pooled key.
@@ -374,6 +339,17 @@ pub fn trust(q: &[f64], theta: impl IntoIterator<Item = f64>, initial_q: f64, de
 }
 
 impl Guard {
+    /// No part at all: the base every strategy names the parts it adds to.
+    pub const NONE: Guard = Guard {
+        patience: None,
+        pool: false,
+        lapse: None,
+        decay: Decay::Hyperbolic,
+        ties: false,
+        shape: None,
+        backing: None,
+    };
+
     /// Whether any count lowers the prior's weight.
     fn distrusts(&self) -> bool {
         self.patience.is_some() || self.lapse.is_some()
@@ -450,13 +426,15 @@ impl Guard {
             *v = v.saturating_add(1);
             *v - 1
         });
-        let counts = Counts {
-            visits: u64::from(seen),
-            lapse: *lapse,
-            evidence: self.evidence(prior.counts(state)),
-        };
+        let since_success = *lapse;
         *lapse += 1;
         if rng.random::<f64>() < epsilon {
+            // Only the exploratory draw weighs the prior by its counts.
+            let counts = Counts {
+                visits: u64::from(seen),
+                lapse: since_success,
+                evidence: self.evidence(prior.counts(state)),
+            };
             return self.explore(row, prior, state, config, counts, rng);
         }
         greedy(row, prior, state, self.tie_break(config.tie_break), rng)

@@ -87,15 +87,7 @@ impl FromStr for Exploration {
                  watchful[:STEPS] or wary[:STEPS] joined by +"
             )
         };
-        let mut guard = Guard {
-            patience: None,
-            pool: false,
-            lapse: None,
-            decay: Decay::Hyperbolic,
-            ties: false,
-            shape: None,
-            backing: None,
-        };
+        let mut guard = Guard::NONE;
         for part in s.split('+') {
             let (name, value) = match part.split_once(':') {
                 Some((name, value)) => {

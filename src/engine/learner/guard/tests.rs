@@ -28,12 +28,7 @@ fn visited(visits: u64) -> Counts {
 fn guarded(initial_q: f64) -> (Guard, LearnerConfig) {
     let guard = Guard {
         patience: Some(PATIENCE),
-        pool: false,
-        lapse: None,
-        decay: Decay::Hyperbolic,
-        ties: false,
-        shape: None,
-        backing: None,
+        ..Guard::NONE
     };
     let config = LearnerConfig {
         initial_q,
@@ -69,12 +64,8 @@ fn a_wrong_priors_weight_falls_with_the_visits_its_q_values_do_not_confirm() {
 fn the_counts_lower_the_weight_hyperbolically_and_multiply() {
     let guard = Guard {
         patience: Some(20.0),
-        pool: false,
         lapse: Some(1000.0),
-        decay: Decay::Hyperbolic,
-        ties: false,
-        shape: None,
-        backing: None,
+        ..Guard::NONE
     };
     // Untried Q values: only the counts move the weight.
     let weight = |guard: &Guard, visits, lapse| {
@@ -111,13 +102,9 @@ fn the_counts_lower_the_weight_hyperbolically_and_multiply() {
 /// The lapse L = 3,000 alone, lowering the weight by `decay`.
 fn lapsed(decay: Decay) -> Guard {
     Guard {
-        patience: None,
-        pool: false,
         lapse: Some(DEFAULT_LAPSE),
         decay,
-        ties: false,
-        shape: None,
-        backing: None,
+        ..Guard::NONE
     }
 }
 
@@ -569,12 +556,8 @@ proptest! {
         let mut theta: Vec<f64> = counts.iter().map(|c| c / total).collect();
         let guard = Guard {
             patience: Some(patience),
-            pool: false,
             lapse: Some(patience),
-            decay: Decay::Hyperbolic,
-            ties: false,
-            shape: None,
-            backing: None,
+            ..Guard::NONE
         };
         Exploration::Guarded(guard).mix(&mut theta, &q, Q0, Counts {
             visits,
