@@ -4,6 +4,8 @@
 //! keys' indices, and a task's prior is read from them, with no key built,
 //! hashed or compared.
 
+use std::ops::Range;
+
 use crate::engine::domain::{FactoryTask, KeyScheme, SolvedTask};
 use crate::engine::learner::ExplorationPrior;
 
@@ -28,23 +30,28 @@ pub(super) struct DenseEvidence {
 }
 
 impl DenseEvidence {
-    /// Empty evidence under `scheme` (which has groups) on a floor of
-    /// `cells` open cells.
+    /// Empty evidence under `scheme` on a floor of `cells` open cells;
+    /// None for a scheme without key groups.
     pub(super) fn new(
         scheme: KeyScheme,
-        groups: usize,
         cells: usize,
         n_actions: usize,
         pseudocount: &[f64],
-    ) -> Self {
-        DenseEvidence {
+    ) -> Option<Self> {
+        Some(DenseEvidence {
             scheme,
             n_actions,
             cells,
             pseudocount: pseudocount.to_vec(),
-            page_of: vec![UNSEEN; groups],
+            page_of: vec![UNSEEN; scheme.groups()?],
             evidence: Vec::new(),
-        }
+        })
+    }
+
+    /// Where the counts of `cell` sit in `page`.
+    fn row(&self, page: u32, cell: usize) -> Range<usize> {
+        let start = (page as usize * self.cells + cell) * self.n_actions;
+        start..start + self.n_actions
     }
 
     fn groups(&self, task: &FactoryTask) -> Vec<u32> {
@@ -73,8 +80,8 @@ impl DenseEvidence {
                 }
                 page => page,
             };
-            let start = (page as usize * self.cells + cell) * n_actions;
-            let counts = &mut self.evidence[start..start + n_actions];
+            let row = self.row(page, cell);
+            let counts = &mut self.evidence[row];
             let mask = solved.best_mask(state);
             for (a, count) in counts.iter_mut().enumerate() {
                 if mask & 1 << a != 0 {
@@ -95,8 +102,7 @@ impl DenseEvidence {
             match self.page_of[group as usize] {
                 UNSEEN => counts.copy_from_slice(&self.pseudocount),
                 page => {
-                    let start = (page as usize * self.cells + cell) * self.n_actions;
-                    let evidence = &self.evidence[start..start + self.n_actions];
+                    let evidence = &self.evidence[self.row(page, cell)];
                     for ((c, e), p) in counts.iter_mut().zip(evidence).zip(&self.pseudocount) {
                         *c = e + p;
                     }
@@ -126,13 +132,7 @@ mod tests {
         let pseudocount = Pseudocount::Uniform(0.5);
         let mut table = PriorTable::new(N_ACTIONS, &pseudocount).unwrap();
         let cells = Layout::fixed().open_cells();
-        let mut dense = DenseEvidence::new(
-            scheme,
-            scheme.groups().unwrap(),
-            cells,
-            N_ACTIONS,
-            table.pseudocount(),
-        );
+        let mut dense = DenseEvidence::new(scheme, cells, N_ACTIONS, table.pseudocount()).unwrap();
         for components in [&[0, 3][..], &[3, 5, 8], &[0, 3], &[1, 5]] {
             let task = FactoryTask::new(Layout::fixed(), Task::new(components).unwrap());
             let learned = PriorSource::Learned {

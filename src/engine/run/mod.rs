@@ -463,15 +463,17 @@ impl<'a> Accumulated<'a> {
             && spec.environment == Environment::Fixed
             && base.key_count() == 0
             && matches!(source(spec, &base), PriorSource::Learned { .. });
-        match scheme.groups() {
-            Some(groups) if dense => Accumulated::Dense(DenseEvidence::new(
+        let evidence = dense.then(|| {
+            DenseEvidence::new(
                 scheme,
-                groups,
                 Layout::fixed().open_cells(),
                 base.n_actions(),
                 base.pseudocount(),
-            )),
-            _ => Accumulated::Table(base),
+            )
+        });
+        match evidence.flatten() {
+            Some(evidence) => Accumulated::Dense(evidence),
+            None => Accumulated::Table(base),
         }
     }
 }
