@@ -4,6 +4,35 @@
 /// Index of a state in a [`DenseMdp`].
 pub type StateId = u32;
 
+/// How many actions each state has: known when the step is compiled, so that
+/// the loops over a row of actions unroll and a row's offset is a shift and
+/// an add, or read at run time.
+pub trait Width: Copy {
+    fn get(self) -> usize;
+}
+
+/// A width the step is compiled for.
+#[derive(Clone, Copy, Debug)]
+pub struct Fixed<const N: usize>;
+
+impl<const N: usize> Width for Fixed<N> {
+    #[inline(always)]
+    fn get(self) -> usize {
+        N
+    }
+}
+
+/// A width read at run time.
+#[derive(Clone, Copy, Debug)]
+pub struct Dynamic(pub usize);
+
+impl Width for Dynamic {
+    #[inline(always)]
+    fn get(self) -> usize {
+        self.0
+    }
+}
+
 /// What taking one action in one state does.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Transition {
@@ -24,8 +53,9 @@ pub struct DenseMdp {
     /// in the second-level cache: the successor in the low 27 bits, whether
     /// it is terminal in bit 27, the index of its reward in `rewards` above.
     transitions: Vec<u32>,
-    /// The distinct rewards (a domain has a handful).
-    rewards: Vec<f64>,
+    /// The distinct rewards (a domain has a handful), in an array as long
+    /// as the index can reach, so that reading one needs no bounds check.
+    rewards: [f64; MAX_REWARDS],
     terminal: Vec<bool>,
 }
 
@@ -33,6 +63,7 @@ const TERMINAL_BIT: u32 = 1 << 27;
 const REWARD_SHIFT: u32 = 28;
 /// The most states a [`DenseMdp`] holds (a factory task has at most 5.8M).
 const MAX_STATES: usize = TERMINAL_BIT as usize;
+const MAX_REWARDS: usize = 1 << (32 - REWARD_SHIFT);
 
 impl DenseMdp {
     /// `next` and `reward` hold `terminal.len() * n_actions` entries; a
@@ -63,26 +94,22 @@ impl DenseMdp {
             "every successor is a state of the MDP"
         );
         // Rewards are told apart by their bits, so each reads back exactly.
-        let mut rewards = Vec::new();
+        let mut rewards = [0.0; MAX_REWARDS];
         let mut index_of = foldhash::HashMap::default();
         let transitions = next
             .iter()
             .zip(&reward)
             .map(|(&next, &reward)| {
-                let index = *index_of.entry(reward.to_bits()).or_insert_with(|| {
-                    rewards.push(reward);
-                    rewards.len() as u32 - 1
-                });
-                assert!(
-                    index < 1 << (32 - REWARD_SHIFT),
-                    "too many distinct rewards"
-                );
+                let distinct = index_of.len();
+                let index = *index_of.entry(reward.to_bits()).or_insert(distinct);
+                assert!(index < MAX_REWARDS, "too many distinct rewards");
+                rewards[index] = reward;
                 let terminal = if terminal[next as usize] {
                     TERMINAL_BIT
                 } else {
                     0
                 };
-                next | terminal | index << REWARD_SHIFT
+                next | terminal | (index as u32) << REWARD_SHIFT
             })
             .collect();
         DenseMdp {
@@ -118,7 +145,14 @@ impl DenseMdp {
 
     #[inline]
     pub fn transition(&self, state: StateId, action: usize) -> Transition {
-        let packed = self.transitions[state as usize * self.n_actions + action];
+        self.transition_in(Dynamic(self.n_actions), state, action)
+    }
+
+    /// [`Self::transition`] with this MDP's width given as `width`.
+    #[inline(always)]
+    pub fn transition_in<W: Width>(&self, width: W, state: StateId, action: usize) -> Transition {
+        debug_assert_eq!(width.get(), self.n_actions);
+        let packed = self.transitions[state as usize * width.get() + action];
         Transition {
             reward: self.rewards[(packed >> REWARD_SHIFT) as usize],
             next: packed & (TERMINAL_BIT - 1),
@@ -126,8 +160,50 @@ impl DenseMdp {
         }
     }
 
+    /// Reads both ends of `state`'s row of transitions, so that their
+    /// loads start before the row is needed.
+    #[inline(always)]
+    pub fn touch_row<W: Width>(&self, width: W, state: StateId) {
+        let start = state as usize * width.get();
+        if let Some(row) = self.transitions.get(start..start + width.get()) {
+            std::hint::black_box(row[0] ^ row[width.get() - 1]);
+        }
+    }
+
     #[inline]
     pub fn is_terminal(&self, state: StateId) -> bool {
         self.terminal[state as usize]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_transition_reads_back_its_successor_reward_and_end() {
+        let rewards = [-1.0, -100.0, 0.5, -1.0, 10.0, -0.0];
+        let next = vec![1, 2, 0, 2, 2, 1];
+        let mdp = DenseMdp::new(
+            2,
+            0,
+            next.clone(),
+            rewards.to_vec(),
+            vec![false, false, true],
+        );
+        for (i, (&successor, &reward)) in next.iter().zip(&rewards).enumerate() {
+            let t = mdp.transition((i / 2) as StateId, i % 2);
+            assert_eq!(t.next, successor);
+            assert_eq!(t.reward.to_bits(), reward.to_bits(), "transition {i}");
+            assert_eq!(t.terminal, successor == 2);
+            assert_eq!(mdp.transition_in(Fixed::<2>, (i / 2) as StateId, i % 2), t);
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "too many distinct rewards")]
+    fn a_seventeenth_distinct_reward_is_refused() {
+        let reward = (0..17).map(f64::from).collect();
+        DenseMdp::new(1, 0, vec![0; 17], reward, vec![false; 17]);
     }
 }

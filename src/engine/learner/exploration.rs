@@ -5,7 +5,7 @@ use foldhash::{HashMap, HashMapExt};
 
 use rand::Rng;
 
-use crate::engine::mdp::StateId;
+use crate::engine::mdp::{Dynamic, StateId, Width};
 use crate::engine::prior::{mean, sample_dirichlet};
 
 /// The Dirichlet counts and the cumulative mean (theta) of every learner state.
@@ -92,7 +92,13 @@ impl ExplorationPrior {
 
     #[inline]
     fn start(&self, state: StateId) -> usize {
-        self.row_of[state as usize] as usize * self.n_actions
+        self.start_in(Dynamic(self.n_actions), state)
+    }
+
+    #[inline(always)]
+    fn start_in<W: Width>(&self, width: W, state: StateId) -> usize {
+        debug_assert_eq!(width.get(), self.n_actions);
+        self.row_of[state as usize] as usize * width.get()
     }
 
     /// alpha at `state`.
@@ -130,15 +136,25 @@ impl ExplorationPrior {
     /// The action whose share of theta_state holds `u` in [0, 1).
     #[inline]
     pub fn action_at(&self, state: StateId, u: f64) -> usize {
+        self.action_at_in(Dynamic(self.n_actions), state, u)
+    }
+
+    /// [`Self::action_at`] with the prior's width given as `width`.
+    #[inline(always)]
+    pub(super) fn action_at_in<W: Width>(&self, width: W, state: StateId, u: f64) -> usize {
         // The first action whose cumulative theta exceeds u, counted without
         // branches: the row never decreases. The last entry may round below
-        // 1; anything past it is the last action.
-        let below = self
-            .cumulative_row(state)
+        // 1; anything past it is the last action. Both sides are
+        // non-negative, whose bits order as their values do: compared as
+        // integers the count takes two instructions an action, compared as
+        // floats it vectorises into a longer reduction.
+        debug_assert!(u.is_sign_positive());
+        let start = self.start_in(width, state);
+        let below = self.cumulative_theta[start..start + width.get()]
             .iter()
-            .map(|&c| usize::from(c <= u))
+            .map(|&c| usize::from(c.to_bits() <= u.to_bits()))
             .sum::<usize>();
-        below.min(self.n_actions - 1)
+        below.min(width.get() - 1)
     }
 
     /// theta ~ Dir(alpha_state), then a ~ Cat(theta): the paper's explicit form.

@@ -22,7 +22,7 @@ use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use crate::engine::mdp::{DenseMdp, StateId};
+use crate::engine::mdp::{DenseMdp, Dynamic, Fixed, StateId, Width};
 
 /// The default step cap of an episode (factory-domain.md).
 pub const DEFAULT_STEP_CAP: u64 = 100_000;
@@ -156,8 +156,15 @@ impl QTable {
 
     #[inline]
     pub fn row(&self, state: StateId) -> &[f64] {
-        let start = state as usize * self.n_actions;
-        &self.values[start..start + self.n_actions]
+        self.row_in(Dynamic(self.n_actions), state)
+    }
+
+    /// [`Self::row`] with the table's width given as `width`.
+    #[inline(always)]
+    fn row_in<W: Width>(&self, width: W, state: StateId) -> &[f64] {
+        debug_assert_eq!(width.get(), self.n_actions);
+        let start = state as usize * width.get();
+        &self.values[start..start + width.get()]
     }
 
     fn row_mut(&mut self, state: StateId) -> &mut [f64] {
@@ -181,8 +188,25 @@ impl QTable {
         gamma: f64,
         learning_rate: f64,
     ) {
-        let future = next.map_or(0.0, |s| self.max(s));
-        let q = &mut self.values[state as usize * self.n_actions + action];
+        let width = Dynamic(self.n_actions);
+        self.update_in(width, state, action, reward, next, gamma, learning_rate);
+    }
+
+    /// [`Self::update`] with the table's width given as `width`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn update_in<W: Width>(
+        &mut self,
+        width: W,
+        state: StateId,
+        action: usize,
+        reward: f64,
+        next: Option<StateId>,
+        gamma: f64,
+        learning_rate: f64,
+    ) {
+        let future = next.map_or(0.0, |s| row_max(self.row_in(width, s)));
+        let q = &mut self.values[state as usize * width.get() + action];
         *q += learning_rate * (reward + gamma * future - *q);
     }
 
@@ -219,13 +243,30 @@ pub fn select_action<R: Rng>(
     draw: ExplorationDraw,
     rng: &mut R,
 ) -> usize {
+    let width = Dynamic(q.n_actions);
+    select_action_in(width, q, prior, state, epsilon, tie_break, draw, rng)
+}
+
+/// [`select_action`] with the rows' width given as `width`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn select_action_in<W: Width, R: Rng>(
+    width: W,
+    q: &QTable,
+    prior: &ExplorationPrior,
+    state: StateId,
+    epsilon: f64,
+    tie_break: TieBreak,
+    draw: ExplorationDraw,
+    rng: &mut R,
+) -> usize {
     if rng.random::<f64>() < epsilon {
         return match draw {
-            ExplorationDraw::Mean => prior.sample_from_mean(state, rng),
+            ExplorationDraw::Mean => prior.action_at_in(width, state, rng.random()),
             ExplorationDraw::Dirichlet => prior.sample_through_dirichlet(state, rng),
         };
     }
-    greedy(q.row(state), prior, state, tie_break, rng)
+    greedy(q.row_in(width, state), prior, state, tie_break, rng)
 }
 
 /// The largest of `row`, finite values assumed (no NaN handling on the step path).
@@ -237,7 +278,8 @@ fn row_max(row: &[f64]) -> f64 {
 }
 
 /// The action with the highest Q value; ties broken as `tie_break` says.
-#[inline]
+/// Always inlined, so that a row of a width known when compiled unrolls.
+#[inline(always)]
 fn greedy<R: Rng>(
     row: &[f64],
     prior: &ExplorationPrior,
@@ -245,11 +287,17 @@ fn greedy<R: Rng>(
     tie_break: TieBreak,
     rng: &mut R,
 ) -> usize {
-    let max = row_max(row);
+    // The first of the best is where the maximum last rose: one pass finds both.
+    let (max, first) =
+        row.iter()
+            .enumerate()
+            .fold((f64::NEG_INFINITY, 0), |(max, first), (a, &v)| {
+                if v > max { (v, a) } else { (max, first) }
+            });
     let ties = row.iter().filter(|&&v| v == max).count();
     let tied = || (0..row.len()).filter(move |&a| row[a] == max);
     if ties == 1 {
-        return tied().next().unwrap_or(0);
+        return first;
     }
     match tie_break {
         TieBreak::Uniform => {
@@ -342,6 +390,16 @@ impl<'a> Qsap<'a> {
     /// One episode of Algorithm 1 (lines 3-9), with this episode's epsilon
     /// and learning rate.
     pub fn run_episode(&mut self) -> EpisodeStats {
+        // The factory's six actions and a grid world's four get a step
+        // compiled for their width.
+        match self.mdp.n_actions() {
+            6 => self.run_episode_in(Fixed::<6>),
+            4 => self.run_episode_in(Fixed::<4>),
+            n => self.run_episode_in(Dynamic(n)),
+        }
+    }
+
+    fn run_episode_in<W: Width>(&mut self, width: W) -> EpisodeStats {
         let Qsap {
             mdp,
             prior,
@@ -359,14 +417,24 @@ impl<'a> Qsap<'a> {
         // as before guarded exploration existed.
         match &config.exploration {
             Exploration::Paper => {
-                episode_steps(mdp, q, rng, config, learning_rate, |q, state, rng| {
-                    select_action(q, prior, state, epsilon, config.tie_break, config.draw, rng)
-                })
+                let (tie_break, draw) = (config.tie_break, config.draw);
+                episode_steps(
+                    mdp,
+                    width,
+                    q,
+                    rng,
+                    config,
+                    learning_rate,
+                    |q, state, rng| {
+                        select_action_in(width, q, prior, state, epsilon, tie_break, draw, rng)
+                    },
+                )
             }
             Exploration::Guarded(guard) => {
-                let stats = episode_steps(mdp, q, rng, config, learning_rate, |q, state, rng| {
+                let choose = |q: &QTable, state, rng: &mut Xoshiro256PlusPlus| {
                     guard.select_action(q, prior, state, epsilon, config, visits, lapse, rng)
-                });
+                };
+                let stats = episode_steps(mdp, width, q, rng, config, learning_rate, choose);
                 // A success restores the prior's trust.
                 if !stats.capped {
                     *lapse = 0;
@@ -382,8 +450,10 @@ impl<'a> Qsap<'a> {
 }
 
 /// One episode from the start state, choosing each action with `choose`.
-fn episode_steps(
+#[inline(always)]
+fn episode_steps<W: Width>(
     mdp: &DenseMdp,
+    width: W,
     q: &mut QTable,
     rng: &mut Xoshiro256PlusPlus,
     config: &LearnerConfig,
@@ -396,27 +466,39 @@ fn episode_steps(
         steps: 0,
         capped: false,
     };
+    // A copy of the generator the step owns stays in registers; the
+    // caller's would be stored back at every draw.
+    let mut local_rng = rng.clone();
     loop {
         if stats.steps == config.step_cap {
             stats.capped = true;
-            return stats;
+            break;
         }
-        let action = choose(q, state, rng);
-        let t = mdp.transition(state, action);
-        // Reading both ends of the successor's row of transitions starts
-        // their loads now, beside that of its Q values, rather than
-        // after the next action is chosen: the step's cache misses overlap.
-        std::hint::black_box(mdp.transition(t.next, 0).next);
-        std::hint::black_box(mdp.transition(t.next, mdp.n_actions() - 1).next);
+        let action = choose(q, state, &mut local_rng);
+        let t = mdp.transition_in(width, state, action);
+        // Reading the successor's row of transitions starts its loads now,
+        // beside that of its Q values, rather than after the next action
+        // is chosen: the step's cache misses overlap.
+        mdp.touch_row(width, t.next);
         let future = (!t.terminal).then_some(t.next);
-        q.update(state, action, t.reward, future, config.gamma, learning_rate);
+        q.update_in(
+            width,
+            state,
+            action,
+            t.reward,
+            future,
+            config.gamma,
+            learning_rate,
+        );
         stats.total_reward += t.reward;
         stats.steps += 1;
         state = t.next;
         if t.terminal {
-            return stats;
+            break;
         }
     }
+    *rng = local_rng;
+    stats
 }
 
 /// Runs epsilon-QSAP for `config.episodes` episodes, or until `after_episode`

@@ -1,5 +1,7 @@
 use std::ops::ControlFlow;
 
+use proptest::prelude::*;
+
 use super::*;
 
 /// A corridor of `n` cells: action 0 moves right (-1), action 1 left (-1),
@@ -181,4 +183,77 @@ fn invalid_hyperparameters_are_rejected_before_learning() {
         }),
         Err(LearnerError::PriorShape { .. })
     ));
+}
+
+/// A random MDP of `n_states` and `n_actions`: successors anywhere, a few
+/// distinct rewards, and every tenth state terminal.
+fn random_mdp(n_states: u32, n_actions: usize, seed: u64) -> DenseMdp {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+    let len = n_states as usize * n_actions;
+    let next = (0..len).map(|_| rng.random_range(0..n_states)).collect();
+    let reward = (0..len)
+        .map(|_| [-1.0, -2.5, -100.0, 10.0][rng.random_range(0..4)])
+        .collect();
+    let terminal = (0..n_states).map(|s| s % 10 == 9).collect();
+    DenseMdp::new(n_actions, 0, next, reward, terminal)
+}
+
+/// Every episode and the final Q table of `episodes` episodes, each run by
+/// `step`.
+fn episodes_by(
+    mdp: &DenseMdp,
+    prior: &ExplorationPrior,
+    config: &LearnerConfig,
+    mut step: impl FnMut(&mut Qsap) -> EpisodeStats,
+) -> (Vec<EpisodeStats>, QTable) {
+    let mut learner = Qsap::new(mdp, prior, config, 9).unwrap();
+    let episodes = (0..config.episodes).map(|_| step(&mut learner)).collect();
+    (episodes, learner.into_q())
+}
+
+#[test]
+fn a_step_compiled_for_its_width_takes_the_steps_of_the_general_one() {
+    for exploration in [Exploration::Paper, Exploration::WARY_BACKED_SHAPED] {
+        let config = LearnerConfig {
+            exploration,
+            step_cap: 500,
+            ..LearnerConfig::paper(40)
+        };
+        let mdp = random_mdp(200, 6, 1);
+        let prior = ExplorationPrior::from_counts(200, 6, |s, c| {
+            for (a, count) in c.iter_mut().enumerate() {
+                *count = 1.0 + f64::from((s + a as u32) % 4);
+            }
+        });
+        let general = episodes_by(&mdp, &prior, &config, |l| l.run_episode_in(Dynamic(6)));
+        let fixed = episodes_by(&mdp, &prior, &config, |l| l.run_episode_in(Fixed::<6>));
+        assert_eq!(general, fixed, "{exploration:?}");
+
+        let mdp = random_mdp(200, 4, 2);
+        let prior = ExplorationPrior::uniform(200, 4);
+        let general = episodes_by(&mdp, &prior, &config, |l| l.run_episode_in(Dynamic(4)));
+        let fixed = episodes_by(&mdp, &prior, &config, |l| l.run_episode_in(Fixed::<4>));
+        assert_eq!(general, fixed, "{exploration:?}");
+    }
+}
+
+proptest! {
+    #[test]
+    fn the_mean_draw_takes_the_first_action_whose_cumulative_theta_exceeds_u(
+        counts in prop::collection::vec(0.01f64..50.0, 6),
+        u in 0.0f64..1.0,
+    ) {
+        let prior = ExplorationPrior::from_counts(1, 6, |_, c| c.copy_from_slice(&counts));
+        let total: f64 = counts.iter().sum();
+        let mut cumulative = 0.0;
+        let expected = counts
+            .iter()
+            .position(|c| {
+                cumulative += c / total;
+                u < cumulative
+            })
+            .unwrap_or(5);
+        prop_assert_eq!(prior.action_at(0, u), expected);
+        prop_assert_eq!(prior.action_at_in(Fixed::<6>, 0, u), expected);
+    }
 }
