@@ -206,13 +206,13 @@ impl Context<'_> {
     pub(super) fn fixed_training_tasks(&self) -> Vec<FactoryTask> {
         let layout = Layout::fixed();
         let mut rng = self.rng(Purpose::TrainingTasks, 0);
-        (0..self.protocol.prior_tasks)
-            .map(|_| {
-                FactoryTask::new(
-                    layout.clone(),
-                    Task::random(self.protocol.task_size, &mut rng),
-                )
-            })
+        // Drawn in order from one generator, compiled in parallel.
+        let tasks: Vec<Task> = (0..self.protocol.prior_tasks)
+            .map(|_| Task::random(self.protocol.task_size, &mut rng))
+            .collect();
+        tasks
+            .into_par_iter()
+            .map(|task| FactoryTask::new(layout.clone(), task))
             .collect()
     }
 
@@ -297,6 +297,7 @@ pub(super) fn lifelong(cx: &Context) -> FigureData {
 pub(super) fn modified_training(cx: &Context) -> Vec<FactoryTask> {
     let p = cx.protocol;
     (0..p.prior_tasks as u64)
+        .into_par_iter()
         .map(|i| {
             let layout = Layout::modified(cx.seed(Purpose::Layout, i));
             let task = Task::random(p.task_size, &mut cx.rng(Purpose::TrainingTasks, i));
