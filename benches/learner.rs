@@ -10,7 +10,7 @@ use std::ops::ControlFlow;
 
 use action_priors::engine::domain::{FactoryTask, KeyScheme, Layout, Task};
 use action_priors::engine::learner::{ExplorationPrior, LearnerConfig, QTable, learn};
-use action_priors::engine::mdp::DenseMdp;
+use action_priors::engine::mdp::{DenseMdp, Dynamic};
 use action_priors::engine::prior::{PriorTable, Pseudocount};
 use action_priors::engine::run::PriorSource;
 use action_priors::engine::solver::value_iteration;
@@ -61,6 +61,7 @@ fn plain_q_learning(mdp: &DenseMdp, config: &LearnerConfig, seed: u64, random_ti
             let (next, reward) = mdp.step(state, action);
             let terminal = mdp.is_terminal(next);
             q.update(
+                Dynamic(mdp.n_actions()),
                 state,
                 action,
                 reward,

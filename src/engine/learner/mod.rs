@@ -177,25 +177,12 @@ impl QTable {
         row_max(self.row(state))
     }
 
-    /// Line 7 of Algorithm 1: Q(s,a) += lr [r + gamma max Q(s',.) - Q(s,a)].
-    #[inline]
-    pub fn update(
-        &mut self,
-        state: StateId,
-        action: usize,
-        reward: f64,
-        next: Option<StateId>,
-        gamma: f64,
-        learning_rate: f64,
-    ) {
-        let width = Dynamic(self.n_actions);
-        self.update_in(width, state, action, reward, next, gamma, learning_rate);
-    }
-
-    /// [`Self::update`] with the table's width given as `width`.
+    /// Line 7 of Algorithm 1: Q(s,a) += lr [r + gamma max Q(s',.) - Q(s,a)];
+    /// `width` is the action count, [`Dynamic`] unless the caller's step is
+    /// compiled for one.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn update_in<W: Width>(
+    pub fn update<W: Width>(
         &mut self,
         width: W,
         state: StateId,
@@ -205,6 +192,7 @@ impl QTable {
         gamma: f64,
         learning_rate: f64,
     ) {
+        debug_assert_eq!(width.get(), self.n_actions);
         let future = next.map_or(0.0, |s| row_max(self.row_in(width, s)));
         let q = &mut self.values[state as usize * width.get() + action];
         *q += learning_rate * (reward + gamma * future - *q);
@@ -232,25 +220,11 @@ impl QTable {
 }
 
 /// Line 5 of Algorithm 1: with probability 1 - epsilon the greedy action,
-/// otherwise an action drawn from the prior.
-#[inline]
-pub fn select_action<R: Rng>(
-    q: &QTable,
-    prior: &ExplorationPrior,
-    state: StateId,
-    epsilon: f64,
-    tie_break: TieBreak,
-    draw: ExplorationDraw,
-    rng: &mut R,
-) -> usize {
-    let width = Dynamic(q.n_actions);
-    select_action_in(width, q, prior, state, epsilon, tie_break, draw, rng)
-}
-
-/// [`select_action`] with the rows' width given as `width`.
+/// otherwise an action drawn from the prior; `width` is the action count,
+/// [`Dynamic`] unless the caller's step is compiled for one.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn select_action_in<W: Width, R: Rng>(
+pub fn select_action<W: Width, R: Rng>(
     width: W,
     q: &QTable,
     prior: &ExplorationPrior,
@@ -426,7 +400,7 @@ impl<'a> Qsap<'a> {
                     config,
                     learning_rate,
                     |q, state, rng| {
-                        select_action_in(width, q, prior, state, epsilon, tie_break, draw, rng)
+                        select_action(width, q, prior, state, epsilon, tie_break, draw, rng)
                     },
                 )
             }
@@ -481,7 +455,7 @@ fn episode_steps<W: Width>(
         // is chosen: the step's cache misses overlap.
         mdp.touch_row(width, t.next);
         let future = (!t.terminal).then_some(t.next);
-        q.update_in(
+        q.update(
             width,
             state,
             action,

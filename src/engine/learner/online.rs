@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use super::{
     Counts, EpisodeStats, Exploration, ExplorationDraw, LearnerError, QTable, Schedule, TieBreak,
 };
-use crate::engine::mdp::StateId;
+use crate::engine::mdp::{Dynamic, StateId};
 use crate::engine::prior::{Key, PriorError, PriorTable, sample_dirichlet};
 
 /// The hyperparameters of an online learner.
@@ -335,11 +335,13 @@ impl OnlineQsap {
             known,
         );
         let learning_rate = self.learning_rate;
+        let width = Dynamic(self.n_actions());
         let ends = step.terminal || step.truncated;
         let env = &mut self.environments[environment];
         if let Some((previous, action)) = env.previous.take() {
             let future = (!step.terminal).then_some(state);
             self.q.update(
+                width,
                 previous,
                 action,
                 step.reward,

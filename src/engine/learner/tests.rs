@@ -102,7 +102,16 @@ fn greedy_ties_are_broken_uniformly_or_by_the_prior() {
     let mut by_prior = [0u32; 3];
     for _ in 0..draws {
         let pick = |tie_break, rng: &mut Xoshiro256PlusPlus| {
-            select_action(&q, &prior, 0, 0.0, tie_break, ExplorationDraw::Mean, rng)
+            select_action(
+                Dynamic(3),
+                &q,
+                &prior,
+                0,
+                0.0,
+                tie_break,
+                ExplorationDraw::Mean,
+                rng,
+            )
         };
         uniform[pick(TieBreak::Uniform, &mut rng)] += 1;
         by_prior[pick(TieBreak::Prior, &mut rng)] += 1;
@@ -119,12 +128,13 @@ fn greedy_ties_are_broken_uniformly_or_by_the_prior() {
 #[test]
 fn the_greedy_step_takes_the_best_action() {
     let mut q = QTable::new(1, 3, 0.0);
-    q.update(0, 2, 5.0, None, 0.9, 1.0);
+    q.update(Dynamic(3), 0, 2, 5.0, None, 0.9, 1.0);
     let prior = ExplorationPrior::uniform(1, 3);
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
     for _ in 0..100 {
         assert_eq!(
             select_action(
+                Dynamic(3),
                 &q,
                 &prior,
                 0,
