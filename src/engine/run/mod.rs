@@ -479,9 +479,8 @@ impl<'a> Accumulated<'a> {
 }
 
 /// The prior every repeat starts from: the stored snapshot, which must be
-/// the factory's, or the uniform one.
-/// The prior a run starts from; borrowed until a lifelong run adds to it,
-/// since a stored table can be large.
+/// the factory's, or the uniform one; borrowed until a lifelong run adds to
+/// it, since a stored table can be large.
 fn base_prior<'a>(
     spec: &RunSpec,
     stored: Option<&'a PriorTable>,
