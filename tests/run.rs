@@ -173,7 +173,7 @@ fn a_shared_solution_gives_the_policy_entries_and_optimal_return_of_value_iterat
 
 #[test]
 fn a_dense_mdp_reads_back_every_reward_and_successor_it_was_given() {
-    use action_priors::engine::mdp::DenseMdp;
+    use action_priors::engine::mdp::{DenseMdp, Fixed};
 
     let rewards = vec![-1.0, -0.0, 0.0, 0.1 + 0.2, f64::MIN_POSITIVE, -1.0];
     let next = vec![1, 2, 0, 2, 2, 1];
@@ -189,5 +189,6 @@ fn a_dense_mdp_reads_back_every_reward_and_successor_it_was_given() {
         assert_eq!(t.next, to);
         assert_eq!(t.reward.to_bits(), reward.to_bits());
         assert_eq!(t.terminal, to == 2);
+        assert_eq!(mdp.transition_in(Fixed::<2>, (i / 2) as u32, i % 2), t);
     }
 }

@@ -181,26 +181,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn every_transition_reads_back_its_successor_reward_and_end() {
-        let rewards = [-1.0, -100.0, 0.5, -1.0, 10.0, -0.0];
-        let next = vec![1, 2, 0, 2, 2, 1];
-        let mdp = DenseMdp::new(
-            2,
-            0,
-            next.clone(),
-            rewards.to_vec(),
-            vec![false, false, true],
-        );
-        for (i, (&successor, &reward)) in next.iter().zip(&rewards).enumerate() {
-            let t = mdp.transition((i / 2) as StateId, i % 2);
-            assert_eq!(t.next, successor);
-            assert_eq!(t.reward.to_bits(), reward.to_bits(), "transition {i}");
-            assert_eq!(t.terminal, successor == 2);
-            assert_eq!(mdp.transition_in(Fixed::<2>, (i / 2) as StateId, i % 2), t);
-        }
-    }
-
-    #[test]
     #[should_panic(expected = "too many distinct rewards")]
     fn a_seventeenth_distinct_reward_is_refused() {
         let reward = (0..17).map(f64::from).collect();

@@ -128,9 +128,16 @@ impl ExplorationPrior {
 
     /// a ~ Cat(theta_state). Drawing theta ~ Dir(alpha) first gives the same
     /// marginal distribution (see the prior tests), so this is the fast path.
-    #[inline]
-    pub fn sample_from_mean<R: Rng>(&self, state: StateId, rng: &mut R) -> usize {
-        self.action_at(state, rng.random())
+    /// `width` is the action count, [`Dynamic`] unless the caller's step is
+    /// compiled for one.
+    #[inline(always)]
+    pub fn sample_from_mean<W: Width, R: Rng>(
+        &self,
+        width: W,
+        state: StateId,
+        rng: &mut R,
+    ) -> usize {
+        self.action_at_in(width, state, rng.random())
     }
 
     /// The action whose share of theta_state holds `u` in [0, 1).

@@ -236,7 +236,7 @@ pub fn select_action<W: Width, R: Rng>(
 ) -> usize {
     if rng.random::<f64>() < epsilon {
         return match draw {
-            ExplorationDraw::Mean => prior.action_at_in(width, state, rng.random()),
+            ExplorationDraw::Mean => prior.sample_from_mean(width, state, rng),
             ExplorationDraw::Dirichlet => prior.sample_through_dirichlet(state, rng),
         };
     }

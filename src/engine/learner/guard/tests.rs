@@ -6,7 +6,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 
 use super::*;
 use crate::engine::learner::{Observation, OnlineConfig, OnlineQsap, Qsap, Schedule, TieBreak};
-use crate::engine::mdp::DenseMdp;
+use crate::engine::mdp::{DenseMdp, Dynamic};
 use crate::engine::prior::{Key, PriorTable, Pseudocount};
 
 const Q0: f64 = 0.0;
@@ -409,7 +409,7 @@ fn at_full_trust_the_guarded_draw_is_the_papers() {
     let mut b = a.clone();
     for _ in 0..1000 {
         let action = guard.explore(&[Q0; 4], &prior, 0, &config, visited(0), &mut a);
-        assert_eq!(action, prior.sample_from_mean(0, &mut b));
+        assert_eq!(action, prior.sample_from_mean(Dynamic(4), 0, &mut b));
     }
 }
 
