@@ -1,23 +1,22 @@
 use std::process::ExitCode;
 
-use action_priors::cli::{self, Cli};
+use action_priors::cli::{self, Cli, CliError};
 use clap::Parser;
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
-        Ok(cli) => cli,
-        Err(error) if !error.use_stderr() => {
-            // --help and --version.
-            print!("{error}");
-            return ExitCode::SUCCESS;
-        }
+    let outcome = match Cli::try_parse() {
+        Ok(cli) => cli::run(cli),
+        // --help and --version.
+        Err(error) if !error.use_stderr() => error.print().map_err(CliError::Stdout),
         Err(error) => {
             eprintln!("{}", one_line(&error.to_string()));
             return ExitCode::from(2);
         }
     };
-    match cli::run(cli) {
+    match outcome {
         Ok(()) => ExitCode::SUCCESS,
+        // The reader of stdout has what it wanted (`| head`).
+        Err(error) if error.is_closed_stdout() => ExitCode::SUCCESS,
         Err(error) => {
             eprintln!("error: {error}");
             ExitCode::from(error.exit_code())

@@ -1,7 +1,7 @@
 //! `action-priors features`: a domain's observation features scored by the
 //! entropy of its priors (AnalyzeFeatures).
 
-use super::{CliError, ServerArg};
+use super::{CliError, ServerArg, print_stdout};
 use crate::service::grpc::proto::domains_client::DomainsClient;
 use crate::service::grpc::proto::{AnalyzeFeaturesRequest, AnalyzeFeaturesResponse};
 
@@ -29,14 +29,11 @@ pub async fn run(args: FeaturesArgs) -> Result<(), CliError> {
     };
     let analysis = domains.analyze_features(request).await?.into_inner();
     if args.json {
-        println!("{}", json(&args.domain, &analysis));
+        print_stdout(format_args!("{}\n", json(&args.domain, &analysis)))
     } else {
-        print!(
-            "{}",
-            table(&args.domain, args.threshold.is_some(), &analysis)
-        );
+        let table = table(&args.domain, args.threshold.is_some(), &analysis);
+        print_stdout(format_args!("{table}"))
     }
-    Ok(())
 }
 
 fn json(domain: &str, analysis: &AnalyzeFeaturesResponse) -> serde_json::Value {

@@ -156,6 +156,8 @@ pub enum CliError {
     Rpc(#[from] tonic::Status),
     #[error("{0}")]
     Run(String),
+    #[error("cannot write to standard output: {0}")]
+    Stdout(std::io::Error),
 }
 
 impl CliError {
@@ -167,6 +169,21 @@ impl CliError {
             1
         }
     }
+
+    /// Whether the reader of standard output went away (`| head`), which
+    /// ends a command quietly: there is nobody left to tell.
+    pub fn is_closed_stdout(&self) -> bool {
+        matches!(self, CliError::Stdout(e) if e.kind() == std::io::ErrorKind::BrokenPipe)
+    }
+}
+
+/// Writes a command's output to standard output, with an error where
+/// `print!` would panic (a closed pipe).
+pub(crate) fn print_stdout(text: std::fmt::Arguments) -> Result<(), CliError> {
+    let mut out = std::io::stdout().lock();
+    out.write_fmt(text)
+        .and_then(|()| out.flush())
+        .map_err(CliError::Stdout)
 }
 
 /// Runs a command: the experiments on the calling thread (they bring their own
@@ -242,9 +259,7 @@ fn new_token(args: NewTokenArgs) -> Result<(), CliError> {
         NewTokenError::Name(_) => CliError::Usage(e.to_string()),
         NewTokenError::Random(_) => CliError::Token(e),
     })?;
-    println!("{}", made.token);
-    println!("{}", made.line);
-    Ok(())
+    print_stdout(format_args!("{}\n{}\n", made.token, made.line))
 }
 
 fn run_experiment(args: experiment::ExperimentArgs) -> Result<(), CliError> {
@@ -260,7 +275,10 @@ async fn serve(settings: ServeSettings) -> Result<(), CliError> {
     // must find the handler installed.
     let shutdown = shutdown_signal()?;
     // A plain line on stdout, for scripts and tests that asked for port 0.
-    println!("listening on {}", app.local_addr());
+    // Nobody reading it is no reason to stop serving.
+    if let Err(error) = print_stdout(format_args!("listening on {}\n", app.local_addr())) {
+        tracing::warn!(%error, "could not announce the address on stdout");
+    }
     app.run_until(shutdown).await?;
     Ok(())
 }

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::{CliError, ServerArg};
+use super::{CliError, ServerArg, print_stdout};
 use crate::client::Connection;
 use crate::engine::experiment::plot;
 use crate::engine::learner::Schedule;
@@ -196,12 +196,12 @@ pub async fn run(command: RunCommand) -> Result<(), CliError> {
         RunCommand::Start(args) => {
             let mut runs = client(&args.server).await?;
             let run = runs.start_run(args.spec()).await?.into_inner();
-            println!("{}", run.id);
+            print_stdout(format_args!("{}\n", run.id))?;
         }
         RunCommand::Watch(args) => {
             let mut runs = client(&args.server).await?;
             let state = watch(&mut runs, args.id).await?;
-            println!("{}", state_name(state));
+            print_stdout(format_args!("{}\n", state_name(state)))?;
             if state == RunState::Failed {
                 return Err(CliError::Run("the run failed".into()));
             }
@@ -216,20 +216,20 @@ pub async fn run(command: RunCommand) -> Result<(), CliError> {
             let record = run_record(run).map_err(|e| CliError::Run(e.to_string()))?;
             let json =
                 serde_json::to_string_pretty(&record).map_err(|e| CliError::Run(e.to_string()))?;
-            println!("{json}");
+            print_stdout(format_args!("{json}\n"))?;
         }
         RunCommand::List(args) => {
             let mut runs = client(&args.server).await?;
             for run in runs.list_runs(ListRunsRequest {}).await?.into_inner().runs {
                 let episodes: usize = run.tasks.iter().map(|t| t.points.len()).sum();
-                println!(
-                    "{} {} tasks={} episodes={} steps={}",
+                print_stdout(format_args!(
+                    "{} {} tasks={} episodes={} steps={}\n",
                     run.id,
                     state_name(run.state()),
                     run.tasks.len(),
                     episodes,
                     run.steps
-                );
+                ))?;
             }
         }
         RunCommand::Cancel(args) => {
@@ -238,7 +238,7 @@ pub async fn run(command: RunCommand) -> Result<(), CliError> {
                 .cancel_run(CancelRunRequest { id: args.id })
                 .await?
                 .into_inner();
-            println!("{}", state_name(run.state()));
+            print_stdout(format_args!("{}\n", state_name(run.state())))?;
         }
     }
     Ok(())

@@ -103,3 +103,89 @@ fn serve_logs_json_without_colour_codes_when_stderr_is_not_a_terminal() {
     let event: serde_json::Value = serde_json::from_str(&first).expect("a JSON log line");
     assert_eq!(event["message"], "server started");
 }
+
+/// A pipe whose reader is already gone: every write to it fails with a
+/// broken pipe, as when `| head` has read what it wanted.
+fn closed_pipe() -> std::io::PipeWriter {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    writer
+}
+
+#[test]
+fn commands_end_quietly_and_successfully_when_the_reader_of_their_output_has_gone() {
+    let commands: [&[&str]; 4] = [
+        &["--help"],
+        &["experiment", "--help"],
+        &["--version"],
+        &["token", "new", "--scopes", "read:*"],
+    ];
+    for args in commands {
+        let output = std::process::Command::new(env!("CARGO_BIN_EXE_action-priors"))
+            .args(args)
+            .stdout(closed_pipe())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(output.status.success(), "{args:?}: {stderr}");
+        assert!(stderr.is_empty(), "{args:?}: {stderr}");
+    }
+}
+
+#[test]
+fn a_failed_write_of_a_commands_output_is_an_error_not_a_success() {
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .unwrap();
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_action-priors"))
+        .args(["token", "new", "--scopes", "read:*"])
+        .stdout(full)
+        .output()
+        .unwrap();
+    assert_eq!(output.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("standard output"), "{stderr}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn serve_keeps_serving_when_nobody_reads_the_address_it_announces() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut server = std::process::Command::new(env!("CARGO_BIN_EXE_action-priors"))
+        .args(["serve", "--log-format", "json", "--listen", "127.0.0.1:0"])
+        .arg("--data-dir")
+        .arg(dir.path())
+        .stdout(closed_pipe())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut events =
+        std::io::BufRead::lines(std::io::BufReader::new(server.stderr.take().unwrap()))
+            .map(|line| serde_json::from_str::<serde_json::Value>(&line.unwrap()).unwrap());
+    let mut next_event = || tokio::task::block_in_place(|| events.next().expect("a log line"));
+    let warned = next_event();
+    assert_eq!(
+        warned["message"], "could not announce the address on stdout",
+        "{warned}"
+    );
+    let started = next_event();
+    assert_eq!(started["message"], "server started");
+
+    let addr = started["listen"].as_str().unwrap();
+    let mut health = HealthClient::new(
+        Channel::from_shared(format!("http://{addr}"))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap(),
+    );
+    let status = health
+        .check(HealthCheckRequest::default())
+        .await
+        .unwrap()
+        .into_inner()
+        .status();
+    server.kill().unwrap();
+    server.wait().unwrap();
+    assert_eq!(status, ServingStatus::Serving);
+}
