@@ -89,16 +89,20 @@ pub struct FactoryState {
 
 /// One task on one layout, compiled to a [`DenseMdp`].
 ///
-/// State ids are `cell * 3^k + sum_j status_j * 3^j` for the open-cell index
-/// `cell` (see [`Layout`]) and the statuses of the `k` task components as
-/// base-3 digits (unprocured 0, procured 1, assembled 2), so a task of `k`
-/// components has `open_cells * 3^k` states. A state is terminal when every
+/// State ids are `digits * open_cells + cell` for the open-cell index `cell`
+/// (see [`Layout`]) and `digits = sum_j status_j * 3^j`, the statuses of the
+/// `k` task components as base-3 digits (unprocured 0, procured 1,
+/// assembled 2), so a task of `k` components has `open_cells * 3^k` states.
+/// The statuses change only at stations, so an episode spends long
+/// stretches among the states of one `digits`: numbered together, their
+/// rows of transitions and Q values share a few kilobytes of cache instead
+/// of lying 3^k rows apart. A state is terminal when every
 /// component is assembled; the start is the layout's start with nothing done.
 #[derive(Clone, Debug)]
 pub struct FactoryTask {
     layout: Arc<Layout>,
     task: Task,
-    /// 3^k: the number of status combinations, the stride of a cell in a state id.
+    /// 3^k: the number of status combinations.
     combinations: u32,
     mdp: DenseMdp,
 }
@@ -144,7 +148,7 @@ impl FactoryTask {
                 y: cell.1,
             })?;
         let digits = status.iter().rev().fold(0, |acc, &s| acc * 3 + s as u32);
-        Ok(index as u32 * self.combinations + digits)
+        Ok(digits * self.layout.open_cells() as u32 + index as u32)
     }
 
     /// The state `state` spelled out.
@@ -171,8 +175,8 @@ impl FactoryTask {
     }
 
     /// The key group ([`KeyScheme::group`]) of each combination of statuses,
-    /// in the order of state ids within a cell: state `s` has the key of
-    /// group `groups[s % groups.len()]` at open cell `s / groups.len()`.
+    /// in the order of their digits: state `s` has the key of group
+    /// `groups[s / open_cells]` at open cell `s % open_cells`.
     /// None for the schemes without groups.
     pub fn key_groups(&self, scheme: KeyScheme) -> Option<Vec<u32>> {
         (0..self.combinations)
@@ -256,8 +260,9 @@ impl FactoryTask {
     }
 
     fn split(&self, state: StateId) -> ((i64, i64), u32) {
-        let cell = self.layout.open_cell((state / self.combinations) as usize);
-        (cell, state % self.combinations)
+        let cells = self.layout.open_cells() as u32;
+        let cell = self.layout.open_cell((state % cells) as usize);
+        (cell, state / cells)
     }
 
     fn statuses(&self, digits: u32) -> impl Iterator<Item = Status> + use<> {
@@ -306,18 +311,25 @@ fn compile(layout: &Layout, task: &Task, combinations: u32) -> DenseMdp {
     let mut next = Vec::with_capacity(n_states * Action::ALL.len());
     let mut reward = Vec::with_capacity(n_states * Action::ALL.len());
     let mut terminal = Vec::with_capacity(n_states);
-    let id = |cell: usize, digits: u32| cell as u32 * combinations + digits;
-    for cell in 0..layout.open_cells() {
-        let here = layout.open_cell(cell);
-        // The place value of the status digit of the task component whose
-        // station this cell is, if any.
-        let digit_of = |component: Option<u8>| {
-            let position = task.position(component?)?;
-            Some(3u32.pow(position as u32))
-        };
-        let procure_digit = digit_of(layout.procure_at(here));
-        let assemble_digit = digit_of(layout.assembly_at(here));
-        for digits in 0..combinations {
+    let cells = layout.open_cells();
+    let id = |cell: usize, digits: u32| digits * cells as u32 + cell as u32;
+    // The place values of the status digits of the task components whose
+    // stations each cell holds, if any.
+    let digit_of = |component: Option<u8>| {
+        let position = task.position(component?)?;
+        Some(3u32.pow(position as u32))
+    };
+    let stations: Vec<(Option<u32>, Option<u32>)> = (0..cells)
+        .map(|cell| {
+            let here = layout.open_cell(cell);
+            (
+                digit_of(layout.procure_at(here)),
+                digit_of(layout.assembly_at(here)),
+            )
+        })
+        .collect();
+    for digits in 0..combinations {
+        for (cell, &(procure_digit, assemble_digit)) in stations.iter().enumerate() {
             terminal.push(digits == all_assembled);
             for action in Action::ALL {
                 let (to, r) = match action {
