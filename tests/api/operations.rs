@@ -105,11 +105,16 @@ fn serve_logs_json_without_colour_codes_when_stderr_is_not_a_terminal() {
 }
 
 /// A pipe whose reader is already gone: every write to it fails with a
-/// broken pipe, as when `| head` has read what it wanted.
-fn closed_pipe() -> std::io::PipeWriter {
-    let (reader, writer) = std::io::pipe().unwrap();
-    drop(reader);
-    writer
+/// broken pipe, as when `| head` has read what it wanted. Its reader was a
+/// process that has exited.
+fn closed_pipe() -> std::process::Stdio {
+    let mut reader = std::process::Command::new("true")
+        .stdin(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let writer = reader.stdin.take().unwrap();
+    reader.wait().unwrap();
+    writer.into()
 }
 
 #[test]
