@@ -93,17 +93,24 @@ impl DenseMdp {
             next.iter().all(|&s| (s as usize) < n_states),
             "every successor is a state of the MDP"
         );
-        // Rewards are told apart by their bits, so each reads back exactly.
+        // Rewards are told apart by their bits, so each reads back exactly;
+        // a search of the few seen so far is quicker than hashing each.
         let mut rewards = [0.0; MAX_REWARDS];
-        let mut index_of = foldhash::HashMap::default();
+        let mut distinct: Vec<u64> = Vec::with_capacity(MAX_REWARDS);
         let transitions = next
             .iter()
             .zip(&reward)
             .map(|(&next, &reward)| {
-                let distinct = index_of.len();
-                let index = *index_of.entry(reward.to_bits()).or_insert(distinct);
-                assert!(index < MAX_REWARDS, "too many distinct rewards");
-                rewards[index] = reward;
+                let bits = reward.to_bits();
+                let index = match distinct.iter().position(|&seen| seen == bits) {
+                    Some(index) => index,
+                    None => {
+                        assert!(distinct.len() < MAX_REWARDS, "too many distinct rewards");
+                        rewards[distinct.len()] = reward;
+                        distinct.push(bits);
+                        distinct.len() - 1
+                    }
+                };
                 let terminal = if terminal[next as usize] {
                     TERMINAL_BIT
                 } else {

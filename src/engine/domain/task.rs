@@ -304,6 +304,15 @@ impl SolvedTask {
     }
 }
 
+/// A cell's moves (the cell reached and its reward, in [`Action::MOVES`]
+/// order), and the place values of the status digits of the components
+/// procured and assembled there.
+struct CellDynamics {
+    moves: [(usize, f64); 4],
+    procure_digit: Option<u32>,
+    assemble_digit: Option<u32>,
+}
+
 /// The dynamics and rewards of `factory-domain.md` over every state.
 fn compile(layout: &Layout, task: &Task, combinations: u32) -> DenseMdp {
     let all_assembled = combinations - 1;
@@ -313,60 +322,65 @@ fn compile(layout: &Layout, task: &Task, combinations: u32) -> DenseMdp {
     let mut terminal = Vec::with_capacity(n_states);
     let cells = layout.open_cells();
     let id = |cell: usize, digits: u32| digits * cells as u32 + cell as u32;
-    // The place values of the status digits of the task components whose
-    // stations each cell holds, if any.
+    // The place value of the status digit of the task component whose
+    // station a cell is, if any.
     let digit_of = |component: Option<u8>| {
         let position = task.position(component?)?;
         Some(3u32.pow(position as u32))
     };
-    let stations: Vec<(Option<u32>, Option<u32>)> = (0..cells)
+    // What a cell does whatever the statuses, worked out once rather than
+    // once per combination.
+    let dynamics: Vec<CellDynamics> = (0..cells)
         .map(|cell| {
             let here = layout.open_cell(cell);
-            (
-                digit_of(layout.procure_at(here)),
-                digit_of(layout.assembly_at(here)),
-            )
+            let moves = Action::MOVES.map(|action| match layout.neighbour(cell, action) {
+                Some(to) => {
+                    let (x, y) = layout.open_cell(to);
+                    let r = if layout.terrain(x, y) == Terrain::Express {
+                        EXPRESS_REWARD
+                    } else {
+                        MOVE_REWARD
+                    };
+                    (to, r)
+                }
+                None => (cell, COLLISION_REWARD),
+            });
+            CellDynamics {
+                moves,
+                procure_digit: digit_of(layout.procure_at(here)),
+                assemble_digit: digit_of(layout.assembly_at(here)),
+            }
         })
         .collect();
     for digits in 0..combinations {
-        for (cell, &(procure_digit, assemble_digit)) in stations.iter().enumerate() {
+        for (cell, here) in dynamics.iter().enumerate() {
             terminal.push(digits == all_assembled);
-            for action in Action::ALL {
-                let (to, r) = match action {
-                    Action::Procure => match procure_digit {
-                        Some(d) if digits / d % 3 == Status::Unprocured as u32 => {
-                            (id(cell, digits + d), SUCCESS_REWARD)
-                        }
-                        _ => (id(cell, digits), FAILURE_REWARD),
-                    },
-                    Action::Assemble => match assemble_digit {
-                        Some(d) if digits / d % 3 == Status::Procured as u32 => {
-                            let after = digits + d;
-                            let bonus = if after == all_assembled {
-                                COMPLETION_BONUS
-                            } else {
-                                0.0
-                            };
-                            (id(cell, after), SUCCESS_REWARD + bonus)
-                        }
-                        _ => (id(cell, digits), FAILURE_REWARD),
-                    },
-                    _ => match layout.neighbour(cell, action) {
-                        Some(to) => {
-                            let (x, y) = layout.open_cell(to);
-                            let r = if layout.terrain(x, y) == Terrain::Express {
-                                EXPRESS_REWARD
-                            } else {
-                                MOVE_REWARD
-                            };
-                            (id(to, digits), r)
-                        }
-                        None => (id(cell, digits), COLLISION_REWARD),
-                    },
-                };
-                next.push(to);
+            for (to, r) in here.moves {
+                next.push(id(to, digits));
                 reward.push(r);
             }
+            let (to, r) = match here.procure_digit {
+                Some(d) if digits / d % 3 == Status::Unprocured as u32 => {
+                    (id(cell, digits + d), SUCCESS_REWARD)
+                }
+                _ => (id(cell, digits), FAILURE_REWARD),
+            };
+            next.push(to);
+            reward.push(r);
+            let (to, r) = match here.assemble_digit {
+                Some(d) if digits / d % 3 == Status::Procured as u32 => {
+                    let after = digits + d;
+                    let bonus = if after == all_assembled {
+                        COMPLETION_BONUS
+                    } else {
+                        0.0
+                    };
+                    (id(cell, after), SUCCESS_REWARD + bonus)
+                }
+                _ => (id(cell, digits), FAILURE_REWARD),
+            };
+            next.push(to);
+            reward.push(r);
         }
     }
     let start = layout.start();
