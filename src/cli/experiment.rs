@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
 
 use crate::engine::domain::KeyScheme;
 use crate::engine::experiment::{self, Figure, Settings};
@@ -166,16 +167,25 @@ pub fn run(args: ExperimentArgs) -> Result<(), ExperimentCommandError> {
         .expect("the template is valid"),
     );
     let started = Instant::now();
+    let names: Vec<&str> = figures.iter().map(|f| f.name()).collect();
+    bar.set_prefix(names.join(","));
     let solved = crate::engine::run::SolvedTasks::new();
-    let mut steps = 0;
-    for figure in figures {
-        bar.set_prefix(figure.name());
-        let data = experiment::run_figure(figure, &settings, &pool, &solved, &|| bar.inc(1))
-            .map_err(|e| Failed(e.to_string()))?;
-        data.write_all(&args.out)
-            .map_err(|e| Failed(format!("{}: {e}", figure.name())))?;
-        steps += data.steps;
-    }
+    // The figures at once, so that the cores left idle by the end of one
+    // (its last long runs) work on the others.
+    let figure_steps = pool.install(|| {
+        figures
+            .par_iter()
+            .map(|&figure| {
+                let data =
+                    experiment::run_figure(figure, &settings, &pool, &solved, &|| bar.inc(1))
+                        .map_err(|e| Failed(e.to_string()))?;
+                data.write_all(&args.out)
+                    .map_err(|e| Failed(format!("{}: {e}", figure.name())))?;
+                Ok(data.steps)
+            })
+            .collect::<Result<Vec<u64>, ExperimentCommandError>>()
+    })?;
+    let steps: u64 = figure_steps.iter().sum();
     bar.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
     eprintln!(
