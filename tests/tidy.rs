@@ -2,7 +2,8 @@
 //! tidy test does): the core names no runtime, transport, store or outer
 //! layer; only the gRPC layer, the client and the command line name the
 //! generated types; the modules import one another without a cycle; only
-//! the error mapping makes an internal status; no source file grows past
+//! the error mapping makes an internal status; nothing prints to stdout
+//! with a macro that panics on a closed pipe; no source file grows past
 //! `MAX_LINES`.
 //!
 //! Plain file reading and a small scanner over `crate::`, `super::` and
@@ -20,6 +21,9 @@ const OUTER_LAYERS: &[&str] = &["service", "client", "cli"];
 
 /// Where the generated types may be named.
 const PROTO_ALLOWED: &[&str] = &["src/service/grpc/", "src/client/", "src/cli/"];
+
+/// The macros that write to stdout and panic when it is a closed pipe.
+const STDOUT_MACROS: &[&str] = &["print", "println"];
 
 /// The one mapping of errors to gRPC statuses.
 const STATUS_MAPPING: &str = "src/service/grpc/status.rs";
@@ -91,6 +95,13 @@ fn check(sources: &[(String, String)]) -> Vec<String> {
                 "{path}: makes an internal Status outside {STATUS_MAPPING}"
             ));
         }
+        for printer in STDOUT_MACROS {
+            if calls_macro(&code, printer) {
+                violations.push(format!(
+                    "{path}: {printer}! panics on a closed pipe; use cli::print_stdout"
+                ));
+            }
+        }
         if let Some(from) = node(&module) {
             let targets = graph.entry(from.clone()).or_default();
             targets.extend(
@@ -145,6 +156,12 @@ fn has_word(code: &str, word: &str) -> bool {
         let after = code[at + word.len()..].chars().next();
         !before.is_some_and(is_ident) && !after.is_some_and(is_ident)
     })
+}
+
+/// Whether `code` calls the macro `name!` (not a longer name ending in it).
+fn calls_macro(code: &str, name: &str) -> bool {
+    code.match_indices(&format!("{name}!"))
+        .any(|(at, _)| !code[..at].chars().next_back().is_some_and(is_ident))
 }
 
 /// The code without its comments (doc comments included); strings and
@@ -424,6 +441,21 @@ mod checker {
         assert!(found[0].contains("names tokio"));
         assert!(found[1].contains("crate::service"));
         assert!(found[2].contains("crate::cli"));
+    }
+
+    #[test]
+    fn printing_to_stdout_with_a_macro_fails_and_to_stderr_does_not() {
+        let found = violations(&[
+            ("src/cli/runs.rs", "fn f() { println!(\"{}\", 1); }\n"),
+            ("src/main.rs", "fn f() { print!(\"x\"); }\n"),
+            (
+                "src/cli/mod.rs",
+                "fn f(e: clap::Error) { eprintln!(\"x\"); eprint!(\"y\"); e.print(); }\n",
+            ),
+        ]);
+        assert_eq!(found.len(), 2, "{found:?}");
+        assert!(found[0].starts_with("src/cli/runs.rs: println!"));
+        assert!(found[1].starts_with("src/main.rs: print!"));
     }
 
     #[test]
