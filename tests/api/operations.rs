@@ -3,7 +3,7 @@ use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
 
-use crate::helpers::spawn_app;
+use crate::helpers::{GRID, grid_domain, spawn_app};
 
 #[tokio::test]
 async fn health_reports_serving_for_the_server_and_each_service() {
@@ -135,6 +135,25 @@ fn commands_end_quietly_and_successfully_when_the_reader_of_their_output_has_gon
         assert!(output.status.success(), "{args:?}: {stderr}");
         assert!(stderr.is_empty(), "{args:?}: {stderr}");
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_export_whose_reader_has_gone_ends_quietly_and_successfully() {
+    let app = spawn_app().await;
+    app.create_domain(grid_domain()).await.unwrap();
+    let url = app.url();
+    let output = tokio::task::spawn_blocking(move || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_action-priors"))
+            .args(["export", "--domain", GRID, "--server", &url])
+            .stdout(closed_pipe())
+            .output()
+            .unwrap()
+    })
+    .await
+    .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    assert!(!stderr.contains("error"), "{stderr}");
 }
 
 #[test]
