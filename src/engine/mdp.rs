@@ -95,22 +95,21 @@ impl DenseMdp {
         );
         // Rewards are told apart by their bits, so each reads back exactly;
         // a search of the few seen so far is quicker than hashing each.
-        let mut rewards = [0.0; MAX_REWARDS];
-        let mut distinct: Vec<u64> = Vec::with_capacity(MAX_REWARDS);
+        let mut rewards = [0.0f64; MAX_REWARDS];
+        let mut distinct = 0;
         let transitions = next
             .iter()
             .zip(&reward)
             .map(|(&next, &reward)| {
-                let bits = reward.to_bits();
-                let index = match distinct.iter().position(|&seen| seen == bits) {
-                    Some(index) => index,
-                    None => {
-                        assert!(distinct.len() < MAX_REWARDS, "too many distinct rewards");
-                        rewards[distinct.len()] = reward;
-                        distinct.push(bits);
-                        distinct.len() - 1
-                    }
-                };
+                let seen = rewards[..distinct]
+                    .iter()
+                    .position(|r| r.to_bits() == reward.to_bits());
+                let index = seen.unwrap_or_else(|| {
+                    assert!(distinct < MAX_REWARDS, "too many distinct rewards");
+                    rewards[distinct] = reward;
+                    distinct += 1;
+                    distinct - 1
+                });
                 let terminal = if terminal[next as usize] {
                     TERMINAL_BIT
                 } else {

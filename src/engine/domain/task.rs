@@ -148,7 +148,7 @@ impl FactoryTask {
                 y: cell.1,
             })?;
         let digits = status.iter().rev().fold(0, |acc, &s| acc * 3 + s as u32);
-        Ok(digits * self.layout.open_cells() as u32 + index as u32)
+        Ok(number(self.layout.open_cells(), index, digits))
     }
 
     /// The state `state` spelled out.
@@ -260,9 +260,15 @@ impl FactoryTask {
     }
 
     fn split(&self, state: StateId) -> ((i64, i64), u32) {
+        let (cell, digits) = self.cell_and_digits(state);
+        (self.layout.open_cell(cell), digits)
+    }
+
+    /// The open-cell index and the status digits of `state`: the inverse of
+    /// its numbering.
+    pub(crate) fn cell_and_digits(&self, state: StateId) -> (usize, u32) {
         let cells = self.layout.open_cells() as u32;
-        let cell = self.layout.open_cell((state % cells) as usize);
-        (cell, state / cells)
+        ((state % cells) as usize, state / cells)
     }
 
     fn statuses(&self, digits: u32) -> impl Iterator<Item = Status> + use<> {
@@ -304,6 +310,12 @@ impl SolvedTask {
     }
 }
 
+/// The id of the state at open cell `cell` with status digits `digits`, on
+/// a layout of `cells` open cells (see [`FactoryTask`]).
+fn number(cells: usize, cell: usize, digits: u32) -> StateId {
+    digits * cells as u32 + cell as u32
+}
+
 /// A cell's moves (the cell reached and its reward, in [`Action::MOVES`]
 /// order), and the place values of the status digits of the components
 /// procured and assembled there.
@@ -321,7 +333,7 @@ fn compile(layout: &Layout, task: &Task, combinations: u32) -> DenseMdp {
     let mut reward = Vec::with_capacity(n_states * Action::ALL.len());
     let mut terminal = Vec::with_capacity(n_states);
     let cells = layout.open_cells();
-    let id = |cell: usize, digits: u32| digits * cells as u32 + cell as u32;
+    let id = |cell: usize, digits: u32| number(cells, cell, digits);
     // The place value of the status digit of the task component whose
     // station a cell is, if any.
     let digit_of = |component: Option<u8>| {

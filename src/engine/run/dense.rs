@@ -69,7 +69,7 @@ impl DenseEvidence {
             if mdp.is_terminal(state) {
                 continue;
             }
-            let (cell, group) = split(state, self.cells, &groups);
+            let (cell, group) = split(task, state, &groups);
             let page = match self.page_of[group as usize] {
                 UNSEEN => {
                     let page = (self.evidence.len() / (self.cells * n_actions)) as u32;
@@ -98,7 +98,7 @@ impl DenseEvidence {
         let groups = self.groups(task);
         let mdp = task.mdp();
         ExplorationPrior::from_counts(mdp.n_states(), self.n_actions, |state, counts| {
-            let (cell, group) = split(state, self.cells, &groups);
+            let (cell, group) = split(task, state, &groups);
             match self.page_of[group as usize] {
                 UNSEEN => counts.copy_from_slice(&self.pseudocount),
                 page => {
@@ -112,11 +112,10 @@ impl DenseEvidence {
     }
 }
 
-/// The open cell and the key group of `state` (numbered as
-/// [`FactoryTask`] numbers its states).
-fn split(state: u32, cells: usize, groups: &[u32]) -> (usize, u32) {
-    let state = state as usize;
-    (state % cells, groups[state / cells])
+/// The open cell and the key group of `state` of `task`.
+fn split(task: &FactoryTask, state: u32, groups: &[u32]) -> (usize, u32) {
+    let (cell, digits) = task.cell_and_digits(state);
+    (cell, groups[digits as usize])
 }
 
 #[cfg(test)]
