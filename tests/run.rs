@@ -156,11 +156,6 @@ fn a_shared_solution_gives_the_policy_entries_and_optimal_return_of_value_iterat
         for scheme in [KeyScheme::State, KeyScheme::Phi3] {
             let entries = task.policy_entries(&exact, scheme);
             assert_eq!(task.solved_policy_entries(&solved, scheme), entries);
-            let mut visited = Vec::new();
-            task.for_each_solved_entry(&solved, scheme, |key, best| {
-                visited.push((key.clone(), best.to_vec()));
-            });
-            assert_eq!(visited, entries);
         }
         // Asked again, the fixed factory's task is not solved again.
         let again = solved_tasks.solve(&task, 0.99);
@@ -168,6 +163,38 @@ fn a_shared_solution_gives_the_policy_entries_and_optimal_return_of_value_iterat
             std::sync::Arc::ptr_eq(&solved, &again),
             std::ptr::eq(task.layout(), &*Layout::fixed())
         );
+    }
+}
+
+#[test]
+fn a_tasks_solved_keys_sum_to_the_evidence_of_its_policy_entries_under_every_scheme() {
+    use action_priors::engine::domain::{FactoryTask, Layout, N_ACTIONS, RichFeatures, Task};
+    use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
+    use std::collections::HashMap;
+
+    let subsets = [&[9][..], &[1, 2, 3, 4], &[0, 9, 10], &[11]].map(|features| {
+        KeyScheme::RichSubset(RichFeatures::new(features.iter().copied()).unwrap())
+    });
+    let layouts = [Layout::fixed(), std::sync::Arc::new(Layout::modified(5))];
+    for layout in layouts {
+        let task = FactoryTask::new(layout, Task::new(&[2, 4, 7]).unwrap());
+        let solved = task.solve(0.99);
+        for scheme in KeyScheme::ALL.into_iter().chain(subsets) {
+            let mut table = PriorTable::new(N_ACTIONS, &Pseudocount::Uniform(1.0)).unwrap();
+            table
+                .add_policy(&task.solved_policy_entries(&solved, scheme), 1.0)
+                .unwrap();
+            let mut summed: HashMap<Key, Vec<f64>> = HashMap::new();
+            task.for_each_solved_key(&solved, scheme, |key, counts| {
+                let sum = summed.entry(key.clone()).or_insert(vec![0.0; N_ACTIONS]);
+                sum.iter_mut().zip(counts).for_each(|(s, c)| *s += c);
+            });
+            let expected: HashMap<Key, Vec<f64>> = table
+                .evidence()
+                .map(|(key, counts)| (key.clone(), counts.to_vec()))
+                .collect();
+            assert_eq!(summed, expected, "{}", scheme.name());
+        }
     }
 }
 

@@ -179,6 +179,54 @@ impl KeyScheme {
         }
     }
 
+    /// The class of `owed` that the scheme's key tells apart, on one cell:
+    /// the flag, or one class for all; None where the key reads more of
+    /// `owed` than its flag. Within one task a key is a function of the
+    /// cell and this class.
+    pub(super) fn owed_class(self, owed: &Owed) -> Option<u32> {
+        let reads_flag = match self {
+            KeyScheme::CellFlag | KeyScheme::Phi1 | KeyScheme::Phi3 | KeyScheme::Phi4 => true,
+            KeyScheme::Phi2 => false,
+            KeyScheme::State | KeyScheme::Rich => return None,
+            KeyScheme::RichSubset(features) => {
+                let [flag_at, work_dx, work_dy] = ["flag", "work_dx", "work_dy"].map(|name| {
+                    RICH_FEATURES
+                        .iter()
+                        .position(|&f| f == name)
+                        .expect("a rich feature")
+                });
+                if features.contains(work_dx) || features.contains(work_dy) {
+                    return None;
+                }
+                features.contains(flag_at)
+            }
+        };
+        Some(if reads_flag { flag(owed) as u32 } else { 0 })
+    }
+
+    /// The key of the agent on open cell `cell` of `layout` with what is
+    /// owed in `group` (below [`KeyScheme::groups`]); None for the schemes
+    /// without groups.
+    pub fn group_key(self, layout: &Layout, cell: usize, group: u32) -> Option<Key> {
+        let mut owed: Owed = [0; N_COMPONENTS];
+        match self {
+            // The digits of the group in base 3, lowest first.
+            KeyScheme::State => {
+                let mut rest = group;
+                for o in &mut owed {
+                    *o = (rest % 3) as i64;
+                    rest /= 3;
+                }
+            }
+            // Any owed of that flag: something to procure, held, or nothing.
+            KeyScheme::CellFlag => owed[0] = [1, 2, 0][group as usize],
+            _ => return None,
+        }
+        let mut key = Key(Vec::with_capacity(self.feature_names().len()));
+        self.write_key(layout, layout.open_cell(cell), &owed, &mut key);
+        Some(key)
+    }
+
     /// The (cell, flag) key that pools a state key's states, for guarded
     /// exploration's backoff; None for the schemes that are already pooled,
     /// or a key of another length.

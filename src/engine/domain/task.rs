@@ -229,22 +229,51 @@ impl FactoryTask {
         }
     }
 
-    /// Calls `f` with every non-terminal state's key under `scheme` and its
-    /// tied-best actions in `solved`: [`FactoryTask::solved_policy_entries`]
-    /// without building the entries.
-    pub fn for_each_solved_entry(
+    /// Calls `f` with the keys of the task's non-terminal states under
+    /// `scheme`, each with how many of its states have each action among
+    /// their tied-best in `solved`: summed, the evidence that
+    /// [`FactoryTask::solved_policy_entries`] adds with weight 1. A key is
+    /// built once per cell and per class of statuses that it cannot tell
+    /// apart (all those of one flag, say), not once per state; keys that
+    /// pool cells come once per cell.
+    pub fn for_each_solved_key(
         &self,
         solved: &SolvedTask,
         scheme: KeyScheme,
-        mut f: impl FnMut(&Key, &[usize]),
+        mut f: impl FnMut(&Key, &[f64]),
     ) {
+        // Combinations whose keys the scheme cannot tell apart on a cell share
+        // a class; each class's key is built from its first combination.
+        let mut first_of_class: Vec<u32> = Vec::new();
+        let mut new_class = |digits| {
+            first_of_class.push(digits);
+            first_of_class.len() - 1
+        };
+        let mut pooled_classes = [None; 3];
+        let class_of: Vec<usize> = (0..self.combinations)
+            .map(|digits| match scheme.owed_class(&self.owed(digits)) {
+                Some(c) => *pooled_classes[c as usize].get_or_insert_with(|| new_class(digits)),
+                None => new_class(digits),
+            })
+            .collect();
+        let cells = self.layout.open_cells();
+        let n_actions = Action::ALL.len();
+        let mut counts = vec![0.0; first_of_class.len() * cells * n_actions];
+        for state in (0..self.mdp.n_states() as StateId).filter(|&s| !self.mdp.is_terminal(s)) {
+            let (cell, digits) = self.cell_and_digits(state);
+            let row = (class_of[digits as usize] * cells + cell) * n_actions;
+            for a in solved.best_actions_iter(state) {
+                counts[row + a] += 1.0;
+            }
+        }
         let mut key = Key(Vec::with_capacity(scheme.feature_names().len()));
-        let mut best = Vec::with_capacity(Action::ALL.len());
-        for s in (0..self.mdp.n_states() as StateId).filter(|&s| !self.mdp.is_terminal(s)) {
-            self.write_key(s, scheme, &mut key);
-            best.clear();
-            best.extend(solved.best_actions_iter(s));
-            f(&key, &best);
+        for (row, counts) in counts.chunks_exact(n_actions).enumerate() {
+            // A counted state has at least one best action.
+            if counts.iter().any(|&c| c != 0.0) {
+                let (class, cell) = (row / cells, row % cells);
+                self.write_key(number(cells, cell, first_of_class[class]), scheme, &mut key);
+                f(&key, counts);
+            }
         }
     }
 

@@ -9,12 +9,12 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
 
 use super::{Figure, FigureData, Protocol, Settings};
-use crate::engine::domain::{FactoryTask, KeyScheme, Layout, N_ACTIONS, Task};
+use crate::engine::domain::{FactoryTask, KeyScheme, Layout, N_ACTIONS, SolvedTask, Task};
 use crate::engine::learner::LearnerConfig;
 use crate::engine::prior::{Key, PriorTable, Pseudocount, apply_update};
 use crate::engine::run::{
-    Accumulate, Environment, PriorChoice, RunEvent, RunOutcome, RunSpec, SolvedTasks, Solving,
-    TaskChoice, TaskResult, execute_with,
+    Accumulate, DenseEvidence, Environment, PriorChoice, RunEvent, RunOutcome, RunSpec,
+    SolvedTasks, Solving, TaskChoice, TaskResult, execute_with,
 };
 use crate::engine::run::{Series, derive_seed};
 
@@ -103,36 +103,79 @@ impl Context<'_> {
         tasks: &[FactoryTask],
         schemes: &[KeyScheme],
     ) -> Vec<PriorTable> {
-        let mut evidence: Vec<Evidence> = vec![Evidence::new(); schemes.len()];
+        let mut counts: Vec<TrainingCounts> = schemes
+            .iter()
+            .map(|&scheme| TrainingCounts::new(scheme, tasks))
+            .collect();
         // Solved in parallel, a few at a time, so that solutions never pile up.
         for chunk in tasks.chunks(2 * rayon::current_num_threads()) {
             let solved: Vec<_> = chunk
                 .par_iter()
                 .map(|task| self.solved.solve(task, self.learner.gamma))
                 .collect();
-            evidence
-                .par_iter_mut()
-                .zip(schemes)
-                .for_each(|(evidence, &scheme)| {
-                    for (task, solved) in chunk.iter().zip(&solved) {
-                        task.for_each_solved_entry(solved, scheme, |key, best| {
-                            count(evidence, key, best);
-                        });
-                    }
-                });
+            counts.par_iter_mut().for_each(|counts| {
+                for (task, solved) in chunk.iter().zip(&solved) {
+                    counts.add_solved(task, solved);
+                }
+            });
         }
-        evidence
+        counts
             .into_iter()
-            .map(|evidence| self.table(evidence, tasks.len()))
+            .map(|counts| self.table(counts.into_evidence(), tasks.len()))
             .collect()
     }
 
     /// The prior of `policies` policies' `evidence`, on the settings'
     /// pseudocount.
-    pub(super) fn table(&self, evidence: Evidence, policies: usize) -> PriorTable {
+    pub(super) fn table(
+        &self,
+        evidence: impl IntoIterator<Item = (Key, Vec<f64>)>,
+        policies: usize,
+    ) -> PriorTable {
         let pseudocount = Pseudocount::Uniform(self.settings.pseudocount);
         PriorTable::from_evidence(N_ACTIONS, &pseudocount, evidence, policies as u64)
             .expect("pseudocount validated with the settings")
+    }
+}
+
+/// The training policies' counts under one scheme: dense, with no key built
+/// per state, where every task is on the fixed floor and the scheme has key
+/// groups; else hashed per key.
+enum TrainingCounts {
+    Dense(DenseEvidence),
+    Hashed(KeyScheme, Evidence),
+}
+
+impl TrainingCounts {
+    fn new(scheme: KeyScheme, tasks: &[FactoryTask]) -> Self {
+        let fixed = Layout::fixed();
+        let dense = tasks
+            .iter()
+            .all(|task| *task.layout() == *fixed)
+            .then(|| DenseEvidence::new(scheme, fixed.open_cells(), N_ACTIONS, &[0.0; N_ACTIONS]))
+            .flatten();
+        match dense {
+            Some(dense) => TrainingCounts::Dense(dense),
+            None => TrainingCounts::Hashed(scheme, Evidence::new()),
+        }
+    }
+
+    fn add_solved(&mut self, task: &FactoryTask, solved: &SolvedTask) {
+        match self {
+            TrainingCounts::Dense(dense) => dense.add_solved(task, solved),
+            TrainingCounts::Hashed(scheme, evidence) => {
+                task.for_each_solved_key(solved, *scheme, |key, counts| {
+                    add_counts(evidence, key, counts);
+                });
+            }
+        }
+    }
+
+    fn into_evidence(self) -> Vec<(Key, Vec<f64>)> {
+        match self {
+            TrainingCounts::Dense(dense) => dense.into_evidence(&Layout::fixed()),
+            TrainingCounts::Hashed(_, evidence) => evidence.into_iter().collect(),
+        }
     }
 }
 
@@ -141,11 +184,25 @@ pub(super) type Evidence = HashMap<Key, Vec<f64>>;
 
 /// Eq. (5) with weight 1: `best` at `key`, each counted once.
 pub(super) fn count(evidence: &mut Evidence, key: &Key, best: &[usize]) {
+    with_counts(evidence, key, |counts| apply_update(counts, best, 1.0));
+}
+
+/// `added` summed into the evidence of `key`.
+fn add_counts(evidence: &mut Evidence, key: &Key, added: &[f64]) {
+    with_counts(evidence, key, |counts| {
+        for (count, added) in counts.iter_mut().zip(added) {
+            *count += added;
+        }
+    });
+}
+
+/// `update` applied to the evidence of `key`, which starts at zero.
+fn with_counts(evidence: &mut Evidence, key: &Key, update: impl FnOnce(&mut [f64])) {
     match evidence.get_mut(key) {
-        Some(counts) => apply_update(counts, best, 1.0),
+        Some(counts) => update(counts),
         None => {
             let mut counts = vec![0.0; N_ACTIONS];
-            apply_update(&mut counts, best, 1.0);
+            update(&mut counts);
             evidence.insert(key.clone(), counts);
         }
     }

@@ -2,12 +2,14 @@
 //! one floor and the scheme's keys are a cell and a key group
 //! ([`KeyScheme::groups`]), each solved policy is counted in place at its
 //! keys' indices, and a task's prior is read from them, with no key built,
-//! hashed or compared.
+//! hashed or compared. The experiments count their training policies the
+//! same way and build the table's keys once at the end.
 
 use std::ops::Range;
 
-use crate::engine::domain::{FactoryTask, KeyScheme, SolvedTask};
+use crate::engine::domain::{FactoryTask, KeyScheme, Layout, SolvedTask};
 use crate::engine::learner::ExplorationPrior;
+use crate::engine::prior::Key;
 
 /// A group no policy has counted in yet.
 const UNSEEN: u32 = u32::MAX;
@@ -17,7 +19,7 @@ const UNSEEN: u32 = u32::MAX;
 /// pseudocount: the same counts, bit for bit (sums of whole weights are
 /// exact in any order, and an unseen key reads as the pseudocount alone).
 #[derive(Clone, Debug)]
-pub(super) struct DenseEvidence {
+pub struct DenseEvidence {
     scheme: KeyScheme,
     n_actions: usize,
     /// The floor's open cells: the length of a group's page.
@@ -32,7 +34,7 @@ pub(super) struct DenseEvidence {
 impl DenseEvidence {
     /// Empty evidence under `scheme` on a floor of `cells` open cells;
     /// None for a scheme without key groups.
-    pub(super) fn new(
+    pub fn new(
         scheme: KeyScheme,
         cells: usize,
         n_actions: usize,
@@ -61,7 +63,7 @@ impl DenseEvidence {
 
     /// Eq. (5) with weight 1 at every non-terminal state of `task`, for its
     /// tied-best actions in `solved`.
-    pub(super) fn add_solved(&mut self, task: &FactoryTask, solved: &SolvedTask) {
+    pub fn add_solved(&mut self, task: &FactoryTask, solved: &SolvedTask) {
         let groups = self.groups(task);
         let mdp = task.mdp();
         let n_actions = self.n_actions;
@@ -110,6 +112,29 @@ impl DenseEvidence {
             }
         })
     }
+
+    /// The counts as a table's evidence on `layout`, the floor of every task
+    /// counted: each key a counted state had, with its counts.
+    pub fn into_evidence(self, layout: &Layout) -> Vec<(Key, Vec<f64>)> {
+        let mut evidence = Vec::new();
+        for (group, &page) in self.page_of.iter().enumerate() {
+            if page == UNSEEN {
+                continue;
+            }
+            for cell in 0..self.cells {
+                let counts = &self.evidence[self.row(page, cell)];
+                // Every counted state adds its tied-best actions, at least one.
+                if counts.iter().any(|&c| c != 0.0) {
+                    let key = self
+                        .scheme
+                        .group_key(layout, cell, group as u32)
+                        .expect("dense evidence is kept only under schemes with groups");
+                    evidence.push((key, counts.to_vec()));
+                }
+            }
+        }
+        evidence
+    }
 }
 
 /// The open cell and the key group of `state` of `task`.
@@ -126,7 +151,8 @@ mod tests {
     use crate::engine::run::PriorSource;
 
     /// After each of a few overlapping tasks, the dense counts compile to the
-    /// prior the table of the same policies compiles to.
+    /// prior the table of the same policies compiles to; at the end they are
+    /// the table's evidence, key for key.
     fn matches_the_table_under(scheme: KeyScheme) {
         let pseudocount = Pseudocount::Uniform(0.5);
         let mut table = PriorTable::new(N_ACTIONS, &pseudocount).unwrap();
@@ -144,6 +170,14 @@ mod tests {
             let entries = task.solved_policy_entries(&solved, scheme);
             table.add_policy(&entries, 1.0).unwrap();
         }
+        let mut evidence = dense.into_evidence(&Layout::fixed());
+        let mut expected: Vec<_> = table
+            .evidence()
+            .map(|(k, c)| (k.clone(), c.to_vec()))
+            .collect();
+        evidence.sort_by(|a, b| a.0.cmp(&b.0));
+        expected.sort_by(|a, b| a.0.cmp(&b.0));
+        assert_eq!(evidence, expected);
     }
 
     #[test]

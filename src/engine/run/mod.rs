@@ -18,7 +18,7 @@ pub use solved::SolvedTasks;
 pub use sources::PriorSource;
 pub use stats::{Point, Series, mean_and_std};
 
-use dense::DenseEvidence;
+pub use dense::DenseEvidence;
 
 use std::borrow::Cow;
 use std::ops::ControlFlow;
