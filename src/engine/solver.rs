@@ -46,10 +46,14 @@ impl Solution {
 
 /// Solves `mdp` for discount `gamma` in (0, 1).
 ///
-/// Gauss-Seidel sweeps (values updated in place), alternately up and down
-/// the state numbering, until the largest change guarantees values within
-/// 1e-10 of the optimum. A four-component task of
-/// the fixed factory (23,814 states) takes about 20 ms in release.
+/// Gauss-Seidel sweeps (values updated in place) until the largest change
+/// guarantees values within 1e-10 of the optimum. Values start from a
+/// lower bound and the states are swept nearest a terminal state first, so
+/// that each sweep carries the values back along whole paths: an
+/// optimistic start instead leaves neighbours pointing at each other's
+/// overestimates, and the values fall by a factor gamma per sweep. A
+/// four-component task takes 3 to 9 sweeps, against 15 to 80 from zero
+/// in the state numbering's order.
 ///
 /// # Panics
 ///
@@ -64,28 +68,29 @@ pub fn value_iteration(mdp: &DenseMdp, gamma: f64) -> Solution {
         let (next, reward) = mdp.step(s, a);
         reward + gamma * v[next as usize]
     };
-    let mut v = vec![0.0; mdp.n_states()];
+    // V* is at least the worst reward forever.
+    let mut worst_reward: f64 = 0.0;
+    for_each_transition(mdp, |_, _, reward| worst_reward = worst_reward.min(reward));
+    let mut v: Vec<f64> = (0..mdp.n_states() as StateId)
+        .map(|s| {
+            if mdp.is_terminal(s) {
+                0.0
+            } else {
+                worst_reward / (1.0 - gamma)
+            }
+        })
+        .collect();
+    let order = nearest_terminal_first(mdp);
     // ||v - v*|| <= gamma / (1 - gamma) * (largest change of the last sweep).
     let threshold = VALUE_TOLERANCE * (1.0 - gamma) / gamma;
-    let mut sweep = |s: StateId, change: &mut f64| {
-        if mdp.is_terminal(s) {
-            return;
-        }
-        let best = (0..n_actions)
-            .map(|a| backup(&v, s, a))
-            .fold(f64::NEG_INFINITY, f64::max);
-        *change = change.max((best - v[s as usize]).abs());
-        v[s as usize] = best;
-    };
-    // Sweeps alternate direction, so that values travel both ways along the
-    // state numbering in one round trip.
-    let states = 0..mdp.n_states() as StateId;
-    for forward in [true, false].into_iter().cycle() {
+    loop {
         let mut change: f64 = 0.0;
-        if forward {
-            states.clone().for_each(|s| sweep(s, &mut change));
-        } else {
-            states.clone().rev().for_each(|s| sweep(s, &mut change));
+        for &s in &order {
+            let best = (0..n_actions)
+                .map(|a| backup(&v, s, a))
+                .fold(f64::NEG_INFINITY, f64::max);
+            change = change.max((best - v[s as usize]).abs());
+            v[s as usize] = best;
         }
         if change <= threshold {
             break;
@@ -109,6 +114,55 @@ pub fn value_iteration(mdp: &DenseMdp, gamma: f64) -> Solution {
     };
     solution.optimal_return = follow_greedy(mdp, &solution);
     solution
+}
+
+/// Calls `f` with every transition of a non-terminal state: its state, next
+/// state and reward.
+fn for_each_transition(mdp: &DenseMdp, mut f: impl FnMut(StateId, StateId, f64)) {
+    for s in (0..mdp.n_states() as StateId).filter(|&s| !mdp.is_terminal(s)) {
+        for a in 0..mdp.n_actions() {
+            let (next, reward) = mdp.step(s, a);
+            f(s, next, reward);
+        }
+    }
+}
+
+/// The non-terminal states in breadth-first order of their fewest steps
+/// to a terminal state, then those that never reach one.
+fn nearest_terminal_first(mdp: &DenseMdp) -> Vec<StateId> {
+    let n_states = mdp.n_states();
+    // The states that step into each state, grouped by that state.
+    let mut first_from = vec![0u32; n_states + 1];
+    for_each_transition(mdp, |_, next, _| first_from[next as usize + 1] += 1);
+    for s in 0..n_states {
+        first_from[s + 1] += first_from[s];
+    }
+    let mut filled = first_from.clone();
+    let mut from = vec![0; first_from[n_states] as usize];
+    for_each_transition(mdp, |s, next, _| {
+        from[filled[next as usize] as usize] = s;
+        filled[next as usize] += 1;
+    });
+    let mut queued = vec![false; n_states];
+    let mut queue: Vec<StateId> = (0..n_states as StateId)
+        .filter(|&s| mdp.is_terminal(s))
+        .collect();
+    queue.iter().for_each(|&s| queued[s as usize] = true);
+    let mut head = 0;
+    while let Some(&s) = queue.get(head) {
+        head += 1;
+        let predecessors =
+            &from[first_from[s as usize] as usize..first_from[s as usize + 1] as usize];
+        for &p in predecessors {
+            if !queued[p as usize] {
+                queued[p as usize] = true;
+                queue.push(p);
+            }
+        }
+    }
+    queue.retain(|&s| !mdp.is_terminal(s));
+    queue.extend((0..n_states as StateId).filter(|&s| !queued[s as usize]));
+    queue
 }
 
 /// The undiscounted return of the greedy policy from the start.
