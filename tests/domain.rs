@@ -727,6 +727,29 @@ fn value_iteration_solves_a_tiny_mdp_and_reports_ties_as_ties() {
 }
 
 #[test]
+fn value_iteration_values_states_that_never_end_by_their_rewards_forever() {
+    // 1 -> 2 -> 3 -> terminal 0 (-1 each, +4 on arrival); 4 earns 1 forever
+    // by looping, or -3 forever by going to 5, which loops at -3.
+    let mdp = DenseMdp::new(
+        2,
+        1,
+        vec![0, 0, 2, 2, 3, 3, 0, 0, 4, 5, 5, 5],
+        vec![
+            0.0, 0.0, -1.0, -1.0, -1.0, -1.0, 4.0, 4.0, 1.0, -3.0, -3.0, -3.0,
+        ],
+        vec![true, false, false, false, false, false],
+    );
+    let solution = value_iteration(&mdp, 0.5);
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-9;
+    assert!(close(solution.v[3], 4.0));
+    assert!(close(solution.v[2], -1.0 + 0.5 * 4.0));
+    assert!(close(solution.v[1], -1.0 + 0.5 * (-1.0 + 0.5 * 4.0)));
+    assert!(close(solution.v[4], 2.0), "{}", solution.v[4]);
+    assert!(close(solution.v[5], -6.0), "{}", solution.v[5]);
+    assert_eq!(solution.best_actions(4), [0]);
+}
+
+#[test]
 fn the_optimal_return_is_negative_infinity_when_no_terminal_state_is_reachable() {
     let mdp = DenseMdp::new(1, 0, vec![0, 1], vec![-1.0, 0.0], vec![false, true]);
     assert_eq!(
