@@ -149,6 +149,7 @@ enum TrainingCounts {
 impl TrainingCounts {
     fn new(scheme: KeyScheme, tasks: &[FactoryTask]) -> Self {
         let fixed = Layout::fixed();
+        // Its pseudocount is never read: only its evidence makes the table.
         let dense = tasks
             .iter()
             .all(|task| *task.layout() == *fixed)
