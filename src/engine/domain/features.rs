@@ -204,10 +204,10 @@ impl KeyScheme {
         Some(if reads_flag { flag(owed) as u32 } else { 0 })
     }
 
-    /// The key of the agent on open cell `cell` of `layout` with what is
-    /// owed in `group` (below [`KeyScheme::groups`]); None for the schemes
-    /// without groups.
-    pub fn group_key(self, layout: &Layout, cell: usize, group: u32) -> Option<Key> {
+    /// The key of the agent at `(x, y)` on `layout` with what is owed in
+    /// `group` (below [`KeyScheme::groups`]); None for the schemes without
+    /// groups, whose keys alone read the terrain.
+    pub fn group_key(self, layout: &Layout, cell: (i64, i64), group: u32) -> Option<Key> {
         let mut owed: Owed = [0; N_COMPONENTS];
         match self {
             // The digits of the group in base 3, lowest first.
@@ -223,7 +223,7 @@ impl KeyScheme {
             _ => return None,
         }
         let mut key = Key(Vec::with_capacity(self.feature_names().len()));
-        self.write_key(layout, layout.open_cell(cell), &owed, &mut key);
+        self.write_key(layout, cell, &owed, &mut key);
         Some(key)
     }
 

@@ -121,7 +121,7 @@ impl Context<'_> {
         }
         counts
             .into_iter()
-            .map(|counts| self.table(counts.into_evidence(), tasks.len()))
+            .map(|counts| self.table(counts.into_evidence(tasks), tasks.len()))
             .collect()
     }
 
@@ -139,8 +139,8 @@ impl Context<'_> {
 }
 
 /// The training policies' counts under one scheme: dense, with no key built
-/// per state, where every task is on the fixed floor and the scheme has key
-/// groups; else hashed per key.
+/// per state, where every task's floor has the first's size and the scheme
+/// has key groups; else hashed per key.
 enum TrainingCounts {
     Dense(DenseEvidence),
     Hashed(KeyScheme, Evidence),
@@ -148,13 +148,14 @@ enum TrainingCounts {
 
 impl TrainingCounts {
     fn new(scheme: KeyScheme, tasks: &[FactoryTask]) -> Self {
-        let fixed = Layout::fixed();
-        // Its pseudocount is never read: only its evidence makes the table.
+        let size = |task: &FactoryTask| (task.layout().width(), task.layout().height());
         let dense = tasks
-            .iter()
-            .all(|task| *task.layout() == *fixed)
-            .then(|| DenseEvidence::new(scheme, fixed.open_cells(), N_ACTIONS, &[0.0; N_ACTIONS]))
-            .flatten();
+            .first()
+            .filter(|first| tasks.iter().all(|task| size(task) == size(first)))
+            // Its pseudocount is never read: only its evidence makes the table.
+            .and_then(|first| {
+                DenseEvidence::new(scheme, first.layout(), N_ACTIONS, &[0.0; N_ACTIONS])
+            });
         match dense {
             Some(dense) => TrainingCounts::Dense(dense),
             None => TrainingCounts::Hashed(scheme, Evidence::new()),
@@ -172,9 +173,10 @@ impl TrainingCounts {
         }
     }
 
-    fn into_evidence(self) -> Vec<(Key, Vec<f64>)> {
+    /// The evidence counted from `tasks`.
+    fn into_evidence(self, tasks: &[FactoryTask]) -> Vec<(Key, Vec<f64>)> {
         match self {
-            TrainingCounts::Dense(dense) => dense.into_evidence(&Layout::fixed()),
+            TrainingCounts::Dense(dense) => dense.into_evidence(tasks[0].layout()),
             TrainingCounts::Hashed(_, evidence) => evidence.into_iter().collect(),
         }
     }

@@ -1,9 +1,9 @@
 //! A lifelong run's accumulated prior held densely: where every task is on
-//! one floor and the scheme's keys are a cell and a key group
-//! ([`KeyScheme::groups`]), each solved policy is counted in place at its
-//! keys' indices, and a task's prior is read from them, with no key built,
-//! hashed or compared. The experiments count their training policies the
-//! same way and build the table's keys once at the end.
+//! a floor of one size and the scheme's keys are a cell's coordinates and a
+//! key group ([`KeyScheme::groups`]), each solved policy is counted in place
+//! at its keys' indices, and a task's prior is read from them, with no key
+//! built, hashed or compared. The experiments count their training policies
+//! the same way and build the table's keys once at the end.
 
 use std::ops::Range;
 
@@ -22,28 +22,31 @@ const UNSEEN: u32 = u32::MAX;
 pub struct DenseEvidence {
     scheme: KeyScheme,
     n_actions: usize,
-    /// The floor's open cells: the length of a group's page.
+    /// The floor's width: a grid cell's index is `y * width + x`.
+    width: usize,
+    /// The floor's grid cells, walls included: the length of a group's page.
     cells: usize,
     pseudocount: Vec<f64>,
     /// The page of each key group, or [`UNSEEN`].
     page_of: Vec<u32>,
-    /// Pages of `cells * n_actions` counts, a group's cells in order.
+    /// Pages of `cells * n_actions` counts, a group's grid cells in order.
     evidence: Vec<f64>,
 }
 
 impl DenseEvidence {
-    /// Empty evidence under `scheme` on a floor of `cells` open cells;
-    /// None for a scheme without key groups.
+    /// Empty evidence under `scheme` for tasks on floors the size of
+    /// `floor`; None for a scheme without key groups.
     pub fn new(
         scheme: KeyScheme,
-        cells: usize,
+        floor: &Layout,
         n_actions: usize,
         pseudocount: &[f64],
     ) -> Option<Self> {
         Some(DenseEvidence {
             scheme,
             n_actions,
-            cells,
+            width: floor.width(),
+            cells: floor.width() * floor.height(),
             pseudocount: pseudocount.to_vec(),
             page_of: vec![UNSEEN; scheme.groups()?],
             evidence: Vec::new(),
@@ -56,22 +59,34 @@ impl DenseEvidence {
         start..start + self.n_actions
     }
 
-    fn groups(&self, task: &FactoryTask) -> Vec<u32> {
-        task.key_groups(self.scheme)
-            .expect("dense evidence is kept only under schemes with groups")
+    /// The key group of each status combination of `task`, and the grid
+    /// cell of each of its open cells.
+    fn indices(&self, task: &FactoryTask) -> (Vec<u32>, Vec<usize>) {
+        let layout = task.layout();
+        debug_assert_eq!(layout.width() * layout.height(), self.cells);
+        let groups = task
+            .key_groups(self.scheme)
+            .expect("dense evidence is kept only under schemes with groups");
+        let grid_cells = (0..layout.open_cells())
+            .map(|open| {
+                let (x, y) = layout.open_cell(open);
+                y as usize * self.width + x as usize
+            })
+            .collect();
+        (groups, grid_cells)
     }
 
     /// Eq. (5) with weight 1 at every non-terminal state of `task`, for its
     /// tied-best actions in `solved`.
     pub fn add_solved(&mut self, task: &FactoryTask, solved: &SolvedTask) {
-        let groups = self.groups(task);
+        let (groups, grid_cells) = self.indices(task);
         let mdp = task.mdp();
         let n_actions = self.n_actions;
         for state in 0..mdp.n_states() as u32 {
             if mdp.is_terminal(state) {
                 continue;
             }
-            let (cell, group) = split(task, state, &groups);
+            let (cell, group) = split(task, state, &groups, &grid_cells);
             let page = match self.page_of[group as usize] {
                 UNSEEN => {
                     let page = (self.evidence.len() / (self.cells * n_actions)) as u32;
@@ -97,10 +112,10 @@ impl DenseEvidence {
     /// [`PriorSource::Learned`](super::PriorSource::Learned) compiles from
     /// the table these counts stand for.
     pub(super) fn compile(&self, task: &FactoryTask) -> ExplorationPrior {
-        let groups = self.groups(task);
+        let (groups, grid_cells) = self.indices(task);
         let mdp = task.mdp();
         ExplorationPrior::from_counts(mdp.n_states(), self.n_actions, |state, counts| {
-            let (cell, group) = split(task, state, &groups);
+            let (cell, group) = split(task, state, &groups, &grid_cells);
             match self.page_of[group as usize] {
                 UNSEEN => counts.copy_from_slice(&self.pseudocount),
                 page => {
@@ -113,9 +128,9 @@ impl DenseEvidence {
         })
     }
 
-    /// The counts as a table's evidence on `layout`, the floor of every task
-    /// counted: each key a counted state had, with its counts.
-    pub fn into_evidence(self, layout: &Layout) -> Vec<(Key, Vec<f64>)> {
+    /// The counts as a table's evidence: each key a counted state had, with
+    /// its counts; `floor` is one of the tasks' floors.
+    pub fn into_evidence(self, floor: &Layout) -> Vec<(Key, Vec<f64>)> {
         let mut evidence = Vec::new();
         for (group, &page) in self.page_of.iter().enumerate() {
             if page == UNSEEN {
@@ -125,9 +140,10 @@ impl DenseEvidence {
                 let counts = &self.evidence[self.row(page, cell)];
                 // Every counted state adds its tied-best actions, at least one.
                 if counts.iter().any(|&c| c != 0.0) {
+                    let (x, y) = (cell % self.width, cell / self.width);
                     let key = self
                         .scheme
-                        .group_key(layout, cell, group as u32)
+                        .group_key(floor, (x as i64, y as i64), group as u32)
                         .expect("dense evidence is kept only under schemes with groups");
                     evidence.push((key, counts.to_vec()));
                 }
@@ -137,29 +153,33 @@ impl DenseEvidence {
     }
 }
 
-/// The open cell and the key group of `state` of `task`.
-fn split(task: &FactoryTask, state: u32, groups: &[u32]) -> (usize, u32) {
+/// The grid cell and the key group of `state` of `task`, from its
+/// [`DenseEvidence::indices`].
+fn split(task: &FactoryTask, state: u32, groups: &[u32], grid_cells: &[usize]) -> (usize, u32) {
     let (cell, digits) = task.cell_and_digits(state);
-    (cell, groups[digits as usize])
+    (grid_cells[cell], groups[digits as usize])
 }
 
 #[cfg(test)]
 mod tests {
+    use std::sync::Arc;
+
     use super::*;
     use crate::engine::domain::{Layout, N_ACTIONS, Task};
     use crate::engine::prior::{PriorTable, Pseudocount};
     use crate::engine::run::PriorSource;
 
-    /// After each of a few overlapping tasks, the dense counts compile to the
-    /// prior the table of the same policies compiles to; at the end they are
-    /// the table's evidence, key for key.
-    fn matches_the_table_under(scheme: KeyScheme) {
+    /// After each of a few overlapping tasks on `floors` (in turn), the
+    /// dense counts compile to the prior the table of the same policies
+    /// compiles to; at the end they are the table's evidence, key for key.
+    fn matches_the_table_under(scheme: KeyScheme, floors: &[Arc<Layout>]) {
         let pseudocount = Pseudocount::Uniform(0.5);
         let mut table = PriorTable::new(N_ACTIONS, &pseudocount).unwrap();
-        let cells = Layout::fixed().open_cells();
-        let mut dense = DenseEvidence::new(scheme, cells, N_ACTIONS, table.pseudocount()).unwrap();
-        for components in [&[0, 3][..], &[3, 5, 8], &[0, 3], &[1, 5]] {
-            let task = FactoryTask::new(Layout::fixed(), Task::new(components).unwrap());
+        let mut dense =
+            DenseEvidence::new(scheme, &floors[0], N_ACTIONS, table.pseudocount()).unwrap();
+        let components = [&[0, 3][..], &[3, 5, 8], &[0, 3], &[1, 5]];
+        for (components, floor) in components.into_iter().zip(floors.iter().cycle()) {
+            let task = FactoryTask::new(floor.clone(), Task::new(components).unwrap());
             let learned = PriorSource::Learned {
                 table: &table,
                 scheme,
@@ -170,7 +190,7 @@ mod tests {
             let entries = task.solved_policy_entries(&solved, scheme);
             table.add_policy(&entries, 1.0).unwrap();
         }
-        let mut evidence = dense.into_evidence(&Layout::fixed());
+        let mut evidence = dense.into_evidence(&floors[0]);
         let mut expected: Vec<_> = table
             .evidence()
             .map(|(k, c)| (k.clone(), c.to_vec()))
@@ -180,13 +200,25 @@ mod tests {
         assert_eq!(evidence, expected);
     }
 
+    fn modified_floors() -> Vec<Arc<Layout>> {
+        (3..6)
+            .map(|seed| Arc::new(Layout::modified(seed)))
+            .collect()
+    }
+
     #[test]
     fn dense_state_key_counts_compile_to_the_tables_prior() {
-        matches_the_table_under(KeyScheme::State);
+        matches_the_table_under(KeyScheme::State, &[Layout::fixed()]);
     }
 
     #[test]
     fn dense_cell_flag_counts_compile_to_the_tables_prior() {
-        matches_the_table_under(KeyScheme::CellFlag);
+        matches_the_table_under(KeyScheme::CellFlag, &[Layout::fixed()]);
+    }
+
+    #[test]
+    fn dense_counts_over_floors_of_one_size_and_other_walls_are_the_tables() {
+        matches_the_table_under(KeyScheme::State, &modified_floors());
+        matches_the_table_under(KeyScheme::CellFlag, &modified_floors());
     }
 }

@@ -466,7 +466,7 @@ impl<'a> Accumulated<'a> {
         let evidence = dense.then(|| {
             DenseEvidence::new(
                 scheme,
-                Layout::fixed().open_cells(),
+                &Layout::fixed(),
                 base.n_actions(),
                 base.pseudocount(),
             )
