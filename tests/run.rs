@@ -219,3 +219,78 @@ fn a_dense_mdp_reads_back_every_reward_and_successor_it_was_given() {
         assert_eq!(mdp.transition_in(Fixed::<2>, (i / 2) as u32, i % 2), t);
     }
 }
+
+#[test]
+fn a_run_from_dense_counts_is_the_run_from_the_table_they_stand_for() {
+    use action_priors::engine::domain::{FactoryTask, Layout, N_ACTIONS, Task};
+    use action_priors::engine::learner::Exploration;
+    use action_priors::engine::run::{DenseEvidence, Snapshot, Solving, execute_with};
+
+    let counted = |floors: &[std::sync::Arc<Layout>]| {
+        let mut dense = DenseEvidence::new(
+            KeyScheme::State,
+            floors[0].clone(),
+            N_ACTIONS,
+            &[0.5; N_ACTIONS],
+        )
+        .unwrap();
+        for (components, floor) in [&[0, 3][..], &[1, 4], &[2]]
+            .into_iter()
+            .zip(floors.iter().cycle())
+        {
+            let task = FactoryTask::new(floor.clone(), Task::new(components).unwrap());
+            dense.add_solved(&task, &task.solve(0.99));
+        }
+        dense
+    };
+    let fixed = counted(&[Layout::fixed()]);
+    let modified = counted(&[3, 4].map(|seed| std::sync::Arc::new(Layout::modified(seed))));
+    let stored = RunSpec {
+        prior: PriorChoice::Stored {
+            scheme: KeyScheme::State,
+        },
+        pseudocount: 0.5,
+        ..spec()
+    };
+    let pooled = RunSpec {
+        learner: LearnerConfig {
+            exploration: Exploration::POOLED,
+            ..stored.learner.clone()
+        },
+        ..stored.clone()
+    };
+    let lifelong = RunSpec {
+        lifelong: true,
+        tasks: 2,
+        ..stored.clone()
+    };
+    let on_modified_layouts = RunSpec {
+        environment: Environment::Modified,
+        ..stored.clone()
+    };
+    let cases = [
+        (&stored, &fixed),
+        (&pooled, &fixed),
+        (&lifelong, &fixed),
+        (&on_modified_layouts, &modified),
+        (
+            &RunSpec {
+                environment: Environment::Modified,
+                ..stored.clone()
+            },
+            &fixed,
+        ),
+        (&spec(), &fixed),
+    ];
+    for (spec, dense) in cases {
+        let from_dense = execute_with(
+            spec,
+            Some(Snapshot::Dense(dense)),
+            Solving::default(),
+            |_| ControlFlow::Continue(()),
+        );
+        let table = dense.to_table();
+        let from_table = execute(spec, Some(&table), |_| ControlFlow::Continue(()));
+        assert_eq!(from_dense.unwrap(), from_table.unwrap());
+    }
+}

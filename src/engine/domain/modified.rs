@@ -21,6 +21,11 @@ const MAX_SEGMENTS: usize = 3;
 const MAX_SEGMENT_LEN: i64 = 4;
 
 impl Layout {
+    /// The width and height of every modified layout.
+    pub fn modified_size() -> (usize, usize) {
+        (SIZE, SIZE)
+    }
+
     /// The modified factory for `seed`; the same seed gives the same layout.
     ///
     /// Zone `z` (0..9) covers the 6 x 6 cells from `(1 + 7 * (z % 3), 1 + 7 * (z / 3))`.

@@ -127,6 +127,11 @@ impl FactoryTask {
         &self.layout
     }
 
+    /// The task's floor, to share.
+    pub fn shared_layout(&self) -> &Arc<Layout> {
+        &self.layout
+    }
+
     pub fn task(&self) -> &Task {
         &self.task
     }

@@ -7,7 +7,7 @@ use rand::Rng;
 use rayon::prelude::*;
 
 use super::FigureData;
-use super::figures::{Context, Evidence, Purpose, count, curves_by_method};
+use super::figures::{Context, Evidence, LearnedPrior, Purpose, count, curves_by_method};
 use crate::engine::domain::{FactoryTask, SolvedTask};
 use crate::engine::mdp::StateId;
 use crate::engine::run::PriorChoice;
@@ -51,7 +51,7 @@ pub fn demonstrate(
 pub(super) fn demos(cx: &Context) -> FigureData {
     let training = cx.fixed_training_tasks();
     let scheme = cx.settings.key_scheme;
-    let mut tables = cx.learned_priors(&training, &[scheme]);
+    let mut priors = cx.learned_priors(&training, &[scheme]);
     let gamma = cx.learner.gamma;
     let demonstrated: Vec<_> = NOISE_LEVELS
         .par_iter()
@@ -67,13 +67,17 @@ pub(super) fn demos(cx: &Context) -> FigureData {
                     count(&mut evidence, &task.key(state, scheme), &[action]);
                 }
             }
-            cx.table(evidence, training.len())
+            LearnedPrior::Table(cx.table(evidence, training.len()))
         })
         .collect();
-    tables.extend(demonstrated);
+    priors.extend(demonstrated);
     curves_by_method(cx, |run, method| match method {
         0 => cx.fixed_test_run(run, PriorChoice::Uniform, None),
-        m => cx.fixed_test_run(run, PriorChoice::Stored { scheme }, Some(&tables[m - 1])),
+        m => cx.fixed_test_run(
+            run,
+            PriorChoice::Stored { scheme },
+            Some(priors[m - 1].snapshot()),
+        ),
     })
 }
 

@@ -8,12 +8,12 @@ use super::figures::{Context, curves_by_method, modified_run, modified_training}
 use super::{FigureData, Selection};
 use crate::engine::domain::{KeyScheme, RICH_FEATURES, RichFeatures};
 use crate::engine::prior::{Key, analyze_features};
-use crate::engine::run::PriorChoice;
+use crate::engine::run::{PriorChoice, Snapshot};
 
 pub(super) fn features(cx: &Context) -> FigureData {
-    let mut tables = cx.learned_priors(&modified_training(cx), &[KeyScheme::Rich, KeyScheme::Phi3]);
-    let phi3 = tables.pop().expect("one table per scheme");
-    let rich = tables.pop().expect("one table per scheme");
+    let mut priors = cx.learned_priors(&modified_training(cx), &[KeyScheme::Rich, KeyScheme::Phi3]);
+    let phi3 = priors.pop().expect("one prior per scheme").into_table();
+    let rich = priors.pop().expect("one prior per scheme").into_table();
     let analysis = analyze_features(&rich, RICH_FEATURES.len(), None)
         .expect("training policies count at every rich key they visit");
     // The largest delta reaches the mean, so the rule keeps a feature.
@@ -34,7 +34,12 @@ pub(super) fn features(cx: &Context) -> FigureData {
         0 => modified_run(cx, run, PriorChoice::Uniform, None),
         m => {
             let (scheme, table) = arms[m - 1];
-            modified_run(cx, run, PriorChoice::Stored { scheme }, Some(table))
+            modified_run(
+                cx,
+                run,
+                PriorChoice::Stored { scheme },
+                Some(Snapshot::Table(table)),
+            )
         }
     });
     data.selection = Some(Selection {

@@ -13,7 +13,7 @@ use crate::engine::domain::{FactoryTask, KeyScheme, Layout, N_ACTIONS, SolvedTas
 use crate::engine::learner::LearnerConfig;
 use crate::engine::prior::{Key, PriorTable, Pseudocount, apply_update};
 use crate::engine::run::{
-    Accumulate, DenseEvidence, Environment, PriorChoice, RunEvent, RunOutcome, RunSpec,
+    Accumulate, DenseEvidence, Environment, PriorChoice, RunEvent, RunOutcome, RunSpec, Snapshot,
     SolvedTasks, Solving, TaskChoice, TaskResult, execute_with,
 };
 use crate::engine::run::{Series, derive_seed};
@@ -78,7 +78,7 @@ impl Context<'_> {
     fn execute(
         &self,
         spec: &RunSpec,
-        stored: Option<&PriorTable>,
+        stored: Option<Snapshot>,
         optimal_return: bool,
     ) -> RunOutcome {
         let observer = |event: RunEvent| {
@@ -102,10 +102,11 @@ impl Context<'_> {
         &self,
         tasks: &[FactoryTask],
         schemes: &[KeyScheme],
-    ) -> Vec<PriorTable> {
+    ) -> Vec<LearnedPrior> {
+        let pseudocount = Pseudocount::Uniform(self.settings.pseudocount).to_vec(N_ACTIONS);
         let mut counts: Vec<TrainingCounts> = schemes
             .iter()
-            .map(|&scheme| TrainingCounts::new(scheme, tasks))
+            .map(|&scheme| TrainingCounts::new(scheme, tasks, &pseudocount))
             .collect();
         // Solved in parallel, a few at a time, so that solutions never pile up.
         for chunk in tasks.chunks(2 * rayon::current_num_threads()) {
@@ -121,7 +122,12 @@ impl Context<'_> {
         }
         counts
             .into_iter()
-            .map(|counts| self.table(counts.into_evidence(tasks), tasks.len()))
+            .map(|counts| match counts {
+                TrainingCounts::Dense(dense) => LearnedPrior::Dense(dense),
+                TrainingCounts::Hashed(_, evidence) => {
+                    LearnedPrior::Table(self.table(evidence, tasks.len()))
+                }
+            })
             .collect()
     }
 
@@ -138,6 +144,29 @@ impl Context<'_> {
     }
 }
 
+/// A prior learned from training tasks' solved policies, kept as it was
+/// counted.
+pub(super) enum LearnedPrior {
+    Dense(DenseEvidence),
+    Table(PriorTable),
+}
+
+impl LearnedPrior {
+    pub(super) fn snapshot(&self) -> Snapshot<'_> {
+        match self {
+            LearnedPrior::Dense(dense) => Snapshot::Dense(dense),
+            LearnedPrior::Table(table) => Snapshot::Table(table),
+        }
+    }
+
+    pub(super) fn into_table(self) -> PriorTable {
+        match self {
+            LearnedPrior::Dense(dense) => dense.to_table(),
+            LearnedPrior::Table(table) => table,
+        }
+    }
+}
+
 /// The training policies' counts under one scheme: dense, with no key built
 /// per state, where every task's floor has the first's size and the scheme
 /// has key groups; else hashed per key.
@@ -147,14 +176,18 @@ enum TrainingCounts {
 }
 
 impl TrainingCounts {
-    fn new(scheme: KeyScheme, tasks: &[FactoryTask]) -> Self {
+    fn new(scheme: KeyScheme, tasks: &[FactoryTask], pseudocount: &[f64]) -> Self {
         let size = |task: &FactoryTask| (task.layout().width(), task.layout().height());
         let dense = tasks
             .first()
             .filter(|first| tasks.iter().all(|task| size(task) == size(first)))
-            // Its pseudocount is never read: only its evidence makes the table.
             .and_then(|first| {
-                DenseEvidence::new(scheme, first.layout(), N_ACTIONS, &[0.0; N_ACTIONS])
+                DenseEvidence::new(
+                    scheme,
+                    first.shared_layout().clone(),
+                    N_ACTIONS,
+                    pseudocount,
+                )
             });
         match dense {
             Some(dense) => TrainingCounts::Dense(dense),
@@ -170,14 +203,6 @@ impl TrainingCounts {
                     add_counts(evidence, key, counts);
                 });
             }
-        }
-    }
-
-    /// The evidence counted from `tasks`.
-    fn into_evidence(self, tasks: &[FactoryTask]) -> Vec<(Key, Vec<f64>)> {
-        match self {
-            TrainingCounts::Dense(dense) => dense.into_evidence(tasks[0].layout()),
-            TrainingCounts::Hashed(_, evidence) => evidence.into_iter().collect(),
         }
     }
 }
@@ -249,6 +274,7 @@ pub(super) fn fig2(cx: &Context) -> FigureData {
     let training = cx.fixed_training_tasks();
     let scheme = cx.settings.key_scheme;
     let learned = cx.learned_priors(&training, &[scheme]).remove(0);
+    let learned = learned.snapshot();
     let priors = [
         PriorChoice::Uniform,
         PriorChoice::Stored { scheme },
@@ -256,7 +282,7 @@ pub(super) fn fig2(cx: &Context) -> FigureData {
         PriorChoice::Incorrect,
     ];
     curves_by_method(cx, |run, method| {
-        cx.fixed_test_run(run, priors[method], Some(&learned))
+        cx.fixed_test_run(run, priors[method], Some(learned))
     })
 }
 
@@ -282,7 +308,7 @@ impl Context<'_> {
         &self,
         run: usize,
         prior: PriorChoice,
-        stored: Option<&PriorTable>,
+        stored: Option<Snapshot>,
     ) -> RunOutcome {
         let size = self.protocol.task_size;
         let test_task = Task::random(size, &mut self.rng(Purpose::TestTask, run as u64));
@@ -371,7 +397,7 @@ pub(super) fn modified_run(
     cx: &Context,
     run: usize,
     prior: PriorChoice,
-    stored: Option<&PriorTable>,
+    stored: Option<Snapshot>,
 ) -> RunOutcome {
     let task = TaskChoice::Random {
         size: cx.protocol.task_size,
@@ -403,7 +429,7 @@ pub(super) fn fig6(cx: &Context) -> FigureData {
                 PriorChoice::Stored {
                     scheme: schemes[m - 1],
                 },
-                Some(&tables[m - 1]),
+                Some(tables[m - 1].snapshot()),
             ),
         };
         modified_run(cx, run, prior, stored)

@@ -6,10 +6,11 @@
 //! the same way and build the table's keys once at the end.
 
 use std::ops::Range;
+use std::sync::Arc;
 
 use crate::engine::domain::{FactoryTask, KeyScheme, Layout, SolvedTask};
 use crate::engine::learner::ExplorationPrior;
-use crate::engine::prior::Key;
+use crate::engine::prior::{Key, PriorTable, Pseudocount};
 
 /// A group no policy has counted in yet.
 const UNSEEN: u32 = u32::MAX;
@@ -22,11 +23,14 @@ const UNSEEN: u32 = u32::MAX;
 pub struct DenseEvidence {
     scheme: KeyScheme,
     n_actions: usize,
-    /// The floor's width: a grid cell's index is `y * width + x`.
-    width: usize,
+    /// A floor of the tasks' size, whose width makes a grid cell's index
+    /// `y * width + x`.
+    floor: Arc<Layout>,
     /// The floor's grid cells, walls included: the length of a group's page.
     cells: usize,
     pseudocount: Vec<f64>,
+    /// The solved policies counted.
+    policies: u64,
     /// The page of each key group, or [`UNSEEN`].
     page_of: Vec<u32>,
     /// Pages of `cells * n_actions` counts, a group's grid cells in order.
@@ -38,16 +42,17 @@ impl DenseEvidence {
     /// `floor`; None for a scheme without key groups.
     pub fn new(
         scheme: KeyScheme,
-        floor: &Layout,
+        floor: Arc<Layout>,
         n_actions: usize,
         pseudocount: &[f64],
     ) -> Option<Self> {
         Some(DenseEvidence {
             scheme,
             n_actions,
-            width: floor.width(),
             cells: floor.width() * floor.height(),
+            floor,
             pseudocount: pseudocount.to_vec(),
+            policies: 0,
             page_of: vec![UNSEEN; scheme.groups()?],
             evidence: Vec::new(),
         })
@@ -63,14 +68,18 @@ impl DenseEvidence {
     /// cell of each of its open cells.
     fn indices(&self, task: &FactoryTask) -> (Vec<u32>, Vec<usize>) {
         let layout = task.layout();
-        debug_assert_eq!(layout.width() * layout.height(), self.cells);
+        assert_eq!(
+            (layout.width(), layout.height()),
+            self.floor_size(),
+            "a task on a floor of another size"
+        );
         let groups = task
             .key_groups(self.scheme)
             .expect("dense evidence is kept only under schemes with groups");
         let grid_cells = (0..layout.open_cells())
             .map(|open| {
                 let (x, y) = layout.open_cell(open);
-                y as usize * self.width + x as usize
+                y as usize * self.floor.width() + x as usize
             })
             .collect();
         (groups, grid_cells)
@@ -80,6 +89,7 @@ impl DenseEvidence {
     /// tied-best actions in `solved`.
     pub fn add_solved(&mut self, task: &FactoryTask, solved: &SolvedTask) {
         let (groups, grid_cells) = self.indices(task);
+        self.policies += 1;
         let mdp = task.mdp();
         let n_actions = self.n_actions;
         for state in 0..mdp.n_states() as u32 {
@@ -129,8 +139,9 @@ impl DenseEvidence {
     }
 
     /// The counts as a table's evidence: each key a counted state had, with
-    /// its counts; `floor` is one of the tasks' floors.
-    pub fn into_evidence(self, floor: &Layout) -> Vec<(Key, Vec<f64>)> {
+    /// its counts.
+    pub fn evidence(&self) -> Vec<(Key, Vec<f64>)> {
+        let width = self.floor.width();
         let mut evidence = Vec::new();
         for (group, &page) in self.page_of.iter().enumerate() {
             if page == UNSEEN {
@@ -140,16 +151,37 @@ impl DenseEvidence {
                 let counts = &self.evidence[self.row(page, cell)];
                 // Every counted state adds its tied-best actions, at least one.
                 if counts.iter().any(|&c| c != 0.0) {
-                    let (x, y) = (cell % self.width, cell / self.width);
+                    let (x, y) = ((cell % width) as i64, (cell / width) as i64);
                     let key = self
                         .scheme
-                        .group_key(floor, (x as i64, y as i64), group as u32)
+                        .group_key(&self.floor, (x, y), group as u32)
                         .expect("dense evidence is kept only under schemes with groups");
                     evidence.push((key, counts.to_vec()));
                 }
             }
         }
         evidence
+    }
+
+    /// The table these counts stand for.
+    pub fn to_table(&self) -> PriorTable {
+        let pseudocount = Pseudocount::PerAction(self.pseudocount.clone());
+        PriorTable::from_evidence(self.n_actions, &pseudocount, self.evidence(), self.policies)
+            .expect("the pseudocount came from a table or was validated")
+    }
+
+    pub fn scheme(&self) -> KeyScheme {
+        self.scheme
+    }
+
+    pub fn n_actions(&self) -> usize {
+        self.n_actions
+    }
+
+    /// The width and height of the floors whose tasks are counted and read
+    /// here.
+    pub fn floor_size(&self) -> (usize, usize) {
+        (self.floor.width(), self.floor.height())
     }
 }
 
@@ -176,7 +208,7 @@ mod tests {
         let pseudocount = Pseudocount::Uniform(0.5);
         let mut table = PriorTable::new(N_ACTIONS, &pseudocount).unwrap();
         let mut dense =
-            DenseEvidence::new(scheme, &floors[0], N_ACTIONS, table.pseudocount()).unwrap();
+            DenseEvidence::new(scheme, floors[0].clone(), N_ACTIONS, table.pseudocount()).unwrap();
         let components = [&[0, 3][..], &[3, 5, 8], &[0, 3], &[1, 5]];
         for (components, floor) in components.into_iter().zip(floors.iter().cycle()) {
             let task = FactoryTask::new(floor.clone(), Task::new(components).unwrap());
@@ -190,7 +222,8 @@ mod tests {
             let entries = task.solved_policy_entries(&solved, scheme);
             table.add_policy(&entries, 1.0).unwrap();
         }
-        let mut evidence = dense.into_evidence(&floors[0]);
+        assert_eq!(dense.to_table(), table);
+        let mut evidence = dense.evidence();
         let mut expected: Vec<_> = table
             .evidence()
             .map(|(k, c)| (k.clone(), c.to_vec()))

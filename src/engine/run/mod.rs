@@ -285,13 +285,30 @@ pub fn execute(
     stored: Option<&PriorTable>,
     observer: impl FnMut(RunEvent) -> ControlFlow<()>,
 ) -> Result<RunOutcome, RunError> {
-    execute_with(spec, stored, Solving::default(), observer)
+    execute_with(
+        spec,
+        stored.map(Snapshot::Table),
+        Solving::default(),
+        observer,
+    )
 }
 
-/// [`execute`], solving tasks as `solving` says.
+/// Where a stored prior is read from.
+#[derive(Clone, Copy, Debug)]
+pub enum Snapshot<'a> {
+    /// A domain's table, as the service keeps it.
+    Table(&'a PriorTable),
+    /// Solved policies counted densely, as the experiments learn their
+    /// training priors. A run that reads its prior key by key, on floors of
+    /// their size, reads them in place; any other reads the table they
+    /// stand for.
+    Dense(&'a DenseEvidence),
+}
+
+/// [`execute`], from any snapshot, solving tasks as `solving` says.
 pub fn execute_with(
     spec: &RunSpec,
-    stored: Option<&PriorTable>,
+    stored: Option<Snapshot<'_>>,
     solving: Solving,
     mut observer: impl FnMut(RunEvent) -> ControlFlow<()>,
 ) -> Result<RunOutcome, RunError> {
@@ -299,8 +316,27 @@ pub fn execute_with(
     let own = SolvedTasks::new();
     let solver = solving.shared.unwrap_or(&own);
     let accumulate_solved = spec.lifelong && spec.accumulate == Accumulate::Solved;
-    let base = base_prior(spec, stored)?;
-    let mut accumulated: Vec<Accumulated> = vec![Accumulated::new(spec, base); spec.repeats];
+    let in_place = match stored {
+        Some(Snapshot::Dense(dense)) if reads_in_place(spec, dense) => Some(dense),
+        _ => None,
+    };
+    // Only a stored prior reads the snapshot.
+    let converted;
+    let table = match stored {
+        Some(Snapshot::Table(table)) => Some(table),
+        Some(Snapshot::Dense(dense))
+            if in_place.is_none() && matches!(spec.prior, PriorChoice::Stored { .. }) =>
+        {
+            converted = dense.to_table();
+            Some(&converted)
+        }
+        _ => None,
+    };
+    let start = match in_place {
+        Some(dense) => Accumulated::Dense(Cow::Borrowed(dense)),
+        None => Accumulated::new(spec, base_prior(spec, table)?),
+    };
+    let mut accumulated: Vec<Accumulated> = vec![start; spec.repeats];
     let fixed = Layout::fixed();
     let mut outcome = RunOutcome {
         tasks: Vec::new(),
@@ -424,7 +460,9 @@ pub fn execute_with(
             for (repeat, accumulated) in accumulated.iter_mut().enumerate() {
                 let table = match accumulated {
                     Accumulated::Dense(evidence) => {
-                        evidence.add_solved(&tasks[repeat], &solutions[repeat]);
+                        evidence
+                            .to_mut()
+                            .add_solved(&tasks[repeat], &solutions[repeat]);
                         continue;
                     }
                     Accumulated::Table(table) => table,
@@ -451,8 +489,9 @@ enum Accumulated<'a> {
     Table(Cow<'a, PriorTable>),
     /// The table's counts held densely, where they can be: a lifelong run
     /// of solved policies on the fixed floor, read straight from a table
-    /// that starts with no evidence, under a scheme with key groups.
-    Dense(DenseEvidence),
+    /// that starts with no evidence, under a scheme with key groups; or a
+    /// dense snapshot read in place.
+    Dense(Cow<'a, DenseEvidence>),
 }
 
 impl<'a> Accumulated<'a> {
@@ -466,16 +505,34 @@ impl<'a> Accumulated<'a> {
         let evidence = dense.then(|| {
             DenseEvidence::new(
                 scheme,
-                &Layout::fixed(),
+                Layout::fixed(),
                 base.n_actions(),
                 base.pseudocount(),
             )
         });
         match evidence.flatten() {
-            Some(evidence) => Accumulated::Dense(evidence),
+            Some(evidence) => Accumulated::Dense(Cow::Owned(evidence)),
             None => Accumulated::Table(base),
         }
     }
+}
+
+/// Whether `spec` can read `dense` in place: a run of one task each repeat
+/// that reads the stored prior under `dense`'s scheme key by key
+/// ([`PriorSource::Learned`]), on floors of `dense`'s size.
+fn reads_in_place(spec: &RunSpec, dense: &DenseEvidence) -> bool {
+    let floor_size = match spec.environment {
+        Environment::Fixed => {
+            let fixed = Layout::fixed();
+            (fixed.width(), fixed.height())
+        }
+        Environment::Modified => Layout::modified_size(),
+    };
+    !spec.lifelong
+        && matches!(spec.prior, PriorChoice::Stored { scheme } if scheme == dense.scheme())
+        && reads_key_by_key(spec)
+        && dense.n_actions() == N_ACTIONS
+        && dense.floor_size() == floor_size
 }
 
 /// The prior every repeat starts from: the stored snapshot, which must be
@@ -512,22 +569,26 @@ fn source<'a>(spec: &RunSpec, table: &'a PriorTable) -> PriorSource<'a> {
         weight: spec.hand_weight,
         pseudocount: spec.pseudocount,
     };
+    let scheme = spec.scheme();
     match spec.prior {
         PriorChoice::Uniform if !spec.lifelong => PriorSource::Uniform,
-        // Cells are the same places only on the fixed floor.
-        PriorChoice::Uniform | PriorChoice::Stored { .. }
-            if spec.learner.exploration.pools() && spec.environment == Environment::Fixed =>
-        {
-            PriorSource::Pooled {
-                table,
-                scheme: spec.scheme(),
-            }
-        }
-        PriorChoice::Uniform | PriorChoice::Stored { .. } => PriorSource::Learned {
-            table,
-            scheme: spec.scheme(),
-        },
         PriorChoice::Expert => hand(HandPrior::Expert),
         PriorChoice::Incorrect => hand(HandPrior::Incorrect),
+        _ if reads_key_by_key(spec) => PriorSource::Learned { table, scheme },
+        _ => PriorSource::Pooled { table, scheme },
+    }
+}
+
+/// Whether `spec`'s learned prior, stored or accumulated, is read key by key
+/// ([`PriorSource::Learned`]) rather than with guarded exploration's pooled
+/// backoff.
+fn reads_key_by_key(spec: &RunSpec) -> bool {
+    match spec.prior {
+        PriorChoice::Uniform if !spec.lifelong => false,
+        // Cells are the same places only on the fixed floor.
+        PriorChoice::Uniform | PriorChoice::Stored { .. } => {
+            !(spec.learner.exploration.pools() && spec.environment == Environment::Fixed)
+        }
+        PriorChoice::Expert | PriorChoice::Incorrect => false,
     }
 }
