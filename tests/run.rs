@@ -289,8 +289,7 @@ fn a_run_from_dense_counts_is_the_run_from_the_table_they_stand_for() {
             Solving::default(),
             |_| ControlFlow::Continue(()),
         );
-        let table = dense.to_table();
-        let from_table = execute(spec, Some(&table), |_| ControlFlow::Continue(()));
+        let from_table = execute(spec, Some(dense.table()), |_| ControlFlow::Continue(()));
         assert_eq!(from_dense.unwrap(), from_table.unwrap());
     }
 }

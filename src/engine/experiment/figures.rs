@@ -161,7 +161,7 @@ impl LearnedPrior {
 
     pub(super) fn into_table(self) -> PriorTable {
         match self {
-            LearnedPrior::Dense(dense) => dense.to_table(),
+            LearnedPrior::Dense(dense) => dense.into_table(),
             LearnedPrior::Table(table) => table,
         }
     }

@@ -6,7 +6,7 @@
 //! the same way and build the table's keys once at the end.
 
 use std::ops::Range;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use crate::engine::domain::{FactoryTask, KeyScheme, Layout, SolvedTask};
 use crate::engine::learner::ExplorationPrior;
@@ -31,6 +31,8 @@ pub struct DenseEvidence {
     pseudocount: Vec<f64>,
     /// The solved policies counted.
     policies: u64,
+    /// The table the counts stand for, built once for the runs that need it.
+    table: OnceLock<PriorTable>,
     /// The page of each key group, or [`UNSEEN`].
     page_of: Vec<u32>,
     /// Pages of `cells * n_actions` counts, a group's grid cells in order.
@@ -53,6 +55,7 @@ impl DenseEvidence {
             floor,
             pseudocount: pseudocount.to_vec(),
             policies: 0,
+            table: OnceLock::new(),
             page_of: vec![UNSEEN; scheme.groups()?],
             evidence: Vec::new(),
         })
@@ -90,6 +93,7 @@ impl DenseEvidence {
     pub fn add_solved(&mut self, task: &FactoryTask, solved: &SolvedTask) {
         let (groups, grid_cells) = self.indices(task);
         self.policies += 1;
+        self.table = OnceLock::new();
         let mdp = task.mdp();
         let n_actions = self.n_actions;
         for state in 0..mdp.n_states() as u32 {
@@ -163,8 +167,17 @@ impl DenseEvidence {
         evidence
     }
 
-    /// The table these counts stand for.
-    pub fn to_table(&self) -> PriorTable {
+    /// The table these counts stand for, built on first use.
+    pub fn table(&self) -> &PriorTable {
+        self.table.get_or_init(|| self.build_table())
+    }
+
+    /// [`DenseEvidence::table`], owned.
+    pub fn into_table(mut self) -> PriorTable {
+        self.table.take().unwrap_or_else(|| self.build_table())
+    }
+
+    fn build_table(&self) -> PriorTable {
         let pseudocount = Pseudocount::PerAction(self.pseudocount.clone());
         PriorTable::from_evidence(self.n_actions, &pseudocount, self.evidence(), self.policies)
             .expect("the pseudocount came from a table or was validated")
@@ -222,7 +235,7 @@ mod tests {
             let entries = task.solved_policy_entries(&solved, scheme);
             table.add_policy(&entries, 1.0).unwrap();
         }
-        assert_eq!(dense.to_table(), table);
+        assert_eq!(dense.table(), &table);
         let mut evidence = dense.evidence();
         let mut expected: Vec<_> = table
             .evidence()

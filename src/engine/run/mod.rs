@@ -301,7 +301,7 @@ pub enum Snapshot<'a> {
     /// Solved policies counted densely, as the experiments learn their
     /// training priors. A run that reads its prior key by key, on floors of
     /// their size, reads them in place; any other reads the table they
-    /// stand for.
+    /// stand for, built once for all such runs.
     Dense(&'a DenseEvidence),
 }
 
@@ -321,14 +321,12 @@ pub fn execute_with(
         _ => None,
     };
     // Only a stored prior reads the snapshot.
-    let converted;
     let table = match stored {
         Some(Snapshot::Table(table)) => Some(table),
         Some(Snapshot::Dense(dense))
             if in_place.is_none() && matches!(spec.prior, PriorChoice::Stored { .. }) =>
         {
-            converted = dense.to_table();
-            Some(&converted)
+            Some(dense.table())
         }
         _ => None,
     };
