@@ -515,9 +515,9 @@ impl<'a> Accumulated<'a> {
     }
 }
 
-/// Whether `spec` can read `dense` in place: a run of one task each repeat
-/// that reads the stored prior under `dense`'s scheme key by key
-/// ([`PriorSource::Learned`]), on floors of `dense`'s size.
+/// Whether `spec` can read `dense` in place: a run that does not add to its
+/// prior (not lifelong) and reads the stored prior under `dense`'s scheme
+/// key by key ([`PriorSource::Learned`]), on floors of `dense`'s size.
 fn reads_in_place(spec: &RunSpec, dense: &DenseEvidence) -> bool {
     let floor_size = match spec.environment {
         Environment::Fixed => {
