@@ -96,7 +96,7 @@ fn check(sources: &[(String, String)]) -> Vec<String> {
             ));
         }
         for printer in STDOUT_MACROS {
-            if calls_macro(&code, printer) {
+            if has_word(&code, &format!("{printer}!")) {
                 violations.push(format!(
                     "{path}: {printer}! panics on a closed pipe; use cli::print_stdout"
                 ));
@@ -156,12 +156,6 @@ fn has_word(code: &str, word: &str) -> bool {
         let after = code[at + word.len()..].chars().next();
         !before.is_some_and(is_ident) && !after.is_some_and(is_ident)
     })
-}
-
-/// Whether `code` calls the macro `name!` (not a longer name ending in it).
-fn calls_macro(code: &str, name: &str) -> bool {
-    code.match_indices(&format!("{name}!"))
-        .any(|(at, _)| !code[..at].chars().next_back().is_some_and(is_ident))
 }
 
 /// The code without its comments (doc comments included); strings and
