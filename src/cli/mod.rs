@@ -207,10 +207,9 @@ async fn run_async(log_format: Option<LogFormat>, command: Command) -> Result<()
         Command::Export(args) => {
             let channel = args.server.connect().await?;
             let mut out = BufWriter::new(std::io::stdout().lock());
-            let exported = match transfer::export(channel, &args.domain, &mut out).await {
-                Ok(keys) => out.flush().map(|()| keys).map_err(TransferError::from),
-                Err(error) => Err(error),
-            };
+            let exported = transfer::export(channel, &args.domain, &mut out)
+                .await
+                .and_then(|keys| out.flush().map(|()| keys).map_err(TransferError::from));
             // The export's only i/o is its writing of stdout.
             let keys = exported.map_err(|error| match error {
                 TransferError::Io(error) => CliError::Stdout(error),
