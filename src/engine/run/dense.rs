@@ -207,11 +207,8 @@ fn split(task: &FactoryTask, state: u32, groups: &[u32], grid_cells: &[usize]) -
 
 #[cfg(test)]
 mod tests {
-    use std::sync::Arc;
-
     use super::*;
-    use crate::engine::domain::{Layout, N_ACTIONS, Task};
-    use crate::engine::prior::{PriorTable, Pseudocount};
+    use crate::engine::domain::{N_ACTIONS, Task};
     use crate::engine::run::PriorSource;
 
     /// After each of a few overlapping tasks on `floors` (in turn), the
