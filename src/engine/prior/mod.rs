@@ -174,14 +174,16 @@ pub fn best_actions_from_q(q_values: &[f64], tolerance: f64) -> Result<Vec<usize
 }
 
 /// Checks a set of tied-best actions and returns it sorted and deduplicated.
-pub fn normalise_best_actions(best: &[usize], n_actions: usize) -> Result<Vec<usize>, PriorError> {
+pub fn normalise_best_actions(
+    mut best: Vec<usize>,
+    n_actions: usize,
+) -> Result<Vec<usize>, PriorError> {
     if best.is_empty() {
         return Err(PriorError::NoBestAction);
     }
     if let Some(&action) = best.iter().find(|&&a| a >= n_actions) {
         return Err(PriorError::ActionOutOfRange { action, n_actions });
     }
-    let mut best = best.to_vec();
     best.sort_unstable();
     best.dedup();
     Ok(best)

@@ -76,7 +76,7 @@ impl PriorTable {
     /// Eq. (5) for one entry: adds `weight` to each tied-best action at `key`.
     pub fn update(&mut self, key: &Key, best: &[usize], weight: f64) -> Result<(), PriorError> {
         let weight = validate_weight(weight)?;
-        let best = normalise_best_actions(best, self.n_actions)?;
+        let best = normalise_best_actions(best.to_vec(), self.n_actions)?;
         self.apply(key, &best, weight);
         Ok(())
     }
@@ -106,7 +106,7 @@ impl PriorTable {
         let ascending = best.windows(2).all(|pair| pair[0] < pair[1]);
         match best.last() {
             Some(&last) if ascending && last < self.n_actions => Ok(Cow::Borrowed(best)),
-            _ => normalise_best_actions(best, self.n_actions).map(Cow::Owned),
+            _ => normalise_best_actions(best.to_vec(), self.n_actions).map(Cow::Owned),
         }
     }
 

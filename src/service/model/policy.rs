@@ -116,10 +116,9 @@ impl PolicySubmission {
                 let sent: Vec<u32> = best.iter().map(|&a| a as u32).collect();
                 fingerprint.entry(&key.0, &sent, &[]);
                 spec.check_key(&format!("entries[{i}].key"), &key)?;
-                let best_actions =
-                    normalise_best_actions(&best, spec.n_actions()).map_err(|e| {
-                        ValidationError::from_prior(format!("entries[{i}].best_actions"), e)
-                    })?;
+                let best_actions = normalise_best_actions(best, spec.n_actions()).map_err(|e| {
+                    ValidationError::from_prior(format!("entries[{i}].best_actions"), e)
+                })?;
                 Ok(PolicyEntry { key, best_actions })
             })
             .collect::<Result<_, ValidationError>>()?;

@@ -74,7 +74,7 @@ fn policy_entry(
     let best_actions = match (entry.best_actions.is_empty(), entry.q_values.is_empty()) {
         (false, true) => {
             let best: Vec<usize> = entry.best_actions.iter().map(|&a| a as usize).collect();
-            normalise_best_actions(&best, n_actions).map_err(|e| {
+            normalise_best_actions(best, n_actions).map_err(|e| {
                 ValidationError::from_prior(format!("entries[{index}].best_actions"), e)
             })?
         }
@@ -165,7 +165,7 @@ pub fn trajectory(
             let key = step.key.unwrap_or_default().values;
             fingerprint.step(&key, step.action);
             let key = checked_key(Key(key), spec, || format!("steps[{i}].key"))?;
-            let best_actions = normalise_best_actions(&[step.action as usize], n_actions)
+            let best_actions = normalise_best_actions(vec![step.action as usize], n_actions)
                 .map_err(|e| ValidationError::from_prior(format!("steps[{i}].action"), e))?;
             Ok(PolicyEntry { key, best_actions })
         })

@@ -209,7 +209,7 @@ async fn install(pool: PgPool, restored: Restored) -> Result<(), StoreError> {
             let rest = rows.split_off(rows.len().min(RESTORE_BATCH));
             insert_policies(&mut tx, domain_id, std::mem::replace(&mut rows, rest)).await?;
         }
-        let evidence: Vec<_> = fold.evidence.into_iter().collect();
+        let evidence: Vec<_> = fold.evidence.iter().collect();
         for chunk in evidence.chunks(RESTORE_BATCH) {
             let keys: Vec<Vec<u8>> = chunk.iter().map(|(key, _)| encoded(key)).collect();
             let counts: Vec<f64> = chunk.iter().flat_map(|(_, c)| c.iter().copied()).collect();

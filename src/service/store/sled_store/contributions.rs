@@ -1,6 +1,8 @@
 //! Contribution records (tag `B`): the hits one policy made at each key,
 //! and the fold of a domain's records, in seq order, into its evidence.
 
+use indexmap::IndexSet;
+
 use super::codec::*;
 use crate::engine::prior::Key;
 use crate::service::store::StoreError;
@@ -120,24 +122,105 @@ pub(crate) fn add_hits(
     Ok(())
 }
 
-/// Evidence per key (counts without the pseudocount), keyed by the key's
-/// values so that a `&Key` looks up without cloning; foldhash, as
-/// `PriorTable`: the keys are the server's own, SipHash's cost is not needed.
-pub(crate) type Evidence = std::collections::HashMap<Box<[i64]>, Box<[f64]>, FoldHasher>;
+/// Evidence per key (counts without the pseudocount): a row of counts per
+/// key, in one flat array, found by the key's values (foldhash, as
+/// `PriorTable`: the keys are the server's own, SipHash's cost is not
+/// needed). Rows are numbered in the order their keys were first counted
+/// and keep their number until a key is removed, so that a submit applied
+/// under the writer mutex names the rows it updates after its flush and
+/// installs them without a second lookup.
+pub(crate) struct Evidence {
+    n_actions: usize,
+    keys: IndexSet<Box<[i64]>, FoldHasher>,
+    counts: Vec<f64>,
+}
+
 pub(crate) type FoldHasher = foldhash::fast::RandomState;
+
+impl Evidence {
+    pub(crate) fn new(n_actions: usize) -> Self {
+        Evidence {
+            n_actions,
+            keys: IndexSet::default(),
+            counts: Vec::new(),
+        }
+    }
+
+    /// How many keys hold evidence.
+    pub(crate) fn len(&self) -> usize {
+        self.keys.len()
+    }
+
+    /// The row of `key`, if it holds evidence.
+    pub(crate) fn row_of(&self, key: &[i64]) -> Option<usize> {
+        self.keys.get_index_of(key)
+    }
+
+    pub(crate) fn row(&self, row: usize) -> &[f64] {
+        &self.counts[row * self.n_actions..(row + 1) * self.n_actions]
+    }
+
+    pub(crate) fn get(&self, key: &[i64]) -> Option<&[f64]> {
+        self.row_of(key).map(|row| self.row(row))
+    }
+
+    /// Replaces the counts of row `row`.
+    pub(crate) fn set_row(&mut self, row: usize, counts: &[f64]) {
+        let n = self.n_actions;
+        self.counts[row * n..(row + 1) * n].copy_from_slice(counts);
+    }
+
+    /// Replaces the counts of `key`, adding it if it holds none.
+    pub(crate) fn set(&mut self, key: Box<[i64]>, counts: &[f64]) {
+        match self.row_of(&key) {
+            Some(row) => self.set_row(row, counts),
+            None => {
+                self.keys.insert(key);
+                self.counts.extend_from_slice(counts);
+            }
+        }
+    }
+
+    /// The counts of `key`, a row of zeros added if it holds none.
+    pub(crate) fn row_mut(&mut self, key: &[i64]) -> &mut [f64] {
+        let row = match self.row_of(key) {
+            Some(row) => row,
+            None => {
+                self.keys.insert(key.into());
+                self.counts.resize(self.counts.len() + self.n_actions, 0.0);
+                self.keys.len() - 1
+            }
+        };
+        let n = self.n_actions;
+        &mut self.counts[row * n..(row + 1) * n]
+    }
+
+    /// Removes `key`; the last row takes its place (its key's number changes).
+    pub(crate) fn remove(&mut self, key: &[i64]) {
+        if let Some((row, _)) = self.keys.swap_remove_full(key) {
+            let n = self.n_actions;
+            let last = self.counts.len() - n;
+            self.counts.copy_within(last.., row * n);
+            self.counts.truncate(last);
+        }
+    }
+
+    pub(crate) fn iter(&self) -> impl Iterator<Item = (&[i64], &[f64])> {
+        let rows = self.counts.chunks_exact(self.n_actions);
+        self.keys.iter().map(|key| &**key).zip(rows)
+    }
+}
 
 /// A domain's evidence folded from its `B` records, added in seq order.
 pub(crate) struct Fold {
     pub evidence: Evidence,
-    n_actions: usize,
     values: Vec<i64>,
 }
 
 impl Fold {
     pub(crate) fn new(n_actions: usize) -> Self {
         Fold {
-            evidence: Evidence::default(),
-            n_actions,
+            evidence: Evidence::new(n_actions),
             values: Vec::new(),
         }
     }
@@ -149,15 +232,37 @@ impl Fold {
             let (key, hits) = entry?;
             decode_key_into(key, &mut self.values)?;
             // Decoded into a reused buffer: most keys are already present.
-            let slot = match self.evidence.get_mut(self.values.as_slice()) {
-                Some(slot) => slot,
-                None => self
-                    .evidence
-                    .entry(self.values.as_slice().into())
-                    .or_insert_with(|| vec![0.0; self.n_actions].into()),
-            };
-            add_hits(slot, weight, hits.iter())?;
+            add_hits(self.evidence.row_mut(&self.values), weight, hits.iter())?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Evidence;
+
+    #[test]
+    fn removing_a_key_moves_the_last_row_into_its_place_and_keeps_every_other_key_its_counts() {
+        let mut evidence = Evidence::new(2);
+        for key in 0..4 {
+            evidence.set(Box::new([key]), &[key as f64, 1.0]);
+        }
+        evidence.row_mut(&[1])[1] += 2.0;
+        evidence.remove(&[1]);
+        evidence.remove(&[9]);
+
+        assert_eq!(evidence.len(), 3);
+        assert_eq!(evidence.get(&[1]), None);
+        for (key, counts) in [(0, [0.0, 1.0]), (2, [2.0, 1.0]), (3, [3.0, 1.0])] {
+            assert_eq!(evidence.get(&[key]), Some(&counts[..]));
+        }
+        assert_eq!(evidence.row_of(&[3]), Some(1));
+        let mut listed: Vec<_> = evidence
+            .iter()
+            .map(|(key, counts)| (key[0], counts[0]))
+            .collect();
+        listed.sort_by_key(|&(key, _)| key);
+        assert_eq!(listed, [(0, 0.0), (2, 2.0), (3, 3.0)]);
     }
 }

@@ -39,7 +39,7 @@ use codec::{CONTRIBUTIONS, DOMAIN, DOMAIN_DATA_TAGS, POLICY, POLICY_ID, PolicyRe
 use contributions::{Contributions, ContributionsWriter, Evidence};
 pub use durable::config as sled_config;
 pub use layout::LAYOUT_VERSION;
-use pending::{Change, Pending};
+use pending::{Change, Pending, Target};
 
 use super::aggregate::{Aggregate, check_weight};
 use super::{Checked, CountsReader, PriorStore, ReadKeys, StoreError, StoreStats, check_evidence};
@@ -297,8 +297,8 @@ impl PriorStore for SledStore {
             codec::encode_domain(&record),
         );
         let state = DomainState {
+            evidence: Evidence::new(record.spec.n_actions()),
             record: record.clone(),
-            evidence: Evidence::default(),
         };
         self.commit(&domain, batch, |slot| *slot = Some(state))?;
         Ok((record, true))
@@ -359,17 +359,18 @@ impl PriorStore for SledStore {
         // `updated` per key of `touched`): readers keep seeing the previous
         // version until it is durable.
         let mut contributions = ContributionsWriter::new(policy.weight, aggregate.keys.len());
-        let mut touched = Vec::with_capacity(aggregate.keys.len());
+        let mut targets = Vec::with_capacity(aggregate.keys.len());
         let mut updated = Vec::with_capacity(aggregate.keys.len() * n_actions);
         {
             let state = domain.read();
             let installed = &state.as_ref().ok_or_else(|| not_found(name))?.evidence;
-            let applied = pending.evidence();
+            let applied = pending.applied(installed);
             aggregate.for_each_key(&mut Vec::new(), |key, hits| {
                 contributions.push(key, hits);
                 let start = updated.len();
-                let latest = applied.get(key.values()).copied();
-                match latest.or_else(|| installed.get(key.values()).map(|c| &**c)) {
+                let row = installed.row_of(key.values());
+                let latest = applied.get(row, key.values());
+                match latest.or_else(|| row.map(|row| installed.row(row))) {
                     Some(counts) => updated.extend_from_slice(counts),
                     None => {
                         record.key_count += 1;
@@ -379,7 +380,10 @@ impl PriorStore for SledStore {
                 let counts = &mut updated[start..];
                 contributions::add_hits(counts, policy.weight, hits.iter().copied())?;
                 check_evidence(key.values(), counts)?;
-                touched.push(key);
+                targets.push(match row {
+                    Some(row) => Target::Row(row),
+                    None => Target::New(key.values().into()),
+                });
                 Ok(())
             })?;
         }
@@ -401,7 +405,7 @@ impl PriorStore for SledStore {
         self.db.apply_batch(batch)?;
         pending.push(Change {
             record,
-            keys: touched.into_iter().map(|key| key.values().into()).collect(),
+            targets,
             counts: updated,
         });
         drop(pending);
@@ -485,10 +489,9 @@ impl PriorStore for SledStore {
         self.commit(&domain, batch, |slot| {
             let state = slot.as_mut().expect("the writer mutex keeps the domain");
             for (key, counts) in updates {
-                if let Some(counts) = counts {
-                    state.evidence.insert(key, counts);
-                } else {
-                    state.evidence.remove(&key);
+                match counts {
+                    Some(counts) => state.evidence.set(key, &counts),
+                    None => state.evidence.remove(&key),
                 }
             }
             state.record = record;
