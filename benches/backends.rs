@@ -29,8 +29,8 @@ use action_priors::service::store::DEFAULT_PRIOR_CACHE_KEYS;
 use clap::Parser;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use priors::{
-    DOMAIN, Serve, channel, closed_loop, explore, get_priors, key, one_key, packed_keys, prepare,
-    runtime, submit,
+    DOMAIN, Serve, channel, closed_loop, explore, get_priors, key, one_key, packed_keys, policy,
+    prepare, runtime, submit,
 };
 use tokio::runtime::Runtime;
 use tonic::transport::Channel;
@@ -160,7 +160,7 @@ fn backends(c: &mut Criterion) {
             packed,
         );
         compare(c, &rt, &targets, &group("explore"), 1, clients, explore);
-        let submit = submit(10_000);
+        let submit = submit(policy("template", 10_000));
         compare(
             c,
             &rt,

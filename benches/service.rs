@@ -1,6 +1,7 @@
 //! The prior service on loopback: GetPriors with 1 and 1,000 keys (the
 //! 1,000 both per key and packed), Explore,
-//! and durable SubmitPolicy of 10,000-entry policies, each next to a bare
+//! and durable SubmitPolicy of 10,000-entry policies (per entry and packed),
+//! each next to a bare
 //! tonic service answering the same messages without a store (the echo),
 //! measured in the same run. Calls are issued 16 at a time over one channel.
 //!
@@ -62,7 +63,11 @@ impl Priors for Echo {
         &self,
         request: Request<SubmitPolicyRequest>,
     ) -> Result<Response<SubmitPolicyResponse>, Status> {
-        let entries = request.into_inner().entries.len() as u64;
+        let request = request.into_inner();
+        let entries = match request.key_width {
+            0 => request.entries.len(),
+            width => request.packed_keys.len() / (8 * width as usize),
+        } as u64;
         Ok(Response::new(SubmitPolicyResponse {
             domain_version: 1,
             entries_applied: entries,
@@ -276,7 +281,16 @@ fn service_calls(c: &mut Criterion) {
         "submit_policy_10000_entries",
         10_000,
         1,
-        submit(10_000),
+        submit(policy("template", 10_000)),
+    );
+    compare(
+        c,
+        &rt,
+        &targets,
+        "submit_policy_10000_entries_packed",
+        10_000,
+        1,
+        submit(packed_policy("template", 10_000)),
     );
 }
 

@@ -141,9 +141,27 @@ pub async fn explore(mut client: PriorsClient<Channel>) {
     client.explore(explore_request()).await.unwrap();
 }
 
-/// A durable submit of a fresh policy of `entries` entries.
-pub fn submit(entries: usize) -> impl Fn(PriorsClient<Channel>) -> Call + Clone + Send + 'static {
-    let template = policy("template", entries);
+/// `policy(id, entries)` as packed columns.
+pub fn packed_policy(id: &str, entries: usize) -> SubmitPolicyRequest {
+    let mut best_actions = vec![0; entries * ACTIONS];
+    for i in 0..entries {
+        best_actions[i * ACTIONS + i % ACTIONS] = 1;
+    }
+    SubmitPolicyRequest {
+        key_width: 2,
+        packed_keys: (0..entries)
+            .flat_map(|i| key(i).values)
+            .flat_map(i64::to_le_bytes)
+            .collect(),
+        packed_best_actions: best_actions,
+        ..policy(id, 0)
+    }
+}
+
+/// A durable submit of `template` under a fresh policy id.
+pub fn submit(
+    template: SubmitPolicyRequest,
+) -> impl Fn(PriorsClient<Channel>) -> Call + Clone + Send + 'static {
     move |mut client: PriorsClient<Channel>| {
         let request = SubmitPolicyRequest {
             policy_id: unique_policy_id(),

@@ -227,7 +227,7 @@ fn synthetic_policy(domain: &str, weight: f64, entries: &[(Vec<i64>, u32)]) -> S
                 q_values: Vec::new(),
             })
             .collect(),
-        tie_tolerance: None,
+        ..Default::default()
     }
 }
 

@@ -21,7 +21,7 @@ use tokio::task::JoinHandle;
 use tonic::Status;
 use tonic::transport::Channel;
 
-pub use crate::requests::{GRID, best, grid_domain, key, policy, q, weighted};
+pub use crate::requests::{GRID, best, grid_domain, key, packed_policy, policy, q, weighted};
 use crate::test_database::TestDatabase;
 
 /// A store backend the servers of a test run on.

@@ -6,7 +6,9 @@ use std::time::Duration;
 use action_priors::service::grpc::proto::{GetDomainRequest, GetPriorsRequest};
 use tonic::{Code, Request};
 
-use crate::helpers::{GRID, best, grid_domain, key, policy, spawn_app_with, spawn_app_with_grid};
+use crate::helpers::{
+    GRID, best, grid_domain, key, packed_policy, policy, spawn_app_with, spawn_app_with_grid,
+};
 
 #[tokio::test]
 async fn get_priors_over_the_keys_limit_is_out_of_range_naming_it() {
@@ -40,19 +42,21 @@ async fn a_message_over_the_size_limit_is_out_of_range_like_every_request_too_bi
 }
 
 #[tokio::test]
-async fn a_policy_over_the_entries_limit_is_out_of_range_and_changes_nothing() {
+async fn a_policy_over_the_entries_limit_listed_or_packed_is_out_of_range_and_changes_nothing() {
     let app = spawn_app_with(|settings, _| settings.max_policy_entries = 1).await;
     app.create_domain(grid_domain()).await.unwrap();
     let before = app.state(GRID).await;
-    let status = app
-        .submit(policy("p", vec![best(&[0], &[1]), best(&[1], &[1])]))
-        .await
-        .unwrap_err();
-    assert_eq!(status.code(), Code::OutOfRange, "{status:?}");
-    assert!(
-        status.message().contains("--max-policy-entries"),
-        "{status:?}"
-    );
+    for request in [
+        policy("p", vec![best(&[0], &[1]), best(&[1], &[1])]),
+        packed_policy("p", 1, &[0, 1], &[0, 1, 0, 0, 0, 1, 0, 0]),
+    ] {
+        let status = app.submit(request).await.unwrap_err();
+        assert_eq!(status.code(), Code::OutOfRange, "{status:?}");
+        assert!(
+            status.message().contains("--max-policy-entries"),
+            "{status:?}"
+        );
+    }
     assert_eq!(app.state(GRID).await, before);
 }
 

@@ -54,3 +54,14 @@ pub fn weighted(id: &str, weight: f64, entries: Vec<PolicyEntry>) -> SubmitPolic
         ..policy(id, entries)
     }
 }
+
+/// A policy for `grid` as packed columns: keys of `key_width` values each,
+/// and for each key a flag (0 or 1) per action.
+pub fn packed_policy(id: &str, key_width: u32, keys: &[i64], flags: &[u8]) -> SubmitPolicyRequest {
+    SubmitPolicyRequest {
+        key_width,
+        packed_keys: keys.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        packed_best_actions: flags.to_vec(),
+        ..policy(id, Vec::new())
+    }
+}

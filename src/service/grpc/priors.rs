@@ -41,14 +41,14 @@ impl Priors for PriorsService {
     ) -> Result<Response<SubmitPolicyResponse>, Status> {
         let access = Access::of(&request);
         let request = request.into_inner();
-        let log =
-            CallLog::start(SERVICE, "SubmitPolicy", &request.domain).entries(request.entries.len());
+        let entries = convert::priors::entry_count(&request);
+        let log = CallLog::start(SERVICE, "SubmitPolicy", &request.domain).entries(entries);
         let store = self.store.clone();
         let limits = self.limits;
         log.finish(
             blocking(move || {
                 let name = access?.domain("domain", &request.domain)?;
-                limits.policy_entries(request.entries.len())?;
+                limits.policy_entries(entries)?;
                 let spec = store.get_domain(&name)?.spec;
                 let outcome =
                     store.submit_policy(convert::priors::submission(name, request, &spec)?)?;

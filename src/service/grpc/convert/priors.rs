@@ -1,7 +1,7 @@
 //! `actionpriors.v1.Priors` messages to and from the model: submissions (with
 //! their tied-best actions and idempotency fingerprint), priors and policies.
 
-use super::{checked_key, push_f64s, push_i64s, timestamp};
+use super::{check_column, check_key, checked_key, push_f64s, push_i64s, timestamp};
 use crate::engine::prior::{
     DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, Sampler, SamplingError,
     best_actions_from_q, mean, normalise_best_actions, validate_weight,
@@ -37,19 +37,24 @@ pub fn submission(
             PriorError::InvalidTieTolerance(tolerance),
         ));
     }
-    if request.entries.is_empty() {
-        return Err(ValidationError::new(
-            "entries",
-            "a policy needs at least one entry",
-        ));
-    }
-    let fingerprint = fingerprint(&request.entries, weight, tolerance);
-    let entries = request
-        .entries
-        .into_iter()
-        .enumerate()
-        .map(|(i, entry)| policy_entry(i, entry, tolerance, spec))
-        .collect::<Result<_, _>>()?;
+    let (entries, fingerprint) = if sends_packed_entries(&request) {
+        packed_entries(&request, weight, tolerance, spec)?
+    } else {
+        if request.entries.is_empty() {
+            return Err(ValidationError::new(
+                "entries",
+                "a policy needs at least one entry",
+            ));
+        }
+        let fingerprint = fingerprint(&request.entries, weight, tolerance);
+        let entries = request
+            .entries
+            .into_iter()
+            .enumerate()
+            .map(|(i, entry)| policy_entry(i, entry, tolerance, spec))
+            .collect::<Result<_, _>>()?;
+        (entries, fingerprint)
+    };
     Ok(PolicySubmission {
         domain,
         policy_id: request.policy_id,
@@ -106,6 +111,95 @@ fn policy_entry(
         }
     };
     Ok(PolicyEntry { key, best_actions })
+}
+
+/// How many entries a SubmitPolicy request holds, before they are decoded
+/// (for the limit on entries per policy).
+pub fn entry_count(request: &proto::SubmitPolicyRequest) -> usize {
+    match request.key_width {
+        0 => request.entries.len(),
+        width => request.packed_keys.len() / (8 * width as usize),
+    }
+}
+
+/// Whether the request sends its entries as packed columns.
+fn sends_packed_entries(request: &proto::SubmitPolicyRequest) -> bool {
+    request.key_width != 0
+        || !request.packed_keys.is_empty()
+        || !request.packed_best_actions.is_empty()
+}
+
+/// The entries of the packed columns, with the fingerprint of the same
+/// entries sent one message each, their best actions ascending.
+fn packed_entries(
+    request: &proto::SubmitPolicyRequest,
+    weight: f64,
+    tolerance: f64,
+    spec: &DomainSpec,
+) -> Result<(Vec<PolicyEntry>, [u8; 32]), ValidationError> {
+    if !request.entries.is_empty() {
+        return Err(ValidationError::new(
+            "entries",
+            "give entries or packed_keys, not both",
+        ));
+    }
+    let width = request.key_width as usize;
+    if width == 0 {
+        return Err(ValidationError::new(
+            "key_width",
+            "must be given with packed_keys",
+        ));
+    }
+    let n = request.packed_keys.len() / (8 * width);
+    check_column::<8>("packed_keys", &request.packed_keys, width, Some(n))?;
+    if n == 0 {
+        return Err(ValidationError::new(
+            "packed_keys",
+            "a policy needs at least one entry",
+        ));
+    }
+    let n_actions = spec.n_actions();
+    let flags = &request.packed_best_actions;
+    check_column::<1>("packed_best_actions", flags, n_actions, Some(n))?;
+    let mut fingerprint = Fingerprint::new(weight, tolerance, n);
+    let mut sent = Vec::with_capacity(n_actions);
+    let rows = request.packed_keys.chunks_exact(8 * width);
+    let entries = rows
+        .zip(flags.chunks_exact(n_actions))
+        .enumerate()
+        .map(|(i, (key, flags))| {
+            let key = Key(key.chunks_exact(8).map(le_i64).collect());
+            check_key(&key, spec, || format!("packed_keys[{i}]"))?;
+            let field = || format!("packed_best_actions[{i}]");
+            sent.clear();
+            for (action, &flag) in flags.iter().enumerate() {
+                match flag {
+                    0 => {}
+                    1 => sent.push(action as u32),
+                    other => {
+                        return Err(ValidationError::new(
+                            field(),
+                            format!("marks action {action} with {other}, expected 0 or 1"),
+                        ));
+                    }
+                }
+            }
+            if sent.is_empty() {
+                return Err(ValidationError::from_prior(
+                    field(),
+                    PriorError::NoBestAction,
+                ));
+            }
+            fingerprint.entry(&key.0, &sent, &[]);
+            let best_actions = sent.iter().map(|&a| a as usize).collect();
+            Ok(PolicyEntry { key, best_actions })
+        })
+        .collect::<Result<_, _>>()?;
+    Ok((entries, fingerprint.finish()))
+}
+
+fn le_i64(bytes: &[u8]) -> i64 {
+    i64::from_le_bytes(bytes.try_into().expect("chunks of 8 bytes"))
 }
 
 /// The request's [`Fingerprint`]: its entries as sent.
