@@ -151,6 +151,28 @@ def test_a_retry_is_a_duplicate_and_other_content_under_the_id_already_exists(
         client.submit_policy(grid, "p", best_actions={(0,): [1]})
 
 
+def test_a_policy_as_arrays_counts_as_its_mapping_and_a_retry_may_use_either(
+    client: Client, grid: str
+) -> None:
+    keys = np.array([[3, 0], [3, 1]])
+    best = np.array([[False, True, False, True], [True, False, False, False]])
+    first = client.submit_policy_array(grid, "arrays", keys, best, weight=2.0)
+    retry = client.submit_policy(
+        grid, "arrays", best_actions={(3, 0): [1, 3], (3, 1): [0]}, weight=2.0
+    )
+
+    assert first.entries_applied == 2 and not first.duplicate
+    assert retry.duplicate and retry.domain_version == first.domain_version
+    assert counts(client, grid, (3, 0)) == [1.0, 3.0, 1.0, 3.0]
+    assert counts(client, grid, (3, 1)) == [3.0, 1.0, 1.0, 1.0]
+    assert client.submit_policy_array(grid, "arrays", keys, best, weight=2.0).duplicate
+    with pytest.raises(InvalidArgument, match=r"packed_best_actions\[1\]"):
+        client.submit_policy_array(grid, "none", keys, [[True, False, False, False], [False] * 4])
+    with pytest.raises(ValueError, match="best_actions has shape"):
+        client.submit_policy_array(grid, "short", keys, [[True, False, False, False]])
+    assert client.get_domain(grid).version == first.domain_version
+
+
 def test_an_invalid_policy_is_rejected_whole(client: Client, grid: str) -> None:
     with pytest.raises(InvalidArgument) as raised:
         client.submit_policy(grid, "bad", best_actions={(0,): [1], (1,): [9]})

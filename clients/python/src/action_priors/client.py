@@ -198,6 +198,42 @@ class Client:
         response = self._call(self._priors.SubmitPolicy, request)
         return SubmitResult(response.domain_version, response.entries_applied, response.duplicate)
 
+    def submit_policy_array(
+        self,
+        domain: str,
+        policy_id: str,
+        keys: npt.ArrayLike,
+        best_actions: npt.ArrayLike,
+        *,
+        weight: float | None = None,
+        label: str = "",
+    ) -> SubmitResult:
+        """``submit_policy`` in bulk: keys as an int array of shape (N, width), or
+        (N,) for keys of one value, and ``best_actions`` a boolean array of shape
+        (N, n_actions), True where an action is tied-best at row i's key; sent
+        as packed columns, with no Python object per entry.
+
+        The same policy as ``submit_policy`` with ``best_actions`` listing each
+        row's True columns in ascending order: a retry may use either method.
+        """
+        rows = key_rows(keys)
+        flags = np.ascontiguousarray(best_actions, dtype=np.bool_)
+        if flags.ndim != 2 or flags.shape[0] != rows.shape[0]:
+            raise ValueError(
+                f"best_actions has shape {flags.shape}, expected ({rows.shape[0]}, n_actions)"
+            )
+        request = priors_pb2.SubmitPolicyRequest(
+            domain=domain,
+            policy_id=policy_id,
+            weight=weight,
+            label=label,
+            key_width=rows.shape[1],
+            packed_keys=rows.astype("<i8", copy=False).tobytes(),
+            packed_best_actions=flags.view(np.uint8).tobytes(),
+        )
+        response = self._call(self._priors.SubmitPolicy, request)
+        return SubmitResult(response.domain_version, response.entries_applied, response.duplicate)
+
     def submit_trajectory(
         self,
         domain: str,

@@ -26,47 +26,47 @@ from . import types_pb2 as actionpriors_dot_v1_dot_types__pb2
 from google.protobuf import timestamp_pb2 as google_dot_protobuf_dot_timestamp__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1c\x61\x63tionpriors/v1/priors.proto\x12\x0f\x61\x63tionpriors.v1\x1a\x1b\x61\x63tionpriors/v1/types.proto\x1a\x1fgoogle/protobuf/timestamp.proto\"X\n\x0bPolicyEntry\x12!\n\x03key\x18\x01 \x01(\x0b\x32\x14.actionpriors.v1.Key\x12\x14\n\x0c\x62\x65st_actions\x18\x02 \x03(\r\x12\x10\n\x08q_values\x18\x03 \x03(\x01\"\xc4\x01\n\x13SubmitPolicyRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12\x11\n\tpolicy_id\x18\x02 \x01(\t\x12\x13\n\x06weight\x18\x03 \x01(\x01H\x00\x88\x01\x01\x12\r\n\x05label\x18\x04 \x01(\t\x12-\n\x07\x65ntries\x18\x05 \x03(\x0b\x32\x1c.actionpriors.v1.PolicyEntry\x12\x1a\n\rtie_tolerance\x18\x06 \x01(\x01H\x01\x88\x01\x01\x42\t\n\x07_weightB\x10\n\x0e_tie_tolerance\"C\n\x0eTrajectoryStep\x12!\n\x03key\x18\x01 \x01(\x0b\x32\x14.actionpriors.v1.Key\x12\x0e\n\x06\x61\x63tion\x18\x02 \x01(\r\"\xe0\x01\n\x17SubmitTrajectoryRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12\x15\n\rtrajectory_id\x18\x02 \x01(\t\x12\x13\n\x06weight\x18\x03 \x01(\x01H\x00\x88\x01\x01\x12\r\n\x05label\x18\x04 \x01(\t\x12.\n\x05steps\x18\x05 \x03(\x0b\x32\x1f.actionpriors.v1.TrajectoryStep\x12?\n\rnormalisation\x18\x06 \x01(\x0e\x32(.actionpriors.v1.TrajectoryNormalisationB\t\n\x07_weight\"Z\n\x14SubmitPolicyResponse\x12\x16\n\x0e\x64omain_version\x18\x01 \x01(\x04\x12\x17\n\x0f\x65ntries_applied\x18\x02 \x01(\x04\x12\x11\n\tduplicate\x18\x03 \x01(\x08\"9\n\x14RetractPolicyRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12\x11\n\tpolicy_id\x18\x02 \x01(\t\"/\n\x15RetractPolicyResponse\x12\x16\n\x0e\x64omain_version\x18\x01 \x01(\x04\"%\n\x13ListPoliciesRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\"\x98\x01\n\nPolicyInfo\x12\x11\n\tpolicy_id\x18\x01 \x01(\t\x12\x0e\n\x06weight\x18\x02 \x01(\x01\x12\r\n\x05label\x18\x03 \x01(\t\x12\x13\n\x0b\x65ntry_count\x18\x04 \x01(\x04\x12\x30\n\x0csubmitted_at\x18\x05 \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12\x11\n\tretracted\x18\x06 \x01(\x08\"E\n\x14ListPoliciesResponse\x12-\n\x08policies\x18\x01 \x03(\x0b\x32\x1b.actionpriors.v1.PolicyInfo\"\xb4\x01\n\x10GetPriorsRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12\"\n\x04keys\x18\x02 \x03(\x0b\x32\x14.actionpriors.v1.Key\x12\x18\n\x10\x64irichlet_sample\x18\x03 \x01(\x08\x12\x11\n\x04seed\x18\x04 \x01(\x04H\x00\x88\x01\x01\x12\x0e\n\x06packed\x18\x05 \x01(\x08\x12\x11\n\tkey_width\x18\x06 \x01(\r\x12\x13\n\x0bpacked_keys\x18\x07 \x01(\x0c\x42\x07\n\x05_seed\"\x82\x01\n\x11GetPriorsResponse\x12\x16\n\x0e\x64omain_version\x18\x01 \x01(\x04\x12&\n\x06priors\x18\x02 \x03(\x0b\x32\x16.actionpriors.v1.Prior\x12-\n\x06packed\x18\x03 \x01(\x0b\x32\x1d.actionpriors.v1.PackedPriors\"\x9f\x01\n\x0cPackedPriors\x12\x16\n\x0e\x64omain_version\x18\x01 \x01(\x04\x12\x11\n\tn_actions\x18\x02 \x01(\r\x12\x11\n\tkey_width\x18\x03 \x01(\r\x12\x0c\n\x04keys\x18\x04 \x01(\x0c\x12\x0e\n\x06\x63ounts\x18\x05 \x01(\x0c\x12\x10\n\x08observed\x18\x06 \x01(\x0c\x12\x0f\n\x07samples\x18\x07 \x01(\x0c\x12\x10\n\x08\x65vidence\x18\x08 \x01(\x0c\"\x9c\x01\n\x0e\x45xploreRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12!\n\x03key\x18\x02 \x01(\x0b\x32\x14.actionpriors.v1.Key\x12\x0f\n\x07\x65psilon\x18\x03 \x01(\x01\x12\x10\n\x08q_values\x18\x04 \x03(\x01\x12\x18\n\x10\x64irichlet_sample\x18\x05 \x01(\x08\x12\x11\n\x04seed\x18\x06 \x01(\x04H\x00\x88\x01\x01\x42\x07\n\x05_seed\"[\n\x0f\x45xploreResponse\x12\x0b\n\x03pmf\x18\x01 \x03(\x01\x12\x0e\n\x06\x61\x63tion\x18\x02 \x01(\r\x12\x13\n\x0bprobability\x18\x03 \x01(\x01\x12\x16\n\x0e\x64omain_version\x18\x04 \x01(\x04\"%\n\x13\x45xportPriorsRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t*\x95\x01\n\x17TrajectoryNormalisation\x12(\n$TRAJECTORY_NORMALISATION_UNSPECIFIED\x10\x00\x12+\n\'TRAJECTORY_NORMALISATION_PER_OCCURRENCE\x10\x01\x12#\n\x1fTRAJECTORY_NORMALISATION_SPREAD\x10\x02\x32\xd6\x05\n\x06Priors\x12[\n\x0cSubmitPolicy\x12$.actionpriors.v1.SubmitPolicyRequest\x1a%.actionpriors.v1.SubmitPolicyResponse\x12\x63\n\x10SubmitTrajectory\x12(.actionpriors.v1.SubmitTrajectoryRequest\x1a%.actionpriors.v1.SubmitPolicyResponse\x12^\n\rRetractPolicy\x12%.actionpriors.v1.RetractPolicyRequest\x1a&.actionpriors.v1.RetractPolicyResponse\x12[\n\x0cListPolicies\x12$.actionpriors.v1.ListPoliciesRequest\x1a%.actionpriors.v1.ListPoliciesResponse\x12R\n\tGetPriors\x12!.actionpriors.v1.GetPriorsRequest\x1a\".actionpriors.v1.GetPriorsResponse\x12L\n\x07\x45xplore\x12\x1f.actionpriors.v1.ExploreRequest\x1a .actionpriors.v1.ExploreResponse\x12N\n\x0c\x45xportPriors\x12$.actionpriors.v1.ExportPriorsRequest\x1a\x16.actionpriors.v1.Prior0\x01\x12[\n\x12\x45xportPackedPriors\x12$.actionpriors.v1.ExportPriorsRequest\x1a\x1d.actionpriors.v1.PackedPriors0\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1c\x61\x63tionpriors/v1/priors.proto\x12\x0f\x61\x63tionpriors.v1\x1a\x1b\x61\x63tionpriors/v1/types.proto\x1a\x1fgoogle/protobuf/timestamp.proto\"X\n\x0bPolicyEntry\x12!\n\x03key\x18\x01 \x01(\x0b\x32\x14.actionpriors.v1.Key\x12\x14\n\x0c\x62\x65st_actions\x18\x02 \x03(\r\x12\x10\n\x08q_values\x18\x03 \x03(\x01\"\x89\x02\n\x13SubmitPolicyRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12\x11\n\tpolicy_id\x18\x02 \x01(\t\x12\x13\n\x06weight\x18\x03 \x01(\x01H\x00\x88\x01\x01\x12\r\n\x05label\x18\x04 \x01(\t\x12-\n\x07\x65ntries\x18\x05 \x03(\x0b\x32\x1c.actionpriors.v1.PolicyEntry\x12\x1a\n\rtie_tolerance\x18\x06 \x01(\x01H\x01\x88\x01\x01\x12\x11\n\tkey_width\x18\x07 \x01(\r\x12\x13\n\x0bpacked_keys\x18\x08 \x01(\x0c\x12\x1b\n\x13packed_best_actions\x18\t \x01(\x0c\x42\t\n\x07_weightB\x10\n\x0e_tie_tolerance\"C\n\x0eTrajectoryStep\x12!\n\x03key\x18\x01 \x01(\x0b\x32\x14.actionpriors.v1.Key\x12\x0e\n\x06\x61\x63tion\x18\x02 \x01(\r\"\xe0\x01\n\x17SubmitTrajectoryRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12\x15\n\rtrajectory_id\x18\x02 \x01(\t\x12\x13\n\x06weight\x18\x03 \x01(\x01H\x00\x88\x01\x01\x12\r\n\x05label\x18\x04 \x01(\t\x12.\n\x05steps\x18\x05 \x03(\x0b\x32\x1f.actionpriors.v1.TrajectoryStep\x12?\n\rnormalisation\x18\x06 \x01(\x0e\x32(.actionpriors.v1.TrajectoryNormalisationB\t\n\x07_weight\"Z\n\x14SubmitPolicyResponse\x12\x16\n\x0e\x64omain_version\x18\x01 \x01(\x04\x12\x17\n\x0f\x65ntries_applied\x18\x02 \x01(\x04\x12\x11\n\tduplicate\x18\x03 \x01(\x08\"9\n\x14RetractPolicyRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12\x11\n\tpolicy_id\x18\x02 \x01(\t\"/\n\x15RetractPolicyResponse\x12\x16\n\x0e\x64omain_version\x18\x01 \x01(\x04\"%\n\x13ListPoliciesRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\"\x98\x01\n\nPolicyInfo\x12\x11\n\tpolicy_id\x18\x01 \x01(\t\x12\x0e\n\x06weight\x18\x02 \x01(\x01\x12\r\n\x05label\x18\x03 \x01(\t\x12\x13\n\x0b\x65ntry_count\x18\x04 \x01(\x04\x12\x30\n\x0csubmitted_at\x18\x05 \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12\x11\n\tretracted\x18\x06 \x01(\x08\"E\n\x14ListPoliciesResponse\x12-\n\x08policies\x18\x01 \x03(\x0b\x32\x1b.actionpriors.v1.PolicyInfo\"\xb4\x01\n\x10GetPriorsRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12\"\n\x04keys\x18\x02 \x03(\x0b\x32\x14.actionpriors.v1.Key\x12\x18\n\x10\x64irichlet_sample\x18\x03 \x01(\x08\x12\x11\n\x04seed\x18\x04 \x01(\x04H\x00\x88\x01\x01\x12\x0e\n\x06packed\x18\x05 \x01(\x08\x12\x11\n\tkey_width\x18\x06 \x01(\r\x12\x13\n\x0bpacked_keys\x18\x07 \x01(\x0c\x42\x07\n\x05_seed\"\x82\x01\n\x11GetPriorsResponse\x12\x16\n\x0e\x64omain_version\x18\x01 \x01(\x04\x12&\n\x06priors\x18\x02 \x03(\x0b\x32\x16.actionpriors.v1.Prior\x12-\n\x06packed\x18\x03 \x01(\x0b\x32\x1d.actionpriors.v1.PackedPriors\"\x9f\x01\n\x0cPackedPriors\x12\x16\n\x0e\x64omain_version\x18\x01 \x01(\x04\x12\x11\n\tn_actions\x18\x02 \x01(\r\x12\x11\n\tkey_width\x18\x03 \x01(\r\x12\x0c\n\x04keys\x18\x04 \x01(\x0c\x12\x0e\n\x06\x63ounts\x18\x05 \x01(\x0c\x12\x10\n\x08observed\x18\x06 \x01(\x0c\x12\x0f\n\x07samples\x18\x07 \x01(\x0c\x12\x10\n\x08\x65vidence\x18\x08 \x01(\x0c\"\x9c\x01\n\x0e\x45xploreRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12!\n\x03key\x18\x02 \x01(\x0b\x32\x14.actionpriors.v1.Key\x12\x0f\n\x07\x65psilon\x18\x03 \x01(\x01\x12\x10\n\x08q_values\x18\x04 \x03(\x01\x12\x18\n\x10\x64irichlet_sample\x18\x05 \x01(\x08\x12\x11\n\x04seed\x18\x06 \x01(\x04H\x00\x88\x01\x01\x42\x07\n\x05_seed\"[\n\x0f\x45xploreResponse\x12\x0b\n\x03pmf\x18\x01 \x03(\x01\x12\x0e\n\x06\x61\x63tion\x18\x02 \x01(\r\x12\x13\n\x0bprobability\x18\x03 \x01(\x01\x12\x16\n\x0e\x64omain_version\x18\x04 \x01(\x04\"%\n\x13\x45xportPriorsRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t*\x95\x01\n\x17TrajectoryNormalisation\x12(\n$TRAJECTORY_NORMALISATION_UNSPECIFIED\x10\x00\x12+\n\'TRAJECTORY_NORMALISATION_PER_OCCURRENCE\x10\x01\x12#\n\x1fTRAJECTORY_NORMALISATION_SPREAD\x10\x02\x32\xd6\x05\n\x06Priors\x12[\n\x0cSubmitPolicy\x12$.actionpriors.v1.SubmitPolicyRequest\x1a%.actionpriors.v1.SubmitPolicyResponse\x12\x63\n\x10SubmitTrajectory\x12(.actionpriors.v1.SubmitTrajectoryRequest\x1a%.actionpriors.v1.SubmitPolicyResponse\x12^\n\rRetractPolicy\x12%.actionpriors.v1.RetractPolicyRequest\x1a&.actionpriors.v1.RetractPolicyResponse\x12[\n\x0cListPolicies\x12$.actionpriors.v1.ListPoliciesRequest\x1a%.actionpriors.v1.ListPoliciesResponse\x12R\n\tGetPriors\x12!.actionpriors.v1.GetPriorsRequest\x1a\".actionpriors.v1.GetPriorsResponse\x12L\n\x07\x45xplore\x12\x1f.actionpriors.v1.ExploreRequest\x1a .actionpriors.v1.ExploreResponse\x12N\n\x0c\x45xportPriors\x12$.actionpriors.v1.ExportPriorsRequest\x1a\x16.actionpriors.v1.Prior0\x01\x12[\n\x12\x45xportPackedPriors\x12$.actionpriors.v1.ExportPriorsRequest\x1a\x1d.actionpriors.v1.PackedPriors0\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'actionpriors.v1.priors_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_TRAJECTORYNORMALISATION']._serialized_start=1931
-  _globals['_TRAJECTORYNORMALISATION']._serialized_end=2080
+  _globals['_TRAJECTORYNORMALISATION']._serialized_start=2000
+  _globals['_TRAJECTORYNORMALISATION']._serialized_end=2149
   _globals['_POLICYENTRY']._serialized_start=111
   _globals['_POLICYENTRY']._serialized_end=199
   _globals['_SUBMITPOLICYREQUEST']._serialized_start=202
-  _globals['_SUBMITPOLICYREQUEST']._serialized_end=398
-  _globals['_TRAJECTORYSTEP']._serialized_start=400
-  _globals['_TRAJECTORYSTEP']._serialized_end=467
-  _globals['_SUBMITTRAJECTORYREQUEST']._serialized_start=470
-  _globals['_SUBMITTRAJECTORYREQUEST']._serialized_end=694
-  _globals['_SUBMITPOLICYRESPONSE']._serialized_start=696
-  _globals['_SUBMITPOLICYRESPONSE']._serialized_end=786
-  _globals['_RETRACTPOLICYREQUEST']._serialized_start=788
-  _globals['_RETRACTPOLICYREQUEST']._serialized_end=845
-  _globals['_RETRACTPOLICYRESPONSE']._serialized_start=847
-  _globals['_RETRACTPOLICYRESPONSE']._serialized_end=894
-  _globals['_LISTPOLICIESREQUEST']._serialized_start=896
-  _globals['_LISTPOLICIESREQUEST']._serialized_end=933
-  _globals['_POLICYINFO']._serialized_start=936
-  _globals['_POLICYINFO']._serialized_end=1088
-  _globals['_LISTPOLICIESRESPONSE']._serialized_start=1090
-  _globals['_LISTPOLICIESRESPONSE']._serialized_end=1159
-  _globals['_GETPRIORSREQUEST']._serialized_start=1162
-  _globals['_GETPRIORSREQUEST']._serialized_end=1342
-  _globals['_GETPRIORSRESPONSE']._serialized_start=1345
-  _globals['_GETPRIORSRESPONSE']._serialized_end=1475
-  _globals['_PACKEDPRIORS']._serialized_start=1478
-  _globals['_PACKEDPRIORS']._serialized_end=1637
-  _globals['_EXPLOREREQUEST']._serialized_start=1640
-  _globals['_EXPLOREREQUEST']._serialized_end=1796
-  _globals['_EXPLORERESPONSE']._serialized_start=1798
-  _globals['_EXPLORERESPONSE']._serialized_end=1889
-  _globals['_EXPORTPRIORSREQUEST']._serialized_start=1891
-  _globals['_EXPORTPRIORSREQUEST']._serialized_end=1928
-  _globals['_PRIORS']._serialized_start=2083
-  _globals['_PRIORS']._serialized_end=2809
+  _globals['_SUBMITPOLICYREQUEST']._serialized_end=467
+  _globals['_TRAJECTORYSTEP']._serialized_start=469
+  _globals['_TRAJECTORYSTEP']._serialized_end=536
+  _globals['_SUBMITTRAJECTORYREQUEST']._serialized_start=539
+  _globals['_SUBMITTRAJECTORYREQUEST']._serialized_end=763
+  _globals['_SUBMITPOLICYRESPONSE']._serialized_start=765
+  _globals['_SUBMITPOLICYRESPONSE']._serialized_end=855
+  _globals['_RETRACTPOLICYREQUEST']._serialized_start=857
+  _globals['_RETRACTPOLICYREQUEST']._serialized_end=914
+  _globals['_RETRACTPOLICYRESPONSE']._serialized_start=916
+  _globals['_RETRACTPOLICYRESPONSE']._serialized_end=963
+  _globals['_LISTPOLICIESREQUEST']._serialized_start=965
+  _globals['_LISTPOLICIESREQUEST']._serialized_end=1002
+  _globals['_POLICYINFO']._serialized_start=1005
+  _globals['_POLICYINFO']._serialized_end=1157
+  _globals['_LISTPOLICIESRESPONSE']._serialized_start=1159
+  _globals['_LISTPOLICIESRESPONSE']._serialized_end=1228
+  _globals['_GETPRIORSREQUEST']._serialized_start=1231
+  _globals['_GETPRIORSREQUEST']._serialized_end=1411
+  _globals['_GETPRIORSRESPONSE']._serialized_start=1414
+  _globals['_GETPRIORSRESPONSE']._serialized_end=1544
+  _globals['_PACKEDPRIORS']._serialized_start=1547
+  _globals['_PACKEDPRIORS']._serialized_end=1706
+  _globals['_EXPLOREREQUEST']._serialized_start=1709
+  _globals['_EXPLOREREQUEST']._serialized_end=1865
+  _globals['_EXPLORERESPONSE']._serialized_start=1867
+  _globals['_EXPLORERESPONSE']._serialized_end=1958
+  _globals['_EXPORTPRIORSREQUEST']._serialized_start=1960
+  _globals['_EXPORTPRIORSREQUEST']._serialized_end=1997
+  _globals['_PRIORS']._serialized_start=2152
+  _globals['_PRIORS']._serialized_end=2878
 # @@protoc_insertion_point(module_scope)

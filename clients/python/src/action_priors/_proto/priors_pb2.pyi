@@ -31,20 +31,26 @@ class PolicyEntry(_message.Message):
     def __init__(self, key: _Optional[_Union[_types_pb2.Key, _Mapping]] = ..., best_actions: _Optional[_Iterable[int]] = ..., q_values: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class SubmitPolicyRequest(_message.Message):
-    __slots__ = ("domain", "policy_id", "weight", "label", "entries", "tie_tolerance")
+    __slots__ = ("domain", "policy_id", "weight", "label", "entries", "tie_tolerance", "key_width", "packed_keys", "packed_best_actions")
     DOMAIN_FIELD_NUMBER: _ClassVar[int]
     POLICY_ID_FIELD_NUMBER: _ClassVar[int]
     WEIGHT_FIELD_NUMBER: _ClassVar[int]
     LABEL_FIELD_NUMBER: _ClassVar[int]
     ENTRIES_FIELD_NUMBER: _ClassVar[int]
     TIE_TOLERANCE_FIELD_NUMBER: _ClassVar[int]
+    KEY_WIDTH_FIELD_NUMBER: _ClassVar[int]
+    PACKED_KEYS_FIELD_NUMBER: _ClassVar[int]
+    PACKED_BEST_ACTIONS_FIELD_NUMBER: _ClassVar[int]
     domain: str
     policy_id: str
     weight: float
     label: str
     entries: _containers.RepeatedCompositeFieldContainer[PolicyEntry]
     tie_tolerance: float
-    def __init__(self, domain: _Optional[str] = ..., policy_id: _Optional[str] = ..., weight: _Optional[float] = ..., label: _Optional[str] = ..., entries: _Optional[_Iterable[_Union[PolicyEntry, _Mapping]]] = ..., tie_tolerance: _Optional[float] = ...) -> None: ...
+    key_width: int
+    packed_keys: bytes
+    packed_best_actions: bytes
+    def __init__(self, domain: _Optional[str] = ..., policy_id: _Optional[str] = ..., weight: _Optional[float] = ..., label: _Optional[str] = ..., entries: _Optional[_Iterable[_Union[PolicyEntry, _Mapping]]] = ..., tie_tolerance: _Optional[float] = ..., key_width: _Optional[int] = ..., packed_keys: _Optional[bytes] = ..., packed_best_actions: _Optional[bytes] = ...) -> None: ...
 
 class TrajectoryStep(_message.Message):
     __slots__ = ("key", "action")
