@@ -13,6 +13,7 @@ pub mod sessions;
 use super::proto;
 use crate::engine::prior::Key;
 use crate::service::model::{DomainSpec, ValidationError};
+use crate::service::store::KeyRows;
 
 /// A key checked against its domain; a missing key is an empty one.
 pub fn key(
@@ -51,6 +52,33 @@ pub(super) fn checked_key(
 ) -> Result<Key, ValidationError> {
     check_key(&key, spec, field)?;
     Ok(key)
+}
+
+/// A `packed_keys` column of `key_width` little-endian int64 per key, sent
+/// in place of the list field `listed` (its name and how many it lists,
+/// which must be none): its rows.
+pub(super) fn key_column(
+    listed: (&str, usize),
+    key_width: u32,
+    packed_keys: &[u8],
+) -> Result<KeyRows, ValidationError> {
+    if listed.1 != 0 {
+        return Err(ValidationError::new(
+            listed.0,
+            format!("give {} or packed_keys, not both", listed.0),
+        ));
+    }
+    let width = key_width as usize;
+    if width == 0 {
+        return Err(ValidationError::new(
+            "key_width",
+            "must be given with packed_keys",
+        ));
+    }
+    let n = packed_keys.len() / (8 * width);
+    let values = column::<8>("packed_keys", packed_keys, width, Some(n))?;
+    let values = values.iter().map(|v| i64::from_le_bytes(*v)).collect();
+    Ok(KeyRows::new(values, width).expect("the column holds whole rows"))
 }
 
 /// A little-endian column of `SIZE`-byte values (a numpy array's bytes),

@@ -1,7 +1,7 @@
 //! `actionpriors.v1.Priors` messages to and from the model: submissions (with
 //! their tied-best actions and idempotency fingerprint), priors and policies.
 
-use super::{check_column, check_key, checked_key, push_f64s, push_i64s, timestamp};
+use super::{check_column, check_key, checked_key, key_column, push_f64s, push_i64s, timestamp};
 use crate::engine::prior::{
     DEFAULT_TIE_TOLERANCE, Key, PriorError, PriorTable, Sampler, SamplingError,
     best_actions_from_q, mean, normalise_best_actions, validate_weight,
@@ -137,38 +137,29 @@ fn packed_entries(
     tolerance: f64,
     spec: &DomainSpec,
 ) -> Result<(Vec<PolicyEntry>, [u8; 32]), ValidationError> {
-    if !request.entries.is_empty() {
-        return Err(ValidationError::new(
-            "entries",
-            "give entries or packed_keys, not both",
-        ));
-    }
-    let width = request.key_width as usize;
-    if width == 0 {
-        return Err(ValidationError::new(
-            "key_width",
-            "must be given with packed_keys",
-        ));
-    }
-    let n = request.packed_keys.len() / (8 * width);
-    check_column::<8>("packed_keys", &request.packed_keys, width, Some(n))?;
-    if n == 0 {
+    let keys = key_column(
+        ("entries", request.entries.len()),
+        request.key_width,
+        &request.packed_keys,
+    )?;
+    if keys.is_empty() {
         return Err(ValidationError::new(
             "packed_keys",
             "a policy needs at least one entry",
         ));
     }
+    let n = keys.len();
     let n_actions = spec.n_actions();
     let flags = &request.packed_best_actions;
     check_column::<1>("packed_best_actions", flags, n_actions, Some(n))?;
     let mut fingerprint = Fingerprint::new(weight, tolerance, n);
     let mut sent = Vec::with_capacity(n_actions);
-    let rows = request.packed_keys.chunks_exact(8 * width);
-    let entries = rows
+    let entries = keys
+        .iter()
         .zip(flags.chunks_exact(n_actions))
         .enumerate()
         .map(|(i, (key, flags))| {
-            let key = Key(key.chunks_exact(8).map(le_i64).collect());
+            let key = Key(key.to_vec());
             check_key(&key, spec, || format!("packed_keys[{i}]"))?;
             let field = || format!("packed_best_actions[{i}]");
             sent.clear();
@@ -196,10 +187,6 @@ fn packed_entries(
         })
         .collect::<Result<_, _>>()?;
     Ok((entries, fingerprint.finish()))
-}
-
-fn le_i64(bytes: &[u8]) -> i64 {
-    i64::from_le_bytes(bytes.try_into().expect("chunks of 8 bytes"))
 }
 
 /// The request's [`Fingerprint`]: its entries as sent.

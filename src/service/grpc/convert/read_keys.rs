@@ -1,7 +1,7 @@
 //! GetPriors' keys: decoded from the request before its domain is known,
 //! checked against the domain's definition once the store has it.
 
-use super::{check_key, column, push_i64s};
+use super::{check_key, key_column, push_i64s};
 use crate::engine::prior::Key;
 use crate::service::grpc::proto;
 use crate::service::model::{DomainSpec, ValidationError};
@@ -158,21 +158,9 @@ fn listed_keys(request: &mut proto::GetPriorsRequest) -> RequestedKeys {
 
 /// The `packed_keys` column as rows of `key_width` values.
 fn packed_key_rows(request: &proto::GetPriorsRequest) -> Result<KeyRows, ValidationError> {
-    if !request.keys.is_empty() {
-        return Err(ValidationError::new(
-            "keys",
-            "give keys or packed_keys, not both",
-        ));
-    }
-    let width = request.key_width as usize;
-    if width == 0 {
-        return Err(ValidationError::new(
-            "key_width",
-            "must be given with packed_keys",
-        ));
-    }
-    let n = request.packed_keys.len() / (8 * width);
-    let values = column::<8>("packed_keys", &request.packed_keys, width, Some(n))?;
-    let values = values.iter().map(|v| i64::from_le_bytes(*v)).collect();
-    Ok(KeyRows::new(values, width).expect("the column holds whole rows"))
+    key_column(
+        ("keys", request.keys.len()),
+        request.key_width,
+        &request.packed_keys,
+    )
 }
