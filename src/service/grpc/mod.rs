@@ -33,8 +33,8 @@ pub use sessions::{SessionLimits, SessionsService};
 pub mod validation {
     pub use super::convert::domains::domain_spec;
     pub use super::convert::key;
-    pub use super::convert::priors::submission;
     pub use super::convert::read_keys::requested_keys;
+    pub use super::convert::submissions::submission;
 }
 
 /// The conversions of a vector session's every message, public for their

@@ -41,7 +41,7 @@ impl Priors for PriorsService {
     ) -> Result<Response<SubmitPolicyResponse>, Status> {
         let access = Access::of(&request);
         let request = request.into_inner();
-        let entries = convert::priors::entry_count(&request);
+        let entries = convert::submissions::entry_count(&request);
         let log = CallLog::start(SERVICE, "SubmitPolicy", &request.domain).entries(entries);
         let store = self.store.clone();
         let limits = self.limits;
@@ -51,7 +51,7 @@ impl Priors for PriorsService {
                 limits.policy_entries(entries)?;
                 let spec = store.get_domain(&name)?.spec;
                 let outcome =
-                    store.submit_policy(convert::priors::submission(name, request, &spec)?)?;
+                    store.submit_policy(convert::submissions::submission(name, request, &spec)?)?;
                 Ok(submitted(outcome))
             })
             .await,
@@ -74,7 +74,7 @@ impl Priors for PriorsService {
                 limits.trajectory_steps(request.steps.len())?;
                 let spec = store.get_domain(&name)?.spec;
                 let outcome =
-                    store.submit_policy(convert::priors::trajectory(name, request, &spec)?)?;
+                    store.submit_policy(convert::submissions::trajectory(name, request, &spec)?)?;
                 Ok(submitted(outcome))
             })
             .await,

@@ -9,6 +9,7 @@ pub mod priors;
 pub mod read_keys;
 pub mod runs;
 pub mod sessions;
+pub mod submissions;
 
 use super::proto;
 use crate::engine::prior::Key;
