@@ -16,9 +16,7 @@ use std::sync::Arc;
 
 use action_priors::engine::prior::KeyKind;
 use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
-use action_priors::service::model::{
-    DomainName, DomainSpec, PolicyEntry, PolicySubmission, ValidationError,
-};
+use action_priors::service::model::{DomainName, DomainSpec, PolicySubmission, ValidationError};
 use action_priors::service::store::postgres::SCHEMA_VERSION;
 use action_priors::service::store::{
     Backup, BackupFileError, CountsReader, KeyRows, PgStore, PriorStore, ReadKeys, SledStore,
@@ -66,10 +64,7 @@ fn policy(domain: &str, id: &str, weight: f64, entries: &[Entry]) -> PolicySubmi
         label: format!("label of {id}"),
         entries: entries
             .iter()
-            .map(|(key, best)| PolicyEntry {
-                key: Key::new(key.clone()),
-                best_actions: best.clone(),
-            })
+            .map(|(key, best)| (key.as_slice(), best.as_slice()))
             .collect(),
         fingerprint,
         earlier_fingerprint: None,
@@ -630,7 +625,7 @@ fn concurrent_submissions_count_each_policy_once_and_refuse_only_their_own(backe
             let es = p
                 .entries
                 .iter()
-                .map(|e| (e.key.values().to_vec(), e.best_actions.clone()));
+                .map(|(key, best)| (key.to_vec(), best.to_vec()));
             (p.weight, es.collect())
         })
         .collect();

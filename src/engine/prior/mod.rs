@@ -51,11 +51,16 @@ impl Key {
 
     /// Checks the key's length against the service's bounds (1..=64 values).
     pub fn validate(&self) -> Result<(), PriorError> {
-        match self.0.len() {
-            0 => Err(PriorError::EmptyKey),
-            n if n > MAX_KEY_LEN => Err(PriorError::KeyTooLong(n)),
-            _ => Ok(()),
-        }
+        validate_key(&self.0)
+    }
+}
+
+/// [`Key::validate`] of a key's values.
+pub fn validate_key(values: &[i64]) -> Result<(), PriorError> {
+    match values.len() {
+        0 => Err(PriorError::EmptyKey),
+        n if n > MAX_KEY_LEN => Err(PriorError::KeyTooLong(n)),
+        _ => Ok(()),
     }
 }
 

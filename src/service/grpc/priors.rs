@@ -212,7 +212,8 @@ impl Priors for PriorsService {
             read(true, async move {
                 let name = access?.domain("domain", &request.domain)?;
                 let key = convert::unchecked_key(request.key);
-                let mut read = Collected::new(|spec: &DomainSpec| spec.check_key("key", &key), 1);
+                let mut read =
+                    Collected::new(|spec: &DomainSpec| spec.check_key("key", key.values()), 1);
                 let keys = ReadKeys::Listed(std::slice::from_ref(&key));
                 let domain_version = store.read_counts_async(&name, keys, &mut read).await??;
                 let counts = read.found.first().map_or(&[][..], |(c, _)| c.as_slice());

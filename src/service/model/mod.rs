@@ -238,15 +238,15 @@ impl DomainSpec {
 
     /// Checks a key against the domain: 1..=64 values, and as many as there
     /// are feature names when those are given.
-    pub fn check_key(&self, field: &str, key: &Key) -> Result<(), ValidationError> {
-        key.validate()
+    pub fn check_key(&self, field: &str, key: &[i64]) -> Result<(), ValidationError> {
+        crate::engine::prior::validate_key(key)
             .map_err(|e| ValidationError::from_prior(field, e))?;
-        if !self.feature_names.is_empty() && key.0.len() != self.feature_names.len() {
+        if !self.feature_names.is_empty() && key.len() != self.feature_names.len() {
             return Err(ValidationError::new(
                 field,
                 format!(
                     "has {} values but the domain has {} features",
-                    key.0.len(),
+                    key.len(),
                     self.feature_names.len()
                 ),
             ));
@@ -285,12 +285,62 @@ pub struct DomainRecord {
     pub key_count: u64,
 }
 
-/// One entry of a validated policy: a key and its tied-best actions (sorted,
-/// distinct, in range).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PolicyEntry {
-    pub key: Key,
-    pub best_actions: Vec<usize>,
+/// A validated policy's entries, each a key and its tied-best actions
+/// (sorted, distinct, in range), kept as flat columns: a policy of many
+/// entries costs no allocation per entry.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PolicyEntries {
+    values: Vec<i64>,
+    actions: Vec<usize>,
+    /// Per entry, where its key ends in `values` and its actions in `actions`.
+    ends: Vec<(usize, usize)>,
+}
+
+impl PolicyEntries {
+    pub fn with_capacity(entries: usize) -> Self {
+        PolicyEntries {
+            values: Vec::with_capacity(entries),
+            actions: Vec::with_capacity(entries),
+            ends: Vec::with_capacity(entries),
+        }
+    }
+
+    pub fn push(&mut self, key: &[i64], best_actions: &[usize]) {
+        self.values.extend_from_slice(key);
+        self.actions.extend_from_slice(best_actions);
+        self.ends.push((self.values.len(), self.actions.len()));
+    }
+
+    pub fn len(&self) -> usize {
+        self.ends.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ends.is_empty()
+    }
+
+    /// Each entry's key values and tied-best actions, in order.
+    pub fn iter(&self) -> impl Iterator<Item = (&[i64], &[usize])> {
+        let starts = std::iter::once((0, 0)).chain(self.ends.iter().copied());
+        starts
+            .zip(&self.ends)
+            .map(|((key, actions), &(key_end, actions_end))| {
+                (
+                    &self.values[key..key_end],
+                    &self.actions[actions..actions_end],
+                )
+            })
+    }
+}
+
+impl<'a> FromIterator<(&'a [i64], &'a [usize])> for PolicyEntries {
+    fn from_iter<I: IntoIterator<Item = (&'a [i64], &'a [usize])>>(entries: I) -> Self {
+        let mut collected = PolicyEntries::default();
+        for (key, best_actions) in entries {
+            collected.push(key, best_actions);
+        }
+        collected
+    }
 }
 
 /// A policy that passed validation against its domain.
@@ -300,7 +350,7 @@ pub struct PolicySubmission {
     pub policy_id: String,
     pub weight: f64,
     pub label: String,
-    pub entries: Vec<PolicyEntry>,
+    pub entries: PolicyEntries,
     /// A digest of the request's content (entries as sent, weight, tolerance;
     /// [`Fingerprint`]): a retry with the same id must carry the same
     /// fingerprint.

@@ -4,7 +4,7 @@
 
 use sha2::{Digest, Sha256};
 
-use super::{DomainName, DomainSpec, PolicyEntry, PolicySubmission, ValidationError};
+use super::{DomainName, DomainSpec, PolicyEntries, PolicySubmission, ValidationError};
 use crate::engine::prior::{DEFAULT_TIE_TOLERANCE, Key, normalise_best_actions, validate_weight};
 
 /// SHA-256 over a canonical encoding of what a SubmitPolicy request counts:
@@ -109,19 +109,16 @@ impl PolicySubmission {
             ));
         }
         let mut fingerprint = Fingerprint::new(weight, DEFAULT_TIE_TOLERANCE, policy.len());
-        let entries = policy
-            .into_iter()
-            .enumerate()
-            .map(|(i, (key, best))| {
-                let sent: Vec<u32> = best.iter().map(|&a| a as u32).collect();
-                fingerprint.entry(&key.0, &sent, &[]);
-                spec.check_key(&format!("entries[{i}].key"), &key)?;
-                let best_actions = normalise_best_actions(best, spec.n_actions()).map_err(|e| {
-                    ValidationError::from_prior(format!("entries[{i}].best_actions"), e)
-                })?;
-                Ok(PolicyEntry { key, best_actions })
-            })
-            .collect::<Result<_, ValidationError>>()?;
+        let mut entries = PolicyEntries::with_capacity(policy.len());
+        for (i, (key, best)) in policy.into_iter().enumerate() {
+            let sent: Vec<u32> = best.iter().map(|&a| a as u32).collect();
+            fingerprint.entry(&key.0, &sent, &[]);
+            spec.check_key(&format!("entries[{i}].key"), key.values())?;
+            let best_actions = normalise_best_actions(best, spec.n_actions()).map_err(|e| {
+                ValidationError::from_prior(format!("entries[{i}].best_actions"), e)
+            })?;
+            entries.push(key.values(), &best_actions);
+        }
         Ok(PolicySubmission {
             domain,
             policy_id,

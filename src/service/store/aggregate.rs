@@ -3,13 +3,13 @@
 use std::collections::HashMap;
 
 use super::StoreError;
-use crate::engine::prior::{Key, validate_weight};
-use crate::service::model::PolicyEntry;
+use crate::engine::prior::{validate_key, validate_weight};
+use crate::service::model::PolicyEntries;
 
 /// A policy's entries grouped by key: for each distinct key (in first-seen
 /// order), its tied-best actions with how many entries named each.
 pub(crate) struct Aggregate<'a> {
-    pub(crate) keys: Vec<&'a Key>,
+    pub(crate) keys: Vec<&'a [i64]>,
     /// (key index, action), sorted: runs give the multiplicities.
     hits: Vec<(u32, u8)>,
 }
@@ -17,18 +17,18 @@ pub(crate) struct Aggregate<'a> {
 impl<'a> Aggregate<'a> {
     /// Groups the entries, refusing what would break the store's invariants
     /// (the rest of validation happened before the store).
-    pub(crate) fn new(entries: &'a [PolicyEntry], n_actions: usize) -> Result<Self, StoreError> {
-        let mut index: HashMap<&Key, u32, foldhash::fast::RandomState> =
+    pub(crate) fn new(entries: &'a PolicyEntries, n_actions: usize) -> Result<Self, StoreError> {
+        let mut index: HashMap<&[i64], u32, foldhash::fast::RandomState> =
             HashMap::with_capacity_and_hasher(entries.len(), Default::default());
         let mut keys = Vec::with_capacity(entries.len());
         let mut hits = Vec::with_capacity(entries.len());
-        for (i, entry) in entries.iter().enumerate() {
-            entry.key.validate().map_err(|e| invalid(i, e))?;
-            let k = *index.entry(&entry.key).or_insert_with(|| {
-                keys.push(&entry.key);
+        for (i, (key, best_actions)) in entries.iter().enumerate() {
+            validate_key(key).map_err(|e| invalid(i, e))?;
+            let k = *index.entry(key).or_insert_with(|| {
+                keys.push(key);
                 keys.len() as u32 - 1
             });
-            for &action in &entry.best_actions {
+            for &action in best_actions {
                 if action >= n_actions {
                     return Err(invalid(
                         i,
@@ -48,7 +48,7 @@ impl<'a> Aggregate<'a> {
     pub(crate) fn for_each_key(
         &self,
         buf: &mut Vec<(u8, u32)>,
-        mut visit: impl FnMut(&'a Key, &[(u8, u32)]) -> Result<(), StoreError>,
+        mut visit: impl FnMut(&'a [i64], &[(u8, u32)]) -> Result<(), StoreError>,
     ) -> Result<(), StoreError> {
         for run in self.hits.chunk_by(|a, b| a.0 == b.0) {
             buf.clear();

@@ -23,7 +23,7 @@ pub fn key(
     spec: &DomainSpec,
 ) -> Result<Key, ValidationError> {
     let key = unchecked_key(key);
-    spec.check_key(field, &key)?;
+    spec.check_key(field, key.values())?;
     Ok(key)
 }
 
@@ -35,7 +35,7 @@ pub fn unchecked_key(key: Option<proto::Key>) -> Key {
 /// Checks a key against its domain, `field` naming it in an error
 /// (formatted only then: a bulk request checks thousands).
 pub(super) fn check_key(
-    key: &Key,
+    key: &[i64],
     spec: &DomainSpec,
     field: impl FnOnce() -> String,
 ) -> Result<(), ValidationError> {
@@ -43,16 +43,6 @@ pub(super) fn check_key(
         field: field(),
         ..error
     })
-}
-
-/// A key checked against its domain, as [`check_key`].
-pub(super) fn checked_key(
-    key: Key,
-    spec: &DomainSpec,
-    field: impl FnOnce() -> String,
-) -> Result<Key, ValidationError> {
-    check_key(&key, spec, field)?;
-    Ok(key)
 }
 
 /// A `packed_keys` column of `key_width` little-endian int64 per key, sent

@@ -59,7 +59,7 @@ impl RequestedKeys {
             return Err(refused.clone());
         }
         for (i, key) in self.keys.iter().enumerate() {
-            check_key(key, spec, || format!("{}[{i}]", self.field))?;
+            check_key(key.values(), spec, || format!("{}[{i}]", self.field))?;
         }
         Ok(())
     }
@@ -128,7 +128,9 @@ enum RowsCheck {
 impl RequestedRows {
     pub fn check(&self, spec: &DomainSpec) -> Result<(), ValidationError> {
         match &self.check {
-            RowsCheck::First(Some(first), field) => check_key(first, spec, || (*field).to_owned()),
+            RowsCheck::First(Some(first), field) => {
+                check_key(first.values(), spec, || (*field).to_owned())
+            }
             RowsCheck::First(None, _) => Ok(()),
             RowsCheck::Mixed(keys) => {
                 keys.check(spec)?;

@@ -64,8 +64,8 @@ pub fn observation(
     let state = Key(step.state.unwrap_or_default().values);
     let observation = step.observation.map(|key| Key(key.values));
     match &observation {
-        Some(key) => spec.check_key("step.observation", key)?,
-        None => spec.check_key("step.state", &state)?,
+        Some(key) => spec.check_key("step.observation", key.values())?,
+        None => spec.check_key("step.state", state.values())?,
     }
     Ok(Observation {
         state,
@@ -127,8 +127,8 @@ pub fn batch(
             // The field's name with its index is formatted on a refusal
             // only: per step it cost about a tenth of the server's time.
             match &observation {
-                Some(key) => spec.check_key("steps.observations", key),
-                None => spec.check_key("steps.states", &state),
+                Some(key) => spec.check_key("steps.observations", key.values()),
+                None => spec.check_key("steps.states", state.values()),
             }
             .map_err(|mut error| {
                 error.field = format!("{}[{i}]", error.field);

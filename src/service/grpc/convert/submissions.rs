@@ -2,14 +2,13 @@
 //! packed, and trajectories, with their tied-best actions and idempotency
 //! fingerprints.
 
-use super::{check_column, check_key, checked_key, key_column};
+use super::{check_column, check_key, key_column};
 use crate::engine::prior::{
-    DEFAULT_TIE_TOLERANCE, Key, PriorError, best_actions_from_q, normalise_best_actions,
-    validate_weight,
+    DEFAULT_TIE_TOLERANCE, PriorError, best_actions_from_q, normalise_best_actions, validate_weight,
 };
 use crate::service::grpc::proto;
 use crate::service::model::{
-    DomainName, DomainSpec, Fingerprint, MAX_LABEL_LEN, PolicyEntry, PolicySubmission,
+    DomainName, DomainSpec, Fingerprint, MAX_LABEL_LEN, PolicyEntries, PolicySubmission,
     ValidationError, check_len, policy_id,
 };
 /// A SubmitPolicy request checked against its domain, with the tied-best
@@ -40,12 +39,13 @@ pub fn submission(
             ));
         }
         let fingerprint = fingerprint(&request.entries, weight, tolerance);
-        let entries = request
-            .entries
-            .into_iter()
-            .enumerate()
-            .map(|(i, entry)| policy_entry(i, entry, tolerance, spec))
-            .collect::<Result<_, _>>()?;
+        let mut entries = PolicyEntries::with_capacity(request.entries.len());
+        let mut best_actions = Vec::new();
+        for (i, entry) in request.entries.into_iter().enumerate() {
+            let key;
+            (key, best_actions) = policy_entry(i, entry, tolerance, spec, best_actions)?;
+            entries.push(&key, &best_actions);
+        }
         (entries, fingerprint)
     };
     Ok(PolicySubmission {
@@ -59,20 +59,23 @@ pub fn submission(
     })
 }
 
+/// One listed entry's key and tied-best actions, these written into
+/// `buffer` where the entry lists them (so that a policy reuses one).
 fn policy_entry(
     index: usize,
     entry: proto::PolicyEntry,
     tolerance: f64,
     spec: &DomainSpec,
-) -> Result<PolicyEntry, ValidationError> {
-    let key = checked_key(Key(entry.key.unwrap_or_default().values), spec, || {
-        format!("entries[{index}].key")
-    })?;
+    mut buffer: Vec<usize>,
+) -> Result<(Vec<i64>, Vec<usize>), ValidationError> {
+    let key = entry.key.unwrap_or_default().values;
+    check_key(&key, spec, || format!("entries[{index}].key"))?;
     let n_actions = spec.n_actions();
     let best_actions = match (entry.best_actions.is_empty(), entry.q_values.is_empty()) {
         (false, true) => {
-            let best: Vec<usize> = entry.best_actions.iter().map(|&a| a as usize).collect();
-            normalise_best_actions(best, n_actions).map_err(|e| {
+            buffer.clear();
+            buffer.extend(entry.best_actions.iter().map(|&a| a as usize));
+            normalise_best_actions(buffer, n_actions).map_err(|e| {
                 ValidationError::from_prior(format!("entries[{index}].best_actions"), e)
             })?
         }
@@ -103,7 +106,7 @@ fn policy_entry(
             ));
         }
     };
-    Ok(PolicyEntry { key, best_actions })
+    Ok((key, best_actions))
 }
 
 /// How many entries a SubmitPolicy request holds, before they are decoded
@@ -129,7 +132,7 @@ fn packed_entries(
     weight: f64,
     tolerance: f64,
     spec: &DomainSpec,
-) -> Result<(Vec<PolicyEntry>, [u8; 32]), ValidationError> {
+) -> Result<(PolicyEntries, [u8; 32]), ValidationError> {
     let keys = key_column(
         ("entries", request.entries.len()),
         request.key_width,
@@ -146,39 +149,35 @@ fn packed_entries(
     let flags = &request.packed_best_actions;
     check_column::<1>("packed_best_actions", flags, n_actions, Some(n))?;
     let mut fingerprint = Fingerprint::new(weight, tolerance, n);
-    let mut sent = Vec::with_capacity(n_actions);
-    let entries = keys
-        .iter()
-        .zip(flags.chunks_exact(n_actions))
-        .enumerate()
-        .map(|(i, (key, flags))| {
-            let key = Key(key.to_vec());
-            check_key(&key, spec, || format!("packed_keys[{i}]"))?;
-            let field = || format!("packed_best_actions[{i}]");
-            sent.clear();
-            for (action, &flag) in flags.iter().enumerate() {
-                match flag {
-                    0 => {}
-                    1 => sent.push(action as u32),
-                    other => {
-                        return Err(ValidationError::new(
-                            field(),
-                            format!("marks action {action} with {other}, expected 0 or 1"),
-                        ));
-                    }
+    let (mut sent, mut best_actions) = (Vec::new(), Vec::new());
+    let mut entries = PolicyEntries::with_capacity(n);
+    for (i, (key, flags)) in keys.iter().zip(flags.chunks_exact(n_actions)).enumerate() {
+        check_key(key, spec, || format!("packed_keys[{i}]"))?;
+        let field = || format!("packed_best_actions[{i}]");
+        sent.clear();
+        for (action, &flag) in flags.iter().enumerate() {
+            match flag {
+                0 => {}
+                1 => sent.push(action as u32),
+                other => {
+                    return Err(ValidationError::new(
+                        field(),
+                        format!("marks action {action} with {other}, expected 0 or 1"),
+                    ));
                 }
             }
-            if sent.is_empty() {
-                return Err(ValidationError::from_prior(
-                    field(),
-                    PriorError::NoBestAction,
-                ));
-            }
-            fingerprint.entry(&key.0, &sent, &[]);
-            let best_actions = sent.iter().map(|&a| a as usize).collect();
-            Ok(PolicyEntry { key, best_actions })
-        })
-        .collect::<Result<_, _>>()?;
+        }
+        if sent.is_empty() {
+            return Err(ValidationError::from_prior(
+                field(),
+                PriorError::NoBestAction,
+            ));
+        }
+        fingerprint.entry(key, &sent, &[]);
+        best_actions.clear();
+        best_actions.extend(sent.iter().map(|&a| a as usize));
+        entries.push(key, &best_actions);
+    }
     Ok((entries, fingerprint.finish()))
 }
 
@@ -231,19 +230,15 @@ pub fn trajectory(
     let mut fingerprint =
         Fingerprint::trajectory(weight, normalisation as i32, request.steps.len());
     let n_actions = spec.n_actions();
-    let entries = request
-        .steps
-        .into_iter()
-        .enumerate()
-        .map(|(i, step)| {
-            let key = step.key.unwrap_or_default().values;
-            fingerprint.step(&key, step.action);
-            let key = checked_key(Key(key), spec, || format!("steps[{i}].key"))?;
-            let best_actions = normalise_best_actions(vec![step.action as usize], n_actions)
-                .map_err(|e| ValidationError::from_prior(format!("steps[{i}].action"), e))?;
-            Ok(PolicyEntry { key, best_actions })
-        })
-        .collect::<Result<_, ValidationError>>()?;
+    let mut entries = PolicyEntries::with_capacity(request.steps.len());
+    for (i, step) in request.steps.into_iter().enumerate() {
+        let key = step.key.unwrap_or_default().values;
+        fingerprint.step(&key, step.action);
+        check_key(&key, spec, || format!("steps[{i}].key"))?;
+        let best_actions = normalise_best_actions(vec![step.action as usize], n_actions)
+            .map_err(|e| ValidationError::from_prior(format!("steps[{i}].action"), e))?;
+        entries.push(&key, &best_actions);
+    }
     Ok(PolicySubmission {
         domain,
         policy_id: request.trajectory_id,
@@ -298,18 +293,22 @@ mod tests {
         )
     }
 
+    fn first_best(policy: Result<PolicySubmission, ValidationError>) -> Vec<usize> {
+        policy.unwrap().entries.iter().next().unwrap().1.to_vec()
+    }
+
     #[test]
     fn q_values_give_every_action_within_the_tolerance_of_the_max() {
         let mut req = request(vec![entry(vec![], vec![1.0, 1.0 - 1e-10, 0.5])]);
-        assert_eq!(submit(req.clone()).unwrap().entries[0].best_actions, [0, 1]);
+        assert_eq!(first_best(submit(req.clone())), [0, 1]);
         req.tie_tolerance = Some(0.6);
-        assert_eq!(submit(req).unwrap().entries[0].best_actions, [0, 1, 2]);
+        assert_eq!(first_best(submit(req)), [0, 1, 2]);
     }
 
     #[test]
     fn best_actions_are_sorted_and_deduplicated() {
         let policy = submit(request(vec![entry(vec![2, 0, 2], vec![])])).unwrap();
-        assert_eq!(policy.entries[0].best_actions, [0, 2]);
+        assert_eq!(policy.entries.iter().next().unwrap().1, [0, 2]);
         assert_eq!(policy.weight, 1.0);
     }
 
@@ -347,7 +346,7 @@ mod tests {
     #[test]
     fn a_greedy_policy_is_the_submission_of_its_best_actions_so_stored_commits_still_match() {
         let name = DomainName::parse("domain", "grid").unwrap();
-        let policy = vec![(Key(vec![1, 2]), vec![0, 2])];
+        let policy = vec![(crate::engine::prior::Key(vec![1, 2]), vec![0, 2])];
         let greedy =
             PolicySubmission::greedy(name, &spec(), "p1".into(), String::new(), 1.0, policy)
                 .unwrap();

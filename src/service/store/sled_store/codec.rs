@@ -462,8 +462,8 @@ mod tests {
     #[test]
     fn contributions_round_trip() {
         let mut writer = ContributionsWriter::new(0.25, 2);
-        writer.push(&Key::new([-3, 4]), &[(0, 2), (3, 1)]);
-        writer.push(&Key::new([9]), &[(1, 1)]);
+        writer.push(&[-3, 4], &[(0, 2), (3, 1)]);
+        writer.push(&[9], &[(1, 1)]);
         let bytes = writer.finish();
         let parsed = Contributions::parse(&bytes).unwrap();
         assert_eq!(parsed.weight, 0.25);
@@ -490,7 +490,7 @@ mod tests {
         assert!(Contributions::parse(&[0; 7]).is_err());
 
         let mut writer = ContributionsWriter::new(1.0, 1);
-        writer.push(&Key::new([1]), &[(7, 1)]);
+        writer.push(&[1], &[(7, 1)]);
         let bytes = writer.finish();
         // Every truncation is an error, then the iteration ends.
         for len in 9..bytes.len() {

@@ -4,7 +4,6 @@
 use indexmap::IndexSet;
 
 use super::codec::*;
-use crate::engine::prior::Key;
 use crate::service::store::StoreError;
 
 /// `B` record encoding: a counted policy's contributions, its weight (f64)
@@ -27,8 +26,8 @@ impl ContributionsWriter {
 
     /// Appends one key's hits. `key` passed `Key::validate` and `hits` has at
     /// most 256 entries (one per action), so both fit their length fields.
-    pub(crate) fn push(&mut self, key: &Key, hits: &[(u8, u32)]) {
-        let stored = push_key(&mut self.buf, key.values());
+    pub(crate) fn push(&mut self, key: &[i64], hits: &[(u8, u32)]) {
+        let stored = push_key(&mut self.buf, key);
         debug_assert!(stored && hits.len() <= usize::from(u16::MAX));
         self.buf
             .extend_from_slice(&(hits.len() as u16).to_le_bytes());

@@ -211,7 +211,7 @@ fn v2_to_v3(db: &Db) -> Result<Batch, StoreError> {
                 let multiplicity = u32::from_le_bytes(hit[1..].try_into().expect("4 bytes"));
                 (hit[0], multiplicity)
             }));
-            writer.push(&codec::whole_key(key_bytes)?, &hits);
+            writer.push(codec::whole_key(key_bytes)?.values(), &hits);
         }
         for (seq, (_, writer)) in counted {
             batch.insert(codec::seq_key(CONTRIBUTIONS, &name, seq), writer.finish());

@@ -368,8 +368,8 @@ impl PriorStore for SledStore {
             aggregate.for_each_key(&mut Vec::new(), |key, hits| {
                 contributions.push(key, hits);
                 let start = updated.len();
-                let row = installed.row_of(key.values());
-                let latest = applied.get(row, key.values());
+                let row = installed.row_of(key);
+                let latest = applied.get(row, key);
                 match latest.or_else(|| row.map(|row| installed.row(row))) {
                     Some(counts) => updated.extend_from_slice(counts),
                     None => {
@@ -379,10 +379,10 @@ impl PriorStore for SledStore {
                 }
                 let counts = &mut updated[start..];
                 contributions::add_hits(counts, policy.weight, hits.iter().copied())?;
-                check_evidence(key.values(), counts)?;
+                check_evidence(key, counts)?;
                 targets.push(match row {
                     Some(row) => Target::Row(row),
-                    None => Target::New(key.values().into()),
+                    None => Target::New(key.into()),
                 });
                 Ok(())
             })?;
