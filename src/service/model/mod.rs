@@ -297,9 +297,10 @@ pub struct PolicyEntries {
 }
 
 impl PolicyEntries {
-    pub fn with_capacity(entries: usize) -> Self {
+    /// Room for `entries` entries whose keys hold `key_values` values in all.
+    pub fn with_capacity(entries: usize, key_values: usize) -> Self {
         PolicyEntries {
-            values: Vec::with_capacity(entries),
+            values: Vec::with_capacity(key_values),
             actions: Vec::with_capacity(entries),
             ends: Vec::with_capacity(entries),
         }

@@ -109,7 +109,8 @@ impl PolicySubmission {
             ));
         }
         let mut fingerprint = Fingerprint::new(weight, DEFAULT_TIE_TOLERANCE, policy.len());
-        let mut entries = PolicyEntries::with_capacity(policy.len());
+        let key_values = policy.iter().map(|(key, _)| key.0.len()).sum();
+        let mut entries = PolicyEntries::with_capacity(policy.len(), key_values);
         for (i, (key, best)) in policy.into_iter().enumerate() {
             let sent: Vec<u32> = best.iter().map(|&a| a as u32).collect();
             fingerprint.entry(&key.0, &sent, &[]);

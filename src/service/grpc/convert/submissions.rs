@@ -39,7 +39,11 @@ pub fn submission(
             ));
         }
         let fingerprint = fingerprint(&request.entries, weight, tolerance);
-        let mut entries = PolicyEntries::with_capacity(request.entries.len());
+        let key_values = request
+            .entries
+            .iter()
+            .map(|e| e.key.as_ref().map_or(0, |k| k.values.len()));
+        let mut entries = PolicyEntries::with_capacity(request.entries.len(), key_values.sum());
         let mut best_actions = Vec::new();
         for (i, entry) in request.entries.into_iter().enumerate() {
             let key;
@@ -150,7 +154,7 @@ fn packed_entries(
     check_column::<1>("packed_best_actions", flags, n_actions, Some(n))?;
     let mut fingerprint = Fingerprint::new(weight, tolerance, n);
     let (mut sent, mut best_actions) = (Vec::new(), Vec::new());
-    let mut entries = PolicyEntries::with_capacity(n);
+    let mut entries = PolicyEntries::with_capacity(n, n * keys.width());
     for (i, (key, flags)) in keys.iter().zip(flags.chunks_exact(n_actions)).enumerate() {
         check_key(key, spec, || format!("packed_keys[{i}]"))?;
         let field = || format!("packed_best_actions[{i}]");
@@ -230,7 +234,11 @@ pub fn trajectory(
     let mut fingerprint =
         Fingerprint::trajectory(weight, normalisation as i32, request.steps.len());
     let n_actions = spec.n_actions();
-    let mut entries = PolicyEntries::with_capacity(request.steps.len());
+    let key_values = request
+        .steps
+        .iter()
+        .map(|s| s.key.as_ref().map_or(0, |k| k.values.len()));
+    let mut entries = PolicyEntries::with_capacity(request.steps.len(), key_values.sum());
     for (i, step) in request.steps.into_iter().enumerate() {
         let key = step.key.unwrap_or_default().values;
         fingerprint.step(&key, step.action);
