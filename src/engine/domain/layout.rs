@@ -199,6 +199,11 @@ impl Layout {
         self.height
     }
 
+    /// The width and height.
+    pub fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+
     /// The terrain at a cell; outside the grid counts as wall.
     pub fn terrain(&self, x: i64, y: i64) -> Terrain {
         if (0..self.width as i64).contains(&x) && (0..self.height as i64).contains(&y) {

@@ -177,7 +177,7 @@ enum TrainingCounts {
 
 impl TrainingCounts {
     fn new(scheme: KeyScheme, tasks: &[FactoryTask], pseudocount: &[f64]) -> Self {
-        let size = |task: &FactoryTask| (task.layout().width(), task.layout().height());
+        let size = |task: &FactoryTask| task.layout().size();
         let dense = tasks
             .first()
             .filter(|first| tasks.iter().all(|task| size(task) == size(first)))

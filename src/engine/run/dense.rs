@@ -72,7 +72,7 @@ impl DenseEvidence {
     fn indices(&self, task: &FactoryTask) -> (Vec<u32>, Vec<usize>) {
         let layout = task.layout();
         assert_eq!(
-            (layout.width(), layout.height()),
+            layout.size(),
             self.floor_size(),
             "a task on a floor of another size"
         );
@@ -194,7 +194,7 @@ impl DenseEvidence {
     /// The width and height of the floors whose tasks are counted and read
     /// here.
     pub fn floor_size(&self) -> (usize, usize) {
-        (self.floor.width(), self.floor.height())
+        self.floor.size()
     }
 }
 

@@ -520,10 +520,7 @@ impl<'a> Accumulated<'a> {
 /// key by key ([`PriorSource::Learned`]), on floors of `dense`'s size.
 fn reads_in_place(spec: &RunSpec, dense: &DenseEvidence) -> bool {
     let floor_size = match spec.environment {
-        Environment::Fixed => {
-            let fixed = Layout::fixed();
-            (fixed.width(), fixed.height())
-        }
+        Environment::Fixed => Layout::fixed().size(),
         Environment::Modified => Layout::modified_size(),
     };
     !spec.lifelong
