@@ -171,12 +171,9 @@ impl Evidence {
 
     /// Replaces the counts of `key`, adding it if it holds none.
     pub(crate) fn set(&mut self, key: Box<[i64]>, counts: &[f64]) {
-        match self.row_of(&key) {
-            Some(row) => self.set_row(row, counts),
-            None => {
-                self.keys.insert(key);
-                self.counts.extend_from_slice(counts);
-            }
+        match self.keys.insert_full(key) {
+            (row, false) => self.set_row(row, counts),
+            (_, true) => self.counts.extend_from_slice(counts),
         }
     }
 
