@@ -25,7 +25,7 @@ against 0.001). The summary says how many maps each arm solved.
     python examples/frozenlake_transfer.py --server 127.0.0.1:50051 --seeds 5
     python examples/frozenlake_transfer.py --train-initial-q 0
     python examples/frozenlake_transfer.py --commit-rule decided   # or visited, visits:5
-    python examples/frozenlake_transfer.py --exploration wary  # or paper, trust, pooled, guarded, lapse, watchful, fade, shaped, wary+shaped, wary+backed+shaped
+    python examples/frozenlake_transfer.py --exploration wary  # or paper, trust, pooled, guarded, lapse, watchful, fade, shaped, wary+shaped, wary+backed+shaped, boltzmann
 
 Needs gymnasium (pip install -e 'clients/python[example]').
 """
@@ -224,7 +224,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--exploration",
         type=lambda name: ExplorationStrategy[name.upper().replace("+", "_")],
         default=ExplorationStrategy.PAPER,
-        help="paper (epsilon-QSAP, default), or beyond the paper trust, pooled, guarded, lapse, watchful, fade, wary, shaped, wary+shaped or wary+backed+shaped",
+        help="paper (epsilon-QSAP, default), or beyond the paper trust, pooled, guarded, lapse, watchful, fade, wary, shaped, wary+shaped, wary+backed+shaped or boltzmann",
     )
     parser.add_argument("--quick", action="store_true", help="a small version, for tests")
     parser.add_argument("--server", help="host:port of a running server (default: start one)")

@@ -79,6 +79,18 @@ fn the_lapse_makes_the_incorrect_prior_of_fig2_less_costly_early() {
 }
 
 #[test]
+fn boltzmann_exploration_weighs_the_uniform_arm_too_and_its_learned_prior_beats_it_early() {
+    let paper = quick(Figure::Fig2, 2);
+    let boltzmann = quick_with(Figure::Fig2, 2, Exploration::BOLTZMANN);
+    assert_eq!(
+        boltzmann,
+        quick_with(Figure::Fig2, 1, Exploration::BOLTZMANN)
+    );
+    assert_ne!(paper.series("uniform"), boltzmann.series("uniform"));
+    assert_higher_early((&boltzmann, "learned"), (&boltzmann, "uniform"));
+}
+
+#[test]
 fn the_same_seed_gives_identical_curves_whatever_the_threads() {
     let one = quick(Figure::Fig3, 1);
     let two = quick(Figure::Fig3, 2);

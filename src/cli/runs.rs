@@ -74,7 +74,7 @@ pub struct StartArgs {
     #[arg(long)]
     pub step_cap: Option<u64>,
     /// paper (epsilon-QSAP), or beyond the paper trust, pooled, guarded, lapse, watchful, fade,
-    /// wary, shaped, wary+shaped or wary+backed+shaped.
+    /// wary, shaped, wary+shaped, wary+backed+shaped or boltzmann.
     #[arg(long, default_value = "paper", value_parser = parse_exploration)]
     pub exploration: proto::Exploration,
     #[arg(long, default_value_t = 0)]
@@ -127,7 +127,7 @@ fn parse_exploration(s: &str) -> Result<proto::Exploration, String> {
         .ok_or_else(|| {
             format!(
                 "{s:?} is not paper, trust, pooled, guarded, lapse, watchful, fade, wary, shaped, \
-                 wary+shaped or wary+backed+shaped"
+                 wary+shaped, wary+backed+shaped or boltzmann"
             )
         })
 }

@@ -181,6 +181,29 @@ def test_a_shaped_sessions_first_greedy_step_follows_the_prior(client: Client) -
     assert first_pmf(ExplorationStrategy.WARY_BACKED_SHAPED) == pytest.approx([1.0, 0.0, 0.0])
 
 
+def test_a_boltzmann_sessions_draw_turns_from_a_cost_it_learnt(client: Client) -> None:
+    client.create_domain("boltzmann", ["favoured", "left", "right"])
+    client.submit_policy("boltzmann", "hint", best_actions={(0,): [0]}, weight=50.0)
+    settings = LearnerSettings(
+        epsilon=Constant(1.0),
+        learning_rate=Constant(0.5),
+        gamma=0.0,
+        exploration=ExplorationStrategy.BOLTZMANN,
+    )
+    with client.session("boltzmann", settings=settings, seed=4) as session:
+        # Nothing learnt yet: the draw is theta, counts (51, 1, 1).
+        taken = session.act((0,), 0.0)
+        assert taken is not None
+        assert session.pmf == pytest.approx([51 / 53, 1 / 53, 1 / 53])
+        # With gamma 0, a cost of 30 moves Q(0, taken) half way from its
+        # shaped start Q0 to -30, and its share falls by exp(-change / 3).
+        session.act((0,), -30.0)
+        q0 = 3.0 * np.log(np.array([51.0, 1.0, 1.0]) / 51.0)
+        weights = np.array([51.0, 1.0, 1.0])
+        weights[taken] *= np.exp(0.5 * (-30.0 - q0[taken]) / 3.0)
+        assert session.pmf == pytest.approx(weights / weights.sum())
+
+
 def test_committing_a_session_that_saw_nothing_is_refused(client: Client, corridor: str) -> None:
     with pytest.raises(FailedPrecondition):
         with client.session(corridor, seed=1, commit=True):

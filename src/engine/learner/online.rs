@@ -477,7 +477,7 @@ impl OnlineQsap {
         };
         self.config
             .exploration
-            .mix(theta, row, self.config.initial_q, counts);
+            .mix(theta, row, alpha, self.config.initial_q, counts);
         restrict(theta, is_allowed);
         let max = (0..row.len())
             .filter(|&a| is_allowed(a))

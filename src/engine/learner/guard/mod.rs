@@ -13,20 +13,25 @@
 //! wrong prior there only orders the first tries. Initial Q values may be
 //! shaped by the prior (`shape.rs`), so that greedy steps follow it too,
 //! and the lapse backed by a state's evidence, so that a prior many
-//! policies agree on fades slower than a sparse one.
+//! policies agree on fades slower than a sparse one. The prior's draws may
+//! be weighed by what the learner's values have learnt since the start
+//! (`valued.rs`).
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 mod names;
 mod shape;
+mod valued;
 
 pub use shape::DEFAULT_SHAPING;
+pub use valued::DEFAULT_TEMPERATURE;
 
 use super::{
     ExplorationDraw, ExplorationPrior, LearnerConfig, LearnerError, QTable, TieBreak, greedy,
 };
 use crate::engine::mdp::StateId;
+use crate::engine::prior::sample_dirichlet;
 
 /// Visits to a state after which an unconfirmed prior keeps half its weight
 /// there (chosen by measurement, docs/results.md).
@@ -84,6 +89,11 @@ pub struct Guard {
     /// one; None keeps L everywhere. Absent from records made before it.
     #[serde(default)]
     pub backing: Option<f64>,
+    /// The prior's draws weighed by exp((Q - Q0) / T) at this temperature T
+    /// (`valued.rs`), uniform's too; None draws theta as it is. Absent from
+    /// records made before it.
+    #[serde(default)]
+    pub valued: Option<f64>,
 }
 
 /// How the lapse L lowers the prior's weight after m steps without a success.
@@ -192,6 +202,16 @@ impl Exploration {
         ..Guard::NONE
     });
 
+    /// Pooling, initial Q values shaped by the prior, and its draws weighed
+    /// by what the values have learnt at the shaping's temperature: the
+    /// exploratory draw is a softmax of Q / beta, theta itself at the start.
+    pub const BOLTZMANN: Exploration = Exploration::Guarded(Guard {
+        pool: true,
+        shape: Some(DEFAULT_SHAPING),
+        valued: Some(DEFAULT_TEMPERATURE),
+        ..Guard::NONE
+    });
+
     /// Whether unseen state keys are read by their pooled key.
     pub fn pools(&self) -> bool {
         matches!(self, Exploration::Guarded(Guard { pool: true, .. }))
@@ -223,6 +243,7 @@ impl Exploration {
             lapse,
             shape,
             backing,
+            valued,
             ..
         }) = *self
         else {
@@ -233,6 +254,7 @@ impl Exploration {
             ("the lapse's length", lapse),
             ("backed's evidence", backing),
             ("shaped's beta", shape),
+            ("valued's temperature", valued),
         ];
         for (part, value) in parts {
             if let Some(value) = value
@@ -286,16 +308,28 @@ impl Exploration {
     }
 
     /// Mixes theta (a pmf over the actions) in place with uniform by the
-    /// trust left to the prior at a state with Q values `q`; the paper
-    /// leaves it as it is.
-    pub fn mix(&self, theta: &mut [f64], q: &[f64], initial_q: f64, counts: Counts) {
+    /// trust left to the prior at a state with Q values `q` and prior counts
+    /// `alpha`, each part first weighed by what `q` has learnt where the
+    /// strategy says so (theta since its shaped start, uniform since q0);
+    /// the paper leaves it as it is.
+    pub fn mix(&self, theta: &mut [f64], q: &[f64], alpha: &[f64], initial_q: f64, counts: Counts) {
         let Exploration::Guarded(guard) = *self else {
             return;
         };
         let w = guard.weight(q, || theta.iter().copied(), initial_q, counts);
-        let share = (1.0 - w) / theta.len() as f64;
-        for t in theta.iter_mut() {
-            *t = w * *t + share;
+        let Some(t) = guard.valued else {
+            let share = (1.0 - w) / theta.len() as f64;
+            for p in theta.iter_mut() {
+                *p = w * *p + share;
+            }
+            return;
+        };
+        let q0 = shape::initial_value(alpha, initial_q, guard.shape);
+        valued::reweigh(theta, |a| q[a] - q0(a), t);
+        let mut uniform = vec![1.0; theta.len()];
+        valued::reweigh(&mut uniform, |a| q[a] - initial_q, t);
+        for (p, u) in theta.iter_mut().zip(uniform) {
+            *p = w * *p + (1.0 - w) * u;
         }
     }
 }
@@ -348,6 +382,7 @@ impl Guard {
         ties: false,
         shape: None,
         backing: None,
+        valued: None,
     };
 
     /// Whether any count lowers the prior's weight.
@@ -440,8 +475,10 @@ impl Guard {
         greedy(row, prior, state, self.tie_break(config.tie_break), rng)
     }
 
-    /// a ~ w theta + (1 - w) uniform. The mean draw spends one number, as
-    /// the paper's does, so that at full trust it takes the same action.
+    /// a ~ w theta + (1 - w) uniform, each part weighed by what the values
+    /// have learnt where this guard says so. The mean draw spends one
+    /// number, as the paper's does, so that at full trust it takes the same
+    /// action.
     #[inline]
     fn explore<R: Rng>(
         &self,
@@ -453,25 +490,87 @@ impl Guard {
         rng: &mut R,
     ) -> usize {
         let w = self.weight(row, || prior.thetas(state), config.initial_q, counts);
-        let n = prior.n_actions();
-        let uniform = |u: f64| ((u * n as f64) as usize).min(n - 1);
         match config.draw {
             ExplorationDraw::Mean => {
                 let u: f64 = rng.random();
                 if u < w {
-                    prior.action_at(state, u / w)
+                    self.prior_action(row, prior, state, config, u / w)
                 } else {
-                    uniform((u - w) / (1.0 - w))
+                    self.uniform_action(row, config, (u - w) / (1.0 - w))
                 }
             }
             ExplorationDraw::Dirichlet => {
-                if w >= 1.0 || rng.random::<f64>() < w {
-                    prior.sample_through_dirichlet(state, rng)
+                if !(w >= 1.0 || rng.random::<f64>() < w) {
+                    self.uniform_action(row, config, rng.random())
+                } else if let Some(t) = self.valued {
+                    let alpha = prior.counts(state);
+                    let theta = sample_dirichlet(alpha, rng);
+                    let u = rng.random();
+                    self.weighed(|| theta.iter().copied(), row, alpha, config, t, u)
+                        .unwrap_or_else(|| self.uniform_action(row, config, u))
                 } else {
-                    uniform(rng.random())
+                    prior.sample_through_dirichlet(state, rng)
                 }
             }
         }
+    }
+
+    /// The action of the prior's mean draw at `u` in [0, 1), weighed by
+    /// what the values learnt since their shaped start where this guard
+    /// says so.
+    #[inline]
+    fn prior_action(
+        &self,
+        row: &[f64],
+        prior: &ExplorationPrior,
+        state: StateId,
+        config: &LearnerConfig,
+        u: f64,
+    ) -> usize {
+        let Some(t) = self.valued else {
+            return prior.action_at(state, u);
+        };
+        self.weighed(
+            || prior.thetas(state),
+            row,
+            prior.counts(state),
+            config,
+            t,
+            u,
+        )
+        .unwrap_or_else(|| prior.action_at(state, u))
+    }
+
+    /// The action holding `u` in [0, 1) of theta (as `theta()` gives it)
+    /// weighed at temperature `t` by what `row` learnt since its start,
+    /// shaped by the counts `alpha` where this guard shapes.
+    fn weighed<I: Iterator<Item = f64>>(
+        &self,
+        theta: impl Fn() -> I,
+        row: &[f64],
+        alpha: &[f64],
+        config: &LearnerConfig,
+        t: f64,
+        u: f64,
+    ) -> Option<usize> {
+        let q0 = shape::initial_value(alpha, config.initial_q, self.shape);
+        let learnt = |a: usize| row[a] - q0(a);
+        valued::action_at(|| valued::weights(theta(), &learnt, row.len(), t), u)
+    }
+
+    /// The action of the uniform draw at `u` in [0, 1), weighed where this
+    /// guard says so by what the values learnt since q0, as a flat prior's
+    /// draw is: as trust fades the draw becomes the uniform arm's.
+    #[inline]
+    fn uniform_action(&self, row: &[f64], config: &LearnerConfig, u: f64) -> usize {
+        let n = row.len();
+        let plain = ((u * n as f64) as usize).min(n - 1);
+        let Some(t) = self.valued else {
+            return plain;
+        };
+        let learnt = |a: usize| row[a] - config.initial_q;
+        let weights = || valued::weights(std::iter::repeat_n(1.0, n), &learnt, n, t);
+        valued::action_at(weights, u).unwrap_or(plain)
     }
 }
 

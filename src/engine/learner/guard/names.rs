@@ -5,11 +5,15 @@ use std::fmt;
 use std::str::FromStr;
 
 use super::{
-    DEFAULT_BACKING, DEFAULT_LAPSE, DEFAULT_PATIENCE, DEFAULT_SHAPING, Decay, Exploration, Guard,
+    DEFAULT_BACKING, DEFAULT_LAPSE, DEFAULT_PATIENCE, DEFAULT_SHAPING, DEFAULT_TEMPERATURE, Decay,
+    Exploration, Guard,
 };
 
 impl fmt::Display for Exploration {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if *self == Exploration::BOLTZMANN {
+            return f.write_str("boltzmann");
+        }
         let Exploration::Guarded(Guard {
             patience,
             pool,
@@ -18,6 +22,7 @@ impl fmt::Display for Exploration {
             ties,
             shape,
             backing,
+            valued,
         }) = *self
         else {
             return f.write_str("paper");
@@ -31,6 +36,7 @@ impl fmt::Display for Exploration {
         };
         let backed = backing.map(|b| format!("backed{}", scale(b, DEFAULT_BACKING)));
         let shaped = shape.map(|b| format!("shaped{}", scale(b, DEFAULT_SHAPING)));
+        let valued = valued.map(|t| format!("valued{}", scale(t, DEFAULT_TEMPERATURE)));
         // The recommended combinations print by their own names.
         let named = match (patience, pool, lapse, decay, ties) {
             (Some(p), true, None, _, false) => {
@@ -49,7 +55,7 @@ impl fmt::Display for Exploration {
             Decay::Exponential => "fade",
         };
         let parts: Vec<String> = match named {
-            Some(named) => vec![Some(named), backed, shaped],
+            Some(named) => vec![Some(named), backed, shaped, valued],
             None => vec![
                 pool.then(|| "pooled".to_string()),
                 patience.map(|p| format!("trust{}", scale(p, DEFAULT_PATIENCE))),
@@ -57,6 +63,7 @@ impl fmt::Display for Exploration {
                 ties.then(|| "ties".to_string()),
                 backed,
                 shaped,
+                valued,
             ],
         }
         .into_iter()
@@ -73,7 +80,9 @@ impl FromStr for Exploration {
     /// `lapse[:STEPS]` or `fade[:STEPS]` (the lapse faded exponentially),
     /// `ties` (greedy ties by the prior), `shaped[:BETA]` (initial Q shaped by
     /// the prior), `backed[:EVIDENCE]` (the lapse backed by each state's
-    /// evidence; only with a lapse); `guarded[:PATIENCE]` is
+    /// evidence; only with a lapse), `valued[:T]` (the prior's draws weighed
+    /// by exp((Q - Q0) / T)); `boltzmann` is `pooled+shaped+valued`;
+    /// `guarded[:PATIENCE]` is
     /// `pooled+trust[:PATIENCE]`, `watchful[:STEPS]` is
     /// `pooled+lapse[:STEPS]`, `wary[:STEPS]` is `pooled+fade[:STEPS]+ties`.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
@@ -83,8 +92,8 @@ impl FromStr for Exploration {
         let usage = || {
             format!(
                 "{s:?} is not an exploration: use paper, or pooled, trust[:PATIENCE], lapse[:STEPS], \
-                 fade[:STEPS], ties, shaped[:BETA], backed[:EVIDENCE], guarded[:PATIENCE], \
-                 watchful[:STEPS] or wary[:STEPS] joined by +"
+                 fade[:STEPS], ties, shaped[:BETA], backed[:EVIDENCE], valued[:T], boltzmann, \
+                 guarded[:PATIENCE], watchful[:STEPS] or wary[:STEPS] joined by +"
             )
         };
         let mut guard = Guard::NONE;
@@ -105,6 +114,12 @@ impl FromStr for Exploration {
                 ("ties", None) => guard.ties = true,
                 ("shaped", _) => guard.shape = Some(value.unwrap_or(DEFAULT_SHAPING)),
                 ("backed", _) => guard.backing = Some(value.unwrap_or(DEFAULT_BACKING)),
+                ("valued", _) => guard.valued = Some(value.unwrap_or(DEFAULT_TEMPERATURE)),
+                ("boltzmann", None) => {
+                    guard.pool = true;
+                    guard.shape = Some(DEFAULT_SHAPING);
+                    guard.valued = Some(DEFAULT_TEMPERATURE);
+                }
                 ("trust", _) => guard.patience = patience(),
                 ("lapse", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Hyperbolic),
                 ("fade", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Exponential),

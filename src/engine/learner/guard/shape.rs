@@ -11,18 +11,38 @@ use crate::engine::mdp::StateId;
 /// docs/results.md).
 pub const DEFAULT_SHAPING: f64 = 3.0;
 
-/// Writes the shaped initial values of a state with prior counts `alpha`
-/// into `row`; a flat prior (equal counts up to rounding) leaves `row` as
-/// it is, so that a uniform prior's learner stays the paper's bit for bit.
-pub(super) fn shape_row(row: &mut [f64], alpha: &[f64], initial_q: f64, beta: f64) {
+/// The shaped initial value of each action of a state with prior counts
+/// `alpha`; None for a flat prior (equal counts up to rounding), whose row
+/// stays at q0, so that a uniform prior's learner stays the paper's bit for
+/// bit.
+fn shaping(alpha: &[f64], initial_q: f64, beta: f64) -> Option<impl Fn(usize) -> f64 + '_> {
     let most = alpha.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if most.is_nan() || most <= 0.0 || flat(alpha.iter().map(|&a| a / most)) {
-        return;
+        return None;
     }
-    for (q, &a) in row.iter_mut().zip(alpha) {
-        // Counts are positive; the floor keeps a vanishing one finite.
-        *q = initial_q + beta * (a / most).max(f64::MIN_POSITIVE).ln();
+    // Counts are positive; the floor keeps a vanishing one finite.
+    Some(move |a: usize| initial_q + beta * (alpha[a] / most).max(f64::MIN_POSITIVE).ln())
+}
+
+/// Writes the shaped initial values of a state with prior counts `alpha`
+/// into `row`; a flat prior leaves `row` as it is.
+pub(super) fn shape_row(row: &mut [f64], alpha: &[f64], initial_q: f64, beta: f64) {
+    if let Some(value) = shaping(alpha, initial_q, beta) {
+        for (a, q) in row.iter_mut().enumerate() {
+            *q = value(a);
+        }
     }
+}
+
+/// Q0(s, a) of each action of a state with prior counts `alpha`: shaped by
+/// `beta` where it is given and the prior is not flat, else q0.
+pub(super) fn initial_value(
+    alpha: &[f64],
+    initial_q: f64,
+    beta: Option<f64>,
+) -> impl Fn(usize) -> f64 + '_ {
+    let shaped = beta.and_then(|beta| shaping(alpha, initial_q, beta));
+    move |a| shaped.as_ref().map_or(initial_q, |value| value(a))
 }
 
 /// Every row of `q` shaped by its state's prior counts.
@@ -57,6 +77,18 @@ mod tests {
         assert_eq!(row, [1.0, 2.0]);
         shape_row(&mut row, &[7.0, 7.0 * (1.0 + 1e-12)], 0.0, 3.0);
         assert_eq!(row, [1.0, 2.0]);
+    }
+
+    #[test]
+    fn the_initial_value_is_the_shaped_one_where_the_prior_shapes_and_q0_elsewhere() {
+        let mut row = [0.5; 3];
+        shape_row(&mut row, &[4.0, 2.0, 1.0], 0.5, 3.0);
+        let shaped = initial_value(&[4.0, 2.0, 1.0], 0.5, Some(3.0));
+        assert_eq!([shaped(0), shaped(1), shaped(2)], row);
+        let unshaped = initial_value(&[4.0, 2.0, 1.0], 0.5, None);
+        assert_eq!([unshaped(0), unshaped(2)], [0.5, 0.5]);
+        let flat = initial_value(&[7.0, 7.0], 0.5, Some(3.0));
+        assert_eq!([flat(0), flat(1)], [0.5, 0.5]);
     }
 
     #[test]

@@ -456,6 +456,134 @@ fn the_same_seed_explores_the_same_way() {
     assert_ne!(actions(9), actions(10));
 }
 
+/// A prior over four actions whose shaped initial values are 3 ln(alpha / 4).
+fn shaped_prior() -> (ExplorationPrior, [f64; 4]) {
+    let alpha = [4.0, 2.0, 1.0, 1.0];
+    let prior = ExplorationPrior::from_counts(1, 4, |_, c| c.copy_from_slice(&alpha));
+    let q0 = alpha.map(|a| DEFAULT_SHAPING * (a / 4.0f64).ln());
+    (prior, q0)
+}
+
+/// How often each of four actions is drawn in `n` exploratory steps at
+/// `row`, `lapse` steps since the last success.
+fn explored(
+    exploration: Exploration,
+    prior: &ExplorationPrior,
+    row: &[f64],
+    lapse: u64,
+    n: u32,
+) -> [u32; 4] {
+    let Exploration::Guarded(guard) = exploration else {
+        panic!("{exploration} explores as the paper");
+    };
+    let config = LearnerConfig {
+        exploration,
+        ..LearnerConfig::paper(10)
+    };
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+    let mut counts = [0u32; 4];
+    for _ in 0..n {
+        let counts_now = Counts {
+            lapse,
+            ..visited(0)
+        };
+        counts[guard.explore(row, prior, 0, &config, counts_now, &mut rng)] += 1;
+    }
+    counts
+}
+
+/// Each count within 5 standard deviations of Binomial(n, p).
+fn assert_drawn_as(counts: [u32; 4], pmf: [f64; 4], n: u32) {
+    let n = f64::from(n);
+    for (c, p) in counts.iter().zip(pmf) {
+        let sd = (n * p * (1.0 - p)).sqrt();
+        assert!(
+            (f64::from(*c) - n * p).abs() < 5.0 * sd,
+            "{counts:?} against {pmf:?}"
+        );
+    }
+}
+
+#[test]
+fn a_boltzmann_draw_is_theta_until_something_is_learnt() {
+    let (prior, q0) = shaped_prior();
+    let n = 40_000;
+    let counts = explored(Exploration::BOLTZMANN, &prior, &q0, 0, n);
+    assert_drawn_as(counts, [0.5, 0.25, 0.125, 0.125], n);
+}
+
+#[test]
+fn a_boltzmann_draw_is_a_softmax_of_q_over_beta() {
+    // Action 0's value fell by 6 since the start, so its weight falls by
+    // exp(-6 / 3): the draw is exp(Q / 3) normalised, whatever theta was.
+    let (prior, q0) = shaped_prior();
+    let mut row = q0;
+    row[0] -= 6.0;
+    let softmax = row.map(|q| (q / DEFAULT_SHAPING).exp());
+    let total: f64 = softmax.iter().sum();
+    let n = 40_000;
+    let counts = explored(Exploration::BOLTZMANN, &prior, &row, 0, n);
+    assert_drawn_as(counts, softmax.map(|w| w / total), n);
+}
+
+#[test]
+fn as_its_trust_fades_a_valued_draw_becomes_the_uniform_arms() {
+    // Fade L = 1 after 50 steps leaves the prior e^-50: the draw is the
+    // uniform arm's, exp((Q - q0) / T). At T = 1, below beta = 3, the
+    // shaped start Q0 = 3 ln(alpha / 4) is then drawn as alpha^3, where
+    // the prior's part at full trust draws theta (with T = beta both
+    // would be exp(Q / beta)).
+    let (prior, q0) = shaped_prior();
+    let cubed = [64.0, 8.0, 1.0, 1.0].map(|w| w / 74.0);
+    let n = 40_000;
+    let faded = "pooled+shaped+valued:1+fade:1".parse().unwrap();
+    assert_drawn_as(explored(faded, &prior, &q0, 50, n), cubed, n);
+    assert_drawn_as(
+        explored(faded, &prior, &q0, 0, n),
+        [0.5, 0.25, 0.125, 0.125],
+        n,
+    );
+}
+
+#[test]
+fn the_values_weigh_a_uniform_priors_draws_too() {
+    let prior = ExplorationPrior::uniform(1, 4);
+    let row = [Q0, -3.0, Q0, -6.0];
+    let weights = [1.0, (-1.0f64).exp(), 1.0, (-2.0f64).exp()];
+    let total: f64 = weights.iter().sum();
+    let n = 40_000;
+    let counts = explored("valued".parse().unwrap(), &prior, &row, 0, n);
+    assert_drawn_as(counts, weights.map(|w| w / total), n);
+}
+
+#[test]
+fn a_sessions_pmf_is_weighed_by_what_its_values_learnt() {
+    // The session's prior is theta (0.75, 0.25); a step of reward -1 at
+    // state 0 lowers Q(0, a) by the learning rate 0.5.
+    let mut learner = session(1.0, "valued:1".parse().unwrap());
+    let first = learner.step(at(0, false)).unwrap();
+    assert_eq!(first.pmf, vec![0.75, 0.25]);
+    let taken = first.action.unwrap();
+    learner
+        .step(Observation {
+            reward: -1.0,
+            ..at(0, false)
+        })
+        .unwrap();
+    let pmf = learner.step(at(0, false)).unwrap().pmf;
+    let learnt = learner.q_values(&Key::new([0])).unwrap().to_vec();
+    let weights: Vec<f64> = [0.75, 0.25]
+        .iter()
+        .zip(&learnt)
+        .map(|(p, q)| p * (q - Q0).exp())
+        .collect();
+    let total: f64 = weights.iter().sum();
+    assert!(learnt[taken] < Q0, "{learnt:?}");
+    for (p, w) in pmf.iter().zip(&weights) {
+        assert!((p - w / total).abs() < 1e-12, "{pmf:?} against {weights:?}");
+    }
+}
+
 #[test]
 fn names_parse_and_print_back() {
     for name in [
@@ -492,6 +620,11 @@ fn names_parse_and_print_back() {
         "wary:10000+backed:30+shaped",
         "lapse+backed",
         "pooled+fade+backed:5",
+        "valued",
+        "valued:0.5",
+        "boltzmann",
+        "pooled+fade+shaped+valued",
+        "wary+backed+shaped+valued:2",
     ] {
         let exploration: Exploration = name.parse().unwrap();
         assert_eq!(exploration.to_string(), name);
@@ -508,6 +641,9 @@ fn names_parse_and_print_back() {
         "pooled+fade:3000+ties+backed:100+shaped".parse(),
         Ok(Exploration::WARY_BACKED_SHAPED)
     );
+    assert_eq!("pooled+shaped+valued".parse(), Ok(Exploration::BOLTZMANN));
+    assert!("valued:0".parse::<Exploration>().is_err());
+    assert!("boltzmann:2".parse::<Exploration>().is_err());
     assert!("backed".parse::<Exploration>().is_err());
     assert!("shaped+backed".parse::<Exploration>().is_err());
     assert!("wary+backed:0".parse::<Exploration>().is_err());
@@ -530,6 +666,7 @@ fn a_part_out_of_range_is_named_in_its_error() {
         ("shaped:inf", "shaped's beta"),
         ("lapse:-1", "the lapse's length"),
         ("guarded:0", "trust's patience"),
+        ("valued:nan", "valued's temperature"),
     ] {
         let error = strategy.parse::<Exploration>().unwrap_err();
         assert!(error.contains(part), "{strategy}: {error}");
@@ -551,15 +688,17 @@ proptest! {
         (counts, q) in pmf_and_q(),
         visits in 0u64..1_000_000,
         patience in 1e-3..1e3f64,
+        valued in any::<bool>(),
     ) {
         let total: f64 = counts.iter().sum();
         let mut theta: Vec<f64> = counts.iter().map(|c| c / total).collect();
         let guard = Guard {
             patience: Some(patience),
             lapse: Some(patience),
+            valued: valued.then_some(patience),
             ..Guard::NONE
         };
-        Exploration::Guarded(guard).mix(&mut theta, &q, Q0, Counts {
+        Exploration::Guarded(guard).mix(&mut theta, &q, &counts, Q0, Counts {
             visits,
             lapse: visits / 2,
             evidence: 0.0,

@@ -161,6 +161,7 @@ fn exploration(field: &str, value: i32) -> Result<Exploration, ValidationError> 
         Ok(proto::Exploration::Shaped) => Ok(Exploration::SHAPED),
         Ok(proto::Exploration::WaryShaped) => Ok(Exploration::WARY_SHAPED),
         Ok(proto::Exploration::WaryBackedShaped) => Ok(Exploration::WARY_BACKED_SHAPED),
+        Ok(proto::Exploration::Boltzmann) => Ok(Exploration::BOLTZMANN),
         Err(_) => Err(ValidationError::new(
             format!("{field}.exploration"),
             format!("{value} is not an Exploration"),
@@ -172,6 +173,9 @@ fn exploration(field: &str, value: i32) -> Result<Exploration, ValidationError> 
 pub fn proto_exploration(exploration: Exploration) -> proto::Exploration {
     match exploration {
         Exploration::Paper => proto::Exploration::Paper,
+        Exploration::Guarded(Guard {
+            valued: Some(_), ..
+        }) => proto::Exploration::Boltzmann,
         Exploration::Guarded(Guard {
             shape: Some(_),
             lapse,
@@ -310,6 +314,7 @@ mod tests {
             proto::Exploration::Shaped,
             proto::Exploration::WaryShaped,
             proto::Exploration::WaryBackedShaped,
+            proto::Exploration::Boltzmann,
         ] {
             let settings = proto::LearnerSettings {
                 exploration: kind.into(),

@@ -32,6 +32,7 @@ class Exploration(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     EXPLORATION_SHAPED: _ClassVar[Exploration]
     EXPLORATION_WARY_SHAPED: _ClassVar[Exploration]
     EXPLORATION_WARY_BACKED_SHAPED: _ClassVar[Exploration]
+    EXPLORATION_BOLTZMANN: _ClassVar[Exploration]
 TIE_BREAK_UNSPECIFIED: TieBreak
 TIE_BREAK_UNIFORM: TieBreak
 TIE_BREAK_PRIOR: TieBreak
@@ -50,6 +51,7 @@ EXPLORATION_WARY: Exploration
 EXPLORATION_SHAPED: Exploration
 EXPLORATION_WARY_SHAPED: Exploration
 EXPLORATION_WARY_BACKED_SHAPED: Exploration
+EXPLORATION_BOLTZMANN: Exploration
 
 class LearnerSettings(_message.Message):
     __slots__ = ("epsilon", "learning_rate", "gamma", "initial_q", "tie_break", "draw", "exploration")
