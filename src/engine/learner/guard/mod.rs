@@ -506,7 +506,7 @@ impl Guard {
                     let alpha = prior.counts(state);
                     let theta = sample_dirichlet(alpha, rng);
                     let u = rng.random();
-                    self.weighed(|| theta.iter().copied(), row, alpha, config, t, u)
+                    self.weighed(theta, row, alpha, config, t, u)
                         .unwrap_or_else(|| self.uniform_action(row, config, u))
                 } else {
                     prior.sample_through_dirichlet(state, rng)
@@ -530,23 +530,16 @@ impl Guard {
         let Some(t) = self.valued else {
             return prior.action_at(state, u);
         };
-        self.weighed(
-            || prior.thetas(state),
-            row,
-            prior.counts(state),
-            config,
-            t,
-            u,
-        )
-        .unwrap_or_else(|| prior.action_at(state, u))
+        self.weighed(prior.thetas(state), row, prior.counts(state), config, t, u)
+            .unwrap_or_else(|| prior.action_at(state, u))
     }
 
-    /// The action holding `u` in [0, 1) of theta (as `theta()` gives it)
-    /// weighed at temperature `t` by what `row` learnt since its start,
-    /// shaped by the counts `alpha` where this guard shapes.
-    fn weighed<I: Iterator<Item = f64>>(
+    /// The action holding `u` in [0, 1) of `theta` weighed at temperature
+    /// `t` by what `row` learnt since its start, shaped by the counts
+    /// `alpha` where this guard shapes.
+    fn weighed(
         &self,
-        theta: impl Fn() -> I,
+        theta: impl IntoIterator<Item = f64>,
         row: &[f64],
         alpha: &[f64],
         config: &LearnerConfig,
@@ -555,7 +548,7 @@ impl Guard {
     ) -> Option<usize> {
         let q0 = shape::initial_value(alpha, config.initial_q, self.shape);
         let learnt = |a: usize| row[a] - q0(a);
-        valued::action_at(|| valued::weights(theta(), &learnt, row.len(), t), u)
+        valued::action_at(&valued::weights(theta, learnt, row.len(), t), u)
     }
 
     /// The action of the uniform draw at `u` in [0, 1), weighed where this
@@ -569,8 +562,8 @@ impl Guard {
             return plain;
         };
         let learnt = |a: usize| row[a] - config.initial_q;
-        let weights = || valued::weights(std::iter::repeat_n(1.0, n), &learnt, n, t);
-        valued::action_at(weights, u).unwrap_or(plain)
+        let weights = valued::weights(std::iter::repeat_n(1.0, n), learnt, n, t);
+        valued::action_at(&weights, u).unwrap_or(plain)
     }
 }
 

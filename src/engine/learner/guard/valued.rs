@@ -11,35 +11,34 @@
 /// they draw a softmax of Q / beta (chosen by measurement, docs/results.md).
 pub const DEFAULT_TEMPERATURE: f64 = 3.0;
 
-/// Each action's weight theta(a) exp((learnt(a) - most) / t), not normalised,
-/// where `learnt(a)` is Q(s, a) - Q0(s, a) and `most` the largest of them,
-/// so that the weights stay finite.
+/// Each action's weight theta(a) exp((learnt(a) - most) / t), not
+/// normalised, where `learnt(a)` is Q(s, a) - Q0(s, a), asked once per
+/// action, and `most` the largest of them, so that the weights stay finite.
 pub(super) fn weights(
     theta: impl IntoIterator<Item = f64>,
     learnt: impl Fn(usize) -> f64,
     n_actions: usize,
     t: f64,
-) -> impl Iterator<Item = f64> {
-    let most = (0..n_actions)
-        .map(&learnt)
-        .fold(f64::NEG_INFINITY, f64::max);
-    theta
-        .into_iter()
-        .enumerate()
-        .map(move |(a, p)| p * ((learnt(a) - most) / t).exp())
+) -> Vec<f64> {
+    let mut weights: Vec<f64> = (0..n_actions).map(learnt).collect();
+    let most = weights.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    for (w, p) in weights.iter_mut().zip(theta) {
+        *w = p * ((*w - most) / t).exp();
+    }
+    weights
 }
 
-/// The action whose share of the weights `weights()` gives holds `u` in
-/// [0, 1); None when they leave nothing to draw from (every theta zero).
-pub(super) fn action_at<I: Iterator<Item = f64>>(weights: impl Fn() -> I, u: f64) -> Option<usize> {
-    let total: f64 = weights().sum();
+/// The action whose share of `weights` holds `u` in [0, 1); None when
+/// they leave nothing to draw from (every theta zero).
+pub(super) fn action_at(weights: &[f64], u: f64) -> Option<usize> {
+    let total: f64 = weights.iter().sum();
     if !(total.is_finite() && total > 0.0) {
         return None;
     }
     let target = u * total;
     let mut cumulative = 0.0;
     let mut last = None;
-    for (a, w) in weights().enumerate().filter(|&(_, w)| w > 0.0) {
+    for (a, &w) in weights.iter().enumerate().filter(|&(_, &w)| w > 0.0) {
         cumulative += w;
         last = Some(a);
         if target < cumulative {
@@ -53,8 +52,7 @@ pub(super) fn action_at<I: Iterator<Item = f64>>(weights: impl Fn() -> I, u: f64
 /// `theta` (a pmf) reweighed in place; left as it is when the weights leave
 /// nothing to draw from.
 pub(super) fn reweigh(theta: &mut [f64], learnt: impl Fn(usize) -> f64, t: f64) {
-    let n = theta.len();
-    let weighed: Vec<f64> = weights(theta.iter().copied(), learnt, n, t).collect();
+    let weighed = weights(theta.iter().copied(), learnt, theta.len(), t);
     let total: f64 = weighed.iter().sum();
     if total.is_finite() && total > 0.0 {
         for (p, w) in theta.iter_mut().zip(weighed) {
@@ -70,26 +68,25 @@ mod tests {
     #[test]
     fn with_nothing_learnt_the_weights_are_theta() {
         let theta = [0.5, 0.3, 0.2];
-        let weights: Vec<f64> = weights(theta, |_| -4.0, 3, 3.0).collect();
-        assert_eq!(weights, theta);
+        assert_eq!(weights(theta, |_| -4.0, 3, 3.0), theta);
     }
 
     #[test]
     fn an_action_whose_value_fell_by_t_keeps_a_share_e_times_smaller() {
-        let weights: Vec<f64> = weights([0.5, 0.5], |a| [-2.0, 1.0][a], 2, 3.0).collect();
+        let weights = weights([0.5, 0.5], |a| [-2.0, 1.0][a], 2, 3.0);
         assert_eq!(weights[1], 0.5);
         assert!((weights[0] - 0.5 * (-1.0f64).exp()).abs() < 1e-15);
     }
 
     #[test]
     fn the_drawn_action_is_the_one_whose_share_holds_u() {
-        let weights = || [2.0, 0.0, 1.0, 1.0].into_iter();
+        let weights = [2.0, 0.0, 1.0, 1.0];
         let drawn: Vec<Option<usize>> = [0.0, 0.49, 0.5, 0.74, 0.75, 1.0 - 1e-16]
             .iter()
-            .map(|&u| action_at(weights, u))
+            .map(|&u| action_at(&weights, u))
             .collect();
         assert_eq!(drawn, [0, 0, 2, 2, 3, 3].map(Some));
-        assert_eq!(action_at(|| [0.0, 0.0].into_iter(), 0.3), None);
+        assert_eq!(action_at(&[0.0, 0.0], 0.3), None);
     }
 
     #[test]
