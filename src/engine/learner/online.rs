@@ -424,7 +424,9 @@ impl OnlineQsap {
     fn intern(&mut self, state: &Key, observation: &Key, known: Option<StateId>) -> StateId {
         let n = self.n_actions();
         if let Some(id) = known.or_else(|| self.states.get(state).copied()) {
-            // Clones only when the observation of a known state changed.
+            // Clones only when the observation of a known state changed. The
+            // row keeps the shaping of its first observation; a valued
+            // strategy measures what it learnt from the new one's shaped start.
             if &self.observations[id as usize] != observation {
                 self.observations[id as usize] = observation.clone();
                 let alpha = &mut self.alpha[id as usize * n..][..n];
@@ -451,8 +453,9 @@ impl OnlineQsap {
     /// Line 5 of Algorithm 1 as a distribution, over the allowed actions:
     /// (1 - epsilon) on the greedy actions, epsilon times theta. Built in
     /// `theta` (one per action) from the state's prior counts, with no
-    /// vector per step (but the Dirichlet draw's); the same arithmetic in the
-    /// same order as the mean, `restrict` and the split.
+    /// vector per step (but the Dirichlet draw's, and the weights of a
+    /// `valued` strategy); the same arithmetic in the same order as the
+    /// mean, `restrict` and the split.
     fn pmf(&mut self, state: StateId, allowed: Option<&[bool]>, theta: &mut [f64]) {
         let is_allowed = |a: usize| allowed.is_none_or(|mask| mask[a]);
         let n = theta.len();

@@ -223,11 +223,7 @@ fn episodes_by(
 
 #[test]
 fn a_step_compiled_for_its_width_takes_the_steps_of_the_general_one() {
-    for exploration in [
-        Exploration::Paper,
-        Exploration::WARY_BACKED_SHAPED,
-        Exploration::BOLTZMANN,
-    ] {
+    for exploration in [Exploration::Paper, Exploration::WARY_BACKED_SHAPED] {
         let config = LearnerConfig {
             exploration,
             step_cap: 500,

@@ -395,7 +395,7 @@ class ExplorationStrategy(enum.IntEnum):
     WARY_BACKED_SHAPED = learning_pb2.EXPLORATION_WARY_BACKED_SHAPED
     """WARY_SHAPED with each state's lapse 3,000 (1 + e / 100) steps, e its prior's counts beyond the smallest."""
     BOLTZMANN = learning_pb2.EXPLORATION_BOLTZMANN
-    """POOLED and SHAPED, the exploratory draw theta(a) exp((Q(a) - Q0(a)) / 3): a softmax of Q / 3; uniform's too."""
+    """POOLED and SHAPED, the exploratory draw theta(a) exp((Q(a) - Q0(a)) / 3): a softmax of Q / 3 (mean draw); uniform's too."""
 
 
 @dataclass(frozen=True)

@@ -204,7 +204,8 @@ impl Exploration {
 
     /// Pooling, initial Q values shaped by the prior, and its draws weighed
     /// by what the values have learnt at the shaping's temperature: the
-    /// exploratory draw is a softmax of Q / beta, theta itself at the start.
+    /// exploratory (mean) draw is a softmax of Q / beta, theta itself at
+    /// the start.
     pub const BOLTZMANN: Exploration = Exploration::Guarded(Guard {
         pool: true,
         shape: Some(DEFAULT_SHAPING),
@@ -326,7 +327,7 @@ impl Exploration {
         };
         let q0 = shape::initial_value(alpha, initial_q, guard.shape);
         valued::reweigh(theta, |a| q[a] - q0(a), t);
-        let mut uniform = vec![1.0; theta.len()];
+        let mut uniform = vec![1.0 / theta.len() as f64; theta.len()];
         valued::reweigh(&mut uniform, |a| q[a] - initial_q, t);
         for (p, u) in theta.iter_mut().zip(uniform) {
             *p = w * *p + (1.0 - w) * u;
@@ -506,8 +507,9 @@ impl Guard {
                     let alpha = prior.counts(state);
                     let theta = sample_dirichlet(alpha, rng);
                     let u = rng.random();
-                    self.weighed(theta, row, alpha, config, t, u)
-                        .unwrap_or_else(|| self.uniform_action(row, config, u))
+                    self.weighed(theta.iter().copied(), row, alpha, config, t, u)
+                        .or_else(|| valued::action_at(&theta, u))
+                        .unwrap_or(prior.n_actions() - 1)
                 } else {
                     prior.sample_through_dirichlet(state, rng)
                 }
@@ -548,7 +550,7 @@ impl Guard {
     ) -> Option<usize> {
         let q0 = shape::initial_value(alpha, config.initial_q, self.shape);
         let learnt = |a: usize| row[a] - q0(a);
-        valued::action_at(&valued::weights(theta, learnt, row.len(), t), u)
+        valued::action_at(&valued::weights(theta, learnt, t), u)
     }
 
     /// The action of the uniform draw at `u` in [0, 1), weighed where this
@@ -562,7 +564,7 @@ impl Guard {
             return plain;
         };
         let learnt = |a: usize| row[a] - config.initial_q;
-        let weights = valued::weights(std::iter::repeat_n(1.0, n), learnt, n, t);
+        let weights = valued::weights(std::iter::repeat_n(1.0, n), learnt, t);
         valued::action_at(&weights, u).unwrap_or(plain)
     }
 }

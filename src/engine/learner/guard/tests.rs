@@ -546,6 +546,25 @@ fn as_its_trust_fades_a_valued_draw_becomes_the_uniform_arms() {
 }
 
 #[test]
+fn a_sessions_valued_pmf_is_the_distribution_the_dense_learner_draws_from() {
+    // Trust between none and full (fade L = 1 after one step: w = 1/e),
+    // T = 1 below beta, so that the prior's part and the uniform part
+    // differ, and a row that learnt something.
+    let (prior, q0) = shaped_prior();
+    let row = [q0[0] - 2.0, q0[1] + 1.0, q0[2], q0[3] - 0.5];
+    let exploration: Exploration = "pooled+shaped+valued:1+fade:1".parse().unwrap();
+    let mut pmf: Vec<f64> = prior.thetas(0).collect();
+    let counts = Counts {
+        lapse: 1,
+        ..visited(0)
+    };
+    exploration.mix(&mut pmf, &row, prior.counts(0), Q0, counts);
+    let n = 40_000;
+    let drawn = explored(exploration, &prior, &row, 1, n);
+    assert_drawn_as(drawn, [pmf[0], pmf[1], pmf[2], pmf[3]], n);
+}
+
+#[test]
 fn the_values_weigh_a_uniform_priors_draws_too() {
     let prior = ExplorationPrior::uniform(1, 4);
     let row = [Q0, -3.0, Q0, -6.0];
@@ -705,6 +724,31 @@ proptest! {
         });
         prop_assert!(theta.iter().all(|&p| (0.0..=1.0).contains(&p)));
         prop_assert!((theta.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn at_full_trust_a_valued_pmf_moves_each_odds_by_what_the_values_learnt(
+        (counts, q) in (2usize..8).prop_flat_map(|n| {
+            (
+                prop::collection::vec(1e-3..1e3f64, n),
+                prop::collection::vec(-20.0..20.0f64, n),
+            )
+        }),
+        t in 0.5..10.0f64,
+    ) {
+        let total: f64 = counts.iter().sum();
+        let theta: Vec<f64> = counts.iter().map(|c| c / total).collect();
+        let mut pmf = theta.clone();
+        let guard = Guard {
+            valued: Some(t),
+            ..Guard::NONE
+        };
+        Exploration::Guarded(guard).mix(&mut pmf, &q, &counts, Q0, visited(0));
+        for a in 1..pmf.len() {
+            let odds = (pmf[a] / pmf[0]).ln();
+            let expected = (theta[a] / theta[0]).ln() + (q[a] - q[0]) / t;
+            prop_assert!((odds - expected).abs() < 1e-9, "{odds} against {expected}");
+        }
     }
 
     #[test]

@@ -6,24 +6,35 @@
 //! shaped by beta = T the draw is a softmax of Q / T, and theta itself until
 //! something is learnt. The rule is the learner's, not the prior's: a flat
 //! prior is weighed too, so that the uniform arm explores by it as well.
+//! (Under the Dirichlet draw theta is the draw, so the softmax holds for
+//! the mean draw only.)
+
+use super::DEFAULT_SHAPING;
 
 /// The temperature T in units of Q: the shaping's beta, so that together
 /// they draw a softmax of Q / beta (chosen by measurement, docs/results.md).
-pub const DEFAULT_TEMPERATURE: f64 = 3.0;
+pub const DEFAULT_TEMPERATURE: f64 = DEFAULT_SHAPING;
 
 /// Each action's weight theta(a) exp((learnt(a) - most) / t), not
 /// normalised, where `learnt(a)` is Q(s, a) - Q0(s, a), asked once per
-/// action, and `most` the largest of them, so that the weights stay finite.
+/// action, and `most` the largest of them among the actions theta leaves
+/// any mass, so that the weights stay finite and one of them is theta's.
 pub(super) fn weights(
     theta: impl IntoIterator<Item = f64>,
     learnt: impl Fn(usize) -> f64,
-    n_actions: usize,
     t: f64,
 ) -> Vec<f64> {
-    let mut weights: Vec<f64> = (0..n_actions).map(learnt).collect();
-    let most = weights.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    for (w, p) in weights.iter_mut().zip(theta) {
-        *w = p * ((*w - most) / t).exp();
+    let mut weights: Vec<f64> = theta.into_iter().collect();
+    let learnt: Vec<f64> = (0..weights.len()).map(learnt).collect();
+    let most = weights
+        .iter()
+        .zip(&learnt)
+        .filter(|&(&p, _)| p > 0.0)
+        .map(|(_, &l)| l)
+        .fold(f64::NEG_INFINITY, f64::max);
+    // An action theta leaves no mass keeps none, however much it learnt.
+    for (w, l) in weights.iter_mut().zip(learnt).filter(|(w, _)| **w > 0.0) {
+        *w *= ((l - most) / t).exp();
     }
     weights
 }
@@ -52,7 +63,7 @@ pub(super) fn action_at(weights: &[f64], u: f64) -> Option<usize> {
 /// `theta` (a pmf) reweighed in place; left as it is when the weights leave
 /// nothing to draw from.
 pub(super) fn reweigh(theta: &mut [f64], learnt: impl Fn(usize) -> f64, t: f64) {
-    let weighed = weights(theta.iter().copied(), learnt, theta.len(), t);
+    let weighed = weights(theta.iter().copied(), learnt, t);
     let total: f64 = weighed.iter().sum();
     if total.is_finite() && total > 0.0 {
         for (p, w) in theta.iter_mut().zip(weighed) {
@@ -68,14 +79,23 @@ mod tests {
     #[test]
     fn with_nothing_learnt_the_weights_are_theta() {
         let theta = [0.5, 0.3, 0.2];
-        assert_eq!(weights(theta, |_| -4.0, 3, 3.0), theta);
+        assert_eq!(weights(theta, |_| -4.0, 3.0), theta);
     }
 
     #[test]
     fn an_action_whose_value_fell_by_t_keeps_a_share_e_times_smaller() {
-        let weights = weights([0.5, 0.5], |a| [-2.0, 1.0][a], 2, 3.0);
+        let weights = weights([0.5, 0.5], |a| [-2.0, 1.0][a], 3.0);
         assert_eq!(weights[1], 0.5);
         assert!((weights[0] - 0.5 * (-1.0f64).exp()).abs() < 1e-15);
+    }
+
+    #[test]
+    fn an_action_theta_leaves_no_mass_cannot_underflow_the_others() {
+        // Action 0 learnt far more than the others but theta excludes it:
+        // measured from it, every other weight would underflow to 0.
+        let weights = weights([0.0, 0.5, 0.5], |a| [1e6, 0.0, -3.0][a], 3.0);
+        assert_eq!(weights[..2], [0.0, 0.5]);
+        assert!((weights[2] - 0.5 * (-1.0f64).exp()).abs() < 1e-15);
     }
 
     #[test]
