@@ -1,6 +1,7 @@
 //! Environment steps per second of epsilon-QSAP on the fixed factory with a
-//! 4-component task, one thread, for the uniform, state and phi3 priors, next
-//! to a plain epsilon-greedy Q-learner with no prior measured in the same run
+//! 4-component task, one thread, for the uniform, state and phi3 priors (and
+//! the state prior under the boltzmann strategy), next to a plain
+//! epsilon-greedy Q-learner with no prior measured in the same run
 //! (first-index argmax, and ties broken at random as epsilon-QSAP breaks them).
 //! Then the set-up of one learning run beside the run itself: compiling the
 //! task, solving it, and compiling a state prior, each against 300 episodes
@@ -9,7 +10,7 @@
 use std::ops::ControlFlow;
 
 use action_priors::engine::domain::{FactoryTask, KeyScheme, Layout, Task};
-use action_priors::engine::learner::{ExplorationPrior, LearnerConfig, QTable, learn};
+use action_priors::engine::learner::{Exploration, ExplorationPrior, LearnerConfig, QTable, learn};
 use action_priors::engine::mdp::{DenseMdp, Dynamic};
 use action_priors::engine::prior::{PriorTable, Pseudocount};
 use action_priors::engine::run::PriorSource;
@@ -99,25 +100,28 @@ fn learner_steps(c: &mut Criterion) {
         });
     }
 
-    let sources = [
-        ("qsap_uniform", PriorSource::Uniform),
-        (
-            "qsap_state",
-            PriorSource::Learned {
-                table: &state_table,
-                scheme: KeyScheme::State,
-            },
-        ),
-        (
-            "qsap_phi3",
-            PriorSource::Learned {
-                table: &phi3_table,
-                scheme: KeyScheme::Phi3,
-            },
-        ),
+    let state = PriorSource::Learned {
+        table: &state_table,
+        scheme: KeyScheme::State,
+    };
+    let phi3 = PriorSource::Learned {
+        table: &phi3_table,
+        scheme: KeyScheme::Phi3,
+    };
+    // The last arm explores by the softmax of the shaped values (the
+    // learner's step; the pooled key is the prior's compilation, not timed).
+    let arms = [
+        ("qsap_uniform", PriorSource::Uniform, Exploration::Paper),
+        ("qsap_state", state, Exploration::Paper),
+        ("qsap_phi3", phi3, Exploration::Paper),
+        ("qsap_state_boltzmann", state, Exploration::BOLTZMANN),
     ];
-    for (name, source) in sources {
+    for (name, source, exploration) in arms {
         let prior: ExplorationPrior = source.compile(&task);
+        let config = LearnerConfig {
+            exploration,
+            ..config.clone()
+        };
         let run = || {
             learn(task.mdp(), &prior, &config, SEED, |_, _| {
                 ControlFlow::Continue(())
