@@ -325,8 +325,7 @@ impl Exploration {
             }
             return;
         };
-        let q0 = shape::initial_value(alpha, initial_q, guard.shape);
-        valued::reweigh(theta, |a| q[a] - q0(a), t);
+        valued::reweigh(theta, guard.learnt(q, alpha, initial_q), t);
         let mut uniform = vec![1.0 / theta.len() as f64; theta.len()];
         valued::reweigh(&mut uniform, |a| q[a] - initial_q, t);
         for (p, u) in theta.iter_mut().zip(uniform) {
@@ -548,9 +547,21 @@ impl Guard {
         t: f64,
         u: f64,
     ) -> Option<usize> {
-        let q0 = shape::initial_value(alpha, config.initial_q, self.shape);
-        let learnt = |a: usize| row[a] - q0(a);
+        let learnt = self.learnt(row, alpha, config.initial_q);
         valued::action_at(&valued::weights(theta, learnt, t), u)
+    }
+
+    /// What the values `q` of a state with prior counts `alpha` learnt
+    /// since their start, action by action: Q - Q0, Q0 shaped where this
+    /// guard shapes.
+    fn learnt<'a>(
+        &self,
+        q: &'a [f64],
+        alpha: &'a [f64],
+        initial_q: f64,
+    ) -> impl Fn(usize) -> f64 + 'a {
+        let q0 = shape::initial_value(alpha, initial_q, self.shape);
+        move |a| q[a] - q0(a)
     }
 
     /// The action of the uniform draw at `u` in [0, 1), weighed where this
