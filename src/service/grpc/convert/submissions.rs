@@ -39,11 +39,8 @@ pub fn submission(
             ));
         }
         let fingerprint = fingerprint(&request.entries, weight, tolerance);
-        let key_values = request
-            .entries
-            .iter()
-            .map(|e| e.key.as_ref().map_or(0, |k| k.values.len()));
-        let mut entries = PolicyEntries::with_capacity(request.entries.len(), key_values.sum());
+        let key_values = key_values(request.entries.iter().map(|e| e.key.as_ref()));
+        let mut entries = PolicyEntries::with_capacity(request.entries.len(), key_values);
         let mut best_actions = Vec::new();
         for (i, entry) in request.entries.into_iter().enumerate() {
             let key;
@@ -61,6 +58,12 @@ pub fn submission(
         fingerprint,
         earlier_fingerprint: None,
     })
+}
+
+/// How many values the listed keys hold in all (an absent key none), to
+/// reserve the entries' key column once.
+fn key_values<'a>(keys: impl Iterator<Item = Option<&'a proto::Key>>) -> usize {
+    keys.map(|key| key.map_or(0, |k| k.values.len())).sum()
 }
 
 /// One listed entry's key and tied-best actions, these written into
@@ -234,11 +237,8 @@ pub fn trajectory(
     let mut fingerprint =
         Fingerprint::trajectory(weight, normalisation as i32, request.steps.len());
     let n_actions = spec.n_actions();
-    let key_values = request
-        .steps
-        .iter()
-        .map(|s| s.key.as_ref().map_or(0, |k| k.values.len()));
-    let mut entries = PolicyEntries::with_capacity(request.steps.len(), key_values.sum());
+    let key_values = key_values(request.steps.iter().map(|s| s.key.as_ref()));
+    let mut entries = PolicyEntries::with_capacity(request.steps.len(), key_values);
     for (i, step) in request.steps.into_iter().enumerate() {
         let key = step.key.unwrap_or_default().values;
         fingerprint.step(&key, step.action);
