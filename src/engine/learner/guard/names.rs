@@ -98,41 +98,10 @@ impl FromStr for Exploration {
         };
         let mut guard = Guard::NONE;
         for part in s.split('+') {
-            let (name, value) = match part.split_once(':') {
-                Some((name, value)) => {
-                    let value: f64 = value
-                        .parse()
-                        .map_err(|e| format!("{name} {value:?}: {e}"))?;
-                    (name, Some(value))
-                }
-                None => (part, None),
-            };
-            let patience = || Some(value.unwrap_or(DEFAULT_PATIENCE));
-            let lapse = || Some(value.unwrap_or(DEFAULT_LAPSE));
-            match (name, value) {
-                ("pooled", None) => guard.pool = true,
-                ("ties", None) => guard.ties = true,
-                ("shaped", _) => guard.shape = Some(value.unwrap_or(DEFAULT_SHAPING)),
-                ("backed", _) => guard.backing = Some(value.unwrap_or(DEFAULT_BACKING)),
-                ("valued", _) => guard.valued = Some(value.unwrap_or(DEFAULT_TEMPERATURE)),
-                ("boltzmann", None) => {
-                    guard.pool = true;
-                    guard.shape = Some(DEFAULT_SHAPING);
-                    guard.valued = Some(DEFAULT_TEMPERATURE);
-                }
-                ("trust", _) => guard.patience = patience(),
-                ("lapse", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Hyperbolic),
-                ("fade", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Exponential),
-                ("guarded", _) => (guard.pool, guard.patience) = (true, patience()),
-                ("watchful", _) => {
-                    (guard.pool, guard.lapse, guard.decay) = (true, lapse(), Decay::Hyperbolic)
-                }
-                ("wary", _) => {
-                    (guard.pool, guard.lapse, guard.decay) = (true, lapse(), Decay::Exponential);
-                    guard.ties = true;
-                }
-                _ => return Err(usage()),
-            }
+            let named = parse_part(part).ok_or_else(usage)??;
+            guard = guard.join(named).map_err(|field| {
+                format!("{s:?}: {part} sets the {field} that another part set otherwise")
+            })?;
         }
         if guard.backing.is_some() && guard.lapse.is_none() {
             return Err(format!(
@@ -142,5 +111,80 @@ impl FromStr for Exploration {
         let exploration = Exploration::Guarded(guard);
         exploration.validate().map_err(|e| e.to_string())?;
         Ok(exploration)
+    }
+}
+
+/// The guard one part names, from [`Guard::NONE`]; None if it names no
+/// part, an error if its value is not a number.
+fn parse_part(part: &str) -> Option<Result<Guard, String>> {
+    let (name, value) = match part.split_once(':') {
+        Some((name, value)) => match value.parse::<f64>() {
+            Ok(value) => (name, Some(value)),
+            Err(e) => return Some(Err(format!("{name} {value:?}: {e}"))),
+        },
+        None => (part, None),
+    };
+    let patience = || Some(value.unwrap_or(DEFAULT_PATIENCE));
+    let lapse = || Some(value.unwrap_or(DEFAULT_LAPSE));
+    let mut guard = Guard::NONE;
+    match (name, value) {
+        ("pooled", None) => guard.pool = true,
+        ("ties", None) => guard.ties = true,
+        ("shaped", _) => guard.shape = Some(value.unwrap_or(DEFAULT_SHAPING)),
+        ("backed", _) => guard.backing = Some(value.unwrap_or(DEFAULT_BACKING)),
+        ("valued", _) => guard.valued = Some(value.unwrap_or(DEFAULT_TEMPERATURE)),
+        ("boltzmann", None) => {
+            guard.pool = true;
+            guard.shape = Some(DEFAULT_SHAPING);
+            guard.valued = Some(DEFAULT_TEMPERATURE);
+        }
+        ("trust", _) => guard.patience = patience(),
+        ("lapse", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Hyperbolic),
+        ("fade", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Exponential),
+        ("guarded", _) => (guard.pool, guard.patience) = (true, patience()),
+        ("watchful", _) => {
+            (guard.pool, guard.lapse, guard.decay) = (true, lapse(), Decay::Hyperbolic)
+        }
+        ("wary", _) => {
+            (guard.pool, guard.lapse, guard.decay) = (true, lapse(), Decay::Exponential);
+            guard.ties = true;
+        }
+        _ => return None,
+    }
+    Some(Ok(guard))
+}
+
+impl Guard {
+    /// The parts of both guards; the name of a setting both give different
+    /// values (so that `shaped:2+boltzmann` is refused, not read as
+    /// boltzmann's beta).
+    fn join(self, other: Guard) -> Result<Guard, &'static str> {
+        fn one(
+            a: Option<f64>,
+            b: Option<f64>,
+            field: &'static str,
+        ) -> Result<Option<f64>, &'static str> {
+            match (a, b) {
+                (Some(a), Some(b)) if a != b => Err(field),
+                _ => Ok(a.or(b)),
+            }
+        }
+        let (lapse, decay) = match (self.lapse, other.lapse) {
+            (Some(_), Some(_)) if (self.lapse, self.decay) != (other.lapse, other.decay) => {
+                return Err("lapse");
+            }
+            (Some(_), _) => (self.lapse, self.decay),
+            _ => (other.lapse, other.decay),
+        };
+        Ok(Guard {
+            patience: one(self.patience, other.patience, "patience")?,
+            pool: self.pool || other.pool,
+            lapse,
+            decay,
+            ties: self.ties || other.ties,
+            shape: one(self.shape, other.shape, "shaping beta")?,
+            backing: one(self.backing, other.backing, "backing")?,
+            valued: one(self.valued, other.valued, "temperature")?,
+        })
     }
 }

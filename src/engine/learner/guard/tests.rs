@@ -679,6 +679,33 @@ fn names_parse_and_print_back() {
 }
 
 #[test]
+fn a_setting_two_parts_give_differently_is_refused_by_name() {
+    for (strategy, setting) in [
+        ("shaped:2+boltzmann", "shaping beta"),
+        ("boltzmann+valued:1", "temperature"),
+        ("lapse:5+fade", "lapse"),
+        ("wary+lapse", "lapse"),
+        ("trust:5+guarded", "patience"),
+        ("lapse+backed:2+backed:3", "backing"),
+    ] {
+        let error = strategy.parse::<Exploration>().unwrap_err();
+        assert!(error.contains(setting), "{strategy}: {error}");
+    }
+    // The same setting twice is no conflict.
+    assert_eq!(
+        "boltzmann+shaped+pooled".parse(),
+        Ok(Exploration::BOLTZMANN)
+    );
+    assert_eq!("wary+fade".parse(), Ok(Exploration::WARY));
+    assert_eq!(
+        "boltzmann+fade"
+            .parse::<Exploration>()
+            .map(|e| e.to_string()),
+        Ok("pooled+fade+shaped+valued".to_string())
+    );
+}
+
+#[test]
 fn a_part_out_of_range_is_named_in_its_error() {
     for (strategy, part) in [
         ("wary+backed:0", "backed's evidence"),
