@@ -179,7 +179,8 @@ impl QTable {
 
     /// Line 7 of Algorithm 1: Q(s,a) += lr [r + gamma max Q(s',.) - Q(s,a)];
     /// `width` is the action count, [`Dynamic`] unless the caller's step is
-    /// compiled for one.
+    /// compiled for one. Returns max Q(s',.) (0 at a terminal state), which
+    /// the next greedy step at s' need not find again unless s' is s.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     pub fn update<W: Width>(
@@ -191,11 +192,12 @@ impl QTable {
         next: Option<StateId>,
         gamma: f64,
         learning_rate: f64,
-    ) {
+    ) -> f64 {
         debug_assert_eq!(width.get(), self.n_actions);
         let future = next.map_or(0.0, |s| row_max(self.row_in(width, s)));
         let q = &mut self.values[state as usize * width.get() + action];
         *q += learning_rate * (reward + gamma * future - *q);
+        future
     }
 
     /// Grows the table to hold `n_states` rows (for environments discovered
@@ -221,7 +223,8 @@ impl QTable {
 
 /// Line 5 of Algorithm 1: with probability 1 - epsilon the greedy action,
 /// otherwise an action drawn from the prior; `width` is the action count,
-/// [`Dynamic`] unless the caller's step is compiled for one.
+/// [`Dynamic`] unless the caller's step is compiled for one. `known_max` is
+/// the state's largest Q value where the caller has it already.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub fn select_action<W: Width, R: Rng>(
@@ -232,6 +235,7 @@ pub fn select_action<W: Width, R: Rng>(
     epsilon: f64,
     tie_break: TieBreak,
     draw: ExplorationDraw,
+    known_max: Option<f64>,
     rng: &mut R,
 ) -> usize {
     if rng.random::<f64>() < epsilon {
@@ -240,7 +244,9 @@ pub fn select_action<W: Width, R: Rng>(
             ExplorationDraw::Dirichlet => prior.sample_through_dirichlet(state, rng),
         };
     }
-    greedy(q.row_in(width, state), prior, state, tie_break, rng)
+    let row = q.row_in(width, state);
+    let max = known_max.unwrap_or_else(|| row_max(row));
+    greedy(row, max, prior, state, tie_break, rng)
 }
 
 /// The largest of `row`, finite values assumed (no NaN handling on the step path).
@@ -251,24 +257,25 @@ fn row_max(row: &[f64]) -> f64 {
         .fold(f64::NEG_INFINITY, |m, v| if v > m { v } else { m })
 }
 
-/// The action with the highest Q value; ties broken as `tie_break` says.
-/// Always inlined, so that a row of a width known when compiled unrolls.
+/// The action with the highest Q value, `max` (the row's [`row_max`]);
+/// ties broken as `tie_break` says. Always inlined, so that a row of a width
+/// known when compiled unrolls.
 #[inline(always)]
 fn greedy<R: Rng>(
     row: &[f64],
+    max: f64,
     prior: &ExplorationPrior,
     state: StateId,
     tie_break: TieBreak,
     rng: &mut R,
 ) -> usize {
-    // The first of the best is where the maximum last rose: one pass finds both.
-    let (max, first) =
-        row.iter()
-            .enumerate()
-            .fold((f64::NEG_INFINITY, 0), |(max, first), (a, &v)| {
-                if v > max { (v, a) } else { (max, first) }
-            });
-    let ties = row.iter().filter(|&&v| v == max).count();
+    // Counted without branches: the ties, and the sum of their indices,
+    // which is the greedy action when there is one.
+    let (ties, first) = row
+        .iter()
+        .enumerate()
+        .map(|(a, &v)| (usize::from(v == max), a))
+        .fold((0, 0), |(ties, sum), (hit, a)| (ties + hit, sum + hit * a));
     let tied = || (0..row.len()).filter(move |&a| row[a] == max);
     if ties == 1 {
         return first;
@@ -399,13 +406,15 @@ impl<'a> Qsap<'a> {
                     rng,
                     config,
                     learning_rate,
-                    |q, state, rng| {
-                        select_action(width, q, prior, state, epsilon, tie_break, draw, rng)
+                    |q, state, known_max, rng| {
+                        select_action(
+                            width, q, prior, state, epsilon, tie_break, draw, known_max, rng,
+                        )
                     },
                 )
             }
             Exploration::Guarded(guard) => {
-                let choose = |q: &QTable, state, rng: &mut Xoshiro256PlusPlus| {
+                let choose = |q: &QTable, state, _, rng: &mut Xoshiro256PlusPlus| {
                     guard.select_action(q, prior, state, epsilon, config, visits, lapse, rng)
                 };
                 let stats = episode_steps(mdp, width, q, rng, config, learning_rate, choose);
@@ -432,7 +441,7 @@ fn episode_steps<W: Width>(
     rng: &mut Xoshiro256PlusPlus,
     config: &LearnerConfig,
     learning_rate: f64,
-    mut choose: impl FnMut(&QTable, StateId, &mut Xoshiro256PlusPlus) -> usize,
+    mut choose: impl FnMut(&QTable, StateId, Option<f64>, &mut Xoshiro256PlusPlus) -> usize,
 ) -> EpisodeStats {
     let mut state = mdp.start();
     let mut stats = EpisodeStats {
@@ -443,19 +452,20 @@ fn episode_steps<W: Width>(
     // A copy of the generator the step owns stays in registers; the
     // caller's would be stored back at every draw.
     let mut local_rng = rng.clone();
+    let mut known_max = None;
     loop {
         if stats.steps == config.step_cap {
             stats.capped = true;
             break;
         }
-        let action = choose(q, state, &mut local_rng);
+        let action = choose(q, state, known_max, &mut local_rng);
         let t = mdp.transition_in(width, state, action);
         // Reading the successor's row of transitions starts its loads now,
         // beside that of its Q values, rather than after the next action
         // is chosen: the step's cache misses overlap.
         mdp.touch_row(width, t.next);
         let future = (!t.terminal).then_some(t.next);
-        q.update(
+        let future_max = q.update(
             width,
             state,
             action,
@@ -464,6 +474,8 @@ fn episode_steps<W: Width>(
             config.gamma,
             learning_rate,
         );
+        // The update may have moved the successor's row only if it is this one.
+        known_max = (t.next != state).then_some(future_max);
         stats.total_reward += t.reward;
         stats.steps += 1;
         state = t.next;

@@ -110,6 +110,7 @@ fn greedy_ties_are_broken_uniformly_or_by_the_prior() {
                 0.0,
                 tie_break,
                 ExplorationDraw::Mean,
+                None,
                 rng,
             )
         };
@@ -141,6 +142,7 @@ fn the_greedy_step_takes_the_best_action() {
                 0.0,
                 TieBreak::Uniform,
                 ExplorationDraw::Mean,
+                None,
                 &mut rng
             ),
             2
@@ -244,6 +246,32 @@ fn a_step_compiled_for_its_width_takes_the_steps_of_the_general_one() {
         let general = episodes_by(&mdp, &prior, &config, |l| l.run_episode_in(Dynamic(4)));
         let fixed = episodes_by(&mdp, &prior, &config, |l| l.run_episode_in(Fixed::<4>));
         assert_eq!(general, fixed, "{exploration:?}");
+    }
+}
+
+#[test]
+fn the_paper_step_reusing_the_updates_maximum_takes_the_steps_of_one_that_finds_it_afresh() {
+    // The guarded step with no part draws as the paper's does but finds each
+    // row's maximum itself; 10 states make a successor often the state it
+    // leaves, whose row the update has just moved.
+    let guarded = Exploration::Guarded(Guard::NONE);
+    for (n_actions, seed) in [(6, 3), (4, 4), (3, 5)] {
+        let mdp = random_mdp(10, n_actions, seed);
+        let prior = ExplorationPrior::from_counts(10, n_actions, |s, c| {
+            for (a, count) in c.iter_mut().enumerate() {
+                *count = 1.0 + f64::from((s + a as u32) % 3);
+            }
+        });
+        let config = |exploration| LearnerConfig {
+            exploration,
+            step_cap: 300,
+            ..LearnerConfig::paper(60)
+        };
+        let paper = episodes_by(&mdp, &prior, &config(Exploration::Paper), |l| {
+            l.run_episode()
+        });
+        let afresh = episodes_by(&mdp, &prior, &config(guarded), |l| l.run_episode());
+        assert_eq!(paper, afresh, "{n_actions} actions");
     }
 }
 

@@ -29,6 +29,7 @@ pub use valued::DEFAULT_TEMPERATURE;
 
 use super::{
     ExplorationDraw, ExplorationPrior, LearnerConfig, LearnerError, QTable, TieBreak, greedy,
+    row_max,
 };
 use crate::engine::mdp::StateId;
 use crate::engine::prior::sample_dirichlet;
@@ -472,7 +473,15 @@ impl Guard {
             };
             return self.explore(row, prior, state, config, counts, rng);
         }
-        greedy(row, prior, state, self.tie_break(config.tie_break), rng)
+        let max = row_max(row);
+        greedy(
+            row,
+            max,
+            prior,
+            state,
+            self.tie_break(config.tie_break),
+            rng,
+        )
     }
 
     /// a ~ w theta + (1 - w) uniform, each part weighed by what the values
