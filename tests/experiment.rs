@@ -183,11 +183,14 @@ fn the_command_writes_csv_svg_and_png_and_reports_its_speed() {
 
 #[test]
 fn bad_arguments_get_a_one_line_error_exit_code_2_and_write_nothing() {
-    let cases: [&[&str]; 4] = [
+    let cases: [&[&str]; 7] = [
         &["fig5"],
         &["fig2", "--runs", "0"],
         &["fig2", "--task-size", "10"],
         &["fig3", "--task-size", "0"],
+        &["fig3", "--pseudocount", "1e-4"],
+        &["fig2", "--pseudocount", "1e7"],
+        &["fig2", "--exploration", "shaped:2+boltzmann"],
     ];
     for args in cases {
         let parent = tempfile::tempdir().unwrap();

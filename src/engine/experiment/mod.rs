@@ -18,7 +18,7 @@ use std::path::Path;
 
 use crate::engine::domain::{KeyScheme, N_COMPONENTS};
 use crate::engine::learner::{Exploration, ExplorationDraw, LearnerConfig, Schedule, TieBreak};
-use crate::engine::prior::FeatureAnalysis;
+use crate::engine::prior::{FeatureAnalysis, PSEUDOCOUNT_RANGE};
 use crate::engine::run::{Series, SolvedTasks};
 
 /// A figure of the paper, or an experiment beyond it.
@@ -135,7 +135,11 @@ pub enum ExperimentError {
     ZeroTasks,
     #[error("--task-size must lie in 1..={N_COMPONENTS}, got {0}")]
     TaskSize(usize),
-    #[error("--pseudocount must be finite and positive, got {0}")]
+    #[error(
+        "--pseudocount must be from {lo} to {hi}, got {0}",
+        lo = PSEUDOCOUNT_RANGE.start(),
+        hi = PSEUDOCOUNT_RANGE.end()
+    )]
     Pseudocount(f64),
     #[error(
         "--key-scheme must be state or cell_flag for the fixed factory's state priors, got {0}"
@@ -238,7 +242,7 @@ impl Settings {
 
     /// Checks everything a run of `figures` depends on, before any work.
     pub fn validate(&self, figures: &[Figure]) -> Result<(), ExperimentError> {
-        if !(self.pseudocount.is_finite() && self.pseudocount > 0.0) {
+        if !PSEUDOCOUNT_RANGE.contains(&self.pseudocount) {
             return Err(ExperimentError::Pseudocount(self.pseudocount));
         }
         if !matches!(self.key_scheme, KeyScheme::State | KeyScheme::CellFlag) {
