@@ -142,6 +142,36 @@ fn a_mask_removes_actions_from_the_pmf() {
 }
 
 #[test]
+fn greedy_ties_by_a_dirichlet_draw_that_leaves_them_no_mass_still_take_the_greedy_share() {
+    // alpha = 1e-3 per action: most draws put all their mass on one action,
+    // so the greedy actions (the untried, as each step costs) often get none.
+    let prior = PriorTable::new(4, &Pseudocount::Uniform(1e-3)).unwrap();
+    let config = OnlineConfig {
+        epsilon: Schedule::Constant(0.1),
+        tie_break: TieBreak::Prior,
+        draw: ExplorationDraw::Dirichlet,
+        ..config()
+    };
+    let mut learner = OnlineQsap::new(config, Arc::new(prior), 4).unwrap();
+    for i in 0..300 {
+        let state = Key::new(vec![i % 3]);
+        let pmf = learner.step(step(state.clone(), -1.0, false)).unwrap().pmf;
+        assert!(pmf.iter().all(|p| p.is_finite() && *p >= 0.0), "{pmf:?}");
+        assert!(
+            (pmf.iter().sum::<f64>() - 1.0).abs() < 1e-12,
+            "{pmf:?} {:?} {:?}",
+            learner.q_values(&state),
+            learner.greedy_actions(&state)
+        );
+        // The step updated the state before this one, so these are the
+        // values the pmf was built from.
+        let greedy = learner.greedy_actions(&state).unwrap();
+        let greedy_share: f64 = greedy.iter().map(|&a| pmf[a]).sum();
+        assert!(greedy_share >= 0.9 - 1e-12, "{pmf:?}, greedy {greedy:?}");
+    }
+}
+
+#[test]
 fn bad_steps_are_rejected_and_change_nothing() {
     let config = OnlineConfig {
         max_states: 1,
