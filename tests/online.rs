@@ -183,6 +183,14 @@ fn bad_steps_are_rejected_and_change_nothing() {
         (step(Key::new(vec![]), 0.0, false), "empty key"),
         (step(Key::new(vec![0]), f64::NAN, false), "nan reward"),
         (
+            step(Key::new(vec![0]), 1.7e308, false),
+            "a reward that would overflow Q",
+        ),
+        (
+            step(Key::new(vec![0]), -1e101, false),
+            "a reward past the bound",
+        ),
+        (
             Observation {
                 allowed: Some(vec![true]),
                 ..step(Key::new(vec![0]), 0.0, false)
@@ -202,6 +210,7 @@ fn bad_steps_are_rejected_and_change_nothing() {
         assert!(learner.step(observation).is_err(), "{case}");
     }
     assert_eq!(learner.state_count(), 1);
+    assert!(learner.step(step(Key::new(vec![0]), -1e100, false)).is_ok());
     assert!(matches!(
         learner.step(step(Key::new(vec![5]), 0.0, false)),
         Err(OnlineError::TooManyStates(1))

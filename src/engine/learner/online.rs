@@ -16,6 +16,11 @@ use super::{
 use crate::engine::mdp::{Dynamic, StateId};
 use crate::engine::prior::{Key, PriorError, PriorTable, sample_dirichlet};
 
+/// The largest reward magnitude a step may carry: with any gamma below 1
+/// (1 / (1 - gamma) is at most 2^53) no Q value or update comes near
+/// overflow, where a finite reward of 1e308 would make Q infinite, then NaN.
+pub const MAX_REWARD: f64 = 1e100;
+
 /// The hyperparameters of an online learner.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OnlineConfig {
@@ -84,7 +89,7 @@ pub enum OnlineError {
         field: &'static str,
         source: PriorError,
     },
-    #[error("reward must be finite, got {0}")]
+    #[error("reward must be finite and at most {MAX_REWARD:e} in magnitude, got {0}")]
     Reward(f64),
     #[error("action mask has {got} values but there are {expected} actions")]
     MaskLength { expected: usize, got: usize },
@@ -394,7 +399,7 @@ impl OnlineQsap {
                 source,
             })?;
         }
-        if !step.reward.is_finite() {
+        if !(step.reward.abs() <= MAX_REWARD) {
             return Err(OnlineError::Reward(step.reward));
         }
         if let Some(allowed) = &step.allowed {
