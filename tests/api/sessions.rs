@@ -859,6 +859,7 @@ async fn a_vector_step_with_columns_that_disagree_is_invalid_argument_naming_the
             },
             "steps.terminated",
         ),
+        (plane_steps(&[0, 1, 2], &[]), "steps.rewards"),
         (plane_steps(&[0, 1], &[0, 2]), "steps.environments[1]"),
         (plane_steps(&[0, 1], &[1, 1]), "steps.environments[1]"),
         (

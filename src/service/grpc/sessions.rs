@@ -429,7 +429,8 @@ impl Session {
         let mut state = self.shared.lock();
         let learning = state.learning.as_mut().ok_or(SessionError::NotOpen)?;
         let with_pmfs = steps.with_pmfs;
-        let batch = convert::sessions::batch(steps, &learning.spec)?;
+        let environments = learning.learner.environment_count();
+        let batch = convert::sessions::batch(steps, &learning.spec, environments)?;
         let decisions = learning.learner.step_batch(&batch, with_pmfs)?;
         learning.steps += batch.len() as u64;
         Ok(Reply::Actions(convert::sessions::actions_response(

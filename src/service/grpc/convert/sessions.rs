@@ -84,8 +84,16 @@ pub fn observation(
 pub fn batch(
     steps: proto::SessionSteps,
     spec: &DomainSpec,
+    environments: usize,
 ) -> Result<Vec<(usize, Observation)>, ValidationError> {
     let n = check_column::<8>("steps.rewards", &steps.rewards, 1, None)?;
+    // Refused before any step is built: each environment steps at most once.
+    if n > environments {
+        return Err(ValidationError::new(
+            "steps.rewards",
+            format!("holds {n} steps, more than the session's {environments} environments"),
+        ));
+    }
     let (state_width, observation_width) =
         (steps.state_width as usize, steps.observation_width as usize);
     check_column::<8>("steps.states", &steps.states, state_width, Some(n))?;
