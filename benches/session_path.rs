@@ -77,7 +77,7 @@ fn online(c: &mut Criterion) {
     let messages: Vec<SessionSteps> = (0..CYCLE).map(steps).collect();
     let batches: Vec<Vec<(usize, Observation)>> = messages
         .iter()
-        .map(|m| batch(m.clone(), &spec).unwrap())
+        .map(|m| batch(m.clone(), &spec, ENVIRONMENTS).unwrap())
         .collect();
     let requests: Vec<Vec<u8>> = messages
         .iter()
@@ -104,7 +104,7 @@ fn online(c: &mut Criterion) {
     group.bench_function("steps_to_batch_64_environments", |b| {
         b.iter_batched(
             || messages[7].clone(),
-            |m| batch(m, &spec).unwrap(),
+            |m| batch(m, &spec, ENVIRONMENTS).unwrap(),
             BatchSize::SmallInput,
         )
     });
@@ -129,7 +129,7 @@ fn online(c: &mut Criterion) {
                 unreachable!("every request holds steps")
             };
             let with_pmfs = steps.with_pmfs;
-            let batch = batch(steps, &spec).unwrap();
+            let batch = batch(steps, &spec, ENVIRONMENTS).unwrap();
             let decisions = learner.step_batch(&batch, with_pmfs).unwrap();
             let actions = actions_response(
                 decisions,

@@ -399,7 +399,7 @@ impl OnlineQsap {
                 source,
             })?;
         }
-        if !(step.reward.abs() <= MAX_REWARD) {
+        if !(step.reward.is_finite() && step.reward.abs() <= MAX_REWARD) {
             return Err(OnlineError::Reward(step.reward));
         }
         if let Some(allowed) = &step.allowed {
