@@ -207,12 +207,7 @@ impl Exploration {
     /// by what the values have learnt at the shaping's temperature: the
     /// exploratory (mean) draw is a softmax of Q / beta, theta itself at
     /// the start.
-    pub const BOLTZMANN: Exploration = Exploration::Guarded(Guard {
-        pool: true,
-        shape: Some(DEFAULT_SHAPING),
-        valued: Some(DEFAULT_TEMPERATURE),
-        ..Guard::NONE
-    });
+    pub const BOLTZMANN: Exploration = Exploration::Guarded(Guard::BOLTZMANN);
 
     /// Whether unseen state keys are read by their pooled key.
     pub fn pools(&self) -> bool {
@@ -384,6 +379,14 @@ impl Guard {
         shape: None,
         backing: None,
         valued: None,
+    };
+
+    /// The parts of [`Exploration::BOLTZMANN`].
+    pub const BOLTZMANN: Guard = Guard {
+        pool: true,
+        shape: Some(DEFAULT_SHAPING),
+        valued: Some(DEFAULT_TEMPERATURE),
+        ..Guard::NONE
     };
 
     /// Whether any count lowers the prior's weight.

@@ -133,11 +133,7 @@ fn parse_part(part: &str) -> Option<Result<Guard, String>> {
         ("shaped", _) => guard.shape = Some(value.unwrap_or(DEFAULT_SHAPING)),
         ("backed", _) => guard.backing = Some(value.unwrap_or(DEFAULT_BACKING)),
         ("valued", _) => guard.valued = Some(value.unwrap_or(DEFAULT_TEMPERATURE)),
-        ("boltzmann", None) => {
-            guard.pool = true;
-            guard.shape = Some(DEFAULT_SHAPING);
-            guard.valued = Some(DEFAULT_TEMPERATURE);
-        }
+        ("boltzmann", None) => guard = Guard::BOLTZMANN,
         ("trust", _) => guard.patience = patience(),
         ("lapse", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Hyperbolic),
         ("fade", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Exponential),
