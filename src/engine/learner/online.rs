@@ -493,19 +493,19 @@ impl OnlineQsap {
             .fold(f64::NEG_INFINITY, f64::max);
         let is_greedy = |a: usize| is_allowed(a) && row[a] == max;
         let tie_break = self.config.exploration.tie_break(self.config.tie_break);
+        let greedy = || (0..row.len()).filter(|&a| is_greedy(a));
+        let prior_mass: f64 = match tie_break {
+            TieBreak::Prior => greedy().map(|a| theta[a]).sum(),
+            TieBreak::Uniform => 0.0,
+        };
         // A Dirichlet draw may leave the greedy actions no mass, or too little
         // to divide by (below the normal range): then they share alike.
-        let by_prior = tie_break == TieBreak::Prior
-            && (0..row.len())
-                .filter(|&a| is_greedy(a))
-                .map(|a| theta[a])
-                .sum::<f64>()
-                >= f64::MIN_POSITIVE;
+        let by_prior = prior_mass >= f64::MIN_POSITIVE;
         let weight = |a: usize, theta: &[f64]| if by_prior { theta[a] } else { 1.0 };
-        let greedy_total: f64 = (0..row.len())
-            .filter(|&a| is_greedy(a))
-            .map(|a| weight(a, theta))
-            .sum();
+        let greedy_total = match by_prior {
+            true => prior_mass,
+            false => greedy().count() as f64,
+        };
         let epsilon = self.epsilon;
         for a in 0..theta.len() {
             let w = weight(a, theta);
