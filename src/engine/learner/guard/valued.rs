@@ -42,11 +42,7 @@ pub(super) fn weights(
 /// The action whose share of `weights` holds `u` in [0, 1); None when
 /// they leave nothing to draw from (every theta zero).
 pub(super) fn action_at(weights: &[f64], u: f64) -> Option<usize> {
-    let total: f64 = weights.iter().sum();
-    if !(total.is_finite() && total > 0.0) {
-        return None;
-    }
-    let target = u * total;
+    let target = u * drawable_total(weights)?;
     let mut cumulative = 0.0;
     let mut last = None;
     for (a, &w) in weights.iter().enumerate().filter(|&(_, &w)| w > 0.0) {
@@ -64,12 +60,17 @@ pub(super) fn action_at(weights: &[f64], u: f64) -> Option<usize> {
 /// nothing to draw from.
 pub(super) fn reweigh(theta: &mut [f64], learnt: impl Fn(usize) -> f64, t: f64) {
     let weighed = weights(theta.iter().copied(), learnt, t);
-    let total: f64 = weighed.iter().sum();
-    if total.is_finite() && total > 0.0 {
+    if let Some(total) = drawable_total(&weighed) {
         for (p, w) in theta.iter_mut().zip(weighed) {
             *p = w / total;
         }
     }
+}
+
+/// The sum of `weights`, where it leaves something to draw from.
+fn drawable_total(weights: &[f64]) -> Option<f64> {
+    let total: f64 = weights.iter().sum();
+    (total.is_finite() && total > 0.0).then_some(total)
 }
 
 #[cfg(test)]
