@@ -4,6 +4,7 @@
 
 pub mod domain;
 pub mod experiment;
+pub mod heap;
 pub mod learner;
 pub mod mdp;
 pub mod prior;

@@ -22,6 +22,7 @@ use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
+use crate::engine::heap;
 use crate::engine::mdp::{DenseMdp, Dynamic, Fixed, StateId, Width};
 
 /// The default step cap of an episode (factory-domain.md).
@@ -207,6 +208,10 @@ impl QTable {
         if len > self.values.len() {
             self.values.resize(len, initial);
         }
+    }
+
+    pub fn heap_bytes(&self) -> usize {
+        heap::vec_bytes(&self.values)
     }
 
     pub fn n_states(&self) -> usize {

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use super::{
     Counts, EpisodeStats, Exploration, ExplorationDraw, LearnerError, QTable, Schedule, TieBreak,
 };
+use crate::engine::heap;
 use crate::engine::mdp::{Dynamic, StateId};
 use crate::engine::prior::{Key, PriorError, PriorTable, sample_dirichlet};
 
@@ -181,6 +182,10 @@ pub struct OnlineQsap {
     /// before the batch, and the pmf being built.
     known: Vec<Option<StateId>>,
     theta: Vec<f64>,
+    /// What the prior snapshot holds, counted once: it never changes.
+    prior_bytes: usize,
+    /// What the keys of `states` and `observations` hold.
+    key_bytes: usize,
 }
 
 impl OnlineQsap {
@@ -208,7 +213,6 @@ impl OnlineQsap {
             epsilon: config.epsilon.at(0),
             learning_rate: config.learning_rate.at(0),
             config,
-            prior,
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
             states: HashMap::new(),
             observations: Vec::new(),
@@ -220,6 +224,9 @@ impl OnlineQsap {
             batches: 0,
             known: Vec::new(),
             theta: vec![0.0; n_actions],
+            prior_bytes: prior.heap_bytes(),
+            key_bytes: 0,
+            prior,
         })
     }
 
@@ -237,6 +244,22 @@ impl OnlineQsap {
 
     pub fn state_count(&self) -> usize {
         self.states.len()
+    }
+
+    /// What the learner holds on the heap, its prior snapshot included,
+    /// estimated from the capacities: what a memory budget counts.
+    pub fn heap_bytes(&self) -> usize {
+        let environments = heap::vec_bytes(&self.environments);
+        let scratch = heap::vec_bytes(&self.known) + heap::vec_bytes(&self.theta);
+        self.prior_bytes
+            + heap::map_bytes(&self.states)
+            + heap::vec_bytes(&self.observations)
+            + self.key_bytes
+            + self.q.heap_bytes()
+            + heap::vec_bytes(&self.alpha)
+            + heap::vec_bytes(&self.visits)
+            + environments
+            + scratch
     }
 
     /// Learns from environment 0's previous action, then chooses its next
@@ -433,16 +456,21 @@ impl OnlineQsap {
             // row keeps the shaping of its first observation; a valued
             // strategy measures what it learnt from the new one's shaped start.
             if &self.observations[id as usize] != observation {
-                self.observations[id as usize] = observation.clone();
+                let new = observation.clone();
+                self.key_bytes += new.heap_bytes();
+                let old = std::mem::replace(&mut self.observations[id as usize], new);
+                self.key_bytes -= old.heap_bytes();
                 let alpha = &mut self.alpha[id as usize * n..][..n];
                 self.prior.counts_into(observation, alpha);
             }
             return id;
         }
         let id = self.states.len() as StateId;
-        self.states.insert(state.clone(), id);
+        let (state_copy, observation_copy) = (state.clone(), observation.clone());
+        self.key_bytes += state_copy.heap_bytes() + observation_copy.heap_bytes();
+        self.states.insert(state_copy, id);
         self.q.grow(self.states.len(), self.config.initial_q);
-        self.observations.push(observation.clone());
+        self.observations.push(observation_copy);
         self.alpha.resize(self.alpha.len() + n, 0.0);
         let alpha = &mut self.alpha[id as usize * n..];
         self.prior.counts_into(observation, alpha);

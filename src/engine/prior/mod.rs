@@ -23,6 +23,8 @@ use std::ops::RangeInclusive;
 
 use serde::{Deserialize, Serialize};
 
+use crate::engine::heap;
+
 /// The default absolute tolerance within which Q values count as tied.
 pub const DEFAULT_TIE_TOLERANCE: f64 = 1e-9;
 
@@ -47,6 +49,14 @@ impl Key {
 
     pub fn values(&self) -> &[i64] {
         &self.0
+    }
+
+    /// The values' buffer and its allocation.
+    pub fn heap_bytes(&self) -> usize {
+        match self.0.capacity() {
+            0 => 0,
+            _ => heap::vec_bytes(&self.0) + heap::ALLOCATION_OVERHEAD,
+        }
     }
 
     /// Checks the key's length against the service's bounds (1..=64 values).

@@ -5,6 +5,8 @@ use std::borrow::Cow;
 
 use foldhash::{HashMap, HashMapExt};
 
+use crate::engine::heap;
+
 use super::{
     Key, PriorError, Pseudocount, apply_update, mean, normalise_best_actions, validate_weight,
 };
@@ -67,6 +69,18 @@ impl PriorTable {
 
     pub fn key_count(&self) -> usize {
         self.evidence.len()
+    }
+
+    /// What the table holds on the heap, estimated (walks every key).
+    pub fn heap_bytes(&self) -> usize {
+        let entries: usize = self
+            .evidence
+            .iter()
+            .map(|(key, counts)| {
+                key.heap_bytes() + heap::vec_bytes(counts) + heap::ALLOCATION_OVERHEAD
+            })
+            .sum();
+        heap::map_bytes(&self.evidence) + entries + heap::vec_bytes(&self.pseudocount)
     }
 
     pub fn pseudocount(&self) -> &[f64] {
