@@ -132,7 +132,30 @@ fn assert_serves_probed_non_root_with_limits_and_tokens(workload: &Value) -> &Va
     assert_reads_the_tokens_file_from_its_secret(workload);
     let container = first_container(workload);
     assert_probes_health_on_the_grpc_port_and_sets_resources(container);
+    assert_bounds_session_memory_well_inside_the_memory_limit(container);
     container
+}
+
+/// The sessions' memory budget is given and is at most a quarter of the
+/// container's memory limit, whose rest holds the evidence and the buffers:
+/// the default budget (4 GiB) would let sessions take the pod past it.
+fn assert_bounds_session_memory_well_inside_the_memory_limit(container: &Value) {
+    let limit = str_at(container, &["resources", "limits", "memory"]).expect("a memory limit");
+    let limit_mib = match limit.split_at(limit.len() - 2) {
+        (gib, "Gi") => gib.parse::<u64>().unwrap() * 1024,
+        (mib, "Mi") => mib.parse::<u64>().unwrap(),
+        _ => panic!("a memory limit in Mi or Gi, not {limit}"),
+    };
+    let budget: u64 = serve_args(container)
+        .iter()
+        .find_map(|arg| arg.strip_prefix("--max-session-memory-mib="))
+        .expect("a --max-session-memory-mib")
+        .parse()
+        .unwrap();
+    assert!(
+        budget * 4 <= limit_mib,
+        "{budget} MiB of sessions in a {limit} limit"
+    );
 }
 
 /// Startup, liveness and readiness call grpc.health.v1 on the port the

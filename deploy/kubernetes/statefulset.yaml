@@ -38,6 +38,8 @@ spec:
             - --data-dir=/var/lib/action-priors
             - --log-format=json
             - --shutdown-grace-secs=30
+            # Sessions' learners together, well inside the memory limit below.
+            - --max-session-memory-mib=256
             - --tokens-file=/etc/action-priors/tokens.toml
             - --metrics-listen=0.0.0.0:9090
           ports:

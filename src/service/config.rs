@@ -17,6 +17,7 @@ pub const DEFAULT_MAX_KEYS_PER_REQUEST: usize = 10_000;
 pub const DEFAULT_MAX_POLICY_ENTRIES: usize = 1_000_000;
 pub const DEFAULT_MAX_SESSIONS: u64 = 256;
 pub const DEFAULT_MAX_SESSION_KEYS: u64 = 1_000_000;
+pub const DEFAULT_MAX_SESSION_MEMORY_MIB: u64 = 4096;
 pub const DEFAULT_SESSION_IDLE_TIMEOUT_SECS: u64 = 300;
 
 /// A run's lease: how long its replica may go without renewing it before
@@ -62,6 +63,12 @@ pub struct ServeSettings {
     #[arg(long, env = "ACTION_PRIORS_MAX_SESSION_KEYS", default_value_t = DEFAULT_MAX_SESSION_KEYS,
           value_parser = clap::value_parser!(u64).range(1..))]
     pub max_session_keys: u64,
+    /// MiB that the open sessions' learners (Q tables, keys, prior
+    /// snapshots) may hold together; a session that would take them past it
+    /// ends with RESOURCE_EXHAUSTED.
+    #[arg(long, env = "ACTION_PRIORS_MAX_SESSION_MEMORY_MIB", default_value_t = DEFAULT_MAX_SESSION_MEMORY_MIB,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_session_memory_mib: u64,
     /// Seconds a session may wait for its client (a request, or room to send
     /// a response) before it ends with DEADLINE_EXCEEDED.
     #[arg(long, env = "ACTION_PRIORS_SESSION_IDLE_TIMEOUT_SECS", default_value_t = DEFAULT_SESSION_IDLE_TIMEOUT_SECS,
@@ -143,6 +150,7 @@ impl ServeSettings {
             rate_limit_burst: None,
             max_sessions: DEFAULT_MAX_SESSIONS,
             max_session_keys: DEFAULT_MAX_SESSION_KEYS,
+            max_session_memory_mib: DEFAULT_MAX_SESSION_MEMORY_MIB,
             session_idle_timeout_secs: DEFAULT_SESSION_IDLE_TIMEOUT_SECS,
             max_concurrent_runs: NonZeroUsize::MIN,
             max_run_steps: DEFAULT_MAX_RUN_STEPS,

@@ -5,7 +5,8 @@
 //! Recording goes through the `metrics` facade, so it costs nothing when the
 //! endpoint is off (no recorder is installed). The Runs and Sessions services
 //! report through [`runs_queued`], [`runs_running`], [`run_finished`],
-//! [`run_lease_expired`] and [`session_opened`].
+//! [`run_lease_expired`], [`session_opened`] and the session memory's
+//! [`session_memory_drawn`] and [`session_memory_returned`].
 //!
 //! Every series the dashboards and alerts in deploy/ query exists from the
 //! moment the recorder is installed (at zero), so a fresh server's scrape
@@ -39,6 +40,7 @@ const RUNS_RUNNING: &str = "action_priors_runs_running";
 const RUNS_FINISHED: &str = "action_priors_runs_finished_total";
 const RUN_LEASE_EXPIRIES: &str = "action_priors_run_lease_expiries_total";
 const SESSIONS_OPEN: &str = "action_priors_sessions_open";
+const SESSION_MEMORY: &str = "action_priors_session_memory_bytes";
 const PRIOR_CACHE_KEYS: &str = "action_priors_prior_cache_keys_total";
 
 /// The codes the server-fault alerts watch, registered at zero for every
@@ -113,6 +115,12 @@ fn register_at_zero(methods: &[(String, String)]) {
     }
     ::metrics::describe_gauge!(STORE_BYTES, Unit::Bytes, "Size of the store on disk.");
     ::metrics::gauge!(STORE_BYTES).increment(0.0);
+    ::metrics::describe_gauge!(
+        SESSION_MEMORY,
+        Unit::Bytes,
+        "Session memory the open sessions reserve (--max-session-memory-mib)."
+    );
+    ::metrics::gauge!(SESSION_MEMORY).increment(0.0);
     ::metrics::describe_counter!(
         RUNS_FINISHED,
         Unit::Count,
@@ -200,6 +208,16 @@ pub fn session_opened() -> OpenSession {
 
 #[derive(Debug)]
 pub struct OpenSession(());
+
+/// A session reserved `kib` more of the session memory budget.
+pub fn session_memory_drawn(kib: usize) {
+    ::metrics::gauge!(SESSION_MEMORY).increment(kib as f64 * 1024.0);
+}
+
+/// A session that ended gave its `kib` back.
+pub fn session_memory_returned(kib: usize) {
+    ::metrics::gauge!(SESSION_MEMORY).decrement(kib as f64 * 1024.0);
+}
 
 impl Drop for OpenSession {
     fn drop(&mut self) {

@@ -1,7 +1,9 @@
 //! The server around the core: the validated vocabulary, the store, the
-//! runner, the gRPC layer, authentication, limits, metrics and settings.
+//! runner, the gRPC layer, authentication, limits, the sessions' memory
+//! budget, metrics and settings.
 
 pub mod auth;
+pub mod budget;
 pub mod config;
 pub mod grpc;
 pub mod limits;

@@ -178,6 +178,7 @@ impl Application {
             max_message_size = self.settings.max_message_size,
             max_sessions = sessions.max_sessions,
             max_session_keys = sessions.max_keys,
+            max_session_memory_mib = sessions.max_memory_mib,
             session_idle_timeout_secs = sessions.idle_timeout.as_secs(),
             tls = self.settings.tls_cert.is_some(),
             mutual_tls = self.settings.tls_client_ca.is_some(),

@@ -568,6 +568,49 @@ async fn a_step_over_the_keys_per_session_limit_is_resource_exhausted() {
     );
 }
 
+/// Steps new states until the session is refused: how many it took, and
+/// the refusal.
+async fn new_states_until_refused(client: &mut Client) -> (i64, Status) {
+    for x in 0..1_000_000 {
+        if let Err(status) = client.step(step(&[x, 0])).await {
+            return (x, status);
+        }
+    }
+    panic!("a million states fit in the budget");
+}
+
+async fn step_new_states(client: &mut Client, count: i64) {
+    for x in 0..count {
+        client.step(step(&[x, 0])).await.unwrap();
+    }
+}
+
+#[tokio::test]
+async fn sessions_share_the_memory_budget_and_one_past_it_ends_until_another_gives_its_share_back()
+{
+    let app = spawn_app_with_plane(|settings| settings.max_session_memory_mib = 1).await;
+    let (mut alone, _) = Client::open(&app, open(PLANE)).await;
+    let (solo, refused) = new_states_until_refused(&mut alone).await;
+    assert_status(
+        Err(refused),
+        Code::ResourceExhausted,
+        "--max-session-memory-mib",
+    );
+    // A few hundred bytes a state: thousands fit in 1 MiB.
+    assert!((1_000..10_000).contains(&solo), "{solo}");
+
+    // The refused session gave its share back.
+    let (mut holder, _) = Client::open(&app, open(PLANE)).await;
+    step_new_states(&mut holder, solo * 3 / 4).await;
+    let (mut beside, _) = Client::open(&app, open(PLANE)).await;
+    let (shared, _) = new_states_until_refused(&mut beside).await;
+    assert!(shared < solo / 2, "{shared} states beside {}", solo * 3 / 4);
+
+    holder.close().await;
+    let (mut after, _) = Client::open(&app, open(PLANE)).await;
+    step_new_states(&mut after, solo * 3 / 4).await;
+}
+
 #[tokio::test]
 async fn an_idle_session_ends_with_deadline_exceeded() {
     let app = spawn_app_with_plane(|settings| settings.session_idle_timeout_secs = 1).await;

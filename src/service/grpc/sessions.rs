@@ -25,6 +25,7 @@ use super::proto::{
 };
 use super::{blocking, convert};
 use crate::engine::learner::{CommitRule, OnlineQsap};
+use crate::service::budget::{MemoryBudget, OverBudget, Reservation};
 use crate::service::config::ServeSettings;
 use crate::service::metrics;
 use crate::service::model::{CommitPlan, DomainName, DomainSpec};
@@ -51,6 +52,8 @@ pub(super) enum SessionError {
     NothingToCommit,
     #[error("the learner answered a step with neither an action nor an episode")]
     NoDecision,
+    #[error(transparent)]
+    OverBudget(#[from] OverBudget),
 }
 
 /// The bounds on sessions, from the serve flags.
@@ -58,6 +61,7 @@ pub(super) enum SessionError {
 pub struct SessionLimits {
     pub max_sessions: usize,
     pub max_keys: usize,
+    pub max_memory_mib: u64,
     pub idle_timeout: Duration,
 }
 
@@ -68,6 +72,7 @@ impl SessionLimits {
             // More permits than tokio's semaphore holds would panic it.
             max_sessions: to_usize(settings.max_sessions).min(Semaphore::MAX_PERMITS),
             max_keys: to_usize(settings.max_session_keys),
+            max_memory_mib: settings.max_session_memory_mib,
             idle_timeout: Duration::from_secs(settings.session_idle_timeout_secs),
         }
     }
@@ -77,6 +82,7 @@ pub struct SessionsService {
     store: Arc<dyn PriorStore>,
     limits: SessionLimits,
     open: Arc<Semaphore>,
+    memory: MemoryBudget,
 }
 
 impl SessionsService {
@@ -84,6 +90,7 @@ impl SessionsService {
         SessionsService {
             store,
             open: Arc::new(Semaphore::new(limits.max_sessions)),
+            memory: MemoryBudget::new(limits.max_memory_mib),
             limits,
         }
     }
@@ -124,6 +131,7 @@ impl Sessions for SessionsService {
             access,
             store: self.store.clone(),
             limits: self.limits,
+            memory: self.memory.clone(),
             requests: request.into_inner(),
             phase: Phase::Opening,
             ended: false,
@@ -204,6 +212,15 @@ struct Learning {
     /// Environment steps, over every environment.
     steps: u64,
     committed: bool,
+    /// The learner's share of the session memory budget.
+    memory: Reservation,
+}
+
+impl Learning {
+    /// Keeps the learner within the budget after it grew.
+    fn cover_memory(&mut self) -> Result<(), SessionError> {
+        Ok(self.memory.cover(self.learner.heap_bytes())?)
+    }
 }
 
 impl Shared {
@@ -235,6 +252,7 @@ impl Shared {
             steps = learning.map_or(0, |l| l.steps),
             episodes = learning.map_or(0, |l| l.learner.episodes_done()),
             states = learning.map_or(0, |l| l.learner.state_count()),
+            memory_bytes = learning.map_or(0, |l| l.learner.heap_bytes()),
             committed = learning.is_some_and(|l| l.committed),
             seconds = self.started.elapsed().as_secs_f64(),
             end = end.as_str(),
@@ -282,6 +300,7 @@ struct Session {
     access: Access,
     store: Arc<dyn PriorStore>,
     limits: SessionLimits,
+    memory: MemoryBudget,
     requests: Streaming<SessionRequest>,
     phase: Phase,
     /// The last item is out: the stream ends at its next poll.
@@ -395,6 +414,10 @@ impl Session {
         let seed = opening.seed.unwrap_or_else(rand::random);
         let learner =
             OnlineQsap::vector(opening.config, Arc::new(prior), seed, opening.environments)?;
+        let mut memory = self.memory.reservation();
+        memory
+            .cover(learner.heap_bytes())
+            .map_err(SessionError::from)?;
         let opened = SessionOpened {
             session_id: self.shared.id.clone(),
             domain_version: record.version,
@@ -411,6 +434,7 @@ impl Session {
             commit_rule: opening.commit_rule,
             steps: 0,
             committed: false,
+            memory,
         });
         Ok(Reply::Opened(opened))
     }
@@ -421,6 +445,7 @@ impl Session {
         let observation = convert::sessions::observation(step, &learning.spec)?;
         let decision = learning.learner.step(observation)?;
         learning.steps += 1;
+        learning.cover_memory()?;
         convert::sessions::step_response(decision, learning.learner.episodes_done())
             .ok_or_else(|| SessionError::NoDecision.into())
     }
@@ -433,6 +458,7 @@ impl Session {
         let batch = convert::sessions::batch(steps, &learning.spec, environments)?;
         let decisions = learning.learner.step_batch(&batch, with_pmfs)?;
         learning.steps += batch.len() as u64;
+        learning.cover_memory()?;
         Ok(Reply::Actions(convert::sessions::actions_response(
             decisions,
             batch.iter().map(|(environment, _)| *environment),

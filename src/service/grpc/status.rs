@@ -185,7 +185,9 @@ impl From<SessionError> for Status {
                 message.clone(),
                 ErrorDetails::with_bad_request_violation("kind", message),
             ),
-            SessionError::TooManySessions(_) => Status::resource_exhausted(message),
+            SessionError::TooManySessions(_) | SessionError::OverBudget(_) => {
+                Status::resource_exhausted(message)
+            }
             SessionError::Idle(_) => Status::deadline_exceeded(message),
             SessionError::ClientGone => Status::cancelled(message),
             SessionError::NoDecision => Status::internal(message),
@@ -270,6 +272,7 @@ mod tests {
     use tonic::Code;
 
     use super::*;
+    use crate::service::budget::OverBudget;
 
     #[test]
     fn a_validation_error_is_invalid_argument_naming_the_field() {
@@ -355,6 +358,13 @@ mod tests {
             (SessionError::Idle(1), Code::DeadlineExceeded),
             (SessionError::ClientGone, Code::Cancelled),
             (SessionError::NoDecision, Code::Internal),
+            (
+                SessionError::OverBudget(OverBudget {
+                    mib: 1,
+                    short_kib: 1,
+                }),
+                Code::ResourceExhausted,
+            ),
         ];
         for (error, code) in cases {
             assert_eq!(Status::from(error).code(), code);
