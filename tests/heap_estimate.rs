@@ -6,24 +6,26 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicIsize, Ordering};
 
+use action_priors::engine::heap::ALLOCATION_OVERHEAD;
 use action_priors::engine::learner::{
     Exploration, ExplorationDraw, Observation, OnlineConfig, OnlineQsap, Schedule, TieBreak,
 };
 use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
 
-/// The system allocator, keeping the bytes live (allocated, not freed).
+/// The system allocator, keeping the bytes live (allocated, not freed),
+/// each allocation with the 16 bytes of its own that the estimate assumes.
 struct Counting;
 
 static LIVE: AtomicIsize = AtomicIsize::new(0);
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        LIVE.fetch_add(layout.size() as isize, Ordering::Relaxed);
+        LIVE.fetch_add(spent(layout.size()), Ordering::Relaxed);
         unsafe { System.alloc(layout) }
     }
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        LIVE.fetch_sub(layout.size() as isize, Ordering::Relaxed);
+        LIVE.fetch_sub(spent(layout.size()), Ordering::Relaxed);
         unsafe { System.dealloc(ptr, layout) }
     }
 
@@ -34,6 +36,10 @@ unsafe impl GlobalAlloc for Counting {
         );
         unsafe { System.realloc(ptr, layout, new_size) }
     }
+}
+
+fn spent(size: usize) -> isize {
+    (size + ALLOCATION_OVERHEAD) as isize
 }
 
 #[global_allocator]
@@ -59,7 +65,7 @@ fn config() -> OnlineConfig {
 }
 
 #[test]
-fn a_learners_heap_estimate_covers_what_it_allocated_and_not_half_as_much_again() {
+fn a_learners_heap_estimate_is_what_it_allocated_within_a_percent() {
     let before = live();
     // A prior of 5,000 observation keys, each with evidence.
     let evidence = (0..5_000).map(|i| (Key::new([i, i % 7, 3]), vec![1.0; ACTIONS]));
@@ -84,10 +90,11 @@ fn a_learners_heap_estimate_covers_what_it_allocated_and_not_half_as_much_again(
     }
     let allocated = live() - before;
     let estimate = learner.heap_bytes();
-    // The estimate adds the allocator's own 16 bytes to each key's
-    // allocation (two a state) beside about 300 bytes of data a state.
+    // Left out of the estimate: the overhead of the dozen allocations that
+    // are not per key, and the prior's own struct. The smallest table, the
+    // visit counts, is 3% of the whole.
     assert!(
-        allocated <= estimate && estimate <= allocated * 3 / 2,
+        estimate.abs_diff(allocated) <= allocated / 100,
         "allocated {allocated}, estimated {estimate}"
     );
 }
