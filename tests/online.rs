@@ -364,6 +364,38 @@ fn one_environment_stepped_in_batches_of_one_is_the_single_environment_learner()
 }
 
 #[test]
+fn the_heap_foreseen_before_a_batch_is_what_it_grows_to_when_every_step_is_a_new_state() {
+    let mut learner = OnlineQsap::vector(config(), uniform_prior(6), 3, 64).unwrap();
+    let at = |environment: usize, x: i64, observed: bool| {
+        let observation = observed.then(|| Key::new(vec![x % 5, 1, 2]));
+        let state = Key::new(vec![x, x % 3]);
+        (
+            environment,
+            Observation {
+                observation,
+                ..step(state, -1.0, false)
+            },
+        )
+    };
+    let mut fresh = 0;
+    // Batches of 1 to 64 new states, across many doublings of the tables.
+    for size in (1..=64).cycle().take(300) {
+        let batch: Vec<_> = (0..size)
+            .map(|e| at(e, fresh + e as i64, e % 2 == 0))
+            .collect();
+        fresh += size as i64;
+        let foreseen = learner.heap_bytes_after(batch.iter().map(|(_, step)| step));
+        learner.step_batch(&batch, false).unwrap();
+        assert_eq!(learner.heap_bytes(), foreseen, "after {fresh} states");
+    }
+    // Known states: nothing grows, and the foresight stays an upper bound.
+    let known: Vec<_> = (0..64).map(|e| at(e, e as i64, false)).collect();
+    let foreseen = learner.heap_bytes_after(known.iter().map(|(_, step)| step));
+    learner.step_batch(&known, false).unwrap();
+    assert!(learner.heap_bytes() <= foreseen);
+}
+
+#[test]
 fn a_batch_with_a_bad_step_is_rejected_whole_naming_the_step() {
     let config = OnlineConfig {
         max_states: 2,

@@ -612,6 +612,20 @@ async fn sessions_share_the_memory_budget_and_one_past_it_ends_until_another_giv
 }
 
 #[tokio::test]
+async fn an_open_whose_prior_cannot_fit_in_the_memory_budget_is_resource_exhausted() {
+    let app = spawn_app_with_plane(|settings| settings.max_session_memory_mib = 1).await;
+    // 20,000 keys: over 2 MB however small each key is.
+    let entries = (0..20_000).map(|x| best(&[x, 0], &[1])).collect();
+    app.submit(plane_policy(entries)).await.unwrap();
+    let mut client = Client::start(&app).await.unwrap();
+    assert_status(
+        client.call(Kind::Open(open(PLANE))).await,
+        Code::ResourceExhausted,
+        "--max-session-memory-mib",
+    );
+}
+
+#[tokio::test]
 async fn an_idle_session_ends_with_deadline_exceeded() {
     let app = spawn_app_with_plane(|settings| settings.session_idle_timeout_secs = 1).await;
     let (mut client, _) = Client::open(&app, open(PLANE)).await;

@@ -210,8 +210,10 @@ impl QTable {
         }
     }
 
-    pub fn heap_bytes(&self) -> usize {
-        heap::vec_bytes(&self.values)
+    /// What the values hold on the heap once `count` more rows are grown
+    /// one by one (0: now).
+    pub fn heap_bytes_after(&self, count: usize) -> usize {
+        heap::vec_bytes_after(&self.values, self.n_actions, count)
     }
 
     pub fn n_states(&self) -> usize {

@@ -13,9 +13,10 @@ use serde::{Deserialize, Serialize};
 use super::{
     Counts, EpisodeStats, Exploration, ExplorationDraw, LearnerError, QTable, Schedule, TieBreak,
 };
-use crate::engine::heap;
 use crate::engine::mdp::{Dynamic, StateId};
 use crate::engine::prior::{Key, PriorError, PriorTable, sample_dirichlet};
+
+mod memory;
 
 /// The largest reward magnitude a step may carry: with any gamma below 1
 /// (1 / (1 - gamma) is at most 2^53) no Q value or update comes near
@@ -244,22 +245,6 @@ impl OnlineQsap {
 
     pub fn state_count(&self) -> usize {
         self.states.len()
-    }
-
-    /// What the learner holds on the heap, its prior snapshot included,
-    /// estimated from the capacities: what a memory budget counts.
-    pub fn heap_bytes(&self) -> usize {
-        let environments = heap::vec_bytes(&self.environments);
-        let scratch = heap::vec_bytes(&self.known) + heap::vec_bytes(&self.theta);
-        self.prior_bytes
-            + heap::map_bytes(&self.states)
-            + heap::vec_bytes(&self.observations)
-            + self.key_bytes
-            + self.q.heap_bytes()
-            + heap::vec_bytes(&self.alpha)
-            + heap::vec_bytes(&self.visits)
-            + environments
-            + scratch
     }
 
     /// Learns from environment 0's previous action, then chooses its next

@@ -71,6 +71,16 @@ impl PriorTable {
         self.evidence.len()
     }
 
+    /// The least [`heap_bytes`](Self::heap_bytes) of a table of `keys`
+    /// keys (of one value each) and `n_actions` actions: known before the
+    /// table is built, from its domain's key count.
+    pub fn least_heap_bytes(keys: usize, n_actions: usize) -> usize {
+        let entry = size_of::<(Key, Vec<f64>)>() + 1;
+        let key = Key::new([0]).heap_bytes();
+        let counts = n_actions * size_of::<f64>() + heap::ALLOCATION_OVERHEAD;
+        keys * (entry + key + counts)
+    }
+
     /// What the table holds on the heap, estimated (walks every key).
     pub fn heap_bytes(&self) -> usize {
         let entries: usize = self

@@ -179,6 +179,17 @@ proptest! {
 }
 
 #[test]
+fn the_least_heap_of_a_table_is_no_more_than_any_table_of_as_many_keys_holds() {
+    for (keys, width) in [(0, 1), (1, 1), (7, 1), (1_000, 1), (1_000, 5)] {
+        let evidence = (0..keys).map(|k| (Key::new(vec![k; width]), vec![1.0; N_ACTIONS]));
+        let table = PriorTable::from_evidence(N_ACTIONS, &Pseudocount::Uniform(1.0), evidence, 1);
+        let least = PriorTable::least_heap_bytes(keys as usize, N_ACTIONS);
+        let held = table.unwrap().heap_bytes();
+        assert!(least <= held, "{keys} keys of {width}: {least} > {held}");
+    }
+}
+
+#[test]
 fn an_unseen_key_has_the_hyperprior() {
     let table = PriorTable::new(3, &Pseudocount::PerAction(vec![0.5, 1.0, 2.0])).unwrap();
     let key = Key::new(vec![1, 2]);

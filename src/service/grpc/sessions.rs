@@ -24,7 +24,8 @@ use super::proto::{
     SessionStep, SessionSteps,
 };
 use super::{blocking, convert};
-use crate::engine::learner::{CommitRule, OnlineQsap};
+use crate::engine::learner::{CommitRule, Observation, OnlineQsap};
+use crate::engine::prior::PriorTable;
 use crate::service::budget::{MemoryBudget, OverBudget, Reservation};
 use crate::service::config::ServeSettings;
 use crate::service::metrics;
@@ -217,9 +218,13 @@ struct Learning {
 }
 
 impl Learning {
-    /// Keeps the learner within the budget after it grew.
-    fn cover_memory(&mut self) -> Result<(), SessionError> {
-        Ok(self.memory.cover(self.learner.heap_bytes())?)
+    /// Reserves what the learner may hold after `steps`, before they change
+    /// anything: refused, they are not taken.
+    fn cover_memory<'a>(
+        &mut self,
+        steps: impl IntoIterator<Item = &'a Observation>,
+    ) -> Result<(), SessionError> {
+        Ok(self.memory.cover(self.learner.heap_bytes_after(steps))?)
     }
 }
 
@@ -409,15 +414,25 @@ impl Session {
             convert::sessions::session_opening(open, &self.shared.id, self.limits.max_keys)?;
         let store = self.store.clone();
         let domain = opening.domain.clone();
-        self.shared.lock().active = None;
-        let (record, prior) = blocking(move || Ok(store.snapshot(&domain)?)).await?;
         let seed = opening.seed.unwrap_or_else(rand::random);
-        let learner =
-            OnlineQsap::vector(opening.config, Arc::new(prior), seed, opening.environments)?;
+        let (config, environments) = (opening.config, opening.environments);
         let mut memory = self.memory.reservation();
-        memory
-            .cover(learner.heap_bytes())
-            .map_err(SessionError::from)?;
+        self.shared.lock().active = None;
+        // The snapshot's least size is reserved before it is built, so that
+        // opens on a full budget are refused before they take memory.
+        let (record, learner, memory) = blocking(move || {
+            let record = store.get_domain(&domain)?;
+            let keys = usize::try_from(record.key_count).unwrap_or(usize::MAX);
+            let least = PriorTable::least_heap_bytes(keys, record.spec.actions.len());
+            memory.cover(least).map_err(SessionError::from)?;
+            let (record, prior) = store.snapshot(&domain)?;
+            let learner = OnlineQsap::vector(config, Arc::new(prior), seed, environments)?;
+            memory
+                .cover(learner.heap_bytes())
+                .map_err(SessionError::from)?;
+            Ok((record, learner, memory))
+        })
+        .await?;
         let opened = SessionOpened {
             session_id: self.shared.id.clone(),
             domain_version: record.version,
@@ -443,9 +458,9 @@ impl Session {
         let mut state = self.shared.lock();
         let learning = state.learning.as_mut().ok_or(SessionError::NotOpen)?;
         let observation = convert::sessions::observation(step, &learning.spec)?;
+        learning.cover_memory([&observation])?;
         let decision = learning.learner.step(observation)?;
         learning.steps += 1;
-        learning.cover_memory()?;
         convert::sessions::step_response(decision, learning.learner.episodes_done())
             .ok_or_else(|| SessionError::NoDecision.into())
     }
@@ -456,9 +471,9 @@ impl Session {
         let with_pmfs = steps.with_pmfs;
         let environments = learning.learner.environment_count();
         let batch = convert::sessions::batch(steps, &learning.spec, environments)?;
+        learning.cover_memory(batch.iter().map(|(_, step)| step))?;
         let decisions = learning.learner.step_batch(&batch, with_pmfs)?;
         learning.steps += batch.len() as u64;
-        learning.cover_memory()?;
         Ok(Reply::Actions(convert::sessions::actions_response(
             decisions,
             batch.iter().map(|(environment, _)| *environment),
