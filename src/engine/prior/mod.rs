@@ -25,6 +25,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::engine::heap;
 
+fn values_bytes(capacity: usize) -> usize {
+    match capacity {
+        0 => 0,
+        _ => capacity * size_of::<i64>() + heap::ALLOCATION_OVERHEAD,
+    }
+}
+
 /// The default absolute tolerance within which Q values count as tied.
 pub const DEFAULT_TIE_TOLERANCE: f64 = 1e-9;
 
@@ -53,10 +60,12 @@ impl Key {
 
     /// The values' buffer and its allocation.
     pub fn heap_bytes(&self) -> usize {
-        match self.0.capacity() {
-            0 => 0,
-            _ => heap::vec_bytes(&self.0) + heap::ALLOCATION_OVERHEAD,
-        }
+        values_bytes(self.0.capacity())
+    }
+
+    /// What a copy of the key holds: as many values as it has, no spare.
+    pub fn copy_heap_bytes(&self) -> usize {
+        values_bytes(self.0.len())
     }
 
     /// Checks the key's length against the service's bounds (1..=64 values).

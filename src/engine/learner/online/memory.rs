@@ -3,7 +3,6 @@
 
 use super::{Observation, OnlineQsap};
 use crate::engine::heap;
-use crate::engine::prior::Key;
 
 impl OnlineQsap {
     /// What the learner holds on the heap, its prior snapshot included,
@@ -16,10 +15,10 @@ impl OnlineQsap {
     /// (one step or a batch) are taken, were each of them a new state: so
     /// that a budget can refuse them before anything changes.
     pub fn heap_bytes_after<'a>(&self, steps: impl IntoIterator<Item = &'a Observation>) -> usize {
-        let copied = |key: &Key| Key::new(key.values()).heap_bytes();
         let (count, key_bytes) = steps.into_iter().fold((0, 0), |(count, bytes), step| {
             let observation = step.observation.as_ref().unwrap_or(&step.state);
-            (count + 1, bytes + copied(&step.state) + copied(observation))
+            let copies = step.state.copy_heap_bytes() + observation.copy_heap_bytes();
+            (count + 1, bytes + copies)
         });
         self.heap_bytes_growing(count, key_bytes)
     }
