@@ -441,9 +441,9 @@ impl OnlineQsap {
             // row keeps the shaping of its first observation; a valued
             // strategy measures what it learnt from the new one's shaped start.
             if &self.observations[id as usize] != observation {
-                let new = observation.clone();
-                self.key_bytes += new.heap_bytes();
-                let old = std::mem::replace(&mut self.observations[id as usize], new);
+                self.key_bytes += observation.copy_heap_bytes();
+                let old =
+                    std::mem::replace(&mut self.observations[id as usize], observation.clone());
                 self.key_bytes -= old.heap_bytes();
                 let alpha = &mut self.alpha[id as usize * n..][..n];
                 self.prior.counts_into(observation, alpha);
@@ -451,11 +451,10 @@ impl OnlineQsap {
             return id;
         }
         let id = self.states.len() as StateId;
-        let (state_copy, observation_copy) = (state.clone(), observation.clone());
-        self.key_bytes += state_copy.heap_bytes() + observation_copy.heap_bytes();
-        self.states.insert(state_copy, id);
+        self.key_bytes += state.copy_heap_bytes() + observation.copy_heap_bytes();
+        self.states.insert(state.clone(), id);
         self.q.grow(self.states.len(), self.config.initial_q);
-        self.observations.push(observation_copy);
+        self.observations.push(observation.clone());
         self.alpha.resize(self.alpha.len() + n, 0.0);
         let alpha = &mut self.alpha[id as usize * n..];
         self.prior.counts_into(observation, alpha);
