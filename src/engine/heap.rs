@@ -19,13 +19,9 @@ pub fn map_bytes<K, V, S>(map: &HashMap<K, V, S>) -> usize {
 /// `map_bytes` once `count` new keys are inserted one by one.
 pub fn map_bytes_after<K, V, S>(map: &HashMap<K, V, S>, count: usize) -> usize {
     let mut capacity = map.capacity();
-    if map.len() + count > capacity {
-        // Full, hashbrown grows to the buckets of one more than it held.
-        for items in map.len() + 1..=map.len() + count {
-            if items > capacity {
-                capacity = capacity_of(buckets_for(capacity + 1));
-            }
-        }
+    // Full, hashbrown grows to the buckets of one more than it held.
+    while map.len() + count > capacity {
+        capacity = capacity_of(buckets_for(capacity + 1));
     }
     table_bytes::<K, V>(capacity)
 }

@@ -76,7 +76,7 @@ impl PriorTable {
     /// table is built, from its domain's key count.
     pub fn least_heap_bytes(keys: usize, n_actions: usize) -> usize {
         let entry = size_of::<(Key, Vec<f64>)>() + 1;
-        let key = Key::new([0]).heap_bytes();
+        let key = super::values_bytes(1);
         let counts = n_actions * size_of::<f64>() + heap::ALLOCATION_OVERHEAD;
         keys * (entry + key + counts)
     }
