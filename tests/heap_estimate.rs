@@ -7,10 +7,12 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicIsize, Ordering};
 
 use action_priors::engine::heap::ALLOCATION_OVERHEAD;
-use action_priors::engine::learner::{
-    Exploration, ExplorationDraw, Observation, OnlineConfig, OnlineQsap, Schedule, TieBreak,
-};
+use action_priors::engine::learner::{Observation, OnlineQsap};
 use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
+
+#[path = "support/online_config.rs"]
+mod online_config;
+use online_config::config;
 
 /// The system allocator, keeping the bytes live (allocated, not freed),
 /// each allocation with the 16 bytes of its own that the estimate assumes.
@@ -50,19 +52,6 @@ fn live() -> usize {
 }
 
 const ACTIONS: usize = 6;
-
-fn config() -> OnlineConfig {
-    OnlineConfig {
-        epsilon: Schedule::Constant(0.5),
-        learning_rate: Schedule::Constant(0.5),
-        gamma: 0.99,
-        initial_q: 0.0,
-        tie_break: TieBreak::Uniform,
-        draw: ExplorationDraw::Mean,
-        exploration: Exploration::Paper,
-        max_states: 1_000_000,
-    }
-}
 
 #[test]
 fn a_learners_heap_estimate_is_what_it_allocated_within_a_percent() {

@@ -11,22 +11,9 @@ use action_priors::engine::mdp::StateId;
 use action_priors::engine::prior::{Key, PriorTable, Pseudocount};
 use action_priors::engine::solver::value_iteration;
 
-fn config() -> OnlineConfig {
-    OnlineConfig {
-        epsilon: Schedule::Exponential {
-            start: 0.9,
-            decay: 0.995,
-            floor: 0.1,
-        },
-        learning_rate: Schedule::Constant(0.5),
-        gamma: 0.99,
-        initial_q: 0.0,
-        tie_break: TieBreak::Uniform,
-        draw: ExplorationDraw::Mean,
-        exploration: Exploration::Paper,
-        max_states: 100_000,
-    }
-}
+#[path = "support/online_config.rs"]
+mod online_config;
+use online_config::config;
 
 fn uniform_prior(n_actions: usize) -> Arc<PriorTable> {
     Arc::new(PriorTable::new(n_actions, &Pseudocount::Uniform(1.0)).unwrap())
