@@ -680,17 +680,14 @@ fn names_parse_and_print_back() {
 
 #[test]
 fn a_setting_two_parts_give_differently_is_refused_by_name() {
-    for (strategy, setting) in [
+    assert_each_refused_naming(&[
         ("shaped:2+boltzmann", "shaping beta"),
         ("boltzmann+valued:1", "temperature"),
         ("lapse:5+fade", "lapse"),
         ("wary+lapse", "lapse"),
         ("trust:5+guarded", "patience"),
         ("lapse+backed:2+backed:3", "backing"),
-    ] {
-        let error = strategy.parse::<Exploration>().unwrap_err();
-        assert!(error.contains(setting), "{strategy}: {error}");
-    }
+    ]);
     // The same setting twice is no conflict.
     assert_eq!(
         "boltzmann+shaped+pooled".parse(),
@@ -707,15 +704,20 @@ fn a_setting_two_parts_give_differently_is_refused_by_name() {
 
 #[test]
 fn a_part_out_of_range_is_named_in_its_error() {
-    for (strategy, part) in [
+    assert_each_refused_naming(&[
         ("wary+backed:0", "backed's evidence"),
         ("shaped:inf", "shaped's beta"),
         ("lapse:-1", "the lapse's length"),
         ("guarded:0", "trust's patience"),
         ("valued:nan", "valued's temperature"),
-    ] {
+    ]);
+}
+
+/// Each strategy name is refused, its error mentioning what is given.
+fn assert_each_refused_naming(cases: &[(&str, &str)]) {
+    for (strategy, mention) in cases {
         let error = strategy.parse::<Exploration>().unwrap_err();
-        assert!(error.contains(part), "{strategy}: {error}");
+        assert!(error.contains(mention), "{strategy}: {error}");
     }
 }
 
