@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import subprocess
+from pathlib import Path
+
 import grpc
 import numpy as np
 import pytest
+from conftest import server_binary
 
 from action_priors import (
     ActionPriorsError,
@@ -17,8 +21,10 @@ from action_priors import (
     KeyKind,
     NotFound,
     TrajectoryNormalisation,
+    Unauthenticated,
     Unavailable,
 )
+from action_priors.local import local_server
 
 ACTIONS = ("up", "down", "left", "right")
 
@@ -331,3 +337,41 @@ def test_other_content_under_a_taken_id_and_bad_steps_are_refused(client: Client
     with pytest.raises(ValueError, match="2 keys but 1 actions"):
         client.submit_trajectory(grid, "t", [0, 1], [0])
     assert [p.policy_id for p in client.list_policies(grid)] == ["p"]
+
+
+def test_a_client_without_a_target_reads_the_environment_else_the_default_port(
+    server: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("ACTION_PRIORS_SERVER", raising=False)
+    assert Client().target == "127.0.0.1:50051"
+    monkeypatch.setenv("ACTION_PRIORS_SERVER", "")
+    assert Client().target == "127.0.0.1:50051"
+    for form in (server, f"http://{server}", f"http://{server}/"):
+        monkeypatch.setenv("ACTION_PRIORS_SERVER", form)
+        with Client() as client:
+            assert client.target == server
+            assert client.list_domains() == []
+    assert Client("http://elsewhere:1").target == "elsewhere:1"
+    with pytest.raises(ValueError, match="plaintext gRPC"):
+        Client("https://elsewhere:1")
+
+
+def test_a_client_sends_the_token_of_the_environment_unless_given_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    made = subprocess.run(
+        [str(server_binary()), "token", "new", "--scopes", "read:*", "--name", "reader"],
+        capture_output=True, text=True, check=True,
+    )
+    token, line = made.stdout.splitlines()
+    tokens = tmp_path / "tokens.toml"
+    tokens.write_text(line + "\n")
+    with local_server(server_binary(), tmp_path / "data", ["--tokens-file", str(tokens)]) as address:
+        monkeypatch.delenv("ACTION_PRIORS_TOKEN", raising=False)
+        with Client(address) as client, pytest.raises(Unauthenticated):
+            client.list_domains()
+        monkeypatch.setenv("ACTION_PRIORS_TOKEN", token)
+        with Client(address) as client:
+            assert client.list_domains() == []
+        with Client(address, token="not-the-token") as client, pytest.raises(Unauthenticated):
+            client.list_domains()

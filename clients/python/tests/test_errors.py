@@ -13,8 +13,10 @@ from action_priors import (
     InvalidArgument,
     NotFound,
     Resource,
+    RunSpec,
+    StoredPrior,
+    TaskChoice,
 )
-from action_priors._proto import runs_pb2
 
 ACTIONS = ["up", "down", "left", "right"]
 
@@ -53,14 +55,11 @@ def test_a_conflicting_domain_is_named_as_the_resource(client: Client) -> None:
 
 def test_a_domain_unfit_for_a_run_names_the_field_naming_it(client: Client) -> None:
     client.create_domain("grid", ACTIONS)
-    spec = runs_pb2.RunSpec(
-        environment=runs_pb2.ENVIRONMENT_FIXED,
-        task=runs_pb2.TaskChoice(random_size=2),
-        prior=runs_pb2.PriorChoice(
-            kind=runs_pb2.PRIOR_KIND_STORED, domain="grid", key_scheme="factory.state"
-        ),
+    spec = RunSpec(
+        task=TaskChoice(random_size=2),
+        prior=StoredPrior("grid"),
+        key_scheme="factory.state",
         episodes=5,
-        repeats=1,
     )
     with pytest.raises(FailedPrecondition) as raised:
         client.start_run(spec)

@@ -1,15 +1,29 @@
 """Python client of the action-priors gRPC service.
 
->>> from action_priors import Client
->>> with Client("127.0.0.1:50051") as client:
-...     client.create_domain("grid", ["up", "down", "left", "right"])
-...     client.submit_policy("grid", "task-1", best_actions={(0, 0): [1], (0, 1): [1, 3]})
-...     client.get_priors("grid", [(0, 0)]).probabilities
+Action priors are Dirichlet distributions over a domain's actions at each
+state (or observation) key, counted from the policies of tasks solved
+before; exploring with them (epsilon-QSAP) makes a new task of the same
+domain cheaper to learn. ::
 
-Sessions (``Client.session``, ``Client.vector_session``, or ``learn`` over a
-Gymnasium environment) learn against environments stepped here;
-runs (``Client.start_run``, ``watch_run``, ...) learn the factory domains on
-the server.
+    from action_priors import Client
+
+    with Client() as client:  # $ACTION_PRIORS_SERVER, else 127.0.0.1:50051
+        client.create_domain("grid", ["up", "down", "left", "right"])
+        client.submit_policy("grid", "task-1", best_actions={(0, 0): [1], (0, 1): [1, 3]})
+        print(client.get_priors("grid", [(0, 0)]).probabilities)
+
+- Domains and priors: ``Client.create_domain``, ``Client.submit_policy``,
+  ``Client.submit_trajectory``, ``Client.get_priors``, ``Client.explore``;
+  ``Explorer`` draws exploration locally from a snapshot.
+- Sessions learn with the server's epsilon-QSAP against environments
+  stepped here: ``Client.session``, ``Client.vector_session``, or
+  ``Client.learn`` over a Gymnasium environment.
+- Runs learn the paper's factory domains on the server: ``Client.start_run``
+  with a ``RunSpec``'s fields, then ``Client.watch_run``.
+- Every call the server refuses raises an ``ActionPriorsError`` subclass
+  named after its gRPC code (``NotFound``, ``InvalidArgument``, ...).
+- ``action_priors.local.local_server`` starts a server binary on this
+  machine, for tests and notebooks.
 """
 
 from .client import Client
@@ -28,7 +42,7 @@ from .errors import (
     Unauthenticated,
     Unavailable,
 )
-from .explorer import Explorer
+from .explorer import Explorer, PriorSource
 from .models import (
     Constant,
     Domain,
@@ -50,7 +64,19 @@ from .models import (
     TieBreak,
     TrajectoryNormalisation,
 )
-from .runs import CurvePoint, Run, RunEvent, RunState, TaskCurve
+from .runs import (
+    Accumulate,
+    CurvePoint,
+    Environment,
+    HandPrior,
+    Run,
+    RunEvent,
+    RunSpec,
+    RunState,
+    StoredPrior,
+    TaskChoice,
+    TaskCurve,
+)
 from .session import (
     Commit,
     CommitRule,
@@ -62,6 +88,7 @@ from .session import (
 )
 
 __all__ = [
+    "Accumulate",
     "ActionPriorsError",
     "AlreadyExists",
     "Cancelled",
@@ -72,6 +99,7 @@ __all__ = [
     "CurvePoint",
     "DataLoss",
     "Domain",
+    "Environment",
     "Episode",
     "Exploration",
     "ExplorationDraw",
@@ -81,6 +109,7 @@ __all__ = [
     "FailedPrecondition",
     "FeatureAnalysis",
     "FeatureScore",
+    "HandPrior",
     "InvalidArgument",
     "KeyKind",
     "KeyLike",
@@ -92,16 +121,20 @@ __all__ = [
     "PolicyInfo",
     "PriorArrays",
     "Priors",
+    "PriorSource",
     "Resource",
     "ResourceExhausted",
     "Run",
     "RunEvent",
+    "RunSpec",
     "RunState",
     "Schedule",
     "Session",
     "SessionClosedError",
     "SessionSummary",
+    "StoredPrior",
     "SubmitResult",
+    "TaskChoice",
     "TaskCurve",
     "TieBreak",
     "TrajectoryNormalisation",

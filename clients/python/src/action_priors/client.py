@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from types import TracebackType
+from dataclasses import replace
 from typing import Any, TypeVar
 
 import grpc
@@ -37,11 +39,18 @@ from .models import (
     key_to_proto,
 )
 from .explorer import Explorer
-from .gym import learn
-from .runs import Run, RunEvent
-from .session import CommitRule, Session, VectorSession
+from .gym import check_autoreset, learn_env, learn_vector
+from .runs import Run, RunEvent, RunSpec
+from .session import CommitRule, Session, VectorSession, _Opening
 
 __all__ = ["Client"]
+
+DEFAULT_TARGET = "127.0.0.1:50051"
+"""Where ``Client()`` connects when neither an argument nor the environment says."""
+SERVER_VARIABLE = "ACTION_PRIORS_SERVER"
+"""The environment variable ``Client()`` reads its target from."""
+TOKEN_VARIABLE = "ACTION_PRIORS_TOKEN"
+"""The environment variable ``Client()`` reads its bearer token from."""
 
 Response = TypeVar("Response")
 
@@ -58,17 +67,25 @@ class Client:
 
     def __init__(
         self,
-        target: str = "127.0.0.1:50051",
+        target: str | None = None,
         *,
         token: str | None = None,
         timeout: float | None = 30.0,
     ) -> None:
-        """Connects (lazily) to ``target``, ``host:port`` or ``http://host:port``.
+        """Connects (lazily: the first call connects) to an action-priors server.
 
+        ``target`` is ``host:port`` or ``http://host:port``; None reads
+        ``$ACTION_PRIORS_SERVER`` and, when that is unset or empty, takes
+        ``127.0.0.1:50051`` (what ``action-priors serve`` listens on by default).
         ``token`` is sent as ``authorization: Bearer <token>`` on every call;
+        None reads ``$ACTION_PRIORS_TOKEN`` (no token when unset or empty).
         ``timeout`` is the deadline in seconds of each unary call (None: none).
+        The command line reads the same two variables.
         """
-        self._channel = grpc.insecure_channel(target.removeprefix("http://"))
+        self.target: str = _address(target or os.environ.get(SERVER_VARIABLE) or DEFAULT_TARGET)
+        """The ``host:port`` this client calls."""
+        token = token if token is not None else os.environ.get(TOKEN_VARIABLE) or None
+        self._channel = grpc.insecure_channel(self.target)
         self._metadata = (("authorization", f"Bearer {token}"),) if token is not None else ()
         self._timeout = timeout
         self._domains = domains_pb2_grpc.DomainsStub(self._channel)
@@ -122,18 +139,18 @@ class Client:
             key_scheme=key_scheme,
             description=description,
         )
-        request = domains_pb2.CreateDomainRequest(domain=domain.to_proto())
-        return Domain.from_proto(self._call(self._domains.CreateDomain, request))
+        request = domains_pb2.CreateDomainRequest(domain=domain._to_proto())
+        return Domain._from_proto(self._call(self._domains.CreateDomain, request))
 
     def get_domain(self, name: str) -> Domain:
         """The domain called ``name``, with its current version and figures."""
         request = domains_pb2.GetDomainRequest(name=name)
-        return Domain.from_proto(self._call(self._domains.GetDomain, request))
+        return Domain._from_proto(self._call(self._domains.GetDomain, request))
 
     def list_domains(self) -> list[Domain]:
         """Every domain."""
         response = self._call(self._domains.ListDomains, domains_pb2.ListDomainsRequest())
-        return [Domain.from_proto(d) for d in response.domains]
+        return [Domain._from_proto(d) for d in response.domains]
 
     def delete_domain(self, name: str) -> None:
         """Deletes a domain with all its policies and counts."""
@@ -147,7 +164,7 @@ class Client:
         state-keyed domain, one without feature names or without evidence.
         """
         request = domains_pb2.AnalyzeFeaturesRequest(domain=domain, threshold=threshold)
-        return FeatureAnalysis.from_proto(self._call(self._domains.AnalyzeFeatures, request))
+        return FeatureAnalysis._from_proto(self._call(self._domains.AnalyzeFeatures, request))
 
     # Priors
 
@@ -290,7 +307,7 @@ class Client:
         """Every policy submitted to the domain, retracted ones included."""
         request = priors_pb2.ListPoliciesRequest(domain=domain)
         response = self._call(self._priors.ListPolicies, request)
-        return [PolicyInfo.from_proto(p) for p in response.policies]
+        return [PolicyInfo._from_proto(p) for p in response.policies]
 
     def get_priors(
         self,
@@ -311,7 +328,7 @@ class Client:
             dirichlet_sample=dirichlet_sample,
             seed=seed,
         )
-        return Priors.from_proto(self._call(self._priors.GetPriors, request))
+        return Priors._from_proto(self._call(self._priors.GetPriors, request))
 
     def get_priors_array(
         self,
@@ -336,7 +353,7 @@ class Client:
             dirichlet_sample=dirichlet_sample,
             seed=seed,
         )
-        return PriorArrays.from_proto(self._call(self._priors.GetPriors, request).packed)
+        return PriorArrays._from_proto(self._call(self._priors.GetPriors, request).packed)
 
     def export_priors_arrays(self, domain: str) -> tuple[int, dict[int, PriorArrays]]:
         """Every key holding evidence, with its counts and evidence, read at one
@@ -350,7 +367,7 @@ class Client:
             for block in self._priors.ExportPackedPriors(request, metadata=self._metadata):
                 version = block.domain_version
                 if block.observed:
-                    by_width.setdefault(block.key_width, []).append(PriorArrays.from_proto(block))
+                    by_width.setdefault(block.key_width, []).append(PriorArrays._from_proto(block))
         return version, {w: PriorArrays.concatenate(b) for w, b in by_width.items()}
 
     def explore(
@@ -377,32 +394,47 @@ class Client:
             dirichlet_sample=dirichlet_sample,
             seed=seed,
         )
-        return Exploration.from_proto(self._call(self._priors.Explore, request))
+        return Exploration._from_proto(self._call(self._priors.Explore, request))
 
     def explorer(self, domain: str) -> Explorer:
         """The domain's priors fetched once, to draw exploration locally; see ``Explorer``."""
         return Explorer(self, domain)
 
-    # Runs (server-side learning on the factory domains), started from the
-    # API's own RunSpec message (see runs_pb2 and runs.proto).
+    # Runs (server-side learning on the factory domains)
 
-    def start_run(self, spec: runs_pb2.RunSpec) -> Run:
-        """Validates and queues a learning run; a retry with its request_id starts nothing."""
-        return Run.from_proto(self._call(self._runs.StartRun, spec))
+    def start_run(self, spec: RunSpec | None = None, /, **fields: Any) -> Run:
+        """Validates and queues a learning run; returns its record (queued or running).
+
+        Give a ``RunSpec``, or its fields as keyword arguments, or both: the
+        keyword arguments then replace the spec's fields::
+
+            run = client.start_run(task=TaskChoice(random_size=3), episodes=200, repeats=10, seed=1)
+            again = client.start_run(run.spec, seed=2)
+
+        Raises ``InvalidArgument`` naming the field for a spec out of range,
+        ``NotFound`` or ``FailedPrecondition`` for a stored prior's domain that
+        is absent or unfit. A retry with the same ``request_id`` starts nothing
+        and returns the first run.
+        """
+        if spec is None:
+            spec = RunSpec(**fields)
+        elif fields:
+            spec = replace(spec, **fields)
+        return Run._from_proto(self._call(self._runs.StartRun, spec._to_proto()))
 
     def get_run(self, run_id: str) -> Run:
         """A run's record: state, spec, curves."""
-        return Run.from_proto(self._call(self._runs.GetRun, runs_pb2.GetRunRequest(id=run_id)))
+        return Run._from_proto(self._call(self._runs.GetRun, runs_pb2.GetRunRequest(id=run_id)))
 
     def list_runs(self) -> list[Run]:
         """Every run the server holds, oldest first."""
         response = self._call(self._runs.ListRuns, runs_pb2.ListRunsRequest())
-        return [Run.from_proto(r) for r in response.runs]
+        return [Run._from_proto(r) for r in response.runs]
 
     def cancel_run(self, run_id: str) -> Run:
         """Stops a queued or running run; one that has ended comes back unchanged."""
         request = runs_pb2.CancelRunRequest(id=run_id)
-        return Run.from_proto(self._call(self._runs.CancelRun, request))
+        return Run._from_proto(self._call(self._runs.CancelRun, request))
 
     def watch_run(self, run_id: str) -> Iterator[RunEvent]:
         """The run's progress events until it ends (the last is its final state).
@@ -414,63 +446,132 @@ class Client:
         try:
             with translated():
                 for event in events:
-                    yield RunEvent.from_proto(event)
+                    yield RunEvent._from_proto(event)
         finally:
             events.cancel()
 
     # Sessions (client-stepped learning)
 
-    def session(self, domain: str, **options: Any) -> Session:
+    def session(
+        self,
+        domain: str,
+        *,
+        settings: LearnerSettings | None = None,
+        seed: int | None = None,
+        commit: bool = False,
+        policy_id: str = "",
+        weight: float | None = None,
+        label: str = "",
+        commit_rule: CommitRule | None = None,
+    ) -> Session:
         """Opens a learning session exploring with a snapshot of ``domain``'s prior.
 
-        Options: ``settings`` (a ``LearnerSettings``), ``seed`` (makes it
-        reproducible), ``commit`` (closing the session submits its greedy
-        policy, keyed by observation, to the domain as ``policy_id``,
-        default ``session-<id>``, with ``weight`` and ``label``), and
-        ``commit_rule`` (a ``CommitRule``: which states the policy covers;
-        default every state acted in). Use it as a context manager; see
-        ``Session``.
+        ``settings`` are epsilon-QSAP's (a session's defaults for those left
+        None); ``seed`` makes the session's draws reproducible (None: the
+        server picks one, reported as ``Session.seed``). With ``commit``,
+        closing the session submits its greedy policy, keyed by observation,
+        to the domain as ``policy_id`` (default ``session-<id>``) with
+        ``weight`` and ``label``; ``commit_rule`` says which states it covers
+        (default: every state acted in). Use it as a context manager; see
+        ``Session``. Raises ``NotFound`` for an unknown domain and
+        ``InvalidArgument`` for settings out of range.
         """
-        return Session(self._sessions, _opening(domain, 1, **options), self._metadata,
-                       self.submit_policy)
+        opening = _opening(domain, 1, settings, seed, commit, policy_id, weight, label, commit_rule)
+        return Session(_Opening(self._sessions, opening, self._metadata, self.submit_policy))
 
-    def vector_session(self, domain: str, environments: int, **options: Any) -> VectorSession:
+    def vector_session(
+        self,
+        domain: str,
+        environments: int,
+        *,
+        settings: LearnerSettings | None = None,
+        seed: int | None = None,
+        commit: bool = False,
+        policy_id: str = "",
+        weight: float | None = None,
+        label: str = "",
+        commit_rule: CommitRule | None = None,
+    ) -> VectorSession:
         """A session stepped by ``environments`` environments at once; see ``VectorSession``.
 
-        The options are ``session``'s.
+        The other arguments are ``session``'s.
         """
-        return VectorSession(self._sessions, _opening(domain, environments, **options),
-                             self._metadata, self.submit_policy)
+        opening = _opening(
+            domain, environments, settings, seed, commit, policy_id, weight, label, commit_rule
+        )
+        return VectorSession(_Opening(self._sessions, opening, self._metadata, self.submit_policy))
 
-    def learn(self, env: Any, domain: str, key_fn: Callable[[Any], Any], episodes: int,
-              **options: Any) -> Session | VectorSession:
-        """Learns a Gymnasium ``Env`` or ``VectorEnv`` end to end; see ``gym.learn``."""
-        return learn(self, env, domain, key_fn, episodes, **options)
+    def learn(
+        self,
+        env: Any,
+        domain: str,
+        key_fn: Callable[[Any], Any],
+        episodes: int,
+        *,
+        observation_fn: Callable[[Any], Any] | None = None,
+        seed: int | None = None,
+        progress: bool = False,
+        **options: Any,
+    ) -> Session | VectorSession:
+        """Learns ``env``, a Gymnasium ``Env`` or ``VectorEnv``, for ``episodes`` episodes.
+
+        ``key_fn`` maps an observation to the state key (for a ``VectorEnv``:
+        the batch of observations to an int array of shape (N,) or (N,
+        width)); ``observation_fn`` likewise to what the prior sees (default:
+        the state key). Terminated and truncated steps are reported as such.
+        A ``VectorEnv`` must reset on the step after an episode ends
+        (Gymnasium's default autoreset; else ``ValueError``). ``seed`` seeds
+        the session and the environment's first reset. ``progress`` draws a
+        progress bar on stderr. The other options are ``session``'s
+        (``settings``, ``commit``, ...).
+
+        Returns the closed session: its ``episodes``, ``summary`` and ``policy``.
+        """
+        environments = getattr(env, "num_envs", None)
+        if environments is None:
+            with self.session(domain, seed=seed, **options) as session:
+                learn_env(session, env, key_fn, episodes, observation_fn, seed, progress)
+            return session
+        check_autoreset(env)
+        with self.vector_session(domain, environments, seed=seed, **options) as vector:
+            learn_vector(vector, env, key_fn, episodes, observation_fn, seed, progress)
+        return vector
+
+
+def _address(target: str) -> str:
+    """``host:port`` from ``host:port`` or ``http://host:port`` (a trailing slash allowed)."""
+    scheme, separator, rest = target.partition("://")
+    if not separator:
+        return target
+    if scheme != "http":
+        raise ValueError(
+            f"{target!r}: this client speaks plaintext gRPC; give host:port or http://host:port"
+        )
+    return rest.rstrip("/")
 
 
 def _opening(
     domain: str,
     environments: int,
-    *,
-    settings: LearnerSettings | None = None,
-    seed: int | None = None,
-    commit: bool = False,
-    policy_id: str = "",
-    weight: float | None = None,
-    label: str = "",
-    commit_rule: CommitRule | None = None,
+    settings: LearnerSettings | None,
+    seed: int | None,
+    commit: bool,
+    policy_id: str,
+    weight: float | None,
+    label: str,
+    commit_rule: CommitRule | None,
 ) -> sessions_pb2.SessionOpen:
-    """The open message of a session; the keyword arguments are ``Client.session``'s options."""
+    """The open message of a session; the arguments are ``Client.session``'s."""
     return sessions_pb2.SessionOpen(
         domain=domain,
-        settings=None if settings is None else settings.to_proto(),
+        settings=None if settings is None else settings._to_proto(),
         seed=seed,
         commit=commit,
         policy_id=policy_id,
         weight=weight,
         label=label,
         environments=environments,
-        commit_rule=None if commit_rule is None else commit_rule.to_proto(),
+        commit_rule=None if commit_rule is None else commit_rule._to_proto(),
     )
 
 

@@ -10,17 +10,23 @@ re-reads it when the domain has moved on.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
 
-from .models import FloatArray, IntArray, key_rows
+from .models import Domain, FloatArray, IntArray, PriorArrays, key_rows
 
-if TYPE_CHECKING:
-    from .client import Client
+__all__ = ["Explorer", "PriorSource"]
 
-__all__ = ["Explorer"]
+
+class PriorSource(Protocol):
+    """What an ``Explorer`` reads a domain's priors from: a ``Client`` is one."""
+
+    def get_domain(self, name: str) -> Domain: ...
+
+    def export_priors_arrays(self, domain: str) -> tuple[int, dict[int, PriorArrays]]: ...
+
 
 @dataclass(frozen=True)
 class _Table:
@@ -43,14 +49,15 @@ class Explorer:
     (N,) or (N, width); keys no policy counted at take the pseudocount.
     """
 
-    def __init__(self, client: Client, domain: str) -> None:
+    def __init__(self, source: PriorSource, domain: str) -> None:
+        """Reads ``domain``'s priors from ``source`` (a ``Client``) once."""
         self.domain = domain
-        self._client = client
+        self._source = source
         self._load()
 
     def _load(self) -> None:
-        domain = self._client.get_domain(self.domain)
-        version, tables = self._client.export_priors_arrays(self.domain)
+        domain = self._source.get_domain(self.domain)
+        version, tables = self._source.export_priors_arrays(self.domain)
         self.version: int = version
         """The domain version the snapshot was read at."""
         self._tables: dict[int, _Table] = {}
@@ -62,7 +69,7 @@ class Explorer:
 
     def refresh(self) -> bool:
         """Re-reads the priors if the domain's version moved; returns whether it did."""
-        if self._client.get_domain(self.domain).version == self.version:
+        if self._source.get_domain(self.domain).version == self.version:
             return False
         self._load()
         return True

@@ -1,69 +1,43 @@
-"""Learning a Gymnasium environment end to end through a session."""
+"""Learning a Gymnasium environment through an open session (what ``Client.learn`` runs)."""
 
 from __future__ import annotations
 
 import sys
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from .models import KeyLike
 from .session import Session, VectorSession, _Stream
 
-if TYPE_CHECKING:
-    from .client import Client
-
-__all__ = ["learn"]
+__all__ = ["check_autoreset", "learn_env", "learn_vector"]
 
 
-def learn(
-    client: Client,
-    env: Any,
-    domain: str,
-    key_fn: Callable[[Any], Any],
-    episodes: int,
-    *,
-    observation_fn: Callable[[Any], Any] | None = None,
-    seed: int | None = None,
-    progress: bool = False,
-    **options: Any,
-) -> Session | VectorSession:
-    """Learns ``env`` (a Gymnasium ``Env`` or ``VectorEnv``) for ``episodes`` episodes.
-
-    ``key_fn`` maps an observation to the state key (for a ``VectorEnv``: the
-    batch of observations to an int array of shape (N,) or (N, width));
-    ``observation_fn`` likewise to what the prior sees (default: the state
-    key). Terminated and truncated steps are reported as such. A
-    ``VectorEnv`` must reset on the step after an episode ends (Gymnasium's
-    default autoreset). ``seed`` seeds the session and the environment's
-    first reset. ``progress`` draws a progress bar on stderr. Returns the
-    closed session: its ``episodes``, ``summary`` and ``policy``; the other
-    options are ``Client.session``'s.
-    """
-    bar = _Progress(episodes) if progress else None
-    n = getattr(env, "num_envs", None)
-    if n is None:
-        with client.session(domain, seed=seed, **options) as session:
-            _learn_env(session, env, key_fn, observation_fn, episodes, seed, bar)
-        return session
-    mode = getattr(env, "metadata", {}).get("autoreset_mode")
+def check_autoreset(envs: Any) -> None:
+    """Raises ``ValueError`` unless the vector environment resets on the step
+    after an episode ends (Gymnasium's default autoreset), which
+    ``learn_vector`` relies on."""
+    mode = getattr(envs, "metadata", {}).get("autoreset_mode")
     if mode is not None and getattr(mode, "name", str(mode)) != "NEXT_STEP":
         raise ValueError(f"the vector environment resets in mode {mode}; learn needs NEXT_STEP")
-    with client.vector_session(domain, n, seed=seed, **options) as vector:
-        _learn_vector(vector, env, key_fn, observation_fn, episodes, seed, bar)
-    return vector
 
 
-def _learn_env(
+def learn_env(
     session: Session,
     env: Any,
     key_fn: Callable[[Any], KeyLike],
-    observation_fn: Callable[[Any], KeyLike] | None,
     episodes: int,
-    seed: int | None,
-    bar: _Progress | None,
+    observation_fn: Callable[[Any], KeyLike] | None = None,
+    seed: int | None = None,
+    progress: bool = False,
 ) -> None:
+    """Steps a Gymnasium ``Env`` through an open session for ``episodes`` episodes.
+
+    What ``Client.learn`` does for an ``Env`` once it has opened the session;
+    the arguments are its own.
+    """
+    bar = _Progress(episodes) if progress else None
     for episode in range(episodes):
         observation, _ = env.reset(seed=seed if episode == 0 else None)
         reward, terminated, truncated = 0.0, False, False
@@ -84,16 +58,23 @@ def _learn_env(
         bar.done()
 
 
-def _learn_vector(
+def learn_vector(
     session: VectorSession,
-    env: Any,
+    envs: Any,
     key_fn: Callable[[Any], Any],
-    observation_fn: Callable[[Any], Any] | None,
     episodes: int,
-    seed: int | None,
-    bar: _Progress | None,
+    observation_fn: Callable[[Any], Any] | None = None,
+    seed: int | None = None,
+    progress: bool = False,
 ) -> None:
-    observations, _ = env.reset(seed=seed)
+    """Steps a Gymnasium ``VectorEnv`` through an open vector session until
+    ``episodes`` episodes have ended.
+
+    What ``Client.learn`` does for a ``VectorEnv`` once it has opened the
+    session; the arguments are its own.
+    """
+    bar = _Progress(episodes) if progress else None
+    observations, _ = envs.reset(seed=seed)
     n = session.environments
     rewards = np.zeros(n)
     terminated = truncated = np.zeros(n, dtype=bool)
@@ -106,7 +87,7 @@ def _learn_vector(
             observations=None if observation_fn is None else observation_fn(observations),
         )
         # -1: the episode ended; the environment resets now and ignores its action.
-        observations, rewards, terminated, truncated, _ = env.step(np.maximum(actions, 0))
+        observations, rewards, terminated, truncated, _ = envs.step(np.maximum(actions, 0))
         if bar is not None:
             bar.show(session)
     if bar is not None:

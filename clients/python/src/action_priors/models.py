@@ -73,7 +73,7 @@ class Domain:
     policy_count: int = 0
     key_count: int = 0
 
-    def to_proto(self) -> domains_pb2.Domain:
+    def _to_proto(self) -> domains_pb2.Domain:
         """The definition as a message (the output-only figures are left out)."""
         return domains_pb2.Domain(
             name=self.name,
@@ -86,7 +86,7 @@ class Domain:
         )
 
     @classmethod
-    def from_proto(cls, message: domains_pb2.Domain) -> Domain:
+    def _from_proto(cls, message: domains_pb2.Domain) -> Domain:
         return cls(
             name=message.name,
             actions=tuple(message.actions),
@@ -133,7 +133,7 @@ class FeatureAnalysis:
         return tuple(f.name for f in self.features if f.kept)
 
     @classmethod
-    def from_proto(cls, message: domains_pb2.AnalyzeFeaturesResponse) -> FeatureAnalysis:
+    def _from_proto(cls, message: domains_pb2.AnalyzeFeaturesResponse) -> FeatureAnalysis:
         return cls(
             domain_version=message.version,
             entropy=message.entropy,
@@ -172,7 +172,7 @@ class PolicyInfo:
     retracted: bool
 
     @classmethod
-    def from_proto(cls, message: priors_pb2.PolicyInfo) -> PolicyInfo:
+    def _from_proto(cls, message: priors_pb2.PolicyInfo) -> PolicyInfo:
         return cls(
             policy_id=message.policy_id,
             weight=message.weight,
@@ -199,7 +199,7 @@ class Priors:
     """Draws theta ~ Dir(counts), one row per key, when asked for."""
 
     @classmethod
-    def from_proto(cls, message: priors_pb2.GetPriorsResponse) -> Priors:
+    def _from_proto(cls, message: priors_pb2.GetPriorsResponse) -> Priors:
         rows = message.priors
         n_actions = len(rows[0].counts) if rows else 0
         return cls(
@@ -238,7 +238,7 @@ class PriorArrays:
         return self.counts / self.counts.sum(axis=1, keepdims=True)
 
     @classmethod
-    def from_proto(cls, block: priors_pb2.PackedPriors) -> PriorArrays:
+    def _from_proto(cls, block: priors_pb2.PackedPriors) -> PriorArrays:
         n, n_actions = len(block.observed), block.n_actions
 
         def rows(column: bytes, dtype: str, width: int) -> npt.NDArray[np.generic]:
@@ -292,7 +292,7 @@ class Exploration:
     domain_version: int
 
     @classmethod
-    def from_proto(cls, message: priors_pb2.ExploreResponse) -> Exploration:
+    def _from_proto(cls, message: priors_pb2.ExploreResponse) -> Exploration:
         return cls(
             pmf=np.array(message.pmf, dtype=np.float64),
             action=message.action,
@@ -344,6 +344,19 @@ def _schedule_to_proto(schedule: Schedule) -> learning_pb2.Schedule:
             return learning_pb2.Schedule(constant=value)
         case _:
             return learning_pb2.Schedule(constant=float(schedule))
+
+
+def _schedule_from_proto(message: learning_pb2.Schedule) -> Schedule | None:
+    match message.WhichOneof("kind"):
+        case "exponential":
+            e = message.exponential
+            return Exponential(e.start, e.decay, e.floor)
+        case "linear":
+            return Linear(message.linear.start, message.linear.end, message.linear.episodes)
+        case "constant":
+            return Constant(message.constant)
+        case _:
+            return None
 
 
 class TrajectoryNormalisation(enum.IntEnum):
@@ -410,7 +423,7 @@ class LearnerSettings:
     draw: ExplorationDraw | None = None
     exploration: ExplorationStrategy | None = None
 
-    def to_proto(self) -> learning_pb2.LearnerSettings:
+    def _to_proto(self) -> learning_pb2.LearnerSettings:
         message = learning_pb2.LearnerSettings(gamma=self.gamma, initial_q=self.initial_q)
         if self.epsilon is not None:
             message.epsilon.CopyFrom(_schedule_to_proto(self.epsilon))
@@ -423,5 +436,18 @@ class LearnerSettings:
         if self.exploration is not None:
             message.exploration = self.exploration.value
         return message
+
+    @staticmethod
+    def _from_proto(message: learning_pb2.LearnerSettings) -> LearnerSettings:
+        return LearnerSettings(
+            epsilon=_schedule_from_proto(message.epsilon),
+            learning_rate=_schedule_from_proto(message.learning_rate),
+            gamma=message.gamma if message.HasField("gamma") else None,
+            initial_q=message.initial_q if message.HasField("initial_q") else None,
+            # 0, unspecified, is the server's default: left None.
+            tie_break=TieBreak(message.tie_break) if message.tie_break else None,
+            draw=ExplorationDraw(message.draw) if message.draw else None,
+            exploration=ExplorationStrategy(message.exploration) if message.exploration else None,
+        )
 
 

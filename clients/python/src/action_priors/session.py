@@ -49,7 +49,7 @@ class CommitRule:
     decided: bool = False
     """Only states whose Q values are not all tied (learning told the actions apart)."""
 
-    def to_proto(self) -> sessions_pb2.CommitRule:
+    def _to_proto(self) -> sessions_pb2.CommitRule:
         return sessions_pb2.CommitRule(min_visits=self.min_visits, decided=self.decided)
 
 
@@ -67,7 +67,7 @@ class Episode:
     """A time limit (``truncated``) ended it, not a terminal state."""
 
     @staticmethod
-    def from_proto(episode: sessions_pb2.SessionEpisode) -> Episode:
+    def _from_proto(episode: sessions_pb2.SessionEpisode) -> Episode:
         return Episode(
             episode.episode,
             episode.environment,
@@ -103,29 +103,35 @@ class SessionSummary:
     """Why the domain refused the commit (its policy id holds other content), else empty."""
 
 
+@dataclass(frozen=True)
+class _Opening:
+    """What opening a session takes: the stub, the open message, the call's
+    metadata and the client's ``submit_policy`` (for ``commit``)."""
+
+    stub: sessions_pb2_grpc.SessionsStub
+    message: sessions_pb2.SessionOpen
+    metadata: Sequence[tuple[str, str]]
+    submit: Callable[..., SubmitResult]
+
+
 class _Stream:
     """The ``Learn`` stream both session kinds share: open, exchange, close, cancel."""
 
-    def __init__(
-        self,
-        stub: sessions_pb2_grpc.SessionsStub,
-        open: sessions_pb2.SessionOpen,
-        metadata: Sequence[tuple[str, str]],
-        submit: Callable[..., SubmitResult],
-    ) -> None:
+    def __init__(self, opening: _Opening) -> None:
         """Opens the stream; use ``Client.session`` or ``Client.vector_session``."""
+        message = opening.message
         self._requests: queue.SimpleQueue[sessions_pb2.SessionRequest | None | _Abandon] = (
             queue.SimpleQueue()
         )
-        self._submit = submit
+        self._submit = opening.submit
         self._ended = False
-        self.domain: str = open.domain
-        self.environments: int = max(1, open.environments)
+        self.domain: str = message.domain
+        self.environments: int = max(1, message.environments)
         """The environments stepping the session (1 for a ``Session``)."""
-        self._responses: Iterator[sessions_pb2.SessionResponse] = stub.Learn(
-            self._outgoing(), metadata=metadata
+        self._responses: Iterator[sessions_pb2.SessionResponse] = opening.stub.Learn(
+            self._outgoing(), metadata=opening.metadata
         )
-        opened = self._exchange(sessions_pb2.SessionRequest(open=open), "opened").opened
+        opened = self._exchange(sessions_pb2.SessionRequest(open=message), "opened").opened
         self.session_id: str = opened.session_id
         self.domain_version: int = opened.domain_version
         """The version of the domain's prior the session explores with."""
@@ -320,7 +326,7 @@ class Session(_Stream):
         )
         if terminal or truncated:
             episode = self._exchange(sessions_pb2.SessionRequest(step=step), "episode").episode
-            self.episodes.append(Episode.from_proto(episode))
+            self.episodes.append(Episode._from_proto(episode))
             self.pmf = None
             return None
         decision = self._exchange(sessions_pb2.SessionRequest(step=step), "action").action
@@ -400,7 +406,7 @@ class VectorSession(_Stream):
             steps.allowed = np.ascontiguousarray(masks, dtype=np.uint8).tobytes()
         reply = self._exchange(request, "actions").actions
         for episode in reply.episodes:
-            self.episodes.append(Episode.from_proto(episode))
+            self.episodes.append(Episode._from_proto(episode))
         self.pmfs = (
             np.frombuffer(reply.pmfs, dtype="<f8").reshape(n, len(self.actions))
             if with_pmfs
