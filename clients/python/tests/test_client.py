@@ -37,7 +37,7 @@ def grid(client: Client) -> str:
 
 
 def counts(client: Client, domain: str, key: tuple[int, ...]) -> list[float]:
-    return client.get_priors(domain, [key]).counts[0].tolist()
+    return [float(c) for c in client.get_priors(domain, [key]).counts[0]]
 
 
 def test_a_created_domain_reads_back_with_its_definition(client: Client) -> None:
@@ -278,6 +278,7 @@ def test_the_packed_export_holds_every_counted_key_with_its_evidence_by_width(
     assert version == 1 and sorted(tables) == [1, 2]
     pairs = tables[2]
     np.testing.assert_array_equal(pairs.keys, [[1, 5], [2, 0]])
+    assert pairs.evidence is not None
     np.testing.assert_array_equal(pairs.evidence, [[0, 0, 0, 0.5], [0, 0.5, 0, 0]])
     np.testing.assert_array_equal(pairs.counts, pairs.evidence + 1.0)
     assert pairs.observed.all() and pairs.domain_version == 1

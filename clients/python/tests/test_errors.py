@@ -15,7 +15,6 @@ from action_priors import (
     Resource,
     RunSpec,
     StoredPrior,
-    TaskChoice,
 )
 
 ACTIONS = ["up", "down", "left", "right"]
@@ -56,7 +55,7 @@ def test_a_conflicting_domain_is_named_as_the_resource(client: Client) -> None:
 def test_a_domain_unfit_for_a_run_names_the_field_naming_it(client: Client) -> None:
     client.create_domain("grid", ACTIONS)
     spec = RunSpec(
-        task=TaskChoice(random_size=2),
+        task_size=2,
         prior=StoredPrior("grid"),
         key_scheme="factory.state",
         episodes=5,

@@ -18,12 +18,11 @@ from action_priors import (
     RunSpec,
     RunState,
     StoredPrior,
-    TaskChoice,
 )
 
 FINAL = {RunState.FINISHED, RunState.CANCELLED, RunState.FAILED, RunState.INTERRUPTED}
 
-SPEC = RunSpec(task=TaskChoice(components=(1,)), episodes=5, seed=1)
+SPEC = RunSpec(components=[1], episodes=5, seed=1)
 """A run on the fixed factory learning component 1 with a uniform prior."""
 
 
@@ -101,7 +100,7 @@ def test_learner_settings_reach_the_run(client: Client) -> None:
 def test_keyword_arguments_start_the_run_their_spec_describes(client: Client) -> None:
     run = client.start_run(
         environment="modified",
-        task=TaskChoice(random_size=2),
+        task_size=2,
         prior="expert",
         episodes=3,
         repeats=2,
@@ -119,7 +118,7 @@ def test_keyword_arguments_start_the_run_their_spec_describes(client: Client) ->
     assert event.state is RunState.FINISHED, event.error
     spec = client.get_run(run.id).spec
     # The server fills in every default; what was given comes back as given.
-    assert spec.environment == "modified" and spec.task == TaskChoice(random_size=2)
+    assert spec.environment == "modified" and (spec.components, spec.task_size) == ((), 2)
     assert spec.prior == "expert" and spec.key_scheme == "factory.state"
     assert (spec.episodes, spec.repeats, spec.tasks, spec.step_cap, spec.seed) == (3, 2, 2, 500, 7)
     assert spec.lifelong and spec.accumulate == "learned"
@@ -131,18 +130,18 @@ def test_keyword_arguments_start_the_run_their_spec_describes(client: Client) ->
 
 def test_a_spec_with_an_unknown_choice_is_refused_before_it_is_sent() -> None:
     with pytest.raises(ValueError, match="environment must be one of 'fixed', 'modified'"):
-        RunSpec(task=TaskChoice(random_size=1), episodes=1, environment="fixd")  # type: ignore[arg-type]
+        RunSpec(task_size=1, episodes=1, environment="fixd")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="prior must be one of"):
-        RunSpec(task=TaskChoice(random_size=1), episodes=1, prior="stored")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="exactly one of components and random_size"):
-        TaskChoice(components=(1,), random_size=2)
-    with pytest.raises(ValueError, match="exactly one of components and random_size"):
-        TaskChoice()
+        RunSpec(task_size=1, episodes=1, prior="stored")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="exactly one of components and task_size"):
+        RunSpec(components=[1], task_size=2, episodes=1)
+    with pytest.raises(ValueError, match="exactly one of components and task_size"):
+        RunSpec(episodes=1)
     with Client("127.0.0.1:1") as nowhere:
         with pytest.raises(TypeError, match="no_such_field"):
             nowhere.start_run(SPEC, no_such_field=1)
         with pytest.raises(TypeError, match="no_such_field"):
-            nowhere.start_run(task=TaskChoice(random_size=1), episodes=1, no_such_field=1)
+            nowhere.start_run(task_size=1, episodes=1, no_such_field=1)
 
 
 def test_bad_specs_and_unknown_runs_raise_their_codes(client: Client) -> None:
@@ -150,7 +149,7 @@ def test_bad_specs_and_unknown_runs_raise_their_codes(client: Client) -> None:
         client.start_run(SPEC, episodes=0)
     assert raised.value.field == "episodes"
     with pytest.raises(InvalidArgument) as raised:
-        client.start_run(SPEC, task=TaskChoice(components=(10,)))
+        client.start_run(SPEC, components=[10])
     assert raised.value.field == "task.components"
     with pytest.raises(NotFound):
         client.get_run("no-such-run")

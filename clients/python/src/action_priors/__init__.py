@@ -74,7 +74,6 @@ from .runs import (
     RunSpec,
     RunState,
     StoredPrior,
-    TaskChoice,
     TaskCurve,
 )
 from .session import (
@@ -134,7 +133,6 @@ __all__ = [
     "SessionSummary",
     "StoredPrior",
     "SubmitResult",
-    "TaskChoice",
     "TaskCurve",
     "TieBreak",
     "TrajectoryNormalisation",

@@ -255,7 +255,7 @@ class Client:
         self,
         domain: str,
         trajectory_id: str,
-        keys: Sequence[KeyLike] | npt.ArrayLike,
+        keys: Sequence[KeyLike] | npt.NDArray[np.integer[Any]],
         actions: Sequence[int] | npt.ArrayLike,
         *,
         weight: float | None = None,
@@ -276,7 +276,7 @@ class Client:
         content raises ``AlreadyExists``), ``retract_policy`` removes it and
         ``list_policies`` lists it.
         """
-        key_list = list(keys)
+        key_list: list[KeyLike] = keys.tolist() if isinstance(keys, np.ndarray) else list(keys)
         action_list = np.asarray(actions).reshape(-1).tolist()
         if len(key_list) != len(action_list):
             raise ValueError(f"{len(key_list)} keys but {len(action_list)} actions")
@@ -290,7 +290,7 @@ class Client:
             weight=weight,
             label=label,
             steps=steps,
-            normalisation=int(normalisation),
+            normalisation=normalisation.value,
         )
         response = self._call(self._priors.SubmitTrajectory, request)
         return SubmitResult(response.domain_version, response.entries_applied, response.duplicate)
@@ -408,8 +408,8 @@ class Client:
         Give a ``RunSpec``, or its fields as keyword arguments, or both: the
         keyword arguments then replace the spec's fields::
 
-            run = client.start_run(task=TaskChoice(random_size=3), episodes=200, repeats=10, seed=1)
-            again = client.start_run(run.spec, seed=2)
+            run = client.start_run(components=[1, 4], prior="expert", episodes=50, seed=1)
+            again = client.start_run(run.spec, seed=2)  # the same run with another seed
 
         Raises ``InvalidArgument`` naming the field for a spec out of range,
         ``NotFound`` or ``FailedPrecondition`` for a stored prior's domain that

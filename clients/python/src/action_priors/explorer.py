@@ -114,7 +114,10 @@ class Explorer:
             return theta
         q = np.asarray(q_values, dtype=np.float64).reshape(theta.shape)
         greedy = q == q.max(axis=1, keepdims=True)
-        return epsilon * theta + (1.0 - epsilon) * greedy / greedy.sum(axis=1, keepdims=True)
+        mixed: FloatArray = epsilon * theta + (1.0 - epsilon) * greedy / greedy.sum(
+            axis=1, keepdims=True
+        )
+        return mixed
 
     def explore(
         self,

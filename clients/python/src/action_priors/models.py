@@ -235,22 +235,23 @@ class PriorArrays:
     @property
     def probabilities(self) -> FloatArray:
         """The prior means, counts / counts.sum(axis=1)."""
-        return self.counts / self.counts.sum(axis=1, keepdims=True)
+        means: FloatArray = self.counts / self.counts.sum(axis=1, keepdims=True)
+        return means
 
     @classmethod
     def _from_proto(cls, block: priors_pb2.PackedPriors) -> PriorArrays:
         n, n_actions = len(block.observed), block.n_actions
 
-        def rows(column: bytes, dtype: str, width: int) -> npt.NDArray[np.generic]:
-            return np.frombuffer(column, dtype=dtype).reshape(n, width)
+        def floats(column: bytes) -> FloatArray:
+            return np.frombuffer(column, dtype="<f8").reshape(n, n_actions)
 
         return cls(
             domain_version=block.domain_version,
-            keys=rows(block.keys, "<i8", block.key_width),
-            counts=rows(block.counts, "<f8", n_actions),
+            keys=np.frombuffer(block.keys, dtype="<i8").reshape(n, block.key_width),
+            counts=floats(block.counts),
             observed=np.frombuffer(block.observed, dtype=np.bool_),
-            samples=rows(block.samples, "<f8", n_actions) if block.samples else None,
-            evidence=rows(block.evidence, "<f8", n_actions) if block.evidence else None,
+            samples=floats(block.samples) if block.samples else None,
+            evidence=floats(block.evidence) if block.evidence else None,
         )
 
     @classmethod
@@ -258,7 +259,8 @@ class PriorArrays:
         """Blocks of keys of one width as one (their rows in order)."""
 
         def stacked(columns: list[FloatArray | None]) -> FloatArray | None:
-            return None if any(c is None for c in columns) else np.concatenate(columns)
+            present = [c for c in columns if c is not None]
+            return np.concatenate(present) if len(present) == len(columns) else None
 
         return cls(
             domain_version=blocks[0].domain_version,

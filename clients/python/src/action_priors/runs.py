@@ -1,7 +1,7 @@
 """Learning runs on the server's factory domains: what starts one and what it reports.
 
-A run is described by a ``RunSpec`` (or the same fields as keyword arguments
-of ``Client.start_run``); what comes back is plain dataclasses. The factory
+A run is described by a ``RunSpec``, or by the same fields as keyword arguments
+of ``Client.start_run``; what comes back is plain dataclasses. The factory
 domains, their tasks of components 1 to 9 and their key schemes are described
 in the repository's docs.
 """
@@ -11,7 +11,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Literal, get_args
+from collections.abc import Mapping, Sequence
+from typing import Literal, TypeVar, get_args
 
 from ._proto import runs_pb2
 from .models import LearnerSettings
@@ -26,7 +27,6 @@ __all__ = [
     "RunSpec",
     "RunState",
     "StoredPrior",
-    "TaskChoice",
     "TaskCurve",
 ]
 
@@ -43,51 +43,21 @@ Accumulate = Literal["solved", "learned"]
 the task's optimal policy solved exactly (the paper's definition), or
 ``"learned"``, the learner's greedy policy over the states it visited."""
 
-_ENVIRONMENTS: dict[Environment, int] = {
+Name = TypeVar("Name", bound=str)
+
+_ENVIRONMENTS: dict[Environment, runs_pb2.Environment] = {
     "fixed": runs_pb2.ENVIRONMENT_FIXED,
     "modified": runs_pb2.ENVIRONMENT_MODIFIED,
 }
-_HAND_PRIORS: dict[HandPrior, int] = {
+_HAND_PRIORS: dict[HandPrior, runs_pb2.PriorKind] = {
     "uniform": runs_pb2.PRIOR_KIND_UNIFORM,
     "expert": runs_pb2.PRIOR_KIND_EXPERT,
     "incorrect": runs_pb2.PRIOR_KIND_INCORRECT,
 }
-_ACCUMULATE: dict[Accumulate, int] = {
+_ACCUMULATE: dict[Accumulate, runs_pb2.Accumulate] = {
     "solved": runs_pb2.ACCUMULATE_SOLVED,
     "learned": runs_pb2.ACCUMULATE_LEARNED,
 }
-
-
-@dataclass(frozen=True)
-class TaskChoice:
-    """The task a run learns: give exactly one of ``components`` and ``random_size``.
-
-    >>> TaskChoice(components=(1, 4))   # components 1 and 4, for every repeat and task
-    >>> TaskChoice(random_size=3)       # a random task of 3 components per repeat and task
-    """
-
-    components: tuple[int, ...] = ()
-    """The task's components, 1 to 9, distinct: the same task for every repeat and task."""
-    random_size: int | None = None
-    """A random task of this many components (1 to 9) per repeat and task, drawn from the seed."""
-
-    def __post_init__(self) -> None:
-        if bool(self.components) == (self.random_size is not None):
-            raise ValueError("give exactly one of components and random_size")
-        object.__setattr__(self, "components", tuple(int(c) for c in self.components))
-
-    def _to_proto(self) -> runs_pb2.TaskChoice:
-        if self.random_size is not None:
-            return runs_pb2.TaskChoice(random_size=self.random_size)
-        return runs_pb2.TaskChoice(
-            components=runs_pb2.TaskComponents(components=self.components)
-        )
-
-    @staticmethod
-    def _from_proto(message: runs_pb2.TaskChoice) -> TaskChoice:
-        if message.WhichOneof("kind") == "random_size":
-            return TaskChoice(random_size=message.random_size)
-        return TaskChoice(components=tuple(message.components.components))
 
 
 @dataclass(frozen=True)
@@ -106,15 +76,22 @@ class StoredPrior:
 class RunSpec:
     """Everything that defines a run; the defaults are the server's (and the CLI's).
 
-    >>> RunSpec(task=TaskChoice(random_size=3), episodes=200, repeats=10, seed=1)
+    The task is given by exactly one of ``components`` and ``task_size``::
+
+        RunSpec(components=(1, 4), episodes=50)                      # components 1 and 4
+        RunSpec(task_size=3, episodes=200, repeats=10, seed=1)       # a random task of 3
 
     The server checks the ranges and answers ``InvalidArgument`` naming the field.
     """
 
-    task: TaskChoice
     episodes: int
     """Episodes per task, at least 1; ``episodes * tasks`` at most 1,000,000, and
     ``episodes * repeats * tasks * step_cap`` within the server's ``--max-run-steps``."""
+    components: Sequence[int] = ()
+    """The task's components, 1 to 9, distinct: the same task for every repeat and task."""
+    task_size: int | None = None
+    """A random task of this many components (1 to 9) per repeat and task, drawn
+    from the seed (the components each repeat learnt are in its ``TaskCurve``)."""
     environment: Environment = "fixed"
     prior: HandPrior | StoredPrior = "uniform"
     key_scheme: str = ""
@@ -155,8 +132,9 @@ class RunSpec:
         _check_choice("accumulate", self.accumulate, Accumulate)
         if not isinstance(self.prior, StoredPrior):
             _check_choice("prior", self.prior, HandPrior)
-        if not isinstance(self.task, TaskChoice):
-            raise TypeError(f"task must be a TaskChoice, got {self.task!r}")
+        if bool(self.components) == (self.task_size is not None):
+            raise ValueError("give exactly one of components and task_size")
+        object.__setattr__(self, "components", tuple(int(c) for c in self.components))
 
     def _to_proto(self) -> runs_pb2.RunSpec:
         if isinstance(self.prior, StoredPrior):
@@ -169,7 +147,7 @@ class RunSpec:
             prior = runs_pb2.PriorChoice(kind=_HAND_PRIORS[self.prior], key_scheme=self.key_scheme)
         return runs_pb2.RunSpec(
             environment=_ENVIRONMENTS[self.environment],
-            task=self.task._to_proto(),
+            task=self._task(),
             prior=prior,
             episodes=self.episodes,
             repeats=self.repeats,
@@ -185,8 +163,14 @@ class RunSpec:
             pseudocount=self.pseudocount,
         )
 
+    def _task(self) -> runs_pb2.TaskChoice:
+        if self.task_size is not None:
+            return runs_pb2.TaskChoice(random_size=self.task_size)
+        return runs_pb2.TaskChoice(components=runs_pb2.TaskComponents(components=self.components))
+
     @staticmethod
     def _from_proto(message: runs_pb2.RunSpec) -> RunSpec:
+        random = message.task.WhichOneof("kind") == "random_size"
         kind = message.prior.kind
         prior: HandPrior | StoredPrior = (
             StoredPrior(message.prior.domain)
@@ -194,7 +178,8 @@ class RunSpec:
             else _name_of(_HAND_PRIORS, kind)
         )
         return RunSpec(
-            task=TaskChoice._from_proto(message.task),
+            components=() if random else tuple(message.task.components.components),
+            task_size=message.task.random_size if random else None,
             episodes=message.episodes,
             environment=_name_of(_ENVIRONMENTS, message.environment),
             prior=prior,
@@ -220,7 +205,7 @@ def _check_choice(name: str, value: object, choices: object) -> None:
         raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}, got {value!r}")
 
 
-def _name_of(names: dict[str, int], value: int) -> str:
+def _name_of(names: Mapping[Name, int], value: int) -> Name:
     """The name a message's enum value stands for."""
     for name, number in names.items():
         if number == value:
@@ -279,7 +264,7 @@ class TaskCurve:
 
 
 def _time(message: runs_pb2.Run, name: str) -> datetime | None:
-    if not message.HasField(name):  # type: ignore[arg-type]
+    if not message.HasField(name):
         return None
     stamp: datetime = getattr(message, name).ToDatetime()
     return stamp
