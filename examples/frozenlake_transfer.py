@@ -34,13 +34,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import statistics
 import sys
 from collections.abc import Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -55,13 +53,13 @@ from action_priors import (
     LearnerSettings,
     TieBreak,
 )
-from action_priors.local import local_server
+
+import _server
 
 ACTIONS = ("left", "down", "right", "up")  # FrozenLake's action order
 MOVES = ((0, -1), (1, 0), (0, 1), (-1, 0))
 FEATURES = ("left", "down", "right", "up", "rows_over_columns")
 TILES = {"S": 1, "F": 1, "H": 2, "G": 3}  # 0 is off the map
-REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
 def observe(desc: Sequence[str], state: int) -> tuple[int, ...]:
@@ -196,15 +194,36 @@ def summarise(label: str, outcomes: list[Outcome], episodes: int) -> str:
     )
 
 
+def verdict(with_prior: list[Outcome], without: list[Outcome], episodes: int) -> str:
+    """One line: both arms' mean return, the maps each solved, and map by map who led."""
+    prior = statistics.fmean(o.mean_return for o in with_prior)
+    uniform = statistics.fmean(o.mean_return for o in without)
+    gaps = [p.mean_return - u.mean_return for p, u in zip(with_prior, without)]
+    solved = [sum(o.first_success is not None for o in arm) for arm in (with_prior, without)]
+    return (
+        f"prior {prior:.3f} vs uniform {uniform:.3f} over the first {episodes} episodes: "
+        f"{solved[0]}/{len(with_prior)} maps solved vs {solved[1]}, the prior ahead on "
+        f"{sum(g > 0 for g in gaps)} and behind on {sum(g < 0 for g in gaps)} "
+        f"({'a gain' if prior > uniform else 'no gain'} from the prior)"
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--train-tasks", type=int, default=8, help="maps the prior learns from")
-    parser.add_argument("--train-episodes", type=int, default=300, help="episodes per training map")
-    parser.add_argument("--test-tasks", type=int, default=5, help="fresh maps per seed")
-    parser.add_argument("--episodes", type=int, default=50, help="episodes per test map")
-    parser.add_argument("--seeds", type=int, default=3, help="independent repetitions")
-    parser.add_argument("--size", type=int, default=8, help="map side")
-    parser.add_argument("--frozen", type=float, default=0.8, help="probability of a frozen tile")
+    parser = argparse.ArgumentParser(
+        description="Learns random FrozenLake maps, commits their policies as a prior, then "
+        "learns fresh maps with that prior and without it (a uniform prior) and compares "
+        "their first episodes. The last line is the verdict.",
+        epilog="Needs gymnasium: pip install -e 'clients/python[example]'. Without --server "
+        "it starts a server binary of its own over a temporary store.",
+    )
+    parser.add_argument("--train-tasks", type=int, default=8, help="maps the prior learns from (default %(default)s)")
+    parser.add_argument("--train-episodes", type=int, default=300, help="episodes per training map (default %(default)s)")
+    parser.add_argument("--test-tasks", type=int, default=5, help="fresh maps per seed (default %(default)s)")
+    parser.add_argument("--episodes", type=int, default=50, help="episodes per test map (default %(default)s)")
+    parser.add_argument("--seeds", type=int, default=3, help="independent repetitions (default %(default)s)")
+    parser.add_argument("--first-seed", type=int, default=0, help="the first repetition's seed (default %(default)s)")
+    parser.add_argument("--size", type=int, default=8, help="map side (default %(default)s)")
+    parser.add_argument("--frozen", type=float, default=0.8, help="probability of a frozen tile (default %(default)s)")
     parser.add_argument(
         "--train-initial-q",
         type=float,
@@ -212,7 +231,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="initial Q of the training sessions only (1 explores optimistically); test maps use 0",
     )
     parser.add_argument(
-        "--environments", type=int, default=8, help="copies of a training map stepped at once"
+        "--environments", type=int, default=8, help="copies of a training map stepped at once (default %(default)s)"
     )
     parser.add_argument(
         "--commit-rule",
@@ -224,22 +243,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--exploration",
         type=lambda name: ExplorationStrategy[name.upper().replace("+", "_")],
         default=ExplorationStrategy.PAPER,
-        help="paper (epsilon-QSAP, default), or beyond the paper trust, pooled, guarded, lapse, watchful, fade, wary, shaped, wary+shaped, wary+backed+shaped or boltzmann",
+        help="paper (epsilon-QSAP, default), or beyond the paper trust, pooled, guarded, lapse, "
+        "watchful, fade, wary, shaped, wary+shaped, wary+backed+shaped or boltzmann",
     )
-    parser.add_argument("--quick", action="store_true", help="a small version, for tests")
-    parser.add_argument("--server", help="host:port of a running server (default: start one)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="one seed instead of three (about a third of the time); the other options still apply",
+    )
+    _server.add_options(parser)
     args = parser.parse_args(argv)
     if args.quick:
-        args.train_tasks, args.train_episodes, args.test_tasks = 2, 60, 2
-        args.episodes, args.seeds, args.size = 20, 1, 5
+        args.seeds = 1
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    print(
+        f"{args.seeds} seed(s) x {args.test_tasks} fresh {args.size}x{args.size} maps, each learnt "
+        f"for {args.episodes} episodes with the prior and without; the prior from "
+        f"{args.train_tasks} maps x {args.train_episodes} episodes per seed",
+        flush=True,
+    )
 
     with ExitStack() as stack:
-        address = args.server or stack.enter_context(
-            local_server(os.environ.get("ACTION_PRIORS_BIN", REPO_ROOT / "target/release/action-priors"))
-        )
-        client = stack.enter_context(Client(address, timeout=None))
+        client = stack.enter_context(Client(_server.address(args, stack), timeout=None))
         training, with_prior, without = [], [], []
-        for seed in range(args.seeds):
+        for seed in seeds:
             training_outcomes, prior_outcomes, uniform_outcomes = compare(client, args, seed)
             training += training_outcomes
             with_prior += prior_outcomes
@@ -251,22 +278,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
 
     trained = sum(o.first_success is not None for o in training)
-    print(f"{len(with_prior)} test maps ({args.size}x{args.size}), "
-          f"prior from {args.train_tasks} maps x {args.train_episodes} episodes per seed "
-          f"(training maps solved at least once: {trained}/{len(training)}; "
-          f"mean training return {statistics.fmean(o.mean_return for o in training):.3f}):")
+    print(f"training maps solved at least once: {trained}/{len(training)}; "
+          f"mean training return {statistics.fmean(o.mean_return for o in training):.3f}")
     print(summarise("with the prior", with_prior, args.episodes))
     print(summarise("uniform prior", without, args.episodes))
-    gain = statistics.fmean(o.mean_return for o in with_prior) - statistics.fmean(
-        o.mean_return for o in without
-    )
-    verdict = "a gain" if gain > 0 else "no gain"
-    print(f"difference in mean return: {gain:+.3f} ({verdict} from the prior)")
-    gaps = [p.mean_return - u.mean_return for p, u in zip(with_prior, without)]
-    print(
-        f"per map: the prior ahead on {sum(g > 0 for g in gaps)}, behind on "
-        f"{sum(g < 0 for g in gaps)} of {len(gaps)}; largest deficit {max(0.0, -min(gaps)):.3f}"
-    )
+    print(verdict(with_prior, without, args.episodes))
     return 0
 
 

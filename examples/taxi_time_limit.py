@@ -1,17 +1,25 @@
 """Truncation handled: Taxi under a time limit, learnt through a vector session.
 
 Gymnasium's Taxi-v4 (500 states, 6 actions, -1 per step, +20 for a delivery)
-is cut here by a time limit of ``--limit`` steps, so that most early episodes
-end truncated rather than terminated. A step cut by the limit is reported as
-``truncated``: the episode ends, but its last update still bootstraps from
-the value of the state it was cut in, since the task itself goes on. The
-same learner is run a second time with every truncation reported as a
-terminal state (what a session without ``truncated`` was told), which
-teaches it that the state where time ran out has no future; the summary
-compares the two.
+is cut here by a time limit of ``--limit`` steps: 20 by default, just above
+the longest delivery (18 steps), so that an episode with a few exploring
+steps ends truncated rather than terminated. A step cut by the limit is
+reported as ``truncated``: the episode ends, but its last update still
+bootstraps from the value of the state it was cut in, since the task itself
+goes on. The same learner is run a second time with every truncation
+reported as a terminal state (what a session without ``truncated`` was
+told), which teaches it that the state where time ran out, often a step or
+two from the destination, has no future.
+
+The summary gives each arm's deliveries per fifth of its episodes and
+judges the two by the greedy policy each ends with, run from every one of
+Taxi's 300 starts without a time limit. Told the truth, the learner gets
+there sooner: after 2000 episodes (--quick) its greedy policy delivers from
+203 to 267 starts against 125 to 220 told that truncation is terminal
+(seeds 1 to 10, ahead on every seed); after 4000 both deliver from all 300.
 
     python examples/taxi_time_limit.py --quick       # starts a server
-    python examples/taxi_time_limit.py --server 127.0.0.1:50051 --episodes 3000
+    python examples/taxi_time_limit.py --server 127.0.0.1:50051 --seed 2
 
 Needs gymnasium (pip install -e 'clients/python[example]').
 """
@@ -19,22 +27,21 @@ Needs gymnasium (pip install -e 'clients/python[example]').
 from __future__ import annotations
 
 import argparse
-import os
-import statistics
 import sys
 from collections.abc import Sequence
 from contextlib import ExitStack
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from action_priors import Client, Constant, Exponential, LearnerSettings
-from action_priors.local import local_server
+
+import _server
 
 ACTIONS = ("south", "north", "east", "west", "pickup", "dropoff")
-REPO_ROOT = Path(__file__).resolve().parent.parent
+BLOCKS = 5
+"""The learning curve is told in this many equal blocks of episodes."""
 
 
 class TruncationAsTerminal(gym.vector.VectorWrapper):
@@ -63,37 +70,85 @@ def run(client: Client, args: argparse.Namespace, as_terminal: bool) -> Any:
     return session
 
 
+def starts_delivered(policy: dict[Any, Sequence[int]], cap: int = 100) -> tuple[int, int]:
+    """From how many of Taxi's starts the greedy policy delivers within ``cap`` steps, of how many.
+
+    Taxi is deterministic, so each start is run once, taking the first tied-best action.
+    """
+    env: Any = gym.make("Taxi-v4").unwrapped
+    env.reset(seed=0)
+    delivered = starts = 0
+    for row in range(5):
+        for column in range(5):
+            for passenger in range(4):
+                for destination in range(4):
+                    if passenger == destination:
+                        continue
+                    starts += 1
+                    env.s = state = env.encode(row, column, passenger, destination)
+                    for _ in range(cap):
+                        actions = policy.get((state,))
+                        if not actions:
+                            break
+                        state, _, terminated, _, _ = env.step(actions[0])
+                        if terminated:
+                            delivered += 1
+                            break
+    env.close()
+    return delivered, starts
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=2000, help="episodes over all environments")
-    parser.add_argument("--environments", type=int, default=16, help="copies stepped at once")
-    parser.add_argument("--limit", type=int, default=40, help="the time limit, in steps")
-    parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--quick", action="store_true", help="a small version, for tests")
-    parser.add_argument("--server", help="host:port of a running server (default: start one)")
+    parser = argparse.ArgumentParser(
+        description="Learns Taxi under a time limit twice: once told which episodes the limit "
+        "cut (truncated), once told they ended (terminal). The last line is the verdict: "
+        "from how many starts each arm's greedy policy delivers.",
+        epilog="Needs gymnasium: pip install -e 'clients/python[example]'. Without --server "
+        "it starts a server binary of its own over a temporary store.",
+    )
+    parser.add_argument("--episodes", type=int, default=4000, help="episodes per arm, over all environments (default %(default)s)")
+    parser.add_argument("--environments", type=int, default=64, help="copies stepped at once (default %(default)s)")
+    parser.add_argument("--limit", type=int, default=20, help="the time limit, in steps (default %(default)s)")
+    parser.add_argument(
+        "--seed", type=int, default=1, help="seeds both sessions and environments (default %(default)s)"
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="2000 episodes, about half the time: mid-learning"
+    )
+    _server.add_options(parser)
     args = parser.parse_args(argv)
     if args.quick:
-        args.episodes, args.environments = 120, 8
+        args.episodes = 2000
+    print(
+        f"Taxi-v4 cut at {args.limit} steps, {args.episodes} episodes over {args.environments} "
+        f"environments per arm, seed {args.seed}",
+        flush=True,
+    )
 
     with ExitStack() as stack:
-        address = args.server or stack.enter_context(
-            local_server(os.environ.get("ACTION_PRIORS_BIN", REPO_ROOT / "target/release/action-priors"))
-        )
-        client = stack.enter_context(Client(address, timeout=None))
+        client = stack.enter_context(Client(_server.address(args, stack), timeout=None))
+        verdicts = []
         for as_terminal in (False, True):
             session = run(client, args, as_terminal)
             episodes = session.episodes[: args.episodes]
-            last = episodes[-len(episodes) // 5 :]
-            truncated = sum(e.truncated for e in episodes)
+            size = len(episodes) // BLOCKS
+            curve = [
+                sum(e.total_reward > 0 for e in episodes[i * size : (i + 1) * size])
+                for i in range(BLOCKS)
+            ]
+            delivered, starts = starts_delivered(session.policy)
+            verdicts.append((f"{delivered}/{starts}", curve[-1]))
             label = "truncation as terminal" if as_terminal else "truncated"
             print(
-                f"{label:>22}: {truncated}/{len(episodes)} episodes reported truncated; "
-                f"last {len(last)} episodes: mean return "
-                f"{statistics.fmean(e.total_reward for e in last):.2f}, "
-                f"deliveries {sum(e.total_reward > 0 for e in last)}, "
-                f"mean steps {statistics.fmean(e.steps for e in last):.1f}",
+                f"{label:>22}: {sum(e.truncated for e in episodes)}/{len(episodes)} episodes "
+                f"reported truncated; deliveries per {size} episodes {', '.join(map(str, curve))}",
                 flush=True,
             )
+    (truth, last), (mistaken, mistaken_last) = verdicts
+    print(
+        f"greedy policy delivers from {truth} starts told truncated vs {mistaken} told terminal; "
+        f"deliveries in the last {size} episodes {last} vs {mistaken_last}"
+    )
     return 0
 
 

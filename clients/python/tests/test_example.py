@@ -1,57 +1,80 @@
-"""The FrozenLake transfer example runs end to end (its --quick version)."""
+"""The examples' quick modes show the effect each exists for, in their verdict line.
+
+The bounds come from the quick modes run over several seeds (FrozenLake
+--first-seed 0 to 8, Taxi --seed 1 to 10); each bound holds on every one of
+them with some room, so a change that loses the effect fails here.
+"""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
 from conftest import REPO_ROOT
 
-EXAMPLE = REPO_ROOT / "examples" / "frozenlake_transfer.py"
+EXAMPLES = REPO_ROOT / "examples"
 
 
-def run_example(server: str, *options: str) -> subprocess.CompletedProcess[str]:
-    """Runs the FrozenLake example's --quick version against ``server``."""
-    return subprocess.run(
-        [sys.executable, str(EXAMPLE), "--quick", "--server", server, *options],
+def run_example(name: str, server: str, *options: str) -> list[str]:
+    """Runs ``examples/<name>`` against ``server``; returns its output's lines."""
+    result = subprocess.run(
+        [sys.executable, str(EXAMPLES / name), "--server", server, *options],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=120,
         check=False,
     )
-
-
-def test_the_frozenlake_example_compares_learning_with_and_without_the_prior(server: str) -> None:
-    result = run_example(server)
-
     assert result.returncode == 0, result.stderr
-    assert "with the prior: mean return over the first 20 episodes" in result.stdout
-    assert "uniform prior: mean return over the first 20 episodes" in result.stdout
-    assert "training maps solved at least once:" in result.stdout
-    assert "difference in mean return:" in result.stdout
+    return result.stdout.splitlines()
 
 
-def test_the_frozenlake_example_learns_with_guarded_exploration_and_compares_map_by_map(
+def test_the_frozenlake_quick_mode_shows_the_prior_solving_fresh_maps_the_uniform_prior_does_not(
     server: str,
 ) -> None:
-    result = run_example(server, "--exploration", "guarded")
+    lines = run_example("frozenlake_transfer.py", server, "--quick")
 
-    assert result.returncode == 0, result.stderr
-    assert "per map: the prior ahead on" in result.stdout
-    assert "largest deficit" in result.stdout
+    verdict = re.fullmatch(
+        r"prior (\S+) vs uniform (\S+) over the first 50 episodes: (\d)/5 maps solved vs (\d), "
+        r"the prior ahead on (\d) and behind on (\d) \(a gain from the prior\)",
+        lines[-1],
+    )
+    assert verdict, lines[-1]
+    prior, uniform, solved, uniform_solved, ahead, behind = map(float, verdict.groups())
+    # Over seeds 0-8: prior 0.184 to 0.456, uniform at most 0.004; solved 4 or 5 against
+    # at most 1; ahead on at least 4 maps, behind on none.
+    assert prior >= 0.15 and uniform <= 0.01
+    assert solved >= 4 and uniform_solved <= 1
+    assert ahead >= 4 and behind == 0
+    assert len(lines) <= 10
 
 
-def test_the_taxi_example_reports_truncated_episodes(server: str) -> None:
-    result = subprocess.run(
-        [sys.executable, str(REPO_ROOT / "examples" / "taxi_time_limit.py"), "--quick",
-         "--server", server],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
+def test_the_frozenlake_example_takes_a_strategy_beyond_the_paper_by_its_name(server: str) -> None:
+    lines = run_example(
+        "frozenlake_transfer.py", server, "--exploration", "wary+backed+shaped", "--size", "4",
+        "--train-tasks", "2", "--train-episodes", "30", "--test-tasks", "2", "--episodes", "10",
+        "--seeds", "1",
     )
 
-    assert result.returncode == 0, result.stderr
-    truncated, as_terminal = result.stdout.splitlines()
-    assert "episodes reported truncated" in truncated and not truncated.strip().startswith("0/")
-    assert as_terminal.strip().startswith("truncation as terminal: 0/120 episodes reported")
+    assert lines[-1].startswith("prior ") and "over the first 10 episodes: " in lines[-1]
+
+
+def test_the_taxi_quick_mode_shows_reporting_truncation_learns_faster_than_calling_it_terminal(
+    server: str,
+) -> None:
+    lines = run_example("taxi_time_limit.py", server, "--quick")
+
+    truncated, as_terminal, verdict_line = lines[-3:]
+    assert re.search(r"truncated: [1-9]\d*/2000 episodes reported truncated", truncated)
+    assert "truncation as terminal: 0/2000 episodes reported truncated" in as_terminal
+    verdict = re.fullmatch(
+        r"greedy policy delivers from (\d+)/300 starts told truncated vs (\d+)/300 told terminal; "
+        r"deliveries in the last 400 episodes (\d+) vs (\d+)",
+        verdict_line,
+    )
+    assert verdict, verdict_line
+    starts, mistaken_starts, last, mistaken_last = map(int, verdict.groups())
+    # Over seeds 1-10: starts 203 to 267 against 125 to 220, ahead by 32 or more;
+    # the last 400 episodes 185 to 237 deliveries, ahead by 23 or more.
+    assert starts >= 180 and starts - mistaken_starts >= 20
+    assert last - mistaken_last >= 15
