@@ -53,6 +53,13 @@ class ActionPriorsError(Exception):
     """
 
     code: grpc.StatusCode
+    """The gRPC status code, e.g. ``grpc.StatusCode.NOT_FOUND``."""
+    message: str
+    """The server's text."""
+    field: str | None
+    """The request field at fault, e.g. ``"weight"``; None when the server named none."""
+    resource: Resource | None
+    """What was not found or exists already, else None."""
 
     def __init__(
         self,

@@ -23,9 +23,13 @@ __all__ = ["Explorer", "PriorSource"]
 class PriorSource(Protocol):
     """What an ``Explorer`` reads a domain's priors from: a ``Client`` is one."""
 
-    def get_domain(self, name: str) -> Domain: ...
+    def get_domain(self, name: str) -> Domain:
+        """The domain's definition (its actions and pseudocount)."""
+        ...
 
-    def export_priors_arrays(self, domain: str) -> tuple[int, dict[int, PriorArrays]]: ...
+    def export_priors_arrays(self, domain: str) -> tuple[int, dict[int, PriorArrays]]:
+        """The domain version and its evidence by key width, as ``Client``'s."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,7 @@ class Explorer:
     def __init__(self, source: PriorSource, domain: str) -> None:
         """Reads ``domain``'s priors from ``source`` (a ``Client``) once."""
         self.domain = domain
+        """The domain's name."""
         self._source = source
         self._load()
 

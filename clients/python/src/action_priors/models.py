@@ -54,7 +54,9 @@ class KeyKind(enum.IntEnum):
     """Whether a domain's keys identify states or observations of states."""
 
     STATE = types_pb2.KEY_KIND_STATE
+    """A key names a state of one task (its layout's own numbering)."""
     OBSERVATION = types_pb2.KEY_KIND_OBSERVATION
+    """A key is what an agent observes, shared across tasks: its values are features."""
 
 
 @dataclass(frozen=True)
@@ -62,16 +64,25 @@ class Domain:
     """A domain: its action names and key space, and (output only) its figures."""
 
     name: str
+    """Lowercase letters, digits, ``.``, ``_`` and ``-``; 1 to 64 characters."""
     actions: tuple[str, ...]
+    """The action names, in the order of the action indices 0, 1, ..."""
     key_kind: KeyKind = KeyKind.STATE
     feature_names: tuple[str, ...] = ()
+    """For an observation-keyed domain: the name of each value of a key."""
     pseudocount: float | None = None
     """alpha0 added to every count; None lets the server apply its default (1)."""
     key_scheme: str = ""
+    """How keys are made from states: one of the factory's schemes, or
+    ``custom`` (what an empty one becomes) for a domain of your own."""
     description: str = ""
+    """Free text; the only part of the definition that a re-creation may change."""
     version: int = 0
+    """Output only: incremented by every change to the domain's counts."""
     policy_count: int = 0
+    """Output only: the policies (and trajectories) counted now, retracted ones excluded."""
     key_count: int = 0
+    """Output only: the keys holding evidence."""
 
     def _to_proto(self) -> domains_pb2.Domain:
         """The definition as a message (the output-only figures are left out)."""
@@ -155,7 +166,9 @@ class SubmitResult:
     """The outcome of ``submit_policy`` or ``submit_trajectory``."""
 
     domain_version: int
+    """The domain's version after the call."""
     entries_applied: int
+    """The keys (or trajectory steps) counted."""
     duplicate: bool
     """The policy id had been submitted with this content before: nothing was counted."""
 
@@ -166,10 +179,13 @@ class PolicyInfo:
 
     policy_id: str
     weight: float
+    """How many policies this one counts as."""
     label: str
     entry_count: int
+    """The keys (or trajectory steps) it counted."""
     submitted_at: datetime
     retracted: bool
+    """Removed by ``retract_policy``: it counts no more, and its id stays taken."""
 
     @classmethod
     def _from_proto(cls, message: priors_pb2.PolicyInfo) -> PolicyInfo:
@@ -188,7 +204,9 @@ class Priors:
     """The Dirichlet priors at some keys, one row per key, read at one domain version."""
 
     domain_version: int
+    """The domain version every row was read at."""
     keys: list[tuple[int, ...]]
+    """The keys asked for, in order."""
     counts: FloatArray
     """alpha: shape (len(keys), n_actions)."""
     probabilities: FloatArray
@@ -288,10 +306,13 @@ class Exploration:
     """The epsilon-QSAP exploration distribution at a key, and an action drawn from it."""
 
     pmf: FloatArray
+    """One probability per action."""
     action: int
+    """An action drawn from ``pmf``."""
     probability: float
     """pmf[action]."""
     domain_version: int
+    """The domain version the prior was read at."""
 
     @classmethod
     def _from_proto(cls, message: priors_pb2.ExploreResponse) -> Exploration:
@@ -374,14 +395,18 @@ class TieBreak(enum.IntEnum):
     """How the greedy step picks among actions tied for the highest Q value."""
 
     UNIFORM = learning_pb2.TIE_BREAK_UNIFORM
+    """Uniformly at random: the paper's argmax (the default)."""
     PRIOR = learning_pb2.TIE_BREAK_PRIOR
+    """In proportion to the prior mean: an extension beyond the paper."""
 
 
 class ExplorationDraw(enum.IntEnum):
     """How an exploratory action is drawn from the prior."""
 
     MEAN = learning_pb2.EXPLORATION_DRAW_MEAN
+    """a ~ Cat(alpha / sum alpha), the prior mean (the default)."""
     DIRICHLET = learning_pb2.EXPLORATION_DRAW_DIRICHLET
+    """theta ~ Dir(alpha), then a ~ Cat(theta), at every exploratory step (the same marginal)."""
 
 
 class ExplorationStrategy(enum.IntEnum):
@@ -415,15 +440,28 @@ class ExplorationStrategy(enum.IntEnum):
 
 @dataclass(frozen=True)
 class LearnerSettings:
-    """epsilon-QSAP's hyperparameters; None leaves the server's documented default."""
+    """epsilon-QSAP's hyperparameters; None leaves the server's default.
+
+    A schedule gives a value per episode (``Constant``, ``Exponential``,
+    ``Linear``, or a bare float for a constant), each in [0, 1]. The
+    defaults differ between sessions and runs, which know their length.
+    """
 
     epsilon: Schedule | None = None
+    """The chance of an exploratory step. Sessions: from 0.9, times 0.999 per
+    episode; runs: from 0.9, reaching 1% of it halfway through."""
     learning_rate: Schedule | None = None
+    """Sessions: 0.5; runs: from 0.5, reaching 10% of it at the end."""
     gamma: float | None = None
+    """The discount, in [0, 1); default 0.99."""
     initial_q: float | None = None
+    """Q(s, a) before learning, finite; default 0."""
     tie_break: TieBreak | None = None
+    """Default ``TieBreak.UNIFORM``."""
     draw: ExplorationDraw | None = None
+    """Default ``ExplorationDraw.MEAN``."""
     exploration: ExplorationStrategy | None = None
+    """Default ``ExplorationStrategy.PAPER``."""
 
     def _to_proto(self) -> learning_pb2.LearnerSettings:
         message = learning_pb2.LearnerSettings(gamma=self.gamma, initial_q=self.initial_q)

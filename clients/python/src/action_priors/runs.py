@@ -70,6 +70,7 @@ class StoredPrior:
     """
 
     domain: str
+    """The domain read."""
 
 
 @dataclass(frozen=True)
@@ -93,7 +94,11 @@ class RunSpec:
     """A random task of this many components (1 to 9) per repeat and task, drawn
     from the seed (the components each repeat learnt are in its ``TaskCurve``)."""
     environment: Environment = "fixed"
+    """``"fixed"``: the fixed factory of the paper's Figure 1; ``"modified"``: a
+    new modified-factory layout for every repeat and task, drawn from the seed."""
     prior: HandPrior | StoredPrior = "uniform"
+    """``"uniform"``; the hand-made priors of the paper's Figure 2,
+    ``"expert"`` and ``"incorrect"``; or ``StoredPrior(domain)``."""
     key_scheme: str = ""
     """The key scheme the run reads and writes priors by: ``factory.state``,
     ``factory.cell_flag``, ``factory.phi1`` to ``factory.phi4`` or
@@ -107,6 +112,9 @@ class RunSpec:
     lifelong: bool = False
     """Task n explores with the policies of tasks 0 to n - 1 added to its prior."""
     accumulate: Accumulate = "solved"
+    """Which policy of a finished task joins a lifelong run's prior: ``"solved"``,
+    the task's optimal policy solved exactly (the paper's definition), or
+    ``"learned"``, the learner's greedy policy over the states it visited."""
     learner: LearnerSettings = field(default_factory=LearnerSettings)
     """epsilon-QSAP's settings; those left None take a run's defaults, scaled
     to ``episodes`` (epsilon from 0.9, reaching 1% of it halfway; the learning
@@ -114,6 +122,7 @@ class RunSpec:
     step_cap: int | None = None
     """Steps after which an episode is cut, at least 1; None: 100,000."""
     seed: int = 0
+    """Seeds every draw of the run: the same spec learns the same curves."""
     contribute_to: str = ""
     """A domain (the factory's six actions, the run's key scheme) into which each
     repeat's greedy policy over the states it visited is submitted as each task
@@ -219,7 +228,9 @@ class RunState(enum.IntEnum):
     QUEUED = runs_pb2.RUN_STATE_QUEUED
     """Waiting for a place in the server's pool; ``queue_position`` says where."""
     RUNNING = runs_pb2.RUN_STATE_RUNNING
+    """Learning."""
     FINISHED = runs_pb2.RUN_STATE_FINISHED
+    """Every task learnt; the curves are complete."""
     CANCELLED = runs_pb2.RUN_STATE_CANCELLED
     """Stopped by ``Client.cancel_run``; the partial curves are kept."""
     FAILED = runs_pb2.RUN_STATE_FAILED
@@ -275,6 +286,7 @@ class Run:
     """A run's record: its definition, state, curves and timings."""
 
     id: str
+    """The server's id of the run."""
     spec: RunSpec
     """The spec as the run executes it, every default filled in."""
     state: RunState
@@ -287,8 +299,11 @@ class Run:
     domain_version: int | None
     """The version of the stored prior the run read, for a stored prior."""
     created: datetime | None
+    """When it was queued (UTC)."""
     started: datetime | None
+    """When it began learning, if it has."""
     finished: datetime | None
+    """When it ended, if it has."""
     steps: int
     """Environment steps taken."""
     error: str
@@ -327,6 +342,7 @@ class RunEvent:
     run_id: str
     state: RunState
     queue_position: int
+    """While queued: 1 for the next run to start."""
     task: int
     """The task reached, from 0."""
     episode: int
@@ -334,10 +350,13 @@ class RunEvent:
     mean_return: float
     """The last episode's return, mean over repeats."""
     std_return: float
+    """Its standard deviation over repeats."""
     steps: int
+    """Environment steps taken so far."""
     steps_per_second: float
     """Over the time the run has been running."""
     error: str
+    """Why a failed run failed."""
 
     @staticmethod
     def _from_proto(message: runs_pb2.RunEvent) -> RunEvent:

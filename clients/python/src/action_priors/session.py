@@ -35,7 +35,9 @@ class Commit:
 
     policy_id: str
     domain_version: int
+    """The domain's version after the commit."""
     entries_applied: int
+    """The states the committed policy covers."""
     duplicate: bool
     """The same policy had been committed before: nothing was counted this time."""
 
@@ -60,9 +62,11 @@ class Episode:
     episode: int
     """0-based, over every environment of the session."""
     environment: int
+    """The index of the environment it ran in (0 for a ``Session``)."""
     total_reward: float
     """The undiscounted return."""
     steps: int
+    """The actions taken in it."""
     truncated: bool
     """A time limit (``truncated``) ended it, not a terminal state."""
 
@@ -94,7 +98,9 @@ class SessionSummary:
 
     session_id: str
     steps: int
+    """Steps taken, over every environment."""
     episodes: int
+    """Episodes ended, over every environment."""
     states: int
     """Distinct state keys seen."""
     commit: Commit | None
@@ -126,6 +132,7 @@ class _Stream:
         self._submit = opening.submit
         self._ended = False
         self.domain: str = message.domain
+        """The domain whose prior the session explores with."""
         self.environments: int = max(1, message.environments)
         """The environments stepping the session (1 for a ``Session``)."""
         self._responses: Iterator[sessions_pb2.SessionResponse] = opening.stub.Learn(
@@ -133,10 +140,13 @@ class _Stream:
         )
         opened = self._exchange(sessions_pb2.SessionRequest(open=message), "opened").opened
         self.session_id: str = opened.session_id
+        """The server's id of the session (logs and the default commit id name it)."""
         self.domain_version: int = opened.domain_version
         """The version of the domain's prior the session explores with."""
         self.actions: tuple[str, ...] = tuple(opened.actions)
+        """The domain's action names, in index order."""
         self.seed: int = opened.seed
+        """The seed of the session's draws: the one given, or the server's pick."""
         self.episodes: list[Episode] = []
         """Every episode ended so far, in order."""
         self.summary: SessionSummary | None = None
