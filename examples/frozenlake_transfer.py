@@ -21,7 +21,14 @@ same learner with and without the prior. ``--train-initial-q 0`` shows what
 happens when the training tasks are not solved (no gain: measured 0.001
 against 0.001). The summary says how many maps each arm solved.
 
-    python examples/frozenlake_transfer.py --quick                 # starts a server
+Measured with the default settings (paper exploration, 3 seeds x 5 fresh 8x8
+maps): mean return over the first 50 episodes 0.324 with the prior against
+0.001 with the uniform prior, 14 of 15 maps solved against 1. ``--quick`` is
+the first of those seeds (0.392 against 0.004, 5 of 5 maps against 1); over
+seeds 0 to 8 it solved 4 or 5 maps with the prior and at most 1 without.
+
+    python examples/frozenlake_transfer.py --quick                 # one seed; starts a server
+    python examples/frozenlake_transfer.py                         # three seeds
     python examples/frozenlake_transfer.py --server 127.0.0.1:50051 --seeds 5
     python examples/frozenlake_transfer.py --train-initial-q 0
     python examples/frozenlake_transfer.py --commit-rule decided   # or visited, visits:5
@@ -39,6 +46,7 @@ import sys
 from collections.abc import Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -109,7 +117,10 @@ def learn(
     environment; its time limit (200 steps) ends episodes as truncated.
     """
     table = observations(desc)
-    make = lambda: gym.make("FrozenLake-v1", desc=desc, is_slippery=False)  # noqa: E731
+
+    def make() -> Any:
+        return gym.make("FrozenLake-v1", desc=desc, is_slippery=False)
+
     env = make() if environments == 1 else gym.vector.SyncVectorEnv([make] * environments)
     session = client.learn(
         env,

@@ -8,18 +8,19 @@ reported as ``truncated``: the episode ends, but its last update still
 bootstraps from the value of the state it was cut in, since the task itself
 goes on. The same learner is run a second time with every truncation
 reported as a terminal state (what a session without ``truncated`` was
-told), which teaches it that the state where time ran out, often a step or
-two from the destination, has no future.
+told), which teaches it that the state where time ran out has no future.
 
-The summary gives each arm's deliveries per fifth of its episodes and
-judges the two by the greedy policy each ends with, run from every one of
-Taxi's 300 starts without a time limit. Told the truth, the learner gets
-there sooner: after 2000 episodes (--quick) its greedy policy delivers from
-203 to 267 starts against 125 to 220 told that truncation is terminal
-(seeds 1 to 10, ahead on every seed); after 4000 both deliver from all 300.
+Each arm is judged by the greedy policy it ends with, run from every one of
+Taxi's 300 starts without a time limit, and by its deliveries per fifth of
+its episodes. Told the truth, the learner gets there sooner: after 2000
+episodes its greedy policy delivers from 203 to 267 starts against 125 to
+220 told that truncation is terminal (seeds 1 to 10, ahead on every one);
+with 4000 episodes (seed 1) both end delivering from all 300, the truthful
+one sooner (525 deliveries in episodes 1601 to 2400 against 416).
 
-    python examples/taxi_time_limit.py --quick       # starts a server
-    python examples/taxi_time_limit.py --server 127.0.0.1:50051 --seed 2
+    python examples/taxi_time_limit.py --quick       # one seed; starts a server
+    python examples/taxi_time_limit.py               # five seeds
+    python examples/taxi_time_limit.py --server 127.0.0.1:50051 --limit 40
 
 Needs gymnasium (pip install -e 'clients/python[example]').
 """
@@ -27,9 +28,11 @@ Needs gymnasium (pip install -e 'clients/python[example]').
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 from collections.abc import Sequence
 from contextlib import ExitStack
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -52,11 +55,11 @@ class TruncationAsTerminal(gym.vector.VectorWrapper):
         return observations, rewards, terminated | truncated, np.zeros_like(truncated), infos
 
 
-def run(client: Client, args: argparse.Namespace, as_terminal: bool) -> Any:
+def run(client: Client, args: argparse.Namespace, seed: int, as_terminal: bool) -> Any:
     envs: Any = gym.make_vec("Taxi-v4", num_envs=args.environments, max_episode_steps=args.limit)
     if as_terminal:
         envs = TruncationAsTerminal(envs)
-    domain = "taxi-as-terminal" if as_terminal else "taxi"
+    domain = f"taxi-as-terminal-{seed}" if as_terminal else f"taxi-{seed}"
     client.create_domain(domain, ACTIONS)
     settings = LearnerSettings(
         epsilon=Exponential(start=0.5, decay=0.999, floor=0.02),
@@ -64,7 +67,7 @@ def run(client: Client, args: argparse.Namespace, as_terminal: bool) -> Any:
         gamma=0.99,
     )
     session = client.learn(
-        envs, domain, lambda states: states, args.episodes, settings=settings, seed=args.seed
+        envs, domain, lambda states: states, args.episodes, settings=settings, seed=seed
     )
     envs.close()
     return session
@@ -98,56 +101,84 @@ def starts_delivered(policy: dict[Any, Sequence[int]], cap: int = 100) -> tuple[
     return delivered, starts
 
 
+@dataclass(frozen=True)
+class Arm:
+    """How one learner of one seed ended: its greedy policy's deliveries, its last block's."""
+
+    starts: int
+    """Taxi's starts (of ``of``) from which the greedy policy delivers."""
+    of: int
+    last: int
+    """Deliveries in the last block of episodes."""
+
+
+def learn_arm(client: Client, args: argparse.Namespace, seed: int, as_terminal: bool) -> Arm:
+    """Learns one arm of one seed; prints its line."""
+    session = run(client, args, seed, as_terminal)
+    episodes = session.episodes[: args.episodes]
+    block = len(episodes) // BLOCKS
+    curve = [
+        sum(e.total_reward > 0 for e in episodes[i * block : (i + 1) * block]) for i in range(BLOCKS)
+    ]
+    label = "told terminal" if as_terminal else "told truncated"
+    delivered, starts = starts_delivered(session.policy)
+    print(
+        f"seed {seed}, {label:>14}: {sum(e.truncated for e in episodes)}/{len(episodes)} episodes "
+        f"reported truncated; deliveries per {block} episodes {', '.join(map(str, curve))}; "
+        f"greedy policy delivers from {delivered}/{starts} starts",
+        flush=True,
+    )
+    return Arm(delivered, starts, curve[-1])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description="Learns Taxi under a time limit twice: once told which episodes the limit "
         "cut (truncated), once told they ended (terminal). The last line is the verdict: "
-        "from how many starts each arm's greedy policy delivers.",
+        "from how many of Taxi's 300 starts each arm's greedy policy delivers.",
         epilog="Needs gymnasium: pip install -e 'clients/python[example]'. Without --server "
         "it starts a server binary of its own over a temporary store.",
     )
-    parser.add_argument("--episodes", type=int, default=4000, help="episodes per arm, over all environments (default %(default)s)")
-    parser.add_argument("--environments", type=int, default=64, help="copies stepped at once (default %(default)s)")
-    parser.add_argument("--limit", type=int, default=20, help="the time limit, in steps (default %(default)s)")
     parser.add_argument(
-        "--seed", type=int, default=1, help="seeds both sessions and environments (default %(default)s)"
+        "--episodes", type=int, default=2000, help="episodes per arm (default %(default)s)"
     )
     parser.add_argument(
-        "--quick", action="store_true", help="2000 episodes, about half the time: mid-learning"
+        "--environments", type=int, default=64, help="copies stepped at once (default %(default)s)"
+    )
+    parser.add_argument(
+        "--limit", type=int, default=20, help="the time limit, in steps (default %(default)s)"
+    )
+    parser.add_argument(
+        "--seeds", type=int, default=5, help="independent repetitions (default %(default)s)"
+    )
+    parser.add_argument(
+        "--first-seed", type=int, default=1, help="the first repetition's seed (default %(default)s)"
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="one seed instead of five; the other options still apply"
     )
     _server.add_options(parser)
     args = parser.parse_args(argv)
     if args.quick:
-        args.episodes = 2000
+        args.seeds = 1
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
     print(
-        f"Taxi-v4 cut at {args.limit} steps, {args.episodes} episodes over {args.environments} "
-        f"environments per arm, seed {args.seed}",
+        f"{args.seeds} seed(s) of Taxi-v4 cut at {args.limit} steps, {args.episodes} episodes "
+        f"over {args.environments} environments per arm",
         flush=True,
     )
 
     with ExitStack() as stack:
         client = stack.enter_context(Client(_server.address(args, stack), timeout=None))
-        verdicts = []
-        for as_terminal in (False, True):
-            session = run(client, args, as_terminal)
-            episodes = session.episodes[: args.episodes]
-            size = len(episodes) // BLOCKS
-            curve = [
-                sum(e.total_reward > 0 for e in episodes[i * size : (i + 1) * size])
-                for i in range(BLOCKS)
-            ]
-            delivered, starts = starts_delivered(session.policy)
-            verdicts.append((f"{delivered}/{starts}", curve[-1]))
-            label = "truncation as terminal" if as_terminal else "truncated"
-            print(
-                f"{label:>22}: {sum(e.truncated for e in episodes)}/{len(episodes)} episodes "
-                f"reported truncated; deliveries per {size} episodes {', '.join(map(str, curve))}",
-                flush=True,
-            )
-    (truth, last), (mistaken, mistaken_last) = verdicts
+        arms = [(learn_arm(client, args, s, False), learn_arm(client, args, s, True)) for s in seeds]
+    truth = statistics.fmean(t.starts for t, _ in arms)
+    mistaken = statistics.fmean(m.starts for _, m in arms)
+    of = arms[0][0].of
     print(
-        f"greedy policy delivers from {truth} starts told truncated vs {mistaken} told terminal; "
-        f"deliveries in the last {size} episodes {last} vs {mistaken_last}"
+        f"greedy policy delivers from {truth:g}/{of} starts told truncated vs {mistaken:g}/{of} "
+        f"told terminal (mean over seeds), ahead on {sum(t.starts > m.starts for t, m in arms)} "
+        f"of {len(arms)} seeds; deliveries in the last {args.episodes // BLOCKS} episodes "
+        f"{statistics.fmean(t.last for t, _ in arms):g} vs {statistics.fmean(m.last for _, m in arms):g}"
     )
     return 0
 

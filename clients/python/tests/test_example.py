@@ -65,11 +65,12 @@ def test_the_taxi_quick_mode_shows_reporting_truncation_learns_faster_than_calli
     lines = run_example("taxi_time_limit.py", server, "--quick")
 
     truncated, as_terminal, verdict_line = lines[-3:]
-    assert re.search(r"truncated: [1-9]\d*/2000 episodes reported truncated", truncated)
-    assert "truncation as terminal: 0/2000 episodes reported truncated" in as_terminal
+    assert re.match(r"seed 1, told truncated: [1-9]\d*/2000 episodes reported truncated", truncated)
+    assert as_terminal.startswith("seed 1,  told terminal: 0/2000 episodes reported truncated")
     verdict = re.fullmatch(
-        r"greedy policy delivers from (\d+)/300 starts told truncated vs (\d+)/300 told terminal; "
-        r"deliveries in the last 400 episodes (\d+) vs (\d+)",
+        r"greedy policy delivers from (\d+)/300 starts told truncated vs (\d+)/300 told terminal "
+        r"\(mean over seeds\), ahead on 1 of 1 seeds; deliveries in the last 400 episodes "
+        r"(\d+) vs (\d+)",
         verdict_line,
     )
     assert verdict, verdict_line
