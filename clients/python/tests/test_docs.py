@@ -2,9 +2,12 @@
 
 The markdown files are README.md, docs/ (recursively) and the client's own
 README.md. Each file gets one fresh server over a temporary store and one
-temporary working directory; its blocks run in order, each in a process of
-its own (so each must be self-contained), with ``ACTION_PRIORS_SERVER`` set to
-that server and the server binary on ``PATH`` as ``action-priors``. Python
+temporary working directory, a copy of the checkout's files, so that a block
+runs as at the root of a fresh clone (``python examples/...`` works, and what
+a block writes stays in the copy). Its blocks run in order, each in a process
+of its own (so each must be self-contained), with ``ACTION_PRIORS_SERVER`` set
+to that server and the server binary on ``PATH`` as ``action-priors``, before
+the interpreter running this test as ``python``. Python
 blocks run with this interpreter; sh blocks with ``bash -e -o pipefail``. A
 block whose info string says ``notest`` (```sh notest) is skipped. Tests are
 named by file and line: ``test_the_block_runs_as_written[README.md:72]``.
@@ -16,6 +19,7 @@ markdown file: the code is padded to start at its own line.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -101,21 +105,36 @@ class Document:
     cwd: Path
 
 
+def copy_checkout(destination: Path) -> None:
+    """Copies the repository's files (tracked, and untracked but not ignored) to
+    ``destination``, which then stands for the root of a fresh clone."""
+    listed = subprocess.run(
+        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+        cwd=REPO_ROOT, capture_output=True, check=True,
+    ).stdout.decode()
+    for name in filter(None, listed.split("\0")):
+        source = REPO_ROOT / name
+        if source.is_file():  # a file deleted but not yet committed is listed too
+            (destination / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, destination / name)
+
+
 @contextmanager
 def document_for(path: Path) -> Iterator[Document]:
-    """A fresh server and working directory for the blocks of the markdown file ``path``."""
+    """A fresh server, and a fresh copy of the checkout to work in, for the
+    blocks of the markdown file ``path``."""
     with tempfile.TemporaryDirectory(prefix="docs-") as scratch:
         root = Path(scratch)
         (root / "bin").mkdir()
         (root / "bin" / "action-priors").symlink_to(server_binary().resolve())
-        (root / "work").mkdir()
+        copy_checkout(root / "checkout")
         with local_server(server_binary(), root / "data") as address:
             env = dict(os.environ)
             env["ACTION_PRIORS_SERVER"] = f"http://{address}"
             env["PATH"] = os.pathsep.join(
                 [str(root / "bin"), str(Path(sys.executable).parent), env.get("PATH", "")]
             )
-            yield Document(path, env, root / "work")
+            yield Document(path, env, root / "checkout")
 
 
 class Documents:
@@ -159,10 +178,12 @@ def parameters() -> list[object]:
 def test_the_block_runs_as_written(documents: Documents, block: Block) -> None:
     document = documents.open(block.path)
     result = run_block(block, document.env, document.cwd)
-    assert result.returncode == 0, (
-        f"the {block.language} block at {block.name} exited {result.returncode}\n"
-        f"--- stdout\n{result.stdout}--- stderr\n{result.stderr}"
-    )
+    if result.returncode != 0:
+        pytest.fail(
+            f"the {block.language} block at {block.name} exited {result.returncode}\n"
+            f"--- stdout\n{result.stdout}--- stderr\n{result.stderr}",
+            pytrace=False,
+        )
 
 
 # The collector and runner themselves, on a scratch markdown file.
@@ -236,7 +257,7 @@ def test_the_blocks_of_a_file_share_its_server_and_directory_and_another_file_st
     first.write_text(
         "```python\nfrom action_priors import Client\n"
         "Client().create_domain('shared', ['a', 'b'])\nopen('made.txt', 'w').close()\n```\n\n"
-        "```sh\ntest -f made.txt\naction-priors --help > /dev/null\n"
+        "```sh\ntest -f made.txt && test -f clients/python/README.md\naction-priors --help > /dev/null\n"
         "python -c \"from action_priors import Client; Client().get_domain('shared')\"\n```\n"
     )
     second.write_text(
