@@ -19,7 +19,8 @@ sessions therefore start Q at 1 (optimistic exploration, so that they solve
 their maps); both test arms start it at 0, so the comparison is between the
 same learner with and without the prior. ``--train-initial-q 0`` shows what
 happens when the training tasks are not solved (no gain: measured 0.001
-against 0.001). The summary says how many maps each arm solved.
+against 0.001). ``--test-initial-q 1`` gives both test arms the optimistic
+start too, a stronger baseline. The summary says how many maps each arm solved.
 
 Measured with the default settings (paper exploration, 3 seeds x 5 fresh 8x8
 maps): mean return over the first 50 episodes 0.324 with the prior against
@@ -31,6 +32,7 @@ seeds 0 to 8 it solved 4 or 5 maps with the prior and at most 1 without.
     python examples/frozenlake_transfer.py                         # three seeds
     python examples/frozenlake_transfer.py --server 127.0.0.1:50051 --seeds 5
     python examples/frozenlake_transfer.py --train-initial-q 0
+    python examples/frozenlake_transfer.py --test-initial-q 1
     python examples/frozenlake_transfer.py --commit-rule decided   # or visited, visits:5
     python examples/frozenlake_transfer.py --exploration wary  # or paper, trust, pooled, guarded, lapse, watchful, fade, shaped, wary+shaped, wary+backed+shaped, boltzmann
 
@@ -167,6 +169,7 @@ def compare(
         gamma=0.95,
         tie_break=TieBreak.PRIOR,
         exploration=args.exploration,
+        initial_q=args.test_initial_q,
     )
     prior = create_domain(client, f"frozenlake-prior-{seed}")
     uniform = create_domain(client, f"frozenlake-uniform-{seed}")
@@ -239,7 +242,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--train-initial-q",
         type=float,
         default=1.0,
-        help="initial Q of the training sessions only (1 explores optimistically); test maps use 0",
+        help="initial Q of the training sessions (default %(default)s: optimistic, so they solve "
+        "their maps)",
+    )
+    parser.add_argument(
+        "--test-initial-q",
+        type=float,
+        default=0.0,
+        help="initial Q of both arms on the test maps (default %(default)s)",
     )
     parser.add_argument(
         "--environments", type=int, default=8, help="copies of a training map stepped at once (default %(default)s)"
