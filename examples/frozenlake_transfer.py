@@ -77,7 +77,9 @@ def observe(desc: Sequence[str], state: int) -> tuple[int, ...]:
     size = len(desc)
     row, column = divmod(state, size)
     neighbours = [
-        TILES[desc[row + dr][column + dc]] if 0 <= row + dr < size and 0 <= column + dc < size else 0
+        TILES[desc[row + dr][column + dc]]
+        if 0 <= row + dr < size and 0 <= column + dc < size
+        else 0
         for dr, dc in MOVES
     ]
     return (*neighbours, int(size - 1 - row > size - 1 - column))
@@ -181,8 +183,16 @@ def compare(
     for task in range(args.train_tasks):
         desc = generate_random_map(args.size, args.frozen, seed=base + task)
         training.append(
-            learn(client, prior, desc, args.train_episodes, training_settings, base + task,
-                  args.commit_rule, args.environments)
+            learn(
+                client,
+                prior,
+                desc,
+                args.train_episodes,
+                training_settings,
+                base + task,
+                args.commit_rule,
+                args.environments,
+            )
         )
     with_prior, without = [], []
     for task in range(args.test_tasks):
@@ -230,14 +240,40 @@ def main(argv: Sequence[str] | None = None) -> int:
         epilog="Needs gymnasium: pip install -e 'clients/python[example]'. Without --server "
         "it starts a server binary of its own over a temporary store.",
     )
-    parser.add_argument("--train-tasks", type=int, default=8, help="maps the prior learns from (default %(default)s)")
-    parser.add_argument("--train-episodes", type=int, default=300, help="episodes per training map (default %(default)s)")
-    parser.add_argument("--test-tasks", type=int, default=5, help="fresh maps per seed (default %(default)s)")
-    parser.add_argument("--episodes", type=int, default=50, help="episodes per test map (default %(default)s)")
-    parser.add_argument("--seeds", type=int, default=3, help="independent repetitions (default %(default)s)")
-    parser.add_argument("--first-seed", type=int, default=0, help="the first repetition's seed (default %(default)s)")
+    parser.add_argument(
+        "--train-tasks",
+        type=int,
+        default=8,
+        help="maps the prior learns from (default %(default)s)",
+    )
+    parser.add_argument(
+        "--train-episodes",
+        type=int,
+        default=300,
+        help="episodes per training map (default %(default)s)",
+    )
+    parser.add_argument(
+        "--test-tasks", type=int, default=5, help="fresh maps per seed (default %(default)s)"
+    )
+    parser.add_argument(
+        "--episodes", type=int, default=50, help="episodes per test map (default %(default)s)"
+    )
+    parser.add_argument(
+        "--seeds", type=int, default=3, help="independent repetitions (default %(default)s)"
+    )
+    parser.add_argument(
+        "--first-seed",
+        type=int,
+        default=0,
+        help="the first repetition's seed (default %(default)s)",
+    )
     parser.add_argument("--size", type=int, default=8, help="map side (default %(default)s)")
-    parser.add_argument("--frozen", type=float, default=0.8, help="probability of a frozen tile (default %(default)s)")
+    parser.add_argument(
+        "--frozen",
+        type=float,
+        default=0.8,
+        help="probability of a frozen tile (default %(default)s)",
+    )
     parser.add_argument(
         "--train-initial-q",
         type=float,
@@ -252,7 +288,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="initial Q of both arms on the test maps (default %(default)s)",
     )
     parser.add_argument(
-        "--environments", type=int, default=8, help="copies of a training map stepped at once (default %(default)s)"
+        "--environments",
+        type=int,
+        default=8,
+        help="copies of a training map stepped at once (default %(default)s)",
     )
     parser.add_argument(
         "--commit-rule",
@@ -292,15 +331,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             training += training_outcomes
             with_prior += prior_outcomes
             without += uniform_outcomes
+            prior_mean = statistics.fmean(o.mean_return for o in prior_outcomes)
+            uniform_mean = statistics.fmean(o.mean_return for o in uniform_outcomes)
             print(
-                f"seed {seed}: mean return {statistics.fmean(o.mean_return for o in prior_outcomes):.3f} "
-                f"with the prior, {statistics.fmean(o.mean_return for o in uniform_outcomes):.3f} without",
+                f"seed {seed}: mean return {prior_mean:.3f} with the prior, {uniform_mean:.3f} without",
                 flush=True,
             )
 
     trained = sum(o.first_success is not None for o in training)
-    print(f"training maps solved at least once: {trained}/{len(training)}; "
-          f"mean training return {statistics.fmean(o.mean_return for o in training):.3f}")
+    print(
+        f"training maps solved at least once: {trained}/{len(training)}; "
+        f"mean training return {statistics.fmean(o.mean_return for o in training):.3f}"
+    )
     print(summarise("with the prior", with_prior, args.episodes))
     print(summarise("uniform prior", without, args.episodes))
     print(verdict(with_prior, without, args.episodes))

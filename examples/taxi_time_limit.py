@@ -118,7 +118,8 @@ def learn_arm(client: Client, args: argparse.Namespace, seed: int, as_terminal: 
     episodes = session.episodes[: args.episodes]
     block = len(episodes) // BLOCKS
     curve = [
-        sum(e.total_reward > 0 for e in episodes[i * block : (i + 1) * block]) for i in range(BLOCKS)
+        sum(e.total_reward > 0 for e in episodes[i * block : (i + 1) * block])
+        for i in range(BLOCKS)
     ]
     label = "told terminal" if as_terminal else "told truncated"
     delivered, starts = starts_delivered(session.policy)
@@ -152,10 +153,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--seeds", type=int, default=5, help="independent repetitions (default %(default)s)"
     )
     parser.add_argument(
-        "--first-seed", type=int, default=1, help="the first repetition's seed (default %(default)s)"
+        "--first-seed",
+        type=int,
+        default=1,
+        help="the first repetition's seed (default %(default)s)",
     )
     parser.add_argument(
-        "--quick", action="store_true", help="one seed instead of five; the other options still apply"
+        "--quick",
+        action="store_true",
+        help="one seed instead of five; the other options still apply",
     )
     _server.add_options(parser)
     args = parser.parse_args(argv)
@@ -170,15 +176,19 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     with ExitStack() as stack:
         client = stack.enter_context(Client(_server.address(args, stack), timeout=None))
-        arms = [(learn_arm(client, args, s, False), learn_arm(client, args, s, True)) for s in seeds]
+        arms = [
+            (learn_arm(client, args, s, False), learn_arm(client, args, s, True)) for s in seeds
+        ]
     truth = statistics.fmean(t.starts for t, _ in arms)
     mistaken = statistics.fmean(m.starts for _, m in arms)
+    last = statistics.fmean(t.last for t, _ in arms)
+    mistaken_last = statistics.fmean(m.last for _, m in arms)
     of = arms[0][0].of
     print(
         f"greedy policy delivers from {truth:g}/{of} starts told truncated vs {mistaken:g}/{of} "
         f"told terminal (mean over seeds), ahead on {sum(t.starts > m.starts for t, m in arms)} "
         f"of {len(arms)} seeds; deliveries in the last {args.episodes // BLOCKS} episodes "
-        f"{statistics.fmean(t.last for t, _ in arms):g} vs {statistics.fmean(m.last for _, m in arms):g}"
+        f"{last:g} vs {mistaken_last:g}"
     )
     return 0
 

@@ -51,9 +51,22 @@ def test_the_frozenlake_quick_mode_shows_the_prior_solving_fresh_maps_the_unifor
 
 def test_the_frozenlake_example_takes_a_strategy_beyond_the_paper_by_its_name(server: str) -> None:
     lines = run_example(
-        "frozenlake_transfer.py", server, "--exploration", "wary+backed+shaped", "--size", "4",
-        "--train-tasks", "2", "--train-episodes", "30", "--test-tasks", "2", "--episodes", "10",
-        "--seeds", "1",
+        "frozenlake_transfer.py",
+        server,
+        "--exploration",
+        "wary+backed+shaped",
+        "--size",
+        "4",
+        "--train-tasks",
+        "2",
+        "--train-episodes",
+        "30",
+        "--test-tasks",
+        "2",
+        "--episodes",
+        "10",
+        "--seeds",
+        "1",
     )
 
     assert lines[-1].startswith("prior ") and "over the first 10 episodes: " in lines[-1]
