@@ -177,7 +177,10 @@ def parameters() -> list[object]:
 @pytest.mark.parametrize("block", parameters())
 def test_the_block_runs_as_written(documents: Documents, block: Block) -> None:
     document = documents.open(block.path)
-    result = run_block(block, document.env, document.cwd)
+    try:
+        result = run_block(block, document.env, document.cwd)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"the {block.language} block at {block.name} ran past {TIMEOUT} s", pytrace=False)
     if result.returncode != 0:
         pytest.fail(
             f"the {block.language} block at {block.name} exited {result.returncode}\n"

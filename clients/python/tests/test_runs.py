@@ -42,6 +42,7 @@ def test_a_watched_run_ends_finished_with_its_curve(client: Client) -> None:
     assert finished.spec.episodes == 5 and finished.spec.repeats == 2
     (task,) = finished.tasks
     assert [p.episode for p in task.points] == [1, 2, 3, 4, 5]
+    assert task.components == ((1,), (1,))  # numbered 1 to 9, as given
     assert task.optimal_return is not None and finished.optimal_return is not None
     assert finished.started is not None and finished.finished is not None
     assert finished.created is not None and finished.created <= finished.started <= finished.finished
@@ -126,6 +127,29 @@ def test_keyword_arguments_start_the_run_their_spec_describes(client: Client) ->
     assert (spec.hand_weight, spec.pseudocount, spec.request_id) == (10.0, 2.0, "every-field")
     # The spec as returned starts the same run again.
     assert client.start_run(spec).id == run.id
+
+
+FACTORY_ACTIONS = ["north", "south", "east", "west", "procure", "assemble"]
+
+
+def test_a_run_reads_a_stored_prior_and_contributes_its_policies_to_a_domain(
+    client: Client,
+) -> None:
+    for name in ("factory", "learnt"):
+        client.create_domain(name, FACTORY_ACTIONS, key_scheme="factory.state")
+    run = client.start_run(
+        SPEC, repeats=2, prior=StoredPrior("factory"), key_scheme="state", contribute_to="learnt"
+    )
+    list(client.watch_run(run.id))
+
+    finished = client.get_run(run.id)
+    assert finished.state is RunState.FINISHED, finished.error
+    assert finished.spec.prior == StoredPrior("factory")
+    assert finished.spec.key_scheme == "factory.state"
+    assert finished.domain_version == client.get_domain("factory").version
+    assert sorted(p.policy_id for p in client.list_policies("learnt")) == [
+        f"run-{run.id}/task-0/repeat-{r}" for r in (0, 1)
+    ]
 
 
 def test_a_spec_with_an_unknown_choice_is_refused_before_it_is_sent() -> None:

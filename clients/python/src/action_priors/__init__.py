@@ -3,7 +3,7 @@
 Action priors are Dirichlet distributions over a domain's actions at each
 state (or observation) key, counted from the policies of tasks solved
 before; exploring with them (epsilon-QSAP) makes a new task of the same
-domain cheaper to learn. ::
+domain cheaper to learn:
 
     from action_priors import Client
 

@@ -406,7 +406,7 @@ class Client:
         """Validates and queues a learning run; returns its record (queued or running).
 
         Give a ``RunSpec``, or its fields as keyword arguments, or both: the
-        keyword arguments then replace the spec's fields::
+        keyword arguments then replace the spec's fields:
 
             run = client.start_run(components=[1, 4], prior="expert", episodes=50, seed=1)
             again = client.start_run(run.spec, seed=2)  # the same run with another seed

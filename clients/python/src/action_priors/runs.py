@@ -77,7 +77,7 @@ class StoredPrior:
 class RunSpec:
     """Everything that defines a run; the defaults are the server's (and the CLI's).
 
-    The task is given by exactly one of ``components`` and ``task_size``::
+    The task is given by exactly one of ``components`` and ``task_size``:
 
         RunSpec(components=(1, 4), episodes=50)                      # components 1 and 4
         RunSpec(task_size=3, episodes=200, repeats=10, seed=1)       # a random task of 3

@@ -286,7 +286,7 @@ class _Stream:
 class Session(_Stream):
     """An epsilon-QSAP learner kept by the server, stepped by the client (``Learn``).
 
-    Open one with ``Client.session``; it reads like a Gymnasium agent loop::
+    Open one with ``Client.session``; it reads like a Gymnasium agent loop:
 
         with client.session("lake", seed=1, commit=True) as session:
             for episode in range(100):
@@ -355,7 +355,7 @@ class VectorSession(_Stream):
 
     They share one Q table and one prior; each has its own episodes. Each
     ``step`` sends every environment's step in one message and returns one
-    action per environment, with no Python loop over the environments::
+    action per environment, with no Python loop over the environments:
 
         with client.vector_session("lake", environments=64, seed=1) as session:
             states, _ = envs.reset(seed=1)
