@@ -13,7 +13,9 @@ block whose info string says ``notest`` (```sh notest) is skipped. Tests are
 named by file and line: ``test_the_block_runs_as_written[README.md:72]``.
 
 A failing block's traceback or bash error points at its lines of the
-markdown file: the code is padded to start at its own line.
+markdown file: the code is padded to start at its own line. An install
+(``pip install -e clients/python``) must be ``notest``: it would point this
+interpreter's package at the copy, which is removed afterwards.
 """
 
 from __future__ import annotations
