@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import secrets
 import shutil
 from contextlib import ExitStack
 from pathlib import Path
@@ -18,7 +19,9 @@ def add_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--server",
         metavar="HOST:PORT",
-        help="a running server to use (default: start one over a temporary store)",
+        help="a running server to use, its token in $ACTION_PRIORS_TOKEN (default: start one "
+        "over a temporary store; $ACTION_PRIORS_SERVER is not read, so that a run writes into "
+        "a server of yours only when asked)",
     )
     parser.add_argument(
         "--binary",
@@ -52,12 +55,18 @@ def find_binary(given: Path | None) -> Path:
     )
 
 
-def address(args: argparse.Namespace, stack: ExitStack) -> str:
+def address(args: argparse.Namespace, stack: ExitStack, suffix: str) -> str:
     """The address of --server, or of a server started for the run (stopped with ``stack``)."""
     if args.server:
-        print(f"server: {args.server}", flush=True)
+        print(f"server: {args.server}; this run's domains end in {suffix}", flush=True)
         return str(args.server)
     binary = find_binary(args.binary)
     started = stack.enter_context(local_server(binary))
     print(f"server: started {binary} on {started}", flush=True)
     return started
+
+
+def domain_suffix(args: argparse.Namespace) -> str:
+    """What the run's domain names end with: a fresh tag on a --server, so that runs there
+    do not collide with earlier ones; nothing on a server of the run's own."""
+    return f"-{secrets.token_hex(3)}" if args.server else ""

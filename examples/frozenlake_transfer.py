@@ -173,8 +173,8 @@ def compare(
         exploration=args.exploration,
         initial_q=args.test_initial_q,
     )
-    prior = create_domain(client, f"frozenlake-prior-{seed}")
-    uniform = create_domain(client, f"frozenlake-uniform-{seed}")
+    prior = create_domain(client, f"frozenlake-prior-{seed}{args.suffix}")
+    uniform = create_domain(client, f"frozenlake-uniform-{seed}{args.suffix}")
     # A training map that is never solved commits a policy with every action
     # tied (all Q values equal), which adds nothing but uniform counts.
     training_settings = dataclasses.replace(settings, initial_q=args.train_initial_q)
@@ -316,6 +316,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.quick:
         args.seeds = 1
     seeds = range(args.first_seed, args.first_seed + args.seeds)
+    args.suffix = _server.domain_suffix(args)
     print(
         f"{args.seeds} seed(s) x {args.test_tasks} fresh {args.size}x{args.size} maps, each learnt "
         f"for {args.episodes} episodes with the prior and without; the prior from "
@@ -324,7 +325,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
 
     with ExitStack() as stack:
-        client = stack.enter_context(Client(_server.address(args, stack), timeout=None))
+        client = stack.enter_context(
+            Client(_server.address(args, stack, args.suffix), timeout=None)
+        )
         training, with_prior, without = [], [], []
         for seed in seeds:
             training_outcomes, prior_outcomes, uniform_outcomes = compare(client, args, seed)

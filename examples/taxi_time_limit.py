@@ -59,7 +59,7 @@ def run(client: Client, args: argparse.Namespace, seed: int, as_terminal: bool) 
     envs: Any = gym.make_vec("Taxi-v4", num_envs=args.environments, max_episode_steps=args.limit)
     if as_terminal:
         envs = TruncationAsTerminal(envs)
-    domain = f"taxi-as-terminal-{seed}" if as_terminal else f"taxi-{seed}"
+    domain = f"taxi-as-terminal-{seed}{args.suffix}" if as_terminal else f"taxi-{seed}{args.suffix}"
     client.create_domain(domain, ACTIONS)
     settings = LearnerSettings(
         epsilon=Exponential(start=0.5, decay=0.999, floor=0.02),
@@ -168,6 +168,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.quick:
         args.seeds = 1
     seeds = range(args.first_seed, args.first_seed + args.seeds)
+    args.suffix = _server.domain_suffix(args)
     print(
         f"{args.seeds} seed(s) of Taxi-v4 cut at {args.limit} steps, {args.episodes} episodes "
         f"over {args.environments} environments per arm",
@@ -175,7 +176,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
 
     with ExitStack() as stack:
-        client = stack.enter_context(Client(_server.address(args, stack), timeout=None))
+        client = stack.enter_context(
+            Client(_server.address(args, stack, args.suffix), timeout=None)
+        )
         arms = [
             (learn_arm(client, args, s, False), learn_arm(client, args, s, True)) for s in seeds
         ]
