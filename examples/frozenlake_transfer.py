@@ -318,8 +318,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     args.suffix = _server.domain_suffix(args)
     print(
-        f"{args.seeds} seed(s) x {args.test_tasks} fresh {args.size}x{args.size} maps, each learnt "
-        f"for {args.episodes} episodes with the prior and without; the prior from "
+        f"{args.seeds} seed{'s' if args.seeds != 1 else ''} x {args.test_tasks} fresh "
+        f"{args.size}x{args.size} maps, each learnt for {args.episodes} episodes with the prior "
+        f"and without; the prior from "
         f"{args.train_tasks} maps x {args.train_episodes} episodes per seed",
         flush=True,
     )

@@ -170,8 +170,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     args.suffix = _server.domain_suffix(args)
     print(
-        f"{args.seeds} seed(s) of Taxi-v4 cut at {args.limit} steps, {args.episodes} episodes "
-        f"over {args.environments} environments per arm",
+        f"{args.seeds} seed{'s' if args.seeds != 1 else ''} of Taxi-v4 cut at {args.limit} steps, "
+        f"{args.episodes} episodes over {args.environments} environments per arm",
         flush=True,
     )
 
