@@ -258,7 +258,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--episodes", type=int, default=50, help="episodes per test map (default %(default)s)"
     )
-    parser.add_argument(
+    # --quick is --seeds 1 by another name; both at once would leave one unheeded.
+    repetitions = parser.add_mutually_exclusive_group()
+    repetitions.add_argument(
         "--seeds", type=int, default=3, help="independent repetitions (default %(default)s)"
     )
     parser.add_argument(
@@ -306,10 +308,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="paper (epsilon-QSAP, default), or beyond the paper trust, pooled, guarded, lapse, "
         "watchful, fade, wary, shaped, wary+shaped, wary+backed+shaped or boltzmann",
     )
-    parser.add_argument(
+    repetitions.add_argument(
         "--quick",
         action="store_true",
-        help="one seed instead of three (about a third of the time); the other options still apply",
+        help="one seed instead of three (about a third of the time); the same as --seeds 1",
     )
     _server.add_options(parser)
     args = parser.parse_args(argv)

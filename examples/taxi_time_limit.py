@@ -149,7 +149,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--limit", type=int, default=20, help="the time limit, in steps (default %(default)s)"
     )
-    parser.add_argument(
+    # --quick is --seeds 1 by another name; both at once would leave one unheeded.
+    repetitions = parser.add_mutually_exclusive_group()
+    repetitions.add_argument(
         "--seeds", type=int, default=5, help="independent repetitions (default %(default)s)"
     )
     parser.add_argument(
@@ -158,10 +160,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=1,
         help="the first repetition's seed (default %(default)s)",
     )
-    parser.add_argument(
+    repetitions.add_argument(
         "--quick",
         action="store_true",
-        help="one seed instead of five; the other options still apply",
+        help="one seed instead of five; the same as --seeds 1",
     )
     _server.add_options(parser)
     args = parser.parse_args(argv)
