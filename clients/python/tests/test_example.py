@@ -1,4 +1,5 @@
-"""The examples' quick modes show the effect each exists for, in their verdict line.
+"""The examples' quick modes show the effect each exists for, in their verdict line;
+the examples find a server binary as a user has one.
 
 The bounds come from the quick modes run over several seeds (FrozenLake
 --first-seed 0 to 8, Taxi --seed 1 to 10); each bound holds on every one of
@@ -7,10 +8,14 @@ them with some room, so a change that loses the effect fails here.
 
 from __future__ import annotations
 
+import importlib.util
 import re
 import subprocess
 import sys
+from pathlib import Path
+from types import ModuleType
 
+import pytest
 from conftest import REPO_ROOT
 
 EXAMPLES = REPO_ROOT / "examples"
@@ -92,3 +97,52 @@ def test_the_taxi_quick_mode_shows_reporting_truncation_learns_faster_than_calli
     # the last 400 episodes 185 to 237 deliveries, ahead by 23 or more.
     assert starts >= 180 and starts - mistaken_starts >= 20
     assert last - mistaken_last >= 15
+
+
+def load_server_module() -> ModuleType:
+    """examples/_server.py, the examples' way to their server, imported as a module."""
+    spec = importlib.util.spec_from_file_location("examples_server", EXAMPLES / "_server.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def executable(path: Path) -> Path:
+    """An empty shell script at ``path``, marked executable: a stand-in binary."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("#!/bin/sh\n")
+    path.chmod(0o755)
+    return path
+
+
+def test_the_examples_take_the_binary_named_then_the_checkouts_build_then_the_one_on_path(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    servers = load_server_module()
+    named, from_env = executable(tmp_path / "named"), executable(tmp_path / "env")
+    build, on_path = executable(tmp_path / "build"), executable(tmp_path / "bin" / "action-priors")
+    monkeypatch.setattr(servers, "REPO_BUILD", build)
+    monkeypatch.setenv("PATH", str(on_path.parent))
+    monkeypatch.setenv("ACTION_PRIORS_BIN", str(from_env))
+
+    assert servers.find_binary(named) == named
+    assert servers.find_binary(None) == from_env
+    monkeypatch.delenv("ACTION_PRIORS_BIN")
+    assert servers.find_binary(None) == build
+    build.unlink()
+    assert servers.find_binary(None) == on_path
+
+
+def test_an_example_without_a_binary_says_how_to_build_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    servers = load_server_module()
+    monkeypatch.setattr(servers, "REPO_BUILD", tmp_path / "absent")
+    monkeypatch.setenv("PATH", str(tmp_path))
+    monkeypatch.delenv("ACTION_PRIORS_BIN", raising=False)
+
+    with pytest.raises(SystemExit, match=r"cargo build --release.*cargo install --path \."):
+        servers.find_binary(None)
+    with pytest.raises(SystemExit, match="no server binary at"):
+        servers.find_binary(tmp_path / "absent")
