@@ -24,6 +24,12 @@ domain cheaper to learn:
   named after its gRPC code (``NotFound``, ``InvalidArgument``, ...).
 - ``action_priors.local.local_server`` starts a server binary on this
   machine, for tests and notebooks.
+
+The type aliases: ``KeyLike`` is a key, an int or a sequence of 1 to 64 ints;
+``Schedule`` a value per episode, ``Constant``, ``Exponential``, ``Linear``
+or a bare float; ``Environment`` (``"fixed"``, ``"modified"``), ``HandPrior``
+(``"uniform"``, ``"expert"``, ``"incorrect"``) and ``Accumulate``
+(``"solved"``, ``"learned"``) are the string choices of a ``RunSpec``.
 """
 
 from .client import Client

@@ -290,6 +290,7 @@ class Run:
     spec: RunSpec
     """The spec as the run executes it, every default filled in."""
     state: RunState
+    """Where it is: ``state.ended`` once it has stopped."""
     queue_position: int
     """While queued: 1 for the next run to start."""
     tasks: tuple[TaskCurve, ...]
