@@ -224,10 +224,13 @@ def verdict(with_prior: list[Outcome], without: list[Outcome], episodes: int) ->
     uniform = statistics.fmean(o.mean_return for o in without)
     gaps = [p.mean_return - u.mean_return for p, u in zip(with_prior, without)]
     solved = [sum(o.first_success is not None for o in arm) for arm in (with_prior, without)]
+    behind = sum(g < 0 for g in gaps)
+    # How far behind matters as much as how often: a prior that misleads costs most there.
+    deficit = f" by at most {-min(gaps):.3f}" if behind else ""
     return (
         f"prior {prior:.3f} vs uniform {uniform:.3f} over the first {episodes} episodes: "
         f"{solved[0]}/{len(with_prior)} maps solved vs {solved[1]}, the prior ahead on "
-        f"{sum(g > 0 for g in gaps)} and behind on {sum(g < 0 for g in gaps)} "
+        f"{sum(g > 0 for g in gaps)} and behind on {behind}{deficit} "
         f"({'a gain' if prior > uniform else 'no gain'} from the prior)"
     )
 
