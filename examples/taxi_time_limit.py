@@ -20,6 +20,7 @@ one sooner (525 deliveries in episodes 1601 to 2400 against 416).
 
     python examples/taxi_time_limit.py --quick       # one seed; starts a server
     python examples/taxi_time_limit.py               # five seeds
+    python examples/taxi_time_limit.py --quick --episodes 4000
     python examples/taxi_time_limit.py --server 127.0.0.1:50051 --limit 40
 
 Needs gymnasium (pip install -e 'clients/python[example]').
