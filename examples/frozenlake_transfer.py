@@ -26,7 +26,8 @@ Measured with the default settings (paper exploration, 3 seeds x 5 fresh 8x8
 maps): mean return over the first 50 episodes 0.324 with the prior against
 0.001 with the uniform prior, 14 of 15 maps solved against 1. ``--quick`` is
 the first of those seeds (0.392 against 0.004, 5 of 5 maps against 1); over
-seeds 0 to 8 it solved 4 or 5 maps with the prior and at most 1 without.
+seeds 0 to 8 it solved 4 or 5 maps with the prior and at most 1 without, and
+over 0 to 12 its mean return was 0.184 to 0.456 against at most 0.004.
 
     python examples/frozenlake_transfer.py --quick                 # one seed; starts a server
     python examples/frozenlake_transfer.py                         # three seeds

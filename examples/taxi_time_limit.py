@@ -13,8 +13,9 @@ told), which teaches it that the state where time ran out has no future.
 Each arm is judged by the greedy policy it ends with, run from every one of
 Taxi's 300 starts without a time limit, and by its deliveries per fifth of
 its episodes. Told the truth, the learner gets there sooner: after 2000
-episodes its greedy policy delivers from 203 to 267 starts against 125 to
-220 told that truncation is terminal (seeds 1 to 10, ahead on every one);
+episodes its greedy policy delivers from 203 to 267 starts against 79 to
+220 told that truncation is terminal (seeds 1 to 15, ahead on every one by
+23 starts or more);
 with 4000 episodes (seed 1) both end delivering from all 300, the truthful
 one sooner (525 deliveries in episodes 1601 to 2400 against 416).
 

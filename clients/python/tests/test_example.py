@@ -1,9 +1,9 @@
 """The examples' quick modes show the effect each exists for, in their verdict line;
 the examples find a server binary as a user has one.
 
-The bounds come from the quick modes run over several seeds (FrozenLake
---first-seed 0 to 8, Taxi --seed 1 to 10); each bound holds on every one of
-them with some room, so a change that loses the effect fails here.
+The bounds come from the quick modes run over several seeds (the comment by
+each says which); each holds on every seed measured, with some room, so a
+change that loses the effect fails here while the fixed seed's run passes.
 """
 
 from __future__ import annotations
@@ -93,8 +93,8 @@ def test_the_taxi_quick_mode_shows_reporting_truncation_learns_faster_than_calli
     )
     assert verdict, verdict_line
     starts, mistaken_starts, last, mistaken_last = map(int, verdict.groups())
-    # Over seeds 1-10: starts 203 to 267 against 125 to 220, ahead by 32 or more;
-    # the last 400 episodes 185 to 237 deliveries, ahead by 23 or more.
+    # Over seeds 1-15: starts 203 to 267 against 79 to 220, ahead by 23 or more; over
+    # seeds 1-10 the last 400 episodes 185 to 237 deliveries, ahead by 23 or more.
     assert starts >= 180 and starts - mistaken_starts >= 20
     assert last - mistaken_last >= 15
 
