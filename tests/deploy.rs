@@ -5,9 +5,14 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use action_priors::cli::Cli;
+use action_priors::service::auth::Tokens;
+use action_priors::service::store::postgres::connect_options;
 use clap::CommandFactory;
 use serde::Deserialize;
 use serde_yaml_ng::Value;
+use tonic_health::pb::HealthCheckRequest;
+use tonic_health::pb::health_check_response::ServingStatus;
+use tonic_health::pb::health_client::HealthClient;
 
 const DATA_DIR: &str = "/var/lib/action-priors";
 const GRPC_PORT: u64 = 50051;
@@ -432,30 +437,128 @@ fn the_systemd_unit_serves_hardened_and_restarts_on_failure() {
     assert!(systemd_serve_args().iter().any(|a| a == "--data-dir"));
 }
 
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct TokensFile {
-    token: Vec<Token>,
-}
+// --- Example configuration, loaded by the server's own parsers ----------
 
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Token {
-    name: String,
-    sha256: String,
-    scopes: Vec<String>,
+const TOKENS_EXAMPLE: &str = "config/tokens.example.toml";
+
+/// The tokens file at `path` as `serve --tokens-file` loads it.
+fn load_tokens(path: &Path) -> Tokens {
+    let tokens = Tokens::load(path).unwrap_or_else(|e| panic!("{e}"));
+    assert!(tokens.names().count() > 0, "{}: no token", path.display());
+    tokens
 }
 
 #[test]
-fn the_example_tokens_file_parses_with_the_documented_fields() {
-    let file: TokensFile = toml::from_str(&read("config/tokens.example.toml")).unwrap();
-    assert!(!file.token.is_empty());
-    for token in &file.token {
-        assert!(!token.name.is_empty());
-        let hex = token.sha256.len() == 64 && token.sha256.bytes().all(|b| b.is_ascii_hexdigit());
-        assert!(hex, "{}: sha256 is not 64 hex digits", token.name);
-        assert!(!token.scopes.is_empty(), "{}: no scopes", token.name);
+fn every_example_under_deploy_config_loads_with_the_servers_own_parser() {
+    let mut files: Vec<_> = std::fs::read_dir(deploy("config"))
+        .unwrap()
+        .map(|entry| entry.unwrap().path())
+        .collect();
+    files.sort();
+    assert!(!files.is_empty());
+    for file in files {
+        let name = file.strip_prefix(deploy("")).unwrap().display().to_string();
+        if name == TOKENS_EXAMPLE {
+            load_tokens(&file);
+        } else if name == DATABASE_SECRET_EXAMPLE {
+            // What the Deployment hands the server as --database-url.
+            let [(_, secret)] = yaml_documents(&name).try_into().unwrap();
+            let url = str_at(&secret, &["stringData", "url"]).expect("a url");
+            let options = connect_options(url).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert_eq!(options.get_database(), Some("action_priors"), "{name}");
+        } else {
+            panic!("{name}: an example no test loads; load it with the server's parser here");
+        }
     }
+}
+
+/// Each ```toml block of `markdown` not marked `notest`, with its line.
+fn toml_blocks(markdown: &str) -> Vec<(usize, String)> {
+    let mut blocks = Vec::new();
+    // Inside a block: Some(the toml block being read), or Some(None) for a
+    // block of another kind.
+    let mut inside: Option<Option<(usize, String)>> = None;
+    for (number, line) in (1..).zip(markdown.lines()) {
+        let fence = line.trim_start().strip_prefix("```");
+        match (&mut inside, fence) {
+            (None, Some(info)) => {
+                let words: Vec<_> = info.split_whitespace().collect();
+                let tested = words.first() == Some(&"toml") && !words.contains(&"notest");
+                inside = Some(tested.then(|| (number, String::new())));
+            }
+            (Some(block), Some(_)) => {
+                blocks.extend(block.take());
+                inside = None;
+            }
+            (Some(Some((_, text))), None) => {
+                text.push_str(line);
+                text.push('\n');
+            }
+            (_, None) => {}
+        }
+    }
+    blocks
+}
+
+#[test]
+fn every_toml_block_of_the_operations_and_deploy_docs_is_a_tokens_file_the_server_loads() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut loaded = 0;
+    for doc in ["docs/operations.md", "deploy/README.md"] {
+        let Ok(text) = std::fs::read_to_string(root.join(doc)) else {
+            continue;
+        };
+        for (line, block) in toml_blocks(&text) {
+            let file = tempfile::NamedTempFile::new().unwrap();
+            std::fs::write(file.path(), &block).unwrap();
+            Tokens::load(file.path()).unwrap_or_else(|e| {
+                panic!("{doc}:{line}: {e} (a block that is no tokens file is ```toml notest)")
+            });
+            loaded += 1;
+        }
+    }
+    eprintln!("{loaded} toml blocks loaded");
+}
+
+#[test]
+fn a_server_started_on_the_example_tokens_file_serves_health() {
+    let data = tempfile::tempdir().unwrap();
+    let tokens = deploy(TOKENS_EXAMPLE);
+    let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_action-priors"));
+    command
+        .args(["serve", "--listen=127.0.0.1:0", "--tokens-file"])
+        .arg(&tokens)
+        .arg("--data-dir")
+        .arg(data.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    clear_action_priors_variables(&mut command);
+    let mut server = ServerProcess(command.spawn().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(server.0.stdout.take().unwrap()),
+        &mut line,
+    )
+    .unwrap();
+    let Some(addr) = line.trim().strip_prefix("listening on ") else {
+        let mut stderr = String::new();
+        std::io::Read::read_to_string(&mut server.0.stderr.take().unwrap(), &mut stderr).unwrap();
+        panic!("serve --tokens-file {TOKENS_EXAMPLE} did not start: {stderr}");
+    };
+    let status = tokio::runtime::Runtime::new().unwrap().block_on(async {
+        let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        HealthClient::new(channel)
+            .check(HealthCheckRequest::default())
+            .await
+            .unwrap()
+            .into_inner()
+            .status()
+    });
+    assert_eq!(status, ServingStatus::Serving);
 }
 
 /// The flag names (`--x` of `--x=v` or `--x v`) among arguments.
@@ -862,6 +965,15 @@ fn every_alert_rule_has_a_severity_a_summary_and_a_duration_it_holds_for() {
     }
 }
 
+/// The test's own environment must not choose anything for the server.
+fn clear_action_priors_variables(command: &mut std::process::Command) {
+    for (name, _) in std::env::vars_os() {
+        if name.to_string_lossy().starts_with("ACTION_PRIORS_") {
+            command.env_remove(name);
+        }
+    }
+}
+
 /// A server process, killed when the test ends however it ends.
 struct ServerProcess(std::process::Child);
 
@@ -890,12 +1002,7 @@ fn fresh_server_scrape() -> String {
         .arg(data.path())
         .stdout(Stdio::null())
         .stderr(Stdio::piped());
-    // The test's own environment must not choose anything for the server.
-    for (name, _) in std::env::vars_os() {
-        if name.to_string_lossy().starts_with("ACTION_PRIORS_") {
-            command.env_remove(name);
-        }
-    }
+    clear_action_priors_variables(&mut command);
     let mut server = ServerProcess(command.spawn().unwrap());
     let stderr = BufReader::new(server.0.stderr.take().unwrap());
     let mut seen = Vec::new();

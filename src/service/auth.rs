@@ -221,9 +221,20 @@ impl Tokens {
         })
     }
 
-    fn parse(text: &str) -> Result<Self, String> {
-        let entries: BTreeMap<String, TokenEntry> =
-            toml::from_str(text).map_err(|e| e.message().to_owned())?;
+    /// The tokens of a tokens file's text; the error says what is wrong.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let entries: BTreeMap<String, TokenEntry> = toml::from_str(text).map_err(|e| {
+            // serde's message alone ("invalid type: ...") does not say what
+            // the file should look like.
+            format!(
+                "{}{}: expected one line per token, NAME = {{ sha256 = \"<64 hex digits>\", \
+                 scopes = [\"read:*\", ...] }}, as `action-priors token new` prints",
+                e.message(),
+                e.span()
+                    .map(|span| format!(" at line {}", line_of(text, span.start)))
+                    .unwrap_or_default()
+            )
+        })?;
         let digests = entries
             .into_iter()
             .map(|(name, entry)| {
@@ -241,6 +252,11 @@ impl Tokens {
             })
             .collect::<Result<_, String>>()?;
         Ok(Tokens { digests })
+    }
+
+    /// The tokens' names, in the order of their digests' lookup.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.digests.iter().map(|(_, principal)| principal.name())
     }
 
     /// The caller holding `token`. Every digest is compared, in constant time,
@@ -305,6 +321,14 @@ pub fn new_token(name: Option<&str>, grants: &[Grant]) -> Result<NewToken, NewTo
     Ok(NewToken { token, line })
 }
 
+/// The 1-based line of byte `offset` in `text`.
+fn line_of(text: &str, offset: usize) -> usize {
+    1 + text.as_bytes()[..offset.min(text.len())]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+}
+
 fn sha256_hex(bytes: &[u8]) -> String {
     hex(&Sha256::digest(bytes))
 }
@@ -356,6 +380,14 @@ mod tests {
         for scope in [Scope::Read, Scope::Write, Scope::Run, Scope::Admin] {
             assert!(local.may(scope, None));
         }
+    }
+
+    #[test]
+    fn a_file_of_another_shape_is_refused_with_the_line_it_should_have() {
+        let text = "[[token]]\nname = \"ci\"\nsha256 = \"00\"\nscopes = [\"read:*\"]\n";
+        let message = Tokens::parse(text).unwrap_err();
+        assert!(message.contains("at line 1"), "{message}");
+        assert!(message.contains("NAME = { sha256 = "), "{message}");
     }
 
     #[test]

@@ -98,6 +98,14 @@ const KNOWN_DOMAINS: usize = 4096;
 /// Each domain's id and definition, by name.
 type Known = HashMap<DomainName, (i64, Arc<DomainSpec>)>;
 
+/// How the server reads `--database-url`: what [`PgStore::connect`] would
+/// connect with, without connecting.
+pub fn connect_options(url: &str) -> Result<PgConnectOptions, StoreError> {
+    // The URL may hold a password: errors never repeat it.
+    url.parse()
+        .map_err(|e| StoreError::Io(format!("invalid database URL: {e}")))
+}
+
 pub struct PgStore {
     pool: PgPool,
     cache: Arc<cache::PriorCache>,
@@ -123,10 +131,7 @@ impl PgStore {
 
     /// [`PgStore::connect`] with a prior cache of `cache_keys` keys (0: none).
     pub fn connect_with_cache(url: &str, cache_keys: usize) -> Result<PgStore, StoreError> {
-        // The URL may hold a password: errors never repeat it.
-        let options: PgConnectOptions = url
-            .parse()
-            .map_err(|e| StoreError::Io(format!("invalid database URL: {e}")))?;
+        let options = connect_options(url)?;
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .thread_name("postgres-store")
             .enable_all()
