@@ -125,8 +125,26 @@ pub struct ExportArgs {
 
 #[derive(Debug, Args)]
 pub struct ImportArgs {
+    /// When the domain already holds evidence, add the file's counts to it
+    /// (a file imported before adds nothing again).
+    #[arg(long, conflicts_with = "replace")]
+    pub merge: bool,
+    /// When the domain already holds evidence, delete the domain (its
+    /// policies, evidence and definition) and load the file's in its place.
+    #[arg(long)]
+    pub replace: bool,
     #[command(flatten)]
     pub server: ServerArg,
+}
+
+impl ImportArgs {
+    fn existing(&self) -> transfer::Existing {
+        match (self.merge, self.replace) {
+            (true, _) => transfer::Existing::Merge,
+            (_, true) => transfer::Existing::Replace,
+            _ => transfer::Existing::Refuse,
+        }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -152,7 +170,7 @@ pub enum CliError {
     Experiment(String),
     #[error("cannot make a token: {0}")]
     Token(NewTokenError),
-    #[error("the server refused: {0}")]
+    #[error("{}", client::status_line(.0))]
     Rpc(#[from] tonic::Status),
     #[error("{0}")]
     Run(String),
@@ -220,12 +238,15 @@ async fn run_async(log_format: Option<LogFormat>, command: Command) -> Result<()
         }
         Command::Import(args) => {
             let channel = args.server.connect().await?;
-            let summary = transfer::import(channel, std::io::stdin().lock()).await?;
+            let summary =
+                transfer::import(channel, std::io::stdin().lock(), args.existing()).await?;
             tracing::info!(
                 domain = summary.domain,
                 keys = summary.keys,
                 policies = summary.policies,
                 duplicates = summary.duplicates,
+                counts_added = summary.counts_added,
+                replaced = summary.replaced,
                 "imported"
             );
             Ok(())

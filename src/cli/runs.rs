@@ -1,5 +1,6 @@
 //! `action-priors run start|watch|get|list|cancel`: learning runs on a server.
 
+use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use indicatif::{ProgressBar, ProgressStyle};
@@ -11,7 +12,7 @@ use crate::engine::learner::Schedule;
 use crate::engine::run::{Point, Series};
 use crate::service::grpc::proto::runs_client::RunsClient;
 use crate::service::grpc::proto::{
-    self, CancelRunRequest, GetRunRequest, ListRunsRequest, Run, RunSpec, RunState,
+    self, CancelRunRequest, GetRunRequest, ListRunsRequest, Run, RunEvent, RunSpec, RunState,
     WatchRunRequest, task_choice,
 };
 use crate::service::grpc::{proto_schedule, run_record};
@@ -20,10 +21,12 @@ use crate::service::grpc::{proto_schedule, run_record};
 pub enum RunCommand {
     /// Start a run; prints its id.
     Start(Box<StartArgs>),
-    /// Follow a run until it ends, with a progress bar on stderr; prints its
-    /// final state.
+    /// Follow a run until it ends, with a progress bar on stderr when stdout
+    /// is a terminal, else one line per progress event; prints its final
+    /// state.
     Watch(IdArgs),
-    /// Print a run as JSON, optionally drawing its curve.
+    /// Print a run's summary (or with --json its whole record), optionally
+    /// drawing its curve.
     Get(GetArgs),
     /// One line per run: id, state, tasks, episodes done, steps.
     List(ServerOnly),
@@ -102,6 +105,9 @@ pub struct GetArgs {
     /// Draw the run's curve to this .svg or .png file.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Print the whole record as JSON, every point of its curves included.
+    #[arg(long)]
+    pub json: bool,
     #[command(flatten)]
     pub server: ServerArg,
 }
@@ -213,10 +219,11 @@ pub async fn run(command: RunCommand) -> Result<(), CliError> {
             if let Some(path) = &args.plot {
                 draw(&run, path)?;
             }
-            let record = run_record(run).map_err(|e| CliError::Run(e.to_string()))?;
-            let json =
-                serde_json::to_string_pretty(&record).map_err(|e| CliError::Run(e.to_string()))?;
-            print_stdout(format_args!("{json}\n"))?;
+            if args.json {
+                print_stdout(format_args!("{}\n", record_json(run)?))?;
+            } else {
+                print_stdout(format_args!("{}", summary(&run)))?;
+            }
         }
         RunCommand::List(args) => {
             let mut runs = client(&args.server).await?;
@@ -252,7 +259,140 @@ fn state_name(state: RunState) -> String {
         .to_lowercase()
 }
 
-/// Follows a run with a progress bar over all its episodes; returns its final state.
+/// The run's record as JSON, its components numbered 1 to 9 as they are
+/// given: the record keeps the engine's 0-based indices.
+fn record_json(run: Run) -> Result<String, CliError> {
+    let record = run_record(run).map_err(|e| CliError::Run(e.to_string()))?;
+    let mut json = serde_json::to_value(&record).map_err(|e| CliError::Run(e.to_string()))?;
+    let from_one = |components: &mut serde_json::Value| {
+        for c in components.as_array_mut().into_iter().flatten() {
+            if let Some(index) = c.as_u64() {
+                *c = (index + 1).into();
+            }
+        }
+    };
+    if let Some(task) = json.pointer_mut("/definition/spec/task/Components") {
+        from_one(task);
+    }
+    if let Some(tasks) = json.pointer_mut("/tasks").and_then(|t| t.as_array_mut()) {
+        for task in tasks {
+            for repeat in task["components"].as_array_mut().into_iter().flatten() {
+                from_one(repeat);
+            }
+        }
+    }
+    serde_json::to_string_pretty(&json).map_err(|e| CliError::Run(e.to_string()))
+}
+
+/// A few lines a person reads first: state, spec, each task's last return,
+/// steps, time, error.
+fn summary(run: &Run) -> String {
+    let spec = run.spec.clone().unwrap_or_default();
+    let mut lines = vec![
+        format!("run {}: {}", run.id, state_name(run.state())),
+        format!("spec: {}", describe_spec(&spec)),
+    ];
+    for (n, task) in (1..).zip(&run.tasks) {
+        let mut line = format!("task {n}");
+        let mut tasks: Vec<String> = task.components.iter().map(components_text).collect();
+        tasks.dedup();
+        match tasks.as_slice() {
+            [] => {}
+            [one] => line += &format!(": components {one}"),
+            many => line += &format!(": components {}", many.join(" / ")),
+        }
+        if let Some(last) = task.points.last() {
+            line += &format!(
+                "; return {:.2} ± {:.2} at episode {}",
+                last.mean, last.std, last.episode
+            );
+        }
+        if let Some(optimal) = task.optimal_return {
+            line += &format!("; optimal {optimal:.2}");
+        }
+        lines.push(line);
+    }
+    lines.push(format!("steps: {}", run.steps));
+    if let (Some(started), Some(finished)) = (&run.started, &run.finished) {
+        let seconds = (finished.seconds - started.seconds) as f64
+            + f64::from(finished.nanos - started.nanos) * 1e-9;
+        lines.push(format!("ran for {seconds:.1} s"));
+    }
+    if !run.error.is_empty() {
+        lines.push(format!("error: {}", run.error));
+    }
+    lines.iter().map(|line| format!("{line}\n")).collect()
+}
+
+fn components_text(task: &proto::TaskComponents) -> String {
+    let numbers: Vec<String> = task.components.iter().map(u32::to_string).collect();
+    numbers.join(",")
+}
+
+/// A spec in the words of `run start`'s flags.
+fn describe_spec(spec: &RunSpec) -> String {
+    let task = match spec.task.as_ref().and_then(|t| t.kind.as_ref()) {
+        Some(task_choice::Kind::Components(task)) => {
+            format!("components {}", components_text(task))
+        }
+        Some(task_choice::Kind::RandomSize(size)) => format!("random tasks of {size} components"),
+        None => "no task".into(),
+    };
+    let prior = spec.prior.clone().unwrap_or_default();
+    let prior = match prior.kind() {
+        proto::PriorKind::Stored => format!("domain:{}:{}", prior.domain, prior.key_scheme),
+        kind => lower_name(kind.as_str_name(), "PRIOR_KIND_"),
+    };
+    let exploration = spec
+        .learner
+        .as_ref()
+        .map_or(proto::Exploration::Unspecified, |l| l.exploration());
+    let exploration = match exploration {
+        proto::Exploration::Unspecified => "paper".to_owned(),
+        e => lower_name(e.as_str_name(), "EXPLORATION_").replace('_', "+"),
+    };
+    let mut text = format!(
+        "{} factory, {task}, prior {prior}, exploration {exploration}, {} episodes x {} repeats, \
+         {} task(s){}, seed {}",
+        lower_name(spec.environment().as_str_name(), "ENVIRONMENT_"),
+        spec.episodes,
+        spec.repeats,
+        spec.tasks.max(1),
+        if spec.lifelong { " lifelong" } else { "" },
+        spec.seed
+    );
+    if !spec.contribute_to.is_empty() {
+        text += &format!(", contributing to {}", spec.contribute_to);
+    }
+    text
+}
+
+/// A proto enum value's name without its prefix, in lowercase.
+fn lower_name(name: &str, prefix: &str) -> String {
+    name.strip_prefix(prefix).unwrap_or(name).to_lowercase()
+}
+
+/// One progress event as a line: the state, the task and episode reached,
+/// the last return, the steps.
+fn event_line(event: &RunEvent, episodes: u32, tasks: u32) -> String {
+    match event.state() {
+        RunState::Queued => format!("queued at position {}", event.queue_position),
+        state => format!(
+            "{} task {}/{} episode {}/{episodes} return {:.2} ± {:.2} steps {} ({:.0} steps/s)",
+            state_name(state),
+            event.task + 1,
+            tasks.max(1),
+            event.episode,
+            event.mean_return,
+            event.std_return,
+            event.steps,
+            event.steps_per_second
+        ),
+    }
+}
+
+/// Follows a run, with a progress bar over all its episodes on a terminal
+/// and a line per event otherwise; returns its final state.
 async fn watch(runs: &mut RunsClient<Connection>, id: String) -> Result<RunState, CliError> {
     let run = runs
         .get_run(GetRunRequest { id: id.clone() })
@@ -269,9 +409,19 @@ async fn watch(runs: &mut RunsClient<Connection>, id: String) -> Result<RunState
         .expect("the template is valid"),
     );
     bar.set_prefix(id.clone());
+    let lines = !std::io::stdout().is_terminal();
+    if lines {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
     let mut events = runs.watch_run(WatchRunRequest { id }).await?.into_inner();
     while let Some(event) = events.message().await? {
         state = event.state();
+        if lines {
+            print_stdout(format_args!(
+                "{}\n",
+                event_line(&event, spec.episodes, spec.tasks)
+            ))?;
+        }
         bar.set_position(u64::from(event.task) * episodes + u64::from(event.episode));
         bar.set_message(match state {
             RunState::Queued => format!("queued at {}", event.queue_position),

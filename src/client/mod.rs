@@ -35,6 +35,25 @@ pub enum ConnectError {
     },
 }
 
+/// A refusal as a person reads it: the gRPC code's name and the server's
+/// message, e.g. `NOT_FOUND: domain robots not found`.
+pub fn status_line(status: &Status) -> String {
+    // The code's Debug name is its proto name in CamelCase (NotFound).
+    let camel = format!("{:?}", status.code());
+    let mut name = String::with_capacity(camel.len() + 4);
+    for (i, c) in camel.chars().enumerate() {
+        if i > 0 && c.is_ascii_uppercase() {
+            name.push('_');
+        }
+        name.push(c.to_ascii_uppercase());
+    }
+    if status.message().is_empty() {
+        name
+    } else {
+        format!("{name}: {}", status.message())
+    }
+}
+
 /// A connection to a server that sends the caller's bearer token, when one
 /// is given, with every call.
 pub type Connection = InterceptedService<Channel, Bearer>;

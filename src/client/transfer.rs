@@ -6,13 +6,17 @@
 //! its counts minus the pseudocount, exactly as stored (floats are written in
 //! shortest round-trip form and parsed back to the same bits).
 //!
-//! Import recreates the domain (CreateDomain: harmless when it exists with the
-//! same definition) and loads the evidence as synthetic policies: for every
-//! distinct evidence value `e`, policies of weight `e` whose entries name each
-//! (key, action) holding `e` as the sole best action. Every (key, action) is
-//! counted by exactly one such policy, so 0 + e reproduces `e` bit for bit.
-//! Policy ids are digests of their content, so importing the same file twice
-//! counts nothing the second time.
+//! Import reads the whole file first, recreates the domain (CreateDomain:
+//! harmless when it exists with the same definition) and loads the evidence
+//! as synthetic policies: for every distinct evidence value `e`, policies of
+//! weight `e` whose entries name each (key, action) holding `e` as the sole
+//! best action. Every (key, action) is counted by exactly one such policy, so
+//! 0 + e reproduces `e` bit for bit. Policy ids are digests of their content,
+//! so importing the same file twice counts nothing the second time.
+//!
+//! A domain that already holds evidence is refused unless the caller says
+//! what to do with it ([`Existing`]): counts added to counts are no longer
+//! the file's.
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, Write};
@@ -26,7 +30,8 @@ use super::{ConnectError, Connection};
 use crate::service::grpc::proto::domains_client::DomainsClient;
 use crate::service::grpc::proto::priors_client::PriorsClient;
 use crate::service::grpc::proto::{
-    self, CreateDomainRequest, ExportPriorsRequest, GetDomainRequest, SubmitPolicyRequest,
+    self, CreateDomainRequest, DeleteDomainRequest, ExportPriorsRequest, GetDomainRequest,
+    SubmitPolicyRequest,
 };
 
 /// Entries per synthetic policy: keeps every request far below the server's
@@ -39,12 +44,34 @@ const IMPORT_LABEL: &str = "import";
 pub enum TransferError {
     #[error(transparent)]
     Connect(#[from] ConnectError),
-    #[error("the server refused: {0}")]
+    #[error("{}", super::status_line(.0))]
     Rpc(#[from] Status),
     #[error("i/o failed: {0}")]
     Io(#[from] std::io::Error),
     #[error("line {line}: {message}")]
     Line { line: usize, message: String },
+    #[error(
+        "domain {domain:?} already holds evidence ({keys} keys from {policies} policies): \
+         importing would add the file's counts to it; pass --merge to add them \
+         or --replace to replace the domain with the file's"
+    )]
+    HoldsEvidence {
+        domain: String,
+        keys: u64,
+        policies: u64,
+    },
+}
+
+/// What an import does to a domain that already holds evidence.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Existing {
+    /// Change nothing and fail with [`TransferError::HoldsEvidence`].
+    Refuse,
+    /// Add the file's counts to the domain's (a file imported before adds
+    /// nothing again).
+    Merge,
+    /// Delete the domain, its policies and definition, and load the file's.
+    Replace,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -74,13 +101,17 @@ struct KeyLine {
 }
 
 /// What an import did.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ImportSummary {
     pub domain: String,
     pub keys: usize,
     pub policies: usize,
     /// Synthetic policies the domain already held (a repeated import).
     pub duplicates: usize,
+    /// The evidence the import added: the sum of its new policies' counts.
+    pub counts_added: f64,
+    /// Whether a domain that held evidence was deleted first.
+    pub replaced: bool,
 }
 
 /// Writes `domain` and its priors to `out`; returns the number of keys.
@@ -122,40 +153,107 @@ pub async fn export(
     Ok(keys)
 }
 
-/// Recreates the domain written by [`export`] and loads its evidence.
+/// Recreates the domain written by [`export`] and loads its evidence; what
+/// happens to evidence the domain already holds is `existing`'s.
 pub async fn import(
     channel: Connection,
     input: impl BufRead,
+    existing: Existing,
 ) -> Result<ImportSummary, TransferError> {
+    // All of it first: a bad line must not leave half an import, or a
+    // replaced domain deleted.
+    let (line, definition, groups, keys) = read_file(input)?;
+    let definition: proto::Domain = definition
+        .try_into()
+        .map_err(|message| TransferError::Line { line, message })?;
+    let name = definition.name.clone();
+
+    let mut domains = DomainsClient::new(channel.clone());
+    let held = match domains
+        .get_domain(GetDomainRequest { name: name.clone() })
+        .await
+    {
+        Ok(domain) => Some(domain.into_inner()),
+        Err(status) if status.code() == tonic::Code::NotFound => None,
+        Err(status) => return Err(status.into()),
+    };
+    let held = held.filter(|domain| domain.key_count > 0 || domain.policy_count > 0);
+    let replaced = match (held, existing) {
+        (None, _) | (Some(_), Existing::Merge) => false,
+        (Some(domain), Existing::Refuse) => {
+            return Err(TransferError::HoldsEvidence {
+                domain: name,
+                keys: domain.key_count,
+                policies: domain.policy_count,
+            });
+        }
+        (Some(_), Existing::Replace) => {
+            domains
+                .delete_domain(DeleteDomainRequest { name: name.clone() })
+                .await?;
+            true
+        }
+    };
+    domains
+        .create_domain(CreateDomainRequest {
+            domain: Some(definition),
+        })
+        .await?;
+
+    let mut priors = PriorsClient::new(channel);
+    let mut summary = ImportSummary {
+        domain: name,
+        keys,
+        policies: 0,
+        duplicates: 0,
+        counts_added: 0.0,
+        replaced,
+    };
+    for (bits, mut entries) in groups {
+        // Sorted, so the same evidence always makes the same policies.
+        entries.sort_unstable();
+        let weight = f64::from_bits(bits);
+        for chunk in entries.chunks(ENTRIES_PER_POLICY) {
+            let outcome = priors
+                .submit_policy(synthetic_policy(&summary.domain, weight, chunk))
+                .await?
+                .into_inner();
+            summary.policies += 1;
+            if outcome.duplicate {
+                summary.duplicates += 1;
+            } else {
+                summary.counts_added += weight * chunk.len() as f64;
+            }
+        }
+    }
+    Ok(summary)
+}
+
+/// Every (key, action) holding evidence, grouped by the evidence's bits.
+type Groups = BTreeMap<u64, Vec<(Vec<i64>, u32)>>;
+
+/// An export file: the line of its definition, the definition, its evidence
+/// and its number of keys.
+fn read_file(
+    input: impl BufRead,
+) -> Result<(usize, DomainDefinition, Groups, usize), TransferError> {
     let mut lines = input.lines().enumerate().map(|(i, line)| (i + 1, line));
     let (line, first) = lines.next().ok_or(TransferError::Line {
         line: 1,
         message: "the input is empty; the first line must define the domain".into(),
     })?;
     let DomainLine { domain: definition } = parse_line(line, &first?)?;
-    let domain = DomainsClient::new(channel.clone())
-        .create_domain(CreateDomainRequest {
-            domain: Some(
-                definition
-                    .try_into()
-                    .map_err(|message| TransferError::Line { line, message })?,
-            ),
-        })
-        .await?
-        .into_inner();
-
-    // Every (key, action) holding evidence, grouped by the evidence's bits.
-    let mut groups: BTreeMap<u64, Vec<(Vec<i64>, u32)>> = BTreeMap::new();
+    let mut groups = Groups::new();
     let mut keys = 0;
     for (line, text) in lines {
         let KeyLine { key, evidence } = parse_line(line, &text?)?;
-        if evidence.len() != domain.actions.len() {
+        if evidence.len() != definition.actions.len() {
             return Err(TransferError::Line {
                 line,
                 message: format!(
                     "evidence has {} values but the domain has {} actions",
                     evidence.len(),
-                    domain.actions.len()
+                    definition.actions.len()
                 ),
             });
         }
@@ -175,27 +273,7 @@ pub async fn import(
         }
         keys += 1;
     }
-
-    let mut priors = PriorsClient::new(channel);
-    let mut summary = ImportSummary {
-        domain: domain.name.clone(),
-        keys,
-        policies: 0,
-        duplicates: 0,
-    };
-    for (bits, mut entries) in groups {
-        // Sorted, so the same evidence always makes the same policies.
-        entries.sort_unstable();
-        for chunk in entries.chunks(ENTRIES_PER_POLICY) {
-            let outcome = priors
-                .submit_policy(synthetic_policy(&domain.name, f64::from_bits(bits), chunk))
-                .await?
-                .into_inner();
-            summary.policies += 1;
-            summary.duplicates += usize::from(outcome.duplicate);
-        }
-    }
-    Ok(summary)
+    Ok((line, definition, groups, keys))
 }
 
 /// A policy of weight `weight` naming each (key, action) as the best action,

@@ -741,19 +741,22 @@ async fn a_domain_with_six_actions_named_or_ordered_otherwise_is_refused_for_a_f
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_cli_starts_a_run_and_plots_its_curve() {
+async fn the_cli_starts_watches_summarizes_and_plots_a_run_numbering_components_as_given() {
     let app = spawn_app().await;
     let dir = tempfile::tempdir().unwrap();
     let plot = dir.path().join("out.svg");
     let (url, plot_path) = (app.url(), plot.clone());
 
-    let (id, json) = tokio::task::spawn_blocking(move || {
-        let cli = |args: &[&str]| {
-            let output = Command::new(env!("CARGO_BIN_EXE_action-priors"))
+    let (id, watched, summary, json, missing) = tokio::task::spawn_blocking(move || {
+        let run_cli = |args: &[&str]| {
+            Command::new(env!("CARGO_BIN_EXE_action-priors"))
                 .args(args)
                 .args(["--server", &url])
                 .output()
-                .unwrap();
+                .unwrap()
+        };
+        let cli = |args: &[&str]| {
+            let output = run_cli(args);
             let stderr = String::from_utf8_lossy(&output.stderr);
             assert!(output.status.success(), "{args:?}: {stderr}");
             String::from_utf8(output.stdout).unwrap()
@@ -778,9 +781,11 @@ async fn the_cli_starts_a_run_and_plots_its_curve() {
         ])
         .trim()
         .to_owned();
-        assert_eq!(cli(&["run", "watch", &id]).trim(), "finished");
-        let json = cli(&["run", "get", &id, "--plot", plot_path.to_str().unwrap()]);
-        (id, json)
+        let watched = cli(&["run", "watch", &id]);
+        let summary = cli(&["run", "get", &id, "--plot", plot_path.to_str().unwrap()]);
+        let json = cli(&["run", "get", &id, "--json"]);
+        let missing = run_cli(&["run", "get", "no-such-run"]);
+        (id, watched, summary, json, missing)
     })
     .await
     .unwrap();
@@ -788,9 +793,52 @@ async fn the_cli_starts_a_run_and_plots_its_curve() {
     let run = get(&app, &id).await;
     assert_eq!(run.state(), RunState::Finished);
     assert_eq!(run.tasks[0].points.len(), 20);
+    // Not a terminal: one line per progress event, then the final state.
+    let (last, events) = watched
+        .trim_end()
+        .lines()
+        .collect::<Vec<_>>()
+        .split_last()
+        .map(|(l, e)| (*l, e.to_vec()))
+        .unwrap();
+    assert_eq!(last, "finished", "{watched}");
+    assert!(!events.is_empty(), "{watched}");
+    for line in &events {
+        assert!(
+            line.contains(" task 1/1 episode ") && line.contains(" return "),
+            "{line}"
+        );
+    }
+    assert!(
+        events.last().unwrap().contains("episode 20/20"),
+        "{watched}"
+    );
+
+    assert!(summary.lines().count() < 10, "{summary}");
+    for part in [
+        format!("run {id}: finished"),
+        "components 1,4".to_owned(),
+        "task 1: components 1,4; return ".to_owned(),
+        format!("steps: {}", run.steps),
+    ] {
+        assert!(summary.contains(&part), "{part:?} not in {summary}");
+    }
+
     let record: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(record["id"], id.as_str());
     assert_eq!(record["state"], "Finished");
+    assert_eq!(
+        record["definition"]["spec"]["task"]["Components"],
+        serde_json::json!([1, 4])
+    );
+    assert_eq!(
+        record["tasks"][0]["components"][0],
+        serde_json::json!([1, 4])
+    );
+
+    let stderr = String::from_utf8_lossy(&missing.stderr);
+    assert_eq!(missing.status.code(), Some(1), "{stderr}");
+    assert!(stderr.starts_with("error: NOT_FOUND: "), "{stderr}");
     let svg = std::fs::read_to_string(&plot).unwrap();
     assert!(svg.starts_with("<svg"), "{}", &svg[..svg.len().min(100)]);
 }
