@@ -214,11 +214,9 @@ contract![
     the_inputs_a_run_was_queued_with_come_back_with_its_claim,
 ];
 
-/// Runs `test` on a fresh database, when a test server is configured.
+/// Runs `test` on a fresh database.
 fn on_postgres(test: impl FnOnce(&TestDatabase)) {
-    if test_database::configured() {
-        test(&TestDatabase::create());
-    }
+    test(&TestDatabase::create());
 }
 
 #[test]

@@ -1057,21 +1057,16 @@ contract![
 ];
 
 /// Two stores over one database: replicas of one service.
-fn replicas() -> Option<(TestDatabase, PgStore, PgStore)> {
-    if !test_database::configured() {
-        return None;
-    }
+fn replicas() -> (TestDatabase, PgStore, PgStore) {
     let database = TestDatabase::create();
     let a = PgStore::connect(&database.url).unwrap();
     let b = PgStore::connect(&database.url).unwrap();
-    Some((database, a, b))
+    (database, a, b)
 }
 
 #[test]
 fn postgres_replicas_read_each_others_writes_and_count_a_concurrent_retry_once() {
-    let Some((_database, a, b)) = replicas() else {
-        return;
-    };
+    let (_database, a, b) = replicas();
     a.create_domain(spec("d", 2, 1.0)).unwrap();
     assert!(!b.create_domain(spec("d", 2, 1.0)).unwrap().1);
     let retry = policy("d", "p", 0.5, &entries(&[(&[1], &[0]), (&[2], &[0, 1])]));
@@ -1102,9 +1097,7 @@ fn postgres_replicas_read_each_others_writes_and_count_a_concurrent_retry_once()
 /// only while no other replica has written since.
 #[test]
 fn postgres_a_replica_counts_on_top_of_what_another_wrote_since_its_own_last_write() {
-    let Some((database, a, b)) = replicas() else {
-        return;
-    };
+    let (database, a, b) = replicas();
     a.create_domain(spec("d", 2, 1.0)).unwrap();
     let sent = [("a1", 0), ("b1", 1), ("a2", 1), ("a3", 0)];
     let policies: Vec<_> = sent
@@ -1133,9 +1126,7 @@ fn postgres_a_replica_counts_on_top_of_what_another_wrote_since_its_own_last_wri
 /// is counted as itself.
 #[test]
 fn postgres_a_replica_counts_on_a_domain_another_created_again_since_it_last_read_it() {
-    let Some((_database, a, b)) = replicas() else {
-        return;
-    };
+    let (_database, a, b) = replicas();
     for n_actions in [3, 2] {
         a.create_domain(spec("d", 2, 1.0)).unwrap();
         b.get_domain(&name("d")).unwrap();
@@ -1154,9 +1145,7 @@ fn postgres_a_replica_counts_on_a_domain_another_created_again_since_it_last_rea
 
 #[test]
 fn postgres_cached_reads_follow_what_another_replica_writes_retracts_and_recreates() {
-    let Some((_database, a, b)) = replicas() else {
-        return;
-    };
+    let (_database, a, b) = replicas();
     a.create_domain(spec("d", 2, 1.0)).unwrap();
     let keys = [Key::new([1]), Key::new([2])];
     let read = |store: &PgStore| {
@@ -1189,9 +1178,7 @@ fn postgres_cached_reads_follow_what_another_replica_writes_retracts_and_recreat
 /// the domain is unchanged.
 #[test]
 fn postgres_a_replica_checks_a_read_against_a_domain_another_created_again() {
-    let Some((_database, a, b)) = replicas() else {
-        return;
-    };
+    let (_database, a, b) = replicas();
     let keys = [Key::new([1])];
     let read = |store: &PgStore, accepts| {
         let mut reader = Reader::accepting(accepts);
@@ -1232,9 +1219,7 @@ fn postgres_a_replica_checks_a_read_against_a_domain_another_created_again() {
 
 #[test]
 fn postgres_cached_reads_answer_at_one_version_while_another_replica_writes() {
-    let Some((database, a, _)) = replicas() else {
-        return;
-    };
+    let (database, a, _) = replicas();
     // A cache smaller than what is read, so that it also starts over.
     let b = PgStore::connect_with_cache(&database.url, 25).unwrap();
     const KEYS: i64 = 40;
@@ -1271,9 +1256,6 @@ fn postgres_cached_reads_answer_at_one_version_while_another_replica_writes() {
 
 #[test]
 fn postgres_refuses_a_schema_newer_than_it_knows() {
-    if !test_database::configured() {
-        return;
-    }
     let database = TestDatabase::create();
     drop(PgStore::connect(&database.url).unwrap());
     let newer = SCHEMA_VERSION + 1;
@@ -1326,9 +1308,6 @@ fn bits(store: &dyn Store, domain: &str, keys: &[Key]) -> (u64, Vec<(Vec<u64>, b
 
 #[test]
 fn both_backends_count_the_same_submissions_bit_for_bit() {
-    if !test_database::configured() {
-        return;
-    }
     let (sled, postgres) = (Backend::Sled.store(), Backend::Postgres.store());
     fill_awkwardly(&*sled);
     fill_awkwardly(&*postgres);
@@ -1355,9 +1334,6 @@ fn backup_of(store: &dyn Store) -> Vec<u8> {
 
 #[test]
 fn a_backup_moves_between_the_backends_record_for_record() {
-    if !test_database::configured() {
-        return;
-    }
     let sled = SledStore::temporary().unwrap();
     fill_awkwardly(&sled);
     let from_sled = backup_of(&sled);
@@ -1394,9 +1370,6 @@ fn a_backup_moves_between_the_backends_record_for_record() {
 
 #[test]
 fn restoring_into_a_database_in_use_needs_force() {
-    if !test_database::configured() {
-        return;
-    }
     let sled = SledStore::temporary().unwrap();
     fill_awkwardly(&sled);
     let bytes = backup_of(&sled);

@@ -62,9 +62,7 @@ macro_rules! contract {
         mod on_postgres {
             $($(#[$attr])*
             async fn $name() {
-                if $crate::test_database::configured() {
-                    $crate::helpers::on($crate::helpers::Backend::Postgres, super::$name()).await
-                }
+                $crate::helpers::on($crate::helpers::Backend::Postgres, super::$name()).await
             })*
         }
     };

@@ -19,18 +19,15 @@ use crate::runs::{
     cancel, curve, finish, get, library_curve, long_spec, prior, quick_library_spec, quick_spec,
     runs, start, watch_until,
 };
-use crate::test_database;
 
 /// Rounds every 100 ms: what the tests wait on stays short.
 fn quick_rounds(settings: &mut ServeSettings, _: &Path) {
     settings.run_poll_ms = 100;
 }
 
-/// Runs `test` over PostgreSQL, when a test server is configured.
+/// Runs `test` over PostgreSQL.
 async fn on_postgres(test: impl Future<Output = ()>) {
-    if test_database::configured() {
-        on(Backend::Postgres, test).await;
-    }
+    on(Backend::Postgres, test).await;
 }
 
 async fn replicas() -> (TestApp, TestApp) {

@@ -3,10 +3,8 @@
 //! The API, all a test needs to start, reach, kill and restart replicas:
 //!
 //! - [`Cluster::start`]`(n, extra_args)`: a fresh database and `n` replicas
-//!   started on it at once (so they also race for its migrations); `None`
-//!   when no PostgreSQL server is configured (the test then returns: it is
-//!   skipped locally, and fails under `CI=true`, see `support/postgres.rs`).
-//!   `cluster[i]` is replica `i`; [`Replica::start`] starts one on any
+//!   started on it at once (so they also race for its migrations), on the
+//!   test server of `support/postgres.rs`. `cluster[i]` is replica `i`; [`Replica::start`] starts one on any
 //!   database URL.
 //! - [`Replica::addr`]: where it listens; [`Replica::channel`] a connected
 //!   channel for any generated client, [`Replica::priors`] and
@@ -29,7 +27,7 @@ use tokio::task::JoinHandle;
 use tonic::transport::Channel;
 
 use crate::serve;
-use crate::test_database::{self, TestDatabase};
+use crate::test_database::TestDatabase;
 
 /// One `serve --database-url` process.
 pub struct Replica {
@@ -149,11 +147,8 @@ pub struct Cluster {
 
 impl Cluster {
     /// A fresh database and `n` replicas started on it concurrently, each
-    /// with `extra_args`; `None` when no PostgreSQL server is configured.
-    pub async fn start(n: usize, extra_args: &[&str]) -> Option<Cluster> {
-        if !test_database::configured() {
-            return None;
-        }
+    /// with `extra_args`.
+    pub async fn start(n: usize, extra_args: &[&str]) -> Cluster {
         let database = TestDatabase::create();
         let starting: Vec<Starting> = (0..n)
             .map(|_| Starting::spawn(&database.url, extra_args))
@@ -162,10 +157,10 @@ impl Cluster {
         for replica in starting {
             replicas.push(replica.listening().await);
         }
-        Some(Cluster {
+        Cluster {
             replicas,
             _database: database,
-        })
+        }
     }
 
     pub fn len(&self) -> usize {

@@ -21,7 +21,7 @@ use tonic::transport::{Channel, Endpoint};
 use crate::harness::{Cluster, Replica};
 use crate::requests::{GRID, best, grid_domain, key, policy};
 use crate::serve;
-use crate::test_database::{self, TestDatabase};
+use crate::test_database::TestDatabase;
 
 const KILLS: usize = 20;
 const REPLICAS: usize = 3;
@@ -34,9 +34,7 @@ type Acknowledged = (String, i64, u32);
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn no_acknowledged_policy_is_lost_over_twenty_sigkills_of_random_replicas_under_load() {
-    let Some(mut cluster) = Cluster::start(REPLICAS, &[]).await else {
-        return;
-    };
+    let mut cluster = Cluster::start(REPLICAS, &[]).await;
     cluster[0].create_domain(grid_domain()).await;
     let addrs = |cluster: &Cluster| -> Vec<SocketAddr> {
         (0..cluster.len())
@@ -180,9 +178,6 @@ const MIGRATION_KILLS_MS: [u64; 10] = [0, 5, 10, 15, 20, 30, 40, 60, 90, 150];
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replica_killed_during_its_start_up_migrations_leaves_a_schema_the_next_one_serves_on() {
-    if !test_database::configured() {
-        return;
-    }
     // One after another, so that the delays mean the same on a busy machine.
     for delay in MIGRATION_KILLS_MS {
         {

@@ -1,7 +1,7 @@
 //! Several real server processes over one PostgreSQL database: what a
 //! replica acknowledges, every other one serves, through retries, SIGKILLs
-//! and start-ups cut short. Skipped without a PostgreSQL server (failing
-//! under `CI=true`), as the other PostgreSQL tests are.
+//! and start-ups cut short, on the PostgreSQL test server of
+//! `support/postgres.rs`, as the other PostgreSQL tests are.
 
 mod harness;
 mod kills;

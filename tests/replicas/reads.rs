@@ -9,9 +9,7 @@ use crate::requests::{GRID, best, grid_domain, key, weighted};
 
 #[tokio::test]
 async fn a_policy_acknowledged_by_one_replica_is_read_by_the_other_at_its_version() {
-    let Some(cluster) = Cluster::start(2, &[]).await else {
-        return;
-    };
+    let cluster = Cluster::start(2, &[]).await;
     cluster[0].create_domain(grid_domain()).await;
     let request = GetDomainRequest { name: GRID.into() };
     let on_b = cluster[1]
@@ -69,9 +67,7 @@ async fn a_policy_acknowledged_by_one_replica_is_read_by_the_other_at_its_versio
 
 #[tokio::test]
 async fn a_read_the_other_replica_serves_from_its_cache_follows_the_next_acknowledged_write() {
-    let Some(cluster) = Cluster::start(2, &[]).await else {
-        return;
-    };
+    let cluster = Cluster::start(2, &[]).await;
     cluster[0].create_domain(grid_domain()).await;
     let (mut writer, mut reader) = (cluster[0].priors().await, cluster[1].priors().await);
     let request = GetPriorsRequest {

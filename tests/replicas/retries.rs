@@ -13,9 +13,7 @@ const COPIES: usize = 6;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn identical_retries_split_over_two_replicas_count_once() {
-    let Some(cluster) = Cluster::start(2, &[]).await else {
-        return;
-    };
+    let cluster = Cluster::start(2, &[]).await;
     cluster[0].create_domain(grid_domain()).await;
     let clients = [cluster[0].priors().await, cluster[1].priors().await];
 

@@ -87,9 +87,7 @@ fn ended(event: &RunEvent) -> bool {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_run_started_on_one_replica_is_watched_and_cancelled_from_the_other() {
-    let Some(cluster) = Cluster::start(2, &ARGS).await else {
-        return;
-    };
+    let cluster = Cluster::start(2, &ARGS).await;
     let run = start(&cluster[0]).await;
 
     let progress = watch_until(&cluster[1], &run.id, |e| e.episode >= 1);
@@ -106,9 +104,7 @@ async fn a_run_started_on_one_replica_is_watched_and_cancelled_from_the_other() 
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replica_killed_while_running_a_run_leaves_the_other_to_report_it_interrupted() {
-    let Some(mut cluster) = Cluster::start(2, &ARGS).await else {
-        return;
-    };
+    let mut cluster = Cluster::start(2, &ARGS).await;
     // Each replica has one place, so each runs one of the two, whichever
     // claims first.
     let started = [start(&cluster[1]).await, start(&cluster[0]).await];

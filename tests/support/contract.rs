@@ -1,6 +1,5 @@
 //! The backends the store's contract tests run against, and the macro that
-//! runs each test once per backend (the PostgreSQL one only when a test
-//! server is configured: see `test_database::configured`).
+//! runs each test once per backend.
 
 /// A backend every contract test runs against.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -22,9 +21,7 @@ macro_rules! contract {
         mod on_postgres {
             $(#[test]
             fn $name() {
-                if super::test_database::configured() {
-                    super::$name(super::Backend::Postgres)
-                }
+                super::$name(super::Backend::Postgres)
             })*
         }
     };
