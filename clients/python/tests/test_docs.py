@@ -21,13 +21,14 @@ interpreter's package at the copy, which is removed afterwards.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
 import tempfile
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import pytest
@@ -55,6 +56,8 @@ class Block:
     """``python`` or ``sh``."""
     skipped: bool
     code: str
+    expected: str | None = None
+    """What it prints, when an ``text`` block follows it (``...`` stands for any text)."""
 
     @property
     def name(self) -> str:
@@ -63,17 +66,44 @@ class Block:
 
 
 def code_blocks(path: Path) -> list[Block]:
-    """The runnable blocks of a markdown file, in order (``notest`` ones marked skipped)."""
-    blocks = []
+    """The runnable blocks of a markdown file, in order (``notest`` ones marked skipped).
+
+    A ```text block right after a runnable one (nothing but blank lines and
+    an ``Output:`` line between them) is what that block prints.
+    """
+    lines = path.read_text().splitlines()
+    blocks: list[Block] = []
+    last_end = -1
     for token in MarkdownIt("commonmark").parse(path.read_text()):
         if token.type != "fence" or token.map is None:
             continue
+        start, end = token.map
         language, *words = token.info.split() or [""]
         if language in LANGUAGES:
-            blocks.append(
-                Block(path, token.map[0] + 1, LANGUAGES[language], SKIP in words, token.content)
-            )
+            blocks.append(Block(path, start + 1, LANGUAGES[language], SKIP in words, token.content))
+            last_end = end
+        elif language == "text" and blocks and last_end >= 0 and is_output_gap(lines[last_end:start]):
+            blocks[-1] = replace(blocks[-1], expected=token.content)
+            last_end = -1
     return blocks
+
+
+def is_output_gap(lines: list[str]) -> bool:
+    """Whether only blank lines and an ``Output:`` line separate a block from its output."""
+    return all(line.strip() in ("", "Output:") for line in lines)
+
+
+def output_matches(expected: str, printed: str) -> bool:
+    """Whether ``printed`` is ``expected`` line by line, ``...`` matching any text
+    (trailing white space ignored)."""
+    want = [line.rstrip() for line in expected.rstrip().splitlines()]
+    got = [line.rstrip() for line in printed.rstrip().splitlines()]
+    if len(want) != len(got):
+        return False
+    return all(
+        re.fullmatch(".*?".join(re.escape(part) for part in w.split("...")), g) is not None
+        for w, g in zip(want, got)
+    )
 
 
 def markdown_files(root: Path) -> list[Path]:
@@ -132,7 +162,7 @@ def document_for(path: Path) -> Iterator[Document]:
         copy_checkout(root / "checkout")
         with local_server(server_binary(), root / "data") as address:
             env = dict(os.environ)
-            env["ACTION_PRIORS_SERVER"] = f"http://{address}"
+            env["ACTION_PRIORS_SERVER"] = address  # bare host:port, which the client and the CLI both read
             env["PATH"] = os.pathsep.join(
                 [str(root / "bin"), str(Path(sys.executable).parent), env.get("PATH", "")]
             )
@@ -187,6 +217,12 @@ def test_the_block_runs_as_written(documents: Documents, block: Block) -> None:
         pytest.fail(
             f"the {block.language} block at {block.name} exited {result.returncode}\n"
             f"--- stdout\n{result.stdout}--- stderr\n{result.stderr}",
+            pytrace=False,
+        )
+    if block.expected is not None and not output_matches(block.expected, result.stdout):
+        pytest.fail(
+            f"the {block.language} block at {block.name} printed other than the text after it\n"
+            f"--- shown\n{block.expected}--- printed\n{result.stdout}",
             pytrace=False,
         )
 
@@ -278,3 +314,21 @@ def test_the_blocks_of_a_file_share_its_server_and_directory_and_another_file_st
                 assert result.returncode == 0, (block.name, result.stderr)
     finally:
         documents.close()
+
+
+def test_a_text_block_right_after_a_block_is_its_expected_output(tmp_path: Path) -> None:
+    path = tmp_path / "scratch.md"
+    path.write_text(
+        "```python\nprint('a 1')\n```\n\nOutput:\n\n```text\na ...\n```\n\n"
+        "```sh\necho b\n```\n\nSome prose first.\n\n```text\nnot its output\n```\n"
+    )
+
+    shown, unshown = code_blocks(path)
+
+    assert shown.expected == "a ...\n" and unshown.expected is None
+
+
+def test_printed_output_must_match_the_text_shown_line_by_line() -> None:
+    assert output_matches("port ... open\nend\n", "port 50051 open\nend  \n\n")
+    assert not output_matches("port ... open\n", "port 50051 closed\n")
+    assert not output_matches("one line\n", "one line\nand another\n")
