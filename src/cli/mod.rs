@@ -76,7 +76,7 @@ pub struct NewTokenArgs {
 
 #[derive(Debug, Args)]
 pub struct ServerArg {
-    /// The server's URL.
+    /// The server: host:port, or a URL (http://host:port, https://host:port).
     #[arg(
         long = "server",
         env = "ACTION_PRIORS_SERVER",

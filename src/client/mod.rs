@@ -126,7 +126,20 @@ fn read(path: &Path) -> Result<Vec<u8>, ConnectError> {
     })
 }
 
-/// Connects to the server at `url`, over TLS when `tls` names a CA,
+/// `url` with a scheme: a bare `host:port`, as the Python client takes it,
+/// is `http://host:port`, or `https://` when a CA is given.
+fn with_scheme(url: &str, tls: bool) -> String {
+    if url.contains("://") {
+        url.to_owned()
+    } else if tls {
+        format!("https://{url}")
+    } else {
+        format!("http://{url}")
+    }
+}
+
+/// Connects to the server at `url` (`http://host:port`, `https://...`, or a
+/// bare `host:port`), over TLS when `tls` names a CA,
 /// authenticating with `token` if given.
 pub async fn connect(
     url: &str,
@@ -134,9 +147,11 @@ pub async fn connect(
     token: Option<&str>,
 ) -> Result<Connection, ConnectError> {
     let mut endpoint =
-        Endpoint::from_shared(url.to_owned()).map_err(|source| ConnectError::Url {
-            url: url.to_owned(),
-            source,
+        Endpoint::from_shared(with_scheme(url, tls.ca_cert.is_some())).map_err(|source| {
+            ConnectError::Url {
+                url: url.to_owned(),
+                source,
+            }
         })?;
     if let Some(config) = tls.config()? {
         endpoint = endpoint.tls_config(config).map_err(ConnectError::Tls)?;
@@ -149,4 +164,33 @@ pub async fn connect(
             source,
         })?;
     authenticated(channel, token)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::with_scheme;
+
+    #[test]
+    fn a_bare_address_is_http_without_a_ca_and_https_with_one() {
+        assert_eq!(
+            with_scheme("127.0.0.1:50051", false),
+            "http://127.0.0.1:50051"
+        );
+        assert_eq!(
+            with_scheme("db1.example:50051", true),
+            "https://db1.example:50051"
+        );
+    }
+
+    #[test]
+    fn an_address_with_a_scheme_is_kept_as_it_is() {
+        assert_eq!(
+            with_scheme("http://[::1]:50051", true),
+            "http://[::1]:50051"
+        );
+        assert_eq!(
+            with_scheme("https://db1.example", false),
+            "https://db1.example"
+        );
+    }
 }
