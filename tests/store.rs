@@ -315,9 +315,9 @@ impl CountsReader for Reader {
 
 fn read_counts_checks_the_definition_then_reads_as_get_counts_or_reads_nothing(backend: Backend) {
     let store = backend.store_with("d", 3, 0.5);
-    let es = entries(&[(&[-5, 7], &[1]), (&[3], &[0, 2])]);
+    let es = entries(&[(&[-5, 7], &[1]), (&[3, 0], &[0, 2])]);
     store.submit_policy(policy("d", "a", 2.0, &es)).unwrap();
-    let keys = [Key::new([3]), Key::new([9]), Key::new([-5, 7])];
+    let keys = [Key::new([3, 0]), Key::new([9, 0]), Key::new([-5, 7])];
     let (version, counts) = get_counts(&*store, &name("d"), &keys).unwrap();
     let expected: Vec<_> = counts.into_iter().map(|c| (c.counts, c.observed)).collect();
 
@@ -325,7 +325,7 @@ fn read_counts_checks_the_definition_then_reads_as_get_counts_or_reads_nothing(b
     let read = store.read_counts(&name("d"), ReadKeys::Listed(&keys), &mut reader);
     assert_eq!(read.unwrap(), Ok(version));
     assert_eq!((reader.shown, reader.found), (vec![3], expected.clone()));
-    let rows = KeyRows::new(vec![3, 9], 1).unwrap();
+    let rows = KeyRows::new(vec![3, 0, 9, 0], 2).unwrap();
     let mut reader = Reader::accepting(3);
     let read = store.read_counts(&name("d"), ReadKeys::Rows(&rows), &mut reader);
     assert_eq!(read.unwrap(), Ok(version));
@@ -379,6 +379,36 @@ fn a_duplicate_submit_counts_nothing_and_returns_the_first_outcome(backend: Back
     assert_eq!((again.domain_version, again.entries_applied), (1, 1));
     assert_eq!(counts_at(&*store, "d", &[1]).0, vec![2.0, 1.0]);
     assert_eq!(store.get_domain(&name("d")).unwrap().version, 2);
+}
+
+fn the_first_policy_fixes_the_key_width_and_a_key_of_another_is_refused(backend: Backend) {
+    let store = backend.store_with("d", 2, 1.0);
+    assert_eq!(store.get_domain(&name("d")).unwrap().spec.key_width, None);
+    let mixed = store.submit_policy(policy(
+        "d",
+        "m",
+        1.0,
+        &entries(&[(&[1, 2], &[0]), (&[1], &[0])]),
+    ));
+    assert!(
+        matches!(mixed, Err(StoreError::InvalidSubmission(_))),
+        "{mixed:?}"
+    );
+    store
+        .submit_policy(policy("d", "a", 1.0, &entries(&[(&[1, 2], &[0])])))
+        .unwrap();
+    assert_eq!(
+        store.get_domain(&name("d")).unwrap().spec.key_width,
+        Some(2)
+    );
+    // What the service checks before the store, the store checks again
+    // under the domain's lock: two first submissions cannot both count.
+    let other = store.submit_policy(policy("d", "b", 1.0, &entries(&[(&[1], &[1])])));
+    assert!(
+        matches!(other, Err(StoreError::InvalidSubmission(_))),
+        "{other:?}"
+    );
+    assert_eq!(store.get_domain(&name("d")).unwrap().policy_count, 1);
 }
 
 fn the_same_id_with_other_content_conflicts(backend: Backend) {
@@ -833,6 +863,8 @@ fn an_old_store_opens_migrated_with_every_domain_count_and_policy(layout: u32) {
         (record.version, record.policy_count, record.key_count),
         (4, 2, 3)
     );
+    // Fixed at the migration to layout 5 by the width of its keys.
+    assert_eq!(record.spec.key_width, Some(2));
     let counted: Vec<_> = policies
         .iter()
         .filter(|p| !p.retracted)
@@ -886,6 +918,28 @@ fn an_old_store_opens_migrated_with_every_domain_count_and_policy(layout: u32) {
 }
 
 #[test]
+fn an_old_store_whose_keys_have_several_widths_keeps_taking_keys_of_any_width() {
+    let dir = tempfile::tempdir().unwrap();
+    let policies = [old::Policy {
+        seq: 1,
+        id: "mixed",
+        weight: 1.0,
+        retracted: false,
+        entries: entries(&[(&[1], &[0]), (&[1, 2], &[1])]),
+    }];
+    old::write(dir.path(), 2, "old", 3, 1, &policies);
+
+    let store = open_store(dir.path()).unwrap();
+    assert_eq!(store.get_domain(&name("old")).unwrap().spec.key_width, None);
+    for (id, key) in [("one", &[5][..]), ("three", &[5, 6, 7])] {
+        store
+            .submit_policy(policy("old", id, 1.0, &entries(&[(key, &[2])])))
+            .unwrap();
+    }
+    assert_eq!(store.get_domain(&name("old")).unwrap().spec.key_width, None);
+}
+
+#[test]
 fn a_v1_store_opens_migrated_with_every_domain_count_and_policy() {
     an_old_store_opens_migrated_with_every_domain_count_and_policy(1);
 }
@@ -901,7 +955,7 @@ fn damaged_contributions_are_corrupt_at_open_not_a_panic() {
     {
         let store = open_store(dir.path()).unwrap();
         store.create_domain(spec("d", 2, 1.0)).unwrap();
-        let es = entries(&[(&[1, 2], &[0]), (&[3], &[0, 1])]);
+        let es = entries(&[(&[1, 2], &[0]), (&[3, 4], &[0, 1])]);
         store.submit_policy(policy("d", "a", 1.0, &es)).unwrap();
     }
     let contributions = {
@@ -993,7 +1047,8 @@ fn the_store_always_equals_the_batch_form_of_its_counted_policies(backend: Backe
             prop::sample::select(vec![0.1, 0.7, 1e-3, 1.0, 2.5]),
             prop::collection::vec(
                 (
-                    prop::collection::vec(-2i64..2, 1..3),
+                    // Keys of one width: the first policy fixes it.
+                    prop::collection::vec(-2i64..2, 2),
                     prop::collection::btree_set(0usize..3, 1..3),
                 ),
                 1..8,
@@ -1034,6 +1089,7 @@ fn the_store_always_equals_the_batch_form_of_its_counted_policies(backend: Backe
 }
 
 contract![
+    the_first_policy_fixes_the_key_width_and_a_key_of_another_is_refused,
     counts_equal_the_pseudocount_plus_the_summed_weights_of_tied_best_entries,
     get_counts_reads_each_key_in_order_at_one_version,
     a_read_of_rows_hands_out_each_key_in_order_as_get_counts_reads_it,
@@ -1272,6 +1328,31 @@ fn postgres_refuses_a_schema_newer_than_it_knows() {
     }
 }
 
+#[test]
+fn postgres_migration_5_fixes_a_domains_key_width_from_its_evidence_unless_it_has_several() {
+    let database = TestDatabase::create();
+    let store = PgStore::connect(&database.url).unwrap();
+    for domain in ["d", "mixed"] {
+        store.create_domain(spec(domain, 2, 1.0)).unwrap();
+        store
+            .submit_policy(policy(domain, "a", 1.0, &entries(&[(&[1, 2], &[0])])))
+            .unwrap();
+    }
+    drop(store);
+    // Back to schema 4, where `mixed` also counted the key [5] (a length
+    // byte, then the value big-endian with its sign bit flipped).
+    database.execute(
+        "ALTER TABLE domains DROP COLUMN key_width; \
+         DELETE FROM _sqlx_migrations WHERE version = 5; \
+         INSERT INTO evidence (domain_id, key, counts) \
+         SELECT id, '\\x018000000000000005'::bytea, '{1, 0}' FROM domains WHERE name = 'mixed'",
+    );
+
+    let store = PgStore::connect(&database.url).unwrap();
+    let width = |domain| store.get_domain(&name(domain)).unwrap().spec.key_width;
+    assert_eq!((width("d"), width("mixed")), (Some(2), None));
+}
+
 /// Submissions with weights whose sums round, and retractions that make the
 /// store recompute keys.
 fn fill_awkwardly(store: &dyn Store) {
@@ -1281,9 +1362,9 @@ fn fill_awkwardly(store: &dyn Store) {
     for (i, weight) in weights.into_iter().enumerate() {
         let i = i as i64;
         let es = entries(&[
-            (&[1], &[0]),
-            (&[1], &[0, 2]),
-            (&[i % 3], &[1]),
+            (&[1, 0], &[0]),
+            (&[1, 0], &[0, 2]),
+            (&[i % 3, 0], &[1]),
             (&[-4, i], &[0, 1, 2]),
         ]);
         store
@@ -1311,10 +1392,17 @@ fn both_backends_count_the_same_submissions_bit_for_bit() {
     let (sled, postgres) = (Backend::Sled.store(), Backend::Postgres.store());
     fill_awkwardly(&*sled);
     fill_awkwardly(&*postgres);
-    let keys: Vec<Key> = [vec![1], vec![0], vec![2], vec![-4, 3], vec![-4, 1], vec![8]]
-        .into_iter()
-        .map(Key::new)
-        .collect();
+    let keys: Vec<Key> = [
+        vec![1, 0],
+        vec![0, 0],
+        vec![2, 0],
+        vec![-4, 3],
+        vec![-4, 1],
+        vec![8, 0],
+    ]
+    .into_iter()
+    .map(Key::new)
+    .collect();
     assert_eq!(bits(&*sled, "d", &keys), bits(&*postgres, "d", &keys));
     assert_eq!(
         sled.snapshot(&name("d")).unwrap(),
@@ -1356,7 +1444,7 @@ fn a_backup_moves_between_the_backends_record_for_record() {
     }
     // Counting goes on from the restored versions.
     let next = postgres
-        .submit_policy(policy("d", "p9", 1.0, &entries(&[(&[1], &[1])])))
+        .submit_policy(policy("d", "p9", 1.0, &entries(&[(&[1, 0], &[1])])))
         .unwrap();
     assert_eq!(
         next.domain_version,

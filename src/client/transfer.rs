@@ -91,6 +91,9 @@ struct DomainDefinition {
     pseudocount: Option<f64>,
     key_scheme: String,
     description: String,
+    /// Absent from files written before domains had one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    key_width: Option<u32>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -332,6 +335,7 @@ impl From<proto::Domain> for DomainDefinition {
             pseudocount: domain.pseudocount,
             key_scheme: domain.key_scheme,
             description: domain.description,
+            key_width: domain.key_width,
         }
     }
 }
@@ -350,6 +354,7 @@ impl TryFrom<DomainDefinition> for proto::Domain {
             pseudocount: definition.pseudocount,
             key_scheme: definition.key_scheme,
             description: definition.description,
+            key_width: definition.key_width,
             ..Default::default()
         })
     }

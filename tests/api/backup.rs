@@ -144,7 +144,7 @@ fn assert_consistent(store: &SledStore, name: &DomainName, per_client: &BTreeMap
         }
     }
     assert_eq!(record.key_count, own.len() as u64 + u64::from(policies > 0));
-    let (_, counts) = get_counts(store, name, &[Key::new(vec![-1])]).unwrap();
+    let (_, counts) = get_counts(store, name, &[Key::new(vec![-1, -1])]).unwrap();
     assert_eq!(counts[0].counts, shared);
     let keys: Vec<Key> = own.iter().map(|(k, _)| k.clone()).collect();
     let (_, counts) = get_counts(store, name, &keys).unwrap();
@@ -167,7 +167,7 @@ contract! {
         .unwrap();
         app.submit(policy(
             "b",
-            vec![q(&[0], &[1.0, 2.0, 2.0, 0.0]), best(&[-7, 9], &[2])],
+            vec![q(&[0], &[1.0, 2.0, 2.0, 0.0]), best(&[-7], &[2])],
         ))
         .await
         .unwrap();
@@ -251,7 +251,7 @@ contract! {
                         let mut request = weighted(
                             &format!("{client}/{i}"),
                             weight,
-                            vec![best(&[-1], &[action]), best(&key, &[3])],
+                            vec![best(&[-1, -1], &[action]), best(&key, &[3])],
                         );
                         request.domain = domain.into();
                         priors.submit_policy(request).await.unwrap();

@@ -99,7 +99,7 @@ contract! {
         app.submit(weighted(
             "a",
             0.3,
-            vec![best(&[0], &[1]), best(&[1, 1], &[2, 3])],
+            vec![best(&[0], &[1]), best(&[11], &[2, 3])],
         ))
         .await
         .unwrap();

@@ -301,14 +301,14 @@ contract! {
     #[tokio::test]
     async fn the_packed_export_holds_what_the_per_key_export_holds_at_the_domain_version() {
         let app = spawn_app_with_half_pseudocount().await;
-        app.submit(weighted("b", 0.25, vec![best(&[1], &[2]), best(&[0, 7], &[1])]))
+        app.submit(weighted("b", 0.25, vec![best(&[1, 3], &[2]), best(&[0, 7], &[1])]))
             .await
             .unwrap();
         let (record, priors) = app.state(GRID).await;
         let blocks = packed_export(&app).await;
 
-        // Key order puts [0, 7] before [1] before [4, 2]: three blocks.
-        assert_eq!(blocks.len(), 3, "{blocks:?}");
+        // The domain's keys have one width: one block.
+        assert_eq!(blocks.len(), 1, "{blocks:?}");
         let mut rows = Vec::new();
         for block in &blocks {
             assert_eq!((block.domain_version, block.n_actions), (record.version, 4));

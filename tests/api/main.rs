@@ -9,6 +9,7 @@ mod explore;
 mod features;
 mod get_priors;
 mod helpers;
+mod key_width;
 mod limits;
 mod metrics;
 mod operations;

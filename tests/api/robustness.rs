@@ -865,7 +865,7 @@ async fn malformed_requests(events: Events) {
     app.submit(weighted(
         "seed",
         2.0,
-        vec![best(&[0], &[1]), best(&[1, 2], &[0, 3])],
+        vec![best(&[0, 1], &[1]), best(&[1, 2], &[0, 3])],
     ))
     .await
     .unwrap();

@@ -20,7 +20,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::{Channel, Endpoint};
 use tonic::{Code, Status, Streaming};
 
-use crate::helpers::{TestApp, best, grid_domain, key, policy, spawn_app_with};
+use crate::helpers::{GRID, TestApp, best, grid_domain, key, policy, spawn_app_with};
 
 /// One session, seen from the client.
 struct Client {
@@ -1057,4 +1057,43 @@ async fn a_commit_that_no_state_meets_the_rule_of_is_failed_precondition() {
         Code::FailedPrecondition,
         "commit rule",
     );
+}
+
+#[tokio::test]
+async fn a_session_refuses_a_key_of_another_width_than_its_domains_naming_the_field() {
+    let app = spawn_app_with(|_, _| {}).await;
+    app.create_domain(grid_domain()).await.unwrap();
+    let one_value = || SessionSteps {
+        state_width: 1,
+        states: ints([3]),
+        rewards: floats(&[0.0]),
+        ..Default::default()
+    };
+
+    // Not fixed yet: a session's first step fixes it for the session.
+    let (mut client, _) = Client::open(&app, open(GRID)).await;
+    client.step(step(&[1, 2])).await.unwrap();
+    assert_status(
+        client.step(step(&[3])).await,
+        Code::InvalidArgument,
+        "step.state",
+    );
+    let (mut client, _) = Client::open(&app, open(GRID)).await;
+    client.step(step(&[1, 2])).await.unwrap();
+    let refused = client.call(Kind::Steps(one_value())).await;
+    assert_status(refused, Code::InvalidArgument, "steps.states[0]");
+
+    // Fixed by the domain's first policy.
+    app.submit(policy("first", vec![best(&[1, 2], &[0])]))
+        .await
+        .unwrap();
+    let (mut client, _) = Client::open(&app, open(GRID)).await;
+    assert_status(
+        client.step(step(&[3])).await,
+        Code::InvalidArgument,
+        "step.state",
+    );
+    let (mut client, _) = Client::open(&app, open(GRID)).await;
+    let refused = client.call(Kind::Steps(one_value())).await;
+    assert_status(refused, Code::InvalidArgument, "steps.states[0]");
 }

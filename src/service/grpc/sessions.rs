@@ -218,6 +218,13 @@ struct Learning {
 }
 
 impl Learning {
+    /// While the domain's key width is not fixed, the session's first key
+    /// fixes it for the session's later steps and its commit.
+    fn fix_key_width(&mut self, step: &Observation) {
+        let key = step.observation.as_ref().unwrap_or(&step.state);
+        self.spec.key_width.get_or_insert(key.values().len());
+    }
+
     /// Reserves what the learner may hold after `steps`, before they change
     /// anything: refused, they are not taken.
     fn cover_memory<'a>(
@@ -458,6 +465,7 @@ impl Session {
         let mut state = self.shared.lock();
         let learning = state.learning.as_mut().ok_or(SessionError::NotOpen)?;
         let observation = convert::sessions::observation(step, &learning.spec)?;
+        learning.fix_key_width(&observation);
         learning.cover_memory([&observation])?;
         let decision = learning.learner.step(observation)?;
         learning.steps += 1;
@@ -471,6 +479,10 @@ impl Session {
         let with_pmfs = steps.with_pmfs;
         let environments = learning.learner.environment_count();
         let batch = convert::sessions::batch(steps, &learning.spec, environments)?;
+        // A batch's keys are columns of one width.
+        if let Some((_, first)) = batch.first() {
+            learning.fix_key_width(first);
+        }
         learning.cover_memory(batch.iter().map(|(_, step)| step))?;
         let decisions = learning.learner.step_batch(&batch, with_pmfs)?;
         learning.steps += batch.len() as u64;

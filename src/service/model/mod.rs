@@ -141,6 +141,10 @@ pub struct DomainSpec {
     /// `custom`, or a built-in scheme such as `factory.state` or `factory.phi3`.
     pub key_scheme: String,
     pub description: String,
+    /// How many values every key holds: declared at creation, the feature
+    /// count of a domain with feature names, or else fixed by the first
+    /// policy counted; None until then.
+    pub key_width: Option<usize>,
 }
 
 pub const CUSTOM_KEY_SCHEME: &str = "custom";
@@ -212,6 +216,7 @@ impl DomainSpec {
         }
         check_len("domain.description", &description, MAX_DESCRIPTION_LEN)?;
         Ok(DomainSpec {
+            key_width: (!feature_names.is_empty()).then_some(feature_names.len()),
             name,
             actions,
             key_kind,
@@ -222,13 +227,63 @@ impl DomainSpec {
         })
     }
 
+    /// The spec with its key width declared (`None`: fixed by the first
+    /// policy counted); a domain with feature names has as many.
+    pub fn with_key_width(mut self, key_width: Option<u32>) -> Result<Self, ValidationError> {
+        let Some(width) = key_width else {
+            return Ok(self);
+        };
+        let width = width as usize;
+        if !(1..=MAX_KEY_LEN).contains(&width) {
+            return Err(ValidationError::new(
+                "domain.key_width",
+                format!("is {width}, a key holds 1 to {MAX_KEY_LEN} values"),
+            ));
+        }
+        if self.key_width.is_some_and(|features| features != width) {
+            return Err(ValidationError::new(
+                "domain.key_width",
+                format!(
+                    "is {width} but the domain has {} features",
+                    self.feature_names.len()
+                ),
+            ));
+        }
+        self.key_width = Some(width);
+        Ok(self)
+    }
+
+    /// The key width a stored spec has: `stored` (None: not fixed yet), or
+    /// the feature count of a domain with feature names.
+    pub fn stored_key_width(stored: Option<usize>, feature_names: &[String]) -> Option<usize> {
+        stored.or((!feature_names.is_empty()).then_some(feature_names.len()))
+    }
+
+    /// This spec, or, while its key width is not fixed, a copy whose width
+    /// is `key`'s: what a request's other keys must match.
+    pub fn with_width_of(&self, key: &[i64]) -> std::borrow::Cow<'_, DomainSpec> {
+        match self.key_width {
+            Some(_) => std::borrow::Cow::Borrowed(self),
+            None => std::borrow::Cow::Owned(DomainSpec {
+                key_width: Some(key.len()),
+                ..self.clone()
+            }),
+        }
+    }
+
     pub fn n_actions(&self) -> usize {
         self.actions.len()
     }
 
-    /// Whether `other` defines the same domain (the description may differ).
+    /// Whether `other` defines the same domain (the description may differ,
+    /// and a key width that one of them leaves to the first key).
     pub fn same_definition(&self, other: &DomainSpec) -> bool {
-        self.name == other.name
+        let widths_agree = match (self.key_width, other.key_width) {
+            (Some(a), Some(b)) => a == b,
+            _ => true,
+        };
+        widths_agree
+            && self.name == other.name
             && self.actions == other.actions
             && self.key_kind == other.key_kind
             && self.feature_names == other.feature_names
@@ -237,21 +292,28 @@ impl DomainSpec {
     }
 
     /// Checks a key against the domain: 1..=64 values, and as many as there
-    /// are feature names when those are given.
+    /// are feature names when those are given, or as the domain's key width
+    /// once fixed.
     pub fn check_key(&self, field: &str, key: &[i64]) -> Result<(), ValidationError> {
         crate::engine::prior::validate_key(key)
             .map_err(|e| ValidationError::from_prior(field, e))?;
-        if !self.feature_names.is_empty() && key.len() != self.feature_names.len() {
-            return Err(ValidationError::new(
+        match self.key_width {
+            Some(width) if key.len() != width => Err(ValidationError::new(
                 field,
-                format!(
-                    "has {} values but the domain has {} features",
-                    key.len(),
-                    self.feature_names.len()
-                ),
-            ));
+                if self.feature_names.is_empty() {
+                    format!(
+                        "has {} values but the domain's keys have {width}",
+                        key.len()
+                    )
+                } else {
+                    format!(
+                        "has {} values but the domain has {width} features",
+                        key.len()
+                    )
+                },
+            )),
+            _ => Ok(()),
         }
-        Ok(())
     }
 }
 

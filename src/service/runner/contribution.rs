@@ -76,9 +76,11 @@ mod tests {
         .unwrap();
         let (record, _) = store.create_domain(spec.clone()).unwrap();
         let policy = vec![(Key(vec![1, 2]), vec![0, 3]), (Key(vec![-5]), vec![2])];
-        let retried = contribution(&record.spec.name, &spec, "r1", 0, 0, &policy).unwrap();
         assert_eq!(hex(&earlier_fingerprint(&policy)), STORED);
-        assert_ne!(hex(&retried.fingerprint), STORED);
+        // The store counts keys of one width only.
+        let policy = vec![(Key(vec![1, 2]), vec![0, 3]), (Key(vec![-5, 0]), vec![2])];
+        let retried = contribution(&record.spec.name, &spec, "r1", 0, 0, &policy).unwrap();
+        assert_ne!(retried.fingerprint, earlier_fingerprint(&policy));
 
         // As an earlier build submitted it: its fingerprint alone.
         let stored = PolicySubmission {

@@ -10,20 +10,41 @@ use crate::service::model::PolicyEntries;
 /// order), its tied-best actions with how many entries named each.
 pub(crate) struct Aggregate<'a> {
     pub(crate) keys: Vec<&'a [i64]>,
+    /// How many values each key holds (None for no entry).
+    pub(crate) key_width: Option<usize>,
     /// (key index, action), sorted: runs give the multiplicities.
     hits: Vec<(u32, u8)>,
 }
 
 impl<'a> Aggregate<'a> {
     /// Groups the entries, refusing what would break the store's invariants
-    /// (the rest of validation happened before the store).
-    pub(crate) fn new(entries: &'a PolicyEntries, n_actions: usize) -> Result<Self, StoreError> {
+    /// (the rest of validation happened before the store): among them keys
+    /// of another width than `key_width`, the domain's, or while it has none
+    /// the first entry's.
+    pub(crate) fn new(
+        entries: &'a PolicyEntries,
+        n_actions: usize,
+        key_width: Option<usize>,
+    ) -> Result<Self, StoreError> {
         let mut index: HashMap<&[i64], u32, foldhash::fast::RandomState> =
             HashMap::with_capacity_and_hasher(entries.len(), Default::default());
         let mut keys = Vec::with_capacity(entries.len());
         let mut hits = Vec::with_capacity(entries.len());
+        let mut width = key_width;
         for (i, (key, best_actions)) in entries.iter().enumerate() {
             validate_key(key).map_err(|e| invalid(i, e))?;
+            match *width.get_or_insert(key.len()) {
+                w if w == key.len() => {}
+                w => {
+                    return Err(invalid(
+                        i,
+                        format!(
+                            "key has {} values but the domain's keys have {w}",
+                            key.len()
+                        ),
+                    ));
+                }
+            }
             let k = *index.entry(key).or_insert_with(|| {
                 keys.push(key);
                 keys.len() as u32 - 1
@@ -40,7 +61,11 @@ impl<'a> Aggregate<'a> {
             }
         }
         hits.sort_unstable();
-        Ok(Aggregate { keys, hits })
+        Ok(Aggregate {
+            keys,
+            key_width: width.filter(|_| !entries.is_empty()),
+            hits,
+        })
     }
 
     /// Each touched key with its (action, multiplicity) runs, written into

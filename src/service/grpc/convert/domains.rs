@@ -25,7 +25,8 @@ pub fn domain_spec(domain: Option<proto::Domain>) -> Result<DomainSpec, Validati
         domain.pseudocount,
         &domain.key_scheme,
         domain.description,
-    )
+    )?
+    .with_key_width(domain.key_width)
 }
 
 impl From<DomainRecord> for proto::Domain {
@@ -46,6 +47,8 @@ impl From<DomainRecord> for proto::Domain {
             version: record.version,
             policy_count: record.policy_count,
             key_count: record.key_count,
+            // At most MAX_KEY_LEN (64).
+            key_width: spec.key_width.map(|width| width as u32),
         }
     }
 }

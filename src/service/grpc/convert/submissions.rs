@@ -39,6 +39,13 @@ pub fn submission(
             ));
         }
         let fingerprint = fingerprint(&request.entries, weight, tolerance);
+        let first = request.entries[0]
+            .key
+            .as_ref()
+            .map_or(&[][..], |k| &k.values);
+        // While the domain's width is not fixed, the first key sets it here.
+        let spec = spec.with_width_of(first);
+        let spec = &*spec;
         let key_values = key_values(request.entries.iter().map(|e| e.key.as_ref()));
         let mut entries = PolicyEntries::with_capacity(request.entries.len(), key_values);
         let mut best_actions = Vec::new();
@@ -236,6 +243,9 @@ pub fn trajectory(
         };
     let mut fingerprint =
         Fingerprint::trajectory(weight, normalisation as i32, request.steps.len());
+    let first = request.steps[0].key.as_ref().map_or(&[][..], |k| &k.values);
+    let spec = spec.with_width_of(first);
+    let spec = &*spec;
     let n_actions = spec.n_actions();
     let key_values = key_values(request.steps.iter().map(|s| s.key.as_ref()));
     let mut entries = PolicyEntries::with_capacity(request.steps.len(), key_values);

@@ -52,7 +52,7 @@ use super::sled_store::contributions;
 use super::{
     Checked, CountsReader, PriorStore, ReadKeys, Reading, StoreError, StoreStats, check_evidence,
 };
-use crate::engine::prior::{Key, KeyKind, PriorTable, Pseudocount};
+use crate::engine::prior::{Key, KeyKind, MAX_KEY_LEN, PriorTable, Pseudocount};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, PolicyInfo, PolicySubmission, SubmitOutcome,
 };
@@ -457,12 +457,12 @@ impl PriorStore for PgStore {
         // domain's lock. A domain known here may have been created again
         // since, with actions that allow what the old ones refused: only
         // its current actions may refuse.
-        let encoded = known.map(|(id, spec)| (id, submits::encode(&policy, spec.n_actions())));
+        let encoded = known.map(|(id, spec)| (id, submits::encode(&policy, &spec)));
         let (domain_id, contributions) = match encoded {
             Some((id, Ok(contributions))) => (id, contributions),
             _ => {
                 let (id, record) = self.fetch_domain(&policy.domain)?;
-                (id, submits::encode(&policy, record.spec.n_actions())?)
+                (id, submits::encode(&policy, &record.spec)?)
             }
         };
         let prepared = submits::Prepared::encoded(policy, domain_id, contributions);

@@ -28,7 +28,7 @@ pub(super) fn encoded(key: &[i64]) -> Vec<u8> {
 }
 
 pub(super) const DOMAIN_COLUMNS: &str = "id, name, actions, key_kind, feature_names, pseudocount, \
-                              key_scheme, description, version, policy_count, key_count";
+                              key_scheme, description, version, policy_count, key_count, key_width";
 
 /// A `domains` row: its id and the record.
 pub(super) fn domain_row(row: &PgRow) -> Result<(i64, DomainRecord), StoreError> {
@@ -39,11 +39,20 @@ pub(super) fn domain_row(row: &PgRow) -> Result<(i64, DomainRecord), StoreError>
         1 => KeyKind::Observation,
         other => return Err(corrupt(WHAT, format!("unknown key kind {other}"))),
     };
+    let key_width = match row.try_get::<Option<i16>, _>("key_width")? {
+        None => None,
+        Some(width) => match usize::try_from(width) {
+            Ok(width @ 1..=MAX_KEY_LEN) => Some(width),
+            _ => return Err(corrupt(WHAT, format!("key width {width}"))),
+        },
+    };
+    let feature_names: Vec<String> = row.try_get("feature_names")?;
     let spec = DomainSpec {
         name: DomainName::parse("name", &name).map_err(|e| corrupt(WHAT, e))?,
         actions: row.try_get("actions")?,
         key_kind,
-        feature_names: row.try_get("feature_names")?,
+        key_width: DomainSpec::stored_key_width(key_width, &feature_names),
+        feature_names,
         pseudocount: row.try_get("pseudocount")?,
         key_scheme: row.try_get("key_scheme")?,
         description: row.try_get("description")?,
@@ -85,8 +94,8 @@ pub(super) async fn insert_domain(
     };
     let row = sqlx::query(
         "INSERT INTO domains (name, actions, key_kind, feature_names, pseudocount, key_scheme, \
-         description, version, policy_count, key_count) \
-         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10) \
+         description, version, policy_count, key_count, key_width) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11) \
          ON CONFLICT (name) DO NOTHING RETURNING id",
     )
     .bind(spec.name.as_str())
@@ -99,6 +108,7 @@ pub(super) async fn insert_domain(
     .bind(signed(record.version))
     .bind(signed(record.policy_count))
     .bind(signed(record.key_count))
+    .bind(stored_width(spec))
     .fetch_optional(conn)
     .await?;
     row.map(|row| row.try_get("id"))
@@ -164,14 +174,24 @@ pub(super) async fn update_domain(
     domain_id: i64,
     record: &DomainRecord,
 ) -> Result<(), StoreError> {
-    sqlx::query("UPDATE domains SET version = $2, policy_count = $3, key_count = $4 WHERE id = $1")
-        .bind(domain_id)
-        .bind(signed(record.version))
-        .bind(signed(record.policy_count))
-        .bind(signed(record.key_count))
-        .execute(conn)
-        .await?;
+    sqlx::query(
+        "UPDATE domains SET version = $2, policy_count = $3, key_count = $4, key_width = $5 \
+         WHERE id = $1",
+    )
+    .bind(domain_id)
+    .bind(signed(record.version))
+    .bind(signed(record.policy_count))
+    .bind(signed(record.key_count))
+    .bind(stored_width(&record.spec))
+    .execute(conn)
+    .await?;
     Ok(())
+}
+
+/// The `key_width` column of `spec`: NULL while not fixed.
+fn stored_width(spec: &DomainSpec) -> Option<i16> {
+    // At most MAX_KEY_LEN (64).
+    spec.key_width.map(|width| width as i16)
 }
 
 pub(super) const POLICY_COLUMNS: &str =

@@ -12,7 +12,7 @@ use sqlx::migrate::{MigrateError, Migration, MigrationSource, MigrationType, Mig
 use crate::service::store::StoreError;
 
 /// (version, description, SQL), in order.
-const MIGRATIONS: [(i64, &str, &str); 4] = [
+const MIGRATIONS: [(i64, &str, &str); 5] = [
     (
         1,
         "initial",
@@ -32,6 +32,11 @@ const MIGRATIONS: [(i64, &str, &str); 4] = [
         4,
         "contributions lz4",
         include_str!("../../../../migrations/postgres/0004_contributions_lz4.sql"),
+    ),
+    (
+        5,
+        "domain key width",
+        include_str!("../../../../migrations/postgres/0005_domain_key_width.sql"),
     ),
 ];
 

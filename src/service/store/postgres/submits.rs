@@ -18,7 +18,7 @@ use sqlx::{PgPool, Postgres, Row, Transaction};
 use super::cache::{self, At, PriorCache};
 use super::rows::*;
 use super::{StoreError, check_evidence};
-use crate::service::model::{DomainName, PolicySubmission, SubmitOutcome};
+use crate::service::model::{DomainName, DomainSpec, PolicySubmission, SubmitOutcome};
 use crate::service::store::aggregate::{Aggregate, check_weight};
 use crate::service::store::sled_store::codec::{PolicyRecord, whole_key};
 use crate::service::store::sled_store::contributions::{self, Contributions, ContributionsWriter};
@@ -44,9 +44,9 @@ impl Prepared {
     pub(super) fn new(
         policy: PolicySubmission,
         domain_id: i64,
-        n_actions: usize,
+        spec: &DomainSpec,
     ) -> Result<Prepared, StoreError> {
-        let contributions = encode(&policy, n_actions)?;
+        let contributions = encode(&policy, spec)?;
         Ok(Prepared::encoded(policy, domain_id, contributions))
     }
 
@@ -69,10 +69,11 @@ impl Prepared {
     }
 }
 
-/// A policy's contributions over `n_actions` actions, checked.
-pub(super) fn encode(policy: &PolicySubmission, n_actions: usize) -> Result<Vec<u8>, StoreError> {
+/// A policy's contributions over `spec`'s actions, checked against its key
+/// width.
+pub(super) fn encode(policy: &PolicySubmission, spec: &DomainSpec) -> Result<Vec<u8>, StoreError> {
     check_weight(policy.weight)?;
-    let aggregate = Aggregate::new(&policy.entries, n_actions)?;
+    let aggregate = Aggregate::new(&policy.entries, spec.n_actions(), spec.key_width)?;
     let mut writer = ContributionsWriter::new(policy.weight, aggregate.keys.len());
     aggregate.for_each_key(&mut Vec::new(), |key, hits| {
         writer.push(key, hits);
@@ -200,7 +201,7 @@ async fn count_batch(
         .into_iter()
         .map(|prepared| match prepared.domain_id == domain_id {
             true => Ok(prepared),
-            false => Prepared::new(prepared.policy, domain_id, n_actions),
+            false => Prepared::new(prepared.policy, domain_id, &record.spec),
         })
         .collect();
     // Read after the lock: what a concurrent first submission stored has
@@ -221,7 +222,26 @@ async fn count_batch(
             if let Some(earlier) = known.get(&prepared.policy.policy_id) {
                 return earlier.resubmitted(prepared.policy);
             }
+            // Prepared against the width known then: the first policy
+            // counted, maybe in this batch, may have fixed another since.
+            let width = prepared
+                .policy
+                .entries
+                .iter()
+                .next()
+                .map(|(key, _)| key.len());
+            if let (Some(fixed), Some(width)) = (record.spec.key_width, width)
+                && fixed != width
+            {
+                return Err(StoreError::InvalidSubmission(format!(
+                    "entries[0]: key has {width} values but the domain's keys have {fixed}"
+                )));
+            }
             evidence.count(&prepared.contributions)?;
+            // As sled fixes it: by a first policy, into no evidence.
+            if record.key_count == 0 {
+                record.spec.key_width = record.spec.key_width.or(width);
+            }
             let policy = PolicyRecord::submitted(record.version + 1, &prepared.policy);
             record.version = policy.seq;
             record.policy_count += 1;

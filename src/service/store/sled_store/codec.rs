@@ -7,7 +7,7 @@
 //! floats in values are little-endian. Every decoder returns
 //! [`StoreError::Corrupt`] instead of panicking on bad bytes.
 
-use crate::engine::prior::{Key, KeyKind};
+use crate::engine::prior::{Key, KeyKind, MAX_KEY_LEN};
 use crate::service::model::{
     DomainName, DomainRecord, DomainSpec, PolicyInfo, PolicySubmission, RunRecord, SubmitOutcome,
 };
@@ -230,10 +230,19 @@ fn push_strings(buf: &mut Vec<u8>, strings: &[String]) {
     }
 }
 
-/// A v2 domain record: version, policy_count, key_count (u64), pseudocount
-/// (f64), key kind (u8: 0 state, 1 observation), then the strings name,
-/// actions, feature names, key scheme, description.
+/// A v5 domain record: the v2 record ([`encode_domain_v2`]), then the key
+/// width (u8, 0 while not fixed).
 pub(crate) fn encode_domain(record: &DomainRecord) -> Vec<u8> {
+    let mut buf = encode_domain_v2(record);
+    // At most MAX_KEY_LEN (64), checked when the width was fixed.
+    buf.push(record.spec.key_width.map_or(0, |width| width as u8));
+    buf
+}
+
+/// A v2 domain record (layouts 2 to 4): version, policy_count, key_count
+/// (u64), pseudocount (f64), key kind (u8: 0 state, 1 observation), then the
+/// strings name, actions, feature names, key scheme, description.
+pub(crate) fn encode_domain_v2(record: &DomainRecord) -> Vec<u8> {
     let spec = &record.spec;
     let mut buf = Vec::with_capacity(64 + spec.actions.len() * 16);
     buf.extend_from_slice(&record.version.to_le_bytes());
@@ -269,8 +278,14 @@ pub(crate) fn decode_domain(bytes: &[u8]) -> Result<DomainRecord, StoreError> {
     let feature_names = r.strings()?;
     let key_scheme = r.string()?;
     let description = r.string()?;
+    let key_width = match r.u8()? {
+        0 => None,
+        width if usize::from(width) <= MAX_KEY_LEN => Some(usize::from(width)),
+        width => return Err(corrupt(WHAT, format!("key width {width}"))),
+    };
     r.finish()?;
     let spec = DomainSpec {
+        key_width: DomainSpec::stored_key_width(key_width, &feature_names),
         name,
         actions,
         key_kind,

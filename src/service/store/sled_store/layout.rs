@@ -11,19 +11,19 @@ use serde::Deserialize;
 use sled::{Batch, Db};
 
 use super::codec::{self, CONTRIBUTIONS, DOMAIN, META_LAYOUT, POLICY, PolicyRecord, corrupt};
-use super::contributions::ContributionsWriter;
+use super::contributions::{ContributionsWriter, Fold};
 use super::durable::DurableDb;
 use crate::engine::prior::KeyKind;
 use crate::service::model::{DomainName, DomainRecord, DomainSpec};
 use crate::service::store::StoreError;
 
 /// The layout this build writes.
-pub const LAYOUT_VERSION: u32 = 4;
+pub const LAYOUT_VERSION: u32 = 5;
 
 type Step = fn(&Db) -> Result<Batch, StoreError>;
 
 /// `STEPS[v - 1]` turns layout `v` into layout `v + 1`.
-const STEPS: [Step; LAYOUT_VERSION as usize - 1] = [v1_to_v2, v2_to_v3, v3_to_v4];
+const STEPS: [Step; LAYOUT_VERSION as usize - 1] = [v1_to_v2, v2_to_v3, v3_to_v4, v4_to_v5];
 
 /// Record tags of layouts 1 and 2 that layout 3 dropped
 /// (`migrations/sled/0001-initial-layout.md`).
@@ -136,6 +136,7 @@ fn v1_to_v2(db: &Db) -> Result<Batch, StoreError> {
             pseudocount: v1.spec.pseudocount,
             key_scheme: v1.spec.key_scheme,
             description: v1.spec.description,
+            key_width: None,
         };
         codec::check_spec(&spec, WHAT)?;
         let key_count = count(
@@ -152,7 +153,7 @@ fn v1_to_v2(db: &Db) -> Result<Batch, StoreError> {
             policy_count,
             key_count,
         };
-        batch.insert(key, codec::encode_domain(&record));
+        batch.insert(key, codec::encode_domain_v2(&record));
     }
     Ok(batch)
 }
@@ -230,4 +231,37 @@ fn v2_to_v3(db: &Db) -> Result<Batch, StoreError> {
 /// has none, so there is nothing to rewrite.
 fn v3_to_v4(_db: &Db) -> Result<Batch, StoreError> {
     Ok(Batch::default())
+}
+
+/// Layout 5 (`migrations/sled/0005-domain-key-width.md`): every domain
+/// record ends with its key width: that of its evidence's keys when they
+/// have one, else 0 (not fixed: keys of several widths were counted before
+/// widths were fixed, and it takes any width as it did).
+fn v4_to_v5(db: &Db) -> Result<Batch, StoreError> {
+    let mut batch = Batch::default();
+    for item in db.scan_prefix([DOMAIN]) {
+        let (key, value) = item?;
+        // A v4 record with a 0 appended is a v5 record of no width.
+        let mut bytes = value.to_vec();
+        bytes.push(0);
+        let mut record = codec::decode_domain(&bytes)?;
+        if record.spec.key_width.is_none() {
+            let mut fold = Fold::new(record.spec.n_actions());
+            for item in db.scan_prefix(codec::domain_prefix(CONTRIBUTIONS, &record.spec.name)) {
+                fold.add(&item?.1)?;
+            }
+            let mut widths = fold.evidence.iter().map(|(key, _)| key.len());
+            let first = widths.next();
+            if widths.all(|width| Some(width) == first) {
+                record.spec.key_width = first;
+            } else {
+                tracing::warn!(
+                    domain = %record.spec.name,
+                    "the domain holds keys of several widths: its key width stays unfixed"
+                );
+            }
+        }
+        batch.insert(key, codec::encode_domain(&record));
+    }
+    Ok(batch)
 }

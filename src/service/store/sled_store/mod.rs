@@ -352,7 +352,13 @@ impl PriorStore for SledStore {
         }
         check_weight(policy.weight)?;
         let n_actions = record.spec.n_actions();
-        let aggregate = Aggregate::new(&policy.entries, n_actions)?;
+        let aggregate = Aggregate::new(&policy.entries, n_actions, record.spec.key_width)?;
+        // The first policy counted into a domain without evidence fixes its
+        // width (one that held keys of several widths before widths were
+        // fixed stays unfixed); the record below keeps it.
+        if record.key_count == 0 {
+            record.spec.key_width = record.spec.key_width.or(aggregate.key_width);
+        }
         let seq = record.version + 1;
 
         // The new evidence at every touched key, computed aside (one row of

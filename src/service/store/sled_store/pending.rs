@@ -146,6 +146,7 @@ mod tests {
                 pseudocount: 1.0,
                 key_scheme: "custom".into(),
                 description: String::new(),
+                key_width: None,
             },
             version,
             policy_count: version,

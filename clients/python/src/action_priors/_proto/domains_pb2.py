@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from . import types_pb2 as actionpriors_dot_v1_dot_types__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1d\x61\x63tionpriors/v1/domains.proto\x12\x0f\x61\x63tionpriors.v1\x1a\x1b\x61\x63tionpriors/v1/types.proto\"\xf7\x01\n\x06\x44omain\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07\x61\x63tions\x18\x02 \x03(\t\x12*\n\x08key_kind\x18\x03 \x01(\x0e\x32\x18.actionpriors.v1.KeyKind\x12\x15\n\rfeature_names\x18\x04 \x03(\t\x12\x18\n\x0bpseudocount\x18\x05 \x01(\x01H\x00\x88\x01\x01\x12\x12\n\nkey_scheme\x18\x06 \x01(\t\x12\x13\n\x0b\x64\x65scription\x18\x07 \x01(\t\x12\x0f\n\x07version\x18\x08 \x01(\x04\x12\x14\n\x0cpolicy_count\x18\t \x01(\x04\x12\x11\n\tkey_count\x18\n \x01(\x04\x42\x0e\n\x0c_pseudocount\">\n\x13\x43reateDomainRequest\x12\'\n\x06\x64omain\x18\x01 \x01(\x0b\x32\x17.actionpriors.v1.Domain\" \n\x10GetDomainRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"\x14\n\x12ListDomainsRequest\"?\n\x13ListDomainsResponse\x12(\n\x07\x64omains\x18\x01 \x03(\x0b\x32\x17.actionpriors.v1.Domain\"#\n\x13\x44\x65leteDomainRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"\x16\n\x14\x44\x65leteDomainResponse\"N\n\x16\x41nalyzeFeaturesRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12\x16\n\tthreshold\x18\x02 \x01(\x01H\x00\x88\x01\x01\x42\x0c\n\n_threshold\"R\n\x0c\x46\x65\x61tureScore\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x17\n\x0f\x65ntropy_without\x18\x02 \x01(\x01\x12\r\n\x05\x64\x65lta\x18\x03 \x01(\x01\x12\x0c\n\x04kept\x18\x04 \x01(\x08\"\x7f\n\x17\x41nalyzeFeaturesResponse\x12\x0f\n\x07version\x18\x01 \x01(\x04\x12\x0f\n\x07\x65ntropy\x18\x02 \x01(\x01\x12/\n\x08\x66\x65\x61tures\x18\x03 \x03(\x0b\x32\x1d.actionpriors.v1.FeatureScore\x12\x11\n\tthreshold\x18\x04 \x01(\x01\x32\xbe\x03\n\x07\x44omains\x12M\n\x0c\x43reateDomain\x12$.actionpriors.v1.CreateDomainRequest\x1a\x17.actionpriors.v1.Domain\x12G\n\tGetDomain\x12!.actionpriors.v1.GetDomainRequest\x1a\x17.actionpriors.v1.Domain\x12X\n\x0bListDomains\x12#.actionpriors.v1.ListDomainsRequest\x1a$.actionpriors.v1.ListDomainsResponse\x12[\n\x0c\x44\x65leteDomain\x12$.actionpriors.v1.DeleteDomainRequest\x1a%.actionpriors.v1.DeleteDomainResponse\x12\x64\n\x0f\x41nalyzeFeatures\x12\'.actionpriors.v1.AnalyzeFeaturesRequest\x1a(.actionpriors.v1.AnalyzeFeaturesResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1d\x61\x63tionpriors/v1/domains.proto\x12\x0f\x61\x63tionpriors.v1\x1a\x1b\x61\x63tionpriors/v1/types.proto\"\x9d\x02\n\x06\x44omain\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07\x61\x63tions\x18\x02 \x03(\t\x12*\n\x08key_kind\x18\x03 \x01(\x0e\x32\x18.actionpriors.v1.KeyKind\x12\x15\n\rfeature_names\x18\x04 \x03(\t\x12\x18\n\x0bpseudocount\x18\x05 \x01(\x01H\x00\x88\x01\x01\x12\x12\n\nkey_scheme\x18\x06 \x01(\t\x12\x13\n\x0b\x64\x65scription\x18\x07 \x01(\t\x12\x0f\n\x07version\x18\x08 \x01(\x04\x12\x14\n\x0cpolicy_count\x18\t \x01(\x04\x12\x11\n\tkey_count\x18\n \x01(\x04\x12\x16\n\tkey_width\x18\x0b \x01(\rH\x01\x88\x01\x01\x42\x0e\n\x0c_pseudocountB\x0c\n\n_key_width\">\n\x13\x43reateDomainRequest\x12\'\n\x06\x64omain\x18\x01 \x01(\x0b\x32\x17.actionpriors.v1.Domain\" \n\x10GetDomainRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"\x14\n\x12ListDomainsRequest\"?\n\x13ListDomainsResponse\x12(\n\x07\x64omains\x18\x01 \x03(\x0b\x32\x17.actionpriors.v1.Domain\"#\n\x13\x44\x65leteDomainRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"\x16\n\x14\x44\x65leteDomainResponse\"N\n\x16\x41nalyzeFeaturesRequest\x12\x0e\n\x06\x64omain\x18\x01 \x01(\t\x12\x16\n\tthreshold\x18\x02 \x01(\x01H\x00\x88\x01\x01\x42\x0c\n\n_threshold\"R\n\x0c\x46\x65\x61tureScore\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x17\n\x0f\x65ntropy_without\x18\x02 \x01(\x01\x12\r\n\x05\x64\x65lta\x18\x03 \x01(\x01\x12\x0c\n\x04kept\x18\x04 \x01(\x08\"\x7f\n\x17\x41nalyzeFeaturesResponse\x12\x0f\n\x07version\x18\x01 \x01(\x04\x12\x0f\n\x07\x65ntropy\x18\x02 \x01(\x01\x12/\n\x08\x66\x65\x61tures\x18\x03 \x03(\x0b\x32\x1d.actionpriors.v1.FeatureScore\x12\x11\n\tthreshold\x18\x04 \x01(\x01\x32\xbe\x03\n\x07\x44omains\x12M\n\x0c\x43reateDomain\x12$.actionpriors.v1.CreateDomainRequest\x1a\x17.actionpriors.v1.Domain\x12G\n\tGetDomain\x12!.actionpriors.v1.GetDomainRequest\x1a\x17.actionpriors.v1.Domain\x12X\n\x0bListDomains\x12#.actionpriors.v1.ListDomainsRequest\x1a$.actionpriors.v1.ListDomainsResponse\x12[\n\x0c\x44\x65leteDomain\x12$.actionpriors.v1.DeleteDomainRequest\x1a%.actionpriors.v1.DeleteDomainResponse\x12\x64\n\x0f\x41nalyzeFeatures\x12\'.actionpriors.v1.AnalyzeFeaturesRequest\x1a(.actionpriors.v1.AnalyzeFeaturesResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -33,25 +33,25 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'actionpriors.v1.domains_pb2
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_DOMAIN']._serialized_start=80
-  _globals['_DOMAIN']._serialized_end=327
-  _globals['_CREATEDOMAINREQUEST']._serialized_start=329
-  _globals['_CREATEDOMAINREQUEST']._serialized_end=391
-  _globals['_GETDOMAINREQUEST']._serialized_start=393
-  _globals['_GETDOMAINREQUEST']._serialized_end=425
-  _globals['_LISTDOMAINSREQUEST']._serialized_start=427
-  _globals['_LISTDOMAINSREQUEST']._serialized_end=447
-  _globals['_LISTDOMAINSRESPONSE']._serialized_start=449
-  _globals['_LISTDOMAINSRESPONSE']._serialized_end=512
-  _globals['_DELETEDOMAINREQUEST']._serialized_start=514
-  _globals['_DELETEDOMAINREQUEST']._serialized_end=549
-  _globals['_DELETEDOMAINRESPONSE']._serialized_start=551
-  _globals['_DELETEDOMAINRESPONSE']._serialized_end=573
-  _globals['_ANALYZEFEATURESREQUEST']._serialized_start=575
-  _globals['_ANALYZEFEATURESREQUEST']._serialized_end=653
-  _globals['_FEATURESCORE']._serialized_start=655
-  _globals['_FEATURESCORE']._serialized_end=737
-  _globals['_ANALYZEFEATURESRESPONSE']._serialized_start=739
-  _globals['_ANALYZEFEATURESRESPONSE']._serialized_end=866
-  _globals['_DOMAINS']._serialized_start=869
-  _globals['_DOMAINS']._serialized_end=1315
+  _globals['_DOMAIN']._serialized_end=365
+  _globals['_CREATEDOMAINREQUEST']._serialized_start=367
+  _globals['_CREATEDOMAINREQUEST']._serialized_end=429
+  _globals['_GETDOMAINREQUEST']._serialized_start=431
+  _globals['_GETDOMAINREQUEST']._serialized_end=463
+  _globals['_LISTDOMAINSREQUEST']._serialized_start=465
+  _globals['_LISTDOMAINSREQUEST']._serialized_end=485
+  _globals['_LISTDOMAINSRESPONSE']._serialized_start=487
+  _globals['_LISTDOMAINSRESPONSE']._serialized_end=550
+  _globals['_DELETEDOMAINREQUEST']._serialized_start=552
+  _globals['_DELETEDOMAINREQUEST']._serialized_end=587
+  _globals['_DELETEDOMAINRESPONSE']._serialized_start=589
+  _globals['_DELETEDOMAINRESPONSE']._serialized_end=611
+  _globals['_ANALYZEFEATURESREQUEST']._serialized_start=613
+  _globals['_ANALYZEFEATURESREQUEST']._serialized_end=691
+  _globals['_FEATURESCORE']._serialized_start=693
+  _globals['_FEATURESCORE']._serialized_end=775
+  _globals['_ANALYZEFEATURESRESPONSE']._serialized_start=777
+  _globals['_ANALYZEFEATURESRESPONSE']._serialized_end=904
+  _globals['_DOMAINS']._serialized_start=907
+  _globals['_DOMAINS']._serialized_end=1353
 # @@protoc_insertion_point(module_scope)

@@ -8,7 +8,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class Domain(_message.Message):
-    __slots__ = ("name", "actions", "key_kind", "feature_names", "pseudocount", "key_scheme", "description", "version", "policy_count", "key_count")
+    __slots__ = ("name", "actions", "key_kind", "feature_names", "pseudocount", "key_scheme", "description", "version", "policy_count", "key_count", "key_width")
     NAME_FIELD_NUMBER: _ClassVar[int]
     ACTIONS_FIELD_NUMBER: _ClassVar[int]
     KEY_KIND_FIELD_NUMBER: _ClassVar[int]
@@ -19,6 +19,7 @@ class Domain(_message.Message):
     VERSION_FIELD_NUMBER: _ClassVar[int]
     POLICY_COUNT_FIELD_NUMBER: _ClassVar[int]
     KEY_COUNT_FIELD_NUMBER: _ClassVar[int]
+    KEY_WIDTH_FIELD_NUMBER: _ClassVar[int]
     name: str
     actions: _containers.RepeatedScalarFieldContainer[str]
     key_kind: _types_pb2.KeyKind
@@ -29,7 +30,8 @@ class Domain(_message.Message):
     version: int
     policy_count: int
     key_count: int
-    def __init__(self, name: _Optional[str] = ..., actions: _Optional[_Iterable[str]] = ..., key_kind: _Optional[_Union[_types_pb2.KeyKind, str]] = ..., feature_names: _Optional[_Iterable[str]] = ..., pseudocount: _Optional[float] = ..., key_scheme: _Optional[str] = ..., description: _Optional[str] = ..., version: _Optional[int] = ..., policy_count: _Optional[int] = ..., key_count: _Optional[int] = ...) -> None: ...
+    key_width: int
+    def __init__(self, name: _Optional[str] = ..., actions: _Optional[_Iterable[str]] = ..., key_kind: _Optional[_Union[_types_pb2.KeyKind, str]] = ..., feature_names: _Optional[_Iterable[str]] = ..., pseudocount: _Optional[float] = ..., key_scheme: _Optional[str] = ..., description: _Optional[str] = ..., version: _Optional[int] = ..., policy_count: _Optional[int] = ..., key_count: _Optional[int] = ..., key_width: _Optional[int] = ...) -> None: ...
 
 class CreateDomainRequest(_message.Message):
     __slots__ = ("domain",)
