@@ -22,7 +22,7 @@ async fn identical_retries_split_over_two_replicas_count_once() {
         // Two tied-best actions and a weight of 0.5: eq. (5) adds 0.5 to each,
         // exactly representable, so the sums are exact.
         let entries = vec![
-            best(&[0], &[i % 4, (i + 1) % 4]),
+            best(&[0, -1], &[i % 4, (i + 1) % 4]),
             best(&[1, i64::from(i)], &[0, 1]),
         ];
         let request = weighted(&format!("p{i}"), 0.5, entries);
@@ -45,7 +45,7 @@ async fn identical_retries_split_over_two_replicas_count_once() {
 
     let request = GetPriorsRequest {
         domain: GRID.into(),
-        keys: vec![key(&[0]), key(&[1, 0])],
+        keys: vec![key(&[0, -1]), key(&[1, 0])],
         ..Default::default()
     };
     let read = clients[1]
@@ -55,7 +55,7 @@ async fn identical_retries_split_over_two_replicas_count_once() {
         .unwrap()
         .into_inner();
     assert_eq!(read.domain_version, u64::from(policies));
-    // Each action is one of the two best in 6 of the 12 policies at key [0].
+    // Each action is one of the two best in 6 of the 12 policies at key [0, -1].
     assert_eq!(read.priors[0].counts, [1.0 + 6.0 * 0.5; 4]);
     assert_eq!(read.priors[1].counts, [1.5, 1.5, 1.0, 1.0]);
 
