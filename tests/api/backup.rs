@@ -117,6 +117,26 @@ async fn restore_refuses_a_non_empty_data_dir_unless_forced() {
     let grid = DomainName::parse("name", GRID).unwrap();
     assert_eq!(store.get_domain(&grid).unwrap().version, 0);
 }
+#[tokio::test]
+async fn restore_into_a_database_it_cannot_reach_is_an_error_not_a_panic() {
+    let app = spawn_app_with_grid().await;
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("store.backup");
+    std::fs::write(&file, backup_bytes(&app).await).unwrap();
+
+    // Port 1 on loopback: nothing listens there, so the connection is refused.
+    let unreachable = "postgres://user:secret@127.0.0.1:1/db?connect_timeout=2";
+    let refused = cli(&["restore", "--database-url", unreachable, path(&file)]).await;
+
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(1), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(
+        stderr.contains("error:") && !stderr.contains("secret"),
+        "{stderr}"
+    );
+}
+
 const CLIENTS: usize = 8;
 const POLICIES_PER_CLIENT: usize = 25;
 

@@ -137,7 +137,7 @@ impl PgStore {
             .enable_all()
             .build()
             .map_err(|e| StoreError::Io(format!("cannot start the store's runtime: {e}")))?;
-        let pool = on(&runtime, async move {
+        let connected = on(&runtime, async move {
             let pool = PgPoolOptions::new()
                 .max_connections(MAX_CONNECTIONS)
                 .acquire_timeout(Duration::from_secs(10))
@@ -145,7 +145,16 @@ impl PgStore {
                 .await?;
             schema::migrate(&pool).await?;
             Ok(pool)
-        })?;
+        });
+        let pool = match connected {
+            Ok(pool) => pool,
+            Err(e) => {
+                // Dropping a runtime blocks, which panics inside async code
+                // (the CLI's restore runs there).
+                runtime.shutdown_background();
+                return Err(e);
+            }
+        };
         Ok(PgStore {
             pool,
             cache: Arc::new(cache::PriorCache::new(cache_keys)),
