@@ -1,4 +1,4 @@
-//! The factory domains and the solver against the rules of `factory-domain.md`.
+//! The factory domains and the solver against the rules of `docs/factory.md`.
 
 use std::cmp::Reverse;
 use std::collections::{BinaryHeap, HashMap, VecDeque};

@@ -6,7 +6,7 @@ use std::sync::{Arc, OnceLock};
 
 use super::{Action, DomainError, N_COMPONENTS, Terrain};
 
-/// The fixed factory of `factory-domain.md`, in the format of [`Layout::parse`].
+/// The fixed factory of `docs/factory.md`, in the format of [`Layout::parse`].
 const FIXED_MAP: &str = include_str!("fixed_factory.txt");
 
 /// No open-cell index (a wall), or no path.

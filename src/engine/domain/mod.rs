@@ -2,7 +2,7 @@
 //! generator, tasks compiled to a [`DenseMdp`](crate::engine::mdp::DenseMdp), the prior
 //! keys of every scheme, and the hand-made priors of Figure 2.
 //!
-//! The rules are those of `factory-domain.md`; this module is their only
+//! The rules are those of `docs/factory.md`; this module is their only
 //! implementation. Pure code: no I/O, randomness only through a seed or the
 //! caller's RNG.
 //!

@@ -359,7 +359,7 @@ struct CellDynamics {
     assemble_digit: Option<u32>,
 }
 
-/// The dynamics and rewards of `factory-domain.md` over every state.
+/// The dynamics and rewards of `docs/factory.md` over every state.
 fn compile(layout: &Layout, task: &Task, combinations: u32) -> DenseMdp {
     let all_assembled = combinations - 1;
     let n_states = layout.open_cells() * combinations as usize;

@@ -73,7 +73,7 @@ impl Figure {
         )
     }
 
-    /// The paper's protocol (factory-domain.md), or the reduced one of `--quick`.
+    /// The paper's protocol (docs/factory.md), or the reduced one of `--quick`.
     pub fn protocol(self, quick: bool) -> Protocol {
         let (runs, episodes, prior_tasks, task_size) = match (self, quick) {
             (Figure::Fig2, false) => (15, 10_000, 35, 4),
