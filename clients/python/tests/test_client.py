@@ -58,6 +58,7 @@ def test_a_created_domain_reads_back_with_its_definition(client: Client) -> None
         pseudocount=0.5,
         key_scheme="custom",
         description="an observation domain",
+        key_width=2,  # one value per feature
     )
     assert client.get_domain("obs") == created
     assert client.list_domains() == [created]
@@ -89,6 +90,23 @@ def test_invalid_input_names_the_field(client: Client) -> None:
     assert raised.value.code == grpc.StatusCode.INVALID_ARGUMENT
     assert "name" in raised.value.message
     assert isinstance(raised.value, ActionPriorsError)
+
+
+def test_a_key_width_declared_or_fixed_by_the_first_policy_refuses_other_widths(
+    client: Client,
+) -> None:
+    declared = client.create_domain("declared", ACTIONS, key_width=2)
+    assert declared.key_width == 2
+    with pytest.raises(InvalidArgument) as raised:
+        client.submit_policy("declared", "p", best_actions={(0,): [1]})
+    assert raised.value.field == "entries[0].key"
+
+    client.create_domain("open", ACTIONS)
+    assert client.get_domain("open").key_width is None
+    client.submit_policy("open", "p", best_actions={(0, 0): [1]})
+    assert client.get_domain("open").key_width == 2
+    with pytest.raises(InvalidArgument):
+        client.get_priors("open", [(0,)])
 
 
 def test_best_actions_count_their_weight(client: Client, grid: str) -> None:
@@ -257,8 +275,8 @@ def test_packed_priors_are_the_per_key_priors_as_arrays(client: Client, grid: st
     assert packed.observed.tolist() == [True, False, True]
     assert packed.evidence is None
     assert packed.domain_version == per_key.domain_version == 1
-    one_value = client.get_priors_array(grid, np.arange(3))
-    assert one_value.keys.shape == (3, 1) and one_value.samples is None
+    with pytest.raises(InvalidArgument, match=r"packed_keys\[0\]"):
+        client.get_priors_array(grid, np.arange(3))  # keys of one value, in a domain of two
 
 
 def test_packed_keys_that_do_not_fit_the_domain_name_the_key(client: Client) -> None:
@@ -271,19 +289,19 @@ def test_the_packed_export_holds_every_counted_key_with_its_evidence_by_width(
     client: Client, grid: str
 ) -> None:
     assert client.export_priors_arrays(grid) == (0, {})
-    client.submit_policy(grid, "a", best_actions={(2, 0): [1], (1, 5): [3], (4,): [0, 1]},
+    client.submit_policy(grid, "a", best_actions={(2, 0): [1], (1, 5): [3], (4, 4): [0, 1]},
                          weight=0.5)
     version, tables = client.export_priors_arrays(grid)
 
-    assert version == 1 and sorted(tables) == [1, 2]
+    assert version == 1 and sorted(tables) == [2]  # a domain's keys have one width
     pairs = tables[2]
-    np.testing.assert_array_equal(pairs.keys, [[1, 5], [2, 0]])
+    np.testing.assert_array_equal(pairs.keys, [[1, 5], [2, 0], [4, 4]])
     assert pairs.evidence is not None
-    np.testing.assert_array_equal(pairs.evidence, [[0, 0, 0, 0.5], [0, 0.5, 0, 0]])
+    np.testing.assert_array_equal(
+        pairs.evidence, [[0, 0, 0, 0.5], [0, 0.5, 0, 0], [0.5, 0.5, 0, 0]]
+    )
     np.testing.assert_array_equal(pairs.counts, pairs.evidence + 1.0)
     assert pairs.observed.all() and pairs.domain_version == 1
-    np.testing.assert_array_equal(tables[1].keys, [[4]])
-    np.testing.assert_array_equal(tables[1].evidence, [[0.5, 0.5, 0, 0]])
 
 
 def test_explore_mixes_the_greedy_actions_with_the_prior(client: Client, grid: str) -> None:

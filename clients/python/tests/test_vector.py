@@ -168,7 +168,7 @@ def test_the_explorer_draws_locally_what_explore_draws_and_refreshes_when_the_do
     client: Client,
 ) -> None:
     client.create_domain("grid", ["up", "down", "left", "right"])
-    client.submit_policy("grid", "p", best_actions={(0, 0): [1], (0, 1): [1, 3], (5,): [2]},
+    client.submit_policy("grid", "p", best_actions={(0, 0): [1], (0, 1): [1, 3], (5, 5): [2]},
                          weight=3.0)
     explorer = client.explorer("grid")
     assert explorer.version == client.get_domain("grid").version
@@ -178,7 +178,8 @@ def test_the_explorer_draws_locally_what_explore_draws_and_refreshes_when_the_do
     for row, key in enumerate(keys):
         served = client.explore("grid", tuple(key), 0.3, q[row]).pmf
         np.testing.assert_allclose(pmf[row], served, rtol=1e-12)
-    np.testing.assert_allclose(explorer.pmf([5], 1.0), [client.explore("grid", 5, 1.0).pmf])
+    np.testing.assert_allclose(explorer.pmf([(5, 5)], 1.0),
+                               [client.explore("grid", (5, 5), 1.0).pmf])
 
     # Draws: each action's count within 5 standard deviations of its binomial
     # mean (each side fails with probability below 3e-7), for the mean and

@@ -124,9 +124,13 @@ class Client:
         pseudocount: float | None = None,
         key_scheme: str = "",
         description: str = "",
+        key_width: int | None = None,
     ) -> Domain:
         """Creates a domain, or returns it when it exists with the same definition.
 
+        ``key_width`` fixes how many values every key holds; without it the
+        feature count does, or else the first policy counted. A key of
+        another width is then refused with ``InvalidArgument`` naming it.
         Raises ``AlreadyExists`` when a domain of that name has another
         definition (anything but the description differs).
         """
@@ -138,6 +142,7 @@ class Client:
             pseudocount=pseudocount,
             key_scheme=key_scheme,
             description=description,
+            key_width=key_width,
         )
         request = domains_pb2.CreateDomainRequest(domain=domain._to_proto())
         return Domain._from_proto(self._call(self._domains.CreateDomain, request))

@@ -77,6 +77,9 @@ class Domain:
     ``custom`` (what an empty one becomes) for a domain of your own."""
     description: str = ""
     """Free text; the only part of the definition that a re-creation may change."""
+    key_width: int | None = None
+    """How many values every key holds: declared here, or the feature count, or
+    (None) fixed by the first policy counted; a key of another width is refused."""
     version: int = 0
     """Output only: incremented by every change to the domain's counts."""
     policy_count: int = 0
@@ -94,6 +97,7 @@ class Domain:
             pseudocount=self.pseudocount,
             key_scheme=self.key_scheme,
             description=self.description,
+            key_width=self.key_width,
         )
 
     @classmethod
@@ -106,6 +110,7 @@ class Domain:
             pseudocount=message.pseudocount if message.HasField("pseudocount") else None,
             key_scheme=message.key_scheme,
             description=message.description,
+            key_width=message.key_width if message.HasField("key_width") else None,
             version=message.version,
             policy_count=message.policy_count,
             key_count=message.key_count,
