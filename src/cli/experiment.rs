@@ -72,7 +72,10 @@ pub struct ExperimentArgs {
     /// the paper parts joined by +: pooled, trust[:PATIENCE], lapse[:STEPS],
     /// fade[:STEPS], ties, shaped[:BETA] (initial Q shaped by the prior),
     /// backed[:EVIDENCE] (the lapse L (1 + e / EVIDENCE) at a state whose
-    /// prior holds e counts beyond its smallest);
+    /// prior holds e counts beyond its smallest), race[:C] (each episode
+    /// explores with the prior or uniformly as a bandit on their costs
+    /// chooses, a prior episode turning uniform past C times the typical
+    /// uniform episode's length);
     /// guarded[:PATIENCE] is pooled+trust, watchful[:STEPS] pooled+lapse,
     /// wary[:STEPS] pooled+fade+ties.
     #[arg(long, default_value = "paper")]

@@ -82,6 +82,11 @@ impl ExplorationPrior {
         row
     }
 
+    /// alpha of each distinct row, whichever states share it.
+    pub(super) fn distinct_counts(&self) -> impl Iterator<Item = &[f64]> {
+        self.alpha.chunks(self.n_actions)
+    }
+
     pub fn n_states(&self) -> usize {
         self.row_of.len()
     }

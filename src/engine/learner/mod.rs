@@ -11,7 +11,8 @@ mod schedule;
 
 pub use exploration::ExplorationPrior;
 pub use guard::{
-    Counts, DEFAULT_LAPSE, DEFAULT_PATIENCE, DEFAULT_SHAPING, Decay, Exploration, Guard, trust,
+    Arm, Counts, DEFAULT_ESCAPE, DEFAULT_LAPSE, DEFAULT_PATIENCE, DEFAULT_SHAPING, Decay,
+    Exploration, Guard, Plan, Race, WINDOW, trust,
 };
 pub use online::{CommitRule, Decision, Observation, OnlineConfig, OnlineError, OnlineQsap};
 pub use schedule::Schedule;
@@ -332,6 +333,9 @@ pub struct Qsap<'a> {
     visits: Vec<u32>,
     /// Actions chosen since the last terminal state, where guarded exploration needs them.
     lapse: u64,
+    /// The race between the prior's draws and uniform's, where the strategy
+    /// races them.
+    race: Option<Race>,
 }
 
 impl<'a> Qsap<'a> {
@@ -363,6 +367,7 @@ impl<'a> Qsap<'a> {
             episode: 0,
             visits: vec![0; config.exploration.counts_visits() as usize * mdp.n_states()],
             lapse: 0,
+            race: config.exploration.race(prior),
         })
     }
 
@@ -397,6 +402,7 @@ impl<'a> Qsap<'a> {
             episode,
             visits,
             lapse,
+            race,
         } = self;
         let epsilon = config.epsilon.at(*episode);
         let learning_rate = config.learning_rate.at(*episode);
@@ -421,10 +427,21 @@ impl<'a> Qsap<'a> {
                 )
             }
             Exploration::Guarded(guard) => {
+                // The race draws its arm before the episode's first step.
+                let plan = race.as_ref().map(|race| race.plan(rng));
+                let uniform_from = plan.map_or(u64::MAX, |plan| plan.uniform_from);
+                let mut step = 0;
                 let choose = |q: &QTable, state, _, rng: &mut Xoshiro256PlusPlus| {
-                    guard.select_action(q, prior, state, epsilon, config, visits, lapse, rng)
+                    let uniform = step >= uniform_from;
+                    step += 1;
+                    guard.select_action(
+                        q, prior, state, epsilon, config, visits, lapse, uniform, rng,
+                    )
                 };
                 let stats = episode_steps(mdp, width, q, rng, config, learning_rate, choose);
+                if let (Some(race), Some(plan)) = (race, plan) {
+                    race.record(plan.arm, &stats);
+                }
                 // A success restores the prior's trust.
                 if !stats.capped {
                     *lapse = 0;

@@ -15,15 +15,18 @@
 //! and the lapse backed by a state's evidence, so that a prior many
 //! policies agree on fades slower than a sparse one. The prior's draws may
 //! be weighed by what the learner's values have learnt since the start
-//! (`valued.rs`).
+//! (`valued.rs`). The race (`race.rs`) chooses per episode whether the
+//! prior's draws or uniform's explore, by what each has cost on the task.
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 mod names;
+mod race;
 mod shape;
 mod valued;
 
+pub use race::{Arm, DEFAULT_ESCAPE, Plan, Race, WINDOW};
 pub use shape::DEFAULT_SHAPING;
 pub use valued::DEFAULT_TEMPERATURE;
 
@@ -95,6 +98,13 @@ pub struct Guard {
     /// records made before it.
     #[serde(default)]
     pub valued: Option<f64>,
+    /// Each episode explores with the prior's draws or uniform's as a
+    /// bandit on their costs chooses (`race.rs`), a prior episode escaping
+    /// to uniform draws past this many times the typical uniform length;
+    /// None always explores with the prior. Absent from records made
+    /// before it.
+    #[serde(default)]
+    pub race: Option<f64>,
 }
 
 /// How the lapse L lowers the prior's weight after m steps without a success.
@@ -241,6 +251,7 @@ impl Exploration {
             shape,
             backing,
             valued,
+            race,
             ..
         }) = *self
         else {
@@ -252,6 +263,7 @@ impl Exploration {
             ("backed's evidence", backing),
             ("shaped's beta", shape),
             ("valued's temperature", valued),
+            ("race's escape", race),
         ];
         for (part, value) in parts {
             if let Some(value) = value
@@ -273,6 +285,23 @@ impl Exploration {
             Exploration::Guarded(guard) => guard.evidence(alpha),
             Exploration::Paper => 0.0,
         }
+    }
+
+    /// The race of a learner exploring with `prior`, where the strategy races
+    /// and the prior is not flat everywhere: two uniform arms have nothing
+    /// to race, and the uniform arm stays the paper's bit for bit.
+    pub fn race(&self, prior: &ExplorationPrior) -> Option<Race> {
+        let Exploration::Guarded(Guard {
+            race: Some(escape), ..
+        }) = *self
+        else {
+            return None;
+        };
+        let uneven = prior.distinct_counts().any(|alpha| {
+            let total: f64 = alpha.iter().sum();
+            !flat(alpha.iter().map(|a| a / total))
+        });
+        uneven.then(|| Race::new(escape, WINDOW))
     }
 
     /// Whether new Q rows are shaped by the prior.
@@ -379,6 +408,7 @@ impl Guard {
         shape: None,
         backing: None,
         valued: None,
+        race: None,
     };
 
     /// The parts of [`Exploration::BOLTZMANN`].
@@ -444,7 +474,8 @@ impl Guard {
                 .map_or(1.0, |l| self.decay.at(backed(l), counts.lapse))
     }
 
-    /// Line 5 of Algorithm 1 with the exploratory draw guarded; `visits`
+    /// Line 5 of Algorithm 1 with the exploratory draw guarded, or uniform
+    /// where `uniform` (the race's uniform arm, or its escape); `visits`
     /// counts the actions chosen at each state, `lapse` those since the last
     /// terminal state (the caller resets it there).
     #[inline]
@@ -458,6 +489,7 @@ impl Guard {
         config: &LearnerConfig,
         visits: &mut [u32],
         lapse: &mut u64,
+        uniform: bool,
         rng: &mut R,
     ) -> usize {
         let row = q.row(state);
@@ -474,7 +506,7 @@ impl Guard {
                 lapse: since_success,
                 evidence: self.evidence(prior.counts(state)),
             };
-            return self.explore(row, prior, state, config, counts, rng);
+            return self.explore(row, prior, state, config, counts, uniform, rng);
         }
         let max = row_max(row);
         greedy(
@@ -488,10 +520,11 @@ impl Guard {
     }
 
     /// a ~ w theta + (1 - w) uniform, each part weighed by what the values
-    /// have learnt where this guard says so. The mean draw spends one
-    /// number, as the paper's does, so that at full trust it takes the same
-    /// action.
+    /// have learnt where this guard says so; w = 0 where `uniform`. The
+    /// mean draw spends one number, as the paper's does, so that at full
+    /// trust it takes the same action.
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     fn explore<R: Rng>(
         &self,
         row: &[f64],
@@ -499,9 +532,13 @@ impl Guard {
         state: StateId,
         config: &LearnerConfig,
         counts: Counts,
+        uniform: bool,
         rng: &mut R,
     ) -> usize {
-        let w = self.weight(row, || prior.thetas(state), config.initial_q, counts);
+        let w = match uniform {
+            true => 0.0,
+            false => self.weight(row, || prior.thetas(state), config.initial_q, counts),
+        };
         match config.draw {
             ExplorationDraw::Mean => {
                 let u: f64 = rng.random();

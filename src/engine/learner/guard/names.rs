@@ -5,8 +5,8 @@ use std::fmt;
 use std::str::FromStr;
 
 use super::{
-    DEFAULT_BACKING, DEFAULT_LAPSE, DEFAULT_PATIENCE, DEFAULT_SHAPING, DEFAULT_TEMPERATURE, Decay,
-    Exploration, Guard,
+    DEFAULT_BACKING, DEFAULT_ESCAPE, DEFAULT_LAPSE, DEFAULT_PATIENCE, DEFAULT_SHAPING,
+    DEFAULT_TEMPERATURE, Decay, Exploration, Guard,
 };
 
 impl fmt::Display for Exploration {
@@ -23,6 +23,7 @@ impl fmt::Display for Exploration {
             shape,
             backing,
             valued,
+            race,
         }) = *self
         else {
             return f.write_str("paper");
@@ -37,6 +38,7 @@ impl fmt::Display for Exploration {
         let backed = backing.map(|b| format!("backed{}", scale(b, DEFAULT_BACKING)));
         let shaped = shape.map(|b| format!("shaped{}", scale(b, DEFAULT_SHAPING)));
         let valued = valued.map(|t| format!("valued{}", scale(t, DEFAULT_TEMPERATURE)));
+        let race = race.map(|c| format!("race{}", scale(c, DEFAULT_ESCAPE)));
         // The recommended combinations print by their own names.
         let named = match (patience, pool, lapse, decay, ties) {
             (Some(p), true, None, _, false) => {
@@ -55,7 +57,7 @@ impl fmt::Display for Exploration {
             Decay::Exponential => "fade",
         };
         let parts: Vec<String> = match named {
-            Some(named) => vec![Some(named), backed, shaped, valued],
+            Some(named) => vec![Some(named), backed, shaped, valued, race],
             None => vec![
                 pool.then(|| "pooled".to_string()),
                 patience.map(|p| format!("trust{}", scale(p, DEFAULT_PATIENCE))),
@@ -64,6 +66,7 @@ impl fmt::Display for Exploration {
                 backed,
                 shaped,
                 valued,
+                race,
             ],
         }
         .into_iter()
@@ -81,7 +84,10 @@ impl FromStr for Exploration {
     /// `ties` (greedy ties by the prior), `shaped[:BETA]` (initial Q shaped by
     /// the prior), `backed[:EVIDENCE]` (the lapse backed by each state's
     /// evidence; only with a lapse), `valued[:T]` (the prior's draws weighed
-    /// by exp((Q - Q0) / T)); `boltzmann` is `pooled+shaped+valued`;
+    /// by exp((Q - Q0) / T)), `race[:C]` (each episode explores with the
+    /// prior or uniformly as a bandit on their costs chooses, a prior
+    /// episode escaping to uniform past C times the typical uniform
+    /// length); `boltzmann` is `pooled+shaped+valued`;
     /// `guarded[:PATIENCE]` is
     /// `pooled+trust[:PATIENCE]`, `watchful[:STEPS]` is
     /// `pooled+lapse[:STEPS]`, `wary[:STEPS]` is `pooled+fade[:STEPS]+ties`.
@@ -92,7 +98,7 @@ impl FromStr for Exploration {
         let usage = || {
             format!(
                 "{s:?} is not an exploration: use paper, or pooled, trust[:PATIENCE], lapse[:STEPS], \
-                 fade[:STEPS], ties, shaped[:BETA], backed[:EVIDENCE], valued[:T], boltzmann, \
+                 fade[:STEPS], ties, shaped[:BETA], backed[:EVIDENCE], valued[:T], race[:C], boltzmann, \
                  guarded[:PATIENCE], watchful[:STEPS] or wary[:STEPS] joined by +"
             )
         };
@@ -133,6 +139,7 @@ fn parse_part(part: &str) -> Option<Result<Guard, String>> {
         ("shaped", _) => guard.shape = Some(value.unwrap_or(DEFAULT_SHAPING)),
         ("backed", _) => guard.backing = Some(value.unwrap_or(DEFAULT_BACKING)),
         ("valued", _) => guard.valued = Some(value.unwrap_or(DEFAULT_TEMPERATURE)),
+        ("race", _) => guard.race = Some(value.unwrap_or(DEFAULT_ESCAPE)),
         ("boltzmann", None) => guard = Guard::BOLTZMANN,
         ("trust", _) => guard.patience = patience(),
         ("lapse", _) => (guard.lapse, guard.decay) = (lapse(), Decay::Hyperbolic),
@@ -181,6 +188,7 @@ impl Guard {
             shape: one(self.shape, other.shape, "shaping beta")?,
             backing: one(self.backing, other.backing, "backing")?,
             valued: one(self.valued, other.valued, "temperature")?,
+            race: one(self.race, other.race, "escape")?,
         })
     }
 }

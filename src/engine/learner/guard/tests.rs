@@ -238,6 +238,70 @@ fn a_learner_that_keeps_missing_the_goal_stops_trusting_its_prior() {
     assert!(!lapsed.capped, "{lapsed:?}");
 }
 
+/// The steps of the first `episodes` episodes on a corridor of 20 cells whose
+/// prior pushes back towards the start, fully exploratory.
+fn corridor_episodes(exploration: Exploration, flat: bool, seed: u64, episodes: usize) -> Vec<u64> {
+    let length = 20;
+    let n = length as usize + 1;
+    let next: Vec<u32> = (0..n as u32)
+        .flat_map(|s| [(s + 1).min(length), s.saturating_sub(1)])
+        .collect();
+    let terminal: Vec<bool> = (0..n).map(|s| s == length as usize).collect();
+    let mdp = DenseMdp::new(2, 0, next, vec![-1.0; 2 * n], terminal);
+    let counts = if flat { [1.0, 1.0] } else { [1.0, 19.0] };
+    let prior = ExplorationPrior::from_counts(n, 2, |_, c| c.copy_from_slice(&counts));
+    let config = LearnerConfig {
+        epsilon: Schedule::Constant(1.0),
+        step_cap: 100_000,
+        exploration,
+        ..LearnerConfig::paper(episodes)
+    };
+    let learned = crate::engine::learner::learn(&mdp, &prior, &config, seed, |_, _| {
+        std::ops::ControlFlow::Continue(())
+    })
+    .unwrap();
+    learned.episodes.iter().map(|e| e.steps).collect()
+}
+
+#[test]
+fn a_racing_prior_episode_escapes_to_uniform_past_c_times_the_uniform_length() {
+    let race: Exploration = "race:2".parse().unwrap();
+    // The paper's learner, following the prior, never reaches the end.
+    assert_eq!(
+        corridor_episodes(Exploration::Paper, false, 4, 2),
+        [100_000; 2]
+    );
+    for seed in 0..20 {
+        // Uniform, then the prior: it draws uniformly from twice the first
+        // episode's length on, a walk from wherever it got to.
+        let steps = corridor_episodes(race, false, seed, 2);
+        assert!(steps[1] >= 2 * steps[0], "{steps:?}");
+        assert!(
+            steps[1] < 2 * steps[0] + 20 * steps[0].max(400),
+            "{steps:?}"
+        );
+    }
+}
+
+#[test]
+fn a_race_over_a_flat_prior_is_the_papers_learner_bit_for_bit() {
+    let race: Exploration = "race".parse().unwrap();
+    for seed in 0..5 {
+        assert_eq!(
+            corridor_episodes(race, true, seed, 20),
+            corridor_episodes(Exploration::Paper, true, seed, 20)
+        );
+    }
+}
+
+#[test]
+fn the_same_seed_races_the_same_way() {
+    let race: Exploration = "race:1.5".parse().unwrap();
+    let run = |seed| corridor_episodes(race, false, seed, 30);
+    assert_eq!(run(3), run(3));
+    assert_ne!(run(3), run(4));
+}
+
 /// A session over two actions with theta (0.75, 0.25) at every key and a
 /// constant `epsilon`.
 fn session(epsilon: f64, exploration: Exploration) -> OnlineQsap {
@@ -343,6 +407,7 @@ fn a_wary_greedy_step_breaks_its_ties_by_the_prior() {
             &config,
             &mut visits,
             &mut lapse,
+            false,
             &mut rng,
         );
         assert_eq!(action, 1);
@@ -408,7 +473,7 @@ fn at_full_trust_the_guarded_draw_is_the_papers() {
     let mut a = Xoshiro256PlusPlus::seed_from_u64(3);
     let mut b = a.clone();
     for _ in 0..1000 {
-        let action = guard.explore(&[Q0; 4], &prior, 0, &config, visited(0), &mut a);
+        let action = guard.explore(&[Q0; 4], &prior, 0, &config, visited(0), false, &mut a);
         assert_eq!(action, prior.sample_from_mean(Dynamic(4), 0, &mut b));
     }
 }
@@ -426,7 +491,7 @@ fn a_distrusted_prior_explores_nearly_uniformly() {
     let mut counts = [0u32; 3];
     let n = 30_000;
     for _ in 0..n {
-        counts[guard.explore(&row, &prior, 0, &config, visited(visits), &mut rng)] += 1;
+        counts[guard.explore(&row, &prior, 0, &config, visited(visits), false, &mut rng)] += 1;
     }
     // Binomial(n, 1/3): sd 82, so 5 sd is 410.
     for c in counts {
@@ -449,7 +514,7 @@ fn the_same_seed_explores_the_same_way() {
     let actions = |seed| {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
         (0..200)
-            .map(|_| guard.explore(&row, &prior, 0, &config, visited(50), &mut rng))
+            .map(|_| guard.explore(&row, &prior, 0, &config, visited(50), false, &mut rng))
             .collect::<Vec<_>>()
     };
     assert_eq!(actions(9), actions(9));
@@ -487,7 +552,7 @@ fn explored(
             lapse,
             ..visited(0)
         };
-        counts[guard.explore(row, prior, 0, &config, counts_now, &mut rng)] += 1;
+        counts[guard.explore(row, prior, 0, &config, counts_now, false, &mut rng)] += 1;
     }
     counts
 }
@@ -644,6 +709,12 @@ fn names_parse_and_print_back() {
         "boltzmann",
         "pooled+fade+shaped+valued",
         "wary+backed+shaped+valued:2",
+        "race",
+        "race:1.5",
+        "pooled+race",
+        "pooled+shaped+race:3",
+        "wary+backed+shaped+race",
+        "pooled+shaped+valued+race",
     ] {
         let exploration: Exploration = name.parse().unwrap();
         assert_eq!(exploration.to_string(), name);
@@ -676,6 +747,10 @@ fn names_parse_and_print_back() {
     assert!("paper+lapse".parse::<Exploration>().is_err());
     assert!("pooled:2".parse::<Exploration>().is_err());
     assert!("careful".parse::<Exploration>().is_err());
+    assert_eq!(
+        "race+pooled".parse::<Exploration>().map(|e| e.to_string()),
+        Ok("pooled+race".to_string())
+    );
 }
 
 #[test]
@@ -687,6 +762,7 @@ fn a_setting_two_parts_give_differently_is_refused_by_name() {
         ("wary+lapse", "lapse"),
         ("trust:5+guarded", "patience"),
         ("lapse+backed:2+backed:3", "backing"),
+        ("race:2+race:3", "escape"),
     ]);
     // The same setting twice is no conflict.
     assert_eq!(
@@ -710,6 +786,7 @@ fn a_part_out_of_range_is_named_in_its_error() {
         ("lapse:-1", "the lapse's length"),
         ("guarded:0", "trust's patience"),
         ("valued:nan", "valued's temperature"),
+        ("race:0", "race's escape"),
     ]);
 }
 
