@@ -15,13 +15,14 @@ use rand_distr::StandardNormal;
 use super::super::EpisodeStats;
 
 /// The escape's C: a prior episode explores with the prior for C times the
-/// window's median uniform length, then uniformly (chosen by measurement,
-/// docs/results.md).
+/// window's median uniform length, then uniformly (chosen on seeds 1 to 4
+/// between 2, 4 and no escape, docs/results.md).
 pub const DEFAULT_ESCAPE: f64 = 2.0;
 
 /// Episodes whose costs the bandit weighs: a window in time, not per arm, so
 /// that both arms are compared over the same stretch of learning while
-/// costs fall (chosen by measurement, docs/results.md).
+/// costs fall. Set before measuring and not tuned: a tenth of the
+/// figures' early episodes.
 pub const WINDOW: usize = 100;
 
 /// Plays of each arm the window must hold before the bandit chooses: fewer
