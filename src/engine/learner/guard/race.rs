@@ -16,7 +16,7 @@ use super::super::EpisodeStats;
 
 /// The escape's C: a prior episode explores with the prior for C times the
 /// window's median uniform length, then uniformly (chosen on seeds 1 to 4
-/// between 2, 4 and no escape, docs/results.md).
+/// among 1.5, 2, 4 and no escape, decision 0015).
 pub const DEFAULT_ESCAPE: f64 = 2.0;
 
 /// Episodes whose costs the bandit weighs: a window in time, not per arm, so
