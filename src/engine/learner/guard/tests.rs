@@ -166,17 +166,23 @@ fn a_backed_lapse_lasts_longer_where_more_evidence_backs_the_prior() {
     assert_eq!(backed_weight(None, 3000, 300.0), (-1.0f64).exp());
 }
 
-/// Steps of the first episode on a corridor of `length` cells whose prior
-/// pushes back towards the start, fully exploratory.
-fn steps_to_escape(decay: Decay, length: u32, seed: u64) -> u64 {
-    // Action 0 moves on, action 1 moves back (staying at the start).
+/// A corridor of `length` cells, its end terminal, and a prior at every cell
+/// of `counts`: action 0 moves on, action 1 moves back (staying at the start).
+fn corridor(length: u32, counts: [f64; 2]) -> (DenseMdp, ExplorationPrior) {
     let n = length as usize + 1;
     let next: Vec<u32> = (0..n as u32)
         .flat_map(|s| [(s + 1).min(length), s.saturating_sub(1)])
         .collect();
     let terminal: Vec<bool> = (0..n).map(|s| s == length as usize).collect();
     let mdp = DenseMdp::new(2, 0, next, vec![-1.0; 2 * n], terminal);
-    let prior = ExplorationPrior::from_counts(n, 2, |_, c| c.copy_from_slice(&[1.0, 19.0]));
+    let prior = ExplorationPrior::from_counts(n, 2, |_, c| c.copy_from_slice(&counts));
+    (mdp, prior)
+}
+
+/// Steps of the first episode on a corridor of `length` cells whose prior
+/// pushes back towards the start, fully exploratory.
+fn steps_to_escape(decay: Decay, length: u32, seed: u64) -> u64 {
+    let (mdp, prior) = corridor(length, [1.0, 19.0]);
     let config = LearnerConfig {
         epsilon: Schedule::Constant(1.0),
         exploration: Exploration::Guarded(Guard {
@@ -241,15 +247,7 @@ fn a_learner_that_keeps_missing_the_goal_stops_trusting_its_prior() {
 /// The steps of the first `episodes` episodes on a corridor of 20 cells whose
 /// prior pushes back towards the start, fully exploratory.
 fn corridor_episodes(exploration: Exploration, flat: bool, seed: u64, episodes: usize) -> Vec<u64> {
-    let length = 20;
-    let n = length as usize + 1;
-    let next: Vec<u32> = (0..n as u32)
-        .flat_map(|s| [(s + 1).min(length), s.saturating_sub(1)])
-        .collect();
-    let terminal: Vec<bool> = (0..n).map(|s| s == length as usize).collect();
-    let mdp = DenseMdp::new(2, 0, next, vec![-1.0; 2 * n], terminal);
-    let counts = if flat { [1.0, 1.0] } else { [1.0, 19.0] };
-    let prior = ExplorationPrior::from_counts(n, 2, |_, c| c.copy_from_slice(&counts));
+    let (mdp, prior) = corridor(20, if flat { [1.0, 1.0] } else { [1.0, 19.0] });
     let config = LearnerConfig {
         epsilon: Schedule::Constant(1.0),
         step_cap: 100_000,
