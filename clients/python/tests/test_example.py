@@ -8,7 +8,6 @@ change that loses the effect fails here while the fixed seed's run passes.
 
 from __future__ import annotations
 
-import importlib.util
 import re
 import subprocess
 import sys
@@ -16,7 +15,7 @@ from pathlib import Path
 from types import ModuleType
 
 import pytest
-from conftest import REPO_ROOT
+from conftest import REPO_ROOT, module_from_file
 
 EXAMPLES = REPO_ROOT / "examples"
 
@@ -101,11 +100,7 @@ def test_the_taxi_quick_mode_shows_reporting_truncation_learns_faster_than_calli
 
 def load_server_module() -> ModuleType:
     """examples/_server.py, the examples' way to their server, imported as a module."""
-    spec = importlib.util.spec_from_file_location("examples_server", EXAMPLES / "_server.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return module_from_file("examples_server", EXAMPLES / "_server.py")
 
 
 def executable(path: Path) -> Path:

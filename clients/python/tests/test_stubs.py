@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 from types import ModuleType
+
+from conftest import module_from_file
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def load_generator() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("generate", ROOT / "generate.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return module_from_file("generate", ROOT / "generate.py")
 
 
 def contents(directory: Path) -> dict[str, bytes]:
