@@ -216,7 +216,7 @@ impl DomainSpec {
         }
         check_len("domain.description", &description, MAX_DESCRIPTION_LEN)?;
         Ok(DomainSpec {
-            key_width: (!feature_names.is_empty()).then_some(feature_names.len()),
+            key_width: DomainSpec::stored_key_width(None, &feature_names),
             name,
             actions,
             key_kind,
@@ -253,7 +253,7 @@ impl DomainSpec {
         Ok(self)
     }
 
-    /// The key width a stored spec has: `stored` (None: not fixed yet), or
+    /// A spec's key width: `stored` (None: not fixed yet), or
     /// the feature count of a domain with feature names.
     pub fn stored_key_width(stored: Option<usize>, feature_names: &[String]) -> Option<usize> {
         stored.or((!feature_names.is_empty()).then_some(feature_names.len()))
@@ -298,20 +298,17 @@ impl DomainSpec {
         crate::engine::prior::validate_key(key)
             .map_err(|e| ValidationError::from_prior(field, e))?;
         match self.key_width {
-            Some(width) if key.len() != width => Err(ValidationError::new(
-                field,
-                if self.feature_names.is_empty() {
-                    format!(
-                        "has {} values but the domain's keys have {width}",
-                        key.len()
-                    )
+            Some(width) if key.len() != width => {
+                let expected = if self.feature_names.is_empty() {
+                    format!("the domain's keys have {width}")
                 } else {
-                    format!(
-                        "has {} values but the domain has {width} features",
-                        key.len()
-                    )
-                },
-            )),
+                    format!("the domain has {width} features")
+                };
+                Err(ValidationError::new(
+                    field,
+                    format!("has {} values but {expected}", key.len()),
+                ))
+            }
             _ => Ok(()),
         }
     }
