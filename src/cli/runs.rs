@@ -253,10 +253,7 @@ pub async fn run(command: RunCommand) -> Result<(), CliError> {
 
 /// A run state as a person reads it: its proto name without the prefix.
 fn state_name(state: RunState) -> String {
-    let name = state.as_str_name();
-    name.strip_prefix("RUN_STATE_")
-        .unwrap_or(name)
-        .to_lowercase()
+    lower_name(state.as_str_name(), "RUN_STATE_")
 }
 
 /// The run's record as JSON, its components numbered 1 to 9 as they are
